@@ -2,9 +2,8 @@
 
 Records: MuJoCo ``lift_and_hold`` ground truth of ``bench.sim`` (sim seed 0) for the
 benchmark masses :data:`MASSES_KG` and the held-out masses :data:`HELD_OUT_KG`, both
-subjects. ``bench.sim.generate`` only accepts its listed scenarios, so the held-out masses
-are simulated through the same engine functions (``BUILDERS["lift_and_hold"]`` with
-``object_mass_kg`` + ``simulate``: same plan, controller and physics) and cached in
+subjects. The held-out masses are ``bench.sim`` scenarios ``lift_and_hold_<m>kg`` too
+(``bench.sim.lift_and_hold_scenario``: same plan, controller and physics), cached in
 ``bench/data/mass``. Records the generator flags ``consistent=False`` (the person fell or
 needed > 3 % BW of root assistance) are *not* scored; they are listed in ``excluded``.
 
@@ -59,6 +58,7 @@ MASSES_KG = (0.2, 2.0, 5.0, 10.0)
 HELD_OUT_KG = (0.5, 1.0, 1.5, 2.5, 4.0)
 SUBJECTS = ("small", "large")
 HELD_OUT_DIR = "bench/data/mass"
+SCENARIO_DIR = "bench/data/scenarios"
 OBJECT_NOISE = {"sigma_xy_m": 0.005, "sigma_depth_frac": 0.01, "bias_depth_frac_max": 0.01}
 """Object position error standing in for ArUco: white noise 5 mm perpendicular to the camera
 ray and 1 % of the distance along it, plus a per-record depth bias uniform in +-1 %
@@ -70,49 +70,16 @@ METHODS = ("gt_forces", "gt_kinematics_physics", "gt_kinematics_fused", "pipelin
            "pipeline_fused", "pipeline_kinematic")
 
 
-def _mass_tag(m: float) -> str:
-    return f"{m:g}kg"
-
-
-def held_out_record(mass_kg: float, subject: str, seed: int = 0, out_dir: str = HELD_OUT_DIR) -> dict:
-    """A ``lift_and_hold`` record for any object mass (cached npz in ``out_dir``)."""
-    from bench.sim import engine
-    from bench.sim.references import BUILDERS
-    from mocap_nodes.core.body_model import build_body
-    scenario = f"lift_and_hold_{_mass_tag(mass_kg)}"
-    os.makedirs(out_dir, exist_ok=True)
-    path = engine.output_path(scenario, subject, seed, out_dir)
-    key = engine.cache_key(scenario, subject, seed, None, 30.0)
-    if os.path.exists(path):
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                if str(z["cache_key"]) == key:
-                    return engine.load(path)
-        except (OSError, KeyError, ValueError):
-            pass
-    h, mkg = engine.SUBJECTS[subject]
-    body = build_body(h, mkg, engine.PERSON_IDS[subject])
-    rng = np.random.default_rng(engine._seed_of(scenario, subject, seed))
-    ref = BUILDERS["lift_and_hold"](body, rng, None, object_mass_kg=float(mass_kg))
-    rec = engine.simulate(body, ref, 30.0, scenario, subject, seed)
-    tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, cache_key=np.array(key), **{k: np.asarray(v) for k, v in rec.items()})
-    os.replace(tmp, path)
-    return engine.load(path)
-
-
 def records(skipped: dict) -> list[tuple[str, dict, bool]]:
     """(name, record, held_out) for every consistent record; the others go to ``skipped``."""
     from bench import sim
     out = []
     todo = [(m, s, False) for m in MASSES_KG for s in SUBJECTS] + [(m, s, True) for m in HELD_OUT_KG for s in SUBJECTS]
     for m, s, held in todo:
-        name = f"lift_and_hold_{_mass_tag(m)}__{s}"
+        scenario = sim.lift_and_hold_scenario(m)
+        name = f"{scenario}__{s}"
         try:
-            if held:
-                rec = held_out_record(m, s)
-            else:
-                rec = sim.load(sim.generate_to_file(f"lift_and_hold_{_mass_tag(m)}", s, 0))
+            rec = sim.load(sim.generate_to_file(scenario, s, 0, out_dir=HELD_OUT_DIR if held else SCENARIO_DIR))
         except Exception as exc:  # noqa: BLE001 - report and go on
             skipped[name] = f"generation failed: {exc}"
             continue

@@ -57,13 +57,13 @@ def test_wire_format_round_trip_and_bad_clouds():
         estimate_from_msg(array_to_pointcloud2(bad, Header()))
 
 
-def _person(right_palm_world):
+def _person(right_palm_world, pid="abcde"):
     """Keypoints in the camera frame = world (identity camera pose in the test)."""
     rng = np.random.default_rng(0)
     xyz = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.05, (33, 3))
     xyz[list(HAND_LANDMARKS["l"])] = [0.0, 0.3, 0.8]
     xyz[list(HAND_LANDMARKS["r"])] = right_palm_world
-    return PersonKeypoints("abcde", np.full((33, 2), 100.0), np.full(33, 0.9), xyz - xyz[23:25].mean(0), xyz)
+    return PersonKeypoints(pid, np.full((33, 2), 100.0), np.full(33, 0.9), xyz - xyz[23:25].mean(0), xyz)
 
 
 class Harness(NodeHarness):
@@ -78,15 +78,23 @@ class Harness(NodeHarness):
         t_i, t_e = mass_topics("/mocap/mass", "object")
         self.peer.create_subscription(InertiaStamped, t_i, self.inertia.append, RELIABLE)
         self.peer.create_subscription(PointCloud2, t_e, self.estimates.append, RELIABLE)
+        # the physics node's per-person topics (defaults: <bodies_prefix>/<id>/com, .../base_of_support)
         self.pubs = {k: self.peer.create_publisher(t, topic, RELIABLE) for k, (t, topic) in {
             "kp": (PointCloud2, "/mocap/keypoints"), "obj": (PoseStamped, "/mocap/object_pose"),
-            "com": (PointStamped, "/mocap/com"), "bos": (PolygonStamped, "/mocap/support_polygon"),
+            "com": (PointStamped, "/humans/bodies/abcde/com"),
+            "bos": (PolygonStamped, "/humans/bodies/abcde/base_of_support"),
             "grf": (WrenchStamped, "/test/grf"), "cop": (PointStamped, "/test/cop")}.items()}
+        if not params.get("person_id"):
+            # person_id empty: the body inputs are subscribed once the person shows up
+            assert self.spin_until(lambda: self.matched(self.pubs["kp"]))
+            assert self.node._body_topic_names is None
+            self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 - DT, "cam", [_person([0.0, -0.4, 0.8])])))
+            assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == 1)
         assert self.spin_until(lambda: self.matched(*self.pubs.values()))
 
     def frame(self, k, obj_z, palm):
         stamp = T0 + k * DT
-        hdr = Header(stamp=ns_to_stamp(stamp), frame_id="world")
+        hdr = Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world")
         x_obj = np.array([0.45, -0.1, obj_z])
         p = np.array([0.075, 0.0])
         c = p - MO / MB * (x_obj[:2] - p)          # balanced hold
@@ -150,6 +158,12 @@ def test_node_grasp_lift_hold_release(ros_context):
         assert h.node.counters["grasps"] == 1 and h.node.counters["releases"] == 1
         vals = {kv.key: kv.value for kv in h.node.diagnostics_status().values}
         assert vals["carried"] == "False" and vals["estimates"] == str(n)
+        # another person: its own body topics, the old ones are dropped
+        h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 + 80 * DT, "cam", [_person([0, 0, 1], "fghij")])))
+        assert h.spin_until(lambda: h.node._followed == "fghij")
+        assert h.node._body_topic_names == {"com": "/humans/bodies/fghij/com",
+                                            "bos": "/humans/bodies/fghij/base_of_support"}
+        assert "com" not in h.node._latest and len(h.node._body_subs) == 2
     finally:
         h.close()
 
@@ -162,8 +176,9 @@ def test_node_bad_input_and_configuration_errors(ros_context):
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="aruco"),
                                                               Parameter("aruco_dictionary", value="DICT_NOPE")])
-    h = Harness(ros_context)
+    h = Harness(ros_context, person_id="abcde")   # subscribed to the person's topics from the start
     try:
+        assert h.node._body_topic_names["com"] == "/humans/bodies/abcde/com"
         bad = PointCloud2(header=Header(stamp=ns_to_stamp(T0), frame_id="cam"), height=1, width=1,
                           point_step=4, row_step=4, data=bytes(4))
         h.pubs["kp"].publish(bad)

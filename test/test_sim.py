@@ -210,3 +210,21 @@ def test_multibody_zmp_of_a_static_pose_is_the_com_projection():
     q = np.tile(body.neutral_q(), (20, 1))
     p = _multibody_zmp(ik, q, 0.01)
     np.testing.assert_allclose(p, np.tile(ik.com(q[0])[:2], (20, 1)), atol=1e-9)
+
+
+def test_lift_and_hold_any_object_mass():
+    """lift_and_hold_<m>kg for a mass that is not listed: same builder, the object has that mass;
+    the listed masses keep their names (hence their seeds and records)."""
+    from bench.sim import lift_and_hold_scenario
+    assert lift_and_hold_scenario(2.0) == "lift_and_hold_2kg" and lift_and_hold_scenario(0.2) == "lift_and_hold_0.2kg"
+    assert {lift_and_hold_scenario(m) for m in (0.2, 2, 5, 10)} <= set(SCENARIOS)
+    name = lift_and_hold_scenario(0.5)
+    assert name == "lift_and_hold_0.5kg" and name not in SCENARIOS
+    r = generate(name, "small", seed=0, duration_s=0.6)
+    assert r["object_mass_kg"] == pytest.approx(0.5) and r["scenario"] == name and bool(r["consistent"])
+    for bad in (0.0, -1.0, float("nan"), 100.0):
+        with pytest.raises(ParameterError, match="mass_kg"):
+            lift_and_hold_scenario(bad)
+    for bad in ("lift_and_hold_0kg", "lift_and_hold_xkg", "lift_and_hold_500kg"):
+        with pytest.raises(ParameterError, match="scenario"):
+            generate(bad, "small", duration_s=0.6)

@@ -1,7 +1,8 @@
 """``python -m bench.sim [--out DIR] [--seed N] [--jobs J] [--force] [scenario ...]``
 
 Generates every scenario (or the named ones) for every subject into ``DIR`` (default
-``bench/data/scenarios``; cached by generator version and arguments) and prints, per run,
+``bench/data/scenarios``; cached by generator version and arguments; ``lift_and_hold_<m>kg``
+names with any object mass are accepted too) and prints, per run,
 duration, simulation wall time, mean root assist [% BW] and consistency; then the total
 wall time.
 """
@@ -43,9 +44,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--force", action="store_true", help="regenerate even when cached")
     a = ap.parse_args(argv)
     names = a.scenarios or list(SCENARIOS)
-    bad = [n for n in names if n not in SCENARIOS]
+    from bench.sim.engine import _lift_mass
+    bad = [n for n in names if n not in SCENARIOS and _lift_mass(n) is None]
     if bad:
-        ap.error(f"unknown scenario(s) {bad}; expected some of {SCENARIOS}")
+        ap.error(f"unknown scenario(s) {bad}; expected some of {SCENARIOS} or lift_and_hold_<m>kg")
     jobs = [(n, s, a.seed, a.out, a.force) for n in names for s in SUBJECTS]
     t0 = time.perf_counter()
     print(f"{'scenario':<22} {'subject':<7} {'dur[s]':>6} {'sim[s]':>7} {'wall[s]':>7} {'assist[%BW]':>11} consistent")

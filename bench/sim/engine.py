@@ -31,6 +31,7 @@ SPIN_FRICTION_PER_HEIGHT = 0.012  # floor torsional friction [m] per stature [m]
 CONTACT_POINTS = ("l_heel", "l_forefoot", "r_heel", "r_forefoot")
 ASSIST_LIMIT_BW_PCT = 3.0
 MAX_ROOT_DEVIATION_M = 0.15
+MAX_OBJECT_MASS_KG = 20.0  # lift_and_hold_<m>kg: any object mass up to this [kg]
 
 
 def build_model(body: BodyModel, ref: Reference, dt: float) -> mujoco.MjModel:
@@ -292,6 +293,9 @@ def generate(scenario: str, subject: str = "small", seed: int = 0, duration_s: f
              fps: float = 30.0) -> dict:
     """Simulate ``scenario`` for ``subject`` and return the ground-truth record.
 
+    ``scenario``: one of ``SCENARIOS`` or ``lift_and_hold_<m>kg`` for any object mass
+    0 < m <= 20 kg (:func:`lift_and_hold_scenario`; same plan, controller and physics).
+
     ``duration_s=None`` uses the scenario's natural length (its plan); a shorter duration
     truncates the plan. Arrays have T frames at ``fps`` (frame k at t = k / fps, after a 0.5 s
     settling pre-roll that is not recorded). World frame: z up, floor z = 0.
@@ -315,8 +319,9 @@ def generate(scenario: str, subject: str = "small", seed: int = 0, duration_s: f
     ``generator_version``.
     """
     from . import SCENARIOS
-    if scenario not in SCENARIOS:
-        raise ParameterError(f"scenario: expected one of {SCENARIOS}, got {scenario!r}")
+    if scenario not in SCENARIOS and _lift_mass(scenario) is None:
+        raise ParameterError(f"scenario: expected one of {SCENARIOS} or lift_and_hold_<m>kg "
+                             f"(0 < m <= {MAX_OBJECT_MASS_KG:g}), got {scenario!r}")
     if subject not in SUBJECTS:
         raise ParameterError(f"subject: expected one of {tuple(SUBJECTS)}, got {subject!r}")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and 1.0 <= fps <= 500.0):
@@ -332,6 +337,28 @@ def generate(scenario: str, subject: str = "small", seed: int = 0, duration_s: f
     ref = BUILDERS[_family(scenario)](body, rng, None if duration_s is None else float(duration_s),
                                       **_variant_kwargs(scenario))
     return simulate(body, ref, float(fps), scenario, subject, seed)
+
+
+def lift_and_hold_scenario(mass_kg: float) -> str:
+    """Scenario name of a ``lift_and_hold`` with an object of any ``mass_kg`` (0 < m <=
+    :data:`MAX_OBJECT_MASS_KG`), e.g. ``lift_and_hold_0.5kg``; :func:`generate` accepts it
+    like the listed ones (the listed masses give the same name, hence the same records)."""
+    m = float(mass_kg)
+    if not (math.isfinite(m) and 0.0 < m <= MAX_OBJECT_MASS_KG):
+        raise ParameterError(f"mass_kg: expected a number in (0, {MAX_OBJECT_MASS_KG:g}] kg, got {mass_kg!r}")
+    return f"lift_and_hold_{m:g}kg"
+
+
+def _lift_mass(scenario: str):
+    """Object mass [kg] of a ``lift_and_hold_<m>kg`` name (``p`` allowed for the decimal
+    point), None for any other name or an out-of-range mass."""
+    if not (isinstance(scenario, str) and scenario.startswith("lift_and_hold_") and scenario.endswith("kg")):
+        return None
+    try:
+        m = float(scenario[len("lift_and_hold_"):-2].replace("p", "."))
+    except ValueError:
+        return None
+    return m if math.isfinite(m) and 0.0 < m <= MAX_OBJECT_MASS_KG else None
 
 
 def _family(scenario: str) -> str:

@@ -4,7 +4,7 @@ Inputs (all topics are parameters):
 
 * ``keypoints_topic`` (sensor_msgs/PointCloud2, :mod:`mocap_nodes.ros_io.keypoints`): the
   hand landmarks (wrist, index, pinky, thumb) of person ``person_id`` (empty = the first
-  person of each frame) in the camera optical frame; needs the absolute x, y, z fields
+  person seen, followed while it is in the frames) in the camera optical frame; needs the absolute x, y, z fields
   (keypoint node with intrinsics). Each keypoint frame drives one estimator step.
 * the object pose: ``object_source`` = ``pose``: geometry_msgs/PoseStamped on
   ``object_pose_topic`` (another tracker), in ``world_frame`` or, for any other frame_id, in
@@ -12,9 +12,13 @@ Inputs (all topics are parameters):
   ``camera_info_topic``, ArUco marker ``aruco_marker_id`` of ``aruco_dictionary`` with side
   ``aruco_marker_length_m`` (:class:`mocap_nodes.core.aruco.ArucoPoseEstimator`), the object
   centre at ``marker_to_object_m`` in the marker frame.
-* the body-only CoM (geometry_msgs/PointStamped, world, ``com_topic``) and base of support
-  (geometry_msgs/PolygonStamped, world x, y, ``support_polygon_topic``) of the physics
-  stage; optional measured forces: total ground reaction force (geometry_msgs/WrenchStamped,
+* the body-only CoM (geometry_msgs/PointStamped, world, ``com_topic``, default ``com``) and
+  base of support (geometry_msgs/PolygonStamped, world x, y, ``support_polygon_topic``,
+  default ``base_of_support``) of the physics stage. A relative name is resolved per person
+  as ``<bodies_prefix>/<id>/<name>`` (REP-155, what the physics node publishes; ``<id>`` =
+  ``person_id``, or, when that is empty, the followed person of the keypoint frames: the
+  subscriptions move with it and a change of person resets the estimator); an absolute
+  name (leading ``/``) is used as is. Optional measured forces: total ground reaction force (geometry_msgs/WrenchStamped,
   world, ``grf_topic``) and centre of pressure (PointStamped, ``cop_topic``), e.g. force
   plates. Do not feed the physics stage's own GRF there: it balances the body alone and
   carries no information on the object (see :mod:`mocap_nodes.core.mass`).
@@ -56,7 +60,7 @@ NODE_NAME = "mass_cue_node"
 # name -> (default, description). Must equal config/mass_cue.yaml (a test checks).
 PARAMETERS: dict[str, tuple[object, str]] = {
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic (needs absolute x, y, z)"),
-    "person_id": ("", "person to follow; empty = the first person of each keypoint frame"),
+    "person_id": ("", "person to follow (5-letter id); empty = the first person seen, kept while it is in the frames"),
     "object_source": ("pose", "pose (PoseStamped topic) | aruco (marker on the object, from the image)"),
     "object_pose_topic": ("/mocap/object_pose", "pose: geometry_msgs/PoseStamped of the object"),
     "image_topic": ("image_raw", "aruco: sensor_msgs/Image (mono8 / bgr8 / rgb8)"),
@@ -67,12 +71,14 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "marker_to_object_m": ([0.0, 0.0, 0.0], "aruco: object centre in the marker frame [m]"),
     "object_name": ("object", "name of the object in the output topics"),
     "object_half_extents_m": ([0.1, 0.1, 0.1], "object box half extents [m] (hand-object distance)"),
-    "com_topic": ("/mocap/com", "geometry_msgs/PointStamped body-only CoM, world frame"),
-    "support_polygon_topic": ("/mocap/support_polygon", "geometry_msgs/PolygonStamped base of support, world"),
+    "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics (physics node's bodies_prefix)"),
+    "com_topic": ("com", "geometry_msgs/PointStamped body-only CoM, world; relative = <bodies_prefix>/<id>/<name>"),
+    "support_polygon_topic": ("base_of_support", "geometry_msgs/PolygonStamped base of support, world; "
+                                                 "relative = <bodies_prefix>/<id>/<name>"),
     "grf_topic": ("", "optional measured total GRF (geometry_msgs/WrenchStamped, world); empty = none"),
     "cop_topic": ("", "optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none"),
     "body_mass_kg": (70.0, "person's body mass [kg] (the body model's)"),
-    "world_frame": ("world", "frame of the outputs and of CoM / polygon / forces"),
+    "world_frame": ("mocap_world", "frame of the outputs and of CoM / polygon / forces (physics node's world_frame)"),
     "camera_position_world_m": ([0.0, 0.0, 1.3], "camera optical centre in the world [m]"),
     "camera_quaternion_world_xyzw": ([-0.5, 0.5, -0.5, 0.5],
                                      "camera optical frame orientation in the world (x, y, z, w); "
@@ -128,6 +134,9 @@ class MassCueNode(MocapNode):
         self._D: Optional[np.ndarray] = None   # distortion of the accepted camera_info (ArUco on the raw image)
         self.last_estimate: Optional[MassEstimate] = None
         self.last_hands = np.zeros(2, bool)
+        self._followed = ""                      # person whose hands / body the estimator follows
+        self._body_subs: list = []
+        self._body_topic_names: Optional[dict] = None
         if autostart:
             self.configure()
             self.activate()
@@ -174,8 +183,8 @@ class MassCueNode(MocapNode):
         rel = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, rel)
-        self.create_subscription(PointStamped, str(self.p("com_topic")), self._store("com"), rel)
-        self.create_subscription(PolygonStamped, str(self.p("support_polygon_topic")), self._store("bos"), rel)
+        self._rel = rel
+        self._follow_body(str(self.p("person_id")))
         for key in ("grf", "cop"):
             topic = str(self.p(f"{key}_topic"))
             if topic:
@@ -193,6 +202,35 @@ class MassCueNode(MocapNode):
         self.active = True
 
     # -- inputs ------------------------------------------------------------------------------
+    def _body_topics(self, pid: str) -> Optional[dict]:
+        """``{"com": topic, "bos": topic}`` of person ``pid`` (relative names under
+        ``<bodies_prefix>/<pid>/``); None when a relative name needs an id and ``pid`` is empty."""
+        out = {}
+        for key, par in (("com", "com_topic"), ("bos", "support_polygon_topic")):
+            name = str(self.p(par))
+            if not name.startswith("/"):
+                if not pid:
+                    return None
+                name = f"{str(self.p('bodies_prefix')).rstrip('/')}/{pid}/{name}"
+            out[key] = name
+        return out
+
+    def _follow_body(self, pid: str) -> None:
+        """Subscribe the body inputs of person ``pid`` (re-subscribe only when the topics change)."""
+        topics = self._body_topics(pid)
+        if topics == self._body_topic_names and (topics is None or self._body_subs):
+            return
+        for sub in self._body_subs:
+            self.destroy_subscription(sub)
+        self._body_subs = []
+        self._latest.pop("com", None)
+        self._latest.pop("bos", None)
+        self._body_topic_names = topics
+        if topics is not None:
+            self._body_subs = [self.create_subscription(PointStamped, topics["com"], self._store("com"), self._rel),
+                               self.create_subscription(PolygonStamped, topics["bos"], self._store("bos"), self._rel)]
+            self.get_logger().info(f"body inputs: {topics['com']}, {topics['bos']}")
+
 
     def _store(self, key: str):
         def cb(msg) -> None:
@@ -258,12 +296,18 @@ class MassCueNode(MocapNode):
         frame = msg_to_keypoint_frame(msg)
         stamp = frame.stamp_ns
         pid = str(self.p("person_id"))
-        persons = [p for p in frame.persons if not pid or p.person_id == pid]
+        persons = [p for p in frame.persons if p.person_id == (pid or self._followed)] or \
+            ([] if pid else list(frame.persons))
         if not persons:
             self.count("no_person")
             self.estimator.update(None)
             return
         kp = persons[0]
+        if kp.person_id != self._followed:  # another person: its own body inputs, a new estimate
+            self._followed = kp.person_id
+            self.estimator.reset()
+            self.tracker.reset()
+            self._follow_body(pid or kp.person_id)
         if kp.xyz_cam_m is None:
             self.count("no_xyz")
             self.warn("keypoints carry no absolute x, y, z (no intrinsics at the keypoint node); frame skipped")
