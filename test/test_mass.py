@@ -7,8 +7,8 @@ import pytest
 from mocap_nodes.core.body_model import G
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.mass import (MassEstimator, MassFrame, MassParams, MassPosterior, CueEstimate,
-                                   grf_load_cue, hold_mask, kinematic_cue, kinematic_features, mass_class,
-                                   static_balance_cue, static_mask)
+                                   cop_reference, grf_load_cue, hold_mask, kinematic_cue, kinematic_features,
+                                   mass_class, static_balance_cue, static_mask)
 from mocap_nodes.core.mass_hands import HAND_LANDMARKS, HandObjectTracker, HandParams, palm_points
 
 MB = 70.0
@@ -68,6 +68,81 @@ def test_static_balance_needs_a_static_hold_and_a_lever():
     assert math.isnan(static_balance_cue(moving, MB, p).mass_kg)
     short = static_balance_cue(hold_frames(2.0, x_obj=(0.1, 0.0, 1.2)), MB, p)
     assert math.isnan(short.mass_kg) and "lever" in short.note
+
+
+def unloaded_frames(n=45, fps=30.0, cop=(0.12, 0.0), com_bias=(0.0, 0.0), t0=-2.0, rng=None, feet_dx=0.0):
+    """Quiet stance without the object: the body CoM over the CoP (plus a constant estimate
+    bias), object not tracked (NaN)."""
+    out = []
+    for k in range(n):
+        c = np.array([cop[0] + com_bias[0], cop[1] + com_bias[1], 1.0])
+        if rng is not None:
+            c[:2] += rng.normal(0, 0.002, 2)
+        out.append(MassFrame(t0 + k / fps, c, None, FOOT + [feet_dx, 0.0], [False, False]))
+    return out
+
+
+def test_cop_reference_cancels_constant_cop_and_com_errors():
+    """The CoP is 4.5 cm off the BoS centroid and the estimated body CoM 3 cm too far forward
+    (both constant): the centroid prior is far off, the reference calibrated on the unloaded
+    frames before the grasp cancels both (the differential balance)."""
+    p = MassParams(use_grf=False, use_kinematic=False)
+    hold = hold_frames(2.0, cop=(0.12, 0.0), with_cop=False, with_grf=False)
+    for f in hold:
+        f.body_com_world_m = f.body_com_world_m + [0.03, 0.0, 0.0]
+    ref = cop_reference(unloaded_frames(com_bias=(0.03, 0.0)), p)
+    assert ref.offset_m == pytest.approx([0.12 + 0.03 - 0.075, 0.0], abs=1e-9) and ref.frames in (30, 31)  # last 1 s
+    assert ref.sigma_m < 1e-9                      # no spread in the window
+    prior = static_balance_cue(hold, MB, p)
+    assert prior.note.startswith("CoP prior") and abs(prior.mass_kg - 2.0) > 5.0
+    cue = static_balance_cue(hold, MB, p, reference=ref)
+    # the body term is bias-free; the CoP estimate carries the 3 cm CoM bias into the object's
+    # lever (0.34 m -> 0.31 m): m = 2 kg * 0.34 / 0.31 (~ +9 %)
+    x, p_true, bias = np.array([0.45, -0.1]), np.array([0.12, 0.0]), np.array([0.03, 0.0])
+    expected = 2.0 * np.dot(x - p_true, x - p_true - bias) / np.dot(x - p_true - bias, x - p_true - bias)
+    assert cue.note.startswith("CoP reference") and cue.mass_kg == pytest.approx(expected, abs=1e-6)
+    assert 2.1 < expected < 2.25
+    # sigma: the CoP-shift assumption at the ~0.35 m lever (no spread in the windows)
+    lever, m = np.linalg.norm(x - p_true - bias), cue.mass_kg
+    assert cue.sigma_kg == pytest.approx(math.hypot((MB + m) * p.cop_shift_sigma_m, m * p.object_sigma_m) / lever,
+                                         rel=1e-6)
+    # noisy windows: a larger sigma, still close
+    rng = np.random.default_rng(1)
+    noisy = cop_reference(unloaded_frames(com_bias=(0.03, 0.0), rng=rng), p)
+    assert 2e-4 < noisy.sigma_m < 2e-3
+    # the feet moved after the calibration: back to the centroid prior
+    moved = static_balance_cue(hold, MB, p, reference=cop_reference(unloaded_frames(feet_dx=0.2), p))
+    assert "feet moved" in moved.note and moved.mass_kg == pytest.approx(prior.mass_kg)
+    # switched off: the prior
+    off = static_balance_cue(hold, MB, MassParams(use_cop_reference=False), reference=ref)
+    assert off.mass_kg == pytest.approx(prior.mass_kg)
+
+
+def test_cop_reference_needs_static_unloaded_frames():
+    p = MassParams()
+    assert cop_reference(unloaded_frames(n=10), p) is None          # 0.33 s < calib_min_s
+    walking = unloaded_frames()
+    for k, f in enumerate(walking):
+        f.body_com_world_m = f.body_com_world_m + [0.01 * k, 0, 0]   # 0.3 m/s
+    assert cop_reference(walking, p) is None
+    held = [MassFrame(f.stamp_s, f.body_com_world_m, [0.4, 0, 1], FOOT, [False, True]) for f in unloaded_frames()]
+    assert cop_reference(held, p) is None                           # frames with the object do not count
+
+
+def test_estimator_calibrates_on_the_frames_before_the_grasp():
+    p = MassParams(use_grf=False, use_kinematic=False)
+    est = MassEstimator(MB, p)
+    assert all(est.update(f) is None for f in unloaded_frames(com_bias=(0.03, 0.0)))
+    hold = hold_frames(3.0, cop=(0.12, 0.0), with_cop=False, with_grf=False)
+    for f in hold:
+        f.body_com_world_m = f.body_com_world_m + [0.03, 0.0, 0.0]
+    out = [est.update(f) for f in hold][-1]
+    sb = out.cues["static_balance"]
+    assert sb.note.startswith("CoP reference") and sb.mass_kg == pytest.approx(3.0, rel=0.1)  # lever bias
+    assert out.interval_kg[0] < 3.0 < out.interval_kg[1] and abs(out.mass_kg - 3.0) < sb.sigma_kg
+    est.reset()  # e.g. another person: no reference any more
+    again = [est.update(f) for f in hold_frames(3.0, cop=(0.12, 0.0), with_cop=False, with_grf=False)][-1]
+    assert again.cues["static_balance"].note.startswith("CoP prior")
 
 
 def test_hold_is_the_longest_static_run():

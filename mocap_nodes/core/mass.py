@@ -95,6 +95,14 @@ class MassParams:
     use_static_balance: bool = True
     use_grf: bool = True
     max_episode_s: float = 30.0          #: frames older than this in a hold are dropped (bounded cost)
+    use_cop_reference: bool = True       #: no measured CoP: the CoP calibrated before the grasp
+                                         #: (:func:`cop_reference`) instead of the BoS centroid
+    calib_window_s: float = 1.0          #: the last this many seconds of static unloaded frames
+    calib_min_s: float = 0.5             #: fewer static unloaded seconds: no reference
+    calib_max_age_s: float = 10.0        #: reference frames at most this long before the grasp
+    calib_max_feet_shift_m: float = 0.05 #: BoS centre moved more than this since: reference void
+    cop_shift_sigma_m: float = 0.005     #: 1-sigma change of the person's own CoP offset
+                                         #: (relative to the feet) between quiet stance and hold
 
     def validated(self) -> "MassParams":
         for f in fields(self):
@@ -113,7 +121,8 @@ class MassFrame:
     """What the estimator sees in one frame of a held object (world frame, [m]).
 
     ``body_com_world_m`` (3,) body-only CoM (physics / kinematic model); ``object_pos_world_m``
-    (3,) object CoM (tracked pose); ``support_polygon_world_m`` (K, 2) world x, y of the BoS
+    (3,) object CoM (tracked pose; may be NaN in a frame where no hand holds it: such
+    frames only calibrate :func:`cop_reference`); ``support_polygon_world_m`` (K, 2) world x, y of the BoS
     vertices (K >= 1; empty -> no balance cue this frame); ``hands_holding`` (2,) bool
     [left, right]; optional measurements: ``cop_world_m`` (3,) centre of pressure,
     ``grf_vertical_N`` total vertical ground reaction force [N]."""
@@ -127,17 +136,18 @@ class MassFrame:
 
     def __post_init__(self):
         self.body_com_world_m = _vec3("body_com_world_m", self.body_com_world_m)
-        self.object_pos_world_m = _vec3("object_pos_world_m", self.object_pos_world_m)
+        h = np.asarray(self.hands_holding, bool).reshape(-1)
+        if h.shape != (2,):
+            raise InputShapeError(f"hands_holding: expected shape (2,), got {np.shape(self.hands_holding)}")
+        self.hands_holding = h
+        obj = np.full(3, np.nan) if self.object_pos_world_m is None and not h.any() else self.object_pos_world_m
+        self.object_pos_world_m = _vec3("object_pos_world_m", obj, allow_nan=not h.any())
         bos = np.asarray(self.support_polygon_world_m, float)
         if bos.size == 0:
             bos = np.zeros((0, 2))
         if bos.ndim != 2 or bos.shape[1] != 2:
             raise InputShapeError(f"support_polygon_world_m: expected shape (K, 2), got {bos.shape}")
         self.support_polygon_world_m = bos
-        h = np.asarray(self.hands_holding, bool).reshape(-1)
-        if h.shape != (2,):
-            raise InputShapeError(f"hands_holding: expected shape (2,), got {np.shape(self.hands_holding)}")
-        self.hands_holding = h
         if self.cop_world_m is not None:
             self.cop_world_m = _vec3("cop_world_m", self.cop_world_m, allow_nan=True)
         if self.grf_vertical_N is not None:
@@ -207,11 +217,68 @@ def _vec3(name: str, v, allow_nan: bool = False) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- cues
+@dataclass
+class CopReference:
+    """The person's own CoP relative to the feet, calibrated on static frames without the
+    object (:func:`cop_reference`): there the CoP is the ground projection of the body CoM,
+    so ``offset_m`` (2,) = mean(c_xy - BoS centre) [m]; ``sigma_m`` its 1-sigma error (the
+    spread of c - BoS centre over the window / sqrt(independent samples)); ``bos_centre_m``
+    (2,) the mean BoS centre [m] (the feet must not move afterwards); ``frames``, ``stamp_s``
+    (last frame)."""
+    offset_m: np.ndarray
+    sigma_m: float
+    bos_centre_m: np.ndarray
+    frames: int
+    stamp_s: float
+
+
+def _bos_centre(frame: "MassFrame") -> np.ndarray:
+    """Centre of the base of support: mean of its vertices (world x, y) [m]."""
+    return frame.support_polygon_world_m.mean(axis=0)
+
+
+def _n_independent(n: int, params: MassParams, dt: float) -> float:
+    """Independent samples among ``n`` consecutive frames: one per ``speed_window_s``."""
+    return max(1.0, n * dt / params.speed_window_s)
+
+
+def cop_reference(frames: Sequence[MassFrame], params: MassParams) -> Optional[CopReference]:
+    """CoP offset from unloaded frames (no hand holding; typically the seconds before the
+    grasp): the last ``calib_window_s`` of frames whose body CoM is slower than
+    ``static_speed_mps`` and that have a BoS. None with less than ``calib_min_s`` of them.
+
+    Quasi-static and without load, the CoP is the CoM's ground projection; expressing it
+    relative to the BoS centre *of the same estimate* makes the reference carry the
+    constant errors of the monocular body fit (CoM vs feet: posture/lean, body model),
+    which then cancel in :func:`static_balance_cue`."""
+    fr = [f for f in frames if len(f.support_polygon_world_m) > 0 and not f.hands_holding.any()]
+    if len(fr) < 3:
+        return None
+    st = static_mask(fr, params, keys=("body_com_world_m",))
+    idx = np.nonzero(st)[0]
+    if len(idx) < 3:
+        return None
+    t = np.array([f.stamp_s for f in fr])
+    idx = idx[t[idx] >= t[idx[-1]] - params.calib_window_s]
+    dt = _dt(fr)
+    if len(idx) < 3 or len(idx) * dt < params.calib_min_s:
+        return None
+    b = np.array([_bos_centre(fr[i]) for i in idx])
+    r = np.array([fr[i].body_com_world_m[:2] for i in idx]) - b
+    off = np.median(r, axis=0)  # robust to single-frame fit / contact glitches
+    sd = float(np.sqrt(np.mean(np.sum((r - off) ** 2, axis=1)) / 2.0))  # per axis
+    return CopReference(off, sd / math.sqrt(_n_independent(len(idx), params, dt)), b.mean(axis=0), len(idx),
+                        float(t[idx[-1]]))
+
+
 def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
-                       hold: Optional[np.ndarray] = None) -> CueEstimate:
+                       hold: Optional[np.ndarray] = None,
+                       reference: Optional[CopReference] = None) -> CueEstimate:
     """Moment balance about the CoP over the hold (see the module docstring); ``hold`` (N,)
     bool overrides :func:`hold_mask`. Hold frames without a base of support are skipped
-    when the CoP is not measured."""
+    when the CoP is not measured. CoP: measured if every hold frame has one; else, with a
+    ``reference`` (and ``use_cop_reference``, feet not moved), BoS centre + the calibrated
+    offset (the differential balance); else the BoS centroid prior."""
     mb = check_finite_positive("body_mass_kg", body_mass_kg)
     st = hold_mask(frames, params) if hold is None else np.asarray(hold, bool)
     measured = all(f.cop_world_m is not None and np.all(np.isfinite(f.cop_world_m))
@@ -231,15 +298,31 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
     c3 = np.array([f.body_com_world_m for f in sel])
     x3 = np.array([f.object_pos_world_m for f in sel])
     c, x = c3[:, :2], x3[:, :2]
+    mode, differential = "measured CoP", False
     if measured:
         p = np.array([f.cop_world_m[:2] for f in sel])
-        sig_p = np.full(len(sel), params.cop_sigma_m)
+        sp = params.cop_sigma_m
     else:
-        p = np.array([f.support_polygon_world_m.mean(axis=0) for f in sel])
-        d_dir = x - p
-        u = d_dir / np.maximum(np.linalg.norm(d_dir, axis=1, keepdims=True), 1e-9)
-        ext = np.array([float(np.ptp(f.support_polygon_world_m @ ui)) for f, ui in zip(sel, u)])
-        sig_p = params.cop_prior_sigma_fraction * ext
+        b = np.array([_bos_centre(f) for f in sel])
+        moved = math.nan if reference is None else float(np.linalg.norm(b.mean(axis=0) - reference.bos_centre_m))
+        if params.use_cop_reference and reference is not None and moved <= params.calib_max_feet_shift_m:
+            mode = f"CoP reference ({reference.frames} unloaded frames)"
+            p = b + reference.offset_m
+            # errors common to the hold (not averaged): the reference's own error and the
+            # person's CoP shift; the hold's frame-to-frame spread of c - b averages
+            r = c - b
+            sd = float(np.sqrt(np.mean(np.sum((r - r.mean(axis=0)) ** 2, axis=1)) / 2.0))
+            sp = math.sqrt(reference.sigma_m ** 2 + params.cop_shift_sigma_m ** 2
+                           + sd ** 2 / _n_independent(len(sel), params, _dt(frames)))
+            differential = True
+        else:
+            mode = "CoP prior: BoS centroid" + ("" if reference is None or not params.use_cop_reference
+                                                 else f" (feet moved {moved:.3f} m since the reference)")
+            p = b
+            d_dir = x - p
+            u = d_dir / np.maximum(np.linalg.norm(d_dir, axis=1, keepdims=True), 1e-9)
+            ext = np.array([float(np.ptp(f.support_polygon_world_m @ ui)) for f, ui in zip(sel, u)])
+            sp = float(np.mean(params.cop_prior_sigma_fraction * ext))
     # moment balance about p (horizontal), each point mass i contributing
     # (x_i - p)(g + a_i,z) - z_i a_i,xy  [m^2/s^2]; static: g (x_i - p)
     d = (x - p) * (G + a_o[:, 2:3]) - x3[:, 2:3] * a_o[:, :2]
@@ -252,12 +335,11 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
     m = -mb * float(np.sum(e * d)) / dd
     mp = max(m, 0.0)
     # errors of p are common to the frames (a bias, not averaged away), likewise the body
-    # CoM / object position model errors: the per-frame sigma, not divided by sqrt(n)
-    sp = float(np.mean(sig_p))
-    sigma = math.sqrt(((mb + mp) * sp) ** 2 + (mb * params.com_sigma_m) ** 2
-                      + (mp * params.object_sigma_m) ** 2) / lever
-    return CueEstimate("static_balance", m, sigma, frames=len(sel),
-                       note="measured CoP" if measured else "CoP prior: BoS centroid")
+    # CoM / object position model errors: the per-frame sigma, not divided by sqrt(n).
+    # With the CoP reference the body CoM's constant error is in the reference (cancels).
+    com_term = 0.0 if differential else mb * params.com_sigma_m
+    sigma = math.sqrt(((mb + mp) * sp) ** 2 + com_term ** 2 + (mp * params.object_sigma_m) ** 2) / lever
+    return CueEstimate("static_balance", m, sigma, frames=len(sel), note=mode)
 
 
 def grf_load_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
@@ -311,9 +393,11 @@ def kinematic_cue(features: Optional[KinematicFeatures], params: MassParams) -> 
                        note=f"bimanual fraction {w:.2f} (uncalibrated prior)")
 
 
-def static_mask(frames: Sequence[MassFrame], params: MassParams) -> np.ndarray:
-    """(N,) bool: object and body CoM both slower than ``static_speed_mps`` (speeds from a
-    quadratic Savitzky-Golay derivative over ``speed_window_s``, robust to tracking jitter)."""
+def static_mask(frames: Sequence[MassFrame], params: MassParams,
+                keys: Sequence[str] = ("object_pos_world_m", "body_com_world_m")) -> np.ndarray:
+    """(N,) bool: object and body CoM (the MassFrame fields ``keys``) slower than
+    ``static_speed_mps`` (speeds from a quadratic Savitzky-Golay derivative over
+    ``speed_window_s``, robust to tracking jitter)."""
     if len(frames) < 3:
         return np.zeros(len(frames), bool)
     from scipy.signal import savgol_filter
@@ -321,7 +405,7 @@ def static_mask(frames: Sequence[MassFrame], params: MassParams) -> np.ndarray:
     dt = float(np.median(np.diff(t)))
     win = max(3, int(round(params.speed_window_s / max(dt, 1e-6))) | 1)
     out = np.ones(len(frames), bool)
-    for key in ("object_pos_world_m", "body_com_world_m"):
+    for key in keys:
         x = np.array([getattr(f, key) for f in frames])
         if len(x) >= win:
             v = savgol_filter(x, win, 2, deriv=1, delta=dt, axis=0, mode="nearest")  # no edge polyfits
@@ -408,16 +492,20 @@ class MassPosterior:
 @dataclass
 class _Episode:
     frames: list = field(default_factory=list)
+    reference: Optional[CopReference] = None   #: calibrated on the unloaded frames before it
 
 
 class MassEstimator:
     """Streaming estimator for one person and one object.
 
-    Call :meth:`update` once per frame with a :class:`MassFrame` while the object is held
-    (``hands_holding.any()``) and with ``None`` (or a frame with no hand holding) otherwise.
-    Returns a :class:`MassEstimate` for held frames, None while nothing is held (nothing to
-    publish). A release ends the episode; the next grasp starts a new one (the mass may have
-    changed). :attr:`last_estimate` keeps the final estimate of the last episode.
+    Call :meth:`update` once per frame with a :class:`MassFrame` while the object is carried
+    (``hands_holding.any()``), with a frame with no hand holding while the person stands
+    without it (the object position may be NaN there: those frames calibrate the CoP
+    reference, :func:`cop_reference`, kept for ``calib_max_age_s``), and with ``None``
+    otherwise (no body data, or held but not yet lifted). Returns a :class:`MassEstimate`
+    for carried frames, None otherwise (nothing to publish). A release ends the episode; the
+    next grasp starts a new one (the mass may have changed). :attr:`last_estimate` keeps the
+    final estimate of the last episode.
     """
 
     def __init__(self, body_mass_kg: float, params: Optional[MassParams] = None):
@@ -425,6 +513,7 @@ class MassEstimator:
         self.params = (params or MassParams()).validated()
         self.posterior = MassPosterior(self.params)
         self._ep: Optional[_Episode] = None
+        self._unloaded: list = []   # recent frames without the object (CoP reference)
         self.last_estimate: Optional[MassEstimate] = None
         self.episodes = 0
 
@@ -433,15 +522,25 @@ class MassEstimator:
         return self._ep is not None
 
     def reset(self) -> None:
+        """Forget the episode and the unloaded frames (e.g. another person)."""
         self._ep = None
+        self._unloaded = []
 
     def update(self, frame: Optional[MassFrame]) -> Optional[MassEstimate]:
         t0 = time.perf_counter()
         if frame is None or not frame.hands_holding.any():
             self._ep = None
+            if frame is not None:
+                u = self._unloaded
+                if u and frame.stamp_s <= u[-1].stamp_s:
+                    raise InputValueError(f"stamp_s: expected > {u[-1].stamp_s} s (increasing), got {frame.stamp_s}")
+                u.append(frame)
+                while u[-1].stamp_s - u[0].stamp_s > self.params.calib_max_age_s:
+                    u.pop(0)
             return None
         if self._ep is None:
-            self._ep = _Episode()
+            recent = [f for f in self._unloaded if f.stamp_s >= frame.stamp_s - self.params.calib_max_age_s]
+            self._ep = _Episode(reference=cop_reference(recent, self.params))
             self.episodes += 1
         fr = self._ep.frames
         if fr and frame.stamp_s <= fr[-1].stamp_s:
@@ -449,20 +548,21 @@ class MassEstimator:
         fr.append(frame)
         while fr[-1].stamp_s - fr[0].stamp_s > self.params.max_episode_s:
             fr.pop(0)
-        est = self.estimate(fr)
+        est = self.estimate(fr, self._ep.reference)
         est.compute_ms = (time.perf_counter() - t0) * 1e3
         self.last_estimate = est
         return est
 
-    def estimate(self, frames: Sequence[MassFrame]) -> MassEstimate:
-        """Fused estimate over a held episode ``frames`` (batch form of :meth:`update`)."""
+    def estimate(self, frames: Sequence[MassFrame], reference: Optional[CopReference] = None) -> MassEstimate:
+        """Fused estimate over a held episode ``frames`` (batch form of :meth:`update`;
+        ``reference`` from :func:`cop_reference` on the unloaded frames before it)."""
         if not frames:
             raise InputValueError("frames: expected at least one MassFrame, got none")
         p = self.params
         cues = {}
         hold = hold_mask(frames, p)
         if p.use_static_balance:
-            cues["static_balance"] = static_balance_cue(frames, self.body_mass_kg, p, hold)
+            cues["static_balance"] = static_balance_cue(frames, self.body_mass_kg, p, hold, reference)
         if p.use_grf:
             cues["grf_load"] = grf_load_cue(frames, self.body_mass_kg, p, hold)
         feats = kinematic_features(frames, p)
