@@ -16,6 +16,19 @@ Writes bench/results/keypoints.json (``python -m bench.keypoints``; ``bench.run`
   full landmark model, as MediaPipe's static-image mode) on ``skimage.data.astronaut()``
   (512 px) against the hand labels in ``bench/labels/astronaut.json`` (nose, eyes,
   shoulders, the visible right elbow and wrist), with per-landmark errors alongside.
+
+Breakdowns (issue 5 accuracy study; the keys above stay those of the default configuration):
+
+* ``astronaut_by_model.<lite|full|heavy>.<variant>``: max and per-landmark errors of the
+  single-image result per landmark model and test-time variant: ``single`` (as MediaPipe),
+  ``flip`` (``flip_average``), ``refine1`` / ``refine2`` (``roi_refine_passes``) and
+  ``refine1_flip``;
+* ``landmark_ms_p50_by_model``: latency of each landmark model alone (one core);
+* ``pipeline_fps_640x480_by_variant``: tracking-mode fps of the other models / flip averaging;
+* ``astronaut_roi_sensitivity``: the full model on ROIs perturbed from the detector's by
+  scale x0.92..1.08 and centre shifts of +-2 % of the side: per landmark the spread
+  (max distance from the median prediction) and min/median/max error - how much of the
+  error is the model's instability on this out-of-distribution portrait crop.
 """
 from __future__ import annotations
 
@@ -68,6 +81,83 @@ def _errors(uv: np.ndarray, labels: dict) -> dict:
     return {name: round(float(np.hypot(*(uv[v["index"]] - np.asarray(v["uv"])))), 2) for name, v in labels.items()}
 
 
+def _max(err: dict) -> float:
+    return max(err.values())
+
+
+def _variants(pipe, astro: np.ndarray, labels: dict) -> dict:
+    """Single-image errors of the test-time variants on one pipeline's detection."""
+    from mocap_nodes.core.keypoints.blazepose import merge_flipped, mirrored_roi, roi_from_landmarks
+    lm = pipe.landmarks
+    dets = pipe.detector.detect(astro)
+    if not dets:
+        return {}
+
+    def passes(flip: bool, n: int):
+        roi = dets[0].roi()
+        for i in range(n + 1):
+            res = lm.run_once(astro, roi)
+            if flip:
+                res = merge_flipped(res, lm.run_once(astro, mirrored_roi(roi)))
+            roi = roi_from_landmarks(res)
+        return res
+
+    out = {}
+    for name, flip, n in (("single", False, 0), ("flip", True, 0), ("refine1", False, 1),
+                          ("refine2", False, 2), ("refine1_flip", True, 1)):
+        err = _errors(passes(flip, n).uv, labels)
+        out[name] = {"max_err_px": _max(err), "err_px": err}
+    return out
+
+
+def _roi_sensitivity(pipe, astro: np.ndarray, labels: dict) -> dict:
+    """Errors of the landmark model on ROIs perturbed around the detector's ROI."""
+    from mocap_nodes.core.keypoints.geometry import Roi
+    roi = pipe.detector.detect(astro)[0].roi()
+    uvs = []
+    for sc in (0.92, 0.96, 1.0, 1.04, 1.08):
+        for dx, dy in ((0, 0), (0.02, 0), (-0.02, 0), (0, 0.02), (0, -0.02)):
+            r = Roi(roi.cx + dx * roi.w, roi.cy + dy * roi.h, roi.w * sc, roi.h * sc, roi.rotation)
+            uvs.append(pipe.landmarks.run_once(astro, r).uv)
+    uvs = np.asarray(uvs)
+    out = {}
+    for name, v in labels.items():
+        p = uvs[:, v["index"]]
+        e = np.hypot(*(p - np.asarray(v["uv"])).T)
+        med = np.median(p, axis=0)
+        out[name] = {"spread_px": round(float(np.hypot(*(p - med).T).max()), 1),
+                     "err_min_px": round(float(e.min()), 1), "err_median_px": round(float(np.median(e)), 1),
+                     "err_max_px": round(float(e.max()), 1)}
+    out["rois"] = len(uvs)
+    return out
+
+
+def _latency(session, input_name: str, x: np.ndarray, n: int) -> list:
+    for _ in range(3):
+        session.run(None, {input_name: x})
+    lat = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        session.run(None, {input_name: x})
+        lat.append((time.perf_counter() - t0) * 1000.0)
+    return lat
+
+
+def _tracking_fps(pipe, frame, frames: int):
+    """(fps, frames with a person, detector runs) of ``pipe`` in tracking mode."""
+    pipe.reset()
+    pipe.process(frame(0))
+    det0 = pipe.stats["detector_runs"]
+    seen = 0
+    dt = 0.0
+    for i in range(frames):
+        f = frame(i)
+        t0 = time.perf_counter()
+        seen += len(pipe.process(f).persons) > 0
+        dt += time.perf_counter() - t0
+    return frames / dt, dt, int(seen), int(pipe.stats["detector_runs"] - det0)
+
+
 def run(frames: int = 300) -> dict:
     """Run the benchmark pinned to one core (the previous CPU affinity is restored)."""
     pinned, before = _pin_one_core()
@@ -101,29 +191,16 @@ def _run(frames: int, pinned: str) -> dict:
     # 2. landmark model alone (the pipeline's own session)
     lm = pipe.landmarks
     x = lm.crop(astro, Roi(256, 256, 512, 512, 0.0)).astype(np.float32)[None] / 255.0
-    for _ in range(5):
-        lm.session.run(None, {lm.input_name: x})
-    lat = []
-    for _ in range(100):
-        t0 = time.perf_counter()
-        lm.session.run(None, {lm.input_name: x})
-        lat.append((time.perf_counter() - t0) * 1000.0)
+    lat = _latency(lm.session, lm.input_name, x, 100)
 
     # 2b. for reference: the unpruned model (with the unused segmentation head)
     from mocap_nodes.core.keypoints.blazepose import make_session
     full = make_session(M.verified_model_path(M.LANDMARK_MODELS["full"]), 1)
-    for _ in range(3):
-        full.run(None, {lm.input_name: x})
-    lat_full = []
-    for _ in range(50):
-        t0 = time.perf_counter()
-        full.run(None, {lm.input_name: x})
-        lat_full.append((time.perf_counter() - t0) * 1000.0)
+    lat_full = _latency(full, lm.input_name, x, 50)
     del full
 
     # 3. pipeline fps, tracking mode, 640x480 sequence (person moving 0..40 px); frames are
     #    rendered outside the timed section
-    pipe.reset()
     small = cv2.resize(astro, (448, 448), interpolation=cv2.INTER_AREA)
 
     def frame(i: int) -> np.ndarray:
@@ -132,17 +209,23 @@ def _run(frames: int, pinned: str) -> dict:
         f[16:464, 60 + dx:508 + dx] = small
         return f
 
-    pipe.process(frame(0))
-    det0 = pipe.stats["detector_runs"]
-    seen = 0
-    dt = 0.0
-    for i in range(frames):
-        f = frame(i)
-        t0 = time.perf_counter()
-        seen += len(pipe.process(f).persons) > 0
-        dt += time.perf_counter() - t0
-    fps = frames / dt
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    fps, dt, seen, det_runs = _tracking_fps(pipe, frame, frames)
+    rss_default = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+    # 4. breakdowns: per model and test-time variant (accuracy, latency, tracking fps)
+    by_model, ms_by_model = {}, {}
+    fps_by_variant = {"full": round(fps, 1)}
+    sensitivity = _roi_sensitivity(pipe, astro, labels)
+    for name in ("lite", "full", "heavy"):
+        p = pipe if name == "full" else BlazePosePipeline(PipelineConfig(landmark_model=name, num_threads=1, id_seed=0))
+        by_model[name] = _variants(p, astro, labels)
+        ms_by_model[name] = (round(float(np.percentile(lat, 50)), 2) if name == "full" else
+                             round(float(np.percentile(_latency(p.landmarks.session, lm.input_name, x, 30), 50)), 2))
+        if name != "full":
+            fps_by_variant[name] = round(_tracking_fps(p, frame, frames // 2)[0], 1)
+        q = BlazePosePipeline(PipelineConfig(landmark_model=name, num_threads=1, id_seed=0, flip_average=True))
+        fps_by_variant[f"{name}_flip"] = round(_tracking_fps(q, frame, frames // 2)[0], 1)
+        del p, q
 
     res = {
         "landmark_ms_p50": round(float(np.percentile(lat, 50)), 2),
@@ -152,14 +235,20 @@ def _run(frames: int, pinned: str) -> dict:
         "pipeline_fps_640x480": round(fps, 1),
         "pipeline_ms_mean_640x480": round(dt / frames * 1000.0, 2),
         "pipeline_frames": frames,
-        "pipeline_frames_with_person": int(seen),
-        "pipeline_detector_runs": int(pipe.stats["detector_runs"] - det0),
-        "rss_mb": round(rss_mb, 1),
+        "pipeline_frames_with_person": seen,
+        "pipeline_detector_runs": det_runs,
+        "rss_mb": round(rss_default, 1),
+        "rss_mb_note": "peak RSS before the per-model breakdown loads the other models",
         "astronaut_max_err_px": max(err_single.values()),
         "astronaut_err_px": err_single,
         "astronaut_max_err_face_px": max(err_single[k] for k in ("nose", "left_eye", "right_eye")),
         "astronaut_tracked_max_err_px": max(err_tracked.values()),
         "astronaut_tracked_err_px": err_tracked,
+        "astronaut_by_model": by_model,
+        "landmark_ms_p50_by_model": ms_by_model,
+        "pipeline_fps_640x480_by_variant": fps_by_variant,
+        "astronaut_roi_sensitivity": sensitivity,
+        "label_radius_px": {k: v["radius_px"] for k, v in labels.items()},
         "labels": "bench/labels/astronaut.json",
         "model": "pose_landmark_full (MediaPipe BlazePose GHUM, @mediapipe/pose " + M.NPM_VERSION + ")",
         "threads": 1,

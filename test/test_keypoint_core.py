@@ -1,5 +1,6 @@
 """Pure core tests of the keypoint pipeline maths: anchors, decoding, NMS, ROI, letterbox,
-rotation, landmark projection, root translation, image decoding (synthetic cases)."""
+rotation, landmark projection, flip averaging, root translation, image decoding (synthetic
+cases)."""
 import math
 import subprocess
 import sys
@@ -9,8 +10,11 @@ import numpy as np
 import pytest
 
 from mocap_nodes.core.errors import InputShapeError, InputValueError
-from mocap_nodes.core.keypoints.blazepose import (NUM_MODEL_LANDMARKS, decode_detections, decode_landmarks,
-                                                  refine_from_heatmap, weighted_nms)
+from mocap_nodes.core.keypoints.blazepose import (MIRROR_MODEL, NUM_MODEL_LANDMARKS, PipelineConfig,
+                                                  decode_detections, decode_landmarks, merge_flipped,
+                                                  mirrored_roi, refine_from_heatmap, weighted_nms)
+from mocap_nodes.core.errors import ParameterError
+from mocap_nodes.core.landmarks import BLAZEPOSE_NAMES
 from mocap_nodes.core.keypoints.geometry import (POSE_DETECTOR_ANCHORS, Letterbox, Roi, crop_to_image,
                                                  image_to_crop, normalize_angle, rect_from_alignment,
                                                  roi_affine, ssd_anchors)
@@ -139,6 +143,77 @@ def test_decode_landmarks_projection_and_world_rotation(deg):
     np.testing.assert_allclose(0.5 * (res.world[23] + res.world[24]), 0, atol=1e-12)
     np.testing.assert_allclose(res.visibility, 0.5)
     assert res.world.shape == (33, 3)
+
+
+def test_flip_permutation_is_an_involution_swapping_sides():
+    perm = np.asarray(MIRROR_MODEL)
+    assert sorted(perm) == list(range(NUM_MODEL_LANDMARKS))
+    np.testing.assert_array_equal(perm[perm], np.arange(NUM_MODEL_LANDMARKS))
+    for i, n in enumerate(BLAZEPOSE_NAMES):
+        m = BLAZEPOSE_NAMES[perm[i]]
+        assert m == n.replace("left", "#").replace("right", "left").replace("#", "right"), (n, m)
+    assert [i for i in range(NUM_MODEL_LANDMARKS) if perm[i] == i] == [0, 33, 34]
+
+
+@pytest.mark.parametrize("deg", [0.0, 25.0, -120.0])
+def test_mirrored_roi_samples_the_mirrored_crop(deg):
+    """The mirrored ROI maps unit crop (u, v) where the ROI maps (1 - u, v), and its warp is
+    the left-right flip of the ROI's crop (a dot lands at the mirrored crop pixel)."""
+    roi = Roi(210.0, 170.0, 160.0, 160.0, math.radians(deg))
+    u = np.random.default_rng(3).uniform(0, 1, (20, 2))
+    np.testing.assert_allclose(crop_to_image(u, mirrored_roi(roi)), crop_to_image(u * (-1, 1) + (1, 0), roi), atol=1e-9)
+    img = np.zeros((400, 400), np.float32)
+    dot = crop_to_image(np.array([[0.25, 0.375]]), roi)[0]
+    img[int(round(dot[1])), int(round(dot[0]))] = 1.0
+    dot = np.round(dot)
+    for r, expect in ((roi, 0.25), (mirrored_roi(roi), 0.75)):
+        crop = cv2.warpAffine(img, roi_affine(r, 64, 64), (64, 64), flags=cv2.INTER_LINEAR)
+        yx = np.unravel_index(np.argmax(crop), crop.shape)
+        assert abs(yx[1] / 64 - image_to_crop(dot[None], r)[0, 0]) <= 1.5 / 64
+        assert abs(image_to_crop(dot[None], r)[0, 0] - expect) < 0.02
+
+
+def _raw(rng):
+    raw = np.zeros((NUM_MODEL_LANDMARKS, 5))
+    raw[:, :2] = rng.uniform(20, 236, (NUM_MODEL_LANDMARKS, 2))
+    raw[:, 2] = rng.normal(0, 10, NUM_MODEL_LANDMARKS)
+    raw[:, 3:] = rng.normal(1, 2, (NUM_MODEL_LANDMARKS, 2))
+    return raw, rng.normal(0, 0.3, (NUM_MODEL_LANDMARKS, 3))
+
+
+@pytest.mark.parametrize("deg", [0.0, 30.0, 170.0])
+def test_flip_average_of_a_mirror_consistent_model_changes_nothing(deg):
+    """A model whose output on the mirrored crop is exactly the mirror image of its direct
+    output (x -> 256 - x, world x -> -x, left/right rows swapped) gives back the direct
+    result after flip averaging: pixels, z, world, visibility."""
+    rng = np.random.default_rng(5)
+    roi = Roi(300.0, 260.0, 420.0, 420.0, math.radians(deg))
+    raw, world = _raw(rng)
+    perm = list(MIRROR_MODEL)
+    raw_m, world_m = raw[perm].copy(), world[perm].copy()
+    raw_m[:, 0] = 256.0 - raw_m[:, 0]
+    world_m[:, 0] = -world_m[:, 0]
+    a = decode_landmarks(raw.ravel(), world.ravel(), 0.8, roi)
+    b = decode_landmarks(raw_m.ravel(), world_m.ravel(), 0.6, mirrored_roi(roi))
+    m = merge_flipped(a, b)
+    np.testing.assert_allclose(m.uv, a.uv, atol=1e-9)
+    np.testing.assert_allclose(m.z, a.z, atol=1e-9)
+    np.testing.assert_allclose(m.world, a.world, atol=1e-9)
+    np.testing.assert_allclose(m.visibility, a.visibility, atol=1e-12)
+    assert m.pose_score == pytest.approx(0.7) and m.roi == roi
+    # a mirrored pass that disagrees by d px: the result is the visibility-weighted mean
+    raw_m[:, 0] -= 8.0                        # 8 crop px = 8 * 420 / 256 image px along the crop x axis
+    b = decode_landmarks(raw_m.ravel(), world_m.ravel(), 0.6, mirrored_roi(roi))
+    m = merge_flipped(a, b)
+    d = np.hypot(*(m.uv - a.uv).T)
+    wa, wb = a.visibility, b.visibility[perm]
+    np.testing.assert_allclose(d, 8.0 * 420 / 256 * wb / (wa + wb), rtol=1e-9)
+
+
+def test_roi_refine_passes_validated():
+    PipelineConfig(roi_refine_passes=5).validate()
+    with pytest.raises(ParameterError):
+        PipelineConfig(roi_refine_passes=6).validate()
 
 
 def test_refine_from_heatmap_moves_to_peak():

@@ -293,3 +293,36 @@ def test_degenerate_tracked_roi_is_dropped_not_fatal(astronaut):
     pipe.tracks[0].roi = Roi(float("nan"), 10.0, 0.0, 0.0, 0.0)     # e.g. collapsed landmarks 33/34
     frame = pipe.process(astronaut)                                 # re-detected, same id, no exception
     assert len(frame.persons) == 1 and pipe.stats["detector_runs"] == 2
+
+
+def test_flip_average_of_mirrored_image_gives_mirrored_landmarks(astronaut):
+    """Flip averaging on the mirrored photo with the mirrored ROI gives the mirror image of
+    the result on the photo (left/right swapped): the two passes see the same two crops."""
+    from mocap_nodes.core.keypoints.blazepose import MIRROR_MODEL, LandmarkModel
+    from mocap_nodes.core.keypoints.geometry import Roi
+    lm = LandmarkModel(M.verified_model_path("pose_landmark_lite.onnx"), flip_average=True)
+    roi = Roi(200.3, 300.7, 700.0, 700.0, 0.3)
+    mirror = np.ascontiguousarray(astronaut[:, ::-1])
+    a = lm.run(astronaut, roi)
+    b = lm.run(mirror, Roi(511.0 - roi.cx, roi.cy, roi.w, roi.h, -roi.rotation))
+    perm = list(MIRROR_MODEL)
+    back = b.uv[perm] * (-1, 1) + (511.0, 0)
+    assert np.abs(back - a.uv).max() < 0.2
+    np.testing.assert_allclose(b.world[perm[:33]] * (-1, 1, 1), a.world, atol=2e-3)
+    np.testing.assert_allclose(b.visibility[perm], a.visibility, atol=2e-3)
+    # and it is not the single pass: the mirrored pass does change the result
+    assert np.abs(lm.run_once(astronaut, roi).uv - a.uv).max() > 1.0
+
+
+def test_roi_refine_passes_rerun_on_the_landmark_roi(astronaut):
+    from mocap_nodes.core.keypoints.blazepose import roi_from_landmarks
+    one = BlazePosePipeline(PipelineConfig(landmark_model="lite", id_seed=2))
+    two = BlazePosePipeline(PipelineConfig(landmark_model="lite", id_seed=2, roi_refine_passes=1))
+    first = one.process(astronaut).persons[0]
+    refined = two.process(astronaut).persons[0]
+    assert one.stats["landmark_runs"] == 1 and two.stats["landmark_runs"] == 2
+    expect = two.landmarks.run(astronaut, roi_from_landmarks(one.tracks[0].result))
+    np.testing.assert_allclose(refined.uv_px, expect.uv[:33], atol=1e-6)
+    assert np.abs(refined.uv_px - first.uv_px).max() > 0.5
+    two.process(astronaut)                                      # tracked frame: no extra passes
+    assert two.stats["landmark_runs"] == 3

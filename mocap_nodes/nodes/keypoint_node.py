@@ -62,6 +62,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "lost_ttl": (15, "frames during which a lost person's id may be re-used by a new detection"),
     "num_threads": (1, "onnxruntime intra-op threads"),
     "refine_heatmap": (True, "refine BlazePose landmarks with the model's heatmaps (as MediaPipe)"),
+    "flip_average": (False, "BlazePose: also run the landmark model on the mirrored crop and average "
+                            "(left/right swapped back, visibility-weighted); 2x landmark cost"),
+    "roi_refine_passes": (0, "BlazePose: extra landmark passes (0..5) on a new detection, each on the "
+                             "ROI re-derived from the previous pass"),
     "id_seed": (-1, "seed of the random person-id generator; -1 = random"),
     "image_transport": ("raw", "raw (sensor_msgs/Image on 'image') or compressed "
                                "(sensor_msgs/CompressedImage on 'image/compressed')"),
@@ -116,7 +120,8 @@ class KeypointNode(MocapNode):
                 tracking=bool(self.p("tracking")), min_detection_score=float(self.p("min_detection_score")),
                 min_presence=float(self.p("min_presence")), detect_interval=int(self.p("detect_interval")),
                 lost_ttl=int(self.p("lost_ttl")), num_threads=int(self.p("num_threads")),
-                refine_heatmap=bool(self.p("refine_heatmap")), id_seed=seed)
+                refine_heatmap=bool(self.p("refine_heatmap")), flip_average=bool(self.p("flip_average")),
+                roi_refine_passes=int(self.p("roi_refine_passes")), id_seed=seed)
             self.pipeline = BlazePosePipeline(cfg)
         else:
             from mocap_nodes.core.keypoints.heatmap import HeatmapPipeline

@@ -28,7 +28,7 @@ import numpy as np
 from ..camera import solve_root_translation
 from ..errors import InputShapeError, MocapError, ModelNotFoundError, ParameterError
 from ..ids import IdGenerator
-from ..landmarks import NUM_LANDMARKS
+from ..landmarks import MIRROR, NUM_LANDMARKS
 from ..types import CameraIntrinsics, KeypointFrame, PersonKeypoints
 from . import models as M
 from .geometry import (POSE_DETECTOR_ANCHORS, Letterbox, Roi, crop_to_image, rect_from_alignment,
@@ -231,14 +231,21 @@ def refine_from_heatmap(xy_unit: np.ndarray, heatmap: np.ndarray, kernel: int = 
 def decode_landmarks(raw_landmarks: np.ndarray, raw_world: np.ndarray, pose_score: float,
                      roi: Roi, heatmap: Optional[np.ndarray] = None,
                      input_size: int = LANDMARK_INPUT) -> LandmarkResult:
-    """Map raw landmark-model outputs (crop pixels) back to the image through ``roi``."""
+    """Map raw landmark-model outputs (crop pixels) back to the image through ``roi``.
+
+    A ``roi`` with negative width is a horizontally mirrored crop (see
+    :func:`mirrored_roi`): pixels map back through it exactly, world x is negated in the
+    crop frame; the landmark order stays the model's (left/right as seen in the mirror).
+    """
     lm = np.asarray(raw_landmarks, np.float64).reshape(NUM_MODEL_LANDMARKS, 5)
-    world = np.asarray(raw_world, np.float64).reshape(NUM_MODEL_LANDMARKS, 3)[:NUM_LANDMARKS]
+    world = np.asarray(raw_world, np.float64).reshape(NUM_MODEL_LANDMARKS, 3)[:NUM_LANDMARKS].copy()
     xy_unit = lm[:, :2] / input_size
     if heatmap is not None:
         xy_unit = refine_from_heatmap(xy_unit, np.asarray(heatmap)[0] if np.ndim(heatmap) == 4 else heatmap)
     uv = crop_to_image(xy_unit, roi)
-    z = lm[:, 2] / input_size * roi.w
+    z = lm[:, 2] / input_size * abs(roi.w)
+    if roi.w < 0:
+        world[:, 0] = -world[:, 0]
     c, s = math.cos(roi.rotation), math.sin(roi.rotation)
     wx = c * world[:, 0] - s * world[:, 1]
     wy = s * world[:, 0] + c * world[:, 1]
@@ -248,13 +255,54 @@ def decode_landmarks(raw_landmarks: np.ndarray, raw_world: np.ndarray, pose_scor
                           world_rot, roi)
 
 
+# Left/right swap of the 39 model rows: the 33 body landmarks as landmarks.MIRROR; rows
+# 33/34 (hip centre, body scale/rotation point) lie on the body's symmetry axis and map to
+# themselves; the auxiliary pairs 35/36 and 37/38 (one per side: on the astronaut photo the
+# mirrored pass puts its 35/36 where the direct pass has 37/38) swap.
+MIRROR_MODEL: tuple[int, ...] = tuple(MIRROR) + (33, 34, 37, 38, 35, 36)
+
+
+def mirrored_roi(roi: Roi) -> Roi:
+    """The same rotated rectangle sampled left-right mirrored (negative width)."""
+    return Roi(roi.cx, roi.cy, -roi.w, roi.h, roi.rotation)
+
+
+def merge_flipped(res: LandmarkResult, mirrored: LandmarkResult) -> LandmarkResult:
+    """Test-time flip averaging: ``mirrored`` (the landmark model on the mirrored crop of the
+    same ROI, decoded through :func:`mirrored_roi`) is re-ordered by the left/right
+    permutation :data:`MIRROR_MODEL` and averaged with ``res`` per landmark, weighted by
+    visibility (pixels, z, world); visibility, presence and pose score are the plain means."""
+    perm = np.asarray(MIRROR_MODEL)
+    wa = np.clip(res.visibility, 1e-6, None)
+    wb = np.clip(mirrored.visibility[perm], 1e-6, None)
+
+    def avg(a, b):
+        k = len(a)
+        w1, w2 = (wa[:k], wb[:k]) if a.ndim == 1 else (wa[:k, None], wb[:k, None])
+        return (a * w1 + b * w2) / (w1 + w2)
+
+    uv = avg(res.uv, mirrored.uv[perm])
+    z = avg(res.z, mirrored.z[perm])
+    vis = 0.5 * (res.visibility + mirrored.visibility[perm])
+    pres = 0.5 * (res.presence + mirrored.presence[perm])
+    world = avg(res.world, mirrored.world[perm[:NUM_LANDMARKS]])
+    world -= 0.5 * (world[23] + world[24])
+    return LandmarkResult(uv, z, vis, pres, 0.5 * (res.pose_score + mirrored.pose_score), world, res.roi)
+
+
 class LandmarkModel:
-    """BlazePose landmark model (``pose_landmark_{lite,full,heavy}.onnx``)."""
+    """BlazePose landmark model (``pose_landmark_{lite,full,heavy}.onnx``).
+
+    ``flip_average``: run the model a second time on the mirrored crop and average the two
+    (:func:`merge_flipped`); costs a second inference.
+    """
 
     OUTPUTS = ("Identity", "Identity_1", "Identity_2", "Identity_3", "Identity_4")  # lm, flag, seg, heat, world
 
-    def __init__(self, model_path, num_threads: int = 1, refine_heatmap: bool = True):
+    def __init__(self, model_path, num_threads: int = 1, refine_heatmap: bool = True,
+                 flip_average: bool = False):
         self.refine_heatmap = bool(refine_heatmap)
+        self.flip_average = bool(flip_average)
         keep = [self.OUTPUTS[i] for i in ((0, 1, 3, 4) if self.refine_heatmap else (0, 1, 4))]
         self.session = make_session(model_path, num_threads, keep_outputs=keep)
         inp = self.session.get_inputs()[0]
@@ -277,12 +325,19 @@ class LandmarkModel:
                               (LANDMARK_INPUT, LANDMARK_INPUT), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_REPLICATE)
 
-    def run(self, rgb: np.ndarray, roi: Roi) -> LandmarkResult:
+    def run_once(self, rgb: np.ndarray, roi: Roi) -> LandmarkResult:
+        """One inference on the crop of ``roi`` (mirrored if ``roi.w < 0``)."""
         x = self.crop(rgb, roi).astype(np.float32) * (1.0 / 255.0)
         outs = self.session.run(self._outputs, {self.input_name: x[None]})
         lm, flag, world = outs[0], outs[1], outs[-1]
         heat = outs[2] if self.refine_heatmap else None
         return decode_landmarks(lm, world, float(np.ravel(flag)[0]), roi, heat)
+
+    def run(self, rgb: np.ndarray, roi: Roi) -> LandmarkResult:
+        res = self.run_once(rgb, roi)
+        if self.flip_average:
+            res = merge_flipped(res, self.run_once(rgb, mirrored_roi(roi)))
+        return res
 
 
 # --------------------------------------------------------------------------------------
@@ -301,6 +356,9 @@ class PipelineConfig:
     lost_ttl: int = 15                    # frames a lost id may be re-used by a new detection
     num_threads: int = 1
     refine_heatmap: bool = True
+    flip_average: bool = False            # 2nd landmark inference on the mirrored crop, averaged
+    roi_refine_passes: int = 0            # extra landmark passes on a new detection, each on the
+                                          # ROI re-derived from the previous pass' landmarks
     id_seed: Optional[int] = None
 
     def validate(self) -> None:
@@ -312,6 +370,13 @@ class PipelineConfig:
                 raise ParameterError(f"{n} must be in (0, 1), got {v}")
         if int(self.detect_interval) < 1 or int(self.lost_ttl) < 0 or int(self.num_threads) < 1:
             raise ParameterError("detect_interval >= 1, lost_ttl >= 0, num_threads >= 1 required")
+        if not 0 <= int(self.roi_refine_passes) <= 5:
+            raise ParameterError(f"roi_refine_passes must be in 0..5, got {self.roi_refine_passes}")
+
+
+def roi_from_landmarks(res: LandmarkResult) -> Roi:
+    """Next ROI from auxiliary landmarks 33/34 (MediaPipe ``pose_landmarks_to_roi``)."""
+    return rect_from_alignment(res.uv[33], res.uv[34], math.pi / 2, ROI_SCALE)
 
 
 @dataclass
@@ -348,7 +413,8 @@ class BlazePosePipeline:
         det_path = _resolve(config.detector_model or "pose_detection", config.models_dir,
                             {"pose_detection": M.DETECTOR_MODEL})
         self.detector = PoseDetector(det_path, config.num_threads, config.min_detection_score)
-        self.landmarks = LandmarkModel(lm_path, config.num_threads, config.refine_heatmap)
+        self.landmarks = LandmarkModel(lm_path, config.num_threads, config.refine_heatmap,
+                                       config.flip_average)
         self.ids = IdGenerator(config.id_seed)
         self.tracks: list[Track] = []
         self._lost: list[tuple[str, np.ndarray, int]] = []   # (id, aabb, frame index lost)
@@ -373,9 +439,6 @@ class BlazePosePipeline:
         c = f.mean(0)
         half = max(np.ptp(f[:, 0]), np.ptp(f[:, 1]), 1.0) * 0.75
         return np.array([c[0] - half, c[1] - half, c[0] + half, c[1] + half])
-
-    def _next_roi(self, res: LandmarkResult) -> Roi:
-        return rect_from_alignment(res.uv[33], res.uv[34], math.pi / 2, ROI_SCALE)
 
     def _claim_id(self, box: np.ndarray) -> str:
         best, best_iou = None, 0.3
@@ -438,6 +501,12 @@ class BlazePosePipeline:
                     continue
                 res = self.landmarks.run(rgb, roi)
                 self.stats["landmark_runs"] += 1
+                for _ in range(int(self.cfg.roi_refine_passes)):
+                    if res.pose_score < self.cfg.min_presence or not _roi_ok(roi_from_landmarks(res)):
+                        break
+                    roi = roi_from_landmarks(res)
+                    res = self.landmarks.run(rgb, roi)
+                    self.stats["landmark_runs"] += 1
                 if res.pose_score < self.cfg.min_presence:
                     continue
                 box = self._aabb(res)
@@ -456,7 +525,7 @@ class BlazePosePipeline:
         persons = []
         for t in self.tracks:
             persons.append(self._to_person(t.person_id, t.result, intrinsics))
-            t.roi = self._next_roi(t.result)
+            t.roi = roi_from_landmarks(t.result)
         self.stats["last_inference_ms"] = (time.perf_counter() - t0) * 1000.0
         return KeypointFrame(int(stamp_ns), frame_id, persons)
 
