@@ -202,12 +202,15 @@ def run_estimator(inp: dict, body_mass_kg: float, params) -> dict:
     for k in range(len(inp["t"])):
         t = float(inp["t"][k])
         hs = tracker.update(t, inp["palm"][k], inp["obj"][k])
-        ok = hs.carried and np.all(np.isfinite(inp["com"][k]))
+        body = bool(np.all(np.isfinite(inp["com"][k])))
+        ok = hs.carried and body
         fr = None
         if ok:
             fr = MassFrame(t, inp["com"][k], inp["obj"][k], inp["bos"][k], hs.holding,
                            None if inp["cop"] is None else inp["cop"][k],
                            None if inp["grf"] is None else inp["grf"][k])
+        elif body and not hs.holding.any():   # standing without the object: CoP reference
+            fr = MassFrame(t, inp["com"][k], None, inp["bos"][k], hs.holding)
         t0 = time.perf_counter()
         e = est.update(fr)
         if ok:

@@ -33,6 +33,9 @@ mass_cue_node:
     com_sigma_m: 0.01  # 1-sigma body CoM position error [m]
     object_sigma_m: 0.01  # 1-sigma object position error [m]
     cop_prior_sigma_fraction: 0.2886751345948129  # CoP prior sigma / base-of-support extent (1/sqrt(12))
+    use_cop_reference: true  # balance about the CoP calibrated on the person standing without the object (before the grasp) instead of the BoS centroid
+    calib_window_s: 1.0  # CoP reference: the last this many seconds of static frames without the object [s]
+    cop_shift_sigma_m: 0.005  # CoP reference: 1-sigma shift of the person's own CoP between standing and hold [m]
     balance_accelerations: false  # ZMP acceleration terms in the balance cue (true only for smooth inputs)
     use_kinematic: true  # use the MACS kinematic prior (uncalibrated, see docs/mass.md)
     kin_unimanual_median_kg: 0.8  # kinematic prior: median mass of one-hand holds [kg]

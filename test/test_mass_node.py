@@ -90,15 +90,16 @@ class Harness(NodeHarness):
             assert self.node._body_topic_names is None
             self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 - DT, "cam", [_person([0.0, -0.4, 0.8])])))
             assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == 1)
-        assert self.spin_until(lambda: self.matched(*self.pubs.values()))
+        assert self.spin_until(lambda: self.matched(*[v for k, v in self.pubs.items()
+                                                      if params.get("grf_topic", "x") or k not in ("grf", "cop")]))
 
     def frame(self, k, obj_z, palm):
         stamp = T0 + k * DT
         hdr = Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world")
         x_obj = np.array([0.45, -0.1, obj_z])
-        p = np.array([0.075, 0.0])
-        c = p - MO / MB * (x_obj[:2] - p)          # balanced hold
+        p = np.array([0.12, 0.0])                  # CoP 4.5 cm ahead of the BoS centroid
         carried = obj_z > 1.0
+        c = p - MO / MB * (x_obj[:2] - p) if carried else p   # balanced hold / standing
         pose = PoseStamped(header=hdr)
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x_obj
         self.pubs["obj"].publish(pose)
@@ -110,10 +111,9 @@ class Harness(NodeHarness):
         w = WrenchStamped(header=hdr)
         w.wrench.force.z = (MB + (MO if carried else 0.0)) * G
         self.pubs["grf"].publish(w)
-        cop = p if carried else c
-        self.pubs["cop"].publish(PointStamped(header=hdr, point=_pt(cop[0], cop[1], 0.0)))
-        assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp
-                                           for k in ("object", "com", "bos", "grf", "cop")))
+        self.pubs["cop"].publish(PointStamped(header=hdr, point=_pt(p[0], p[1], 0.0)))
+        keys = ("object", "com", "bos") + (("grf", "cop") if self.node.p("grf_topic") else ())
+        assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp for k in keys))
         n = self.node.counters["keypoint_frames"]
         self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person(palm)])))
         assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == n + 1)
@@ -125,8 +125,11 @@ def _pt(x, y, z):
     return Point(x=float(x), y=float(y), z=float(z))
 
 
-def test_node_grasp_lift_hold_release(ros_context):
-    h = Harness(ros_context)
+@pytest.mark.parametrize("forces", [True, False])
+def test_node_grasp_lift_hold_release(ros_context, forces):
+    """With measured forces (GRF + CoP topics) and without: then the balance cue uses the CoP
+    calibrated on the frames before the grasp (off the BoS centroid here)."""
+    h = Harness(ros_context, **({} if forces else {"grf_topic": "", "cop_topic": ""}))
     try:
         stamps = {}
         for k in range(75):
@@ -151,9 +154,14 @@ def test_node_grasp_lift_hold_release(ros_context):
         got = [stamp_to_ns(m.header.stamp) for m in h.inertia]
         assert set(got) <= {stamps[k] for k in range(20, 68)}       # only carried frames
         last = estimate_from_msg(h.estimates[-1])
-        assert last["mass_kg"] == pytest.approx(MO, abs=0.3)
         assert last["lo_kg"] < MO < last["hi_kg"] and last["hands"] == (False, True)
-        assert set(last["cues"]) >= {"static_balance", "grf_load"}
+        sb = h.node.last_estimate.cues["static_balance"]
+        if forces:
+            assert last["mass_kg"] == pytest.approx(MO, abs=0.3)
+            assert set(last["cues"]) >= {"static_balance", "grf_load"} and sb.note == "measured CoP"
+        else:
+            assert sb.note.startswith("CoP reference") and sb.mass_kg == pytest.approx(MO, abs=1e-3)
+            assert "grf_load" not in last["cues"]
         assert h.inertia[-1].inertia.m == pytest.approx(last["mass_kg"], abs=1e-4)
         assert h.node.counters["grasps"] == 1 and h.node.counters["releases"] == 1
         vals = {kv.key: kv.value for kv in h.node.diagnostics_status().values}

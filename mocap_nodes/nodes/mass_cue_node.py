@@ -94,6 +94,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "com_sigma_m": (0.01, "1-sigma body CoM position error [m]"),
     "object_sigma_m": (0.01, "1-sigma object position error [m]"),
     "cop_prior_sigma_fraction": (0.2886751345948129, "CoP prior sigma / base-of-support extent (1/sqrt(12))"),
+    "use_cop_reference": (True, "balance about the CoP calibrated on the person standing without the object "
+                                "(before the grasp) instead of the BoS centroid"),
+    "calib_window_s": (1.0, "CoP reference: the last this many seconds of static frames without the object [s]"),
+    "cop_shift_sigma_m": (0.005, "CoP reference: 1-sigma shift of the person's own CoP between standing and hold [m]"),
     "balance_accelerations": (False, "ZMP acceleration terms in the balance cue (true only for smooth inputs)"),
     "use_kinematic": (True, "use the MACS kinematic prior (uncalibrated, see docs/mass.md)"),
     "kin_unimanual_median_kg": (0.8, "kinematic prior: median mass of one-hand holds [kg]"),
@@ -156,6 +160,9 @@ class MassCueNode(MocapNode):
                             object_sigma_m=float(self.p("object_sigma_m")),
                             cop_prior_sigma_fraction=float(self.p("cop_prior_sigma_fraction")),
                             balance_accelerations=bool(self.p("balance_accelerations")),
+                            use_cop_reference=bool(self.p("use_cop_reference")),
+                            calib_window_s=float(self.p("calib_window_s")),
+                            cop_shift_sigma_m=float(self.p("cop_shift_sigma_m")),
                             use_kinematic=bool(self.p("use_kinematic")),
                             kin_unimanual_median_kg=float(self.p("kin_unimanual_median_kg")),
                             kin_bimanual_median_kg=float(self.p("kin_bimanual_median_kg")),
@@ -324,18 +331,16 @@ class MassCueNode(MocapNode):
         self.last_hands = hs.holding
         com, bos = self._fresh("com", stamp), self._fresh("bos", stamp)
         if not hs.carried:
-            self.estimator.update(None)
+            # standing without the object: the frame calibrates the CoP reference
+            unloaded = com is not None and bos is not None and not hs.holding.any()
+            self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding) if unloaded else None)
             return
         if com is None or bos is None:
             self.count("no_body")
             self.warn("carried object but no fresh CoM / support polygon from the physics stage; no estimate")
             return
-        grf, cop = self._fresh("grf", stamp), self._fresh("cop", stamp)
-        mf = MassFrame(stamp * 1e-9, [com.point.x, com.point.y, com.point.z], obj,
-                       np.array([[p.x, p.y] for p in bos.polygon.points], float).reshape(-1, 2), hs.holding,
-                       None if cop is None else [cop.point.x, cop.point.y, cop.point.z],
-                       None if grf is None else float(grf.wrench.force.z))
-        est = self.estimator.update(mf)
+        est = self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding, self._fresh("cop", stamp),
+                                                     self._fresh("grf", stamp)))
         if est is None:
             return
         inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")))
@@ -344,6 +349,13 @@ class MassCueNode(MocapNode):
         self.last_estimate = est
         self.count("estimates")
         self._lat_ms.append((time.perf_counter() - t0) * 1e3)
+
+    @staticmethod
+    def _mass_frame(stamp_ns: int, com: PointStamped, obj, bos: PolygonStamped, holding, cop=None, grf=None) -> MassFrame:
+        return MassFrame(stamp_ns * 1e-9, [com.point.x, com.point.y, com.point.z], obj,
+                         np.array([[p.x, p.y] for p in bos.polygon.points], float).reshape(-1, 2), holding,
+                         None if cop is None else [cop.point.x, cop.point.y, cop.point.z],
+                         None if grf is None else float(grf.wrench.force.z))
 
     # -- diagnostics ---------------------------------------------------------------------------
     def diagnostics_values(self):
