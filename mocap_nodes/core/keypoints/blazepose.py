@@ -15,6 +15,12 @@ graph files, cited per constant below):
 5. tracking: the next ROI comes from auxiliary landmarks 33/34 the same way; the detector
    re-runs only when a track's presence drops below ``min_presence`` (or periodically
    while fewer than ``max_people`` are tracked).
+
+Optional test-time refinements that MediaPipe does not do (both off by default; on the
+astronaut photo neither lowers the max error, see docs/keypoints.md): ``flip_average``
+(second inference on the mirrored crop, left/right swapped back, visibility-weighted mean)
+and ``roi_refine_passes`` (a new detection's landmarks re-run on the ROI re-derived from
+them, as the next tracked frame would).
 """
 from __future__ import annotations
 
