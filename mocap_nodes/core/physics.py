@@ -204,6 +204,16 @@ class PhysicsParams:
       max_root_error_m = 0.3 [m]: a physics root further than this from the kinematic
         root counts as "tracking lost" (e.g. support by a scene object the stage does not
         model): kinematic passthrough and re-initialisation.
+    Scene contacts (addition, issue 8; :meth:`PhysicsStage.step` ``extra_contacts``):
+      max_extra_contacts = 16: at most this many body-scene contact points (seat, table,
+        wall) per frame besides the sole points; more are dropped by lowest probability
+        (counted in ``extra_contacts_dropped``). 0 disables them. Each point gets the sole
+        points' treatment about its own scene normal: force inside the friction pyramid
+        (friction_mu) while it touches (gap < sliding_height_m), v_n >= -gap / phi (never
+        into the scene, penetration recovery as on the floor); while touching |v_t| <=
+        sliding_sigma_mps and lift-off at most liftoff_sigma_mps (the contact is asserted by
+        the scene stage, like a Stage-II-flagged sole point). A frame with scene contacts skips the pose correction (its base of
+        support is not the feet alone).
     """
     kp_joint: float = 300.0
     kd_joint: float = 20.0
@@ -251,6 +261,7 @@ class PhysicsParams:
     min_confidence: float = 0.2
     max_speed: float = 100.0
     max_root_error_m: float = 0.3
+    max_extra_contacts: int = 16
 
     def validated(self) -> "PhysicsParams":
         """Return self or raise :class:`ParameterError` naming the bad field."""
@@ -279,6 +290,9 @@ class PhysicsParams:
         num("penetration_recovery", 0.0, hi=1.0)
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 1:
             raise ParameterError(f"iterations: expected an integer >= 1, got {self.iterations!r}")
+        if (isinstance(self.max_extra_contacts, bool) or not isinstance(self.max_extra_contacts, int)
+                or self.max_extra_contacts < 0):
+            raise ParameterError(f"max_extra_contacts: expected an integer >= 0, got {self.max_extra_contacts!r}")
         if self.step_s is not None:
             num("step_s", 0.0, lo_open=True)
         if self.liftoff_sigma_mps is not None:
@@ -345,6 +359,9 @@ class PhysicsResult:
     the floor or NaN without contact force; ``support_polygon_world_m`` (K, 2) world x, y of
     the base-of-support hull vertices; ``balanced``: CoM projection inside it.
     ``contact_active`` (4,): refined contact mask of the last sub-step.
+    ``extra_contact_force_world_N`` (K, 3) [N, world]: forces at the frame's scene contacts
+    (``extra_contact_frames`` (K,) their link frames; empty without scene contacts; the CoP
+    and base of support are those of the feet only).
     ``solver_status``: "ok", or what failed; ``fallback``: None, "hold", "passthrough" or
     "reinit" (see docs/physics.md); ``counters``: copy of ``PhysicsStage.counters``.
     """
@@ -368,6 +385,8 @@ class PhysicsResult:
     substeps: int
     step_s: float
     counters: dict = field(default_factory=dict)
+    extra_contact_force_world_N: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    extra_contact_frames: tuple = ()
 
     @property
     def root_residual_force_world_N(self) -> np.ndarray:
@@ -400,6 +419,18 @@ def finite_difference_velocity(model, q_prev: np.ndarray, q: np.ndarray, dt_s: f
 
 
 @dataclass
+class _ExtraContacts:
+    """Validated scene contacts of one frame: frame ids (K,), body points in their frames
+    ``p_link`` (K, 3) [m], contact axes ``R_world_contact`` (K, 3, 3) (columns t, b, n),
+    points on the scene surface (K, 3) [m, world], frame names (K,)."""
+    fid: list
+    p_link: np.ndarray
+    R_world_contact: np.ndarray
+    scene_point_world: np.ndarray
+    frames: tuple
+
+
+@dataclass
 class _ContactGeometry:
     """Contact links at one configuration: centre heights (4,) [m], floor-collision flags
     (4,), edge points (8, 3) world [m] and heights (4, 2) [m], linear Jacobians of the
@@ -415,7 +446,8 @@ class _ContactGeometry:
 COUNTER_KEYS = ("frames", "init", "reinit_stamp_backwards", "reinit_time_jump",
                 "reinit_after_hold", "hold_nonfinite_input", "hold_low_confidence",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
-                "tracking_lost", "passthrough", "pose_corrections")
+                "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
+                "extra_contacts_dropped")
 
 
 class PhysicsStage:
@@ -469,10 +501,9 @@ class PhysicsStage:
         self._corrector = PoseCorrector(self._balance_state, self._apply_lean, self._shift_root,
                                         straighten, p.lean_rate, p.lean_done_rad,
                                         p.pose_correction_margin_m)
-        self._grf = DenseQP(3 * N_POINTS, 4 * N_POINTS, p.qp_solver, p.qp_tol, name="grf")
-        self._pose = DenseQP(self.nv, N_ROWS, p.qp_solver, p.qp_tol, name="pose")
+        self._qps: dict[int, tuple[DenseQP, DenseQP]] = {}
+        self._qp_pair(0)  # the sole points; a larger pair is built on the first scene contact
         self._edge_sign = np.array([1.0, -1.0])[None, :, None]
-        self._init_grf_structure()
         self._eye2 = 2.0 * np.eye(self.nv)
         self.counters = {k: 0 for k in COUNTER_KEYS}
         self._flags_for_balance = np.zeros(N_CONTACTS, bool)
@@ -499,18 +530,32 @@ class PhysicsStage:
             out.append((best[1], best[2]))
         return out
 
-    def _init_grf_structure(self) -> None:
-        """Friction pyramid rows (constant): +-l_t - mu l_n <= 0, +-l_b - mu l_n <= 0."""
+    def _qp_pair(self, extra_slots: int) -> tuple[DenseQP, DenseQP]:
+        """(GRF QP, pose QP) for the sole points + ``extra_slots`` scene contact points, built
+        once per size (casadi structure fixed; unused slots are bounded to zero / free)."""
+        pair = self._qps.get(extra_slots)
+        if pair is None:
+            p = self.params
+            n_pts = N_POINTS + extra_slots
+            grf = DenseQP(3 * n_pts, 4 * n_pts, p.qp_solver, p.qp_tol, name="grf")
+            pose = DenseQP(self.nv, N_ROWS + 3 * extra_slots, p.qp_solver, p.qp_tol, name="pose")
+            self._init_grf_structure(grf, n_pts)
+            pair = self._qps[extra_slots] = (grf, pose)
+        return pair
+
+    def _init_grf_structure(self, grf: DenseQP, n_pts: int) -> None:
+        """Friction pyramid rows (constant, each point's force in its own contact axes
+        (t, b, n)): +-l_t - mu l_n <= 0, +-l_b - mu l_n <= 0."""
         mu = self.params.friction_mu
-        A = self._grf.A
+        A = grf.A
         A[:] = 0.0
-        for j in range(N_POINTS):
+        for j in range(n_pts):
             for k, (axis, sgn) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
                 r = 4 * j + k
                 A[r, 3 * j + axis] = sgn
                 A[r, 3 * j + 2] = -mu
-        self._grf.lba[:] = -np.inf
-        self._grf.uba[:] = 0.0
+        grf.lba[:] = -np.inf
+        grf.uba[:] = 0.0
 
     def _clear_state(self) -> None:
         self._q = None
@@ -519,11 +564,12 @@ class PhysicsStage:
         self._prev_v_kin = None
         self._held_s = 0.0
         self._prev_tgt_h = None  # kinematic target contact heights of the previous frame [m]
-        self._lam_prev = np.zeros(3 * N_POINTS)  # previous sub-step's GRF (plane axes)
+        self._lam_prev = {}  # per QP size: previous sub-step's forces (contact axes)
         self._last = None
         self._corrector.reset()
-        self._grf.reset_warm_start()
-        self._pose.reset_warm_start()
+        for grf, pose in self._qps.values():
+            grf.reset_warm_start()
+            pose.reset_warm_start()
 
     # ----------------------------------------------------------------- public API
     def reset(self, q0: np.ndarray, v0: Optional[np.ndarray] = None) -> None:
@@ -544,7 +590,7 @@ class PhysicsStage:
         return (None if self._q is None else self._q.copy(), None if self._v is None else self._v.copy())
 
     def step(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], contacts, dt_s: float,
-             stationary: bool, confidence: float = 1.0) -> PhysicsResult:
+             stationary: bool, confidence: float = 1.0, extra_contacts=None) -> PhysicsResult:
         """Advance one frame towards the kinematic estimate.
 
         ``q_kin`` (42,) kinematic configuration; ``qd_kin`` (41,) its velocity (body frame
@@ -553,6 +599,14 @@ class PhysicsStage:
         previous frame (from the image stamps); ``stationary``: Stage II motion state;
         ``confidence`` in [0, 1]: kinematic reliability of the frame (e.g. mean keypoint
         confidence); below ``min_confidence`` the frame is held.
+        ``extra_contacts``: body-scene contacts besides the soles (a seat, a table), a
+        sequence of objects with ``link_frame`` (pinocchio frame name), ``p_link`` (3,) [m]
+        (the body point in that frame), ``normal_world`` (3,) (the scene's outward normal)
+        and ``scene_point_world`` (3,) [m] (a point of the scene surface there), optionally
+        ``probability`` — e.g. :func:`mocap_nodes.core.scene.extra_contact_points`. Each
+        becomes a contact point on the half-space through ``scene_point_world`` (see
+        ``max_extra_contacts`` in :class:`PhysicsParams`); malformed entries are counted in
+        ``bad_extra_contact`` and skipped.
         Raises only :class:`InputShapeError` (wrong shapes); bad data -> fallbacks.
         """
         q_kin = np.asarray(q_kin, float)
@@ -624,16 +678,69 @@ class PhysicsStage:
             qdd_kin = (qd_kin - self._prev_v_kin) / dt
         self._prev_q_kin, self._prev_v_kin = q_kin, qd_kin
 
+        extra = self._prepare_extra(extra_contacts)
         q_tgt, corrected = q_kin, False
-        if self.params.pose_correction:
+        if self.params.pose_correction and extra is None:
             self._flags_for_balance = flags
             q_tgt, corrected = self._corrector.correct(q_kin, bool(stationary))
             if corrected:
                 c["pose_corrections"] += 1
-        return self._simulate(q_tgt, qd_kin, qdd_kin, flags, dt, corrected, fallback)
+        return self._simulate(q_tgt, qd_kin, qdd_kin, flags, dt, corrected, fallback, extra)
+
+    def _prepare_extra(self, extra_contacts) -> Optional[_ExtraContacts]:
+        """Validate scene contacts into arrays (None when there are none)."""
+        kmax = self.params.max_extra_contacts
+        if extra_contacts is None or kmax == 0:
+            return None
+        rows = []
+        for e in extra_contacts:
+            try:
+                fid = self.model.getFrameId(str(e.link_frame))
+                p_link = np.asarray(e.p_link, float).reshape(3)
+                n = np.asarray(e.normal_world, float).reshape(3)
+                s_w = np.asarray(e.scene_point_world, float).reshape(3)
+                prob = float(getattr(e, "probability", 1.0))
+            except (AttributeError, TypeError, ValueError):
+                self.counters["bad_extra_contact"] += 1
+                continue
+            norm = float(np.linalg.norm(n)) if np.all(np.isfinite(n)) else 0.0
+            if (fid >= self.model.nframes or norm < 1e-6 or not np.all(np.isfinite(p_link))
+                    or not np.all(np.isfinite(s_w)) or not math.isfinite(prob)):
+                self.counters["bad_extra_contact"] += 1
+                continue
+            rows.append((prob, fid, p_link, n / norm, s_w))
+        if not rows:
+            return None
+        if len(rows) > kmax:
+            self.counters["extra_contacts_dropped"] += len(rows) - kmax
+            rows = sorted(rows, key=lambda r: -r[0])[:kmax]
+        n = np.array([r[3] for r in rows])
+        t1 = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+        R = np.stack([t1, np.cross(n, t1), n], axis=2)  # (K, 3, 3) columns t, b, n in world
+        return _ExtraContacts(fid=[r[1] for r in rows], p_link=np.array([r[2] for r in rows]),
+                              R_world_contact=R, scene_point_world=np.array([r[4] for r in rows]),
+                              frames=tuple(self.model.frames[r[1]].name for r in rows))
+
+    def _extra_geometry(self, X: _ExtraContacts) -> tuple[np.ndarray, np.ndarray]:
+        """At the last joint Jacobians / frame placements: scene gaps (K,) [m] (along each
+        normal, minus floor_clearance_m) and point Jacobians (K, 3, nv) in contact axes."""
+        pin, model, data = self._pin, self.model, self.data
+        K = len(X.fid)
+        gap = np.empty(K)
+        J = np.empty((K, 3, self.nv))
+        for i, fid in enumerate(X.fid):
+            oMf = data.oMf[fid]
+            r = oMf.rotation @ X.p_link[i]
+            J6 = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            J_lin = J6[:3] - _skew(r) @ J6[3:]
+            R = X.R_world_contact[i]
+            J[i] = R.T @ J_lin
+            gap[i] = float(R[:, 2] @ (oMf.translation + r - X.scene_point_world[i]))
+        return gap - self.params.floor_clearance_m, J
 
     # ----------------------------------------------------------------- the physics loop
-    def _simulate(self, q_tgt, v_tgt, a_tgt, flags, dt, corrected, fallback) -> PhysicsResult:
+    def _simulate(self, q_tgt, v_tgt, a_tgt, flags, dt, corrected, fallback, extra=None) -> PhysicsResult:
         pin, model, data, p = self._pin, self.model, self.data, self.params
         if p.step_s is None:
             n = max(p.iterations, int(math.ceil(dt / p.max_step_s - 1e-9)))
@@ -647,8 +754,12 @@ class PhysicsStage:
         # target velocity/acceleration rotated from q_tgt's body frame into q's (per sub-step)
         R_tgt = _quat_to_R(q_tgt[3:7])
         tau_sum = np.zeros(nv)
-        lam_sum = np.zeros((N_POINTS, 3))
-        grf, pose = self._grf, self._pose
+        K = 0 if extra is None else len(extra.fid)
+        slots = 0 if extra is None else self.params.max_extra_contacts
+        n_pts = N_POINTS + slots
+        grf, pose = self._qp_pair(slots)
+        lam_sum = np.zeros((n_pts, 3))
+        lam_prev = self._lam_prev.get(slots, np.zeros(3 * n_pts))
         beta = p.penetration_recovery
         sigma = p.sliding_sigma_mps
         status = "ok"
@@ -714,10 +825,33 @@ class PhysicsStage:
             # hovering within psi gets no force: it would hold the body up in the air)
             loaded = touching if p.grf_touching_only else active
             row_active = np.repeat(loaded, 4)
-            J_edge_flat = J_edge_pl.reshape(3 * N_POINTS, nv)
+            pt_active = np.repeat(loaded, 2)
+            J_pts = J_edge_pl  # (points, 3, nv), each in its contact axes (t, b, n)
+            if slots:  # scene contacts: rows t, b, n per slot; unused slots free / unloaded
+                gap_x, J_x = self._extra_geometry(extra)
+                touch_x = np.zeros(slots, bool)
+                touch_x[:K] = gap_x < p.sliding_height_m
+                Jx = np.zeros((slots, 3, nv))
+                Jx[:K] = J_x
+                lo_x = np.full((slots, 3), -np.inf)
+                hi_x = np.full((slots, 3), np.inf)
+                lo_x[:K, 2] = np.where(gap_x >= 0.0, -gap_x / phi,
+                                       np.minimum(-beta * gap_x / phi, p.penetration_recovery_max_mps))
+                lo_x[touch_x, 0:2] = -sigma
+                hi_x[touch_x, 0:2] = sigma
+                if p.liftoff_sigma_mps is not None:  # asserted contacts: bounded lift-off
+                    hi_x[touch_x, 2] = np.maximum(lo_x[touch_x, 2], 0.0) + p.liftoff_sigma_mps
+                rows = np.concatenate([rows, Jx.reshape(3 * slots, nv)])
+                r0 = rows @ v
+                lo = np.concatenate([lo, lo_x.reshape(-1)])
+                hi = np.concatenate([hi, hi_x.reshape(-1)])
+                row_active = np.concatenate([row_active, np.repeat(touch_x, 3)])
+                pt_active = np.concatenate([pt_active, touch_x])
+                J_pts = np.concatenate([J_edge_pl, Jx])
+            J_edge_flat = J_pts.reshape(3 * n_pts, nv)
             # --- GRF QP (eq. 3.6)
-            lam = np.zeros(3 * N_POINTS)
-            if loaded.any():
+            lam = np.zeros(3 * n_pts)
+            if pt_active.any():
                 A6 = J_edge_flat[:, :6].T  # (6, 24): J_1^T R_pl per edge point
                 qdd_grf = qdd_des
                 if p.grf_contact_consistent:
@@ -726,11 +860,10 @@ class PhysicsStage:
                 b6 = M[:6] @ qdd_grf + h_nle[:6]
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
-                grf.H.flat[::3 * N_POINTS + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
-                grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * self._lam_prev)
-                pt_active = np.repeat(loaded, 2)
-                lbx = np.zeros((N_POINTS, 3))
-                ubx = np.zeros((N_POINTS, 3))
+                grf.H.flat[::3 * n_pts + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
+                grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev)
+                lbx = np.zeros((n_pts, 3))
+                ubx = np.zeros((n_pts, 3))
                 lbx[pt_active, :2] = -np.inf
                 ubx[pt_active] = np.inf
                 grf.lbx[:] = lbx.ravel()
@@ -744,8 +877,8 @@ class PhysicsStage:
                     status = f"grf_failed: {res.status}"
                     break
                 lam = grf.x.copy()
-                lam.reshape(N_POINTS, 3)[~pt_active] = 0.0  # bounded to 0; drop solver round-off
-            self._lam_prev = lam
+                lam.reshape(n_pts, 3)[~pt_active] = 0.0  # bounded to 0; drop solver round-off
+            lam_prev = lam
             # --- pose QP (eq. 3.9 with tau eliminated)
             JtL = lam @ J_edge_flat  # J^T G lambda
             MW = M * self._w
@@ -761,7 +894,7 @@ class PhysicsStage:
                 break
             qdd = pose.x.copy()
             tau_sum += M @ qdd + h_nle - JtL
-            lam_sum += lam.reshape(N_POINTS, 3)
+            lam_sum += lam.reshape(n_pts, 3)
             # --- semi-implicit Euler (eq. 3.1)
             v = v + phi * qdd
             q = pin.integrate(model, q, phi * v)
@@ -778,10 +911,17 @@ class PhysicsStage:
             r.pose_corrected = corrected
             return r
         self._q, self._v = q, v
+        self._lam_prev[slots] = lam_prev
         tau = tau_sum / n
-        lam_w = (lam_sum / n) @ R_pl.T  # (8, 3) world, per edge point
-        return self._result(q, v, qdd, q_tgt, v_tgt, tau, lam_w, active, status, fallback,
-                            corrected, n, phi)
+        lam_mean = lam_sum / n
+        lam_w = lam_mean[:N_POINTS] @ R_pl.T  # (8, 3) world, per edge point
+        res = self._result(q, v, qdd, q_tgt, v_tgt, tau, lam_w, active, status, fallback,
+                           corrected, n, phi)
+        if K:
+            res.extra_contact_force_world_N = np.einsum("kij,kj->ki", extra.R_world_contact,
+                                                        lam_mean[N_POINTS:N_POINTS + K])
+            res.extra_contact_frames = extra.frames
+        return res
 
     def _contact_geometry(self) -> "_ContactGeometry":
         """Contact links at the configuration of the last forward kinematics / joint
