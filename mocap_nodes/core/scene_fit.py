@@ -174,7 +174,13 @@ class LocalizationParams:
     distance tolerance since the initial placement is off by the scale-depth error) in the
     first round, tightened geometrically to ``candidate_final`` in the last; per link
     only the points within ``contact_band_m`` of the link's closest point count; points deeper
-    than ``candidate_penetration_max_m`` are not contacts. ``init_scales``: multi-start of the initial placement along the scale-depth
+    than ``candidate_penetration_max_m`` are not contacts. ``support_contacts_only`` = True:
+    only points whose closest scene feature faces up (n_z > ``support_normal_min_z``: floor,
+    seat, table top) or that are inside the scene enter L_con. With geometric (not learned)
+    labels, nearness to a vertical face (a table front) is no evidence of touching it under
+    a ~5 cm depth error, and pulling the body onto it biased the depth (measured on the
+    benchmark: thighs "on" the table front, root error 64 -> 52 mm, contact F1 0.67 -> 0.73
+    with this); penetrating points still push the body out. ``init_scales``: multi-start of the initial placement along the scale-depth
     family (see :meth:`ContactLocalizer._initial_placement`; an addition to HULC, which
     initialises from its own estimate and the learned contacts)."""
     lambda_2d: float = 1.0
@@ -193,6 +199,7 @@ class LocalizationParams:
     init_scales: tuple = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15)
     support_normal_min_z: float = 0.7
     contact_band_m: float = 0.01
+    support_contacts_only: bool = True
 
     def validated(self) -> "LocalizationParams":
         for n in ("lambda_2d", "lambda_con"):
@@ -305,6 +312,8 @@ class ContactLocalizer:
         prob, d, n_s, _ = self._cands[round_].probabilities(BodyPoints(V_world, N_world, V_world.mean(0)), scene)
         prob = np.where(d < -self.params.candidate_penetration_max_m, 0.0, prob)
         m = prob > self.params.contact_threshold
+        if self.params.support_contacts_only:
+            m &= (n_s[:, 2] > self.params.support_normal_min_z) | (d < 0.0)
         # per link, only its part closest to the scene touches it (a link's other points in
         # the tolerance band, e.g. a foot box above the sole spheres, would bias L_con)
         link = self.surface.point_link
