@@ -13,6 +13,9 @@ physics_node:
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic
     bodies_prefix: "/humans/bodies"  # REP-155 namespace of the per-person topics
     contact_wait_s: 0.05  # how long a frame waits for its matching foot_contacts message [s]
+    scene_input: true  # use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node
+    scene_max_age_s: 0.2  # scene messages further than this from the frame stamp are not used [s]
+    scene_contacts_per_link: 4  # at most this many scene contact points per body link (highest probability)
     queue_size: 3  # keypoint frames waiting for processing; older ones are dropped (counted)
     publish_markers: true  # publish /mocap/markers (only while somebody subscribes)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
@@ -85,3 +88,4 @@ physics_node:
     physics.min_confidence: 0.2  # PhysicsParams.min_confidence (see the PhysicsParams docstring / docs)
     physics.max_speed: 100.0  # PhysicsParams.max_speed (see the PhysicsParams docstring / docs)
     physics.max_root_error_m: 0.3  # PhysicsParams.max_root_error_m (see the PhysicsParams docstring / docs)
+    physics.max_extra_contacts: 16  # PhysicsParams.max_extra_contacts (see the PhysicsParams docstring / docs)

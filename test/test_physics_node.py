@@ -126,3 +126,64 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
                    {"ground_mode": "sideways"}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **params)
+
+
+def _seat_cloud(body, stamp_ns: int):
+    """A scene_body_contacts cloud: 4 pelvis underside points touching a seat (+ a foot point,
+    which the physics node must ignore: the soles are its own)."""
+    import pinocchio as pin
+    from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2
+    from mocap_nodes.ros_io.scene import BODY_CONTACT_DTYPE, LINK_NAMES
+    from std_msgs.msg import Header
+    from mocap_nodes.ros_io.joint_state import ns_to_stamp
+    model, _ = body.pinocchio
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, body.neutral_q())
+    oMf = data.oMf[model.getFrameId(body.name("body"))]
+    pts = [oMf.act(np.array([dx, dy, -0.05])) for dx in (-0.08, 0.08) for dy in (-0.08, 0.08)]
+    a = np.zeros(5, BODY_CONTACT_DTYPE)
+    for i, p in enumerate(pts):
+        a[i]["x"], a[i]["y"], a[i]["z"] = p
+        a[i]["link"] = LINK_NAMES.index("body")
+    a[4]["link"] = LINK_NAMES.index("l_foot")
+    a["nz"] = -1.0
+    a["probability"] = 0.9
+    a["contact"] = 1
+    return array_to_pointcloud2(a, Header(stamp=ns_to_stamp(stamp_ns), frame_id="mocap_world"))
+
+
+def test_scene_contacts_carry_part_of_the_weight(ros_context, scene):
+    body, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    ns = f"/humans/bodies/{PID}"
+    seat_pub = h.peer.create_publisher(PointCloud2, f"{ns}/scene_body_contacts", qos)
+    got = []
+    h.peer.create_subscription(PointCloud2, f"{ns}/scene_contact_forces", got.append, qos)
+    try:
+        assert h.wait_matched()
+        from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
+        for k, fr in enumerate(frames[:30]):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            if k == 0:  # the person's subscriptions exist after its first frame
+                h.kp_pub.publish(keypoint_frame_to_msg(fr))
+                assert h.spin_until(lambda: h.node.counters["processed"] >= 1, 5.0)
+                assert h.spin_until(lambda: seat_pub.get_subscription_count() > 0, 5.0)
+                bad = PointCloud2()
+                bad.width, bad.height, bad.point_step, bad.row_step, bad.data = 2, 1, 4, 8, b"\x00"
+                seat_pub.publish(bad)
+                continue
+            seat_pub.publish(_seat_cloud(body, int(stamps[k])))
+            h.spin_until(lambda: h.node.counters["scene_received"] >= k, 1.0)
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+        assert h.spin_until(lambda: any(len(pointcloud2_to_array(m)) for m in got), 10.0)
+        arr = [pointcloud2_to_array(m) for m in got if len(pointcloud2_to_array(m))][-1]
+        assert len(arr) == 4  # the foot point is not a scene contact
+        assert set(arr["link"]) == {__import__("mocap_nodes.ros_io.scene", fromlist=["LINK_NAMES"]).LINK_NAMES.index("body")}
+        assert np.all(np.isfinite(arr["fz"])) and np.all(arr["fz"] >= -1e-3) and arr["fz"].sum() > 1.0
+        assert h.node.counters["scene_used"] >= 10 and h.node.counters["scene_bad"] >= 1
+        assert h.node.pipeline.counters["scene_contact_frames"] >= 10
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()

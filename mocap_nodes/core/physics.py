@@ -360,7 +360,8 @@ class PhysicsResult:
     the base-of-support hull vertices; ``balanced``: CoM projection inside it.
     ``contact_active`` (4,): refined contact mask of the last sub-step.
     ``extra_contact_force_world_N`` (K, 3) [N, world]: forces at the frame's scene contacts
-    (``extra_contact_frames`` (K,) their link frames; empty without scene contacts; the CoP
+    (``extra_contact_frames`` (K,) their link frames, ``extra_contact_points_world_m`` (K, 3)
+    the body points at ``q``; empty without scene contacts; the CoP
     and base of support are those of the feet only).
     ``solver_status``: "ok", or what failed; ``fallback``: None, "hold", "passthrough" or
     "reinit" (see docs/physics.md); ``counters``: copy of ``PhysicsStage.counters``.
@@ -387,6 +388,7 @@ class PhysicsResult:
     counters: dict = field(default_factory=dict)
     extra_contact_force_world_N: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     extra_contact_frames: tuple = ()
+    extra_contact_points_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def root_residual_force_world_N(self) -> np.ndarray:
@@ -921,6 +923,9 @@ class PhysicsStage:
             res.extra_contact_force_world_N = np.einsum("kij,kj->ki", extra.R_world_contact,
                                                         lam_mean[N_POINTS:N_POINTS + K])
             res.extra_contact_frames = extra.frames
+            # FK of q is current in self.data (computed by _result)
+            res.extra_contact_points_world_m = np.array(
+                [self.data.oMf[f].act(extra.p_link[i]) for i, f in enumerate(extra.fid)])
         return res
 
     def _contact_geometry(self) -> "_ContactGeometry":

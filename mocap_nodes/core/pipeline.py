@@ -121,6 +121,85 @@ class PipelineFrame:
     persons: list = field(default_factory=list)
 
 
+@dataclass
+class SceneInput:
+    """What the scene-contact stage (issue 8) tells Stage III about one person and frame.
+
+    ``root_correction_world_m`` (3,) [m]: added to the kinematic root translation (the
+    contact-guided localisation; the scene node's ``scene_correction``), None = none.
+    Body-scene contacts (the scene node's ``scene_body_contacts`` points in contact, feet
+    excluded): ``points_world_m`` (K, 3) [m] body surface points in the scene node's pose
+    (= the corrected kinematic pose), ``body_normals_world`` (K, 3) outward body normals,
+    ``signed_distance_m`` (K,) [m] to the scene (inside < 0), ``link_frames`` (K,)
+    pinocchio frame names, ``probability`` (K,). The scene surface there is taken as the
+    plane through ``x - d n_scene`` with ``n_scene = -n_body`` (touching surfaces face each
+    other). At most ``max_per_link`` points per link (highest probability) are used.
+    """
+    root_correction_world_m: Optional[np.ndarray] = None
+    points_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    body_normals_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    signed_distance_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    link_frames: tuple = ()
+    probability: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    max_per_link: int = 4
+
+    def check(self) -> None:
+        """Raise :class:`InputValueError` unless the arrays have consistent shapes."""
+        k = np.asarray(self.points_world_m).reshape(-1, 3).shape[0] if np.size(self.points_world_m) % 3 == 0 else -1
+        sizes = (np.size(self.body_normals_world) // 3 if np.size(self.body_normals_world) % 3 == 0 else -2,
+                 np.size(self.signed_distance_m), np.size(self.probability), len(self.link_frames))
+        if k < 0 or any(n != k for n in sizes):
+            raise InputValueError(f"scene contacts: inconsistent sizes points {k}, normals/distances/"
+                                  f"probabilities/links {sizes}")
+        if self.root_correction_world_m is not None and np.size(self.root_correction_world_m) != 3:
+            raise InputValueError(f"scene root correction: expected 3 values, got {np.size(self.root_correction_world_m)}")
+        if isinstance(self.max_per_link, bool) or not isinstance(self.max_per_link, int) or self.max_per_link < 1:
+            raise InputValueError(f"scene contacts: max_per_link must be an integer >= 1, got {self.max_per_link!r}")
+
+
+@dataclass(frozen=True)
+class SceneContactPoint:
+    """One body-scene contact for :meth:`PhysicsStage.step` (``extra_contacts``)."""
+    link_frame: str
+    p_link: np.ndarray
+    normal_world: np.ndarray
+    scene_point_world: np.ndarray
+    probability: float
+
+
+def scene_contact_points(model, data, q: np.ndarray, scene: SceneInput) -> list:
+    """:class:`SceneContactPoint` list of ``scene`` at configuration ``q`` (pinocchio
+    ``model``/``data``): each body point expressed in its link frame at ``q``. Points with
+    non-finite values or unknown frames are skipped (the physics stage counts what it
+    rejects; this pre-selection only keeps the best ``max_per_link`` per link).
+    ``scene`` must pass :meth:`SceneInput.check`."""
+    import pinocchio as pin
+    X = np.asarray(scene.points_world_m, float).reshape(-1, 3)
+    if X.shape[0] == 0:
+        return []
+    N = np.asarray(scene.body_normals_world, float).reshape(-1, 3)
+    d = np.asarray(scene.signed_distance_m, float).reshape(-1)
+    pr = np.asarray(scene.probability, float).reshape(-1)
+    links = list(scene.link_frames)
+    pin.framesForwardKinematics(model, data, np.asarray(q, float))
+    by_link: dict = {}
+    for i in np.argsort(-np.nan_to_num(pr, nan=-1.0)):
+        if not (np.all(np.isfinite(X[i])) and np.all(np.isfinite(N[i])) and math.isfinite(d[i])):
+            continue
+        if len(by_link.setdefault(links[i], [])) < scene.max_per_link:
+            by_link[links[i]].append(i)
+    out = []
+    for link, idx in by_link.items():
+        if not model.existFrame(link):
+            continue
+        oMf = data.oMf[model.getFrameId(link)]
+        for i in idx:
+            n_scene = -N[i] / max(float(np.linalg.norm(N[i])), 1e-12)
+            out.append(SceneContactPoint(link, oMf.rotation.T @ (X[i] - oMf.translation), n_scene,
+                                         X[i] - d[i] * n_scene, float(pr[i])))
+    return out
+
+
 class PersonPipeline:
     """Stage I + II (geometric fallback) + III for one person."""
 
@@ -131,6 +210,7 @@ class PersonPipeline:
         self.fitter = KinematicFitter(body, config.fit)
         self.physics = PhysicsStage(body, config.physics)
         self.geometric = GeometricContactEstimator(reference_height_m=np.zeros(4))
+        self._scene_data = body.pinocchio[0].createData()
         self.last_stamp_ns: Optional[int] = None
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks)
         self.timing = {"fit_s": 0.0, "contacts_s": 0.0, "physics_s": 0.0, "frames": 0}
@@ -141,7 +221,7 @@ class PersonPipeline:
 
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
-             counters: dict) -> PersonState:
+             counters: dict, scene: Optional[SceneInput] = None) -> PersonState:
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
@@ -165,9 +245,21 @@ class PersonPipeline:
         conf = float(np.mean(kp.confidence)) if fit.valid else 0.0
         q_kin = fit.q if np.all(np.isfinite(fit.q)) else np.full(self.body.nq, np.nan)
         qd_kin = fit.qd if fit.valid and np.all(np.isfinite(fit.qd)) else None
+        extra = None
+        if scene is not None and np.all(np.isfinite(q_kin)):
+            corr = scene.root_correction_world_m
+            if corr is not None:
+                corr = np.asarray(corr, float).reshape(3)
+                if np.all(np.isfinite(corr)):
+                    q_kin = q_kin.copy()
+                    q_kin[:3] += corr
+                    counters["scene_corrections"] += 1
+            extra = scene_contact_points(self.body.pinocchio[0], self._scene_data, q_kin, scene) or None
+            if extra:
+                counters["scene_contact_frames"] += 1
         t2 = time.perf_counter()
         phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
-                                 bool(contacts.stationary), confidence=conf)
+                                 bool(contacts.stationary), confidence=conf, extra_contacts=extra)
         tm = self.timing
         tm["fit_s"] += t1 - t0
         tm["contacts_s"] += t2 - t1
@@ -189,7 +281,8 @@ class MocapPipeline:
         self._last_seen: dict[str, int] = {}
         self._bodies: dict[str, BodyModel] = {}
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
-                         "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0}
+                         "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
+                         "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0}
 
     def body_for(self, person_id: str) -> BodyModel:
         """The body model of a person (built once, named with the person id)."""
@@ -198,16 +291,19 @@ class MocapPipeline:
         return self._bodies[person_id]
 
     def process(self, frame: KeypointFrame, intrinsics: Optional[CameraIntrinsics],
-                contacts: Optional[dict] = None) -> PipelineFrame:
+                contacts: Optional[dict] = None, scene: Optional[dict] = None) -> PipelineFrame:
         """Process one keypoint frame. ``contacts``: {person_id: ContactEstimate} from the
-        contact node (None/missing ids -> geometric rule). Without intrinsics nothing can be
-        fitted (metric world poses need the camera): the frame is counted and returns empty."""
+        contact node (None/missing ids -> geometric rule); ``scene``: {person_id:
+        :class:`SceneInput`} from the scene-contact node (optional). Without intrinsics
+        nothing can be fitted (metric world poses need the camera): the frame is counted and
+        returns empty."""
         self.counters["frames"] += 1
         out = PipelineFrame(frame.stamp_ns, frame.frame_id)
         if intrinsics is None:
             self.counters["no_intrinsics"] += 1
             return out
         contacts = contacts or {}
+        scene = scene or {}
         for kp in frame.persons:
             try:
                 kp.validate()
@@ -219,8 +315,15 @@ class MocapPipeline:
                 pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
                 self.persons[kp.person_id] = pp
                 self.counters["persons"] += 1
+            sc = scene.get(kp.person_id)
+            if sc is not None:
+                try:
+                    sc.check()
+                except InputValueError:
+                    self.counters["bad_scene_input"] += 1  # malformed scene input: run without it
+                    sc = None
             state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
-                            contacts.get(kp.person_id), self.counters)
+                            contacts.get(kp.person_id), self.counters, sc)
             self._last_seen[kp.person_id] = frame.stamp_ns
             out.persons.append(state)
             if self.ground_estimator is not None and state.fit.valid:

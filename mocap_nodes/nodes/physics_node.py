@@ -9,13 +9,22 @@ physics) on every keypoint frame. Subscribes:
 * per tracked person ``<bodies_prefix>/<id>/foot_contacts`` (the contact node's Stage II
   output), paired with the keypoints by stamp: a frame waits at most ``contact_wait_s`` for
   the matching contact message; without one (no contact node running, or late) the
-  geometric rule on the kinematic fit is used (counted as ``geometric_contacts``).
+  geometric rule on the kinematic fit is used (counted as ``geometric_contacts``);
+* with ``scene_input`` (default on), per person the scene-contact node's
+  ``<bodies_prefix>/<id>/scene_body_contacts`` (its body points in contact with seats,
+  tables, walls become extra contact points of Stage III, so a seat carries a sitter) and
+  ``<bodies_prefix>/<id>/scene_correction`` (its contact-guided root translation correction,
+  added to the kinematic root; the body scale it also reports is not applied: the physics
+  body keeps ``subject_height_m``). The latest message of each is used while it is at most
+  ``scene_max_age_s`` from the frame stamp (older: ``scene_stale``); nothing is waited for.
+  Both nodes must share ``world_frame`` / the camera pose.
 
 Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the image stamp):
 ``joint_states`` (physics; effort = joint torque [N m]), ``joint_states_kinematic``,
 ``root_pose`` (PoseStamped of ``body_<id>`` in the world, physics state),
 ``left_foot_wrench`` / ``right_foot_wrench`` (WrenchStamped in the foot link frames),
-``contacts`` (PointCloud2 of the sole points with forces, world frame), ``com`` and ``cop``
+``contacts`` (PointCloud2 of the sole points with forces, world frame), ``scene_contact_forces``
+(PointCloud2 of the scene contact points with forces), ``com`` and ``cop``
 (PointStamped, world), ``base_of_support`` (PolygonStamped), ``root_residual``
 (WrenchStamped, the root's virtual force in ``body_<id>``), ``urdf`` (std_msgs/String,
 transient local, once per person); ``/mocap/markers`` (MarkerArray, only when subscribed);
@@ -45,10 +54,11 @@ from visualization_msgs.msg import MarkerArray
 from mocap_nodes.core.errors import ParameterError
 from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams
-from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig
+from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
-from mocap_nodes.ros_io.physics import MARKERS_TOPIC, PersonMessageEncoder
+from mocap_nodes.ros_io.physics import MARKERS_TOPIC, PersonMessageEncoder, scene_contacts_from_cloud
+from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
 from .base import MocapNode, run_node
 
@@ -81,6 +91,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
     "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics"),
     "contact_wait_s": (0.05, "how long a frame waits for its matching foot_contacts message [s]"),
+    "scene_input": (True, "use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node"),
+    "scene_max_age_s": (0.2, "scene messages further than this from the frame stamp are not used [s]"),
+    "scene_contacts_per_link": (4, "at most this many scene contact points per body link (highest probability)"),
     "queue_size": (3, "keypoint frames waiting for processing; older ones are dropped (counted)"),
     "publish_markers": (True, "publish /mocap/markers (only while somebody subscribes)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
@@ -99,6 +112,7 @@ class _PersonIO:
     SUFFIX_TYPES = {"joint_states": JointState, "joint_states_kinematic": JointState, "root_pose": PoseStamped,
                     "left_foot_wrench": WrenchStamped, "right_foot_wrench": WrenchStamped,
                     "root_residual": WrenchStamped, "contacts": PointCloud2, "com": PointStamped,
+                    "scene_contact_forces": PointCloud2,
                     "cop": PointStamped, "base_of_support": PolygonStamped}
 
     def __init__(self, node: "PhysicsNode", pid: str, body, fitter):
@@ -110,6 +124,12 @@ class _PersonIO:
         self.contact_sub = node.create_subscription(
             PointCloud2, f"{ns}/foot_contacts", lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
+        if bool(node.p("scene_input")):
+            self.scene_subs = (
+                node.create_subscription(PointCloud2, f"{ns}/scene_body_contacts",
+                                         lambda m, pid=pid: node._on_scene_contacts(pid, m), _RESULTS),
+                node.create_subscription(JointState, f"{ns}/scene_correction",
+                                         lambda m, pid=pid: node._on_scene_correction(pid, m), _RESULTS))
 
 
 class PhysicsNode(MocapNode):
@@ -118,10 +138,12 @@ class PhysicsNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "contacts_received", "contacts_paired",
-                                                 "contacts_bad", "fallback_frames"), **kwargs)
+                                                 "contacts_bad", "fallback_frames", "scene_received",
+                                                 "scene_bad", "scene_used", "scene_stale"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._queue: deque = deque()
         self._contacts: dict = {}          # (pid, stamp_ns) -> ContactEstimate
+        self._scene: dict = {}             # pid -> {"contacts"/"correction": (stamp_ns, value)}
         self._io: dict[str, _PersonIO] = {}
         self._proc_ms: deque = deque(maxlen=200)
         if autostart:
@@ -142,6 +164,7 @@ class PhysicsNode(MocapNode):
         elif T != [0.0]:
             raise ParameterError(f"T_world_cam: expected 16 numbers (row-major 4x4) or [0.0], got {len(T)}")
         self.positive("diagnostics_period", "log_throttle_sec", "queue_size")
+        self.positive("scene_max_age_s", "scene_contacts_per_link")
         if not float(self.p("contact_wait_s")) >= 0:
             raise ParameterError(f"contact_wait_s: expected >= 0, got {self.p('contact_wait_s')}")
         cfg = PipelineConfig(height_m=float(self.p("subject_height_m")), mass_kg=float(self.p("subject_mass_kg")),
@@ -189,6 +212,45 @@ class PhysicsNode(MocapNode):
                 io.contacts_seen = True
             self._cv.notify_all()
 
+    def _on_scene_contacts(self, pid: str, msg: PointCloud2) -> None:
+        fields = self.decode(lambda m: scene_contacts_from_cloud(msg_to_body_contacts(m), pid), msg,
+                             f"scene_body_contacts message of {pid}", "scene_bad")
+        if fields is not None:
+            self._store_scene(pid, "contacts", msg, fields)
+
+    def _on_scene_correction(self, pid: str, msg: JointState) -> None:
+        corr = self.decode(lambda m: msg_to_correction(m)[0], msg, f"scene_correction message of {pid}",
+                           "scene_bad")
+        if corr is not None:
+            self._store_scene(pid, "correction", msg, corr)
+
+    def _store_scene(self, pid: str, kind: str, msg, value) -> None:
+        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        with self._cv:
+            self.count("scene_received")
+            self._scene.setdefault(pid, {})[kind] = (stamp_ns, value)
+
+    def _scene_for(self, frame) -> dict:
+        """{pid: SceneInput} of the fresh scene messages for this frame (caller holds the lock)."""
+        out = {}
+        max_age_ns = float(self.p("scene_max_age_s")) * 1e9
+        for kp in frame.persons:
+            entry = self._scene.get(kp.person_id)
+            if not entry:
+                continue
+            fresh = {}
+            for kind, (stamp_ns, value) in entry.items():
+                if abs(frame.stamp_ns - stamp_ns) <= max_age_ns:
+                    fresh[kind] = value
+                else:
+                    self.count("scene_stale")
+            if fresh:
+                self.count("scene_used")
+                out[kp.person_id] = SceneInput(root_correction_world_m=fresh.get("correction"),
+                                               max_per_link=int(self.p("scene_contacts_per_link")),
+                                               **fresh.get("contacts", {}))
+        return out
+
     # -- worker ------------------------------------------------------------------------------
     def _run_worker(self) -> None:
         while True:
@@ -211,9 +273,10 @@ class PhysicsNode(MocapNode):
                     self._cv.wait(timeout=left)
                 contacts = {p.person_id: self._contacts.pop((p.person_id, frame.stamp_ns))
                             for p in frame.persons if (p.person_id, frame.stamp_ns) in self._contacts}
-            self.guarded("a keypoint frame", self._process, frame, contacts)
+                scene = self._scene_for(frame)
+            self.guarded("a keypoint frame", self._process, frame, contacts, scene)
 
-    def _process(self, frame, contacts: dict) -> None:
+    def _process(self, frame, contacts: dict, scene: Optional[dict] = None) -> None:
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")
@@ -221,7 +284,7 @@ class PhysicsNode(MocapNode):
             return
         t0 = time.perf_counter()
         self.count("contacts_paired", len(contacts))
-        out = self.pipeline.process(frame, intr, contacts)
+        out = self.pipeline.process(frame, intr, contacts, scene)
         for st in out.persons:
             io = self._io.get(st.person_id)
             if io is None:

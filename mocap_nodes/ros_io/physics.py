@@ -11,6 +11,10 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   fields x, y, z [m], fx, fy, fz [N] (force on the body, world frame), active (UINT8,
   refined contact of the physics stage), point (UINT8: 0 l_heel, 1 l_forefoot, 2 r_heel,
   3 r_forefoot);
+* ``scene_contact_forces``: sensor_msgs/PointCloud2 of the body-scene contact points Stage III
+  used (seat, table; from the scene-contact node), world frame: x, y, z [m] (body point),
+  fx, fy, fz [N] (force on the body), link (UINT16, index into
+  :data:`mocap_nodes.ros_io.scene.LINK_NAMES`); an empty cloud when there are none;
 * ``root_pose``: geometry_msgs/PoseStamped, pose of ``body_<id>`` (hip midpoint) in the world
   (physics state; with ``joint_states`` the full configuration);
 * ``com``: geometry_msgs/PointStamped, whole-body CoM in the world frame [m];
@@ -40,6 +44,12 @@ CONTACT_CLOUD_DTYPE = np.dtype({
     "names": ["x", "y", "z", "fx", "fy", "fz", "active", "point"],
     "formats": ["<f4"] * 6 + ["u1", "u1"],
     "offsets": [0, 4, 8, 12, 16, 20, 24, 25],
+    "itemsize": 28,
+})
+SCENE_FORCE_DTYPE = np.dtype({
+    "names": ["x", "y", "z", "fx", "fy", "fz", "link"],
+    "formats": ["<f4"] * 6 + ["<u2"],
+    "offsets": [0, 4, 8, 12, 16, 20, 24],
     "itemsize": 28,
 })
 GRF_ARROW_SCALE_M_PER_N = 0.001  # marker arrow length per newton
@@ -183,6 +193,7 @@ class PersonMessageEncoder:
             out.append(("contacts", contact_cloud_msg(stamp, world_frame, pos, ph.contact_force_world_N,
                                                       ph.contact_active)))
             out.append(("root_residual", wrench_msg(stamp, self.body.name("body"), ph.root_residual_wrench)))
+            out.append(("scene_contact_forces", self._scene_forces_msg(stamp, world_frame, ph)))
         out.append(("com", point_msg(stamp, world_frame, ph.com_world_m)))
         out.append(("cop", point_msg(stamp, world_frame, ph.cop_world_m)))
         out.append(("base_of_support", polygon_msg(stamp, world_frame, ph.support_polygon_world_m)))
@@ -194,3 +205,34 @@ class PersonMessageEncoder:
                                                    ph.contact_force_world_N, ph.com_world_m,
                                                    ph.support_polygon_world_m, ph.balanced)))
         return out
+
+    def _scene_forces_msg(self, stamp: int, world_frame: str, ph) -> PointCloud2:
+        from .scene import LINK_NAMES
+        sfx = "_" + self.body.params.person_id
+        links = [f[:-len(sfx)] if f.endswith(sfx) else f for f in ph.extra_contact_frames]
+        arr = np.zeros(len(links), SCENE_FORCE_DTYPE)
+        if len(links):
+            arr["x"], arr["y"], arr["z"] = np.asarray(ph.extra_contact_points_world_m, float).T
+            arr["fx"], arr["fy"], arr["fz"] = np.asarray(ph.extra_contact_force_world_N, float).T
+            arr["link"] = [LINK_NAMES.index(n) if n in LINK_NAMES else 0xFFFF for n in links]
+        return array_to_pointcloud2(arr, _header(stamp, world_frame))
+
+
+def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l_foot", "r_foot")) -> dict:
+    """The contact points of a scene node ``scene_body_contacts`` cloud (structured array of
+    :data:`mocap_nodes.ros_io.scene.BODY_CONTACT_DTYPE`) as :class:`SceneInput` fields:
+    points with ``contact`` set on links other than ``exclude_links`` (the physics stage has
+    its own sole points), link indices -> pinocchio frame names ``<link>_<person_id>``.
+    Raises :class:`InputShapeError` on an unknown link index."""
+    from .scene import LINK_NAMES
+    arr = np.asarray(arr)
+    link = np.asarray(arr["link"], int)
+    if link.size and (link.min() < 0 or link.max() >= len(LINK_NAMES)):
+        raise InputShapeError(f"scene_body_contacts: link index outside 0..{len(LINK_NAMES) - 1}")
+    keep = np.asarray(arr["contact"], bool) & ~np.isin(link, [LINK_NAMES.index(n) for n in exclude_links])
+    a = arr[keep]
+    return {"points_world_m": np.stack([a["x"], a["y"], a["z"]], axis=1).astype(float),
+            "body_normals_world": np.stack([a["nx"], a["ny"], a["nz"]], axis=1).astype(float),
+            "signed_distance_m": np.asarray(a["signed_distance"], float),
+            "probability": np.asarray(a["probability"], float),
+            "link_frames": tuple(f"{LINK_NAMES[i]}_{person_id}" for i in link[keep])}
