@@ -36,9 +36,10 @@ against a 100k-point synthetic cloud of the sit_on_box scene; down-sampling, nor
 KD-tree once: ``scene_build_s_100k_points``), ``resolve_hz`` (collision resolution calls per
 second, on the record's true poses lowered 4 cm into the scene so that every call samples),
 ``tracker_step_hz`` (whole per-frame scene stage in the benchmark runs),
-``sitting_root_residual_bw_pct`` (null: the physics
-stage has no hook for extra contact points yet, see ``sitting_root_residual_note``);
-instead ``sitting_grf_root_residual_bw_pct_feet_only`` / ``_with_seat``: the GRF least
+``sitting_root_residual_bw_pct``: Stage III's root residual force on the seated frames with
+the seat contacts (``sitting_physics``: with and without them, residual force and moment,
+seat force vs MuJoCo's seat share; :mod:`bench.scene_physics`); also
+``sitting_grf_root_residual_bw_pct_feet_only`` / ``_with_seat``: the GRF least
 squares of eq. 3.6 alone (:func:`grf_root_residual_pct`) on the simulated sitting frames with
 the sole points vs sole points + the seat contacts this node produces (force [% BW] and
 moment [% BW x 1 m] parts of the unexplained root wrench).
@@ -69,8 +70,6 @@ KEYS = ("root_err_mm", "scale_err_pct", "mpjpe_world_mm", "non_penetration_pct",
 MODEL_HEIGHT_M = 1.70
 PENETRATION_TOL_M = 0.005
 GT_CONTACT_M = 0.015
-SITTING_NOTE = ("physics.PhysicsStage has no hook for extra (non-foot) contact points yet; "
-                "scene.extra_contact_points produces them (link frame, point, normal)")
 
 
 def _plan_record(subject: str) -> dict:
@@ -300,9 +299,12 @@ def run() -> dict:
     out["tracker_step_ms_p95"] = 1e3 * float(np.percentile(st, 95)) if st.size else None
     out["localized_windows"] = timing["localized_windows"]
     out["sitting_root_residual_bw_pct"] = None
-    out["sitting_root_residual_note"] = SITTING_NOTE
     if sit_rec is not None and bool(sit_rec.get("consistent", False)) and "v" in sit_rec:
         out.update(_sitting_residual(sit_rec))
+        from .scene_physics import sitting_residual
+        out["sitting_physics"] = sitting_residual(sit_rec)
+        ws = out["sitting_physics"].get("with_seat", {})
+        out["sitting_root_residual_bw_pct"] = ws.get("root_residual_bw_pct")
     for key, target in (("root_err_mm", None), ("scale_err_pct", None)):
         a, b = mean["without_scene"][key], mean["scene"][key]
         out[f"{key}_reduction_pct"] = 100.0 * (a - b) / a if (a and b is not None) else None
