@@ -146,19 +146,20 @@ def _gt_inputs(rec: dict, body, kin: _Kin, forces: bool) -> dict:
     """Per-frame estimator inputs from the ground truth."""
     T = len(rec["t_s"])
     com = np.asarray(rec["com_world"], float)
-    bos, palms, cop, grf = [], [], [], []
+    bos, palms, cop, grf, feet = [], [], [], [], []
     labels = np.asarray(rec["contact_labels"], bool)
     from mocap_nodes.core.mass_hands import palm_points
     for k in range(T):
         _, pos, lat, lm = kin(rec["q"][k])
         bos.append(kin.bos(pos, lat, labels[k]))
+        feet.append(pos)
         palms.append(palm_points(rec["landmarks_world"][k], np.ones(33)))
         if forces:
             fn = np.asarray(rec["contact_force_world"][k])[:, 2]
             cop.append(np.append(fn @ pos[:, :2] / fn.sum(), 0.0) if fn.sum() > 1.0 else np.full(3, np.nan))
             grf.append(float(np.asarray(rec["foot_force_world"][k])[:, 2].sum()))
     return {"t": np.asarray(rec["t_s"], float), "com": com, "obj": np.asarray(rec["object_pos_world"], float),
-            "bos": bos, "palm": palms, "cop": cop if forces else None, "grf": grf if forces else None}
+            "bos": bos, "feet": feet, "palm": palms, "cop": cop if forces else None, "grf": grf if forces else None}
 
 
 def _pipeline_inputs(name: str, rec: dict, body, kin: _Kin) -> dict:
@@ -174,20 +175,22 @@ def _pipeline_inputs(name: str, rec: dict, body, kin: _Kin) -> dict:
     fitter = KinematicFitter(body, FitParams())
     T = len(obs.t_s)
     com = np.full((T, 3), np.nan)
-    bos, palms = [], []
+    bos, palms, feet = [], [], []
     for k in range(T):
         kp = PersonKeypoints(obs.person_id, obs.uv_px[k], obs.confidence[k], obs.xyz_rel_cam_m[k])
         r = fitter.fit(kp, cam.intrinsics, cam.T_world_cam, float(obs.t_s[k]))
         if not (r.valid and np.all(np.isfinite(r.q))):
             bos.append(np.zeros((0, 2)))
             palms.append(np.full((2, 3), np.nan))
+            feet.append(None)
             continue
         c, pos, lat, lm = kin(r.q)
         com[k] = c
         bos.append(kin.bos(pos, lat, pos[:, 2] < FOOT_CONTACT_HEIGHT_M))
+        feet.append(pos)
         palms.append(palm_points(lm, np.ones(33)))
     return {"t": np.asarray(obs.t_s, float), "com": com, "obj": _object_observation(rec, cam, seed + 1),
-            "bos": bos, "palm": palms, "cop": None, "grf": None}
+            "bos": bos, "feet": feet, "palm": palms, "cop": None, "grf": None}
 
 
 def run_estimator(inp: dict, body_mass_kg: float, params) -> dict:
@@ -205,14 +208,13 @@ def run_estimator(inp: dict, body_mass_kg: float, params) -> dict:
         body = bool(np.all(np.isfinite(inp["com"][k])))
         ok = hs.carried and body
         fr = None
-        if ok:
+        if body:   # not carried: calibrates the CoP reference
             fr = MassFrame(t, inp["com"][k], inp["obj"][k], inp["bos"][k], hs.holding,
                            None if inp["cop"] is None else inp["cop"][k],
-                           None if inp["grf"] is None else inp["grf"][k])
-        elif body and not hs.holding.any():   # standing without the object: CoP reference
-            fr = MassFrame(t, inp["com"][k], None, inp["bos"][k], hs.holding)
+                           None if inp["grf"] is None else inp["grf"][k],
+                           inp["feet"][k] if inp.get("feet") is not None else None)
         t0 = time.perf_counter()
-        e = est.update(fr)
+        e = est.update(fr, hs.carried)
         if ok:
             ms.append((time.perf_counter() - t0) * 1e3)
             carried += 1

@@ -102,10 +102,12 @@ def test_cop_reference_cancels_constant_cop_and_com_errors():
     expected = 2.0 * np.dot(x - p_true, x - p_true - bias) / np.dot(x - p_true - bias, x - p_true - bias)
     assert cue.note.startswith("CoP reference") and cue.mass_kg == pytest.approx(expected, abs=1e-6)
     assert 2.1 < expected < 2.25
-    # sigma: the CoP-shift assumption at the ~0.35 m lever (no spread in the windows)
+    # sigma: the CoP-shift assumption and the body CoM's varying error (reference and hold) at
+    # the ~0.31 m lever (no spread in the windows)
     lever, m = np.linalg.norm(x - p_true - bias), cue.mass_kg
-    assert cue.sigma_kg == pytest.approx(math.hypot((MB + m) * p.cop_shift_sigma_m, m * p.object_sigma_m) / lever,
-                                         rel=1e-6)
+    expected = np.sqrt(((MB + m) * p.cop_shift_sigma_m) ** 2 + 2 * (MB * p.com_sigma_m) ** 2
+                       + (m * p.object_sigma_m) ** 2) / lever
+    assert cue.sigma_kg == pytest.approx(expected, rel=1e-6)
     # noisy windows: a larger sigma, still close
     rng = np.random.default_rng(1)
     noisy = cop_reference(unloaded_frames(com_bias=(0.03, 0.0), rng=rng), p)
@@ -118,6 +120,31 @@ def test_cop_reference_cancels_constant_cop_and_com_errors():
     assert off.mass_kg == pytest.approx(prior.mass_kg)
 
 
+def test_cop_reference_on_sole_points_ignores_contact_changes():
+    """The BoS centre jumps when the heels lift in the hold (polygon = forefeet only); the mean
+    of the sole points (contact or not) does not: the reference on the sole points stays
+    exact, the one on the BoS centre is off by the jump."""
+    p = MassParams(use_grf=False, use_kinematic=False)
+    soles = np.array([[-0.05, -0.1], [0.2, -0.1], [-0.05, 0.1], [0.2, 0.1]])   # mean x 0.075
+    fore = np.array([[0.15, -0.15], [0.2, -0.15], [0.2, 0.15], [0.15, 0.15]])  # centre x 0.175
+    before = unloaded_frames(cop=(0.12, 0.0))
+    for f in before:
+        f.feet_world_m = soles
+    hold = hold_frames(2.0, cop=(0.12, 0.0), with_cop=False, with_grf=False)
+    for f in hold:
+        f.support_polygon_world_m, f.feet_world_m = fore, soles
+    ref = cop_reference(before, p)
+    assert ref.feet and ref.offset_m == pytest.approx([0.045, 0.0])
+    cue = static_balance_cue(hold, MB, p, reference=ref)
+    assert "sole points" in cue.note and cue.mass_kg == pytest.approx(2.0, abs=1e-6)
+    for f in before + hold:
+        f.feet_world_m = None
+    bos_cue = static_balance_cue(hold, MB, p, reference=cop_reference(before, p))
+    assert "sole points" not in bos_cue.note and abs(bos_cue.mass_kg - 2.0) > 5.0
+    # hold frames without sole points cannot use a sole-point reference
+    assert static_balance_cue(hold, MB, p, reference=ref).note.startswith("CoP prior")
+
+
 def test_cop_reference_needs_static_unloaded_frames():
     p = MassParams()
     assert cop_reference(unloaded_frames(n=10), p) is None          # 0.33 s < calib_min_s
@@ -125,20 +152,26 @@ def test_cop_reference_needs_static_unloaded_frames():
     for k, f in enumerate(walking):
         f.body_com_world_m = f.body_com_world_m + [0.01 * k, 0, 0]   # 0.3 m/s
     assert cop_reference(walking, p) is None
-    held = [MassFrame(f.stamp_s, f.body_com_world_m, [0.4, 0, 1], FOOT, [False, True]) for f in unloaded_frames()]
-    assert cop_reference(held, p) is None                           # frames with the object do not count
 
 
 def test_estimator_calibrates_on_the_frames_before_the_grasp():
     p = MassParams(use_grf=False, use_kinematic=False)
     est = MassEstimator(MB, p)
-    assert all(est.update(f) is None for f in unloaded_frames(com_bias=(0.03, 0.0)))
+    before = unloaded_frames(n=90, t0=-3.0, com_bias=(0.03, 0.0))
+    for f in before[-int(30 * p.calib_guard_s) + 1:]:   # gripping (load shared with the table)
+        f.hands_holding = np.array([False, True])
+        f.body_com_world_m = f.body_com_world_m - [0.02, 0.0, 0.0]
+    assert all(est.update(f, carried=False) is None for f in before)
+    assert not est.holding
     hold = hold_frames(3.0, cop=(0.12, 0.0), with_cop=False, with_grf=False)
     for f in hold:
         f.body_com_world_m = f.body_com_world_m + [0.03, 0.0, 0.0]
     out = [est.update(f) for f in hold][-1]
     sb = out.cues["static_balance"]
     assert sb.note.startswith("CoP reference") and sb.mass_kg == pytest.approx(3.0, rel=0.1)  # lever bias
+    assert est._ep.reference.offset_m[0] == pytest.approx(0.12 + 0.03 - 0.075)   # the guard frames left out
+    with pytest.raises(InputValueError):   # a carried frame needs the object position
+        est.update(MassFrame(5.0, [0, 0, 1], None, FOOT, [False, True]), carried=True)
     assert out.interval_kg[0] < 3.0 < out.interval_kg[1] and abs(out.mass_kg - 3.0) < sb.sigma_kg
     est.reset()  # e.g. another person: no reference any more
     again = [est.update(f) for f in hold_frames(3.0, cop=(0.12, 0.0), with_cop=False, with_grf=False)][-1]

@@ -79,7 +79,8 @@ class MassParams:
     hold_height_tol_m: float = 0.03      #: hold frames: object height within this of the hold's median
     min_static_s: float = 0.5            #: static frames needed before the balance cue counts
     min_lever_m: float = 0.08            #: |x_obj - p| below this: no balance information
-    com_sigma_m: float = 0.01            #: 1-sigma body CoM position error (horizontal)
+    com_sigma_m: float = 0.01            #: 1-sigma body CoM position error (horizontal); with the
+                                         #: CoP reference: its part that varies over seconds
     object_sigma_m: float = 0.01         #: 1-sigma object position error (horizontal)
     cop_sigma_m: float = 0.005           #: 1-sigma error of a measured CoP
     cop_prior_sigma_fraction: float = 1.0 / math.sqrt(12.0)  #: CoP prior sigma / BoS extent
@@ -99,7 +100,10 @@ class MassParams:
                                          #: (:func:`cop_reference`) instead of the BoS centroid
     calib_window_s: float = 1.0          #: the last this many seconds of static unloaded frames
     calib_min_s: float = 0.5             #: fewer static unloaded seconds: no reference
-    calib_max_age_s: float = 10.0        #: reference frames at most this long before the grasp
+    calib_max_age_s: float = 10.0        #: reference frames at most this long before the lift
+    calib_guard_s: float = 1.0           #: ... and at least this long before it: the grip's
+                                         #: loading phase (load shared with the support) and
+                                         #: the lift detection lag
     calib_max_feet_shift_m: float = 0.05 #: BoS centre moved more than this since: reference void
     cop_shift_sigma_m: float = 0.005     #: 1-sigma change of the person's own CoP offset
                                          #: (relative to the feet) between quiet stance and hold
@@ -121,11 +125,14 @@ class MassFrame:
     """What the estimator sees in one frame of a held object (world frame, [m]).
 
     ``body_com_world_m`` (3,) body-only CoM (physics / kinematic model); ``object_pos_world_m``
-    (3,) object CoM (tracked pose; may be NaN in a frame where no hand holds it: such
-    frames only calibrate :func:`cop_reference`); ``support_polygon_world_m`` (K, 2) world x, y of the BoS
+    (3,) object CoM (tracked pose; None / NaN allowed in frames that are not carried: those
+    only calibrate :func:`cop_reference`); ``support_polygon_world_m`` (K, 2) world x, y of the BoS
     vertices (K >= 1; empty -> no balance cue this frame); ``hands_holding`` (2,) bool
     [left, right]; optional measurements: ``cop_world_m`` (3,) centre of pressure,
-    ``grf_vertical_N`` total vertical ground reaction force [N]."""
+    ``grf_vertical_N`` total vertical ground reaction force [N]; optional ``feet_world_m``
+    (K, 2|3) the sole points of both feet whether in contact or not (world x, y used): their
+    mean is a body-fixed foot reference for :func:`cop_reference`, steadier than the BoS
+    centre, which jumps when a point's contact state changes."""
     stamp_s: float
     body_com_world_m: np.ndarray
     object_pos_world_m: np.ndarray
@@ -133,6 +140,7 @@ class MassFrame:
     hands_holding: np.ndarray
     cop_world_m: Optional[np.ndarray] = None
     grf_vertical_N: Optional[float] = None
+    feet_world_m: Optional[np.ndarray] = None
 
     def __post_init__(self):
         self.body_com_world_m = _vec3("body_com_world_m", self.body_com_world_m)
@@ -140,8 +148,8 @@ class MassFrame:
         if h.shape != (2,):
             raise InputShapeError(f"hands_holding: expected shape (2,), got {np.shape(self.hands_holding)}")
         self.hands_holding = h
-        obj = np.full(3, np.nan) if self.object_pos_world_m is None and not h.any() else self.object_pos_world_m
-        self.object_pos_world_m = _vec3("object_pos_world_m", obj, allow_nan=not h.any())
+        obj = np.full(3, np.nan) if self.object_pos_world_m is None else self.object_pos_world_m
+        self.object_pos_world_m = _vec3("object_pos_world_m", obj, allow_nan=True)
         bos = np.asarray(self.support_polygon_world_m, float)
         if bos.size == 0:
             bos = np.zeros((0, 2))
@@ -152,6 +160,11 @@ class MassFrame:
             self.cop_world_m = _vec3("cop_world_m", self.cop_world_m, allow_nan=True)
         if self.grf_vertical_N is not None:
             self.grf_vertical_N = float(self.grf_vertical_N)
+        if self.feet_world_m is not None:
+            ft = np.asarray(self.feet_world_m, float)
+            if ft.ndim != 2 or ft.shape[1] not in (2, 3) or len(ft) == 0:
+                raise InputShapeError(f"feet_world_m: expected shape (K, 2) or (K, 3), got {ft.shape}")
+            self.feet_world_m = ft[:, :2] if np.all(np.isfinite(ft[:, :2])) else None
         if not math.isfinite(float(self.stamp_s)):
             raise InputValueError(f"stamp_s: expected a finite time [s], got {self.stamp_s!r}")
         self.stamp_s = float(self.stamp_s)
@@ -221,15 +234,17 @@ def _vec3(name: str, v, allow_nan: bool = False) -> np.ndarray:
 class CopReference:
     """The person's own CoP relative to the feet, calibrated on static frames without the
     object (:func:`cop_reference`): there the CoP is the ground projection of the body CoM,
-    so ``offset_m`` (2,) = mean(c_xy - BoS centre) [m]; ``sigma_m`` its 1-sigma error (the
-    spread of c - BoS centre over the window / sqrt(independent samples)); ``bos_centre_m``
-    (2,) the mean BoS centre [m] (the feet must not move afterwards); ``frames``, ``stamp_s``
-    (last frame)."""
+    so ``offset_m`` (2,) = median(c_xy - f) [m] with f the foot reference point (mean of the
+    sole points, ``feet`` True, else the BoS centre); ``sigma_m`` its 1-sigma error (the
+    per-axis spread of c - f over the window, not divided by sqrt(n): the errors of a
+    monocular fit drift over seconds and do not average out); ``foot_centre_m`` (2,) the
+    mean f [m] (the feet must not move afterwards); ``frames``, ``stamp_s`` (last frame)."""
     offset_m: np.ndarray
     sigma_m: float
-    bos_centre_m: np.ndarray
+    foot_centre_m: np.ndarray
     frames: int
     stamp_s: float
+    feet: bool = False
 
 
 def _bos_centre(frame: "MassFrame") -> np.ndarray:
@@ -237,21 +252,23 @@ def _bos_centre(frame: "MassFrame") -> np.ndarray:
     return frame.support_polygon_world_m.mean(axis=0)
 
 
-def _n_independent(n: int, params: MassParams, dt: float) -> float:
-    """Independent samples among ``n`` consecutive frames: one per ``speed_window_s``."""
-    return max(1.0, n * dt / params.speed_window_s)
+def _foot_reference(frame: "MassFrame") -> np.ndarray:
+    """Body-fixed foot point of :func:`cop_reference`: mean of the sole points when given,
+    else the BoS centre (world x, y) [m]."""
+    return frame.feet_world_m.mean(axis=0) if frame.feet_world_m is not None else _bos_centre(frame)
 
 
 def cop_reference(frames: Sequence[MassFrame], params: MassParams) -> Optional[CopReference]:
-    """CoP offset from unloaded frames (no hand holding; typically the seconds before the
-    grasp): the last ``calib_window_s`` of frames whose body CoM is slower than
+    """CoP offset from unloaded frames (object not carried; the seconds before the lift,
+    :class:`MassEstimator` leaves out the last ``calib_guard_s`` before it): the last
+    ``calib_window_s`` of frames whose body CoM is slower than
     ``static_speed_mps`` and that have a BoS. None with less than ``calib_min_s`` of them.
 
     Quasi-static and without load, the CoP is the CoM's ground projection; expressing it
     relative to the BoS centre *of the same estimate* makes the reference carry the
     constant errors of the monocular body fit (CoM vs feet: posture/lean, body model),
     which then cancel in :func:`static_balance_cue`."""
-    fr = [f for f in frames if len(f.support_polygon_world_m) > 0 and not f.hands_holding.any()]
+    fr = [f for f in frames if len(f.support_polygon_world_m) > 0 or f.feet_world_m is not None]
     if len(fr) < 3:
         return None
     st = static_mask(fr, params, keys=("body_com_world_m",))
@@ -259,16 +276,18 @@ def cop_reference(frames: Sequence[MassFrame], params: MassParams) -> Optional[C
     if len(idx) < 3:
         return None
     t = np.array([f.stamp_s for f in fr])
-    idx = idx[t[idx] >= t[idx[-1]] - params.calib_window_s]
+    r_all = np.array([fr[i].body_com_world_m[:2] - _foot_reference(fr[i]) for i in idx])
+    last = t[idx] >= t[idx[-1]] - params.calib_window_s
+    idx, r = idx[last], r_all[last]
     dt = _dt(fr)
     if len(idx) < 3 or len(idx) * dt < params.calib_min_s:
         return None
-    b = np.array([_bos_centre(fr[i]) for i in idx])
-    r = np.array([fr[i].body_com_world_m[:2] for i in idx]) - b
+    b = np.array([_foot_reference(fr[i]) for i in idx])
     off = np.median(r, axis=0)  # robust to single-frame fit / contact glitches
-    sd = float(np.sqrt(np.mean(np.sum((r - off) ** 2, axis=1)) / 2.0))  # per axis
-    return CopReference(off, sd / math.sqrt(_n_independent(len(idx), params, dt)), b.mean(axis=0), len(idx),
-                        float(t[idx[-1]]))
+    # spread over every static unloaded frame (seconds: more of the fit's slow drift)
+    sd = float(np.sqrt(np.mean(np.sum((r_all - off) ** 2, axis=1)) / 2.0))  # per axis
+    return CopReference(off, sd, b.mean(axis=0), len(idx),
+                        float(t[idx[-1]]), all(fr[i].feet_world_m is not None for i in idx))
 
 
 def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
@@ -304,20 +323,27 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
         sp = params.cop_sigma_m
     else:
         b = np.array([_bos_centre(f) for f in sel])
-        moved = math.nan if reference is None else float(np.linalg.norm(b.mean(axis=0) - reference.bos_centre_m))
-        if params.use_cop_reference and reference is not None and moved <= params.calib_max_feet_shift_m:
-            mode = f"CoP reference ({reference.frames} unloaded frames)"
-            p = b + reference.offset_m
-            # errors common to the hold (not averaged): the reference's own error and the
-            # person's CoP shift; the hold's frame-to-frame spread of c - b averages
-            r = c - b
+        usable, moved = False, math.nan
+        if params.use_cop_reference and reference is not None:
+            feet = all(f.feet_world_m is not None for f in sel)
+            if feet or not reference.feet:   # the same kind of foot point as in the reference
+                fc = np.array([_foot_reference(f) for f in sel]) if reference.feet else b
+                moved = float(np.linalg.norm(fc.mean(axis=0) - reference.foot_centre_m))
+                usable = moved <= params.calib_max_feet_shift_m
+        if usable:
+            mode = f"CoP reference ({reference.frames} unloaded frames{', sole points' if reference.feet else ''})"
+            p = fc + reference.offset_m
+            # the spread of c - f within the reference window and within the hold, each
+            # taken as the error of its mean (not / sqrt(n): the slow drift of a monocular
+            # fit is correlated over seconds), and the person's own CoP shift
+            r = c - fc
             sd = float(np.sqrt(np.mean(np.sum((r - r.mean(axis=0)) ** 2, axis=1)) / 2.0))
-            sp = math.sqrt(reference.sigma_m ** 2 + params.cop_shift_sigma_m ** 2
-                           + sd ** 2 / _n_independent(len(sel), params, _dt(frames)))
+            sp = math.sqrt(reference.sigma_m ** 2 + params.cop_shift_sigma_m ** 2 + sd ** 2)
             differential = True
         else:
             mode = "CoP prior: BoS centroid" + ("" if reference is None or not params.use_cop_reference
-                                                 else f" (feet moved {moved:.3f} m since the reference)")
+                                                 else f" (feet moved {moved:.3f} m since the reference)"
+                                                 if math.isfinite(moved) else " (no sole points)")
             p = b
             d_dir = x - p
             u = d_dir / np.maximum(np.linalg.norm(d_dir, axis=1, keepdims=True), 1e-9)
@@ -336,8 +362,9 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
     mp = max(m, 0.0)
     # errors of p are common to the frames (a bias, not averaged away), likewise the body
     # CoM / object position model errors: the per-frame sigma, not divided by sqrt(n).
-    # With the CoP reference the body CoM's constant error is in the reference (cancels).
-    com_term = 0.0 if differential else mb * params.com_sigma_m
+    # With the CoP reference the body CoM's constant error cancels; what changes between the
+    # reference and the hold (com_sigma_m each, independent) does not.
+    com_term = mb * params.com_sigma_m * (math.sqrt(2.0) if differential else 1.0)
     sigma = math.sqrt(((mb + mp) * sp) ** 2 + com_term ** 2 + (mp * params.object_sigma_m) ** 2) / lever
     return CueEstimate("static_balance", m, sigma, frames=len(sel), note=mode)
 
@@ -498,14 +525,15 @@ class _Episode:
 class MassEstimator:
     """Streaming estimator for one person and one object.
 
-    Call :meth:`update` once per frame with a :class:`MassFrame` while the object is carried
-    (``hands_holding.any()``), with a frame with no hand holding while the person stands
-    without it (the object position may be NaN there: those frames calibrate the CoP
-    reference, :func:`cop_reference`, kept for ``calib_max_age_s``), and with ``None``
-    otherwise (no body data, or held but not yet lifted). Returns a :class:`MassEstimate`
-    for carried frames, None otherwise (nothing to publish). A release ends the episode; the
-    next grasp starts a new one (the mass may have changed). :attr:`last_estimate` keeps the
-    final estimate of the last episode.
+    Call :meth:`update` once per frame with a :class:`MassFrame` whenever the body CoM and
+    BoS are known, with ``carried`` saying whether the object is carried (lifted off its
+    support; default: a hand holds it), and with ``None`` when there is no body data.
+    Frames that are not carried (object position may be NaN) are kept for
+    ``calib_max_age_s``: at the lift, those ending ``calib_guard_s`` before it calibrate the
+    CoP reference (:func:`cop_reference`). Returns a :class:`MassEstimate` for carried
+    frames, None otherwise (nothing to publish). Putting the object down ends the episode;
+    the next lift starts a new one (the mass may have changed). :attr:`last_estimate` keeps
+    the final estimate of the last episode.
     """
 
     def __init__(self, body_mass_kg: float, params: Optional[MassParams] = None):
@@ -526,9 +554,14 @@ class MassEstimator:
         self._ep = None
         self._unloaded = []
 
-    def update(self, frame: Optional[MassFrame]) -> Optional[MassEstimate]:
+    def update(self, frame: Optional[MassFrame], carried: Optional[bool] = None) -> Optional[MassEstimate]:
         t0 = time.perf_counter()
-        if frame is None or not frame.hands_holding.any():
+        if frame is not None and carried is None:
+            carried = bool(frame.hands_holding.any())
+        if frame is not None and carried and not np.all(np.isfinite(frame.object_pos_world_m)):
+            raise InputValueError(f"object_pos_world_m: expected a finite position [m] in a carried frame, "
+                                  f"got {frame.object_pos_world_m}")
+        if frame is None or not carried:
             self._ep = None
             if frame is not None:
                 u = self._unloaded
@@ -539,7 +572,9 @@ class MassEstimator:
                     u.pop(0)
             return None
         if self._ep is None:
-            recent = [f for f in self._unloaded if f.stamp_s >= frame.stamp_s - self.params.calib_max_age_s]
+            p = self.params
+            recent = [f for f in self._unloaded
+                      if frame.stamp_s - p.calib_max_age_s <= f.stamp_s <= frame.stamp_s - p.calib_guard_s]
             self._ep = _Episode(reference=cop_reference(recent, self.params))
             self.episodes += 1
         fr = self._ep.frames

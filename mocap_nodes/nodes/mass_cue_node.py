@@ -330,17 +330,15 @@ class MassCueNode(MocapNode):
             self.get_logger().info(f"{self.p('object_name')}: {ev}")
         self.last_hands = hs.holding
         com, bos = self._fresh("com", stamp), self._fresh("bos", stamp)
-        if not hs.carried:
-            # standing without the object: the frame calibrates the CoP reference
-            unloaded = com is not None and bos is not None and not hs.holding.any()
-            self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding) if unloaded else None)
-            return
         if com is None or bos is None:
-            self.count("no_body")
-            self.warn("carried object but no fresh CoM / support polygon from the physics stage; no estimate")
+            self.estimator.update(None)
+            if hs.carried:
+                self.count("no_body")
+                self.warn("carried object but no fresh CoM / support polygon from the physics stage; no estimate")
             return
+        # every frame with body data: not carried ones calibrate the CoP reference
         est = self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding, self._fresh("cop", stamp),
-                                                     self._fresh("grf", stamp)))
+                                                     self._fresh("grf", stamp)), hs.carried)
         if est is None:
             return
         inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")))
