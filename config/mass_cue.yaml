@@ -16,6 +16,7 @@ mass_cue_node:
     bodies_prefix: "/humans/bodies"  # REP-155 namespace of the per-person topics (physics node's bodies_prefix)
     com_topic: "com"  # geometry_msgs/PointStamped body-only CoM, world; relative = <bodies_prefix>/<id>/<name>
     support_polygon_topic: "base_of_support"  # geometry_msgs/PolygonStamped base of support, world; relative = <bodies_prefix>/<id>/<name>
+    feet_topic: "contacts"  # sensor_msgs/PointCloud2 sole points x, y, z (world; the physics node's contacts) for the CoP reference; relative = <bodies_prefix>/<id>/<name>; empty = BoS centre
     grf_topic: ""  # optional measured total GRF (geometry_msgs/WrenchStamped, world); empty = none
     cop_topic: ""  # optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none
     body_mass_kg: 70.0  # person's body mass [kg] (the body model's)

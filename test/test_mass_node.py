@@ -19,6 +19,7 @@ from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
 from mocap_nodes.nodes.mass_cue_node import PARAMETERS, MassCueNode
 from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg, ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.mass import ESTIMATE_DTYPE, estimate_from_msg, estimate_to_msgs, mass_topics
+from mocap_nodes.ros_io.physics import contact_cloud_msg
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2
 from node_harness import NodeHarness, assert_config_yaml_matches
 
@@ -83,6 +84,7 @@ class Harness(NodeHarness):
             "kp": (PointCloud2, "/mocap/keypoints"), "obj": (PoseStamped, "/mocap/object_pose"),
             "com": (PointStamped, "/humans/bodies/abcde/com"),
             "bos": (PolygonStamped, "/humans/bodies/abcde/base_of_support"),
+            "feet": (PointCloud2, "/humans/bodies/abcde/contacts"),
             "grf": (WrenchStamped, "/test/grf"), "cop": (PointStamped, "/test/cop")}.items()}
         if not params.get("person_id"):
             # person_id empty: the body inputs are subscribed once the person shows up
@@ -108,11 +110,13 @@ class Harness(NodeHarness):
         poly.polygon.points = [Point32(x=float(a), y=float(b), z=0.0)
                                for a, b in [(-0.05, -0.15), (0.2, -0.15), (0.2, 0.15), (-0.05, 0.15)]]
         self.pubs["bos"].publish(poly)
+        soles = np.array([[-0.05, -0.1, 0.0], [0.2, -0.1, 0.0], [-0.05, 0.1, 0.0], [0.2, 0.1, 0.0]])
+        self.pubs["feet"].publish(contact_cloud_msg(stamp, "mocap_world", soles, np.zeros((4, 3)), np.ones(4, bool)))
         w = WrenchStamped(header=hdr)
         w.wrench.force.z = (MB + (MO if carried else 0.0)) * G
         self.pubs["grf"].publish(w)
         self.pubs["cop"].publish(PointStamped(header=hdr, point=_pt(p[0], p[1], 0.0)))
-        keys = ("object", "com", "bos") + (("grf", "cop") if self.node.p("grf_topic") else ())
+        keys = ("object", "com", "bos", "feet") + (("grf", "cop") if self.node.p("grf_topic") else ())
         assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp for k in keys))
         n = self.node.counters["keypoint_frames"]
         self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person(palm)])))
@@ -129,30 +133,31 @@ def _pt(x, y, z):
 def test_node_grasp_lift_hold_release(ros_context, forces):
     """With measured forces (GRF + CoP topics) and without: then the balance cue uses the CoP
     calibrated on the frames before the grasp (off the BoS centroid here)."""
-    h = Harness(ros_context, **({} if forces else {"grf_topic": "", "cop_topic": ""}))
+    h = Harness(ros_context, **({} if forces else {"grf_topic": "", "cop_topic": "", "use_kinematic": False}))
     try:
         stamps = {}
-        for k in range(75):
-            if k < 10:
+        # standing 1.5 s (calibrates the CoP reference: > calib_guard_s before the lift)
+        for k in range(110):
+            if k < 45:
                 z, palm = 1.0, [0.0, -0.4, 0.8]          # hand away, object on the table
-            elif k < 20:
+            elif k < 55:
                 z, palm = 1.0, [0.45, -0.18, 1.0]        # hand at the object, not lifted
-            elif k < 60:
+            elif k < 95:
                 z, palm = 1.1, [0.45, -0.18, 1.1]        # lifted, held still
             else:
                 z, palm = 1.0, [0.0, -0.4, 0.8]          # put down, hand away
             stamps[k] = h.frame(k, z, palm)
-            if k == 19:
+            if k == 54:
                 h.spin_until(lambda: False, 0.05)
                 assert h.inertia == [] and h.estimates == []   # nothing before the lift
         assert h.spin_until(lambda: len(h.estimates) == h.node.counters["estimates"] and len(h.inertia) ==
                             h.node.counters["estimates"])
         n = len(h.inertia)
-        # carried from ~k 21 (low-passed lift > 2 cm) to the release ~0.2 s after the put-down
-        # at k 60 (the height low-pass lags a 10 cm step by ~0.35 s)
+        # carried from ~k 56 (low-passed lift > 2 cm) to the release ~0.2 s after the put-down
+        # at k 95 (the height low-pass lags a 10 cm step by ~0.35 s)
         assert 35 <= n <= 47
         got = [stamp_to_ns(m.header.stamp) for m in h.inertia]
-        assert set(got) <= {stamps[k] for k in range(20, 68)}       # only carried frames
+        assert set(got) <= {stamps[k] for k in range(55, 103)}      # only carried frames
         last = estimate_from_msg(h.estimates[-1])
         assert last["lo_kg"] < MO < last["hi_kg"] and last["hands"] == (False, True)
         sb = h.node.last_estimate.cues["static_balance"]
@@ -160,18 +165,20 @@ def test_node_grasp_lift_hold_release(ros_context, forces):
             assert last["mass_kg"] == pytest.approx(MO, abs=0.3)
             assert set(last["cues"]) >= {"static_balance", "grf_load"} and sb.note == "measured CoP"
         else:
-            assert sb.note.startswith("CoP reference") and sb.mass_kg == pytest.approx(MO, abs=1e-3)
+            assert sb.note.startswith("CoP reference") and "sole points" in sb.note
+            assert sb.mass_kg == pytest.approx(MO, abs=1e-3)
             assert "grf_load" not in last["cues"]
         assert h.inertia[-1].inertia.m == pytest.approx(last["mass_kg"], abs=1e-4)
         assert h.node.counters["grasps"] == 1 and h.node.counters["releases"] == 1
         vals = {kv.key: kv.value for kv in h.node.diagnostics_status().values}
         assert vals["carried"] == "False" and vals["estimates"] == str(n)
         # another person: its own body topics, the old ones are dropped
-        h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 + 80 * DT, "cam", [_person([0, 0, 1], "fghij")])))
+        h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 + 120 * DT, "cam", [_person([0, 0, 1], "fghij")])))
         assert h.spin_until(lambda: h.node._followed == "fghij")
         assert h.node._body_topic_names == {"com": "/humans/bodies/fghij/com",
-                                            "bos": "/humans/bodies/fghij/base_of_support"}
-        assert "com" not in h.node._latest and len(h.node._body_subs) == 2
+                                            "bos": "/humans/bodies/fghij/base_of_support",
+                                            "feet": "/humans/bodies/fghij/contacts"}
+        assert "com" not in h.node._latest and len(h.node._body_subs) == 3
     finally:
         h.close()
 

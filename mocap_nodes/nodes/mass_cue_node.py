@@ -18,7 +18,11 @@ Inputs (all topics are parameters):
   as ``<bodies_prefix>/<id>/<name>`` (REP-155, what the physics node publishes; ``<id>`` =
   ``person_id``, or, when that is empty, the followed person of the keypoint frames: the
   subscriptions move with it and a change of person resets the estimator); an absolute
-  name (leading ``/``) is used as is. Optional measured forces: total ground reaction force (geometry_msgs/WrenchStamped,
+  name (leading ``/``) is used as is. Likewise ``feet_topic`` (default ``contacts``, the
+  physics node's sole point cloud: x, y, z of every sole point, in contact or not; empty =
+  off): their mean is the foot reference of the CoP calibration (steadier than the BoS
+  centre). Frames without the object carried calibrate the person's CoP offset
+  (:func:`mocap_nodes.core.mass.cop_reference`). Optional measured forces: total ground reaction force (geometry_msgs/WrenchStamped,
   world, ``grf_topic``) and centre of pressure (PointStamped, ``cop_topic``), e.g. force
   plates. Do not feed the physics stage's own GRF there: it balances the body alone and
   carries no information on the object (see :mod:`mocap_nodes.core.mass`).
@@ -52,6 +56,7 @@ from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, palm_poin
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
 from mocap_nodes.ros_io.mass import estimate_to_msgs, mass_topics
+from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 
 from .base import MocapNode, run_node
 
@@ -75,6 +80,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "com_topic": ("com", "geometry_msgs/PointStamped body-only CoM, world; relative = <bodies_prefix>/<id>/<name>"),
     "support_polygon_topic": ("base_of_support", "geometry_msgs/PolygonStamped base of support, world; "
                                                  "relative = <bodies_prefix>/<id>/<name>"),
+    "feet_topic": ("contacts", "sensor_msgs/PointCloud2 sole points x, y, z (world; the physics node's contacts) "
+                               "for the CoP reference; relative = <bodies_prefix>/<id>/<name>; empty = BoS centre"),
     "grf_topic": ("", "optional measured total GRF (geometry_msgs/WrenchStamped, world); empty = none"),
     "cop_topic": ("", "optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none"),
     "body_mass_kg": (70.0, "person's body mass [kg] (the body model's)"),
@@ -209,12 +216,20 @@ class MassCueNode(MocapNode):
         self.active = True
 
     # -- inputs ------------------------------------------------------------------------------
+    def _on_feet(self, msg: PointCloud2) -> None:
+        arr = self.decode(lambda m: pointcloud2_to_array(m, required=("x", "y", "z")), msg, "sole point cloud")
+        if arr is not None and arr.size:
+            self._latest["feet"] = (stamp_to_ns(msg.header.stamp),
+                                    np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).reshape(-1, 3).astype(float))
+
     def _body_topics(self, pid: str) -> Optional[dict]:
-        """``{"com": topic, "bos": topic}`` of person ``pid`` (relative names under
+        """``{"com": topic, "bos": topic[, "feet": topic]}`` of person ``pid`` (relative names under
         ``<bodies_prefix>/<pid>/``); None when a relative name needs an id and ``pid`` is empty."""
         out = {}
-        for key, par in (("com", "com_topic"), ("bos", "support_polygon_topic")):
+        for key, par in (("com", "com_topic"), ("bos", "support_polygon_topic"), ("feet", "feet_topic")):
             name = str(self.p(par))
+            if not name and key == "feet":
+                continue
             if not name.startswith("/"):
                 if not pid:
                     return None
@@ -230,13 +245,15 @@ class MassCueNode(MocapNode):
         for sub in self._body_subs:
             self.destroy_subscription(sub)
         self._body_subs = []
-        self._latest.pop("com", None)
-        self._latest.pop("bos", None)
+        for key in ("com", "bos", "feet"):
+            self._latest.pop(key, None)
         self._body_topic_names = topics
         if topics is not None:
             self._body_subs = [self.create_subscription(PointStamped, topics["com"], self._store("com"), self._rel),
                                self.create_subscription(PolygonStamped, topics["bos"], self._store("bos"), self._rel)]
-            self.get_logger().info(f"body inputs: {topics['com']}, {topics['bos']}")
+            if "feet" in topics:
+                self._body_subs.append(self.create_subscription(PointCloud2, topics["feet"], self._on_feet, self._rel))
+            self.get_logger().info(f"body inputs: {', '.join(topics.values())}")
 
 
     def _store(self, key: str):
@@ -338,7 +355,8 @@ class MassCueNode(MocapNode):
             return
         # every frame with body data: not carried ones calibrate the CoP reference
         est = self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding, self._fresh("cop", stamp),
-                                                     self._fresh("grf", stamp)), hs.carried)
+                                                     self._fresh("grf", stamp), self._fresh("feet", stamp)),
+                                    hs.carried)
         if est is None:
             return
         inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")))
@@ -349,11 +367,12 @@ class MassCueNode(MocapNode):
         self._lat_ms.append((time.perf_counter() - t0) * 1e3)
 
     @staticmethod
-    def _mass_frame(stamp_ns: int, com: PointStamped, obj, bos: PolygonStamped, holding, cop=None, grf=None) -> MassFrame:
+    def _mass_frame(stamp_ns: int, com: PointStamped, obj, bos: PolygonStamped, holding, cop=None, grf=None,
+                    feet=None) -> MassFrame:
         return MassFrame(stamp_ns * 1e-9, [com.point.x, com.point.y, com.point.z], obj,
                          np.array([[p.x, p.y] for p in bos.polygon.points], float).reshape(-1, 2), holding,
                          None if cop is None else [cop.point.x, cop.point.y, cop.point.z],
-                         None if grf is None else float(grf.wrench.force.z))
+                         None if grf is None else float(grf.wrench.force.z), feet)
 
     # -- diagnostics ---------------------------------------------------------------------------
     def diagnostics_values(self):
