@@ -23,8 +23,11 @@ Breakdowns (issue 5 accuracy study; the keys above stay those of the default con
   single-image result per landmark model and test-time variant: ``single`` (as MediaPipe),
   ``flip`` (``flip_average``), ``refine1`` / ``refine2`` (``roi_refine_passes``) and
   ``refine1_flip``;
-* ``landmark_ms_p50_by_model``: latency of each landmark model alone (one core);
-* ``pipeline_fps_640x480_by_variant``: tracking-mode fps of the other models / flip averaging;
+* ``landmark_ms_p50_by_model``: latency of each landmark model alone (one core), ``wall``
+  and ``cpu`` (process CPU time: without the waiting for a core shared with other work);
+* ``pipeline_fps_640x480_by_variant``: tracking-mode fps (``wall``, ``cpu``) of each model
+  with and without flip averaging, the six pipelines interleaved frame by frame on the
+  same sequence (``pipeline_fps_640x480_cpu_time``: the default's CPU-time fps);
 * ``astronaut_roi_sensitivity``: the full model on ROIs perturbed from the detector's by
   scale x0.92..1.08 and centre shifts of +-2 % of the side: per landmark the spread
   (max distance from the median prediction) and min/median/max error - how much of the
@@ -132,30 +135,42 @@ def _roi_sensitivity(pipe, astro: np.ndarray, labels: dict) -> dict:
     return out
 
 
-def _latency(session, input_name: str, x: np.ndarray, n: int) -> list:
+def _latency(session, input_name: str, x: np.ndarray, n: int) -> tuple[list, list]:
+    """Per-run wall and process-CPU times [ms] of ``session`` on ``x`` (after 3 warm-ups)."""
     for _ in range(3):
         session.run(None, {input_name: x})
-    lat = []
+    wall, cpu = [], []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         session.run(None, {input_name: x})
-        lat.append((time.perf_counter() - t0) * 1000.0)
-    return lat
+        wall.append((time.perf_counter() - t0) * 1000.0)
+        cpu.append((time.process_time() - c0) * 1000.0)
+    return wall, cpu
 
 
-def _tracking_fps(pipe, frame, frames: int):
-    """(fps, frames with a person, detector runs) of ``pipe`` in tracking mode."""
-    pipe.reset()
-    pipe.process(frame(0))
-    det0 = pipe.stats["detector_runs"]
-    seen = 0
-    dt = 0.0
+def _tracking_fps(pipes: dict, frame, frames: int) -> dict:
+    """Tracking-mode timing of several pipelines on the same sequence, interleaved frame by
+    frame (so that other load on a shared machine affects all alike). Per pipeline:
+    ``wall`` fps, ``cpu`` fps (process CPU time only: what the core would give without the
+    waiting for other processes), ``wall_s``, ``seen`` (frames with a person) and
+    ``detector_runs``."""
+    acc = {}
+    for k, pipe in pipes.items():
+        pipe.reset()
+        pipe.process(frame(0))
+        acc[k] = {"wall_s": 0.0, "cpu_s": 0.0, "seen": 0, "det0": pipe.stats["detector_runs"]}
     for i in range(frames):
         f = frame(i)
-        t0 = time.perf_counter()
-        seen += len(pipe.process(f).persons) > 0
-        dt += time.perf_counter() - t0
-    return frames / dt, dt, int(seen), int(pipe.stats["detector_runs"] - det0)
+        for k, pipe in pipes.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            n = len(pipe.process(f).persons)
+            a = acc[k]
+            a["wall_s"] += time.perf_counter() - t0
+            a["cpu_s"] += time.process_time() - c0
+            a["seen"] += n > 0
+    return {k: {"wall": frames / a["wall_s"], "cpu": frames / a["cpu_s"], "wall_s": a["wall_s"],
+                "seen": int(a["seen"]), "detector_runs": int(pipes[k].stats["detector_runs"] - a["det0"])}
+            for k, a in acc.items()}
 
 
 def run(frames: int = 300) -> dict:
@@ -191,12 +206,12 @@ def _run(frames: int, pinned: str) -> dict:
     # 2. landmark model alone (the pipeline's own session)
     lm = pipe.landmarks
     x = lm.crop(astro, Roi(256, 256, 512, 512, 0.0)).astype(np.float32)[None] / 255.0
-    lat = _latency(lm.session, lm.input_name, x, 100)
+    lat, lat_cpu = _latency(lm.session, lm.input_name, x, 100)
 
     # 2b. for reference: the unpruned model (with the unused segmentation head)
     from mocap_nodes.core.keypoints.blazepose import make_session
     full = make_session(M.verified_model_path(M.LANDMARK_MODELS["full"]), 1)
-    lat_full = _latency(full, lm.input_name, x, 50)
+    lat_full, _ = _latency(full, lm.input_name, x, 50)
     del full
 
     # 3. pipeline fps, tracking mode, 640x480 sequence (person moving 0..40 px); frames are
@@ -209,30 +224,38 @@ def _run(frames: int, pinned: str) -> dict:
         f[16:464, 60 + dx:508 + dx] = small
         return f
 
-    fps, dt, seen, det_runs = _tracking_fps(pipe, frame, frames)
+    t = _tracking_fps({"full": pipe}, frame, frames)["full"]
+    fps, fps_cpu, dt, seen, det_runs = t["wall"], t["cpu"], t["wall_s"], t["seen"], t["detector_runs"]
     rss_default = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     # 4. breakdowns: per model and test-time variant (accuracy, latency, tracking fps)
     by_model, ms_by_model = {}, {}
-    fps_by_variant = {"full": round(fps, 1)}
     sensitivity = _roi_sensitivity(pipe, astro, labels)
+
+    def p50(v):
+        return round(float(np.percentile(v, 50)), 2)
+
+    timed = {}
     for name in ("lite", "full", "heavy"):
         p = pipe if name == "full" else BlazePosePipeline(PipelineConfig(landmark_model=name, num_threads=1, id_seed=0))
         by_model[name] = _variants(p, astro, labels)
-        ms_by_model[name] = (round(float(np.percentile(lat, 50)), 2) if name == "full" else
-                             round(float(np.percentile(_latency(p.landmarks.session, lm.input_name, x, 30), 50)), 2))
-        if name != "full":
-            fps_by_variant[name] = round(_tracking_fps(p, frame, frames // 2)[0], 1)
-        q = BlazePosePipeline(PipelineConfig(landmark_model=name, num_threads=1, id_seed=0, flip_average=True))
-        fps_by_variant[f"{name}_flip"] = round(_tracking_fps(q, frame, frames // 2)[0], 1)
-        del p, q
+        w, c = (lat, lat_cpu) if name == "full" else _latency(p.landmarks.session, lm.input_name, x, 30)
+        ms_by_model[name] = {"wall": p50(w), "cpu": p50(c)}
+        timed[name] = p
+        timed[f"{name}_flip"] = BlazePosePipeline(PipelineConfig(landmark_model=name, num_threads=1,
+                                                                 id_seed=0, flip_average=True))
+    fps_by_variant = {k: {"wall": round(v["wall"], 1), "cpu": round(v["cpu"], 1)}
+                      for k, v in _tracking_fps(timed, frame, frames // 3).items()}
+    del timed
 
     res = {
         "landmark_ms_p50": round(float(np.percentile(lat, 50)), 2),
         "landmark_ms_p90": round(float(np.percentile(lat, 90)), 2),
+        "landmark_cpu_ms_p50": p50(lat_cpu),
         "landmark_ms_p50_with_segmentation_head": round(float(np.percentile(lat_full, 50)), 2),
         "landmark_model_variant": "full, segmentation head pruned at load (as the pipeline runs it)",
         "pipeline_fps_640x480": round(fps, 1),
+        "pipeline_fps_640x480_cpu_time": round(fps_cpu, 1),
         "pipeline_ms_mean_640x480": round(dt / frames * 1000.0, 2),
         "pipeline_frames": frames,
         "pipeline_frames_with_person": seen,
