@@ -16,19 +16,21 @@ MACS's qualitative findings (``mocap_nodes.core.mass``). That prior's "both hand
 heavier" matches the generator's 3 kg switch by construction (both follow MACS): its
 figures here are optimistic and are reported separately (``*_fused`` vs ``*_physics``).
 
-Methods (``scenarios.<record>.<method>``; each runs :class:`MassEstimator` over the record
-and scores the estimate of the last carried frame before the put-down):
+Methods (``scenarios.<record>.<method>``; each runs :class:`MassEstimator` over the record -
+every frame with body data, flagged carried or not - and scores the estimate of the last
+carried frame before the put-down):
 
 * ``gt_forces``: upper bound with force plates: GT body CoM, GT object position, CoP and
   vertical GRF from MuJoCo's contact forces, GT hand landmarks; cues static balance
   (measured CoP) + GRF load + kinematic prior.
-* ``gt_kinematics_physics`` / ``gt_kinematics_fused``: GT body and object but no forces:
-  static balance about the BoS centroid (CoP prior), without / with the kinematic prior.
+* ``gt_kinematics_physics`` / ``gt_kinematics_fused``: GT body, sole points and object but
+  no forces: static balance about the CoP reference (calibrated on the frames before the
+  lift, ``mocap_nodes.core.mass.cop_reference``), without / with the kinematic prior.
 * ``pipeline_physics`` / ``pipeline_fused``: what the monocular pipeline sees: the
   frontal camera through ``bench.monocular.MonocularErrorModel`` (error seed
   ``error_seed_for(<record>)``), the Stage I kinematic fit (``KinematicFitter``, default
   params) -> body CoM (pinocchio, body model of the known height/mass), hand landmarks and
-  foot points (BoS = feet within 5 cm of the floor); the object position is the GT object
+  sole points (BoS = sole points within 5 cm of the floor; all four for the CoP reference); the object position is the GT object
   position plus :data:`OBJECT_NOISE` standing in for ArUco (no rendered images: the ArUco
   path itself is tested in ``test/test_aruco.py``). No forces (the physics stage balances
   the body alone, so its GRF carries no information about the object).

@@ -14,10 +14,17 @@ Cues, each a likelihood of the object mass ``m`` [kg] (:class:`CueEstimate`):
    residual accelerations of those frames enter through the two-point-mass ZMP form
    ``sum_i m_i [(x_i - p)(g + a_i,z) - z_i a_i,xy] = 0`` (the body's angular momentum about
    its own CoM is neglected). ``p`` is the
-   measured CoP when forces are available (force plates, simulation), otherwise the centroid
-   of the base of support (BoS) with a 1-sigma uncertainty of ``cop_prior_sigma_fraction``
-   x the BoS extent along the lever direction (default 1/sqrt(12): CoP uniform over the BoS).
-   This prior is weak by construction: a 1 cm CoP error is ~m_body / 40 kg at a 0.4 m lever.
+   measured CoP when forces are available (force plates, simulation); otherwise the
+   *CoP reference* (differential balance, :func:`cop_reference`): standing still without
+   the object before the lift, the CoP is the body CoM's ground projection, so the offset
+   ``r0 = c - f`` of the CoM from a foot point ``f`` (mean of the sole points, else the BoS
+   centre) measured then - in the same, possibly biased, body estimate - gives
+   ``p = f + r0`` in the hold, cancelling the constant errors of the body fit and the
+   person's own stance offset (assumption: the CoP stays put relative to the feet, up to
+   ``cop_shift_sigma_m``). Without a reference: the centroid of the base of support (BoS)
+   with a 1-sigma uncertainty of ``cop_prior_sigma_fraction`` x the BoS extent along the
+   lever direction (default 1/sqrt(12): CoP uniform over the BoS). That prior is weak by
+   construction: a 1 cm CoP error is ~m_body / 40 kg at a 0.4 m lever.
 2. ``grf_load`` (dynamics, needs a measured vertical GRF): Newton for person + object,
    ``F_z = m_body (g + a_com,z) + m (g + a_obj,z)`` while the object is carried (no other
    support), least squares over every held frame (lifting and holding). Accelerations come
