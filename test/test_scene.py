@@ -213,7 +213,10 @@ def test_extra_contact_points_on_seat(body, surface):
     for e in extra:
         M = data.oMf[model.getFrameId(e.link_frame)]
         x = M.rotation @ np.asarray(e.p_link) + M.translation
-        assert abs(box.distance(x[None])[0]) < 0.02
+        # on the seat surface; other points may be inside it (the hanging hands of this pose
+        # reach into the box: penetration counts as contact)
+        dist = box.distance(x[None])[0]
+        assert (abs(dist) < 0.02) if "thigh" in e.link_frame else (dist < 0.02)
         assert np.linalg.norm(e.normal_world) == pytest.approx(1.0) and e.normal_world[2] > 0.5
     with pytest.raises(ParameterError):
         extra_contact_points(surface, c, q, max_per_link=0)

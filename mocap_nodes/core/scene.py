@@ -554,13 +554,26 @@ class ContactParams:
     rule and its values here are choices, see docs/scene.md).
 
     distance_sigma_m = 0.02 [m]: p_dist = exp(-0.5 (d / sigma)^2) for signed distance d > 0,
-      1 for d <= 0 (touching or penetrating).
+      1 for d <= 0 (touching or penetrating), where the closest scene feature is a support
+      (outward normal n_z > support_normal_min_z = 0.7: floor, seat, table top).
+    non_support_margin_m = 0.02 [m], non_support_sigma_m = 0.01 [m]: against other features
+      (a table front, a wall) p_dist = exp(-0.5 (max(d + margin, 0) / sigma)^2): the gap to a
+      vertical face is the poorly observed depth direction (root error ~5 cm) while the height
+      above a support is fixed by the localisation's support contacts, so such a contact needs
+      the estimate to reach into the face (measured: thighs 1-2 cm in front of a table were
+      flagged in 30-50 % of the frames, true gap 5-8 cm).
     max_distance_m = 0.06 [m]: points farther than this have probability 0.
-    speed_sigma_mps = 0.15 [m/s]: p_static = exp(-0.5 (v_t / sigma)^2) of the tangential speed
-      relative to the static scene (static contacts do not slide; HULC's labelling uses static
-      contacts, PhysCap's rule 5 cm/s for feet at 3.4.2, widened for noisy estimates).
+    speed_sigma_mps = 1.0 [m/s]: p_static = exp(-0.5 (v_t / sigma)^2) of the tangential speed
+      relative to the static scene: a contact is released by gross sliding (a swinging foot
+      moves at 2-4 m/s). Not tighter: the fitted feet of a monocular estimate move ~0.15 m/s
+      (up to 0.5 m/s) while the true feet are planted, and a tighter value lost those contacts
+      (bench scene F1 0.84 -> 0.80 at 0.3 m/s). Static contacts (for pinning) are the
+      stricter ``static`` flag of :class:`DenseContacts` (``static_speed_mps``).
+    static_speed_mps = 0.3 [m/s]: a contact point is static when its tangential speed over the
+      window is below this.
     normal_min_cos = -0.2: p_normal = clip((c - c_min) / (1 - c_min), 0, 1) with
-      c = -n_body . n_scene (1 = facing each other).
+      c = -n_body . n_scene (1 = facing each other); 1 for penetrating points (d < 0: the
+      surfaces intersect, whatever the point's own normal).
     on_threshold = 0.6, off_threshold = 0.4: hysteresis of the per-point contact state.
     map_radius_m = 0.05 [m], map_sigma_m = 0.025 [m]: scene points within the radius of a
       body contact point get probability p_body exp(-0.5 (r / sigma)^2) (max over points).
@@ -572,7 +585,11 @@ class ContactParams:
     """
     distance_sigma_m: float = 0.02
     max_distance_m: float = 0.06
-    speed_sigma_mps: float = 0.3
+    speed_sigma_mps: float = 1.0
+    static_speed_mps: float = 0.3
+    support_normal_min_z: float = 0.7
+    non_support_margin_m: float = 0.02
+    non_support_sigma_m: float = 0.01
     normal_min_cos: float = -0.2
     on_threshold: float = 0.6
     off_threshold: float = 0.4
@@ -582,8 +599,13 @@ class ContactParams:
     link_min_points: int = 1
 
     def validated(self) -> "ContactParams":
-        for n in ("distance_sigma_m", "max_distance_m", "speed_sigma_mps", "map_radius_m", "map_sigma_m"):
+        for n in ("distance_sigma_m", "max_distance_m", "speed_sigma_mps", "static_speed_mps", "map_radius_m",
+                  "map_sigma_m", "non_support_sigma_m"):
             check_finite_positive(n, getattr(self, n))
+        if not (math.isfinite(self.non_support_margin_m) and self.non_support_margin_m >= 0):
+            raise ParameterError(f"non_support_margin_m: expected >= 0, got {self.non_support_margin_m}")
+        if not -1.0 <= self.support_normal_min_z <= 1.0:
+            raise ParameterError(f"support_normal_min_z: expected in [-1, 1], got {self.support_normal_min_z}")
         if not -1.0 <= self.normal_min_cos < 1.0:
             raise ParameterError(f"normal_min_cos: expected in [-1, 1), got {self.normal_min_cos}")
         if not 0.0 < self.off_threshold <= self.on_threshold < 1.0:
@@ -607,7 +629,8 @@ class DenseContacts:
     Scene map: ``scene_index`` (K,) indices into ``scene.points_world`` with
     ``scene_probability`` (K,) > 0 (all other scene points 0).
     Penetration: ``penetration_ratio`` = fraction of body points with d < -tol,
-    ``max_penetration_m`` [m] (>= 0).
+    ``max_penetration_m`` [m] (>= 0). ``static`` (N,) bool: contact points whose tangential
+    speed is below ``ContactParams.static_speed_mps`` (not sliding; False on the first frame).
     """
     stamp_s: float
     points: BodyPoints
@@ -622,6 +645,7 @@ class DenseContacts:
     scene_probability: np.ndarray
     penetration_ratio: float
     max_penetration_m: float
+    static: Optional[np.ndarray] = None
 
     def scene_contact_points(self, scene: SceneGeometry, threshold: float = 0.5) -> np.ndarray:
         """World scene points (K', 3) with map probability > ``threshold`` (HULC's C_en)."""
@@ -650,10 +674,12 @@ class DenseContactEstimator:
         """Stateless part: (probability, signed distance, scene normal, tangential speed)."""
         P = self.params
         d, n_s = scene.signed_distance(bp.points_world)
-        p_d = np.where(d <= 0.0, 1.0, np.exp(-0.5 * (np.maximum(d, 0.0) / P.distance_sigma_m) ** 2))
+        support = n_s[:, 2] > P.support_normal_min_z
+        p_d = np.where(support, np.exp(-0.5 * (np.maximum(d, 0.0) / P.distance_sigma_m) ** 2),
+                       np.exp(-0.5 * (np.maximum(d + P.non_support_margin_m, 0.0) / P.non_support_sigma_m) ** 2))
         p_d[d > P.max_distance_m] = 0.0
         c = -np.einsum("ni,ni->n", bp.normals_world, n_s)
-        p_n = np.clip((c - P.normal_min_cos) / (1.0 - P.normal_min_cos), 0.0, 1.0)
+        p_n = np.where(d < 0.0, 1.0, np.clip((c - P.normal_min_cos) / (1.0 - P.normal_min_cos), 0.0, 1.0))
         if velocity_world is None:
             vt = np.full(d.shape, np.nan)
             p_v = np.ones_like(d)
@@ -683,9 +709,10 @@ class DenseContactEstimator:
         regions = {r: any(links.get(k, False) for k in ls) for r, ls in REGIONS.items()}
         s_idx, s_p = self.scene_map(bp.points_world[self._state], prob[self._state], scene)
         pen = d < -self.penetration_tol_m
+        static = self._state & (np.nan_to_num(vt, nan=np.inf) < P.static_speed_mps)
         return DenseContacts(float(stamp_s), bp, prob, self._state.copy(), d, n_s, vt, links, regions,
                              s_idx, s_p, float(np.mean(pen)) if d.size else 0.0,
-                             float(max(0.0, -np.min(d))) if d.size else 0.0)
+                             float(max(0.0, -np.min(d))) if d.size else 0.0, static)
 
     def scene_map(self, contact_points_world: np.ndarray, contact_prob: np.ndarray,
                   scene: SceneGeometry) -> tuple[np.ndarray, np.ndarray]:

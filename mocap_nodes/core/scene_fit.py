@@ -570,6 +570,10 @@ class CollisionResolver:
         model = surface.model
         self._lo = np.asarray(model.lowerPositionLimit[7:], float)
         self._hi = np.asarray(model.upperPositionLimit[7:], float)
+        # (35, njoints): hinge DoF i moves the points attached to joint j
+        self._moves = np.zeros((model.nq - 7, model.njoints), bool)
+        for j in range(2, model.njoints):
+            self._moves[model.idx_qs[j] - 7, list(model.subtrees[j])] = True
 
     def _samples(self, centres: np.ndarray, n_each: int, psi: float, jw: np.ndarray) -> np.ndarray:
         P = self.params
@@ -618,12 +622,14 @@ class CollisionResolver:
     def resolve(self, q_opt, scale: float, scene: SceneGeometry, uv_px, confidence, K, T_world_cam,
                 image_size: tuple, contact_mask: Optional[np.ndarray] = None,
                 prev_contact_points_world: Optional[np.ndarray] = None,
-                q_prev: Optional[np.ndarray] = None) -> ResolveResult:
+                q_prev: Optional[np.ndarray] = None, pinned_mask: Optional[np.ndarray] = None) -> ResolveResult:
         """Resolve body-scene penetration of ``q_opt`` (42,) at body scale ``scale``.
 
         ``contact_mask`` (N,) body contact points (C_bo, for L_con and L_sli),
         ``prev_contact_points_world`` (|C_bo|, 3) their previous positions, ``q_prev`` (42,)
         the previous frame's result (temporal term); 2D keypoints as in the localiser.
+        ``pinned_mask`` (N,) body points in static contact: the joints that move them are not
+        sampled (a planted foot keeps its leg's angles; only root and other joints vary).
         """
         P = self.params
         q_opt = np.asarray(q_opt, float)
@@ -644,6 +650,10 @@ class CollisionResolver:
             c_prev = np.asarray(prev_contact_points_world, float)
             check_shape("prev_contact_points_world", c_prev, (cidx.size, 3))
         jw = hinge_confidence(self.surface, conf)
+        if pinned_mask is not None:
+            pm = np.asarray(pinned_mask, bool)
+            check_shape("pinned_mask", pm, (self.surface.num_points,))
+            jw = np.where(self._moves[:, np.unique(self.surface.joint_id[pm])].any(axis=1), 1.0, jw)
         args = (h, scene, uv, conf, size, K, T_cw, q_opt, q_prev, cidx, c_prev)
         cost0, inside0, d0 = self._score(q_opt[None], *args, P.lambda_data)
         n_eval = 1
@@ -735,6 +745,20 @@ class TrackerParams:
     previous, uncorrected root holds the solution back: a lag of several windows; the
     blend below already keeps the output continuous). ``min_contact_frames`` = 1: windows with fewer frames with body contacts are skipped (no
     scene evidence). ``resolve`` = True runs the collision resolution on every frame.
+    ``pin_static`` = True: static-contact pinning (an addition to HULC). Body points in static
+    contact with a support (``DenseContacts.static``, scene normal n_z > 0.7) keep the scene
+    anchor where the contact began; each frame the root translation (after the localisation,
+    before the collision resolution) is shifted by the mean tangential offset of the anchored
+    points from their anchors, so that neither the per-frame localisation nor the jitter of
+    the input makes a planted foot or a seated thigh slide. Anchors are dropped when the
+    point leaves static contact, and all are re-set when the offset would exceed
+    ``pin_max_offset_m`` = 0.1 m (a lost anchor must not hold the body away from the 2D
+    evidence); without anchors the offset decays to 0 over ``ramp_frames``. Anchors move with
+    a window correction that changes by more than ``pin_follow_correction_m`` = 0.05 m (a
+    relocalisation, e.g. the first scale/depth fix; smaller window-to-window changes are the
+    localiser's noise and are held) and creep towards the estimate's contact points at
+    ``pin_creep_rate_hz`` (default 0: measured 1 /s made the bench's slide error 11.6 -> 14.4 mm
+    and F1 0.86 -> 0.79; following every window correction: 13.8 mm).
     """
     window: int = 5
     scale_history: int = 30
@@ -744,12 +768,22 @@ class TrackerParams:
     scale_prior_weight: float = 0.01
     per_frame_root: bool = True
     resolve: bool = True
+    pin_static: bool = True
+    pin_max_offset_m: float = 0.1
+    pin_creep_rate_hz: float = 0.0
+    pin_follow_correction_m: float = 0.05
+    pin_support_normal_min_z: float = 0.7
 
     def validated(self) -> "TrackerParams":
         for n in ("window", "scale_history", "min_contact_frames", "ramp_frames"):
             v = getattr(self, n)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ParameterError(f"{n}: expected an integer >= 1, got {v!r}")
+        check_finite_positive("pin_max_offset_m", self.pin_max_offset_m)
+        if not (math.isfinite(self.pin_follow_correction_m) and self.pin_follow_correction_m >= 0):
+            raise ParameterError(f"pin_follow_correction_m: expected >= 0, got {self.pin_follow_correction_m}")
+        if not (math.isfinite(self.pin_creep_rate_hz) and self.pin_creep_rate_hz >= 0):
+            raise ParameterError(f"pin_creep_rate_hz: expected >= 0, got {self.pin_creep_rate_hz}")
         return self
 
 
@@ -806,6 +840,11 @@ class SceneContactTracker:
         self._c_prev: Optional[np.ndarray] = None
         self._c_mask_prev: Optional[np.ndarray] = None
         self._last_root: Optional[np.ndarray] = None
+        self._anchor_idx = np.zeros(0, int)      # pinned body points
+        self._anchor_x = np.zeros((0, 3))        # their scene anchors [m, world]
+        self._anchor_n = np.zeros((0, 3))        # scene normals there
+        self._pin = np.zeros(3)                  # current pin offset of the root [m]
+        self._stamp_prev: Optional[float] = None
 
     @property
     def scale(self) -> float:
@@ -844,7 +883,10 @@ class SceneContactTracker:
         if self._ramp < self.params.ramp_frames:  # blend to the new correction (no root jumps)
             self._ramp += 1
             a = self._ramp / self.params.ramp_frames
-            self._corr = (1 - a) * self._corr_from + a * self._corr_to
+            corr = (1 - a) * self._corr_from + a * self._corr_to
+            if np.linalg.norm(self._corr_to - self._corr_from) > self.params.pin_follow_correction_m:
+                self._anchor_x = self._anchor_x + (corr - self._corr)  # a relocalisation moves the anchors
+            self._corr = corr
         qc = self._shift(q)
         h = self.scale
         if self.params.per_frame_root and self._scales:
@@ -855,21 +897,72 @@ class SceneContactTracker:
                                         multistart=False)
             if res1.success and res1.n_body_contacts[0] > 0:
                 qc = res1.q[0]
+        if self.params.pin_static:
+            if self._anchor_idx.size and self._stamp_prev is not None and stamp_s > self._stamp_prev:
+                # anchors creep towards where the current estimate puts their points
+                a = 1.0 - math.exp(-self.params.pin_creep_rate_hz * (stamp_s - self._stamp_prev))
+                self._anchor_x += a * (self.surface.pose(qc, h).points_world[self._anchor_idx] + self._pin
+                                       - self._anchor_x)
+            qc = self._pinned(qc, h)
+        self._stamp_prev = float(stamp_s)
         rr = None
         if self.params.resolve:
             cm = self._c_mask_prev
             rr = self.resolver.resolve(qc, h, self.scene, uv, conf, K, T_world_cam, image_size,
                                        contact_mask=cm, prev_contact_points_world=self._c_prev,
-                                       q_prev=self._q_prev)
+                                       q_prev=self._q_prev, pinned_mask=self._pinned_mask())
             qc = rr.q
+            if self.params.pin_static and self._anchor_idx.size:
+                # the resolution's root / joint changes must not make the anchors slide either
+                qc = self._pinned(qc, h)
         bp = self.surface.pose(qc, h)
         dc = self.estimator.update(bp, self.scene, stamp_s)
+        if self.params.pin_static:
+            self._update_anchors(dc)
         self._c_mask_prev = dc.contact.copy()
         self._c_prev = bp.points_world[dc.contact].copy()
         self._q_prev = qc.copy()
         self._last_root = qc[:3].copy()
         extra = extra_contact_points(self.surface, dc, qc, scale=h)
         return SceneFrameResult(float(stamp_s), q.copy(), qc, h, qc[:3] - q[:3], dc, rr, localized, extra)
+
+    def _pinned(self, q: np.ndarray, h: float) -> np.ndarray:
+        """``q`` with its root shifted by the mean tangential offset of the anchored points."""
+        P = self.params
+        out = np.array(q, float)
+        if self._anchor_idx.size:
+            X = self.surface.pose(out, h).points_world[self._anchor_idx]
+            e = self._anchor_x - X
+            e -= np.einsum("ni,ni->n", e, self._anchor_n)[:, None] * self._anchor_n
+            off = e.mean(axis=0)
+            if np.linalg.norm(off) > P.pin_max_offset_m:
+                self._anchor_idx = np.zeros(0, int)  # re-anchor from this frame on
+                self._anchor_x, self._anchor_n = np.zeros((0, 3)), np.zeros((0, 3))
+                off = np.zeros(3)
+            self._pin = off
+        else:
+            self._pin = self._pin * (1.0 - 1.0 / P.ramp_frames)
+        out[:3] += self._pin
+        return out
+
+    def _pinned_mask(self) -> Optional[np.ndarray]:
+        if not (self.params.pin_static and self._anchor_idx.size):
+            return None
+        m = np.zeros(self.surface.num_points, bool)
+        m[self._anchor_idx] = True
+        return m
+
+    def _update_anchors(self, dc) -> None:
+        """Keep the anchors of points still in static support contact, anchor new ones where
+        they are now."""
+        st = dc.static if dc.static is not None else np.zeros_like(dc.contact)
+        idx = np.flatnonzero(st & (dc.scene_normal_world[:, 2] > self.params.pin_support_normal_min_z))
+        keep = np.isin(self._anchor_idx, idx)
+        ax, an, ai = self._anchor_x[keep], self._anchor_n[keep], self._anchor_idx[keep]
+        new = idx[~np.isin(idx, ai)]
+        self._anchor_idx = np.r_[ai, new].astype(int)
+        self._anchor_x = np.r_[ax, dc.points.points_world[new]]
+        self._anchor_n = np.r_[an, dc.scene_normal_world[new]]
 
     def _shift(self, q: np.ndarray) -> np.ndarray:
         out = np.array(q, float)
