@@ -103,7 +103,7 @@ class MassParams:
     use_static_balance: bool = True
     use_grf: bool = True
     max_episode_s: float = 30.0          #: frames older than this in a hold are dropped (bounded cost)
-    use_cop_reference: bool = True       #: no measured CoP: the CoP calibrated before the grasp
+    use_cop_reference: bool = True       #: no measured CoP: the CoP calibrated before the lift
                                          #: (:func:`cop_reference`) instead of the BoS centroid
     calib_window_s: float = 1.0          #: the last this many seconds of static unloaded frames
     calib_min_s: float = 0.5             #: fewer static unloaded seconds: no reference
@@ -111,7 +111,7 @@ class MassParams:
     calib_guard_s: float = 1.0           #: ... and at least this long before it: the grip's
                                          #: loading phase (load shared with the support) and
                                          #: the lift detection lag
-    calib_max_feet_shift_m: float = 0.05 #: BoS centre moved more than this since: reference void
+    calib_max_feet_shift_m: float = 0.05 #: foot point moved more than this since: reference void
     cop_shift_sigma_m: float = 0.005     #: 1-sigma change of the person's own CoP offset
                                          #: (relative to the feet) between quiet stance and hold
 
