@@ -567,8 +567,9 @@ class ContactParams:
       relative to the static scene: a contact is released by gross sliding (a swinging foot
       moves at 2-4 m/s). Not tighter: the fitted feet of a monocular estimate move ~0.15 m/s
       (up to 0.5 m/s) while the true feet are planted, and a tighter value lost those contacts
-      (bench scene F1 0.84 -> 0.80 at 0.3 m/s). Static contacts (for pinning) are the
-      stricter ``static`` flag of :class:`DenseContacts` (``static_speed_mps``).
+      (bench scene, estimator re-run on stored tracker poses: F1 0.84 -> 0.80 at 0.3 m/s).
+      Static contacts (for pinning) are the stricter ``static`` flag of
+      :class:`DenseContacts` (``static_speed_mps``).
     static_speed_mps = 0.3 [m/s]: a contact point is static when its tangential speed over the
       window is below this.
     normal_min_cos = -0.2: p_normal = clip((c - c_min) / (1 - c_min), 0, 1) with
