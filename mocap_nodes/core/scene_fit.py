@@ -575,12 +575,13 @@ class CollisionResolver:
         for j in range(2, model.njoints):
             self._moves[model.idx_qs[j] - 7, list(model.subtrees[j])] = True
 
-    def _samples(self, centres: np.ndarray, n_each: int, psi: float, jw: np.ndarray) -> np.ndarray:
+    def _samples(self, centres: np.ndarray, n_each: int, psi: float, jw: np.ndarray,
+                 rot: float = 1.0) -> np.ndarray:
         P = self.params
         S = centres.shape[0] * n_each
         Q = np.repeat(centres, n_each, axis=0)
         Q[:, :3] += psi * self._rng.uniform(-P.root_range_m, P.root_range_m, (S, 3))
-        dphi = psi * self._rng.uniform(-P.root_rot_range_rad, P.root_rot_range_rad, (S, 3))
+        dphi = rot * psi * self._rng.uniform(-P.root_rot_range_rad, P.root_rot_range_rad, (S, 3))
         Q[:, 3:7] = _quat_mul_xyzw(_axis_angle_to_quat_xyzw(dphi), Q[:, 3:7])  # world-axes offset
         Q[:, 7:] += psi * (1.0 - jw) * self._rng.uniform(-P.joint_range_rad, P.joint_range_rad, (S, jw.size))
         Q[:, 7:] = np.clip(Q[:, 7:], self._lo, self._hi)
@@ -628,8 +629,9 @@ class CollisionResolver:
         ``contact_mask`` (N,) body contact points (C_bo, for L_con and L_sli),
         ``prev_contact_points_world`` (|C_bo|, 3) their previous positions, ``q_prev`` (42,)
         the previous frame's result (temporal term); 2D keypoints as in the localiser.
-        ``pinned_mask`` (N,) body points in static contact: the joints that move them are not
-        sampled (a planted foot keeps its leg's angles; only root and other joints vary).
+        ``pinned_mask`` (N,) body points in static contact: the joints that move them and the
+        root rotation are not sampled (a planted foot keeps its leg's angles; the root
+        translation and the other joints vary).
         """
         P = self.params
         q_opt = np.asarray(q_opt, float)
@@ -650,9 +652,12 @@ class CollisionResolver:
             c_prev = np.asarray(prev_contact_points_world, float)
             check_shape("prev_contact_points_world", c_prev, (cidx.size, 3))
         jw = hinge_confidence(self.surface, conf)
-        if pinned_mask is not None:
-            pm = np.asarray(pinned_mask, bool)
+        rot = 1.0
+        pm = None if pinned_mask is None else np.asarray(pinned_mask, bool)
+        if pm is not None:
             check_shape("pinned_mask", pm, (self.surface.num_points,))
+        if pm is not None and pm.any():
+            rot = 0.0  # a root rotation would swing the pinned points about the root
             jw = np.where(self._moves[:, np.unique(self.surface.joint_id[pm])].any(axis=1), 1.0, jw)
         args = (h, scene, uv, conf, size, K, T_cw, q_opt, q_prev, cidx, c_prev)
         cost0, inside0, d0 = self._score(q_opt[None], *args, P.lambda_data)
@@ -673,14 +678,14 @@ class CollisionResolver:
                 near = np.flatnonzero(d0[0] < reach)
                 if near.size > P.max_test_points:  # keep the ones closest to (deepest in) the scene
                     near = np.sort(near[np.argsort(d0[0, near])[: P.max_test_points]])
-                Q = self._samples(q_opt[None], P.n_samples, float(psi), jw)
+                Q = self._samples(q_opt[None], P.n_samples, float(psi), jw, rot)
                 cost, inside, _ = self._score(Q, *args, P.lambda_data, near)
                 n_eval += Q.shape[0]
                 ok = np.flatnonzero(inside <= P.gamma_points)
                 if ok.size == 0:
                     continue
                 elites = Q[ok[np.argsort(cost[ok])[: P.elites]]]
-                Q2 = np.concatenate([elites, self._samples(elites, P.n_samples // P.elites, float(psi), jw)])
+                Q2 = np.concatenate([elites, self._samples(elites, P.n_samples // P.elites, float(psi), jw, rot)])
                 cost2, inside2, _ = self._score(Q2, *args, P.lambda_data, near)
                 n_eval += Q2.shape[0]
                 ok2 = np.flatnonzero(inside2 <= P.gamma_points)
