@@ -576,11 +576,11 @@ class CollisionResolver:
             self._moves[model.idx_qs[j] - 7, list(model.subtrees[j])] = True
 
     def _samples(self, centres: np.ndarray, n_each: int, psi: float, jw: np.ndarray,
-                 rot: float = 1.0) -> np.ndarray:
+                 rot: float = 1.0, root=1.0) -> np.ndarray:
         P = self.params
         S = centres.shape[0] * n_each
         Q = np.repeat(centres, n_each, axis=0)
-        Q[:, :3] += psi * self._rng.uniform(-P.root_range_m, P.root_range_m, (S, 3))
+        Q[:, :3] += root * psi * self._rng.uniform(-P.root_range_m, P.root_range_m, (S, 3))
         dphi = rot * psi * self._rng.uniform(-P.root_rot_range_rad, P.root_rot_range_rad, (S, 3))
         Q[:, 3:7] = _quat_mul_xyzw(_axis_angle_to_quat_xyzw(dphi), Q[:, 3:7])  # world-axes offset
         Q[:, 7:] += psi * (1.0 - jw) * self._rng.uniform(-P.joint_range_rad, P.joint_range_rad, (S, jw.size))
@@ -629,9 +629,12 @@ class CollisionResolver:
         ``contact_mask`` (N,) body contact points (C_bo, for L_con and L_sli),
         ``prev_contact_points_world`` (|C_bo|, 3) their previous positions, ``q_prev`` (42,)
         the previous frame's result (temporal term); 2D keypoints as in the localiser.
-        ``pinned_mask`` (N,) body points in static contact: the joints that move them and the
-        root rotation are not sampled (a planted foot keeps its leg's angles; the root
-        translation and the other joints vary).
+        ``pinned_mask`` (N,) body points in static contact: the sampling first varies only
+        the joints that do not move them (no root offsets: a planted foot keeps its place and
+        its leg's angles; e.g. a hand is moved out of a table), and samples everything only
+        if that finds no penetration-free pose (measured: the sampled frames moved planted
+        feet by 28 mm horizontally, 14 mm vertically). The first pass still offsets the root
+        vertically (the pinned points rest on supports; a foot in the floor is lifted).
         """
         P = self.params
         q_opt = np.asarray(q_opt, float)
@@ -652,13 +655,12 @@ class CollisionResolver:
             c_prev = np.asarray(prev_contact_points_world, float)
             check_shape("prev_contact_points_world", c_prev, (cidx.size, 3))
         jw = hinge_confidence(self.surface, conf)
-        rot = 1.0
+        jw_pin = None
         pm = None if pinned_mask is None else np.asarray(pinned_mask, bool)
         if pm is not None:
             check_shape("pinned_mask", pm, (self.surface.num_points,))
         if pm is not None and pm.any():
-            rot = 0.0  # a root rotation would swing the pinned points about the root
-            jw = np.where(self._moves[:, np.unique(self.surface.joint_id[pm])].any(axis=1), 1.0, jw)
+            jw_pin = np.where(self._moves[:, np.unique(self.surface.joint_id[pm])].any(axis=1), 1.0, jw)
         args = (h, scene, uv, conf, size, K, T_cw, q_opt, q_prev, cidx, c_prev)
         cost0, inside0, d0 = self._score(q_opt[None], *args, P.lambda_data)
         n_eval = 1
@@ -670,32 +672,48 @@ class CollisionResolver:
             n_eval += 1
             if in_t[0] <= P.gamma_points:
                 best_q, resolved = q_t, True
-        if not resolved:
-            for psi in range(1, P.max_psi + 1):
-                # only points that a sample can bring into the scene are evaluated: root offsets
-                # <= psi * range * sqrt(3), plus joint offsets moving points by <= near_margin_m
-                reach = h * (psi * (P.root_range_m * math.sqrt(3.0) + P.root_rot_range_rad * 2.0)) + P.near_margin_m
-                near = np.flatnonzero(d0[0] < reach)
-                if near.size > P.max_test_points:  # keep the ones closest to (deepest in) the scene
-                    near = np.sort(near[np.argsort(d0[0, near])[: P.max_test_points]])
-                Q = self._samples(q_opt[None], P.n_samples, float(psi), jw, rot)
-                cost, inside, _ = self._score(Q, *args, P.lambda_data, near)
-                n_eval += Q.shape[0]
-                ok = np.flatnonzero(inside <= P.gamma_points)
-                if ok.size == 0:
-                    continue
-                elites = Q[ok[np.argsort(cost[ok])[: P.elites]]]
-                Q2 = np.concatenate([elites, self._samples(elites, P.n_samples // P.elites, float(psi), jw, rot)])
-                cost2, inside2, _ = self._score(Q2, *args, P.lambda_data, near)
-                n_eval += Q2.shape[0]
-                ok2 = np.flatnonzero(inside2 <= P.gamma_points)
-                k = ok2[np.argmin(cost2[ok2])]
-                best_q, resolved = Q2[k].copy(), True
+        # pinned points first: sample only the root-free, unpinned joints; then everything
+        # (pinned points rest on supports: the root may still move along the vertical)
+        modes = [(jw_pin, 0.0, np.array([0.0, 0.0, 1.0])), (jw, 1.0, np.ones(3))] if jw_pin is not None \
+            else [(jw, 1.0, np.ones(3))]
+        for jw_m, rot, root in modes:
+            if resolved:
                 break
+            best_q, psi, resolved, n = self._search(q_opt, args, d0[0], h, jw_m, rot, root)
+            n_eval += n
         best_q = self._refine(best_q, args)
         cost_f, inside_f, d_f = self._score(best_q[None], *args, P.lambda_data)
         return ResolveResult(best_q, int(inside0[0]), int(inside_f[0]), float(max(0.0, -d0.min())),
                              float(max(0.0, -d_f.min())), float(cost_f[0]), int(psi), resolved, n_eval)
+
+    def _search(self, q_opt, args, d0, h, jw, rot, root):
+        """Sampling with growing psi (root translation offsets scaled per axis by ``root`` (3,),
+        root rotation by ``rot``, joint weights ``jw``): (best q, psi, resolved, samples
+        evaluated)."""
+        P = self.params
+        n_eval = 0
+        for psi in range(1, P.max_psi + 1):
+            # only points that a sample can bring into the scene are evaluated: root offsets
+            # <= psi * range * sqrt(3), plus joint offsets moving points by <= near_margin_m
+            reach = h * (psi * (np.linalg.norm(root) * P.root_range_m + rot * P.root_rot_range_rad * 2.0)) \
+                + P.near_margin_m
+            near = np.flatnonzero(d0 < reach)
+            if near.size > P.max_test_points:  # keep the ones closest to (deepest in) the scene
+                near = np.sort(near[np.argsort(d0[near])[: P.max_test_points]])
+            Q = self._samples(q_opt[None], P.n_samples, float(psi), jw, rot, root)
+            cost, inside, _ = self._score(Q, *args, P.lambda_data, near)
+            n_eval += Q.shape[0]
+            ok = np.flatnonzero(inside <= P.gamma_points)
+            if ok.size == 0:
+                continue
+            elites = Q[ok[np.argsort(cost[ok])[: P.elites]]]
+            Q2 = np.concatenate([elites, self._samples(elites, P.n_samples // P.elites, float(psi), jw, rot, root)])
+            cost2, inside2, _ = self._score(Q2, *args, P.lambda_data, near)
+            n_eval += Q2.shape[0]
+            ok2 = np.flatnonzero(inside2 <= P.gamma_points)
+            k = ok2[np.argmin(cost2[ok2])]
+            return Q2[k].copy(), psi, True, n_eval
+        return q_opt, P.max_psi, False, n_eval
 
     def _refine(self, q: np.ndarray, args) -> np.ndarray:
         """Short gradient refinement of the root translation (L_sam with lambda_data = 1 towards
