@@ -80,8 +80,11 @@ def test_free_fall_no_grf_gravity_acceleration(body, stage):
     assert r.q[2] < q[2]  # it falls
 
 
-def test_contact_no_penetration_no_sliding_under_jitter(body):
-    p = PhysicsParams()
+@pytest.mark.parametrize("drift_rate", [0.0, None])
+def test_contact_no_penetration_no_sliding_under_jitter(body, drift_rate):
+    """Eq. 3.8 (rate 0): planted feet move at most sigma per axis; with the default target
+    creep (contact_drift_*) at most sigma + contact_drift_max_mps, and they stay put."""
+    p = PhysicsParams() if drift_rate is None else PhysicsParams(contact_drift_rate_hz=drift_rate)
     stage = PhysicsStage(body, p)
     q0 = body.neutral_q()
     stage.reset(q0)
@@ -100,14 +103,15 @@ def test_contact_no_penetration_no_sliding_under_jitter(body):
         max_step = max(max_step, float(np.linalg.norm(pts[:, :2] - prev[:, :2], axis=1).max()))
         prev = pts
     assert min_h > -1e-3  # no penetration beyond 1 mm
-    # |v_t|, |v_b| <= sigma per axis (eq. 3.8): at most sqrt(2) sigma in the plane
-    assert max_step <= math.sqrt(2.0) * p.sliding_sigma_mps * DT + 1e-4
+    # |v_t|, |v_b| <= sigma (+ creep) per axis: at most sqrt(2) x that in the plane
+    drift = p.contact_drift_max_mps if p.contact_drift_rate_hz > 0 else 0.0
+    assert max_step <= math.sqrt(2.0) * (p.sliding_sigma_mps + drift) * DT + 1e-4
     assert np.linalg.norm(prev[:, :2] - start[:, :2], axis=1).max() < 0.03
 
 
 def test_planted_feet_creep_towards_a_displaced_target(body):
     """contact_drift_*: feet planted 8 cm from where the kinematic target has them move
-    towards it (at most sigma + contact_drift_max_mps per axis); with rate 0 they stay."""
+    towards it (at most sigma + contact_drift_max_mps per axis); with rate 0 only at sigma."""
     q0 = body.neutral_q()
     start = q0.copy()
     start[0] += 0.08
@@ -127,7 +131,8 @@ def test_planted_feet_creep_towards_a_displaced_target(body):
             prev = pts
         dist[rate] = float(np.linalg.norm(prev[:, :2] - target_pts[:, :2], axis=1).max())
         assert max_step <= math.sqrt(2.0) * (p.sliding_sigma_mps + p.contact_drift_max_mps) * DT + 1e-4
-    assert dist[0.0] > 0.05
+    # rate 0: the plain eq. 3.8 bound lets them slide at most sqrt(2) sigma x 2 s = 5.7 cm
+    assert dist[0.0] > 0.08 - math.sqrt(2.0) * PhysicsParams().sliding_sigma_mps * 50 * DT - 1e-3
     assert dist[PhysicsParams().contact_drift_rate_hz] < 0.5 * dist[0.0]
 
 

@@ -24,6 +24,11 @@ Per frame, the model configuration ``q`` (pinocchio free flyer, world frame) min
   (h_pred = h_1 + (h_1 - h_2) dt / dt_prev).
 * ``E_depth``: w_depth ( e_z . (h(q) - h_1) )^2 [m^2], the root's depth variation along the
   camera optical axis ``e_z`` (the direction monocular estimates are worst in).
+* ``E_floor`` (addition; used when contact flags are passed to :meth:`KinematicFitter.fit`
+  and ``w_floor`` > 0): w_floor sum_j h_j(q)^2 [m^2] over the sole contact points
+  Stage II flags, h_j = height above the floor (world z): a foot in contact is on the floor.
+  Monocular depth ambiguity otherwise lets the fit bend hips and knees towards the camera
+  with the feet hovering centimetres above the floor, which the physics stage cannot stand on.
 * regularisers: w_joint_prev || theta - theta_prev ||^2 + w_joint_rest || theta ||^2 [rad^2]
   on the 35 joint angles (keeps weakly observed DoF, e.g. forearm pronation, stable).
 
@@ -123,6 +128,11 @@ class FitParams:
       w_smooth: root acceleration term (deviation from the constant-velocity prediction).
       w_depth: root depth-variation term along the optical axis.
       w_joint_prev / w_joint_rest: joint-angle regularisers towards the previous frame / zero.
+      w_floor: E_floor, flagged sole contact points onto the floor (0 = off, the thesis).
+        Default 10 (bench physics 12-record subset, 2026-12-17, one_euro output / physics:
+        0: MPJPE 48.8 / 62.7 mm, root error 67.3 / 66.7 mm, foot sliding 11.1 / 9.9 mm;
+        1: 47.1 / 62.5, 49.4 / 49.0, 10.6 / 5.5; 10: 45.5 / 67.7, 39.7 / 40.9, 10.3 / 3.5
+        with the thesis physics gains).
     Robustness:
       huber_ik_m [m], huber_proj_px [px]: Huber thresholds of the per-landmark residual norms.
       confidence_threshold: landmarks with confidence below it are ignored (weights = c above).
@@ -155,6 +165,7 @@ class FitParams:
     w_depth: float = 0.3
     w_joint_prev: float = 1e-4
     w_joint_rest: float = 1e-5
+    w_floor: float = 10.0
     huber_ik_m: float = 0.15
     huber_proj_px: float = 25.0
     confidence_threshold: float = 0.3
@@ -178,7 +189,7 @@ class FitParams:
 
     def validated(self) -> "FitParams":
         """Return self after checking every value; raises :class:`ParameterError`."""
-        nonneg = ("w_smooth", "w_depth", "w_joint_prev", "w_joint_rest", "tolerance")
+        nonneg = ("w_smooth", "w_depth", "w_joint_prev", "w_joint_rest", "tolerance", "w_floor")
         pos = ("w_ik", "ik_depth_weight", "w_proj", "max_gap_s", "reinit_ik_m", "huber_ik_m", "huber_proj_px", "reinit_reproj_px",
                "max_valid_reproj_px", "lm_damping", "one_euro_min_cutoff_hz",
                "one_euro_d_cutoff_hz")
@@ -275,6 +286,7 @@ class _Frame:
     w_pr_i: np.ndarray = None
     h_pred: Optional[np.ndarray] = None  # constant-velocity root prediction [m]
     h_prev: Optional[np.ndarray] = None  # previous root [m]
+    floor_mask: Optional[np.ndarray] = None  # (4,) sole contact points pulled onto the floor
 
 
 class KinematicFitter:
@@ -351,7 +363,7 @@ class KinematicFitter:
 
     # ------------------------------------------------------------------ main entry
     def fit(self, kp: PersonKeypoints, K: "CameraIntrinsics | np.ndarray", T_world_cam: np.ndarray,
-            stamp_s: float) -> FitResult:
+            stamp_s: float, contact_flags: Optional[np.ndarray] = None) -> FitResult:
         """Fit one frame.
 
         kp: the person's keypoints (uv_px (33, 2) [px], confidence (33,), xyz_rel_cam_m (33, 3)
@@ -359,6 +371,8 @@ class KinematicFitter:
         T_world_cam (4, 4): camera pose in the world (z up, floor z = 0); stamp_s [s], strictly
         increasing. If ``T_world_cam`` changes between calls (e.g. the ground plane estimate
         was updated) the warm start is moved with the camera and the output filter restarts.
+        contact_flags: (4,) Stage II contact decisions of the sole points (l_heel,
+        l_forefoot, r_heel, r_forefoot) for E_floor (used when ``w_floor`` > 0), or None.
 
         Raises InputShapeError / InputValueError for malformed inputs (NaN landmarks are not
         an error: they are treated as missing) and StampError for non-increasing stamps.
@@ -395,6 +409,11 @@ class KinematicFitter:
             return self._invalid(t, n_landmarks=int(mask.sum()))
         self._initial_scale(xyz, mask)
         fr = self._frame(xyz, uv, conf, mask, K, T_wc)
+        if contact_flags is not None and p.w_floor > 0.0:
+            flags = np.asarray(contact_flags, dtype=bool).reshape(-1)
+            if flags.shape != (len(self._contact_fids),):
+                raise InputShapeError(f"contact_flags: expected shape ({len(self._contact_fids)},), got {flags.shape}")
+            fr.floor_mask = flags if flags.any() else None
 
         reinit = False
         q0 = self._q
@@ -626,6 +645,9 @@ class KinematicFitter:
             parts.append(math.sqrt(p.w_smooth) * (h - fr.h_pred))
         if fr.h_prev is not None and p.w_depth > 0:
             parts.append(np.array([math.sqrt(p.w_depth) * fr.ez_w @ (h - fr.h_prev)]))
+        if fr.floor_mask is not None:
+            h_c, J_c = self._floor_heights(q, fr.floor_mask, jac)
+            parts.append(math.sqrt(p.w_floor) * h_c)
         r = np.concatenate(parts)
         if not jac:
             return r, None
@@ -643,7 +665,22 @@ class KinematicFitter:
             jparts.append(math.sqrt(p.w_smooth) * Jh)
         if fr.h_prev is not None and p.w_depth > 0:
             jparts.append(math.sqrt(p.w_depth) * (fr.ez_w @ Jh)[None])
+        if fr.floor_mask is not None:
+            jparts.append(math.sqrt(p.w_floor) * J_c)
         return r, np.vstack(jparts)
+
+    def _floor_heights(self, q: np.ndarray, mask: np.ndarray, jac: bool):
+        """World heights (k,) [m] of the masked sole contact points and, with ``jac`` (joint
+        Jacobians of q already computed by :meth:`_landmarks_jac`), their rows (k, nv)."""
+        m, d = self.model, self.data
+        if not jac:
+            pin.forwardKinematics(m, d, q)
+        fids = [f for f, on in zip(self._contact_fids, mask) if on]
+        h = np.array([pin.updateFramePlacement(m, d, f).translation[2] for f in fids])
+        if not jac:
+            return h, None
+        J = np.array([pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[2] for f in fids])
+        return h, J
 
     def _joint_reg(self, q: np.ndarray):
         """Joint regulariser: cost, gradient and Hessian diagonal on the 35 joint DoF."""

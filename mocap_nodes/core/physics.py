@@ -73,8 +73,13 @@ class PhysicsParams:
     """Parameters of Stage III. Defaults are the dissertation's values where it gives one.
 
     Gains (3.5.1 "Implementation", "used in all experiments"):
-      kp_joint / kd_joint = 300 / 20 [1/s^2, 1/s]: all joints.
-      kp_root_angular / kd_root_angular = 340 / 30: root orientation.
+      kp_joint / kd_joint = 900 / 60 [1/s^2, 1/s]: all joints (thesis: 300 / 20).
+      kp_root_angular / kd_root_angular = 1000 / 60: root orientation (thesis: 340 / 30).
+        The thesis gains lag the joints by ~1-2 frames at walking frequencies; with Stage I's
+        E_floor (FitParams.w_floor = 10) and w_track_root_angular = 100, bench physics
+        (12-record subset, 2026-12-17): 300/20 + 340/30: MPJPE 62.2 mm, GRF 51.3 % BW,
+        e_smooth 10.6 mm; 900/60: 56.9, 50.1, 8.9; + root 1000/60: 56.0, 49.7, 8.5;
+        joints 2500/100: 56.2 mm but GRF 64 % BW and root residual 7.2 % BW (not taken).
       kp_root_linear / kd_root_linear = 500 / 50: root position (thesis: 1000 / 80). Stage I's
         root jitters 4-10 mm frame to frame, which kp = 1000 turns into +-50 % BW of force
         noise; 1000 / 80 -> 500 / 50 (damping ratio ~1.1) on bench physics (with the other
@@ -100,8 +105,8 @@ class PhysicsParams:
         floor "touch" it: only they get the tangential (no-slide) bounds (addition: a flagged
         foot still hovering within psi would otherwise be frozen in the air at the wrong
         place; synthetic walk MPJPE 21.8 -> 17.7 mm) and, with grf_touching_only, forces.
-      contact_drift_rate_hz = 1.0 [1/s], contact_drift_max_mps = 0.1 [m/s],
-        contact_drift_deadband_m = 0.02 [m]: a touching link's no-slide bounds are widened
+      contact_drift_rate_hz = 5.0 [1/s], contact_drift_max_mps = 0.1 [m/s],
+        contact_drift_deadband_m = 0.0 [m]: a touching link's no-slide bounds are widened
         towards its kinematic target position by rate x (horizontal offset beyond the
         dead band), at most max (addition; rate 0 = the plain +-sigma of eq. 3.8). Without
         it a foot planted at a wrong place (e.g. the first frame's estimate) stays there
@@ -110,7 +115,19 @@ class PhysicsParams:
         physics: MPJPE 64.4 -> 61.7 mm, PA 31.0 -> 29.9, MPE 17.2 -> 16.3, sliding 10.2 ->
         10.2 mm. The dead band keeps target jitter from sliding planted feet (0 / 0.01 m:
         MPJPE 61.1 / 61.4, but 2 mm root jitter then slides a standing foot faster than
-        sigma); rate 3: 61.3; max 0.3 m/s: 60.5 (without dead band; not taken).
+        sigma); rate 3: 61.3; max 0.3 m/s: 60.5 (without dead band; not taken). Re-measured
+        with the current defaults (12-record subset): rate 1 / dead band 0.02 m: MPJPE 55.5
+        mm, sliding 4.0 mm; rate 3 / 0: 53.9, 4.7; rate 5 / 0: 53.8, 5.0 (taken); rate 10,
+        max 0.3 m/s: 52.3, 5.7 (sliding above 0.5 x one_euro's 10.3 mm).
+      contact_target_speed_mps = 0.5 [m/s]: a Stage-II-flagged link whose kinematic target
+        moves over the floor faster than this (its positions low-passed at
+        target_velocity_cutoff_hz, so that frame-to-frame jitter does not count) is treated
+        as not in contact
+        (addition: 3.4.2 defines contacts by height *and* velocity; the learned contact
+        estimator flags the low swing foot of the MuJoCo walks, precision 0.77, and a swing
+        foot held planted lagged its target by 10+ cm: walk large MPJPE 88.5 -> 75.3 mm;
+        subset MPJPE 56.0 -> 55.5 mm; 0.25 m/s: 62.6 mm, it frees planted feet on target
+        jitter). None = off.
       grf_touching_only = False: True = GRF only at touching active links (addition;
         False = eq. 3.5's active set, flagged links up to psi above the floor included).
         Tried against forces at hovering links lifting the body; made the real-pipeline
@@ -188,6 +205,17 @@ class PhysicsParams:
         model's sole width (~4 cm). 0 = the thesis' single point per link, which cannot hold
         a roll moment in single support (the character then tips sideways unless the root
         residual holds it).
+    Tracking weights (eq. 3.9 weighs every DoF's ||qdd - qdd_des|| alike):
+      w_track_root_angular = 100: weight of the root orientation rows of the tracking term
+        (all other DoF 1; addition). When planted feet and the joint targets are not
+        consistent (monocular targets never are), the thesis' equal weights let the QP tilt
+        the whole body (physics root 4-5 deg mean, up to 20 deg, from its target), which
+        costs every landmark; with a heavy root weight the legs absorb it. Subset MPJPE
+        67.7 -> 62.4 (10) -> 62.2 mm (100), with the thesis gains.
+      grf_angular_momentum_scale = 1.0: eq. 3.6 is solved about the CoM with the rate of the
+        centroidal angular momentum dL/dt scaled by this (1 = the root rows as printed; the
+        same balance). 0 (quasi-static CoP): GRF 55.1 -> 52.6 % BW, MPJPE +0.5 mm; the
+        force error is not dominated by dL/dt noise (docs/physics.md), so left at 1.
     Misc (not in the thesis):
       feedforward_acceleration = False: True includes qdd_kin of eq. 3.4 (finite
         differences of the target velocity across frames); off by default because the
@@ -215,10 +243,10 @@ class PhysicsParams:
         the scene stage, like a Stage-II-flagged sole point). A frame with scene contacts skips the pose correction (its base of
         support is not the feet alone).
     """
-    kp_joint: float = 300.0
-    kd_joint: float = 20.0
-    kp_root_angular: float = 340.0
-    kd_root_angular: float = 30.0
+    kp_joint: float = 900.0
+    kd_joint: float = 60.0
+    kp_root_angular: float = 1000.0
+    kd_root_angular: float = 60.0
     kp_root_linear: float = 500.0
     kd_root_linear: float = 50.0
     iterations: int = 4
@@ -234,10 +262,11 @@ class PhysicsParams:
     penetration_recovery_max_mps: float = 0.1
     liftoff_sigma_mps: Optional[float] = 0.02
     liftoff_target_speed_mps: float = 0.1
+    contact_target_speed_mps: Optional[float] = 0.5
     sliding_height_m: float = 0.01
-    contact_drift_rate_hz: float = 1.0
+    contact_drift_rate_hz: float = 5.0
     contact_drift_max_mps: float = 0.1
-    contact_drift_deadband_m: float = 0.02
+    contact_drift_deadband_m: float = 0.0
     grf_touching_only: bool = False
     nonpenetration_all_points: bool = True
     w_tau_joint: float = 1e-4
@@ -247,6 +276,8 @@ class PhysicsParams:
     grf_contact_consistent: bool = True
     grf_moment_weight: Optional[float] = None
     grf_temporal_weight: float = 0.0
+    grf_angular_momentum_scale: float = 1.0
+    w_track_root_angular: float = 100.0
     pose_correction: bool = True
     lean_rate: float = 10.0
     lean_done_rad: float = 0.05
@@ -279,10 +310,10 @@ class PhysicsParams:
                      "w_tau_joint", "grf_regularisation", "contact_force_threshold_N",
                      "floor_clearance_m", "sliding_height_m", "grf_temporal_weight",
                      "liftoff_target_speed_mps", "penetration_recovery_max_mps",
-                     "pose_correction_margin_m", "contact_drift_rate_hz",
+                     "pose_correction_margin_m", "contact_drift_rate_hz", "grf_angular_momentum_scale",
                      "contact_drift_max_mps", "contact_drift_deadband_m"):
             num(name, 0.0)
-        for name in ("max_step_s", "w_tau_root", "lean_rate", "lean_done_rad", "qp_tol",
+        for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "lean_rate", "lean_done_rad", "qp_tol",
                      "max_gap_s", "max_speed", "max_root_error_m"):
             num(name, 0.0, lo_open=True)
         num("contact_threshold", 0.0, hi=1.0)
@@ -295,6 +326,8 @@ class PhysicsParams:
             raise ParameterError(f"max_extra_contacts: expected an integer >= 0, got {self.max_extra_contacts!r}")
         if self.step_s is not None:
             num("step_s", 0.0, lo_open=True)
+        if self.contact_target_speed_mps is not None:
+            num("contact_target_speed_mps", 0.0, lo_open=True)
         if self.liftoff_sigma_mps is not None:
             num("liftoff_sigma_mps", 0.0)
         if self.grf_moment_weight is not None:
@@ -475,6 +508,7 @@ class PhysicsStage:
         #: actuated joint names in q/v order (pinocchio order, with the person-id suffix)
         self.joint_names = [model.names[i] for i in range(2, model.njoints)]
         self._fid = [model.getFrameId(n) for n in body.contact_frame_names]
+        self._total_mass = float(sum(model.inertias[i].mass for i in range(model.njoints)))
         self._sphere = self._contact_spheres(model, geom)
         p = self.params
         self._kp = np.full(self.nv, p.kp_joint)
@@ -506,7 +540,9 @@ class PhysicsStage:
         self._qps: dict[int, tuple[DenseQP, DenseQP]] = {}
         self._qp_pair(0)  # the sole points; a larger pair is built on the first scene contact
         self._edge_sign = np.array([1.0, -1.0])[None, :, None]
-        self._eye2 = 2.0 * np.eye(self.nv)
+        self._w_track = np.ones(self.nv)  # tracking weights of eq. 3.9 per DoF
+        self._w_track[3:6] = p.w_track_root_angular
+        self._eye2 = 2.0 * np.diag(self._w_track)
         self.counters = {k: 0 for k in COUNTER_KEYS}
         self._flags_for_balance = np.zeros(N_CONTACTS, bool)
         self._clear_state()
@@ -566,6 +602,7 @@ class PhysicsStage:
         self._prev_v_kin = None
         self._held_s = 0.0
         self._prev_tgt_h = None  # kinematic target contact heights of the previous frame [m]
+        self._prev_tgt_tb = None  # low-passed target link centres (plane t, b) [m]
         self._lam_prev = {}  # per QP size: previous sub-step's forces (contact axes)
         self._last = None
         self._corrector.reset()
@@ -724,12 +761,14 @@ class PhysicsStage:
                               R_world_contact=R, scene_point_world=np.array([r[4] for r in rows]),
                               frames=tuple(self.model.frames[r[1]].name for r in rows))
 
-    def _extra_geometry(self, X: _ExtraContacts) -> tuple[np.ndarray, np.ndarray]:
+    def _extra_geometry(self, X: _ExtraContacts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """At the last joint Jacobians / frame placements: scene gaps (K,) [m] (along each
-        normal, minus floor_clearance_m) and point Jacobians (K, 3, nv) in contact axes."""
+        normal, minus floor_clearance_m), point Jacobians (K, 3, nv) in contact axes and the
+        points (K, 3) [m, world]."""
         pin, model, data = self._pin, self.model, self.data
         K = len(X.fid)
         gap = np.empty(K)
+        P = np.empty((K, 3))
         J = np.empty((K, 3, self.nv))
         for i, fid in enumerate(X.fid):
             oMf = data.oMf[fid]
@@ -738,8 +777,9 @@ class PhysicsStage:
             J_lin = J6[:3] - _skew(r) @ J6[3:]
             R = X.R_world_contact[i]
             J[i] = R.T @ J_lin
-            gap[i] = float(R[:, 2] @ (oMf.translation + r - X.scene_point_world[i]))
-        return gap - self.params.floor_clearance_m, J
+            P[i] = oMf.translation + r
+            gap[i] = float(R[:, 2] @ (P[i] - X.scene_point_world[i]))
+        return gap - self.params.floor_clearance_m, J, P
 
     # ----------------------------------------------------------------- the physics loop
     def _simulate(self, q_tgt, v_tgt, a_tgt, flags, dt, corrected, fallback, extra=None) -> PhysicsResult:
@@ -768,8 +808,18 @@ class PhysicsStage:
         active = np.zeros(N_CONTACTS, bool)
         qdd = np.zeros(nv)
         h_tgt = self.contact_heights(q_tgt)[0]
-        if p.contact_drift_rate_hz > 0.0:  # target link centres (t, b plane axes) [m]
-            tb_tgt = np.array([self.data.oMf[f].translation for f in self._fid]) @ R_pl[:, :2]
+        tb_tgt = np.array([self.data.oMf[f].translation for f in self._fid]) @ R_pl[:, :2]  # [m]
+        if p.contact_target_speed_mps is not None:
+            # a flagged link whose target slides over the floor faster than this is moving,
+            # not planted (the contact definition of 3.4.2 needs a low velocity too); speed
+            # of the target positions low-passed at target_velocity_cutoff_hz (3 Hz if None)
+            if self._prev_tgt_tb is None:
+                self._prev_tgt_tb = tb_tgt
+            a = float(smoothing_factor(p.target_velocity_cutoff_hz or 3.0, dt))
+            tb_lp = self._prev_tgt_tb + a * (tb_tgt - self._prev_tgt_tb)
+            fast = np.linalg.norm(tb_lp - self._prev_tgt_tb, axis=1) / dt > p.contact_target_speed_mps
+            flags = flags & ~fast
+            self._prev_tgt_tb = tb_lp
         rising = ((h_tgt - self._prev_tgt_h) / dt > p.liftoff_target_speed_mps
                   if self._prev_tgt_h is not None else np.zeros(N_CONTACTS, bool))
         self._prev_tgt_h = h_tgt
@@ -829,8 +879,9 @@ class PhysicsStage:
             row_active = np.repeat(loaded, 4)
             pt_active = np.repeat(loaded, 2)
             J_pts = J_edge_pl  # (points, 3, nv), each in its contact axes (t, b, n)
+            P_pts, R_pts = geo.edge_world_m, None  # points [m, world]; contact axes (None: plane)
             if slots:  # scene contacts: rows t, b, n per slot; unused slots free / unloaded
-                gap_x, J_x = self._extra_geometry(extra)
+                gap_x, J_x, P_x = self._extra_geometry(extra)
                 touch_x = np.zeros(slots, bool)
                 touch_x[:K] = gap_x < p.sliding_height_m
                 Jx = np.zeros((slots, 3, nv))
@@ -850,16 +901,24 @@ class PhysicsStage:
                 row_active = np.concatenate([row_active, np.repeat(touch_x, 3)])
                 pt_active = np.concatenate([pt_active, touch_x])
                 J_pts = np.concatenate([J_edge_pl, Jx])
+                P_pts = np.concatenate([geo.edge_world_m, np.zeros((slots, 3))])
+                P_pts[N_POINTS:N_POINTS + K] = P_x
+                R_pts = np.concatenate([np.broadcast_to(R_pl, (N_POINTS, 3, 3)),
+                                        np.broadcast_to(np.eye(3), (slots, 3, 3))])
+                R_pts[N_POINTS:N_POINTS + K] = extra.R_world_contact
             J_edge_flat = J_pts.reshape(3 * n_pts, nv)
             # --- GRF QP (eq. 3.6)
             lam = np.zeros(3 * n_pts)
             if pt_active.any():
-                A6 = J_edge_flat[:, :6].T  # (6, 24): J_1^T R_pl per edge point
                 qdd_grf = qdd_des
                 if p.grf_contact_consistent:
                     qdd_grf = self._contact_consistent(q, rows[row_active], r0[row_active], qdd_des,
                                                        lo[row_active], hi[row_active], phi)
-                b6 = M[:6] @ qdd_grf + h_nle[:6]
+                if p.grf_angular_momentum_scale == 1.0:
+                    A6 = J_edge_flat[:, :6].T  # (6, 3 n_pts): J_1^T R per point
+                    b6 = M[:6] @ qdd_grf + h_nle[:6]
+                else:
+                    A6, b6 = self._centroidal_rows(q, v, qdd_grf, P_pts, R_pl if R_pts is None else R_pts)
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
                 grf.H.flat[::3 * n_pts + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
@@ -885,7 +944,7 @@ class PhysicsStage:
             JtL = lam @ J_edge_flat  # J^T G lambda
             MW = M * self._w
             pose.H[:] = self._eye2 + 2.0 * (MW @ M)
-            pose.g[:] = 2.0 * (MW @ (h_nle - JtL) - qdd_des)
+            pose.g[:] = 2.0 * (MW @ (h_nle - JtL) - self._w_track * qdd_des)
             pose.A[:] = phi * rows
             pose.lba[:] = lo - r0
             pose.uba[:] = hi - r0
@@ -960,6 +1019,26 @@ class PhysicsStage:
             edge_height_m=height[:, None] + E @ nrm,
             J_centre_plane=np.matmul(R_pl.T, J6[:, :3, :]),
             J_edge_plane=np.matmul(R_pl.T, J_edge).reshape(N_POINTS, 3, nv))
+
+    def _centroidal_rows(self, q, v, qdd, P_world, R_world_contact):
+        """Eq. 3.6's six equations written about the CoM in the world frame (the same
+        Newton-Euler balance of the whole body as the root rows M_1 qdd + c_1):
+        ``sum f_i = m (a_com - g)`` and ``sum (p_i - c) x f_i = s dL/dt`` with the rate of the
+        centroidal angular momentum scaled by ``grf_angular_momentum_scale`` = s. Returns
+        (A (6, 3 n), b (6,)) for forces in contact axes ``R_world_contact`` ((3, 3) for all
+        points or (n, 3, 3))."""
+        pin, model, data = self._pin, self.model, self.data
+        pin.computeCentroidalMomentumTimeVariation(model, data, q, v, qdd)
+        dh = data.dhg
+        c = data.com[0]
+        m = self._total_mass
+        b = np.concatenate([np.asarray(dh.linear) - m * np.asarray(model.gravity.linear),
+                            self.params.grf_angular_momentum_scale * np.asarray(dh.angular)])
+        R = np.broadcast_to(R_world_contact, (P_world.shape[0], 3, 3))
+        A = np.empty((6, P_world.shape[0], 3))
+        A[:3] = R.transpose(1, 0, 2)
+        A[3:] = np.matmul(_skew(P_world - c), R).transpose(1, 0, 2)
+        return A.reshape(6, -1), b
 
     def _contact_consistent(self, q, rows, r0, qdd_des, lo, hi, phi) -> np.ndarray:
         """qdd_des plus the acceleration that contact forces along the active velocity
