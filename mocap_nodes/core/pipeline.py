@@ -211,7 +211,6 @@ class PersonPipeline:
         self.physics = PhysicsStage(body, config.physics)
         self.geometric = GeometricContactEstimator(reference_height_m=np.zeros(4))
         self._scene_data = body.pinocchio[0].createData()
-        self._last_geometric_flags: Optional[np.ndarray] = None
         self.last_stamp_ns: Optional[int] = None
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks)
         self.timing = {"fit_s": 0.0, "contacts_s": 0.0, "physics_s": 0.0, "frames": 0}
@@ -231,11 +230,10 @@ class PersonPipeline:
             self.fitter.reset()
         self.last_stamp_ns = stamp_ns
         t0 = time.perf_counter()
-        flags = None  # Stage II contacts for the fit's E_floor: the node's, else the last geometric ones
-        if contacts is not None and contacts.valid:
-            flags = np.asarray(contacts.contact, bool)
-        elif self._last_geometric_flags is not None:
-            flags = self._last_geometric_flags
+        # Stage II contacts for the fit's E_floor: only the contact node's, which come from the
+        # keypoints; the geometric rule reads the fit's own sole heights, so feeding its
+        # flags back would hold any flagged foot on the floor for good
+        flags = np.asarray(contacts.contact, bool) if contacts is not None and contacts.valid else None
         fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags)
         t1 = time.perf_counter()
         source = "node"
@@ -245,7 +243,6 @@ class PersonPipeline:
             if fit.valid and np.all(np.isfinite(fit.q)):
                 feet = self.fitter.contact_points_world(fit.q)
                 contacts = self.geometric.update(stamp_ns, feet, fit.q[:3], self.person_id)
-                self._last_geometric_flags = np.asarray(contacts.contact, bool)
             else:
                 contacts = ContactEstimate(stamp_ns, self.person_id, np.zeros(4), np.zeros(4, bool),
                                            0.0, False, False, np.full((4, 3), np.nan))
