@@ -105,9 +105,9 @@ def test_seat_is_not_penetrated_by_a_target_below_it(body):
     assert r.extra_contact_force_world_N[:, 2].sum() > 0.9 * _weight(body)
 
 
-def test_seat_within_reach_is_sat_on(body):
-    """A seat 2 cm below the pelvis points: the body descends onto it and is carried once
-    within ``sliding_height_m`` of it (the same touching tolerance as the soles)."""
+def test_seat_within_psi_carries_the_weight(body):
+    """A seat 2 cm below the pelvis points: within psi (eq. 3.5, as for the soles) the
+    asserted contact carries the weight without the body sinking into the seat."""
     q0 = _raised_pose(body)
     stage = PhysicsStage(body, PhysicsParams())
     stage.reset(q0)
@@ -118,9 +118,18 @@ def test_seat_within_reach_is_sat_on(body):
         fz.append(r.extra_contact_force_world_N[:, 2].sum())
     assert r.fallback is None
     rest = r.q[2] - (q0[2] - 0.02)  # height above "pelvis points on the seat"
-    assert 0.0 <= rest <= PhysicsParams().sliding_height_m + 5e-3
+    assert -1e-3 <= rest <= PhysicsParams().contact_height_psi_m
     assert np.mean(fz[-10:]) == pytest.approx(_weight(body), rel=0.05)
     assert np.linalg.norm(r.root_residual_force_world_N) < 0.02 * _weight(body)
+
+
+def test_seat_beyond_psi_carries_nothing(body):
+    q0 = _raised_pose(body)
+    stage = PhysicsStage(body, PhysicsParams())
+    stage.reset(q0)
+    seat = _seat_contacts(body, q0, depth_m=0.25)
+    r = stage.step(q0, None, ContactState.no_contacts(), DT, stationary=True, extra_contacts=seat)
+    assert np.all(r.extra_contact_force_world_N == 0.0)
 
 
 def test_feet_and_seat_share_the_load(body):

@@ -236,11 +236,12 @@ class PhysicsParams:
       max_extra_contacts = 16: at most this many body-scene contact points (seat, table,
         wall) per frame besides the sole points; more are dropped by lowest probability
         (counted in ``extra_contacts_dropped``). 0 disables them. Each point gets the sole
-        points' treatment about its own scene normal: force inside the friction pyramid
-        (friction_mu) while it touches (gap < sliding_height_m), v_n >= -gap / phi (never
-        into the scene, penetration recovery as on the floor); while touching |v_t| <=
-        sliding_sigma_mps and lift-off at most liftoff_sigma_mps (the contact is asserted by
-        the scene stage, like a Stage-II-flagged sole point). A frame with scene contacts skips the pose correction (its base of
+        points' treatment about its own scene normal (the contact is asserted by the scene
+        stage, like a Stage-II-flagged sole point): force inside the friction pyramid
+        (friction_mu) while within contact_height_psi_m of the surface (eq. 3.5) with lift-off
+        at most liftoff_sigma_mps, v_n >= -gap / phi (never into the scene, penetration
+        recovery as on the floor), |v_t| <= sliding_sigma_mps while touching (gap <
+        sliding_height_m). A frame with scene contacts skips the pose correction (its base of
         support is not the feet alone).
     """
     kp_joint: float = 900.0
@@ -882,8 +883,10 @@ class PhysicsStage:
             P_pts, R_pts = geo.edge_world_m, None  # points [m, world]; contact axes (None: plane)
             if slots:  # scene contacts: rows t, b, n per slot; unused slots free / unloaded
                 gap_x, J_x, P_x = self._extra_geometry(extra)
-                touch_x = np.zeros(slots, bool)
+                touch_x = np.zeros(slots, bool)  # on the surface: no-slide rows
                 touch_x[:K] = gap_x < p.sliding_height_m
+                load_x = np.zeros(slots, bool)  # asserted and within psi: may carry force (eq. 3.5)
+                load_x[:K] = gap_x < p.contact_height_psi_m
                 Jx = np.zeros((slots, 3, nv))
                 Jx[:K] = J_x
                 lo_x = np.full((slots, 3), -np.inf)
@@ -893,13 +896,13 @@ class PhysicsStage:
                 lo_x[touch_x, 0:2] = -sigma
                 hi_x[touch_x, 0:2] = sigma
                 if p.liftoff_sigma_mps is not None:  # asserted contacts: bounded lift-off
-                    hi_x[touch_x, 2] = np.maximum(lo_x[touch_x, 2], 0.0) + p.liftoff_sigma_mps
+                    hi_x[load_x, 2] = np.maximum(lo_x[load_x, 2], 0.0) + p.liftoff_sigma_mps
                 rows = np.concatenate([rows, Jx.reshape(3 * slots, nv)])
                 r0 = rows @ v
                 lo = np.concatenate([lo, lo_x.reshape(-1)])
                 hi = np.concatenate([hi, hi_x.reshape(-1)])
-                row_active = np.concatenate([row_active, np.repeat(touch_x, 3)])
-                pt_active = np.concatenate([pt_active, touch_x])
+                row_active = np.concatenate([row_active, np.repeat(load_x, 3)])
+                pt_active = np.concatenate([pt_active, load_x])
                 J_pts = np.concatenate([J_edge_pl, Jx])
                 P_pts = np.concatenate([geo.edge_world_m, np.zeros((slots, 3))])
                 P_pts[N_POINTS:N_POINTS + K] = P_x

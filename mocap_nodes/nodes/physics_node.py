@@ -11,8 +11,9 @@ physics) on every keypoint frame. Subscribes:
   the matching contact message; without one (no contact node running, or late) the
   geometric rule on the kinematic fit is used (counted as ``geometric_contacts``);
 * with ``scene_input`` (default on), per person the scene-contact node's
-  ``<bodies_prefix>/<id>/scene_body_contacts`` (its body points in contact with seats,
-  tables, walls become extra contact points of Stage III, so a seat carries a sitter) and
+  ``<bodies_prefix>/<id>/scene_body_contacts`` (its non-foot body points in contact with a
+  supporting surface, scene normal z >= ``scene_support_min_normal_z``, become extra contact
+  points of Stage III, so a seat carries a sitter) and
   ``<bodies_prefix>/<id>/scene_correction`` (its contact-guided root translation correction,
   added to the kinematic root; the body scale it also reports is not applied: the physics
   body keeps ``subject_height_m``). The latest message of each is used while it is at most
@@ -94,6 +95,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "scene_input": (True, "use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node"),
     "scene_max_age_s": (0.2, "scene messages further than this from the frame stamp are not used [s]"),
     "scene_contacts_per_link": (4, "at most this many scene contact points per body link (highest probability)"),
+    "scene_support_min_normal_z": (0.7, "scene contacts are used only where the scene normal's world z is at least "
+                                        "this (0.7: seats, table tops; -1: also walls)"),
     "queue_size": (3, "keypoint frames waiting for processing; older ones are dropped (counted)"),
     "publish_markers": (True, "publish /mocap/markers (only while somebody subscribes)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
@@ -213,7 +216,9 @@ class PhysicsNode(MocapNode):
             self._cv.notify_all()
 
     def _on_scene_contacts(self, pid: str, msg: PointCloud2) -> None:
-        fields = self.decode(lambda m: scene_contacts_from_cloud(msg_to_body_contacts(m), pid), msg,
+        min_z = float(self.p("scene_support_min_normal_z"))
+        fields = self.decode(lambda m: scene_contacts_from_cloud(msg_to_body_contacts(m), pid,
+                                                                 min_support_normal_z=min_z), msg,
                              f"scene_body_contacts message of {pid}", "scene_bad")
         if fields is not None:
             self._store_scene(pid, "contacts", msg, fields)

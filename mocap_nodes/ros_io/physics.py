@@ -218,11 +218,14 @@ class PersonMessageEncoder:
         return array_to_pointcloud2(arr, _header(stamp, world_frame))
 
 
-def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l_foot", "r_foot")) -> dict:
+def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l_foot", "r_foot"),
+                              min_support_normal_z: float = -1.0) -> dict:
     """The contact points of a scene node ``scene_body_contacts`` cloud (structured array of
     :data:`mocap_nodes.ros_io.scene.BODY_CONTACT_DTYPE`) as :class:`SceneInput` fields:
     points with ``contact`` set on links other than ``exclude_links`` (the physics stage has
-    its own sole points), link indices -> pinocchio frame names ``<link>_<person_id>``.
+    its own sole points) whose scene normal (taken as minus the outward body normal) has a
+    world z component of at least ``min_support_normal_z`` (e.g. 0.7: seats and table tops,
+    not walls), link indices -> pinocchio frame names ``<link>_<person_id>``.
     Raises :class:`InputShapeError` on an unknown link index."""
     from .scene import LINK_NAMES
     arr = np.asarray(arr)
@@ -230,6 +233,7 @@ def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l
     if link.size and (link.min() < 0 or link.max() >= len(LINK_NAMES)):
         raise InputShapeError(f"scene_body_contacts: link index outside 0..{len(LINK_NAMES) - 1}")
     keep = np.asarray(arr["contact"], bool) & ~np.isin(link, [LINK_NAMES.index(n) for n in exclude_links])
+    keep &= -np.asarray(arr["nz"], float) >= float(min_support_normal_z)
     a = arr[keep]
     return {"points_world_m": np.stack([a["x"], a["y"], a["z"]], axis=1).astype(float),
             "body_normals_world": np.stack([a["nx"], a["ny"], a["nz"]], axis=1).astype(float),
