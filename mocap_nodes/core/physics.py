@@ -105,7 +105,7 @@ class PhysicsParams:
         floor "touch" it: only they get the tangential (no-slide) bounds (addition: a flagged
         foot still hovering within psi would otherwise be frozen in the air at the wrong
         place; synthetic walk MPJPE 21.8 -> 17.7 mm) and, with grf_touching_only, forces.
-      contact_drift_rate_hz = 5.0 [1/s], contact_drift_max_mps = 0.1 [m/s],
+      contact_drift_rate_hz = 8.0 [1/s], contact_drift_max_mps = 0.2 [m/s],
         contact_drift_deadband_m = 0.0 [m]: a touching link's no-slide bounds are widened
         towards its kinematic target position by rate x (horizontal offset beyond the
         dead band), at most max (addition; rate 0 = the plain +-sigma of eq. 3.8). Without
@@ -117,8 +117,10 @@ class PhysicsParams:
         MPJPE 61.1 / 61.4, but 2 mm root jitter then slides a standing foot faster than
         sigma); rate 3: 61.3; max 0.3 m/s: 60.5 (without dead band; not taken). Re-measured
         with the current defaults (12-record subset): rate 1 / dead band 0.02 m: MPJPE 55.5
-        mm, sliding 4.0 mm; rate 3 / 0: 53.9, 4.7; rate 5 / 0: 53.8, 5.0 (taken); rate 10,
-        max 0.3 m/s: 52.3, 5.7 (sliding above 0.5 x one_euro's 10.3 mm).
+        mm, sliding 4.0 mm; rate 3 / 0: 53.9, 4.7; rate 5 / 0: 53.8, 5.0; rate 10, max 0.3
+        m/s: 52.3, 5.7 (sliding above 0.5 x one_euro's 10.3 mm). With w_track_root_linear =
+        100 and the speed-based contact test: rate 5 / max 0.1: 51.3, 4.0; 8 / 0.2: 49.9, 4.6
+        (taken); 10 / 0.3: 49.4, 4.9.
       contact_target_speed_mps = 0.5 [m/s]: a Stage-II-flagged link whose kinematic target
         moves over the floor faster than this (its positions low-passed at
         target_velocity_cutoff_hz, so that frame-to-frame jitter does not count) is treated
@@ -212,6 +214,12 @@ class PhysicsParams:
         the whole body (physics root 4-5 deg mean, up to 20 deg, from its target), which
         costs every landmark; with a heavy root weight the legs absorb it. Subset MPJPE
         67.7 -> 62.4 (10) -> 62.2 mm (100), with the thesis gains.
+      w_track_root_linear = 100: the same for the root position rows while any contact point
+        may carry force (addition; without contact the weight is 1, so that a body in flight
+        falls, qdd = g, instead of being held by the root residual). Subset
+        (current other defaults, drift rate 5 / max 0.1): MPJPE 53.3 -> 51.3 mm, root error
+        42.9 -> 41.3, e_smooth 8.7 -> 7.6, GRF 50.1 -> 49.4 % BW; 1000 (with the angular
+        weight 1000): 52.5 mm, residual 3.7 % BW.
       grf_angular_momentum_scale = 1.0: eq. 3.6 is solved about the CoM with the rate of the
         centroidal angular momentum dL/dt scaled by this (1 = the root rows as printed; the
         same balance). 0 (quasi-static CoP): GRF 55.1 -> 52.6 % BW, MPJPE +0.5 mm; the
@@ -265,8 +273,8 @@ class PhysicsParams:
     liftoff_target_speed_mps: float = 0.1
     contact_target_speed_mps: Optional[float] = 0.5
     sliding_height_m: float = 0.01
-    contact_drift_rate_hz: float = 5.0
-    contact_drift_max_mps: float = 0.1
+    contact_drift_rate_hz: float = 8.0
+    contact_drift_max_mps: float = 0.2
     contact_drift_deadband_m: float = 0.0
     grf_touching_only: bool = False
     nonpenetration_all_points: bool = True
@@ -279,6 +287,7 @@ class PhysicsParams:
     grf_temporal_weight: float = 0.0
     grf_angular_momentum_scale: float = 1.0
     w_track_root_angular: float = 100.0
+    w_track_root_linear: float = 100.0
     pose_correction: bool = True
     lean_rate: float = 10.0
     lean_done_rad: float = 0.05
@@ -314,7 +323,7 @@ class PhysicsParams:
                      "pose_correction_margin_m", "contact_drift_rate_hz", "grf_angular_momentum_scale",
                      "contact_drift_max_mps", "contact_drift_deadband_m"):
             num(name, 0.0)
-        for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "lean_rate", "lean_done_rad", "qp_tol",
+        for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "w_track_root_linear", "lean_rate", "lean_done_rad", "qp_tol",
                      "max_gap_s", "max_speed", "max_root_error_m"):
             num(name, 0.0, lo_open=True)
         num("contact_threshold", 0.0, hi=1.0)
@@ -542,8 +551,10 @@ class PhysicsStage:
         self._qp_pair(0)  # the sole points; a larger pair is built on the first scene contact
         self._edge_sign = np.array([1.0, -1.0])[None, :, None]
         self._w_track = np.ones(self.nv)  # tracking weights of eq. 3.9 per DoF
+        self._w_track[:3] = p.w_track_root_linear
         self._w_track[3:6] = p.w_track_root_angular
-        self._eye2 = 2.0 * np.diag(self._w_track)
+        self._w_track_flight = self._w_track.copy()  # no contact: the root translation is ballistic
+        self._w_track_flight[:3] = 1.0
         self.counters = {k: 0 for k in COUNTER_KEYS}
         self._flags_for_balance = np.zeros(N_CONTACTS, bool)
         self._clear_state()
@@ -946,8 +957,10 @@ class PhysicsStage:
             # --- pose QP (eq. 3.9 with tau eliminated)
             JtL = lam @ J_edge_flat  # J^T G lambda
             MW = M * self._w
-            pose.H[:] = self._eye2 + 2.0 * (MW @ M)
-            pose.g[:] = 2.0 * (MW @ (h_nle - JtL) - self._w_track * qdd_des)
+            w_trk = self._w_track if pt_active.any() else self._w_track_flight
+            pose.H[:] = 2.0 * (MW @ M)
+            pose.H.flat[::nv + 1] += 2.0 * w_trk
+            pose.g[:] = 2.0 * (MW @ (h_nle - JtL) - w_trk * qdd_des)
             pose.A[:] = phi * rows
             pose.lba[:] = lo - r0
             pose.uba[:] = hi - r0
