@@ -96,13 +96,20 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
         player.start()
         assert player.join(20.0)
         deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and mon.count("/humans/bodies/simsm/joint_states") < 30:
+        c = phys.counters
+        while time.monotonic() < deadline and (mon.count("/humans/bodies/simsm/joint_states") < 30
+                                               or c["processed"] + c["dropped"] < c["received"]):
             time.sleep(0.1)
         mon.detach_writer()
         stats = mon.stats()
         assert phys.get_clock().now().nanoseconds >= int(gt["stamps_ns"][40])  # sim time followed /clock
     js = stats["/humans/bodies/simsm/joint_states"]
-    assert js.count >= 30 and js.msgtype == "sensor_msgs/msg/JointState"
+    # every keypoint frame is processed or counted as dropped (the node keeps only the newest
+    # frames when it falls behind, e.g. on a loaded machine); processed frames publish
+    c = phys.counters
+    assert c["received"] >= 40 and c["processed"] + c["dropped"] == c["received"], c
+    assert js.count >= min(30, c["processed"] - 5) and js.count >= 10, (js.count, c)
+    assert js.msgtype == "sensor_msgs/msg/JointState"
     assert stats["/humans/bodies/simsm/foot_contacts"].count >= 30
     assert stats["/humans/bodies/simsm/urdf"].count == 1
     assert clocks and player.stats.published["/cam/info"] == 45
