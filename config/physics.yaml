@@ -53,7 +53,7 @@ physics_node:
     physics.kd_root_angular: 60.0  # PhysicsParams.kd_root_angular (see the PhysicsParams docstring / docs)
     physics.kp_root_linear: 500.0  # PhysicsParams.kp_root_linear (see the PhysicsParams docstring / docs)
     physics.kd_root_linear: 50.0  # PhysicsParams.kd_root_linear (see the PhysicsParams docstring / docs)
-    physics.iterations: 4  # PhysicsParams.iterations (see the PhysicsParams docstring / docs)
+    physics.iterations: 3  # PhysicsParams.iterations (see the PhysicsParams docstring / docs)
     physics.max_step_s: 0.0125  # PhysicsParams.max_step_s (see the PhysicsParams docstring / docs)
     physics.contact_height_psi_m: 0.1  # PhysicsParams.contact_height_psi_m (see the PhysicsParams docstring / docs)
     physics.contact_threshold: 0.5  # PhysicsParams.contact_threshold (see the PhysicsParams docstring / docs)

@@ -409,7 +409,7 @@ def test_each_solver_runs(body, solver):
     assert abs(r.contact_force_world_N[:, 2].sum() - _weight(body)) < 0.01 * _weight(body)
 
 
-@pytest.mark.parametrize("dt, n", [(0.04, 4), (1 / 30, 4), (0.1, 8)])
+@pytest.mark.parametrize("dt, n", [(0.04, 4), (1 / 30, 3), (0.1, 8)])
 def test_substeps_cover_the_frame(body, stage, dt, n):
     q0 = body.neutral_q()
     stage.reset(q0)

@@ -86,7 +86,11 @@ class PhysicsParams:
         defaults): GRF RMSE 56.2 -> 53.9 % BW, e_smooth 13.7 -> 12.4 mm, sliding 11.7 ->
         10.2 mm, MPE 18.5 -> 17.2 mm, root error 77.2 -> 75.3 mm; MPJPE 62.4 -> 64.4 mm.
     Integration (3.3, eq. 3.1; 3.4.3):
-      iterations = 4: n, PD/GRF/pose-QP/integration repetitions per frame.
+      iterations = 3: n, PD/GRF/pose-QP/integration repetitions per frame (thesis: 4 at 25 fps,
+        i.e. phi = 0.01 s). At 30 fps n = 3 keeps phi = 0.011 s, the thesis' step; bench
+        physics subset (2026-12-17): n = 4 -> 3: MPJPE 49.4 -> 49.0 mm, sliding 4.5 -> 4.7,
+        GRF 47.4 -> 46.7 % BW, Stage III 4/3 x faster. Lower frame rates get more sub-steps
+        (max_step_s).
       step_s = None: phi [s]; None = frame dt / n, which is the dissertation's 0.01 s at its
         25 fps (n phi = one frame). A number fixes phi (the frame then covers n phi s).
       max_step_s = 0.0125 [s]: upper bound on phi; more sub-steps are taken when dt / n is
@@ -258,7 +262,7 @@ class PhysicsParams:
     kd_root_angular: float = 60.0
     kp_root_linear: float = 500.0
     kd_root_linear: float = 50.0
-    iterations: int = 4
+    iterations: int = 3
     step_s: Optional[float] = None
     max_step_s: float = 0.0125
     contact_height_psi_m: float = 0.1
