@@ -16,6 +16,9 @@ physics_node:
     scene_input: true  # use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node
     scene_max_age_s: 0.2  # scene messages further than this from the frame stamp are not used [s]
     scene_contacts_per_link: 4  # at most this many scene contact points per body link (highest probability)
+    scene_scale_adopt: true  # rebuild a person's body model at the scene node's scale estimate once it is stable (both nodes must use the same subject_height_m)
+    scene_scale_tolerance: 0.03  # relative scale change that triggers the rebuild
+    scene_scale_frames: 30  # number of consecutive scale estimates within 1 % needed to adopt one
     scene_support_min_normal_z: 0.7  # scene contacts are used only where the scene normal's world z is at least this (0.7: seats, table tops; -1: also walls)
     queue_size: 3  # keypoint frames waiting for processing; older ones are dropped (counted)
     publish_markers: true  # publish /mocap/markers (only while somebody subscribes)

@@ -187,3 +187,29 @@ def test_scene_contacts_carry_part_of_the_weight(ros_context, scene):
         assert h.node.counters["errors"] == 0
     finally:
         h.close()
+
+
+def test_stable_scene_scale_rebuilds_the_body(ros_context, scene):
+    from mocap_nodes.ros_io.scene import correction_msg
+    body, cam, frames, stamps = scene
+    h = Harness(ros_context, cam, scene_scale_frames=10)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    ns = f"/humans/bodies/{PID}"
+    corr_pub = h.peer.create_publisher(JointState, f"{ns}/scene_correction", qos)
+    try:
+        assert h.wait_matched()
+        for k, fr in enumerate(frames[:30]):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            if k >= 1:
+                if k == 1:
+                    assert h.spin_until(lambda: corr_pub.get_subscription_count() > 0, 5.0)
+                corr_pub.publish(correction_msg(int(stamps[k]), "mocap_world", np.zeros(3), 1.10))
+                h.spin_until(lambda: h.node.counters["scene_received"] >= k, 1.0)
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+        assert h.spin_until(lambda: h.node.pipeline.counters["subject_changes"] == 1, 5.0)
+        assert h.node.pipeline.body_for(PID).params.height_m == pytest.approx(1.87)
+        assert h.spin_until(lambda: len(h.got["urdf"]) >= 2, 5.0)  # re-published for the new body
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()

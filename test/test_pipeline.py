@@ -87,3 +87,32 @@ def test_foot_wrenches_standing():
     np.testing.assert_allclose(w[:, :2], 0.0, atol=1e-9)
     # heel behind and forefoot ahead of the ankle by different amounts: a net moment about y
     assert abs(w[0, 4]) > 1.0 and np.allclose(w[0, 3:], w[1, 3:])
+
+
+def test_scene_root_correction_accounts_for_an_adopted_scale():
+    """The scene stage fitted the 1.70 m model (root at cam + u) and found the person 1.1 x
+    taller (root at cam + 1.1 u): its correction is 0.1 u. A pipeline already rebuilt at 1.1 x
+    fits the root at cam + 1.1 u and must not add the correction again."""
+    from mocap_nodes.core.pipeline import SceneInput, corrected_root
+    cam = np.array([0.0, -3.0, 1.3])
+    u = np.array([0.2, 3.0, -0.4])
+    corr = 0.1 * u
+    np.testing.assert_allclose(corrected_root(cam + u, corr, cam, 1.0), cam + 1.1 * u)
+    np.testing.assert_allclose(corrected_root(cam + 1.1 * u, corr, cam, 1.1), cam + 1.1 * u)
+    import pytest as _pt
+    from mocap_nodes.core.errors import InputValueError
+    with _pt.raises(InputValueError):
+        SceneInput(scale_ratio=0.0).check()
+    with _pt.raises(InputValueError):
+        SceneInput(points_world_m=np.zeros((2, 3)), link_frames=("a",)).check()
+
+
+def test_set_subject_rebuilds_the_person():
+    from mocap_nodes.core.errors import ParameterError
+    pipe = MocapPipeline(PipelineConfig(height_m=1.7, mass_kg=70.0))
+    b = pipe.set_subject("abcde", 1.87)
+    assert pipe.body_for("abcde") is b and abs(b.params.height_m - 1.87) < 1e-12
+    assert pipe.counters["subject_changes"] == 1
+    import pytest as _pt
+    with _pt.raises(ParameterError):
+        pipe.set_subject("abcde", -1.0)

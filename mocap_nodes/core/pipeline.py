@@ -134,6 +134,8 @@ class SceneInput:
     pinocchio frame names, ``probability`` (K,). The scene surface there is taken as the
     plane through ``x - d n_scene`` with ``n_scene = -n_body`` (touching surfaces face each
     other). At most ``max_per_link`` points per link (highest probability) are used.
+    ``scale_ratio``: this pipeline's body height / the scene stage's model height (the
+    correction was computed for the scene stage's own fit; see :func:`corrected_root`).
     """
     root_correction_world_m: Optional[np.ndarray] = None
     points_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -142,6 +144,7 @@ class SceneInput:
     link_frames: tuple = ()
     probability: np.ndarray = field(default_factory=lambda: np.zeros(0))
     max_per_link: int = 4
+    scale_ratio: float = 1.0
 
     def check(self) -> None:
         """Raise :class:`InputValueError` unless the arrays have consistent shapes."""
@@ -153,8 +156,22 @@ class SceneInput:
                                   f"probabilities/links {sizes}")
         if self.root_correction_world_m is not None and np.size(self.root_correction_world_m) != 3:
             raise InputValueError(f"scene root correction: expected 3 values, got {np.size(self.root_correction_world_m)}")
+        if not (math.isfinite(float(self.scale_ratio)) and float(self.scale_ratio) > 0):
+            raise InputValueError(f"scene scale_ratio: expected > 0, got {self.scale_ratio!r}")
         if isinstance(self.max_per_link, bool) or not isinstance(self.max_per_link, int) or self.max_per_link < 1:
             raise InputValueError(f"scene contacts: max_per_link must be an integer >= 1, got {self.max_per_link!r}")
+
+
+def corrected_root(root_kin_world: np.ndarray, correction_world: np.ndarray, camera_world: np.ndarray,
+                   scale_ratio: float = 1.0) -> np.ndarray:
+    """Root [m, world] after the scene stage's translation correction. The correction was
+    computed for a fit of the scene stage's model; a fit of a body ``scale_ratio`` times as
+    tall puts the root ``scale_ratio`` times as far from the camera along the same ray, so the
+    part of the correction that this already contains, ``(1 - 1/s) (root - camera)``, is
+    removed (s = 1: plain addition)."""
+    r = np.asarray(root_kin_world, float)
+    s = float(scale_ratio)
+    return r + np.asarray(correction_world, float) - (1.0 - 1.0 / s) * (r - np.asarray(camera_world, float))
 
 
 @dataclass(frozen=True)
@@ -256,7 +273,7 @@ class PersonPipeline:
                 corr = np.asarray(corr, float).reshape(3)
                 if np.all(np.isfinite(corr)):
                     q_kin = q_kin.copy()
-                    q_kin[:3] += corr
+                    q_kin[:3] = corrected_root(q_kin[:3], corr, T_world_cam[:3, 3], scene.scale_ratio)
                     counters["scene_corrections"] += 1
             extra = scene_contact_points(self.body.pinocchio[0], self._scene_data, q_kin, scene) or None
             if extra:
@@ -286,7 +303,23 @@ class MocapPipeline:
         self._bodies: dict[str, BodyModel] = {}
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
-                         "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0}
+                         "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0,
+                         "subject_changes": 0}
+
+    def set_subject(self, person_id: str, height_m: float, mass_kg: Optional[float] = None) -> BodyModel:
+        """Give one person its own body model (stature [m], mass [kg], default the config's
+        mass), e.g. from the scene stage's scale estimate. The person's fit and physics
+        restart (state belongs to the old body). Raises ParameterError on bad values."""
+        h = float(height_m)
+        m = float(self.config.mass_kg if mass_kg is None else mass_kg)
+        if not (math.isfinite(h) and h > 0 and math.isfinite(m) and m > 0):
+            raise ParameterError(f"set_subject: expected height and mass > 0, got {height_m!r}, {mass_kg!r}")
+        body = build_body(h, m, person_id)
+        self._bodies[person_id] = body
+        if person_id in self.persons:
+            self.persons[person_id] = PersonPipeline(person_id, body, self.config)
+        self.counters["subject_changes"] += 1
+        return body
 
     def body_for(self, person_id: str) -> BodyModel:
         """The body model of a person (built once, named with the person id)."""

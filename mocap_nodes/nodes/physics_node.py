@@ -15,8 +15,11 @@ physics) on every keypoint frame. Subscribes:
   supporting surface, scene normal z >= ``scene_support_min_normal_z``, become extra contact
   points of Stage III, so a seat carries a sitter) and
   ``<bodies_prefix>/<id>/scene_correction`` (its contact-guided root translation correction,
-  added to the kinematic root; the body scale it also reports is not applied: the physics
-  body keeps ``subject_height_m``). The latest message of each is used while it is at most
+  added to the kinematic root) and its body scale estimate: the physics body keeps
+  ``subject_height_m`` until, with ``scene_scale_adopt``, the scale estimates have
+  been stable for ``scene_scale_frames`` messages and differ by more than
+  ``scene_scale_tolerance``: then the person's body model is rebuilt at that scale (fit and
+  physics restart, ``urdf`` re-published; counted as ``pipeline_subject_changes``). The latest message of each is used while it is at most
   ``scene_max_age_s`` from the frame stamp (older: ``scene_stale``); nothing is waited for.
   Both nodes must share ``world_frame`` / the camera pose.
 
@@ -40,6 +43,7 @@ handled by the core's documented fallbacks; the node never raises out of a callb
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections import deque
 from typing import Optional
@@ -95,6 +99,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "scene_input": (True, "use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node"),
     "scene_max_age_s": (0.2, "scene messages further than this from the frame stamp are not used [s]"),
     "scene_contacts_per_link": (4, "at most this many scene contact points per body link (highest probability)"),
+    "scene_scale_adopt": (True, "rebuild a person's body model at the scene node's scale estimate once it is "
+                                "stable (both nodes must use the same subject_height_m)"),
+    "scene_scale_tolerance": (0.03, "relative scale change that triggers the rebuild"),
+    "scene_scale_frames": (30, "number of consecutive scale estimates within 1 % needed to adopt one"),
     "scene_support_min_normal_z": (0.7, "scene contacts are used only where the scene normal's world z is at least "
                                         "this (0.7: seats, table tops; -1: also walls)"),
     "queue_size": (3, "keypoint frames waiting for processing; older ones are dropped (counted)"),
@@ -147,6 +155,8 @@ class PhysicsNode(MocapNode):
         self._queue: deque = deque()
         self._contacts: dict = {}          # (pid, stamp_ns) -> ContactEstimate
         self._scene: dict = {}             # pid -> {"contacts"/"correction": (stamp_ns, value)}
+        self._scales: dict = {}            # pid -> recent scene scale estimates
+        self._scale_used: dict = {}        # pid -> scale of the body model in use
         self._io: dict[str, _PersonIO] = {}
         self._proc_ms: deque = deque(maxlen=200)
         if autostart:
@@ -167,7 +177,7 @@ class PhysicsNode(MocapNode):
         elif T != [0.0]:
             raise ParameterError(f"T_world_cam: expected 16 numbers (row-major 4x4) or [0.0], got {len(T)}")
         self.positive("diagnostics_period", "log_throttle_sec", "queue_size")
-        self.positive("scene_max_age_s", "scene_contacts_per_link")
+        self.positive("scene_max_age_s", "scene_contacts_per_link", "scene_scale_tolerance", "scene_scale_frames")
         if not float(self.p("contact_wait_s")) >= 0:
             raise ParameterError(f"contact_wait_s: expected >= 0, got {self.p('contact_wait_s')}")
         cfg = PipelineConfig(height_m=float(self.p("subject_height_m")), mass_kg=float(self.p("subject_mass_kg")),
@@ -224,10 +234,13 @@ class PhysicsNode(MocapNode):
             self._store_scene(pid, "contacts", msg, fields)
 
     def _on_scene_correction(self, pid: str, msg: JointState) -> None:
-        corr = self.decode(lambda m: msg_to_correction(m)[0], msg, f"scene_correction message of {pid}",
-                           "scene_bad")
-        if corr is not None:
+        out = self.decode(msg_to_correction, msg, f"scene_correction message of {pid}", "scene_bad")
+        if out is not None:
+            corr, scale = out
             self._store_scene(pid, "correction", msg, corr)
+            if math.isfinite(scale) and scale > 0:
+                with self._cv:
+                    self._scales.setdefault(pid, deque(maxlen=int(self.p("scene_scale_frames")))).append(float(scale))
 
     def _store_scene(self, pid: str, kind: str, msg, value) -> None:
         stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
@@ -252,6 +265,7 @@ class PhysicsNode(MocapNode):
             if fresh:
                 self.count("scene_used")
                 out[kp.person_id] = SceneInput(root_correction_world_m=fresh.get("correction"),
+                                               scale_ratio=self._scale_used.get(kp.person_id, 1.0),
                                                max_per_link=int(self.p("scene_contacts_per_link")),
                                                **fresh.get("contacts", {}))
         return out
@@ -288,6 +302,8 @@ class PhysicsNode(MocapNode):
             self.warn("no camera_info received yet: cannot fit metric poses, frame skipped")
             return
         t0 = time.perf_counter()
+        if bool(self.p("scene_scale_adopt")):
+            self._adopt_scales(frame)
         self.count("contacts_paired", len(contacts))
         out = self.pipeline.process(frame, intr, contacts, scene)
         for st in out.persons:
@@ -299,7 +315,31 @@ class PhysicsNode(MocapNode):
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
 
+    def _adopt_scales(self, frame) -> None:
+        """Rebuild a person's body at the scene node's scale once its estimates are stable."""
+        for kp in frame.persons:
+            pid = kp.person_id
+            with self._cv:
+                hist = list(self._scales.get(pid, ()))
+            if len(hist) < int(self.p("scene_scale_frames")) or max(hist) - min(hist) > 0.01 * max(hist):
+                continue
+            s = float(np.median(hist))
+            if abs(s / self._scale_used.get(pid, 1.0) - 1.0) <= float(self.p("scene_scale_tolerance")):
+                continue
+            height = s * float(self.p("subject_height_m"))
+            body = self.pipeline.set_subject(pid, height)
+            self._scale_used[pid] = s
+            self.get_logger().info(f"{pid}: body model rebuilt at the scene scale {s:.3f} "
+                                   f"(stature {height:.3f} m)")
+            io = self._io.get(pid)
+            if io is not None:  # the next frame creates the person's stages; encoder + URDF follow
+                io.pending_body = body
+
     def _publish_person(self, io: _PersonIO, st: PersonState) -> None:
+        if getattr(io, "pending_body", None) is not None:
+            body, io.pending_body = io.pending_body, None
+            io.encoder = PersonMessageEncoder(body, self.pipeline.persons[st.person_id].fitter)
+            io.urdf.publish(String(data=body.urdf()))
         if st.physics.fallback is not None:
             self.count("fallback_frames")
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0
