@@ -32,6 +32,7 @@ physics_node:
     fit.w_joint_prev: 0.0001  # FitParams.w_joint_prev (see the FitParams docstring / docs)
     fit.w_joint_rest: 1.0e-05  # FitParams.w_joint_rest (see the FitParams docstring / docs)
     fit.w_floor: 10.0  # FitParams.w_floor (see the FitParams docstring / docs)
+    fit.floor_min_confidence: 0.5  # FitParams.floor_min_confidence (see the FitParams docstring / docs)
     fit.huber_ik_m: 0.15  # FitParams.huber_ik_m (see the FitParams docstring / docs)
     fit.huber_proj_px: 25.0  # FitParams.huber_proj_px (see the FitParams docstring / docs)
     fit.confidence_threshold: 0.3  # FitParams.confidence_threshold (see the FitParams docstring / docs)

@@ -26,7 +26,9 @@ Per frame, the model configuration ``q`` (pinocchio free flyer, world frame) min
   camera optical axis ``e_z`` (the direction monocular estimates are worst in).
 * ``E_floor`` (addition; used when contact flags are passed to :meth:`KinematicFitter.fit`
   and ``w_floor`` > 0): w_floor sum_j h_j(q)^2 [m^2] over the sole contact points
-  Stage II flags, h_j = height above the floor (world z): a foot in contact is on the floor.
+  Stage II flags and whose landmark (heel / foot index) is confident (``floor_min_confidence``)
+  and inside the image (an unseen foot is not constrained), h_j = height above the floor (world z): a foot in contact is on
+  the floor.
   Monocular depth ambiguity otherwise lets the fit bend hips and knees towards the camera
   with the feet hovering centimetres above the floor, which the physics stage cannot stand on.
 * regularisers: w_joint_prev || theta - theta_prev ||^2 + w_joint_rest || theta ||^2 [rad^2]
@@ -99,6 +101,9 @@ from .types import CameraIntrinsics, PersonKeypoints
 __all__ = ["FitParams", "FitResult", "Calibration", "KinematicFitter", "CALIBRATION_BONES"]
 
 _L_HIP = BLAZEPOSE_NAMES.index("left_hip")
+# landmark that shows each sole contact point (l_heel, l_forefoot, r_heel, r_forefoot)
+_CONTACT_LANDMARKS = np.array([BLAZEPOSE_NAMES.index(n) for n in
+                               ("left_heel", "left_foot_index", "right_heel", "right_foot_index")])
 _R_HIP = BLAZEPOSE_NAMES.index("right_hip")
 _L_SH = BLAZEPOSE_NAMES.index("left_shoulder")
 _R_SH = BLAZEPOSE_NAMES.index("right_shoulder")
@@ -133,6 +138,11 @@ class FitParams:
         0: MPJPE 48.8 / 62.7 mm, root error 67.3 / 66.7 mm, foot sliding 11.1 / 9.9 mm;
         1: 47.1 / 62.5, 49.4 / 49.0, 10.6 / 5.5; 10: 45.5 / 67.7, 39.7 / 40.9, 10.3 / 3.5
         with the thesis physics gains).
+      floor_min_confidence: E_floor applies to a flagged sole point only if its landmark
+        (heel / foot index) has at least this confidence and lies inside the image (with
+        CameraIntrinsics): feet BlazePose guesses outside an upper-body view (confidence
+        0.1-0.4) are not pulled to the floor (on the e2e graph that cost 5-20 % dropped
+        physics frames); the benchmark's visible feet are >= 0.5 on 91 % of frames.
     Robustness:
       huber_ik_m [m], huber_proj_px [px]: Huber thresholds of the per-landmark residual norms.
       confidence_threshold: landmarks with confidence below it are ignored (weights = c above).
@@ -166,6 +176,7 @@ class FitParams:
     w_joint_prev: float = 1e-4
     w_joint_rest: float = 1e-5
     w_floor: float = 10.0
+    floor_min_confidence: float = 0.5
     huber_ik_m: float = 0.15
     huber_proj_px: float = 25.0
     confidence_threshold: float = 0.3
@@ -189,7 +200,8 @@ class FitParams:
 
     def validated(self) -> "FitParams":
         """Return self after checking every value; raises :class:`ParameterError`."""
-        nonneg = ("w_smooth", "w_depth", "w_joint_prev", "w_joint_rest", "tolerance", "w_floor")
+        nonneg = ("w_smooth", "w_depth", "w_joint_prev", "w_joint_rest", "tolerance", "w_floor",
+                  "floor_min_confidence")
         pos = ("w_ik", "ik_depth_weight", "w_proj", "max_gap_s", "reinit_ik_m", "huber_ik_m", "huber_proj_px", "reinit_reproj_px",
                "max_valid_reproj_px", "lm_damping", "one_euro_min_cutoff_hz",
                "one_euro_d_cutoff_hz")
@@ -387,6 +399,7 @@ class KinematicFitter:
                                  ("xyz_rel_cam_m", xyz, (NUM_LANDMARKS, 3))):
             if arr.shape != shape:
                 raise InputShapeError(f"{name}: expected shape {shape}, got {arr.shape}")
+        K_in = K
         K = check_K(K)
         T_wc = check_transform("T_world_cam", T_world_cam)
         t = float(stamp_s)
@@ -413,6 +426,13 @@ class KinematicFitter:
             flags = np.asarray(contact_flags, dtype=bool).reshape(-1)
             if flags.shape != (len(self._contact_fids),):
                 raise InputShapeError(f"contact_flags: expected shape ({len(self._contact_fids)},), got {flags.shape}")
+            # only feet the camera sees: landmark confident and inside the image
+            seen = mask[_CONTACT_LANDMARKS] & (conf[_CONTACT_LANDMARKS] >= p.floor_min_confidence)
+            size = (getattr(K_in, "width", 0), getattr(K_in, "height", 0))
+            if size[0] > 0 and size[1] > 0:
+                u = uv[_CONTACT_LANDMARKS]
+                seen &= (u[:, 0] >= 0) & (u[:, 0] < size[0]) & (u[:, 1] >= 0) & (u[:, 1] < size[1])
+            flags = flags & seen
             fr.floor_mask = flags if flags.any() else None
 
         reinit = False
