@@ -35,6 +35,7 @@ from .errors import InputValueError, ParameterError
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
+from .scene import ExtraContact
 from .types import CameraIntrinsics, KeypointFrame, PersonKeypoints
 
 GROUND_MODES = ("transform", "height_pitch", "auto")
@@ -174,18 +175,9 @@ def corrected_root(root_kin_world: np.ndarray, correction_world: np.ndarray, cam
     return r + np.asarray(correction_world, float) - (1.0 - 1.0 / s) * (r - np.asarray(camera_world, float))
 
 
-@dataclass(frozen=True)
-class SceneContactPoint:
-    """One body-scene contact for :meth:`PhysicsStage.step` (``extra_contacts``)."""
-    link_frame: str
-    p_link: np.ndarray
-    normal_world: np.ndarray
-    scene_point_world: np.ndarray
-    probability: float
-
-
 def scene_contact_points(model, data, q: np.ndarray, scene: SceneInput) -> list:
-    """:class:`SceneContactPoint` list of ``scene`` at configuration ``q`` (pinocchio
+    """:class:`~.scene.ExtraContact` list (the physics stage's ``extra_contacts``) of
+    ``scene`` at configuration ``q`` (pinocchio
     ``model``/``data``): each body point expressed in its link frame at ``q``. Points with
     non-finite values or unknown frames are skipped (the physics stage counts what it
     rejects; this pre-selection only keeps the best ``max_per_link`` per link).
@@ -212,8 +204,8 @@ def scene_contact_points(model, data, q: np.ndarray, scene: SceneInput) -> list:
         oMf = data.oMf[model.getFrameId(link)]
         for i in idx:
             n_scene = -N[i] / max(float(np.linalg.norm(N[i])), 1e-12)
-            out.append(SceneContactPoint(link, oMf.rotation.T @ (X[i] - oMf.translation), n_scene,
-                                         X[i] - d[i] * n_scene, float(pr[i])))
+            out.append(ExtraContact(link, tuple(oMf.rotation.T @ (X[i] - oMf.translation)), tuple(n_scene),
+                                    tuple(X[i] - d[i] * n_scene), float(pr[i])))
     return out
 
 
