@@ -26,9 +26,9 @@ tracking lost / failures), ``seat_force_bw_pct`` (mean vertical force on the sce
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
+import pinocchio as pin
 
 from mocap_nodes.core.body_model import G, build_body
 from mocap_nodes.core.kinematic_fit import KinematicFitter
@@ -77,7 +77,9 @@ def sitting_residual(record: dict) -> dict:
         ex = extra_contact_points(surf, c, Q[k])
         # the node's path: world body points + outward body normals + signed distances
         pin_frames = [e.link_frame for e in ex]
-        X = np.array([_to_world(model, data, Q[k], e) for e in ex]).reshape(-1, 3)
+        pin.framesForwardKinematics(model, data, Q[k])
+        X = np.array([data.oMf[model.getFrameId(e.link_frame)].act(np.asarray(e.p_link, float))
+                      for e in ex]).reshape(-1, 3)
         n_scene = np.array([e.normal_world for e in ex], float).reshape(-1, 3)
         d = np.array([float(np.dot(x - np.asarray(e.scene_point_world), np.asarray(e.normal_world)))
                       for x, e in zip(X, ex)])
@@ -113,12 +115,6 @@ def sitting_residual(record: dict) -> dict:
                      "seat_force_bw_pct": float(np.mean(a["seat"])) if a["seat"] else None,
                      "mpjpe_mm": float(np.mean(a["mpjpe"])) if a["mpjpe"] else None}
     return out
-
-
-def _to_world(model, data, q, e) -> np.ndarray:
-    import pinocchio as pin
-    pin.framesForwardKinematics(model, data, q)
-    return data.oMf[model.getFrameId(e.link_frame)].act(np.asarray(e.p_link, float))
 
 
 if __name__ == "__main__":  # python -m bench.scene_physics [small|large]

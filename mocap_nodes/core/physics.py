@@ -818,7 +818,6 @@ class PhysicsStage:
         grf, pose = self._qp_pair(slots)
         lam_sum = np.zeros((n_pts, 3))
         lam_prev = self._lam_prev.get(slots, np.zeros(3 * n_pts))
-        beta = p.penetration_recovery
         sigma = p.sliding_sigma_mps
         status = "ok"
         active = np.zeros(N_CONTACTS, bool)
@@ -864,8 +863,7 @@ class PhysicsStage:
             rows[:, 2:4] = J_edge_pl[:, 2].reshape(N_CONTACTS, 2, nv)
             rows = rows.reshape(N_ROWS, nv)
             r0 = rows @ v  # current row velocities [m/s]
-            low_n = np.where(h_edge >= 0.0, -h_edge / phi,
-                             np.minimum(-beta * h_edge / phi, p.penetration_recovery_max_mps))  # (4, 2)
+            low_n = self._normal_speed_floor(h_edge, phi)  # (4, 2)
             lo = np.full((N_CONTACTS, 4), -np.inf)
             hi = np.full((N_CONTACTS, 4), np.inf)
             touching = active & (height < p.sliding_height_m)  # no-slide rows: on the floor only
@@ -906,8 +904,7 @@ class PhysicsStage:
                 Jx[:K] = J_x
                 lo_x = np.full((slots, 3), -np.inf)
                 hi_x = np.full((slots, 3), np.inf)
-                lo_x[:K, 2] = np.where(gap_x >= 0.0, -gap_x / phi,
-                                       np.minimum(-beta * gap_x / phi, p.penetration_recovery_max_mps))
+                lo_x[:K, 2] = self._normal_speed_floor(gap_x, phi)
                 lo_x[touch_x, 0:2] = -sigma
                 hi_x[touch_x, 0:2] = sigma
                 if p.liftoff_sigma_mps is not None:  # asserted contacts: bounded lift-off
@@ -1039,6 +1036,15 @@ class PhysicsStage:
             edge_height_m=height[:, None] + E @ nrm,
             J_centre_plane=np.matmul(R_pl.T, J6[:, :3, :]),
             J_edge_plane=np.matmul(R_pl.T, J_edge).reshape(N_POINTS, 3, nv))
+
+    def _normal_speed_floor(self, gap_m: np.ndarray, phi: float) -> np.ndarray:
+        """Lower bound of a contact point's normal velocity [m/s] for gaps ``gap_m`` [m]: a
+        point above the surface may reach it within the sub-step (-gap / phi), a penetrating
+        one is pushed out by ``penetration_recovery`` of its depth, at most
+        ``penetration_recovery_max_mps``."""
+        p = self.params
+        return np.where(gap_m >= 0.0, -gap_m / phi,
+                        np.minimum(-p.penetration_recovery * gap_m / phi, p.penetration_recovery_max_mps))
 
     def _centroidal_rows(self, q, v, qdd, P_world, R_world_contact):
         """Eq. 3.6's six equations written about the CoM in the world frame (the same

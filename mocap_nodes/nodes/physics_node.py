@@ -135,6 +135,7 @@ class _PersonIO:
         self.contact_sub = node.create_subscription(
             PointCloud2, f"{ns}/foot_contacts", lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
+        self.pending_body = None  # a rebuilt body (scene scale) whose encoder / URDF are due
         if bool(node.p("scene_input")):
             self.scene_subs = (
                 node.create_subscription(PointCloud2, f"{ns}/scene_body_contacts",
@@ -336,7 +337,7 @@ class PhysicsNode(MocapNode):
                 io.pending_body = body
 
     def _publish_person(self, io: _PersonIO, st: PersonState) -> None:
-        if getattr(io, "pending_body", None) is not None:
+        if io.pending_body is not None:
             body, io.pending_body = io.pending_body, None
             io.encoder = PersonMessageEncoder(body, self.pipeline.persons[st.person_id].fitter)
             io.urdf.publish(String(data=body.urdf()))
