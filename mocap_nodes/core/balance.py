@@ -120,30 +120,37 @@ def support_polygon(points_world: np.ndarray, lateral_world: np.ndarray, half_wi
     pts = np.asarray(points_world, float).reshape(-1, 3)
     if len(pts) == 0:
         return SupportPolygon(np.zeros((0, 2)), None)
-    lat = plane.to_plane_2d(np.asarray(lateral_world, float).reshape(-1, 3))
-    norms = np.linalg.norm(lat, axis=1, keepdims=True)
-    lat = np.where(norms > 1e-9, lat / np.maximum(norms, 1e-12), 0.0)
-    uv = plane.to_plane_2d(pts)
-    cand = np.concatenate([uv + half_width_m * lat, uv - half_width_m * lat])
-    return _hull(cand)
+    R2 = plane.R_world_plane[:, :2]
+    lat = np.asarray(lateral_world, float).reshape(-1, 3) @ R2
+    norms = np.sqrt(np.einsum("ij,ij->i", lat, lat))[:, None]
+    lat = np.where(norms > 1e-9, lat * (half_width_m / np.maximum(norms, 1e-12)), 0.0)
+    uv = pts @ R2
+    return _hull(np.concatenate([uv + lat, uv - lat]))
+
+
+_PERP = np.array([[0.0, -1.0], [1.0, 0.0]])  # e @ _PERP = (e_y, -e_x): outward normal of a CCW edge
 
 
 def _hull(points_2d: np.ndarray) -> SupportPolygon:
     """Convex hull (OpenCV's Sklansky hull: microseconds for a handful of points, where
     scipy's Qhull needs ~50 us of set-up) with counter-clockwise float64 vertices and
     outward half-plane equations; no interior (equations None) below 1e-10 m^2 area."""
-    idx = cv2.convexHull(points_2d.astype(np.float32), returnPoints=False).reshape(-1)
-    v = points_2d[idx]
-    nxt = np.concatenate((v[1:], v[:1]))
-    area2 = float(np.sum(v[:, 0] * nxt[:, 1] - v[:, 1] * nxt[:, 0]))  # twice the signed area
-    if len(v) < 3 or abs(area2) < 2e-10:
-        return SupportPolygon(np.unique(points_2d, axis=0), None)
-    if area2 < 0.0:
-        v, nxt = v[::-1], np.concatenate((v[-1:], v[:-1]))[::-1]
-    edge = nxt - v
-    normal = np.column_stack([edge[:, 1], -edge[:, 0]])  # outward for a CCW polygon
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    return SupportPolygon(v, np.column_stack([normal, -np.sum(normal * v, axis=1)]))
+    idx = cv2.convexHull(points_2d.astype(np.float32), returnPoints=False).ravel()
+    for _ in range(2):  # a second pass only if the hull came clockwise
+        v = points_2d[idx]
+        normal = (np.concatenate((v[1:], v[:1])) - v) @ _PERP  # edge normals, |n| = edge length
+        d = np.einsum("ij,ij->i", normal, v)  # n . v = v x edge; sum = twice the signed area
+        area2 = float(d.sum())
+        if len(v) < 3 or abs(area2) < 2e-10:
+            return SupportPolygon(np.unique(points_2d, axis=0), None)
+        if area2 > 0.0:
+            break
+        idx = idx[::-1]
+    inv = 1.0 / np.sqrt(np.einsum("ij,ij->i", normal, normal))
+    eq = np.empty((len(v), 3))
+    eq[:, :2] = normal * inv[:, None]
+    eq[:, 2] = -d * inv
+    return SupportPolygon(v, eq)
 
 
 def centre_of_pressure(points_world: np.ndarray, normal_force_N: np.ndarray, plane: FloorPlane,

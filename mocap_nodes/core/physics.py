@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 from .balance import BalanceState, FloorPlane, PoseCorrector, centre_of_pressure, support_polygon
 from .errors import InputShapeError, ParameterError, check_shape
@@ -482,10 +483,11 @@ class _ExtraContacts:
 @dataclass
 class _ContactGeometry:
     """Contact links at one configuration: centre heights (4,) [m], floor-collision flags
-    (4,), edge points (8, 3) world [m] and heights (4, 2) [m], linear Jacobians of the
+    (4,), centres (4, 3) and edge points (8, 3) world [m] and heights (4, 2) [m], linear Jacobians of the
     centres (4, 3, nv) and edges (8, 3, nv) in plane axes (t, b, n)."""
     height_m: np.ndarray
     collides: np.ndarray
+    centre_world_m: np.ndarray
     edge_world_m: np.ndarray
     edge_height_m: np.ndarray
     J_centre_plane: np.ndarray
@@ -524,6 +526,14 @@ class PhysicsStage:
         self._fid = [model.getFrameId(n) for n in body.contact_frame_names]
         self._total_mass = float(sum(model.inertias[i].mass for i in range(model.njoints)))
         self._sphere = self._contact_spheres(model, geom)
+        self._sphere_c = np.array([c for c, _ in self._sphere])  # (4, 3) in the contact frames [m]
+        self._sphere_r = np.array([r for _, r in self._sphere])  # (4,) [m]
+        # scratch of _contact_geometry
+        self._geo_J6 = np.empty((N_CONTACTS, 6, self.nv))
+        self._geo_pc = np.empty((N_CONTACTS, 3))
+        self._geo_R = np.empty((N_CONTACTS, 3, 3))
+        self._zero_tb = np.zeros((N_CONTACTS, 2))  # no drift
+        self._grf_bounds_cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         p = self.params
         self._kp = np.full(self.nv, p.kp_joint)
         self._kd = np.full(self.nv, p.kd_joint)
@@ -822,8 +832,9 @@ class PhysicsStage:
         status = "ok"
         active = np.zeros(N_CONTACTS, bool)
         qdd = np.zeros(nv)
-        h_tgt = self.contact_heights(q_tgt)[0]
-        tb_tgt = np.array([self.data.oMf[f].translation for f in self._fid]) @ R_pl[:, :2]  # [m]
+        _, pos_tgt, _ = self._kinematics(q_tgt)
+        h_tgt = self.plane.height(pos_tgt)  # target contact heights (4,) [m]
+        tb_tgt = pos_tgt @ R_pl[:, :2]  # target contact positions in plane axes (4, 2) [m]
         if p.contact_target_speed_mps is not None:
             # a flagged link whose target slides over the floor faster than this is moving,
             # not planted (the contact definition of 3.4.2 needs a low velocity too); speed
@@ -864,28 +875,28 @@ class PhysicsStage:
             rows = rows.reshape(N_ROWS, nv)
             r0 = rows @ v  # current row velocities [m/s]
             low_n = self._normal_speed_floor(h_edge, phi)  # (4, 2)
-            lo = np.full((N_CONTACTS, 4), -np.inf)
-            hi = np.full((N_CONTACTS, 4), np.inf)
             touching = active & (height < p.sliding_height_m)  # no-slide rows: on the floor only
-            lo[touching, 0:2] = -sigma
-            hi[touching, 0:2] = sigma
+            drift = self._zero_tb
             if p.contact_drift_rate_hz > 0.0 and touching.any():
                 # a planted link may creep towards its kinematic target position
-                tb = np.array([data.oMf[f].translation for f in self._fid]) @ R_pl[:, :2]
-                e = tb_tgt - tb
-                e = np.sign(e) * np.maximum(np.abs(e) - p.contact_drift_deadband_m, 0.0)
-                drift = np.clip(p.contact_drift_rate_hz * e, -p.contact_drift_max_mps,
-                                p.contact_drift_max_mps)
-                lo[touching, 0:2] += np.minimum(drift[touching], 0.0)
-                hi[touching, 0:2] += np.maximum(drift[touching], 0.0)
-            lo[active, 2:4] = low_n[active]  # = 0 on the floor (eq. 3.8); may descend onto it
+                e = tb_tgt - geo.centre_world_m @ R_pl[:, :2]
+                if p.contact_drift_deadband_m > 0.0:
+                    e = np.sign(e) * np.maximum(np.abs(e) - p.contact_drift_deadband_m, 0.0)
+                drift = np.minimum(np.maximum(p.contact_drift_rate_hz * e, -p.contact_drift_max_mps),
+                                   p.contact_drift_max_mps)
+            lo = np.empty((N_CONTACTS, 4))
+            hi = np.empty((N_CONTACTS, 4))
+            lo[:, 0:2] = np.where(touching[:, None], np.minimum(drift, 0.0) - sigma, -np.inf)
+            hi[:, 0:2] = np.where(touching[:, None], np.maximum(drift, 0.0) + sigma, np.inf)
+            # normal rows: >= low_n (= 0 on the floor, eq. 3.8; may descend onto it)
+            lo[:, 2:4] = low_n if p.nonpenetration_all_points else np.where(active[:, None], low_n, -np.inf)
             if p.liftoff_sigma_mps is not None:
                 # Stage II says "in contact" and the kinematic target point is not rising:
                 # lift-off speed bounded (a target foot lifting off may rise freely)
                 capped = active & flags & ~rising
-                hi[capped, 2:4] = np.maximum(low_n[capped], 0.0) + p.liftoff_sigma_mps
-            if p.nonpenetration_all_points:
-                lo[~active, 2:4] = low_n[~active]
+                hi[:, 2:4] = np.where(capped[:, None], np.maximum(low_n, 0.0) + p.liftoff_sigma_mps, np.inf)
+            else:
+                hi[:, 2:4] = np.inf
             lo, hi = lo.reshape(-1), hi.reshape(-1)
             # links that may carry force: active and touching the floor (a flagged link still
             # hovering within psi gets no force: it would hold the body up in the air)
@@ -938,15 +949,7 @@ class PhysicsStage:
                 grf.H[:] = 2.0 * (A6.T @ WA)
                 grf.H.flat[::3 * n_pts + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
                 grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev)
-                lbx = np.zeros((n_pts, 3))
-                ubx = np.zeros((n_pts, 3))
-                lbx[pt_active, :2] = -np.inf
-                ubx[pt_active] = np.inf
-                grf.lbx[:] = lbx.ravel()
-                grf.ubx[:] = ubx.ravel()
-                # pyramid rows of inactive points are free (their forces are bounded to 0):
-                # no degenerate active set for the solver
-                grf.uba[:] = np.where(np.repeat(pt_active, 4), 0.0, np.inf)
+                grf.lbx[:], grf.ubx[:], grf.uba[:] = self._grf_bounds(pt_active)
                 res = grf.solve()
                 if not res.success:
                     self.counters["grf_qp_failed"] += 1
@@ -1007,35 +1010,52 @@ class PhysicsStage:
     def _contact_geometry(self) -> "_ContactGeometry":
         """Contact links at the configuration of the last forward kinematics / joint
         Jacobians in ``self.data``: per link its frame (centre) and two edge points
-        +-``contact_half_width_m`` along the foot's lateral axis (forces there can hold a
+        +-``contact_half_width_m`` along the foot's lateral axis l (forces there can hold a
         roll moment). Linear Jacobians in plane axes (t, b, n); edge velocity
-        ``v_c + omega x r = J_lin v - [r]x J_ang v``."""
+        ``v_c + omega x (+-w l) = J_lin v -+ w [l]x J_ang v``."""
         pin, model, data = self._pin, self.model, self.data
         nrm, off = self.plane.normal_world, self.plane.offset_m
-        nv = self.nv
-        J6 = np.empty((N_CONTACTS, 6, nv))
-        pc = np.empty((N_CONTACTS, 3))
-        lat = np.empty((N_CONTACTS, 3))
-        collide = np.empty(N_CONTACTS, bool)
-        margin = self.params.floor_collision_margin_m
+        J6, pc, R_f = self._geo_J6, self._geo_pc, self._geo_R
         for j, fid in enumerate(self._fid):
-            oMf = data.oMf[fid]
             J6[j] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            oMf = data.oMf[fid]
             pc[j] = oMf.translation
-            R_f = oMf.rotation
-            lat[j] = R_f[:, 1]
-            c_off, r = self._sphere[j]
-            collide[j] = float(nrm @ (pc[j] + R_f @ c_off)) - off - r <= margin
+            R_f[j] = oMf.rotation
         height = pc @ nrm - off
-        E = self._half_width * lat[:, None, :] * self._edge_sign  # (4, 2, 3) edge offsets
-        R_pl = self.plane.R_world_plane
-        J_edge = J6[:, None, :3, :] - np.matmul(_skew(E), J6[:, None, 3:, :])  # (4, 2, 3, nv)
+        centres = pc + np.matmul(R_f, self._sphere_c[:, :, None])[:, :, 0]  # contact spheres [m]
+        collide = centres @ nrm - off - self._sphere_r <= self.params.floor_collision_margin_m
+        lat = R_f[:, :, 1]
+        w = self._half_width
+        R_plT = self.plane.R_world_plane.T
+        J_lin = np.matmul(R_plT, J6[:, :3])  # (4, 3, nv) centre, plane axes
+        X = np.matmul(np.matmul(R_plT, _skew(lat)), J6[:, 3:])  # [l]x J_ang in plane axes
+        J_edge = np.empty((N_CONTACTS, 2) + J_lin.shape[1:])
+        np.subtract(J_lin, w * X, out=J_edge[:, 0])  # edge +w l
+        np.add(J_lin, w * X, out=J_edge[:, 1])  # edge -w l
+        E = w * lat[:, None, :] * self._edge_sign  # (4, 2, 3) edge offsets [m]
         return _ContactGeometry(
-            height_m=height, collides=collide,
+            height_m=height, collides=collide, centre_world_m=pc.copy(),
             edge_world_m=(pc[:, None, :] + E).reshape(N_POINTS, 3),
             edge_height_m=height[:, None] + E @ nrm,
-            J_centre_plane=np.matmul(R_pl.T, J6[:, :3, :]),
-            J_edge_plane=np.matmul(R_pl.T, J_edge).reshape(N_POINTS, 3, nv))
+            J_centre_plane=J_lin, J_edge_plane=J_edge.reshape(N_POINTS, 3, self.nv))
+
+    def _grf_bounds(self, pt_active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """GRF QP bounds for the loaded points ``pt_active`` (n_pts,): (lbx, ubx, uba). Forces
+        of unloaded points are bounded to 0 and their pyramid rows are free (no degenerate
+        active set for the solver). Cached per pattern (a few dozen occur)."""
+        key = pt_active.tobytes()
+        b = self._grf_bounds_cache.get(key)
+        if b is None:
+            n_pts = len(pt_active)
+            lbx = np.zeros((n_pts, 3))
+            ubx = np.zeros((n_pts, 3))
+            lbx[pt_active, :2] = -np.inf
+            ubx[pt_active] = np.inf
+            uba = np.where(np.repeat(pt_active, 4), 0.0, np.inf)
+            if len(self._grf_bounds_cache) >= 1024:  # many scene contact slots: stay bounded
+                self._grf_bounds_cache.clear()
+            b = self._grf_bounds_cache[key] = (lbx.ravel(), ubx.ravel(), uba)
+        return b
 
     def _normal_speed_floor(self, gap_m: np.ndarray, phi: float) -> np.ndarray:
         """Lower bound of a contact point's normal velocity [m/s] for gaps ``gap_m`` [m]: a
@@ -1071,29 +1091,43 @@ class PhysicsStage:
         ``rows`` would add (Gauss' principle: ``qdd = qdd_des + M^-1 J_a^T mu``) so that the
         row velocities after the sub-step, ``r0 + phi rows qdd``, are clipped into [lo, hi]."""
         u = r0 + phi * (rows @ qdd_des)
-        du = np.clip(u, lo, hi) - u
-        if not np.any(du):
+        du = np.minimum(np.maximum(u, lo), hi) - u
+        if not du.any():
             return qdd_des
         Minv = self._pin.computeMinverse(self.model, self.data, q)
         MiJt = Minv @ rows.T
         G = rows @ MiJt
-        G.flat[::G.shape[0] + 1] += 1e-9 * (1.0 + np.trace(G))  # rows of one foot are dependent
-        return qdd_des + MiJt @ np.linalg.solve(G, du / phi)
+        G.flat[::G.shape[0] + 1] += 1e-9 * (1.0 + G.trace())  # rows of one foot are dependent
+        _, mu, info = _dposv(G, du / phi)  # LAPACK Cholesky solve: ~5x less overhead than numpy's
+        if info != 0:  # not positive definite (cannot happen with M^-1 > 0; be safe)
+            mu = np.linalg.lstsq(G, du / phi, rcond=None)[0]
+        return qdd_des + MiJt @ mu
 
     # ----------------------------------------------------------------- outputs
     def _kinematics(self, q: np.ndarray):
-        """FK at q: (CoM [m], contact positions (4, 3), foot lateral axes (4, 3))."""
+        """FK at q (``self.data`` then holds it): (CoM [m], contact frame positions (4, 3)
+        [m], contact frame rotations (4, 3, 3))."""
         pin = self._pin
         com = pin.centerOfMass(self.model, self.data, q).copy()  # also runs forward kinematics
         pin.updateFramePlacements(self.model, self.data)
-        pos = np.array([self.data.oMf[f].translation for f in self._fid])
-        lat = np.array([self.data.oMf[f].rotation[:, 1] for f in self._fid])
-        return com, pos, lat
+        pos, rot = np.empty((N_CONTACTS, 3)), np.empty((N_CONTACTS, 3, 3))
+        for j, f in enumerate(self._fid):
+            oMf = self.data.oMf[f]
+            pos[j] = oMf.translation
+            rot[j] = oMf.rotation
+        return com, pos, rot
+
+    def _heights(self, pos: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(contact frame heights (4,) [m], contact sphere signed floor distances (4,) [m])
+        from the contact frames' positions (4, 3) and rotations (4, 3, 3)."""
+        centres = pos + np.matmul(rot, self._sphere_c[:, :, None])[:, :, 0]
+        return self.plane.height(pos), self.plane.height(centres) - self._sphere_r
 
     def _result(self, q, v, qdd, q_tgt, v_tgt, tau, lam_pts_w, active, status, fallback,
                 corrected, n, phi) -> PhysicsResult:
         """Assemble the frame's result; ``lam_pts_w`` (8, 3) [N] world forces per edge point."""
-        com, pos, lat = self._kinematics(q)
+        com, pos, rot = self._kinematics(q)
+        lat = rot[:, :, 1]
         poly = support_polygon(pos[active], lat[active], self._half_width, self.plane)
         balanced = poly.contains(self.plane.to_plane_2d(com))
         edges = (pos[:, None, :] + self._half_width * lat[:, None, :] * self._edge_sign).reshape(N_POINTS, 3)
@@ -1173,34 +1207,29 @@ class PhysicsStage:
 
     def contact_heights(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(contact frame heights (4,) [m], contact sphere signed floor distances (4,) [m]) at q."""
-        pin = self._pin
-        pin.framesForwardKinematics(self.model, self.data, q)
-        h = np.empty(N_CONTACTS)
-        d = np.empty(N_CONTACTS)
-        for j, fid in enumerate(self._fid):
-            oMf = self.data.oMf[fid]
-            h[j] = self.plane.height(oMf.translation)
-            c_off, r = self._sphere[j]
-            d[j] = self.plane.height(oMf.translation + oMf.rotation @ c_off) - r
-        return h, d
+        _, pos, rot = self._kinematics(q)
+        return self._heights(pos, rot)
 
-    def _refined_mask(self, q: np.ndarray, flags: np.ndarray) -> np.ndarray:
-        """Eq. 3.5 at configuration q."""
-        h, d = self.contact_heights(q)
+    def _mask(self, h: np.ndarray, d: np.ndarray, flags: np.ndarray) -> np.ndarray:
+        """Eq. 3.5 from contact heights ``h`` and sphere floor distances ``d`` (4,) [m]."""
         p = self.params
         return (np.asarray(flags, bool) & (h < p.contact_height_psi_m)) | (d <= p.floor_collision_margin_m)
 
+    def _refined_mask(self, q: np.ndarray, flags: np.ndarray) -> np.ndarray:
+        """Eq. 3.5 at configuration q."""
+        return self._mask(*self.contact_heights(q), flags)
+
     def _balance_state(self, q: np.ndarray) -> BalanceState:
         """Callback of the pose corrector: balance-related kinematics of a target pose."""
-        active = self._refined_mask(q, self._flags_for_balance)
-        com, pos, lat = self._kinematics(q)
-        h = self.plane.height(pos)
+        com, pos, rot = self._kinematics(q)
+        h, d = self._heights(pos, rot)
+        active = self._mask(h, d, self._flags_for_balance)
         root = self.data.oMi[1].translation
         if self._neck_joint is not None:
             spine = self.data.oMi[self._neck_joint].translation - root
         else:
             spine = self.data.oMi[1].rotation[:, 2].copy()
-        poly = support_polygon(pos[active], lat[active], self._half_width, self.plane)
+        poly = support_polygon(pos[active], rot[active, :, 1], self._half_width, self.plane)
         return BalanceState(com, spine.copy(), poly, h, active, self.plane)
 
     def _apply_lean(self, q: np.ndarray, axis: np.ndarray, pivot: np.ndarray, angle: float) -> np.ndarray:

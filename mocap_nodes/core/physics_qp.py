@@ -93,7 +93,9 @@ class DenseQP:
         # first-order solvers (osqp, proxqp) meet bounds only to their (looser) tolerance
         self.feas_tol = float(feas_tol) if solver in ("daqp", "qpoases") else max(float(feas_tol), 1e-4)
         opts = _solver_options(solver, tol)
-        opts["error_on_fail"] = False
+        # a failed solve raises (caught in solve()), so that a successful one needs no
+        # stats() call (about a quarter of the per-solve overhead)
+        opts["error_on_fail"] = True
         with _quiet_stdout():
             self._f = ca.conic(name, solver, {"h": ca.Sparsity.dense(n, n),
                                               "a": ca.Sparsity.dense(m, n)}, opts)
@@ -101,6 +103,7 @@ class DenseQP:
         # lower/upper bounds of x and A x share one array each, the solution and A x another,
         # so that the feasibility check is a handful of vector operations
         self._lb, self._ub, self._r = np.zeros(n + m), np.zeros(n + m), np.zeros(n + m)
+        self._tmp = np.zeros((3, n + m))  # scratch of the feasibility check
         bufs = {"h": np.zeros(n * n), "g": np.zeros(n), "a": np.zeros(m * n),
                 "lbx": self._lb[:n], "lba": self._lb[n:], "ubx": self._ub[:n], "uba": self._ub[n:],
                 "x0": np.zeros(n), "lam_x0": np.zeros(n), "lam_a0": np.zeros(m)}
@@ -138,19 +141,26 @@ class DenseQP:
                 self._first = False
             else:
                 self._eval()
-        except RuntimeError as exc:  # ill-posed bounds (lb > ub) and plugin exceptions
-            return QPResult(False, f"exception: {str(exc).splitlines()[-1][:200]}")
-        stats = self._buf.stats()
-        if not (stats.get("success", False) and self._buf.ret() == 0):
-            return QPResult(False, self._status(stats) or "failed")
-        r = self._r
+        except RuntimeError as exc:  # failed solves, ill-posed bounds (lb > ub), plugin errors
+            stats = self._buf.stats()
+            if "process failed" in str(exc) and not stats.get("success", True):
+                return QPResult(False, self._status(stats) or "failed")  # the solver's verdict
+            return QPResult(False, f"exception: {(str(exc).splitlines() or [''])[-1][:200]}")
+        r, t = self._r, self._tmp
         np.matmul(self.A, self.x, out=self._ax)
-        slack = self.feas_tol * (1.0 + np.abs(r))
-        viol = max((self._lb - r - slack).max(), (r - self._ub - slack).max())
+        # bound violation beyond feas_tol (1 + |r|): max(lb - r, r - ub) - slack
+        np.abs(r, out=t[0])
+        t[0] *= self.feas_tol
+        t[0] += self.feas_tol
+        np.subtract(self._lb, r, out=t[1])
+        np.subtract(r, self._ub, out=t[2])
+        np.maximum(t[1], t[2], out=t[1])
+        t[1] -= t[0]
+        viol = t[1].max()
         if not viol <= 0.0:  # also NaN / inf solutions
             if not np.all(np.isfinite(r)):
-                return QPResult(False, f"non-finite solution ({self._status(stats)})")
-            return QPResult(False, f"constraint violation {viol:.3g} ({self._status(stats)})")
+                return QPResult(False, "non-finite solution")
+            return QPResult(False, f"constraint violation {viol:.3g}")
         self._in["x0"][:] = self.x
         if self._lam_x is not None:
             self._in["lam_x0"][:] = self._lam_x
