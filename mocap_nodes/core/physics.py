@@ -530,9 +530,9 @@ class PhysicsStage:
         self._sphere_r = np.array([r for _, r in self._sphere])  # (4,) [m]
         # scratch of _contact_geometry
         self._geo_J6 = np.empty((N_CONTACTS, 6, self.nv))
-        self._geo_pc = np.empty((N_CONTACTS, 3))
-        self._geo_R = np.empty((N_CONTACTS, 3, 3))
+        self._geo_T = np.empty((N_CONTACTS, 4, 4))
         self._zero_tb = np.zeros((N_CONTACTS, 2))  # no drift
+        self._balance_eval: Optional[tuple[np.ndarray, np.ndarray]] = None  # (q, contact positions)
         self._grf_bounds_cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         p = self.params
         self._kp = np.full(self.nv, p.kp_joint)
@@ -745,6 +745,7 @@ class PhysicsStage:
 
         extra = self._prepare_extra(extra_contacts)
         q_tgt, corrected = q_kin, False
+        self._balance_eval = None
         if self.params.pose_correction and extra is None:
             self._flags_for_balance = flags
             q_tgt, corrected = self._corrector.correct(q_kin, bool(stationary))
@@ -832,7 +833,10 @@ class PhysicsStage:
         status = "ok"
         active = np.zeros(N_CONTACTS, bool)
         qdd = np.zeros(nv)
-        _, pos_tgt, _ = self._kinematics(q_tgt)
+        if self._balance_eval is not None and self._balance_eval[0] is q_tgt:
+            pos_tgt = self._balance_eval[1]  # the pose corrector's FK of this very array
+        else:
+            _, pos_tgt, _ = self._kinematics(q_tgt)
         h_tgt = self.plane.height(pos_tgt)  # target contact heights (4,) [m]
         tb_tgt = pos_tgt @ R_pl[:, :2]  # target contact positions in plane axes (4, 2) [m]
         if p.contact_target_speed_mps is not None:
@@ -877,7 +881,7 @@ class PhysicsStage:
             low_n = self._normal_speed_floor(h_edge, phi)  # (4, 2)
             touching = active & (height < p.sliding_height_m)  # no-slide rows: on the floor only
             drift = self._zero_tb
-            if p.contact_drift_rate_hz > 0.0 and touching.any():
+            if p.contact_drift_rate_hz > 0.0 and np.count_nonzero(touching):
                 # a planted link may creep towards its kinematic target position
                 e = tb_tgt - geo.centre_world_m @ R_pl[:, :2]
                 if p.contact_drift_deadband_m > 0.0:
@@ -935,7 +939,8 @@ class PhysicsStage:
             J_edge_flat = J_pts.reshape(3 * n_pts, nv)
             # --- GRF QP (eq. 3.6)
             lam = np.zeros(3 * n_pts)
-            if pt_active.any():
+            any_loaded = bool(np.count_nonzero(pt_active))
+            if any_loaded:
                 qdd_grf = qdd_des
                 if p.grf_contact_consistent:
                     qdd_grf = self._contact_consistent(q, rows[row_active], r0[row_active], qdd_des,
@@ -961,7 +966,7 @@ class PhysicsStage:
             # --- pose QP (eq. 3.9 with tau eliminated)
             JtL = lam @ J_edge_flat  # J^T G lambda
             MW = M * self._w
-            w_trk = self._w_track if pt_active.any() else self._w_track_flight
+            w_trk = self._w_track if any_loaded else self._w_track_flight
             pose.H[:] = 2.0 * (MW @ M)
             pose.H.flat[::nv + 1] += 2.0 * w_trk
             pose.g[:] = 2.0 * (MW @ (h_nle - JtL) - w_trk * qdd_des)
@@ -1015,12 +1020,11 @@ class PhysicsStage:
         ``v_c + omega x (+-w l) = J_lin v -+ w [l]x J_ang v``."""
         pin, model, data = self._pin, self.model, self.data
         nrm, off = self.plane.normal_world, self.plane.offset_m
-        J6, pc, R_f = self._geo_J6, self._geo_pc, self._geo_R
+        J6, T = self._geo_J6, self._geo_T
         for j, fid in enumerate(self._fid):
             J6[j] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-            oMf = data.oMf[fid]
-            pc[j] = oMf.translation
-            R_f[j] = oMf.rotation
+            T[j] = data.oMf[fid].homogeneous
+        pc, R_f = T[:, :3, 3], T[:, :3, :3]
         height = pc @ nrm - off
         centres = pc + np.matmul(R_f, self._sphere_c[:, :, None])[:, :, 0]  # contact spheres [m]
         collide = centres @ nrm - off - self._sphere_r <= self.params.floor_collision_margin_m
@@ -1092,7 +1096,7 @@ class PhysicsStage:
         row velocities after the sub-step, ``r0 + phi rows qdd``, are clipped into [lo, hi]."""
         u = r0 + phi * (rows @ qdd_des)
         du = np.minimum(np.maximum(u, lo), hi) - u
-        if not du.any():
+        if not np.count_nonzero(du):
             return qdd_des
         Minv = self._pin.computeMinverse(self.model, self.data, q)
         MiJt = Minv @ rows.T
@@ -1110,12 +1114,8 @@ class PhysicsStage:
         pin = self._pin
         com = pin.centerOfMass(self.model, self.data, q).copy()  # also runs forward kinematics
         pin.updateFramePlacements(self.model, self.data)
-        pos, rot = np.empty((N_CONTACTS, 3)), np.empty((N_CONTACTS, 3, 3))
-        for j, f in enumerate(self._fid):
-            oMf = self.data.oMf[f]
-            pos[j] = oMf.translation
-            rot[j] = oMf.rotation
-        return com, pos, rot
+        T = np.array([self.data.oMf[f].homogeneous for f in self._fid])
+        return com, T[:, :3, 3], T[:, :3, :3]
 
     def _heights(self, pos: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(contact frame heights (4,) [m], contact sphere signed floor distances (4,) [m])
@@ -1230,6 +1230,7 @@ class PhysicsStage:
         else:
             spine = self.data.oMi[1].rotation[:, 2].copy()
         poly = support_polygon(pos[active], rot[active, :, 1], self._half_width, self.plane)
+        self._balance_eval = (q, pos)  # q arrays are never modified in place
         return BalanceState(com, spine.copy(), poly, h, active, self.plane)
 
     def _apply_lean(self, q: np.ndarray, axis: np.ndarray, pivot: np.ndarray, angle: float) -> np.ndarray:

@@ -148,15 +148,17 @@ class DenseQP:
             return QPResult(False, f"exception: {(str(exc).splitlines() or [''])[-1][:200]}")
         r, t = self._r, self._tmp
         np.matmul(self.A, self.x, out=self._ax)
-        # bound violation beyond feas_tol (1 + |r|): max(lb - r, r - ub) - slack
-        np.abs(r, out=t[0])
-        t[0] *= self.feas_tol
-        t[0] += self.feas_tol
+        # bound violation beyond feas_tol (1 + |r|); fast path: within feas_tol outright
         np.subtract(self._lb, r, out=t[1])
         np.subtract(r, self._ub, out=t[2])
         np.maximum(t[1], t[2], out=t[1])
-        t[1] -= t[0]
-        viol = t[1].max()
+        viol = t[1].max() - self.feas_tol
+        if not viol <= 0.0:
+            np.abs(r, out=t[0])
+            t[0] *= self.feas_tol
+            t[0] += self.feas_tol
+            t[1] -= t[0]
+            viol = t[1].max()
         if not viol <= 0.0:  # also NaN / inf solutions
             if not np.all(np.isfinite(r)):
                 return QPResult(False, "non-finite solution")
