@@ -30,6 +30,23 @@ __all__ = [
 ]
 
 
+def _close(a: np.ndarray, b, atol: float = 1e-8, rtol: float = 1e-5) -> bool:
+    """``np.allclose(a, b, rtol, atol)`` for small finite arrays without its generic overhead
+    (these checks run on every frame)."""
+    return bool(np.all(np.abs(a - b) <= atol + rtol * np.abs(b)))
+
+
+def _det3(R: np.ndarray) -> float:
+    """Determinant of a 3x3 matrix (scalar arithmetic: np.linalg.det / np.cross cost tens of us)."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+_EYE3 = np.eye(3)
+_K_ROW = np.array([0.0, 0.0, 1.0])
+_T_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
 def check_K(K) -> np.ndarray:
     """Return ``K`` as a float (3, 3) array, validating shape, finiteness and fx, fy > 0.
 
@@ -41,7 +58,7 @@ def check_K(K) -> np.ndarray:
         raise InputValueError("K must be finite")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise InputValueError(f"K must have fx, fy > 0, got fx={K[0, 0]}, fy={K[1, 1]}")
-    if not np.allclose(K[2], [0.0, 0.0, 1.0]):
+    if not _close(K[2], _K_ROW):
         raise InputValueError(f"K's last row must be [0, 0, 1], got {K[2].tolist()}")
     return K
 
@@ -53,11 +70,21 @@ def check_transform(name: str, T) -> np.ndarray:
     if not np.all(np.isfinite(T)):
         raise InputValueError(f"{name} must be finite")
     R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+    if not _close(R @ R.T, _EYE3, atol=1e-6) or _det3(R) < 0.0:
         raise InputValueError(f"{name}: rotation part is not a proper rotation matrix")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+    if not _close(T[3], _T_ROW):
         raise InputValueError(f"{name}: last row must be [0, 0, 0, 1], got {T[3].tolist()}")
     return T
+
+
+def skew(r) -> np.ndarray:
+    """Cross-product matrices [r]x (..., 3, 3) of vectors r (..., 3): [r]x v = r x v."""
+    r = np.asarray(r, dtype=float)
+    S = np.zeros(r.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2] = -r[..., 2], r[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = r[..., 2], -r[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -r[..., 1], r[..., 0]
+    return S
 
 
 def invert_transform(T) -> np.ndarray:

@@ -91,7 +91,7 @@ import pinocchio as pin
 from transforms3d.quaternions import mat2quat
 
 from .body_model import BodyModel
-from .camera import check_K, check_transform, solve_root_translation
+from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
                      StampError)
 from .filters import OneEuroFilter
@@ -317,6 +317,18 @@ class KinematicFitter:
         self._contact_fids = [self.model.getFrameId(n) for n in body.contact_frame_names]
         if any(f >= len(self.model.frames) for f in self._fids):
             raise MocapError("body model lacks landmark frames")
+        # landmarks as fixed points of their parent joints, for batched FK / Jacobians
+        frames = [self.model.frames[f] for f in self._fids]
+        parents = [int(fr.parentJoint) for fr in frames]
+        self._lm_joints = sorted(set(parents))
+        self._lm_jidx = np.array([self._lm_joints.index(j) for j in parents])
+        self._lm_p = np.array([fr.placement.translation for fr in frames])  # in the joint frame [m]
+        self._lm_support = np.zeros((NUM_LANDMARKS, 1, self.model.nv))  # 1 where a DoF moves it
+        for i, j in enumerate(parents):
+            for a in self.model.supports[j]:
+                if a > 0:
+                    jm = self.model.joints[a]
+                    self._lm_support[i, 0, jm.idx_v:jm.idx_v + jm.nv] = 1.0
         nq = self.model.nq
         self._lo = np.full(nq, -np.inf)
         self._hi = np.full(nq, np.inf)
@@ -411,7 +423,8 @@ class KinematicFitter:
         if np.any(np.isfinite(conf) & ((conf < 0) | (conf > 1))):
             raise InputValueError("confidence: expected values in [0, 1]")
         self._stamp = t
-        if self._T_world_cam is not None and not np.allclose(T_wc, self._T_world_cam, atol=1e-9):
+        if (self._T_world_cam is not None and not np.array_equal(T_wc, self._T_world_cam)
+                and not np.allclose(T_wc, self._T_world_cam, atol=1e-9)):
             self._rebase(T_wc)
         self._T_world_cam = T_wc
 
@@ -474,20 +487,24 @@ class KinematicFitter:
         if self._fk_cache is not None and self._fk_cache[0] == key:
             return self._fk_cache[1].copy()
         pin.forwardKinematics(self.model, self.data, q)
-        out = np.empty((NUM_LANDMARKS, 3))
-        for i, f in enumerate(self._fids):
-            out[i] = pin.updateFramePlacement(self.model, self.data, f).translation
+        out = self._landmark_positions()
         self._fk_cache = (key, out.copy())
         return out
 
+    def _landmark_positions(self) -> np.ndarray:
+        """Landmark positions (33, 3) [m, world] from the joint placements in ``self.data``."""
+        T = np.array([self.data.oMi[j].homogeneous for j in self._lm_joints])[self._lm_jidx]
+        return np.matmul(T[:, :3, :3], self._lm_p[:, :, None])[:, :, 0] + T[:, :3, 3]
+
     def _landmarks_jac(self, q: np.ndarray):
+        """Landmark positions (33, 3) [m, world] and their linear Jacobians (33, 3, nv) in
+        world axes: ``J_v - [p]x J_w`` of the world-frame joint Jacobian, restricted to the
+        DoFs that move each landmark."""
         m, d = self.model, self.data
-        pin.computeJointJacobians(m, d, q)
-        P = np.empty((NUM_LANDMARKS, 3))
-        J = np.empty((NUM_LANDMARKS, 3, m.nv))
-        for i, f in enumerate(self._fids):
-            P[i] = pin.updateFramePlacement(m, d, f).translation
-            J[i] = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3]
+        pin.computeJointJacobians(m, d, q)  # also runs forward kinematics
+        P = self._landmark_positions()
+        Jw = d.J  # (6, nv) world frame
+        J = (Jw[:3] - np.matmul(skew(P), Jw[3:])) * self._lm_support
         self._fk_cache = (q.tobytes(), P.copy())
         return P, J
 

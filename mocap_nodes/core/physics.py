@@ -59,6 +59,7 @@ import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 from .balance import BalanceState, FloorPlane, PoseCorrector, centre_of_pressure, support_polygon
+from .camera import skew
 from .errors import InputShapeError, ParameterError, check_shape
 from .filters import smoothing_factor
 from .physics_qp import QP_SOLVERS, DenseQP
@@ -444,15 +445,6 @@ class PhysicsResult:
         return _quat_to_R(self.q[3:7]) @ self.root_residual_wrench[:3]
 
 
-def _skew(r: np.ndarray) -> np.ndarray:
-    """Cross-product matrices [r]x (..., 3, 3) of vectors r (..., 3)."""
-    S = np.zeros(r.shape + (3,))
-    S[..., 0, 1], S[..., 0, 2] = -r[..., 2], r[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = r[..., 2], -r[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -r[..., 1], r[..., 0]
-    return S
-
-
 def _quat_to_R(quat_xyzw: np.ndarray) -> np.ndarray:
     import pinocchio as pin
     x, y, z, w = (float(c) for c in quat_xyzw)
@@ -801,7 +793,7 @@ class PhysicsStage:
             oMf = data.oMf[fid]
             r = oMf.rotation @ X.p_link[i]
             J6 = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-            J_lin = J6[:3] - _skew(r) @ J6[3:]
+            J_lin = J6[:3] - skew(r) @ J6[3:]
             R = X.R_world_contact[i]
             J[i] = R.T @ J_lin
             P[i] = oMf.translation + r
@@ -1032,7 +1024,7 @@ class PhysicsStage:
         w = self._half_width
         R_plT = self.plane.R_world_plane.T
         J_lin = np.matmul(R_plT, J6[:, :3])  # (4, 3, nv) centre, plane axes
-        X = np.matmul(np.matmul(R_plT, _skew(lat)), J6[:, 3:])  # [l]x J_ang in plane axes
+        X = np.matmul(np.matmul(R_plT, skew(lat)), J6[:, 3:])  # [l]x J_ang in plane axes
         J_edge = np.empty((N_CONTACTS, 2) + J_lin.shape[1:])
         np.subtract(J_lin, w * X, out=J_edge[:, 0])  # edge +w l
         np.add(J_lin, w * X, out=J_edge[:, 1])  # edge -w l
@@ -1087,7 +1079,7 @@ class PhysicsStage:
         R = np.broadcast_to(R_world_contact, (P_world.shape[0], 3, 3))
         A = np.empty((6, P_world.shape[0], 3))
         A[:3] = R.transpose(1, 0, 2)
-        A[3:] = np.matmul(_skew(P_world - c), R).transpose(1, 0, 2)
+        A[3:] = np.matmul(skew(P_world - c), R).transpose(1, 0, 2)
         return A.reshape(6, -1), b
 
     def _contact_consistent(self, q, rows, r0, qdd_des, lo, hi, phi) -> np.ndarray:

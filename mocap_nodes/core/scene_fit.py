@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
 
-from .camera import check_K, check_transform, invert_transform
+from .camera import check_K, check_transform, invert_transform, skew
 from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive, check_shape
 from .landmarks import NUM_LANDMARKS
 from .scene import BodySurface, ContactParams, DenseContactEstimator, SceneGeometry
@@ -43,10 +43,6 @@ from .scene import BodySurface, ContactParams, DenseContactEstimator, SceneGeome
 __all__ = ["BatchedKinematics", "LocalizationParams", "LocalizationFrame", "LocalizationResult",
            "ContactLocalizer", "ResolveParams", "ResolveResult", "CollisionResolver", "hinge_confidence",
            "TrackerParams", "SceneFrameResult", "SceneContactTracker"]
-
-
-def _skew(a: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 def _quat_xyzw_to_R(qs: np.ndarray) -> np.ndarray:
@@ -89,7 +85,7 @@ class BatchedKinematics:
             if model.nqs[j] != 1:
                 raise ParameterError(f"BatchedKinematics: joint {model.names[j]} is not a 1-DoF revolute joint")
             axis = np.asarray(data.joints[j].S).reshape(6, -1)[3:6, 0]
-            K = _skew(axis / np.linalg.norm(axis))
+            K = skew(axis / np.linalg.norm(axis))
             self.K.append(K)
             self.K2.append(K @ K)
 
