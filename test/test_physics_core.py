@@ -337,7 +337,7 @@ def test_qp_failure_falls_back_to_passthrough(body, stage, monkeypatch):
     q0 = body.neutral_q()
     stage.reset(q0)
     stage.step(q0, None, ContactState.all_contacts(), DT, False)
-    monkeypatch.setattr(stage._qp_pair(0)[1], "solve", lambda: QPResult(False, "forced failure"))
+    monkeypatch.setattr(stage._pose_qp(0), "solve", lambda: QPResult(False, "forced failure"))
     target = q0.copy()
     target[0] += 0.01
     r = stage.step(target, None, ContactState.all_contacts(), DT, False)

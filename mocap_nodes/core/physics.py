@@ -525,7 +525,7 @@ class PhysicsStage:
         self._geo_T = np.empty((N_CONTACTS, 4, 4))
         self._zero_tb = np.zeros((N_CONTACTS, 2))  # no drift
         self._balance_eval: Optional[tuple[np.ndarray, np.ndarray]] = None  # (q, contact positions)
-        self._grf_bounds_cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._columns_cache: dict[bytes, np.ndarray] = {}
         p = self.params
         self._kp = np.full(self.nv, p.kp_joint)
         self._kd = np.full(self.nv, p.kd_joint)
@@ -553,8 +553,11 @@ class PhysicsStage:
         self._corrector = PoseCorrector(self._balance_state, self._apply_lean, self._shift_root,
                                         straighten, p.lean_rate, p.lean_done_rad,
                                         p.pose_correction_margin_m)
-        self._qps: dict[int, tuple[DenseQP, DenseQP]] = {}
-        self._qp_pair(0)  # the sole points; a larger pair is built on the first scene contact
+        self._qps: dict[int, DenseQP] = {}  # pose QPs per scene-slot count
+        self._grf_qps: dict[int, DenseQP] = {}  # GRF QPs per loaded-point count
+        self._pose_qp(0)  # the sole rows; a larger one is built on the first scene contact
+        for k in (2, 4, 6, 8):  # the sole points' usual counts: no solver set-up mid-sequence
+            self._grf_qp(k)
         self._edge_sign = np.array([1.0, -1.0])[None, :, None]
         self._w_track = np.ones(self.nv)  # tracking weights of eq. 3.9 per DoF
         self._w_track[:3] = p.w_track_root_linear
@@ -586,32 +589,52 @@ class PhysicsStage:
             out.append((best[1], best[2]))
         return out
 
-    def _qp_pair(self, extra_slots: int) -> tuple[DenseQP, DenseQP]:
-        """(GRF QP, pose QP) for the sole points + ``extra_slots`` scene contact points, built
-        once per size (casadi structure fixed; unused slots are bounded to zero / free)."""
-        pair = self._qps.get(extra_slots)
-        if pair is None:
+    def _pose_qp(self, extra_slots: int) -> DenseQP:
+        """Pose QP (eq. 3.9) for the sole rows + ``extra_slots`` scene contact slots, built
+        once per size (casadi structure fixed; unused slots are free rows)."""
+        qp = self._qps.get(extra_slots)
+        if qp is None:
             p = self.params
-            n_pts = N_POINTS + extra_slots
-            grf = DenseQP(3 * n_pts, 4 * n_pts, p.qp_solver, p.qp_tol, name="grf")
-            pose = DenseQP(self.nv, N_ROWS + 3 * extra_slots, p.qp_solver, p.qp_tol, name="pose")
-            self._init_grf_structure(grf, n_pts)
-            pair = self._qps[extra_slots] = (grf, pose)
-        return pair
+            qp = self._qps[extra_slots] = DenseQP(self.nv, N_ROWS + 3 * extra_slots, p.qp_solver,
+                                                  p.qp_tol, name="pose")
+        return qp
 
-    def _init_grf_structure(self, grf: DenseQP, n_pts: int) -> None:
-        """Friction pyramid rows (constant, each point's force in its own contact axes
-        (t, b, n)): +-l_t - mu l_n <= 0, +-l_b - mu l_n <= 0."""
-        mu = self.params.friction_mu
-        A = grf.A
-        A[:] = 0.0
-        for j in range(n_pts):
-            for k, (axis, sgn) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
-                r = 4 * j + k
-                A[r, 3 * j + axis] = sgn
-                A[r, 3 * j + 2] = -mu
-        grf.lba[:] = -np.inf
-        grf.uba[:] = 0.0
+    def _grf_qp(self, n_loaded: int) -> DenseQP:
+        """GRF QP (eq. 3.6) over the forces of ``n_loaded`` loaded contact points, each in its
+        own contact axes (t, b, n), built once per count: friction pyramid rows
+        +-l_t - mu l_n <= 0, +-l_b - mu l_n <= 0 and l_n >= 0 (constant). Unloaded points are
+        left out of the problem (their force is 0), so a single stance solves a QP of 4
+        points instead of 8."""
+        qp = self._grf_qps.get(n_loaded)
+        if qp is None:
+            p = self.params
+            qp = DenseQP(3 * n_loaded, 4 * n_loaded, p.qp_solver, p.qp_tol, name="grf")
+            mu = p.friction_mu
+            qp.A[:] = 0.0
+            for j in range(n_loaded):
+                for k, (axis, sgn) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
+                    qp.A[4 * j + k, 3 * j + axis] = sgn
+                    qp.A[4 * j + k, 3 * j + 2] = -mu
+            qp.lba[:] = -np.inf
+            qp.uba[:] = 0.0
+            lbx = np.full((n_loaded, 3), -np.inf)
+            lbx[:, 2] = 0.0
+            qp.lbx[:] = lbx.ravel()
+            qp.ubx[:] = np.inf
+            self._grf_qps[n_loaded] = qp
+        return qp
+
+    def _loaded_columns(self, pt_active: np.ndarray) -> np.ndarray:
+        """Force-vector indices (3 k,) of the loaded points ``pt_active`` (n_pts,), cached
+        per pattern."""
+        key = pt_active.tobytes()
+        idx = self._columns_cache.get(key)
+        if idx is None:
+            if len(self._columns_cache) >= 1024:  # many scene contact slots: stay bounded
+                self._columns_cache.clear()
+            pts = np.flatnonzero(pt_active)
+            idx = self._columns_cache[key] = (3 * pts[:, None] + np.arange(3)).ravel()
+        return idx
 
     def _clear_state(self) -> None:
         self._q = None
@@ -624,9 +647,8 @@ class PhysicsStage:
         self._lam_prev = {}  # per QP size: previous sub-step's forces (contact axes)
         self._last = None
         self._corrector.reset()
-        for grf, pose in self._qps.values():
-            grf.reset_warm_start()
-            pose.reset_warm_start()
+        for qp in (*self._qps.values(), *self._grf_qps.values()):
+            qp.reset_warm_start()
 
     # ----------------------------------------------------------------- public API
     def reset(self, q0: np.ndarray, v0: Optional[np.ndarray] = None) -> None:
@@ -676,7 +698,7 @@ class PhysicsStage:
         c = self.counters
         c["frames"] += 1
         flags = contacts.probability
-        if not np.all(np.isfinite(flags)):
+        if not np.isfinite(flags).all():
             c["bad_contact_input"] += 1
             flags = np.nan_to_num(flags, nan=0.0, posinf=1.0, neginf=0.0)
         flags = flags >= self.params.contact_threshold
@@ -689,8 +711,8 @@ class PhysicsStage:
         except (TypeError, ValueError):
             conf = float("nan")
 
-        quat_norm = float(np.linalg.norm(q_kin[3:7])) if np.all(np.isfinite(q_kin)) else 0.0
-        if quat_norm < 1e-6 or (qd_kin is not None and not np.all(np.isfinite(qd_kin))):
+        quat_norm = math.sqrt(float(q_kin[3:7] @ q_kin[3:7])) if np.isfinite(q_kin).all() else 0.0
+        if quat_norm < 1e-6 or (qd_kin is not None and not np.isfinite(qd_kin).all()):
             c["hold_nonfinite_input"] += 1
             return self._hold(dt, "nonfinite input")
         if not conf >= self.params.min_confidence:  # also catches NaN
@@ -818,7 +840,7 @@ class PhysicsStage:
         K = 0 if extra is None else len(extra.fid)
         slots = 0 if extra is None else self.params.max_extra_contacts
         n_pts = N_POINTS + slots
-        grf, pose = self._qp_pair(slots)
+        pose = self._pose_qp(slots)
         lam_sum = np.zeros((n_pts, 3))
         lam_prev = self._lam_prev.get(slots, np.zeros(3 * n_pts))
         sigma = p.sliding_sigma_mps
@@ -839,7 +861,8 @@ class PhysicsStage:
                 self._prev_tgt_tb = tb_tgt
             a = float(smoothing_factor(p.target_velocity_cutoff_hz or 3.0, dt))
             tb_lp = self._prev_tgt_tb + a * (tb_tgt - self._prev_tgt_tb)
-            fast = np.linalg.norm(tb_lp - self._prev_tgt_tb, axis=1) / dt > p.contact_target_speed_mps
+            step_tb = tb_lp - self._prev_tgt_tb
+            fast = np.sqrt(np.einsum("ij,ij->i", step_tb, step_tb)) / dt > p.contact_target_speed_mps
             flags = flags & ~fast
             self._prev_tgt_tb = tb_lp
         rising = ((h_tgt - self._prev_tgt_h) / dt > p.liftoff_target_speed_mps
@@ -937,23 +960,24 @@ class PhysicsStage:
                 if p.grf_contact_consistent:
                     qdd_grf = self._contact_consistent(q, rows[row_active], r0[row_active], qdd_des,
                                                        lo[row_active], hi[row_active], phi)
+                cols = self._loaded_columns(pt_active)  # the loaded points' force components
+                grf = self._grf_qp(len(cols) // 3)
                 if p.grf_angular_momentum_scale == 1.0:
-                    A6 = J_edge_flat[:, :6].T  # (6, 3 n_pts): J_1^T R per point
+                    A6 = J_edge_flat[cols, :6].T  # (6, 3 k): J_1^T R per loaded point
                     b6 = M[:6] @ qdd_grf + h_nle[:6]
                 else:
                     A6, b6 = self._centroidal_rows(q, v, qdd_grf, P_pts, R_pl if R_pts is None else R_pts)
+                    A6 = A6[:, cols]
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
-                grf.H.flat[::3 * n_pts + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
-                grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev)
-                grf.lbx[:], grf.ubx[:], grf.uba[:] = self._grf_bounds(pt_active)
+                grf.H.flat[::len(cols) + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
+                grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev[cols])
                 res = grf.solve()
                 if not res.success:
                     self.counters["grf_qp_failed"] += 1
                     status = f"grf_failed: {res.status}"
                     break
-                lam = grf.x.copy()
-                lam.reshape(n_pts, 3)[~pt_active] = 0.0  # bounded to 0; drop solver round-off
+                lam[cols] = grf.x
             lam_prev = lam
             # --- pose QP (eq. 3.9 with tau eliminated)
             JtL = lam @ J_edge_flat  # J^T G lambda
@@ -976,11 +1000,12 @@ class PhysicsStage:
             # --- semi-implicit Euler (eq. 3.1)
             v = v + phi * qdd
             q = pin.integrate(model, q, phi * v)
-        if status == "ok" and not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))
-                                   and float(np.max(np.abs(v))) <= p.max_speed):
+        if status == "ok" and not (np.isfinite(q).all() and np.isfinite(v).all()
+                                   and float(np.abs(v).max()) <= p.max_speed):
             self.counters["diverged"] += 1
             status = "diverged"
-        if status == "ok" and float(np.linalg.norm(q[:3] - q_tgt[:3])) > p.max_root_error_m:
+        d_root = q[:3] - q_tgt[:3]
+        if status == "ok" and math.sqrt(float(d_root @ d_root)) > p.max_root_error_m:
             self.counters["tracking_lost"] += 1
             status = "tracking lost"
         if status != "ok":
@@ -1034,24 +1059,6 @@ class PhysicsStage:
             edge_world_m=(pc[:, None, :] + E).reshape(N_POINTS, 3),
             edge_height_m=height[:, None] + E @ nrm,
             J_centre_plane=J_lin, J_edge_plane=J_edge.reshape(N_POINTS, 3, self.nv))
-
-    def _grf_bounds(self, pt_active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """GRF QP bounds for the loaded points ``pt_active`` (n_pts,): (lbx, ubx, uba). Forces
-        of unloaded points are bounded to 0 and their pyramid rows are free (no degenerate
-        active set for the solver). Cached per pattern (a few dozen occur)."""
-        key = pt_active.tobytes()
-        b = self._grf_bounds_cache.get(key)
-        if b is None:
-            n_pts = len(pt_active)
-            lbx = np.zeros((n_pts, 3))
-            ubx = np.zeros((n_pts, 3))
-            lbx[pt_active, :2] = -np.inf
-            ubx[pt_active] = np.inf
-            uba = np.where(np.repeat(pt_active, 4), 0.0, np.inf)
-            if len(self._grf_bounds_cache) >= 1024:  # many scene contact slots: stay bounded
-                self._grf_bounds_cache.clear()
-            b = self._grf_bounds_cache[key] = (lbx.ravel(), ubx.ravel(), uba)
-        return b
 
     def _normal_speed_floor(self, gap_m: np.ndarray, phi: float) -> np.ndarray:
         """Lower bound of a contact point's normal velocity [m/s] for gaps ``gap_m`` [m]: a
@@ -1194,7 +1201,7 @@ class PhysicsStage:
     @staticmethod
     def _normalised(q: np.ndarray) -> np.ndarray:
         q = q.copy()
-        q[3:7] /= np.linalg.norm(q[3:7])
+        q[3:7] /= math.sqrt(float(q[3:7] @ q[3:7]))
         return q
 
     def contact_heights(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
