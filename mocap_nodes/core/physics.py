@@ -876,8 +876,7 @@ class PhysicsStage:
             R_q = data.oMi[1].rotation
             Rrel = R_q.T @ R_tgt
             vt = v_tgt.copy()
-            vt[:3] = Rrel @ v_tgt[:3]
-            vt[3:6] = Rrel @ v_tgt[3:6]
+            vt[:6] = np.matmul(v_tgt[:6].reshape(2, 3), Rrel.T).ravel()  # root linear, angular
             qdd_des = self._kp * pin.difference(model, q, q_tgt) + self._kd * (vt - v)
             if a_tgt is not None:
                 qdd_des += a_tgt
@@ -987,8 +986,8 @@ class PhysicsStage:
             pose.H.flat[::nv + 1] += 2.0 * w_trk
             pose.g[:] = 2.0 * (MW @ (h_nle - JtL) - w_trk * qdd_des)
             pose.A[:] = phi * rows
-            pose.lba[:] = lo - r0
-            pose.uba[:] = hi - r0
+            np.subtract(lo, r0, out=pose.lba)
+            np.subtract(hi, r0, out=pose.uba)
             res = pose.solve()
             if not res.success:
                 self.counters["pose_qp_failed"] += 1
@@ -1066,8 +1065,9 @@ class PhysicsStage:
         one is pushed out by ``penetration_recovery`` of its depth, at most
         ``penetration_recovery_max_mps``."""
         p = self.params
-        return np.where(gap_m >= 0.0, -gap_m / phi,
-                        np.minimum(-p.penetration_recovery * gap_m / phi, p.penetration_recovery_max_mps))
+        reach = gap_m * (-1.0 / phi)
+        return np.where(gap_m >= 0.0, reach,
+                        np.minimum(p.penetration_recovery * reach, p.penetration_recovery_max_mps))
 
     def _centroidal_rows(self, q, v, qdd, P_world, R_world_contact):
         """Eq. 3.6's six equations written about the CoM in the world frame (the same
