@@ -88,6 +88,7 @@ from typing import Optional
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv as _dposv
 from transforms3d.quaternions import mat2quat
 
 from .body_model import BodyModel
@@ -768,7 +769,7 @@ class KinematicFitter:
             its += 1
             H = J.T @ J
             g = J.T @ r
-            H[6:, 6:] += hreg * np.eye(m.nv - 6)
+            H.flat[6 * (m.nv + 1)::m.nv + 1] += hreg  # joint block diagonal
             g[6:] += greg
             # projected Newton (Bertsekas 1982): DoF at a limit whose descent direction
             # points outwards are held fixed for this step; the rest is solved jointly
@@ -777,13 +778,14 @@ class KinematicFitter:
             dH = np.diag(Hf).copy()
             accepted = False
             for _try in range(6):
-                A = Hf + np.diag(lam * dH + 1e-9)
-                try:
-                    dv = np.zeros(m.nv)
-                    dv[free] = -np.linalg.solve(A, gf)
-                except np.linalg.LinAlgError:
+                A = Hf.copy()
+                A.flat[::len(free) + 1] += lam * dH + 1e-9
+                _, step, info = _dposv(A, gf)  # LAPACK Cholesky (A is positive definite)
+                if info != 0:
                     lam *= 10.0
                     continue
+                dv = np.zeros(m.nv)
+                dv[free] = -step
                 q_new = self._clip(pin.integrate(m, q, dv))
                 r_new, _ = self._residual(fr, q_new, False)
                 c_new = float(r_new @ r_new + self._joint_reg(q_new)[0])
