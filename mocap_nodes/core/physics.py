@@ -82,11 +82,13 @@ class PhysicsParams:
         (12-record subset, 2026-12-17): 300/20 + 340/30: MPJPE 62.2 mm, GRF 51.3 % BW,
         e_smooth 10.6 mm; 900/60: 56.9, 50.1, 8.9; + root 1000/60: 56.0, 49.7, 8.5;
         joints 2500/100: 56.2 mm but GRF 64 % BW and root residual 7.2 % BW (not taken).
-      kp_root_linear / kd_root_linear = 500 / 50: root position (thesis: 1000 / 80). Stage I's
-        root jitters 4-10 mm frame to frame, which kp = 1000 turns into +-50 % BW of force
-        noise; 1000 / 80 -> 500 / 50 (damping ratio ~1.1) on bench physics (with the other
-        defaults): GRF RMSE 56.2 -> 53.9 % BW, e_smooth 13.7 -> 12.4 mm, sliding 11.7 ->
-        10.2 mm, MPE 18.5 -> 17.2 mm, root error 77.2 -> 75.3 mm; MPJPE 62.4 -> 64.4 mm.
+      kp_root_linear / kd_root_linear = 1000 / 63: root position (thesis: 1000 / 80; 63 =
+        critical damping). 2026-12-18, bench physics (18 records, the other defaults as now):
+        500 / 50 -> 1000 / 63: root error 44.2 -> 43.5 mm, MPJPE 51.2 -> 50.2 mm, e_smooth
+        7.5 -> 7.8 mm, sliding 4.9 -> 4.9 mm, per-foot GRF 46.0 -> 48.6 % BW; 2000 / 90:
+        root 43.9, sliding 5.6 mm (above 0.5 x one_euro); 250 / 35: root 50.1 mm. (Session 1,
+        with the thesis' joint gains and no E_floor, 500 / 50 had been better: Stage I's
+        root jittered 4-10 mm per frame then.)
     Integration (3.3, eq. 3.1; 3.4.3):
       iterations = 3: n, PD/GRF/pose-QP/integration repetitions per frame (thesis: 4 at 25 fps,
         i.e. phi = 0.01 s). At 30 fps n = 3 keeps phi = 0.011 s, the thesis' step; bench
@@ -262,8 +264,8 @@ class PhysicsParams:
     kd_joint: float = 60.0
     kp_root_angular: float = 1000.0
     kd_root_angular: float = 60.0
-    kp_root_linear: float = 500.0
-    kd_root_linear: float = 50.0
+    kp_root_linear: float = 1000.0
+    kd_root_linear: float = 63.0
     iterations: int = 3
     step_s: Optional[float] = None
     max_step_s: float = 0.0125
