@@ -690,14 +690,16 @@ class KinematicFitter:
         if not jac:
             return r, None
         Jh = 0.5 * (JP[_L_HIP] + JP[_R_HIP])
-        Jc = np.tensordot(fr.omega, JP, axes=1)  # Jacobian of the weighted centroid
-        J_ik = (np.einsum("ij,njk->nik", fr.A_ik, JP[m] - Jc) * sw[:, :, None]).reshape(-1, nv)
+        Jc = (fr.omega @ JP.reshape(NUM_LANDMARKS, -1)).reshape(3, nv)  # weighted centroid's
+        JPm = JP[m]
+        J_ik = (np.matmul(fr.A_ik, JPm - Jc) * sw[:, :, None]).reshape(-1, nv)
         # d(pixel-in-metres)/dX_cam rows, then through R_cw and the landmark Jacobians
-        JX = np.einsum("ij,njk->nik", fr.R_cw, JP[m])          # (n, 3, nv)
+        JX = np.matmul(fr.R_cw, JPm)  # (n, 3, nv)
         a = (swp / zs)
-        Jx = (JX[:, 0] - xn[:, None] * JX[:, 2]) * (a * fx * sx)[:, None]
-        Jy = (JX[:, 1] - yn[:, None] * JX[:, 2]) * (a * fy * sy)[:, None]
-        J_pr = np.stack([Jx, Jy], axis=1).reshape(-1, nv)
+        J_pr = np.empty((len(JPm), 2, nv))
+        np.multiply(JX[:, 0] - xn[:, None] * JX[:, 2], (a * fx * sx)[:, None], out=J_pr[:, 0])
+        np.multiply(JX[:, 1] - yn[:, None] * JX[:, 2], (a * fy * sy)[:, None], out=J_pr[:, 1])
+        J_pr = J_pr.reshape(-1, nv)
         jparts = [J_ik, J_pr]
         if fr.h_pred is not None and p.w_smooth > 0:
             jparts.append(math.sqrt(p.w_smooth) * Jh)
@@ -735,8 +737,8 @@ class KinematicFitter:
         return float(r @ r + self._joint_reg(q)[0])
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
-        if self.params.respect_joint_limits:
-            q[7:] = np.clip(q[7:], self._lo[7:], self._hi[7:])
+        if self.params.respect_joint_limits:  # in place (np.clip's wrapper costs more)
+            np.minimum(np.maximum(q[7:], self._lo[7:], out=q[7:]), self._hi[7:], out=q[7:])
         return q
 
     def _solve(self, fr: _Frame, q0: np.ndarray, iterations: int, rounds: int):
@@ -820,11 +822,12 @@ class KinematicFitter:
         m = fr.mask
         w = fr.c[m]
         Xc = P[m] @ fr.R_cw.T + fr.t_cw
-        if np.any(Xc[:, 2] <= 1e-6):
+        if not (Xc[:, 2] > 1e-6).all():
             return float("inf"), float("inf")
-        uvm = Xc[:, :2] / Xc[:, 2:3] * np.diag(fr.K)[:2] + fr.K[:2, 2]
-        e2 = np.linalg.norm(uvm - fr.uv[m], axis=1)
-        e3 = np.linalg.norm(P[m] - fr.omega @ P - fr.target_w[m], axis=1)
+        d2 = Xc[:, :2] / Xc[:, 2:3] * np.diag(fr.K)[:2] + fr.K[:2, 2] - fr.uv[m]
+        d3 = P[m] - fr.omega @ P - fr.target_w[m]
+        e2 = np.sqrt(np.einsum("ij,ij->i", d2, d2))
+        e3 = np.sqrt(np.einsum("ij,ij->i", d3, d3))
         return float(w @ e2 / w.sum()), float(w @ e3 / w.sum())
 
     def _filter_output(self, q: np.ndarray, t: float):
