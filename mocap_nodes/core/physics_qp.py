@@ -1,7 +1,7 @@
 """Small dense QPs through casadi's ``conic`` interface, built once, solved many times.
 
-The physics stage solves two small QPs per sub-step (GRF: 12 variables, pose: 41
-variables). To reach hundreds of frames per second the casadi problem is created once with
+The physics stage solves two small QPs per sub-step (GRF: 3 variables per loaded contact
+point, pose: 41). To reach hundreds of frames per second the casadi problem is created once with
 a fixed dense sparsity pattern, and its numerical inputs live in preallocated numpy
 buffers bound to a ``casadi.FunctionBuffer`` (zero copy, no per-call argument conversion:
 about 4x less overhead than a keyword call). The previous solution (primal and duals) is
@@ -13,7 +13,8 @@ Problem form (casadi conic convention)::
 
 Success is judged by the solver's own status *and* by our own check that ``x`` is finite
 and satisfies the bounds within ``feas_tol``, so a solver that returns a wrong answer with
-a success flag is still caught.
+a success flag is still caught. A failed solve raises inside casadi (``error_on_fail``), so
+a successful one costs no ``stats()`` call; the status is read only on failure.
 """
 from __future__ import annotations
 
