@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_nodes.core.camera import (invert_transform, look_at, project_cam_points,
-                                     project_points, solve_root_translation,
-                                     transform_points)
+from mocap_nodes.core.camera import (check_transform, invert_transform, look_at,
+                                     project_cam_points, project_points, skew,
+                                     solve_root_translation, transform_points)
 from mocap_nodes.core.errors import (InputShapeError, InputValueError, ParameterError,
                                      SolverError)
 from mocap_nodes.core.types import CameraIntrinsics
@@ -133,3 +133,25 @@ def test_root_translation_degenerate_inputs():
         solve_root_translation(X, uv, -np.ones(33), K)
     with pytest.raises(InputShapeError):
         solve_root_translation(X, uv, np.ones(33), K[:2])
+
+
+def test_check_transform_rejects_reflections_and_non_rotations():
+    T = np.eye(4)
+    T[0, 0] = -1.0  # orthogonal, det -1
+    with pytest.raises(InputValueError):
+        check_transform("T", T)
+    T = np.eye(4)
+    T[0, 1] = 0.01  # not orthogonal
+    with pytest.raises(InputValueError):
+        check_transform("T", T)
+    T = np.eye(4)
+    T[3, 0] = 1e-3  # bad last row
+    with pytest.raises(InputValueError):
+        check_transform("T", T)
+
+
+def test_skew_is_the_cross_product_batched():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", skew(a), b), np.cross(a, b), atol=1e-12)
+    np.testing.assert_allclose(skew(a[0]) @ b[0], np.cross(a[0], b[0]), atol=1e-12)
