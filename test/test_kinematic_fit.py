@@ -377,3 +377,23 @@ def test_bad_shapes_values_and_stamps(body, helper):
 def test_bad_params(body, bad):
     with pytest.raises(ParameterError):
         KinematicFitter(body, FitParams(**bad))
+
+
+def test_batched_landmark_jacobians_match_pinocchio_frames(body):
+    """The fitter's batched landmark positions / Jacobians equal pinocchio's per-frame ones."""
+    fitter = KinematicFitter(body)
+    rng = np.random.default_rng(11)
+    q = body.neutral_q().copy()
+    q[7:] += rng.normal(0.0, 0.3, len(q) - 7)
+    q[:3] = [0.3, -0.2, 0.9]
+    quat = rng.normal(size=4)
+    q[3:7] = quat / np.linalg.norm(quat)
+    P, J = fitter._landmarks_jac(q)
+    model, data = fitter.model, fitter.model.createData()
+    pin.computeJointJacobians(model, data, q)
+    P_ref = np.array([pin.updateFramePlacement(model, data, f).translation for f in fitter._fids])
+    J_ref = np.array([pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3] for f in fitter._fids])
+    np.testing.assert_allclose(P, P_ref, atol=1e-12)
+    np.testing.assert_allclose(J, J_ref, atol=1e-12)
+    fitter._fk_cache = None
+    np.testing.assert_allclose(fitter._landmarks(q), P_ref, atol=1e-12)
