@@ -442,7 +442,7 @@ def test_floor_collision_matches_coal(body, stage):
     data, gdata = model.createData(), geom.createData()
     pin.updateGeometryPlacements(model, data, geom, gdata, q)
     plane = coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
-    for j, (c_off, r) in enumerate(stage._sphere):
+    for j, c_off in enumerate(stage._sphere_c):
         fid = stage._fid[j]
         # the sphere geometry attached to this contact frame's joint, nearest to the frame
         cands = [k for k, go in enumerate(geom.geometryObjects)

@@ -519,9 +519,8 @@ class PhysicsStage:
         self.joint_names = [model.names[i] for i in range(2, model.njoints)]
         self._fid = [model.getFrameId(n) for n in body.contact_frame_names]
         self._total_mass = float(sum(model.inertias[i].mass for i in range(model.njoints)))
-        self._sphere = self._contact_spheres(model, geom)
-        self._sphere_c = np.array([c for c, _ in self._sphere])  # (4, 3) in the contact frames [m]
-        self._sphere_r = np.array([r for _, r in self._sphere])  # (4,) [m]
+        # contact spheres: centres (4, 3) in the contact frames [m], radii (4,) [m]
+        self._sphere_c, self._sphere_r = self._contact_spheres(model, geom)
         # scratch of _contact_geometry
         self._geo_J6 = np.empty((N_CONTACTS, 6, self.nv))
         self._geo_T = np.empty((N_CONTACTS, 4, 4))
@@ -571,9 +570,9 @@ class PhysicsStage:
         self._clear_state()
 
     # ----------------------------------------------------------------- set-up helpers
-    def _contact_spheres(self, model, geom) -> list[tuple[np.ndarray, float]]:
-        """Per contact frame: (sphere centre in the frame [m], radius [m]) of the contact
-        sphere proxy on the same joint nearest to the frame."""
+    def _contact_spheres(self, model, geom) -> tuple[np.ndarray, np.ndarray]:
+        """(centres (4, 3) in the contact frames [m], radii (4,) [m]) of each contact frame's
+        nearest contact sphere proxy on the same joint."""
         import coal
         out = []
         for fid in self._fid:
@@ -589,7 +588,7 @@ class PhysicsStage:
             if best is None:
                 raise ParameterError(f"body model: no contact sphere on the joint of frame {fr.name}")
             out.append((best[1], best[2]))
-        return out
+        return np.array([c for c, _ in out]), np.array([r for _, r in out])
 
     def _pose_qp(self, extra_slots: int) -> DenseQP:
         """Pose QP (eq. 3.9) for the sole rows + ``extra_slots`` scene contact slots, built
@@ -1037,15 +1036,14 @@ class PhysicsStage:
         roll moment). Linear Jacobians in plane axes (t, b, n); edge velocity
         ``v_c + omega x (+-w l) = J_lin v -+ w [l]x J_ang v``."""
         pin, model, data = self._pin, self.model, self.data
-        nrm, off = self.plane.normal_world, self.plane.offset_m
+        nrm = self.plane.normal_world
         J6, T = self._geo_J6, self._geo_T
         for j, fid in enumerate(self._fid):
             J6[j] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
             T[j] = data.oMf[fid].homogeneous
         pc, R_f = T[:, :3, 3], T[:, :3, :3]
-        height = pc @ nrm - off
-        centres = pc + np.matmul(R_f, self._sphere_c[:, :, None])[:, :, 0]  # contact spheres [m]
-        collide = centres @ nrm - off - self._sphere_r <= self.params.floor_collision_margin_m
+        height, sphere_dist = self._heights(pc, R_f)
+        collide = sphere_dist <= self.params.floor_collision_margin_m
         lat = R_f[:, :, 1]
         w = self._half_width
         R_plT = self.plane.R_world_plane.T
