@@ -40,8 +40,9 @@ gives no numerical weights for eq. 3.3; the defaults below are documented choice
 the synthetic benchmark data (docs/kinematic_fit.md).
 
 Solver: Levenberg-Marquardt on the tangent space. Each iteration runs one
-``pinocchio.computeJointJacobians`` + ``updateFramePlacements`` and reads the 33 landmark
-frame Jacobians (``LOCAL_WORLD_ALIGNED``); the 2D Jacobian follows by the chain rule through
+``pinocchio.computeJointJacobians`` and takes the 33 landmark Jacobians (world axes, equal to
+the frames' ``LOCAL_WORLD_ALIGNED`` ones) in one batch from the world joint Jacobian and the
+landmarks' parent-joint placements; the 2D Jacobian follows by the chain rule through
 the pinhole projection. Steps are applied with ``pinocchio.integrate`` and projected onto the
 joint limits (box projection, with the projected-Newton active set of Bertsekas 1982: joints
 at a limit whose descent direction points outwards are held for that step, so the other DoF
