@@ -958,7 +958,7 @@ class PhysicsStage:
             if any_loaded:
                 qdd_grf = qdd_des
                 if p.grf_contact_consistent:
-                    qdd_grf = self._contact_consistent(q, rows[row_active], r0[row_active], qdd_des,
+                    qdd_grf = self._contact_consistent(q, M, rows[row_active], r0[row_active], qdd_des,
                                                        lo[row_active], hi[row_active], phi)
                 cols = self._loaded_columns(pt_active)  # the loaded points' force components
                 grf = self._grf_qp(len(cols) // 3)
@@ -1089,7 +1089,7 @@ class PhysicsStage:
         A[3:] = np.matmul(skew(P_world - c), R).transpose(1, 0, 2)
         return A.reshape(6, -1), b
 
-    def _contact_consistent(self, q, rows, r0, qdd_des, lo, hi, phi) -> np.ndarray:
+    def _contact_consistent(self, q, M, rows, r0, qdd_des, lo, hi, phi) -> np.ndarray:
         """qdd_des plus the acceleration that contact forces along the active velocity
         ``rows`` would add (Gauss' principle: ``qdd = qdd_des + M^-1 J_a^T mu``) so that the
         row velocities after the sub-step, ``r0 + phi rows qdd``, are clipped into [lo, hi]."""
@@ -1097,8 +1097,9 @@ class PhysicsStage:
         du = np.minimum(np.maximum(u, lo), hi) - u
         if not np.count_nonzero(du):
             return qdd_des
-        Minv = self._pin.computeMinverse(self.model, self.data, q)
-        MiJt = Minv @ rows.T
+        _, MiJt, info = _dposv(M, rows.T)  # M^-1 J_a^T by a Cholesky solve of M (SPD)
+        if info != 0:
+            MiJt = self._pin.computeMinverse(self.model, self.data, q) @ rows.T
         G = rows @ MiJt
         G.flat[::G.shape[0] + 1] += 1e-9 * (1.0 + G.trace())  # rows of one foot are dependent
         _, mu, info = _dposv(G, du / phi)  # LAPACK Cholesky solve: ~5x less overhead than numpy's
