@@ -20,7 +20,10 @@ GT stance frames, against MuJoCo's contact forces) and ``root_residual_bw_pct`` 
 of the root residual force / body weight). Records the generator flags inconsistent get
 metrics but no force figures (not force ground truth) and are left out of ``mean``.
 Top level: ``fit_frames_per_s`` and ``stage3_frames_per_s`` (wall time of each stage inside
-the pipeline, process pinned to one core), ``pipeline_frames_per_s``.
+the pipeline, process pinned to one core), ``pipeline_frames_per_s``,
+``walk_grf_rmse_bw_pct`` (mean over the ``walk`` records) and
+``stand_squat_walk_grf_vertical_rmse_bw_pct`` (mean vertical per-foot RMSE over the
+stand_sway / squat / walk records: the set the vertical-GRF target names).
 """
 from __future__ import annotations
 
@@ -186,12 +189,15 @@ def run() -> dict:
                     if isinstance(results[n][m].get(k), (int, float)) and math.isfinite(results[n][m][k])]
             mean[m][k] = float(np.mean(vals)) if vals else None
     walk = [n for n in names if n.startswith("walk")]
+    ssw = [n for n in names if n.split("__")[0] in ("stand_sway", "squat", "walk")]
     out = {"scenarios": results, "mean": mean, "mean_entries": names,
            "fit_frames_per_s": tim["frames"] / tim["fit_s"] if tim["fit_s"] > 0 else None,
            "stage3_frames_per_s": tim["frames"] / tim["physics_s"] if tim["physics_s"] > 0 else None,
            "pipeline_frames_per_s": tim["frames"] / tim["wall_s"] if tim["wall_s"] > 0 else None,
            "walk_grf_rmse_bw_pct": (float(np.mean([results[n]["physics"]["grf_rmse_bw_pct"] for n in walk]))
-                                    if walk else None)}
+                                    if walk else None),
+           "stand_squat_walk_grf_vertical_rmse_bw_pct": (
+               float(np.mean([results[n]["physics"]["grf_vertical_rmse_bw_pct"] for n in ssw])) if ssw else None)}
     _print_table(out)
     return out
 
