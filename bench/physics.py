@@ -197,7 +197,8 @@ def run() -> dict:
            "walk_grf_rmse_bw_pct": (float(np.mean([results[n]["physics"]["grf_rmse_bw_pct"] for n in walk]))
                                     if walk else None),
            "stand_squat_walk_grf_vertical_rmse_bw_pct": (
-               float(np.mean([results[n]["physics"]["grf_vertical_rmse_bw_pct"] for n in ssw])) if ssw else None)}
+               float(np.mean([results[n]["physics"]["grf_vertical_rmse_bw_pct"] for n in ssw]))
+               if ssw else None)}
     _print_table(out)
     return out
 

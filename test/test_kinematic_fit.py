@@ -392,7 +392,8 @@ def test_batched_landmark_jacobians_match_pinocchio_frames(body):
     model, data = fitter.model, fitter.model.createData()
     pin.computeJointJacobians(model, data, q)
     P_ref = np.array([pin.updateFramePlacement(model, data, f).translation for f in fitter._fids])
-    J_ref = np.array([pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3] for f in fitter._fids])
+    J_ref = np.array([pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3]
+                      for f in fitter._fids])
     np.testing.assert_allclose(P, P_ref, atol=1e-12)
     np.testing.assert_allclose(J, J_ref, atol=1e-12)
     fitter._fk_cache = None

@@ -477,8 +477,8 @@ class _ExtraContacts:
 @dataclass
 class _ContactGeometry:
     """Contact links at one configuration: centre heights (4,) [m], floor-collision flags
-    (4,), centres (4, 3) and edge points (8, 3) world [m] and heights (4, 2) [m], linear Jacobians of the
-    centres (4, 3, nv) and edges (8, 3, nv) in plane axes (t, b, n)."""
+    (4,), centres (4, 3) and edge points (8, 3) world [m], edge heights (4, 2) [m], linear
+    Jacobians of the centres (4, 3, nv) and edges (8, 3, nv) in plane axes (t, b, n)."""
     height_m: np.ndarray
     collides: np.ndarray
     centre_world_m: np.ndarray
