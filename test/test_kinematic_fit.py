@@ -380,7 +380,8 @@ def test_bad_params(body, bad):
 
 
 def test_batched_landmark_jacobians_match_pinocchio_frames(body):
-    """The fitter's batched landmark positions / Jacobians equal pinocchio's per-frame ones."""
+    """The fitter's batched landmark / sole point positions and Jacobians equal pinocchio's
+    per-frame ones."""
     fitter = KinematicFitter(body)
     rng = np.random.default_rng(11)
     q = body.neutral_q().copy()
@@ -398,3 +399,13 @@ def test_batched_landmark_jacobians_match_pinocchio_frames(body):
     np.testing.assert_allclose(J, J_ref, atol=1e-12)
     fitter._fk_cache = None
     np.testing.assert_allclose(fitter._landmarks(q), P_ref, atol=1e-12)
+    # the sole contact points (E_floor rows, contact_points_world) by the same mechanism
+    S_ref = np.array([pin.updateFramePlacement(model, data, f).translation for f in fitter._contact_fids])
+    JS_ref = np.array([pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[2]
+                       for f in fitter._contact_fids])
+    np.testing.assert_allclose(fitter.contact_points_world(q), S_ref, atol=1e-12)
+    mask = np.array([True, False, True, True])
+    fitter._landmarks_jac(q)
+    h, JS = fitter._floor_heights(q, mask, jac=True)
+    np.testing.assert_allclose(h, S_ref[mask, 2], atol=1e-12)
+    np.testing.assert_allclose(JS, JS_ref[mask], atol=1e-12)

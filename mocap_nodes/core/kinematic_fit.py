@@ -303,6 +303,37 @@ class _Frame:
     floor_mask: Optional[np.ndarray] = None  # (4,) sole contact points pulled onto the floor
 
 
+class _JointPoints:
+    """Model frames taken as fixed points of their parent joints, for batched forward
+    kinematics and Jacobians (one pass instead of per-frame pinocchio calls)."""
+
+    def __init__(self, model, frame_ids: list[int]) -> None:
+        frames = [model.frames[f] for f in frame_ids]
+        parents = [int(fr.parentJoint) for fr in frames]
+        self._joints = sorted(set(parents))
+        self._jidx = np.array([self._joints.index(j) for j in parents])
+        self._p = np.array([fr.placement.translation for fr in frames])  # in the joint frame [m]
+        self._support = np.zeros((len(frames), 1, model.nv))  # 1 where a DoF moves the point
+        for i, j in enumerate(parents):
+            for a in model.supports[j]:
+                if a > 0:
+                    jm = model.joints[a]
+                    self._support[i, 0, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+
+    def positions(self, data) -> np.ndarray:
+        """Points (k, 3) [m, world] from the joint placements in ``data`` (after FK)."""
+        T = np.array([data.oMi[j].homogeneous for j in self._joints])[self._jidx]
+        return np.matmul(T[:, :3, :3], self._p[:, :, None])[:, :, 0] + T[:, :3, 3]
+
+    def jacobians(self, data, P: np.ndarray) -> np.ndarray:
+        """Linear Jacobians (k, 3, nv) in world axes of the points ``P`` (k, 3) =
+        :meth:`positions` (equal to the frames' ``LOCAL_WORLD_ALIGNED`` ones): ``J_v - [p]x
+        J_w`` of the world-frame joint Jacobian in ``data`` (after computeJointJacobians),
+        restricted to the DoFs that move each point."""
+        Jw = data.J  # (6, nv) world frame
+        return (Jw[:3] - np.matmul(skew(P), Jw[3:])) * self._support
+
+
 class KinematicFitter:
     """Per-person Stage I fitter; keep one instance per tracked person and call :meth:`fit`
     with consecutive frames. See the module docstring for the energy and the solver."""
@@ -319,18 +350,8 @@ class KinematicFitter:
         self._contact_fids = [self.model.getFrameId(n) for n in body.contact_frame_names]
         if any(f >= len(self.model.frames) for f in self._fids):
             raise MocapError("body model lacks landmark frames")
-        # landmarks as fixed points of their parent joints, for batched FK / Jacobians
-        frames = [self.model.frames[f] for f in self._fids]
-        parents = [int(fr.parentJoint) for fr in frames]
-        self._lm_joints = sorted(set(parents))
-        self._lm_jidx = np.array([self._lm_joints.index(j) for j in parents])
-        self._lm_p = np.array([fr.placement.translation for fr in frames])  # in the joint frame [m]
-        self._lm_support = np.zeros((NUM_LANDMARKS, 1, self.model.nv))  # 1 where a DoF moves it
-        for i, j in enumerate(parents):
-            for a in self.model.supports[j]:
-                if a > 0:
-                    jm = self.model.joints[a]
-                    self._lm_support[i, 0, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+        self._lm_points = _JointPoints(self.model, self._fids)  # landmarks
+        self._sole_points = _JointPoints(self.model, self._contact_fids)  # sole contact points
         nq = self.model.nq
         self._lo = np.full(nq, -np.inf)
         self._hi = np.full(nq, np.inf)
@@ -383,9 +404,7 @@ class KinematicFitter:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.model.nq,):
             raise InputShapeError(f"q: expected shape ({self.model.nq},), got {q.shape}")
-        pin.forwardKinematics(self.model, self.data, q)
-        return np.array([pin.updateFramePlacement(self.model, self.data, f).translation
-                         for f in self._contact_fids])
+        return self._fk(q)[1].copy()
 
     # ------------------------------------------------------------------ main entry
     def fit(self, kp: PersonKeypoints, K: "CameraIntrinsics | np.ndarray", T_world_cam: np.ndarray,
@@ -482,33 +501,28 @@ class KinematicFitter:
                          float(ik_err), int(mask.sum()), float(self.calibration.scale), reinit)
 
     # ------------------------------------------------------------------ helpers
-    def _landmarks(self, q: np.ndarray) -> np.ndarray:
-        """Landmark positions (33, 3) [m, world]; the last result is memoised by q's bytes
-        (the solver asks for the same configuration several times per frame)."""
+    def _fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(landmarks (33, 3), sole contact points (4, 3)) [m, world] at q, memoised by q's
+        bytes (the solver asks for the same configuration several times per frame)."""
         key = q.tobytes()
-        if self._fk_cache is not None and self._fk_cache[0] == key:
-            return self._fk_cache[1].copy()
-        pin.forwardKinematics(self.model, self.data, q)
-        out = self._landmark_positions()
-        self._fk_cache = (key, out.copy())
-        return out
+        if self._fk_cache is None or self._fk_cache[0] != key:
+            pin.forwardKinematics(self.model, self.data, q)
+            self._fk_cache = (key, self._lm_points.positions(self.data),
+                              self._sole_points.positions(self.data))
+        return self._fk_cache[1], self._fk_cache[2]
 
-    def _landmark_positions(self) -> np.ndarray:
-        """Landmark positions (33, 3) [m, world] from the joint placements in ``self.data``."""
-        T = np.array([self.data.oMi[j].homogeneous for j in self._lm_joints])[self._lm_jidx]
-        return np.matmul(T[:, :3, :3], self._lm_p[:, :, None])[:, :, 0] + T[:, :3, 3]
+    def _landmarks(self, q: np.ndarray) -> np.ndarray:
+        """Landmark positions (33, 3) [m, world] (a copy of the memoised FK)."""
+        return self._fk(q)[0].copy()
 
     def _landmarks_jac(self, q: np.ndarray):
         """Landmark positions (33, 3) [m, world] and their linear Jacobians (33, 3, nv) in
-        world axes: ``J_v - [p]x J_w`` of the world-frame joint Jacobian, restricted to the
-        DoFs that move each landmark."""
+        world axes; the joint Jacobians of q stay in ``self.data`` (:meth:`_floor_heights`)."""
         m, d = self.model, self.data
         pin.computeJointJacobians(m, d, q)  # also runs forward kinematics
-        P = self._landmark_positions()
-        Jw = d.J  # (6, nv) world frame
-        J = (Jw[:3] - np.matmul(skew(P), Jw[3:])) * self._lm_support
-        self._fk_cache = (q.tobytes(), P.copy())
-        return P, J
+        P = self._lm_points.positions(d)
+        self._fk_cache = (q.tobytes(), P.copy(), self._sole_points.positions(d))
+        return P, self._lm_points.jacobians(d, P)
 
     def _invalid(self, t: float, its: int = 0, n_landmarks: int = 0) -> FitResult:
         nq, nv = self.model.nq, self.model.nv
@@ -713,15 +727,11 @@ class KinematicFitter:
     def _floor_heights(self, q: np.ndarray, mask: np.ndarray, jac: bool):
         """World heights (k,) [m] of the masked sole contact points and, with ``jac`` (joint
         Jacobians of q already computed by :meth:`_landmarks_jac`), their rows (k, nv)."""
-        m, d = self.model, self.data
-        if not jac:
-            pin.forwardKinematics(m, d, q)
-        fids = [f for f, on in zip(self._contact_fids, mask) if on]
-        h = np.array([pin.updateFramePlacement(m, d, f).translation[2] for f in fids])
+        S = self._fk(q)[1]  # memoised by the residual's landmark FK of the same q
+        h = S[mask, 2]
         if not jac:
             return h, None
-        J = np.array([pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[2] for f in fids])
-        return h, J
+        return h, self._sole_points.jacobians(self.data, S)[mask, 2]
 
     def _joint_reg(self, q: np.ndarray):
         """Joint regulariser: cost, gradient and Hessian diagonal on the 35 joint DoF."""
