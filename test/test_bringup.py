@@ -78,7 +78,9 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
     specs = node_specs(parse_launch_args({"use_sim_time": "true", "nodes": "contact_node,physics_node",
                                           "height_m": "1.6", "mass_kg": "55", "camera_info": "/cam/info"}))
     T = np.linalg.inv(gt["camera_T_cam_world"])
-    specs[1].parameters.update({"ground_mode": "transform", "T_world_cam": T.ravel().tolist()})
+    # a replay must not lose frames when the machine is loaded: a queue as long as the bag
+    # (the default of 3 keeps only the newest frames, for live cameras)
+    specs[1].parameters.update({"ground_mode": "transform", "T_world_cam": T.ravel().tolist(), "queue_size": 64})
     rec = tmp_path / "rec"
     clocks = []
     with BagWriter(rec) as writer, Bringup(specs, context=ros_context) as graph:
@@ -95,20 +97,21 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
                            start_delay_s=1.5)
         player.start()
         assert player.join(20.0)
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 30.0
         c = phys.counters
         while time.monotonic() < deadline and (mon.count("/humans/bodies/simsm/joint_states") < 30
-                                               or c["processed"] + c["dropped"] < c["received"]):
+                                               or c["processed"] + c["no_camera_info"] < c["received"]):
             time.sleep(0.1)
         mon.detach_writer()
         stats = mon.stats()
         assert phys.get_clock().now().nanoseconds >= int(gt["stamps_ns"][40])  # sim time followed /clock
     js = stats["/humans/bodies/simsm/joint_states"]
-    # every keypoint frame is processed or counted as dropped (the node keeps only the newest
-    # frames when it falls behind, e.g. on a loaded machine); processed frames publish
+    # every keypoint frame is processed (none dropped with the long queue; frames before the
+    # first camera_info are counted) and publishes
     c = phys.counters
-    assert c["received"] >= 40 and c["processed"] + c["dropped"] == c["received"], c
-    assert js.count >= min(30, c["processed"] - 5) and js.count >= 10, (js.count, c)
+    assert c["received"] == 45 and c["dropped"] == 0, c
+    assert c["processed"] + c["no_camera_info"] == c["received"] and c["processed"] >= 40, c
+    assert 30 <= js.count <= c["processed"], (js.count, c)
     assert js.msgtype == "sensor_msgs/msg/JointState"
     assert stats["/humans/bodies/simsm/foot_contacts"].count >= 30
     assert stats["/humans/bodies/simsm/urdf"].count == 1
@@ -118,6 +121,11 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
     assert {t for t, _ in got} == {"/humans/bodies/simsm/joint_states", "/humans/bodies/simsm/foot_contacts",
                                    "/humans/bodies/simsm/urdf"}
     assert all(st in stamps for t, st in got if not t.endswith("/urdf"))  # log time = image stamp
+    # the monitor subscribes once the per-person topic exists, so it may miss the first
+    # messages; from then on none is lost: the recorded stamps are the bag's last frames
+    js_stamps = sorted(st for t, st in got if t.endswith("/joint_states"))
+    bag_stamps = [int(s) for s in gt["stamps_ns"][:45]]
+    assert js_stamps == bag_stamps[len(bag_stamps) - len(js_stamps):]
 
 
 def test_bringup_cli_bad_arguments(capsys):

@@ -210,6 +210,11 @@ class BodyModel:
     def urdf(self) -> str:
         """URDF text. The floating base is not part of URDF: pinocchio adds a free flyer
         (``build_pinocchio``), robot_state_publisher uses TF for ``body_<id>``."""
+        return self._urdf_text
+
+    @cached_property
+    def _urdf_text(self) -> str:
+        """The URDF, serialised once per BodyModel (about 50 ms)."""
         robot = ET.Element("robot", name=self.name("human"))
         for l in self.links:
             self._urdf_link(robot, l.name, l)

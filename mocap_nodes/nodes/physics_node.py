@@ -187,6 +187,7 @@ class PhysicsNode(MocapNode):
                              camera_pitch_rad=float(self.p("camera_pitch_rad")),
                              camera_roll_rad=float(self.p("camera_roll_rad")), fit=fit, physics=phys)
         self.pipeline = MocapPipeline(cfg)
+        self.pipeline.warm_up()
 
     def activate(self) -> None:
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, _RESULTS)
