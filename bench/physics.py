@@ -16,14 +16,17 @@ Methods (world landmarks by forward kinematics of the body model, scored by
   ``physics``: Stage III (``PhysicsResult.q``) with learned contacts;
   ``physics_geometric``: Stage III with the geometric contact rule.
 Physics methods also report ``grf_rmse_bw_pct`` / ``grf_vertical_rmse_bw_pct`` (per foot,
-GT stance frames, against MuJoCo's contact forces) and ``root_residual_bw_pct`` (mean norm
-of the root residual force / body weight). Records the generator flags inconsistent get
+GT stance frames, against MuJoCo's contact forces; the published forces, after the output
+low-pass ``PhysicsParams.output_force_cutoff_hz``), the same of the unfiltered frame means
+(``grf_rmse_raw_bw_pct`` / ``grf_vertical_rmse_raw_bw_pct``) and ``root_residual_bw_pct`` (mean
+norm of the unfiltered root residual force / body weight). Records the generator flags inconsistent get
 metrics but no force figures (not force ground truth) and are left out of ``mean``.
 Top level: ``fit_frames_per_s`` and ``stage3_frames_per_s`` (wall time of each stage inside
 the pipeline, process pinned to one core), ``pipeline_frames_per_s``,
 ``walk_grf_rmse_bw_pct`` (mean over the ``walk`` records) and
 ``stand_squat_walk_grf_vertical_rmse_bw_pct`` (mean vertical per-foot RMSE over the
-stand_sway / squat / walk records: the set the vertical-GRF target names).
+stand_sway / squat / walk records: the set the vertical-GRF target names), both also
+``*_raw_*`` (unfiltered).
 """
 from __future__ import annotations
 
@@ -43,7 +46,8 @@ from .monocular import CameraRig, MonocularErrorModel, error_seed_for
 from .scenarios import SIM_CACHE_DIR, evaluate
 
 METHODS = ("kinematic", "one_euro", "physics", "physics_geometric")
-FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_pct")
+FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_pct",
+              "grf_rmse_raw_bw_pct", "grf_vertical_rmse_raw_bw_pct")
 
 
 def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool) -> dict:
@@ -58,7 +62,8 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool) -> d
     T = len(frames)
     nq = 42
     out = {k: np.full((T, nq), np.nan) for k in ("q_raw", "q_fit", "q_phys")}
-    out["foot_force"] = np.full((T, 2, 3), np.nan)
+    for k in ("foot_force", "foot_force_raw"):
+        out[k] = np.full((T, 2, 3), np.nan)
     out["root_residual"] = np.full((T, 6), np.nan)
     t0 = time.perf_counter()
     for i, fr in enumerate(frames):
@@ -73,7 +78,9 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool) -> d
         out["q_fit"][i] = st.fit.q
         out["q_phys"][i] = st.physics.q
         out["foot_force"][i] = st.physics.foot_force_world_N
-        out["root_residual"][i] = st.physics.root_residual_wrench
+        if st.physics.foot_force_raw_world_N is not None:  # None on fallback frames
+            out["foot_force_raw"][i] = st.physics.foot_force_raw_world_N
+            out["root_residual"][i] = st.physics.root_residual_raw_wrench
     out["wall_s"] = time.perf_counter() - t0
     pp = next(iter(pipe.persons.values()))
     out["timing"] = dict(pp.timing)
@@ -114,15 +121,19 @@ def _evaluate(L: np.ndarray, record: Mapping, rig: CameraRig, feet: np.ndarray) 
 
 
 def force_metrics(run: Mapping, record: Mapping) -> dict:
-    """GRF RMSE per foot over GT stance frames [% BW] and the root residual [% BW]."""
-    pred, gt = np.asarray(run["foot_force"]), np.asarray(record["foot_force_world"], float)
-    ok = np.all(np.isfinite(pred), axis=(1, 2))
+    """GRF RMSE per foot over GT stance frames [% BW] of the published (output low-passed)
+    forces and, ``*_raw_*``, of the unfiltered frame means; the root residual [% BW] of the
+    unfiltered wrench (the physical-consistency figure, not smoothed)."""
+    gt = np.asarray(record["foot_force_world"], float)
     out = {k: math.nan for k in FORCE_KEYS}
-    if ok.sum() < 2:
-        return out
-    err = metrics.grf_rmse(pred[ok], gt[ok], float(record["mass_kg"]))
-    out["grf_rmse_bw_pct"] = err.total_pct_bw
-    out["grf_vertical_rmse_bw_pct"] = err.vertical_pct_bw
+    for key, sfx in (("foot_force", ""), ("foot_force_raw", "_raw")):
+        pred = np.asarray(run[key])
+        ok = np.all(np.isfinite(pred), axis=(1, 2))
+        if ok.sum() < 2:
+            continue
+        err = metrics.grf_rmse(pred[ok], gt[ok], float(record["mass_kg"]))
+        out[f"grf_rmse{sfx}_bw_pct"] = err.total_pct_bw
+        out[f"grf_vertical_rmse{sfx}_bw_pct"] = err.vertical_pct_bw
     rr = np.asarray(run["root_residual"])
     okr = np.all(np.isfinite(rr), axis=1)
     if okr.any():
@@ -194,11 +205,12 @@ def run() -> dict:
            "fit_frames_per_s": tim["frames"] / tim["fit_s"] if tim["fit_s"] > 0 else None,
            "stage3_frames_per_s": tim["frames"] / tim["physics_s"] if tim["physics_s"] > 0 else None,
            "pipeline_frames_per_s": tim["frames"] / tim["wall_s"] if tim["wall_s"] > 0 else None,
-           "walk_grf_rmse_bw_pct": (float(np.mean([results[n]["physics"]["grf_rmse_bw_pct"] for n in walk]))
-                                    if walk else None),
-           "stand_squat_walk_grf_vertical_rmse_bw_pct": (
-               float(np.mean([results[n]["physics"]["grf_vertical_rmse_bw_pct"] for n in ssw]))
-               if ssw else None)}
+           }
+    for sfx in ("", "_raw"):
+        out[f"walk_grf_rmse{sfx}_bw_pct"] = (
+            float(np.mean([results[n]["physics"][f"grf_rmse{sfx}_bw_pct"] for n in walk])) if walk else None)
+        out[f"stand_squat_walk_grf_vertical_rmse{sfx}_bw_pct"] = (
+            float(np.mean([results[n]["physics"][f"grf_vertical_rmse{sfx}_bw_pct"] for n in ssw])) if ssw else None)
     _print_table(out)
     return out
 

@@ -92,6 +92,7 @@ physics_node:
     physics.feedforward_acceleration: false  # PhysicsParams.feedforward_acceleration (see the PhysicsParams docstring / docs)
     physics.target_velocity_cutoff_hz: 3.0  # PhysicsParams.target_velocity_cutoff_hz (see the PhysicsParams docstring / docs)
     physics.contact_force_threshold_N: 10.0  # PhysicsParams.contact_force_threshold_N (see the PhysicsParams docstring / docs)
+    physics.output_force_cutoff_hz: 6.0  # PhysicsParams.output_force_cutoff_hz (see the PhysicsParams docstring / docs)
     physics.qp_solver: "daqp"  # PhysicsParams.qp_solver (see the PhysicsParams docstring / docs)
     physics.qp_tol: 1.0e-08  # PhysicsParams.qp_tol (see the PhysicsParams docstring / docs)
     physics.max_gap_s: 0.5  # PhysicsParams.max_gap_s (see the PhysicsParams docstring / docs)

@@ -80,6 +80,43 @@ def test_free_fall_no_grf_gravity_acceleration(body, stage):
     assert r.q[2] < q[2]  # it falls
 
 
+@pytest.mark.parametrize("cutoff_hz", [0.0, 6.0])
+def test_output_lowpass_of_forces(body, cutoff_hz):
+    """Standing with a root target that jitters +-5 mm every frame (Stage I's depth noise):
+    the published forces are the raw frame means low-passed (off: equal), keep their mean
+    (the body weight) and vary far less from frame to frame; the motion is the same."""
+    runs = {}
+    for fc in (0.0, cutoff_hz):
+        stage = PhysicsStage(body, PhysicsParams(output_force_cutoff_hz=fc))
+        q0 = body.neutral_q()
+        stage.reset(q0)
+        pub, raw, qs = [], [], []
+        for i in range(60):
+            q = q0.copy()
+            q[0] += 0.005 * (-1) ** i
+            r = stage.step(q, None, ContactState.all_contacts(), 1 / 30, stationary=True)
+            assert r.solver_status == "ok"
+            pub.append(r.foot_force_world_N)
+            raw.append(r.foot_force_raw_world_N)
+            qs.append(r.q)
+            np.testing.assert_allclose(r.contact_force_world_N.reshape(2, 2, 3).sum(axis=1),
+                                       r.foot_force_world_N, atol=1e-9)
+        runs[fc] = np.array(pub)[20:], np.array(raw)[20:], np.array(qs)
+    pub, raw, qs = runs[cutoff_hz]
+    np.testing.assert_allclose(raw, runs[0.0][1], atol=1e-9)   # same simulation
+    np.testing.assert_allclose(qs, runs[0.0][2], atol=1e-12)
+    w = _weight(body)
+    assert abs(pub.sum(axis=1)[:, 2].mean() - w) < 0.05 * w
+    if cutoff_hz == 0.0:
+        np.testing.assert_allclose(pub, raw, atol=1e-9)
+    else:
+        jitter_pub = np.abs(np.diff(pub, axis=0)).mean()
+        jitter_raw = np.abs(np.diff(raw, axis=0)).mean()
+        assert jitter_raw > 0.02 * w            # the jitter is there ...
+        assert jitter_pub < 0.3 * jitter_raw    # ... and mostly filtered out
+        np.testing.assert_allclose(pub.mean(axis=0), raw.mean(axis=0), atol=0.02 * w)
+
+
 @pytest.mark.parametrize("drift_rate", [0.0, None])
 def test_contact_no_penetration_no_sliding_under_jitter(body, drift_rate):
     """Eq. 3.8 (rate 0): planted feet move at most sigma per axis; with the default target
@@ -387,7 +424,8 @@ def test_wrong_shapes_raise(body, stage):
 @pytest.mark.parametrize("field, value", [("kp_joint", -1.0), ("iterations", 0), ("iterations", 2.5),
                                           ("friction_mu", float("nan")), ("qp_solver", "gurobi"),
                                           ("contact_threshold", 1.5), ("max_step_s", 0.0),
-                                          ("pose_correction", "yes"), ("step_s", -0.01)])
+                                          ("pose_correction", "yes"), ("step_s", -0.01),
+                                          ("output_force_cutoff_hz", -1.0)])
 def test_bad_parameters_raise(body, field, value):
     with pytest.raises(ParameterError, match=field):
         PhysicsStage(body, PhysicsParams(**{field: value}))

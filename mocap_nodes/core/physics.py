@@ -240,6 +240,18 @@ class PhysicsParams:
         qd_kin (given or finite-differenced); None = off. Cuts the GRF noise that
         kd (qd_kin - qd) injects; lags very fast motions.
       contact_force_threshold_N = 10 [N]: centre of pressure only above this normal force.
+      output_force_cutoff_hz = 6.0 [Hz]: the published forces and torques (contact / foot
+        forces, CoP, joint torques, root residual) are low-passed causally, two cascaded
+        first-order stages at this cut-off (delay about 2 / (2 pi f_c) = 53 ms at 30 fps);
+        0 = off. The motion (q, v) is not affected. Why: the root follows Stage I's depth
+        jitter (about 10 mm frame to frame) with the PD gains above, and the forces that
+        realise that follow it at up to the frame rate (standing: horizontal force noise of
+        36 % BW RMS, the per-foot split swinging by +-40 % BW between frames), while human
+        ground reaction forces are mostly below 6 Hz (the cut-off commonly used for gait
+        kinematics). The per-sub-step forces that move the character are unchanged; the
+        unfiltered frame means stay available as ``foot_force_raw_world_N`` /
+        ``root_residual_raw_wrench``. Scene contact forces are not filtered (their points
+        change from frame to frame). Measured in docs/physics.md.
       qp_solver = "daqp": one of QP_SOLVERS; daqp is the fastest robust one here (see
         docs/physics.md for measured figures). qp_tol = 1e-8: solver tolerance.
       max_gap_s = 0.5 [s]: a frame interval above this re-initialises from q_kin.
@@ -304,6 +316,7 @@ class PhysicsParams:
     feedforward_acceleration: bool = False
     target_velocity_cutoff_hz: Optional[float] = 3.0
     contact_force_threshold_N: float = 10.0
+    output_force_cutoff_hz: float = 6.0
     qp_solver: str = "daqp"
     qp_tol: float = 1e-8
     max_gap_s: float = 0.5
@@ -329,7 +342,7 @@ class PhysicsParams:
                      "floor_clearance_m", "sliding_height_m", "grf_temporal_weight",
                      "liftoff_target_speed_mps", "penetration_recovery_max_mps",
                      "pose_correction_margin_m", "contact_drift_rate_hz", "grf_angular_momentum_scale",
-                     "contact_drift_max_mps", "contact_drift_deadband_m"):
+                     "contact_drift_max_mps", "contact_drift_deadband_m", "output_force_cutoff_hz"):
             num(name, 0.0)
         for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "w_track_root_linear", "lean_rate", "lean_done_rad", "qp_tol",
                      "max_gap_s", "max_speed", "max_root_error_m"):
@@ -400,7 +413,8 @@ class PhysicsResult:
     likewise [m/s^2, rad/s^2] (last sub-step).
     ``q_target`` (42,): the kinematic target after pose correction; ``v_target`` (41,) its
     velocity (body frame of ``q_target``).
-    Forces/torques (means over the frame's sub-steps; NaN on fallback frames):
+    Forces/torques (means over the frame's sub-steps, low-passed at
+    ``PhysicsParams.output_force_cutoff_hz``; NaN on fallback frames):
     ``tau_joint_Nm`` (35,); ``root_residual_wrench`` (6,) = the free-flyer entries of tau,
     [force [N], moment [N m] about the body origin], expressed in the body frame
     ``body_<id>`` (see :attr:`root_residual_force_world_N`);
@@ -414,6 +428,8 @@ class PhysicsResult:
     (``extra_contact_frames`` (K,) their link frames, ``extra_contact_points_world_m`` (K, 3)
     the body points at ``q``; empty without scene contacts; the CoP
     and base of support are those of the feet only).
+    ``foot_force_raw_world_N`` (2, 3) / ``root_residual_raw_wrench`` (6,): the same before
+    the output low-pass.
     ``solver_status``: "ok", or what failed; ``fallback``: None, "hold", "passthrough" or
     "reinit" (see docs/physics.md); ``counters``: copy of ``PhysicsStage.counters``.
     """
@@ -440,6 +456,8 @@ class PhysicsResult:
     extra_contact_force_world_N: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     extra_contact_frames: tuple = ()
     extra_contact_points_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    foot_force_raw_world_N: Optional[np.ndarray] = None
+    root_residual_raw_wrench: Optional[np.ndarray] = None
 
     @property
     def root_residual_force_world_N(self) -> np.ndarray:
@@ -646,6 +664,7 @@ class PhysicsStage:
         self._prev_tgt_h = None  # kinematic target contact heights of the previous frame [m]
         self._prev_tgt_tb = None  # low-passed target link centres (plane t, b) [m]
         self._lam_prev = {}  # per QP size: previous sub-step's forces (contact axes)
+        self._out_lp = None  # output low-pass state: (2, 8 x 3 + nv) [N, N m]
         self._last = None
         self._corrector.reset()
         for qp in (*self._qps.values(), *self._grf_qps.values()):
@@ -1015,11 +1034,14 @@ class PhysicsStage:
             return r
         self._q, self._v = q, v
         self._lam_prev[slots] = lam_prev
-        tau = tau_sum / n
+        tau_raw = tau_sum / n
         lam_mean = lam_sum / n
-        lam_w = lam_mean[:N_POINTS] @ R_pl.T  # (8, 3) world, per edge point
+        lam_raw = lam_mean[:N_POINTS] @ R_pl.T  # (8, 3) world, per edge point
+        lam_w, tau = self._output_lowpass(lam_raw, tau_raw, dt)
         res = self._result(q, v, qdd, q_tgt, v_tgt, tau, lam_w, active, status, fallback,
                            corrected, n, phi)
+        f_raw = lam_raw.reshape(2, 4, 3).sum(axis=1)  # per foot: the left / right edge points
+        res.foot_force_raw_world_N, res.root_residual_raw_wrench = f_raw, tau_raw[:6].copy()
         if K:
             res.extra_contact_force_world_N = np.einsum("kij,kj->ki", extra.R_world_contact,
                                                         lam_mean[N_POINTS:N_POINTS + K])
@@ -1145,6 +1167,24 @@ class PhysicsStage:
             counters=dict(self.counters))
         self._last = res
         return res
+
+    def _output_lowpass(self, lam_pts_w: np.ndarray, tau: np.ndarray, dt: float):
+        """(edge-point forces (8, 3) [N], tau (nv,)) after the causal output low-pass
+        (PhysicsParams.output_force_cutoff_hz; two cascaded first-order stages, restarted with
+        the physics state)."""
+        fc = self.params.output_force_cutoff_hz
+        if fc <= 0.0:
+            return lam_pts_w, tau
+        x = np.concatenate([lam_pts_w.ravel(), tau])
+        if self._out_lp is None or not (math.isfinite(dt) and dt > 0.0):
+            self._out_lp = np.stack([x, x])
+        else:
+            a = float(smoothing_factor(fc, dt))
+            st = self._out_lp
+            st[0] += a * (x - st[0])
+            st[1] += a * (st[0] - st[1])
+        y = self._out_lp[1]
+        return y[:3 * N_POINTS].reshape(N_POINTS, 3).copy(), y[3 * N_POINTS:].copy()
 
     def _nan_result(self, q, v, q_tgt, v_tgt, flags, status, fallback) -> PhysicsResult:
         """A result whose forces/torques are unknown (NaN): hold / passthrough frames. The
