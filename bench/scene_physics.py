@@ -17,7 +17,7 @@ force on its foot exceeds 5 % BW and it is within 2 cm of the floor), twice:
   from the cloud fields).
 
 Per variant over the seated frames (a thigh or the pelvis within 1.5 cm of the seat in the
-ground truth): ``root_residual_bw_pct`` (mean |root residual force| / body weight, frames
+ground truth): ``root_residual_bw_pct`` (mean |root residual force| / body weight, unfiltered, frames
 with a physics result), ``root_residual_moment_pct_bw_m`` (mean |root residual moment| about
 the root / (body weight x 1 m)), ``passthrough_pct`` (frames the stage fell back to the kinematics:
 tracking lost / failures), ``seat_force_bw_pct`` (mean vertical force on the scene contacts),
@@ -96,8 +96,9 @@ def sitting_residual(record: dict) -> dict:
             if r.fallback is not None:
                 a["pass"] += 1
             else:
-                a["resid"].append(100.0 * float(np.linalg.norm(r.root_residual_force_world_N)) / weight)
-                a["moment"].append(100.0 * float(np.linalg.norm(r.root_residual_wrench[3:])) / weight)
+                w = r.root_residual_raw_wrench  # before the output low-pass (norms: any frame)
+                a["resid"].append(100.0 * float(np.linalg.norm(w[:3])) / weight)
+                a["moment"].append(100.0 * float(np.linalg.norm(w[3:])) / weight)
                 a["seat"].append(100.0 * float(r.extra_contact_force_world_N[:, 2].sum()) / weight)
             if np.all(np.isfinite(r.q)):
                 a["mpjpe"].append(1e3 * float(np.mean(np.linalg.norm(fitter.landmarks_world(r.q) - L_gt[k], axis=1))))
