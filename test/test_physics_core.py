@@ -108,7 +108,7 @@ def test_output_lowpass_of_forces(body, cutoff_hz):
     w = _weight(body)
     assert abs(pub.sum(axis=1)[:, 2].mean() - w) < 0.05 * w
     if cutoff_hz == 0.0:
-        np.testing.assert_allclose(pub, raw, atol=1e-9)
+        np.testing.assert_array_equal(pub, raw)
     else:
         jitter_pub = np.abs(np.diff(pub, axis=0)).mean()
         jitter_raw = np.abs(np.diff(raw, axis=0)).mean()

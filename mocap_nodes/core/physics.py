@@ -465,6 +465,11 @@ class PhysicsResult:
         return _quat_to_R(self.q[3:7]) @ self.root_residual_wrench[:3]
 
 
+def _foot_forces(link_forces: np.ndarray) -> np.ndarray:
+    """Per-foot forces (2, 3) (left, right) from per-link forces (4, 3) in CONTACT_ORDER."""
+    return np.stack([link_forces[0] + link_forces[1], link_forces[2] + link_forces[3]])
+
+
 def _quat_to_R(quat_xyzw: np.ndarray) -> np.ndarray:
     import pinocchio as pin
     x, y, z, w = (float(c) for c in quat_xyzw)
@@ -1040,8 +1045,8 @@ class PhysicsStage:
         lam_w, tau = self._output_lowpass(lam_raw, tau_raw, dt)
         res = self._result(q, v, qdd, q_tgt, v_tgt, tau, lam_w, active, status, fallback,
                            corrected, n, phi)
-        f_raw = lam_raw.reshape(2, 4, 3).sum(axis=1)  # per foot: the left / right edge points
-        res.foot_force_raw_world_N, res.root_residual_raw_wrench = f_raw, tau_raw[:6].copy()
+        res.foot_force_raw_world_N = _foot_forces(lam_raw.reshape(N_CONTACTS, 2, 3).sum(axis=1))
+        res.root_residual_raw_wrench = tau_raw[:6].copy()
         if K:
             res.extra_contact_force_world_N = np.einsum("kij,kj->ki", extra.R_world_contact,
                                                         lam_mean[N_POINTS:N_POINTS + K])
@@ -1160,7 +1165,7 @@ class PhysicsStage:
         res = PhysicsResult(
             q=q.copy(), v=v.copy(), qdd=qdd.copy(), q_target=q_tgt.copy(),
             v_target=v_tgt.copy(), tau_joint_Nm=tau[6:].copy(), root_residual_wrench=tau[:6].copy(),
-            contact_force_world_N=lam_w, foot_force_world_N=np.stack([lam_w[0] + lam_w[1], lam_w[2] + lam_w[3]]),
+            contact_force_world_N=lam_w, foot_force_world_N=_foot_forces(lam_w),
             contact_active=active.copy(), com_world_m=com, cop_world_m=cop,
             support_polygon_world_m=hull_w, balanced=bool(balanced), solver_status=status,
             fallback=fallback, pose_corrected=corrected, substeps=n, step_s=phi,
