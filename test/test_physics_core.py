@@ -117,6 +117,32 @@ def test_output_lowpass_of_forces(body, cutoff_hz):
         np.testing.assert_allclose(pub.mean(axis=0), raw.mean(axis=0), atol=0.02 * w)
 
 
+def test_output_lowpass_no_force_on_a_lifted_foot(body):
+    """The right foot's target rises 15 cm with its contact flags off: from the frame on which
+    the raw forces of that foot are zero, the published ones are zero too (no filter tail)."""
+    stage = PhysicsStage(body, PhysicsParams())
+    q0 = body.neutral_q()
+    stage.reset(q0)
+    i_hip = _iq(body, "r_hip_flexion")
+    i_knee = _iq(body, "r_knee_flexion")
+    zero_frames = 0
+    for i in range(40):
+        q = q0.copy()
+        flags = ContactState.all_contacts()
+        if i >= 10:  # lift the right foot: hip and knee flexed
+            q[i_hip], q[i_knee] = 0.6, 1.0
+            flags = ContactState(np.array([1.0, 1.0, 0.0, 0.0]))
+        r = stage.step(q, None, flags, 1 / 30, stationary=False)
+        assert r.solver_status == "ok"
+        if i < 10:
+            assert np.all(r.foot_force_world_N[1] != 0.0)
+        if np.all(r.foot_force_raw_world_N[1] == 0.0):
+            zero_frames += 1
+            assert np.all(r.foot_force_world_N[1] == 0.0)
+            assert np.all(r.contact_force_world_N[2:] == 0.0)
+    assert zero_frames >= 20
+
+
 @pytest.mark.parametrize("drift_rate", [0.0, None])
 def test_contact_no_penetration_no_sliding_under_jitter(body, drift_rate):
     """Eq. 3.8 (rate 0): planted feet move at most sigma per axis; with the default target

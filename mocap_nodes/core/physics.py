@@ -243,7 +243,7 @@ class PhysicsParams:
       output_force_cutoff_hz = 6.0 [Hz]: the published forces and torques (contact / foot
         forces, CoP, joint torques, root residual) are low-passed causally, two cascaded
         first-order stages at this cut-off (delay about 2 / (2 pi f_c) = 53 ms at 30 fps);
-        0 = off. The motion (q, v) is not affected. Why: the root follows Stage I's depth
+        0 = off. A link that carried no force in the frame publishes zero (no tail). The motion (q, v) is not affected. Why: the root follows Stage I's depth
         jitter (about 10 mm frame to frame) with the PD gains above, and the forces that
         realise that follow it at up to the frame rate (standing: horizontal force noise of
         36 % BW RMS, the per-foot split swinging by +-40 % BW between frames), while human
@@ -1176,7 +1176,8 @@ class PhysicsStage:
     def _output_lowpass(self, lam_pts_w: np.ndarray, tau: np.ndarray, dt: float):
         """(edge-point forces (8, 3) [N], tau (nv,)) after the causal output low-pass
         (PhysicsParams.output_force_cutoff_hz; two cascaded first-order stages, restarted with
-        the physics state)."""
+        the physics state). A link that carried no force in this frame publishes none (no
+        filter tail on a lifted foot); the filter state runs on."""
         fc = self.params.output_force_cutoff_hz
         if fc <= 0.0:
             return lam_pts_w, tau
@@ -1189,7 +1190,10 @@ class PhysicsStage:
             st[0] += a * (x - st[0])
             st[1] += a * (st[0] - st[1])
         y = self._out_lp[1]
-        return y[:3 * N_POINTS].reshape(N_POINTS, 3).copy(), y[3 * N_POINTS:].copy()
+        lam = y[:3 * N_POINTS].reshape(N_POINTS, 3).copy()
+        unloaded = ~np.any(lam_pts_w.reshape(N_CONTACTS, 6) != 0.0, axis=1)  # per link
+        lam.reshape(N_CONTACTS, 2, 3)[unloaded] = 0.0
+        return lam, y[3 * N_POINTS:].copy()
 
     def _nan_result(self, q, v, q_tgt, v_tgt, flags, status, fallback) -> PhysicsResult:
         """A result whose forces/torques are unknown (NaN): hold / passthrough frames. The
