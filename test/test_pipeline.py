@@ -43,6 +43,20 @@ def test_static_person_is_tracked_and_supported(data):
     assert pipe.persons[PID].timing["frames"] == 40
 
 
+def test_warm_up_leaves_no_person_and_changes_no_result(data):
+    """warm_up() only loads what the first person needs: no person, no counter, the same
+    outputs as without it."""
+    _, _, cam, frames = data
+    warm, cold = _pipe(cam), _pipe(cam)
+    before = dict(warm.counters)
+    warm.warm_up()
+    assert warm.counters == before and not warm.persons
+    for fr in frames[:5]:
+        a, b = warm.process(fr, cam.intrinsics), cold.process(fr, cam.intrinsics)
+        np.testing.assert_array_equal(a.persons[0].physics.q, b.persons[0].physics.q)
+    assert set(warm.persons) == {PID} and warm.counters["persons"] == 1
+
+
 def test_without_intrinsics_nothing_is_fitted(data):
     _, _, cam, frames = data
     pipe = _pipe(cam)
