@@ -86,7 +86,7 @@ def test_output_lowpass_of_forces(body, cutoff_hz):
     the published forces are the raw frame means low-passed (off: equal), keep their mean
     (the body weight) and vary far less from frame to frame; the motion is the same."""
     runs = {}
-    for fc in (0.0, cutoff_hz):
+    for fc in sorted({0.0, cutoff_hz}):  # the filter off, and the case under test
         stage = PhysicsStage(body, PhysicsParams(output_force_cutoff_hz=fc))
         q0 = body.neutral_q()
         stage.reset(q0)

@@ -243,8 +243,9 @@ class PhysicsParams:
       output_force_cutoff_hz = 6.0 [Hz]: the published forces and torques (contact / foot
         forces, CoP, joint torques, root residual) are low-passed causally, two cascaded
         first-order stages at this cut-off (delay about 2 / (2 pi f_c) = 53 ms at 30 fps);
-        0 = off. A link that carried no force in the frame publishes zero (no tail). The motion (q, v) is not affected. Why: the root follows Stage I's depth
-        jitter (about 10 mm frame to frame) with the PD gains above, and the forces that
+        0 = off. A link that carried no force in the frame publishes zero (no tail). The
+        motion (q, v) is not affected. Why: the root follows Stage I's depth jitter (about
+        10 mm frame to frame) with the PD gains above, and the forces that
         realise that follow it at up to the frame rate (standing: horizontal force noise of
         36 % BW RMS, the per-foot split swinging by +-40 % BW between frames), while human
         ground reaction forces are mostly below 6 Hz (the cut-off commonly used for gait
