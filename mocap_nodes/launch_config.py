@@ -21,6 +21,11 @@ height_m         ``1.70``                 subject height [m]
 mass_kg          ``70.0``                 subject mass [kg]
 max_people       ``1``                    persons tracked at once (1..16)
 use_sim_time     ``false``                follow ``/clock`` (bag replay)
+replay           ``false``                replaying a recording: the physics node queues up
+                                          to :data:`REPLAY_QUEUE_SIZE` keypoint frames
+                                          instead of the newest 3 (a live camera's default),
+                                          so a busy moment delays frames instead of dropping
+                                          them
 nodes            ``""``                   comma-separated subset of nodes; "" = all
                                           available
 rsp_person_id    ``""``                   start robot_state_publisher with this person's
@@ -41,6 +46,11 @@ from .core.ids import is_valid_id
 PACKAGE = "mocap_nodes"
 REPO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
+#: physics_node ``queue_size`` with ``replay:=true``: ~4 s of keypoint frames at 30 fps. The
+#: default (3, config/physics.yaml) keeps a live camera's latency bounded; a replayed bag
+#: should lose no frame while the machine is briefly busier than real time.
+REPLAY_QUEUE_SIZE = 128
+
 #: name -> (default string, description). The launch file declares exactly these.
 LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "image": ("/camera/image_raw", "input image topic (raw; '<image>/compressed' with compressed:=true)"),
@@ -51,6 +61,8 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "mass_kg": ("70.0", "subject mass [kg]"),
     "max_people": ("1", "number of persons tracked at once (1..16)"),
     "use_sim_time": ("false", "use /clock (bag replay)"),
+    "replay": ("false", "replaying a recording: the physics node queues frames instead of dropping them "
+                        "(queue_size 128 instead of 3)"),
     "nodes": ("", "comma-separated subset of nodes to start; empty = every available node"),
     "rsp_person_id": ("", "start robot_state_publisher with this person's URDF (5-letter id; empty = none)"),
 }
@@ -95,6 +107,7 @@ class LaunchArgs:
     mass_kg: float = 70.0
     max_people: int = 1
     use_sim_time: bool = False
+    replay: bool = False
     nodes: tuple = ()
     rsp_person_id: str = ""
 
@@ -172,7 +185,8 @@ def parse_launch_args(values: Optional[Mapping[str, object]] = None) -> LaunchAr
         compressed=_bool("compressed", v["compressed"]), config=cfg,
         height_m=_float("height_m", v["height_m"], 0.5, 2.5),
         mass_kg=_float("mass_kg", v["mass_kg"], 10.0, 300.0), max_people=int(mp),
-        use_sim_time=_bool("use_sim_time", v["use_sim_time"]), nodes=nodes, rsp_person_id=pid)
+        use_sim_time=_bool("use_sim_time", v["use_sim_time"]), replay=_bool("replay", v["replay"]),
+        nodes=nodes, rsp_person_id=pid)
 
 
 def config_dir(share_dir: Optional[str] = None) -> Path:
@@ -183,12 +197,15 @@ def config_dir(share_dir: Optional[str] = None) -> Path:
 #: launch argument -> {node: parameter} it sets (a test checks every parameter exists).
 def node_overrides(args: LaunchArgs) -> dict[str, dict]:
     """Per-node parameter overrides implied by the launch arguments."""
+    physics = {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
+               "camera_info_topic": args.camera_info}
+    if args.replay:
+        physics["queue_size"] = REPLAY_QUEUE_SIZE
     return {
         "keypoint_node": {"max_people": args.max_people,
                           "image_transport": "compressed" if args.compressed else "raw"},
         "contact_node": {"camera_info_topic": args.camera_info},
-        "physics_node": {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
-                         "camera_info_topic": args.camera_info},
+        "physics_node": physics,
         "scene_contact_node": {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
                                "camera_info_topic": args.camera_info},
         # the image / camera_info feed its ArUco object tracker (object_source aruco)

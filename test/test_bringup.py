@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mocap_nodes.core.errors import ParameterError
-from mocap_nodes.launch_config import NodeSpec, node_specs, parse_launch_args
+from mocap_nodes.launch_config import REPLAY_QUEUE_SIZE, NodeSpec, node_specs, parse_launch_args
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO_BAG = REPO / "bench" / "data" / "bags" / "demo_stand_sway"
@@ -75,12 +75,13 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
     from mocap_nodes.bag.player import BagPlayer
     from mocap_nodes.bringup import Bringup, TopicMonitor
     bag, gt = short_bag
-    specs = node_specs(parse_launch_args({"use_sim_time": "true", "nodes": "contact_node,physics_node",
+    # replay:=true: a replay must not lose frames when the machine is loaded (the default
+    # queue of 3 keeps only the newest frames, for live cameras)
+    specs = node_specs(parse_launch_args({"use_sim_time": "true", "replay": "true",
+                                          "nodes": "contact_node,physics_node",
                                           "height_m": "1.6", "mass_kg": "55", "camera_info": "/cam/info"}))
     T = np.linalg.inv(gt["camera_T_cam_world"])
-    # a replay must not lose frames when the machine is loaded: a queue as long as the bag
-    # (the default of 3 keeps only the newest frames, for live cameras)
-    specs[1].parameters.update({"ground_mode": "transform", "T_world_cam": T.ravel().tolist(), "queue_size": 64})
+    specs[1].parameters.update({"ground_mode": "transform", "T_world_cam": T.ravel().tolist()})
     rec = tmp_path / "rec"
     clocks = []
     with BagWriter(rec) as writer, Bringup(specs, context=ros_context) as graph:
@@ -89,6 +90,7 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
         assert phys.get_parameter("use_sim_time").value is True
         assert phys.get_parameter("subject_mass_kg").value == 55.0
         assert phys.get_parameter("camera_info_topic").value == "/cam/info"
+        assert phys.get_parameter("queue_size").value == REPLAY_QUEUE_SIZE
         mon = graph.add(TopicMonitor(context=ros_context, prefixes=("/humans/bodies/simsm/",),
                                      suffixes=("/joint_states", "/foot_contacts", "/urdf"), writer=writer))
         pnode = graph.add(rclpy.create_node("test_player", context=ros_context))
@@ -133,6 +135,13 @@ def test_bringup_cli_bad_arguments(capsys):
     assert main(["height_m:=tall"]) == 2
     assert main(["height_m=1.8"]) == 2
     assert "expected name:=value" in capsys.readouterr().err
+
+
+def test_bringup_cli_bag_replay_queues_frames():
+    from mocap_nodes.tools.bringup import cli_launch_args
+    assert cli_launch_args(["height_m:=1.8"], replaying=True).replay is True
+    assert cli_launch_args(["replay:=false"], replaying=True).replay is False   # the user decides
+    assert cli_launch_args([], replaying=False).replay is False                 # live: newest frames
 
 
 def test_e2e_short_soak():

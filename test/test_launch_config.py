@@ -62,6 +62,20 @@ def test_defaults_and_specs():
     phys = [s for s in specs if s.name == "physics_node"][0]
     assert phys.parameters["subject_height_m"] == 1.70 and phys.parameters["subject_mass_kg"] == 70.0
     assert all(Path(f).name == lc.NODES[s.name].config_file for s in specs for f in s.parameter_files)
+    assert "queue_size" not in phys.parameters                  # a live camera: the config's 3
+    assert lc.load_node_parameters(phys)["queue_size"] == 3
+
+
+def test_replay_queues_instead_of_dropping():
+    """replay:=true gives the physics node a long queue (over the configs); no other node changes."""
+    live = {s.name: s for s in lc.node_specs(lc.parse_launch_args({}), include_unavailable=True)}
+    specs = {s.name: s for s in lc.node_specs(lc.parse_launch_args({"replay": "true"}), include_unavailable=True)}
+    assert lc.load_node_parameters(specs["physics_node"])["queue_size"] == lc.REPLAY_QUEUE_SIZE > 3
+    for name in specs:
+        if name != "physics_node":
+            assert specs[name].parameters == live[name].parameters
+    with pytest.raises(ParameterError, match="replay: expected true or false"):
+        lc.parse_launch_args({"replay": "sometimes"})
 
 
 def test_arguments_map_to_parameters(tmp_path):

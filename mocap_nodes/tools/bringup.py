@@ -6,7 +6,9 @@
 Arguments ``name:=value`` are the launch file's (``mocap_nodes.launch_config``); the nodes
 get exactly the parameters and remappings ``ros2 launch mocap_nodes mocap.launch.py`` gives
 them. ``--bag`` replays a rosbag2 recording onto the graph (with /clock) and stops once it is
-played; otherwise runs until Ctrl-C or ``--duration``. Prints per-topic rates at the end.
+played (with ``--bag`` the default is ``replay:=true``: the physics node queues frames instead
+of dropping all but the newest); otherwise runs until Ctrl-C or ``--duration``. Prints
+per-topic rates at the end.
 """
 from __future__ import annotations
 
@@ -22,6 +24,22 @@ def print_rates(stats: dict, out=sys.stdout) -> None:
         print(f"  {topic:<48s} {s.count:6d} msgs {rate}  ({s.msgtype})", file=out)
 
 
+def cli_launch_args(items: list[str], replaying: bool):
+    """``name:=value`` strings -> LaunchArgs; replaying a bag implies ``replay:=true``
+    (frames are queued, not dropped) unless the arguments say otherwise."""
+    from ..core.errors import MocapError
+    from ..launch_config import parse_launch_args
+    values = {}
+    for item in items:
+        k, sep, v = item.partition(":=")
+        if not sep:
+            raise MocapError(f"expected name:=value, got {item!r}")
+        values[k] = v
+    if replaying:
+        values.setdefault("replay", "true")
+    return parse_launch_args(values)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mocap-bringup", description=__doc__.splitlines()[0])
     ap.add_argument("args", nargs="*", help="launch arguments name:=value")
@@ -32,16 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     from ..core.errors import MocapError
-    from ..launch_config import parse_launch_args, node_specs
+    from ..launch_config import node_specs
     try:
-        values = {}
-        for item in a.args:
-            k, sep, v = item.partition(":=")
-            if not sep:
-                raise MocapError(f"expected name:=value, got {item!r}")
-            values[k] = v
-        largs = parse_launch_args(values)
-        specs = node_specs(largs)
+        specs = node_specs(cli_launch_args(a.args, bool(a.bag)))
     except MocapError as exc:
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2

@@ -54,11 +54,12 @@ def ensure_demo_bag(bag: Path) -> float:
 
 
 def graph_specs(gt: dict):
-    """contact_node + physics_node with sim time, the subject and the known camera pose."""
+    """contact_node + physics_node with sim time, replay queues (no frame dropped while the
+    one-process graph is briefly slower than real time), the subject and the known camera pose."""
     import numpy as np
 
     from ..launch_config import node_specs, parse_launch_args
-    args = parse_launch_args({"use_sim_time": "true", "nodes": "contact_node,physics_node",
+    args = parse_launch_args({"use_sim_time": "true", "replay": "true", "nodes": "contact_node,physics_node",
                               "height_m": str(gt["height_m"]), "mass_kg": str(gt["mass_kg"]),
                               "camera_info": "/camera/camera_info"})
     specs = node_specs(args)
