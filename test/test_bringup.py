@@ -101,7 +101,9 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
         assert player.join(20.0)
         deadline = time.monotonic() + 30.0
         c = phys.counters
+        # wait for the last frames in flight too (the player returns once it has published)
         while time.monotonic() < deadline and (mon.count("/humans/bodies/simsm/joint_states") < 30
+                                               or c["received"] < 45
                                                or c["processed"] + c["no_camera_info"] < c["received"]):
             time.sleep(0.1)
         mon.detach_writer()

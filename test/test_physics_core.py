@@ -396,6 +396,49 @@ def test_first_frame_initialises(body, stage):
     assert r.counters["init"] == 1 and r.fallback == "reinit" and r.solver_status == "ok"
 
 
+def test_passthrough_outputs_the_kinematic_estimate_and_restarts(body, stage):
+    q0 = body.neutral_q()
+    stage.reset(q0)
+    stage.step(q0, None, ContactState.all_contacts(), DT, False)
+    moved = q0.copy()
+    moved[0] += 0.2
+    r = stage.passthrough(moved, np.zeros(body.nv), "waiting for contacts")
+    assert r.fallback == "passthrough" and r.solver_status == "waiting for contacts"
+    np.testing.assert_allclose(r.q, moved)
+    assert np.all(np.isnan(r.tau_joint_Nm)) and np.all(np.isnan(r.foot_force_world_N))
+    assert r.counters["passthrough"] == 1 and stage.state == (None, None)
+    r = stage.step(moved, None, ContactState.all_contacts(), DT, False)  # starts at the estimate
+    assert r.fallback == "reinit" and r.counters["init"] == 1
+    np.testing.assert_allclose(r.q[:2], moved[:2], atol=1e-4)
+    with pytest.raises(InputShapeError):
+        stage.passthrough(np.zeros(5), None, "x")
+
+
+@pytest.mark.parametrize("on_floor", [True, False])
+def test_initialisation_places_a_floating_flagged_estimate_on_the_floor(body, on_floor):
+    """A kinematic first frame 6 cm above the floor with Stage II contacts starts on the
+    floor (init_on_floor); without flagged contacts (or with the switch off) it starts where
+    it is; below the floor it is always lifted out."""
+    stage = PhysicsStage(body, PhysicsParams(init_on_floor=on_floor))
+    floating = body.neutral_q()
+    floating[2] += 0.06
+    r = stage.step(floating, None, ContactState.all_contacts(), DT, True)
+    h, _ = stage.contact_heights(stage.state[0])
+    assert r.fallback == "reinit"
+    if on_floor:  # one simulated frame later: the flagged feet are still on the floor
+        assert h.min() < 0.002
+    else:
+        assert h.min() > 0.05
+    stage = PhysicsStage(body, PhysicsParams(init_on_floor=on_floor))
+    stage.step(floating, None, ContactState(np.zeros(4)), DT, False)     # in the air: as given
+    assert stage.contact_heights(stage.state[0])[0].min() > 0.05
+    sunk = body.neutral_q()
+    sunk[2] -= 0.03
+    stage = PhysicsStage(body, PhysicsParams(init_on_floor=on_floor))
+    stage.step(sunk, None, ContactState(np.zeros(4)), DT, False)
+    assert abs(stage.contact_heights(stage.state[0])[0].min() - stage.params.floor_clearance_m) < 1e-9
+
+
 def test_qp_failure_falls_back_to_passthrough(body, stage, monkeypatch):
     q0 = body.neutral_q()
     stage.reset(q0)

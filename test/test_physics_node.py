@@ -74,7 +74,9 @@ def test_outputs_carry_input_stamps(ros_context, scene):
             h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
             h.kp_pub.publish(keypoint_frame_to_msg(fr))
             h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
-        assert h.spin_until(lambda: len(h.got["js"]) >= 30 and len(h.got["lw"]) >= 30 and h.got["urdf"], 20.0)
+        # no contact node here: for contact_warmup_s (0.5 s = 16 frames) the fit is passed
+        # through (joint_states, no forces), then the geometric rule carries the physics
+        assert h.spin_until(lambda: len(h.got["js"]) >= 40 and len(h.got["lw"]) >= 25 and h.got["urdf"], 20.0)
         sent = {int(s) for s in stamps}
         for key in ("js", "js_kin", "lw", "rw", "com"):
             got = [stamp_to_ns(m.header.stamp) for m in h.got[key]]

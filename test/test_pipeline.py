@@ -66,7 +66,7 @@ def test_without_intrinsics_nothing_is_fitted(data):
 
 def test_stamp_backwards_restarts_the_fit(data):
     _, _, cam, frames = data
-    pipe = _pipe(cam)
+    pipe = _pipe(cam, contact_warmup_s=0.0)  # physics from the first frame
     for fr in frames[:5] + [frames[2]] + frames[5:8]:
         pipe.process(fr, cam.intrinsics)
     assert pipe.counters["stamp_backwards"] == 1
@@ -82,7 +82,43 @@ def test_unseen_person_is_forgotten(data):
     assert PID not in pipe.persons and pipe.counters["forgotten"] == 1
 
 
+def _contacts_for(frame, valid):
+    from mocap_nodes.core.contacts import ContactEstimate
+    return {PID: ContactEstimate(frame.stamp_ns, PID, np.ones(4), np.ones(4, bool), 1.0, True, valid)}
+
+
+def test_physics_waits_for_the_first_valid_contacts(data):
+    """Until the contact node's first valid estimate (window filling), within
+    contact_warmup_s, Stage III passes the fit through; then it simulates."""
+    _, _, cam, frames = data
+    pipe = _pipe(cam)
+    outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=i >= 5)) for i, fr in enumerate(frames[:12])]
+    ph = [o.persons[0].physics for o in outs]
+    assert all(p.fallback == "passthrough" and p.solver_status == "waiting for contacts" for p in ph[:5])
+    for o, p in zip(outs[:5], ph[:5]):
+        np.testing.assert_allclose(p.q, o.persons[0].fit.q)
+    assert ph[5].fallback == "reinit" and all(p.fallback is None and p.solver_status == "ok" for p in ph[6:])
+    assert pipe.counters["contact_warmup_frames"] == 5
+    # the fit's first frames float above the floor: Stage III starts on it
+    assert pipe.persons[PID].physics.contact_heights(ph[5].q)[0].min() < 0.005
+
+
+def test_contact_warmup_is_bounded_and_can_be_off(data):
+    """Without any valid contact estimate the geometric rule takes over after
+    contact_warmup_s; with 0 it is used from the first frame."""
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.18)   # frames 0-5 at 30 fps
+    ph = [pipe.process(fr, cam.intrinsics).persons[0].physics for fr in frames[:10]]
+    assert [p.solver_status == "waiting for contacts" for p in ph] == [True] * 6 + [False] * 4
+    assert pipe.counters["contact_warmup_frames"] == 6 and ph[-1].solver_status == "ok"
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    ph = [pipe.process(fr, cam.intrinsics).persons[0].physics for fr in frames[:3]]
+    assert ph[0].fallback == "reinit" and pipe.counters["contact_warmup_frames"] == 0
+
+
 def test_bad_config():
+    with pytest.raises(ParameterError, match="contact_warmup_s"):
+        PipelineConfig(contact_warmup_s=-1.0).validated()
     with pytest.raises(ParameterError):
         PipelineConfig(ground_mode="transform").validated()
     with pytest.raises(ParameterError):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mocap_nodes.core.contacts import WINDOW
 from mocap_nodes.core.errors import InputShapeError, ParameterError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,9 +61,12 @@ def test_keypoint_bag_to_mcap_records_and_report(demo, tmp_path):
     assert s.mode == "keypoints" and s.frames_in == s.frames_processed == N_SHORT and not s.skipped
     assert s.persons == ["simsm"] and s.contact_estimator.startswith("learned") and len(frames) == N_SHORT
     ns = "/humans/bodies/simsm/"
-    for suffix in ("joint_states", "joint_states_kinematic", "left_foot_wrench", "right_foot_wrench",
-                   "root_residual", "contacts", "com", "cop", "base_of_support", "foot_contacts"):
+    for suffix in ("joint_states", "joint_states_kinematic", "com", "cop", "base_of_support", "foot_contacts"):
         assert s.written[ns + suffix] >= N_SHORT - 5, suffix
+    # forces from the first valid contact estimate on (the learned estimator's window fills
+    # first; until then Stage III passes the fit through: PipelineConfig.contact_warmup_s)
+    for suffix in ("left_foot_wrench", "right_foot_wrench", "root_residual", "contacts"):
+        assert N_SHORT - WINDOW - 5 <= s.written[ns + suffix] <= N_SHORT - WINDOW + 1, suffix
     assert s.written[ns + "urdf"] == 1 and s.written["/mocap/frames"] == N_SHORT
     assert s.written["/mocap/keypoints"] == s.written["/camera/camera_info"] == N_SHORT
     # the records decode from the definitions embedded in the bag (no build, fresh typestore)

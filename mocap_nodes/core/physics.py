@@ -148,6 +148,11 @@ class PhysicsParams:
         (addition: a kinematic estimate with the feet centimetres below the floor otherwise
         launches the character); (re-)initialisation also lifts the root so that no
         contact point starts below the floor.
+      init_on_floor = True: on (re-)initialisation with a Stage-II-flagged contact, also
+        lower a floating estimate until its lowest contact point rests on the floor
+        (addition: the monocular fit's first frames float 3-10 cm above it, and starting
+        there the unsupported body fell and folded its legs until the tracking check reset
+        it, 0.2 s later).
       floor_clearance_m = 1e-4 [m]: contact points rest this far above the plane, so that
         rounding (~1e-11 m) never shows up as penetration in a zero-tolerance PNP count.
       nonpenetration_all_points = True: keep non-contact foot points above the floor too
@@ -289,6 +294,7 @@ class PhysicsParams:
     sliding_sigma_mps: float = 0.02
     penetration_recovery: float = 0.5
     floor_clearance_m: float = 1e-4
+    init_on_floor: bool = True
     penetration_recovery_max_mps: float = 0.1
     liftoff_sigma_mps: Optional[float] = 0.02
     liftoff_target_speed_mps: float = 0.1
@@ -694,6 +700,20 @@ class PhysicsStage:
         """Current physics (q, v), None before initialisation."""
         return (None if self._q is None else self._q.copy(), None if self._v is None else self._v.copy())
 
+    def passthrough(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], status: str) -> PhysicsResult:
+        """Output the kinematic estimate ``q_kin`` (42,) / ``qd_kin`` (41,) for this frame
+        without simulating (fallback "passthrough", forces NaN), for a caller that knows the
+        physics cannot run yet (e.g. no contact estimate has arrived); any physics state is
+        dropped, so the next :meth:`step` (re-)initialises. Counted in ``passthrough``."""
+        q_kin = np.asarray(q_kin, float)
+        check_shape("q_kin", q_kin, (self.nq,))
+        if qd_kin is not None:
+            qd_kin = np.asarray(qd_kin, float)
+            check_shape("qd_kin", qd_kin, (self.nv,))
+        self.counters["frames"] += 1
+        self._clear_state()
+        return self._passthrough(q_kin, qd_kin, np.zeros(N_CONTACTS, bool), "passthrough", str(status))
+
     def step(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], contacts, dt_s: float,
              stationary: bool, confidence: float = 1.0, extra_contacts=None) -> PhysicsResult:
         """Advance one frame towards the kinematic estimate.
@@ -751,18 +771,18 @@ class PhysicsStage:
         if self._q is None:
             c["init"] += 1
             fallback = "reinit"
-            self._reinit(q_kin, qd_kin)
+            self._reinit(q_kin, qd_kin, flags=flags)
         elif not (math.isfinite(dt) and dt > 0.0):
             c["reinit_stamp_backwards"] += 1
-            self._reinit(q_kin, qd_kin)
+            self._reinit(q_kin, qd_kin, flags=flags)
             return self._passthrough(q_kin, qd_kin, flags, "reinit", "stamp not increasing")
         elif dt > self.params.max_gap_s:
             c["reinit_time_jump"] += 1
-            self._reinit(q_kin, qd_kin)
+            self._reinit(q_kin, qd_kin, flags=flags)
             return self._passthrough(q_kin, qd_kin, flags, "reinit", "time jump")
         elif self._held_s + dt > self.params.max_gap_s:
             c["reinit_after_hold"] += 1
-            self._reinit(q_kin, qd_kin)
+            self._reinit(q_kin, qd_kin, flags=flags)
             return self._passthrough(q_kin, qd_kin, flags, "reinit", "held too long")
         self._held_s = 0.0
         if not dt_ok:
@@ -1034,7 +1054,7 @@ class PhysicsStage:
             self.counters["tracking_lost"] += 1
             status = "tracking lost"
         if status != "ok":
-            self._reinit(q_tgt, v_tgt, keep_history=True)
+            self._reinit(q_tgt, v_tgt, keep_history=True, flags=flags)
             r = self._passthrough(q_tgt, v_tgt, flags, "passthrough", status)
             r.pose_corrected = corrected
             return r
@@ -1228,22 +1248,27 @@ class PhysicsStage:
         return self._nan_result(self._q, self._v, last_tgt, np.zeros(self.nv), flags, status, "hold")
 
     # ----------------------------------------------------------------- helpers
-    def _reinit(self, q_kin, qd_kin, keep_history: bool = False) -> None:
-        """Restart the physics state at the kinematic estimate (velocity qd_kin or 0)."""
+    def _reinit(self, q_kin, qd_kin, keep_history: bool = False, flags=None) -> None:
+        """Restart the physics state at the kinematic estimate (velocity qd_kin or 0),
+        placed on the floor (:meth:`_placed_on_floor`)."""
         hist = (self._prev_q_kin, self._prev_v_kin)
         self._clear_state()
         if keep_history:
             self._prev_q_kin, self._prev_v_kin = hist
-        self._q = self._lift_out_of_floor(q_kin)
+        self._q = self._placed_on_floor(q_kin, flags)
         self._v = np.zeros(self.nv) if qd_kin is None else qd_kin.copy()
 
-    def _lift_out_of_floor(self, q: np.ndarray) -> np.ndarray:
-        """``q`` with the root raised along the floor normal so that no contact point is
-        below the floor (a kinematic estimate often is; starting the physics there would
-        push the feet out at once)."""
+    def _placed_on_floor(self, q: np.ndarray, flags=None) -> np.ndarray:
+        """``q`` shifted along the floor normal: raised so that no contact point is below
+        the floor (a kinematic estimate often is; starting the physics there would push the
+        feet out at once), and, when ``PhysicsParams.init_on_floor`` and Stage II flags a
+        contact (``flags`` (4,) bool), lowered until the lowest contact point rests on it
+        (a monocular fit's first frames often float centimetres above the floor; starting
+        there, the body falls without support and the legs fold)."""
         h, _ = self.contact_heights(q)
         low = float(np.min(h)) - self.params.floor_clearance_m
-        if not low < 0.0:
+        lower = self.params.init_on_floor and flags is not None and bool(np.any(flags))
+        if not (low < 0.0 or (lower and low > 0.0)):
             return q.copy()
         out = q.copy()
         out[:3] -= low * self.plane.normal_world

@@ -56,6 +56,12 @@ class PipelineConfig:
     auto_update_period_s [s]: how often the automatic estimate is recomputed.
     fit, physics: the stage parameters (dissertation defaults, see their docstrings).
     forget_after_s [s]: a person unseen for longer is dropped (state freed).
+    contact_warmup_s [s]: for this long after a person's first frame, until the first valid
+      Stage II estimate arrives (the contact node fills its window, its per-person topic is
+      being connected), Stage III passes the kinematic estimate through (fallback
+      "passthrough", status "waiting for contacts", counter ``contact_warmup_frames``)
+      instead of simulating with the geometric rule on the fit's first, floating feet;
+      afterwards a missing estimate falls back to the geometric rule. 0 = off.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0
@@ -69,6 +75,7 @@ class PipelineConfig:
     fit: FitParams = field(default_factory=FitParams)
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     forget_after_s: float = 5.0
+    contact_warmup_s: float = 0.5
 
     def validated(self) -> "PipelineConfig":
         if self.ground_mode not in GROUND_MODES:
@@ -79,6 +86,9 @@ class PipelineConfig:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name}: expected > 0, got {v}")
+        w = float(self.contact_warmup_s)
+        if not (math.isfinite(w) and w >= 0):
+            raise ParameterError(f"contact_warmup_s: expected >= 0, got {self.contact_warmup_s}")
         if not 0.0 <= float(self.auto_min_confidence) <= 1.0:
             raise ParameterError(f"auto_min_confidence: expected in [0, 1], got {self.auto_min_confidence}")
         self.fit.validated()
@@ -221,6 +231,8 @@ class PersonPipeline:
         self.geometric = GeometricContactEstimator(reference_height_m=np.zeros(4))
         self._scene_data = body.pinocchio[0].createData()
         self.last_stamp_ns: Optional[int] = None
+        self.first_stamp_ns: Optional[int] = None
+        self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks)
         self.timing = {"fit_s": 0.0, "contacts_s": 0.0, "physics_s": 0.0, "frames": 0}
 
@@ -238,6 +250,9 @@ class PersonPipeline:
             counters["stamp_backwards"] += 1
             self.fitter.reset()
         self.last_stamp_ns = stamp_ns
+        if self.first_stamp_ns is None:
+            self.first_stamp_ns = stamp_ns
+        self.contacts_ready |= contacts is not None and bool(contacts.valid)
         t0 = time.perf_counter()
         # Stage II contacts for the fit's E_floor: only the contact node's, which come from the
         # keypoints; the geometric rule reads the fit's own sole heights, so feeding its
@@ -271,8 +286,13 @@ class PersonPipeline:
             if extra:
                 counters["scene_contact_frames"] += 1
         t2 = time.perf_counter()
-        phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
-                                 bool(contacts.stationary), confidence=conf, extra_contacts=extra)
+        if (not self.contacts_ready and fit.valid and np.all(np.isfinite(q_kin))
+                and (stamp_ns - self.first_stamp_ns) * 1e-9 < self.config.contact_warmup_s):
+            counters["contact_warmup_frames"] += 1
+            phys = self.physics.passthrough(q_kin, qd_kin, "waiting for contacts")
+        else:
+            phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
+                                     bool(contacts.stationary), confidence=conf, extra_contacts=extra)
         tm = self.timing
         tm["fit_s"] += t1 - t0
         tm["contacts_s"] += t2 - t1
@@ -296,7 +316,7 @@ class MocapPipeline:
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
                          "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0,
-                         "subject_changes": 0}
+                         "subject_changes": 0, "contact_warmup_frames": 0}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP

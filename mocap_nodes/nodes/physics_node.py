@@ -96,6 +96,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
     "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics"),
     "contact_wait_s": (0.05, "how long a frame waits for its matching foot_contacts message [s]"),
+    "contact_warmup_s": (0.5, "after a person appears, until its first valid foot_contacts (the contact node "
+                              "fills its window), pass the kinematic fit through for at most this long instead "
+                              "of simulating with the geometric rule [s]; 0 = off"),
     "scene_input": (True, "use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node"),
     "scene_max_age_s": (0.2, "scene messages further than this from the frame stamp are not used [s]"),
     "scene_contacts_per_link": (4, "at most this many scene contact points per body link (highest probability)"),
@@ -185,7 +188,8 @@ class PhysicsNode(MocapNode):
                              ground_mode=str(self.p("ground_mode")), T_world_cam=T_world_cam,
                              camera_height_m=float(self.p("camera_height_m")),
                              camera_pitch_rad=float(self.p("camera_pitch_rad")),
-                             camera_roll_rad=float(self.p("camera_roll_rad")), fit=fit, physics=phys)
+                             camera_roll_rad=float(self.p("camera_roll_rad")),
+                             contact_warmup_s=float(self.p("contact_warmup_s")), fit=fit, physics=phys)
         self.pipeline = MocapPipeline(cfg)
         self.pipeline.warm_up()
 
