@@ -103,6 +103,23 @@ def test_physics_waits_for_the_first_valid_contacts(data):
     assert pipe.persons[PID].physics.contact_heights(ph[5].q)[0].min() < 0.005
 
 
+def test_contact_warmup_restarts_with_the_fit(data):
+    """A stamp going backwards (a bag loop) restarts the fit and the contact node's window:
+    Stage III waits again for valid contacts; a valid estimate on that frame means no wait."""
+    _, _, cam, frames = data
+    pipe = _pipe(cam)
+    for i, fr in enumerate(frames[:10]):
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=i >= 2))
+    assert pipe.counters["contact_warmup_frames"] == 2
+    ph = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=i >= 3)).persons[0].physics
+          for i, fr in enumerate(frames[:6])]
+    assert pipe.counters["stamp_backwards"] == 1 and pipe.counters["contact_warmup_frames"] == 5
+    assert [p.solver_status == "waiting for contacts" for p in ph] == [True] * 3 + [False] * 3
+    for fr in frames[:3]:  # loop again, contacts valid throughout: no waiting
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
+    assert pipe.counters["stamp_backwards"] == 2 and pipe.counters["contact_warmup_frames"] == 5
+
+
 def test_contact_warmup_is_bounded_and_can_be_off(data):
     """Without any valid contact estimate the geometric rule takes over after
     contact_warmup_s; with 0 it is used from the first frame."""

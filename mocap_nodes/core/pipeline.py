@@ -56,12 +56,14 @@ class PipelineConfig:
     auto_update_period_s [s]: how often the automatic estimate is recomputed.
     fit, physics: the stage parameters (dissertation defaults, see their docstrings).
     forget_after_s [s]: a person unseen for longer is dropped (state freed).
-    contact_warmup_s [s]: for this long after a person's first frame, until the first valid
-      Stage II estimate arrives (the contact node fills its window, its per-person topic is
-      being connected), Stage III passes the kinematic estimate through (fallback
-      "passthrough", status "waiting for contacts", counter ``contact_warmup_frames``)
-      instead of simulating with the geometric rule on the fit's first, floating feet;
-      afterwards a missing estimate falls back to the geometric rule. 0 = off.
+    contact_warmup_s [s]: for this long after a person's first frame (and after every
+      (re-)initialisation of the fit on a frame without a valid Stage II estimate: a stamp
+      jump, a gap), until the first valid Stage II estimate arrives (the contact node fills
+      its window, its per-person topic is being connected), Stage III passes the kinematic
+      estimate through (fallback "passthrough", status "waiting for contacts", counter
+      ``contact_warmup_frames``) instead of simulating with the geometric rule on the fit's
+      first, floating feet; afterwards a missing estimate falls back to the geometric rule.
+      0 = off.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0
@@ -250,16 +252,19 @@ class PersonPipeline:
             counters["stamp_backwards"] += 1
             self.fitter.reset()
         self.last_stamp_ns = stamp_ns
-        if self.first_stamp_ns is None:
-            self.first_stamp_ns = stamp_ns
-        self.contacts_ready |= contacts is not None and bool(contacts.valid)
+        valid_contacts = contacts is not None and bool(contacts.valid)
         t0 = time.perf_counter()
         # Stage II contacts for the fit's E_floor: only the contact node's, which come from the
         # keypoints; the geometric rule reads the fit's own sole heights, so feeding its
         # flags back would hold any flagged foot on the floor for good
-        flags = np.asarray(contacts.contact, bool) if contacts is not None and contacts.valid else None
+        flags = np.asarray(contacts.contact, bool) if valid_contacts else None
         fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags)
         t1 = time.perf_counter()
+        # the contact warm-up (re)starts with the fit: its first frames float, and the contact
+        # node's window restarts on the same gaps and stamp jumps
+        if self.first_stamp_ns is None or (fit.reinitialised and not valid_contacts):
+            self.first_stamp_ns, self.contacts_ready = stamp_ns, False
+        self.contacts_ready |= valid_contacts
         source = "node"
         if contacts is None or not contacts.valid:
             source = "geometric"
