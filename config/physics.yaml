@@ -13,7 +13,7 @@ physics_node:
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic
     bodies_prefix: "/humans/bodies"  # REP-155 namespace of the per-person topics
     contact_wait_s: 0.05  # how long a frame waits for its matching foot_contacts message [s]
-    contact_warmup_s: 0.5  # after a person appears, until its first valid foot_contacts (the contact node fills its window), pass the kinematic fit through for at most this long instead of simulating with the geometric rule [s]; 0 = off
+    contact_warmup_s: 0.5  # after a person appears (or its fit restarts), until its first valid foot_contacts (the contact node fills its window), pass the kinematic fit through for at most this long instead of simulating with the geometric rule [s]; 0 = off
     scene_input: true  # use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node
     scene_max_age_s: 0.2  # scene messages further than this from the frame stamp are not used [s]
     scene_contacts_per_link: 4  # at most this many scene contact points per body link (highest probability)

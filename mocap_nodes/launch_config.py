@@ -62,7 +62,7 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "max_people": ("1", "number of persons tracked at once (1..16)"),
     "use_sim_time": ("false", "use /clock (bag replay)"),
     "replay": ("false", "replaying a recording: the physics node queues frames instead of dropping them "
-                        "(queue_size 128 instead of 3)"),
+                        f"(queue_size {REPLAY_QUEUE_SIZE} instead of 3)"),
     "nodes": ("", "comma-separated subset of nodes to start; empty = every available node"),
     "rsp_person_id": ("", "start robot_state_publisher with this person's URDF (5-letter id; empty = none)"),
 }

@@ -266,7 +266,7 @@ class PersonPipeline:
             self.first_stamp_ns, self.contacts_ready = stamp_ns, False
         self.contacts_ready |= valid_contacts
         source = "node"
-        if contacts is None or not contacts.valid:
+        if not valid_contacts:
             source = "geometric"
             counters["geometric_contacts"] += 1
             if fit.valid and np.all(np.isfinite(fit.q)):
