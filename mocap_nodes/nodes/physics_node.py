@@ -138,6 +138,7 @@ class _PersonIO:
         self.contact_sub = node.create_subscription(
             PointCloud2, f"{ns}/foot_contacts", lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
+        self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
         self.pending_body = None  # a rebuilt body (scene scale) whose encoder / URDF are due
         if bool(node.p("scene_input")):
             self.scene_subs = (
@@ -348,6 +349,7 @@ class PhysicsNode(MocapNode):
             io.urdf.publish(String(data=body.urdf()))
         if st.physics.fallback is not None:
             self.count("fallback_frames")
+        io.last_frame = f"{st.physics.fallback or 'physics'}: {st.physics.solver_status}"
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0
         for suffix, msg in io.encoder.messages(st, str(self.p("world_frame")), markers):
             (self.markers_pub if suffix == MARKERS_TOPIC else io.pubs[suffix]).publish(msg)
@@ -358,6 +360,9 @@ class PhysicsNode(MocapNode):
             v.update({f"pipeline_{k}": n for k, n in self.pipeline.counters.items()})
             for pid, pp in list(self.pipeline.persons.items()):
                 v.update({f"{pid}_physics_{k}": n for k, n in pp.physics.counters.items()})
+        for pid, io in list(self._io.items()):
+            # e.g. "physics: ok", "passthrough: waiting for contacts", "hold: low confidence"
+            v[f"{pid}_last_frame"] = io.last_frame
         v["processing_ms_p50"] = f"{np.median(self._proc_ms):.2f}" if self._proc_ms else "n/a"
         v["tracked_persons"] = " ".join(sorted(self._io))
         if self.intrinsics is None:
