@@ -95,6 +95,9 @@ def run_graph(bag: Path, gt: dict, out_bag: Path, rate: float = 1.0, drain_s: fl
         stats = mon.stats()
         diag = {name: dict(getattr(node, "counters", {})) for name, node in graph.nodes.items()
                 if name in ("contact_node", "physics_node")}
+        pipe = getattr(graph.nodes.get("physics_node"), "pipeline", None)
+        if pipe is not None:  # e.g. frames waiting for the contact node's first estimate
+            diag["physics_node pipeline"] = dict(pipe.counters)
         pstats = player.stats
     return {"topics": stats, "setup_s": t_setup, "bag_span_s": pstats.bag_span_s,
             "played": dict(pstats.published), "node_counters": diag,
