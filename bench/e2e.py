@@ -17,8 +17,9 @@ every image with the wall clock at publication; the monitor takes latency = arri
 Keys (top level): ``latency_ms_p50``, ``latency_ms_p95`` (over the soak, after a warm-up),
 ``processed_fps`` (joint_states per second of the soak), ``keypoints_fps`` and
 ``keypoints_latency_ms_p50/p95`` (the keypoint stage alone, image stamp to /mocap/keypoints), ``input_fps``
-(images actually published per second), ``dropped_pct`` (images without a joint_states
-output), ``rss_mb_start`` / ``rss_mb_end`` (process RSS after the warm-up and at the end),
+(images actually published per second), ``dropped_pct`` (images published during the soak
+whose stamp no joint_states output carries, counted after a 1 s drain so that frames still
+in flight at the end are not counted as dropped), ``rss_mb_start`` / ``rss_mb_end`` (process RSS after the warm-up and at the end),
 ``rss_growth_pct``, ``soak_s``, ``offline_frames_per_s`` (``mocap-process`` on the demo
 keypoint bag, whole loop incl. reading and writing), ``load_avg_1min`` at the start and end
 (other processes share the 2 cores), ``targets`` and ``targets_met``. Soak length:
@@ -85,6 +86,7 @@ class ImageSource:
         self._info = lambda st: camera_info_from_intrinsics(
             CameraIntrinsics(FX, FY, WIDTH / 2, HEIGHT / 2, WIDTH, HEIGHT), st, "camera_optical")
         self.published = 0
+        self.stamps_ns: list[int] = []  # of every published image, in order
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
 
@@ -100,6 +102,7 @@ class ImageSource:
             msg.header.frame_id = "camera_optical"
             self.info_pub.publish(self._info(st))
             self.pub.publish(msg)
+            self.stamps_ns.append(st)
             self.published += 1
             k += 1
             t_next += self.period
@@ -136,9 +139,16 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
             s.parameters.update({"landmark_model": landmark_model, "id_seed": 7})
     frames = make_frames()
     res: dict = {}
+    out_stamps: set = set()  # image stamps that came out as joint_states (any person)
+
+    def on_message(topic, msg, _arrival):
+        if topic.endswith("/joint_states"):
+            out_stamps.add(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+
     with Bringup(specs) as graph:
         mon = graph.add(TopicMonitor(context=graph.context, prefixes=("/humans/bodies/",),
-                                     suffixes=("/joint_states",), topics=("/mocap/keypoints",), latency=True))
+                                     suffixes=("/joint_states",), topics=("/mocap/keypoints",), latency=True,
+                                     on_message=on_message))
         src_node = graph.add(rclpy.create_node("e2e_image_source", context=graph.context))
         src = ImageSource(src_node, frames)
         src.start()
@@ -152,7 +162,10 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
         pub1, t1 = src.published, time.perf_counter()
         res["rss_mb_end"] = rss_mb()
         res["load_avg_1min_end"] = os.getloadavg()[0]
+        time.sleep(1.0)  # the soak's last frames are still in the graph
         src.stop()
+        window = src.stamps_ns[pub0:pub1]
+        n_out = len(out_stamps.intersection(window))
         counters = {n: dict(getattr(node, "counters", {})) for n, node in graph.nodes.items()}
     dur = t1 - t0
     js = _joint_state_topics(end)
@@ -167,7 +180,7 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
     n_img = pub1 - pub0
     res.update({
         "soak_s": dur, "input_fps": n_img / dur, "processed_fps": n_js / dur, "keypoints_fps": n_kp / dur,
-        "dropped_pct": 100.0 * (1.0 - n_js / n_img) if n_img else None,
+        "dropped_pct": 100.0 * (1.0 - n_out / len(window)) if window else None,
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat else None,
         "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
         "keypoints_latency_ms_p50": float(np.percentile(kp_lat, 50)) if kp_lat else None,
