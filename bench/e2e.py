@@ -19,8 +19,8 @@ Keys (top level): ``latency_ms_p50``, ``latency_ms_p95`` (over the soak, after a
 ``keypoints_latency_ms_p50/p95`` (the keypoint stage alone, image stamp to /mocap/keypoints), ``input_fps``
 (images actually published per second), ``dropped_pct`` (images published during the soak
 whose stamp no joint_states output carries, counted after a 1 s drain so that frames still
-in flight at the end are not counted as dropped), ``rss_mb_start`` / ``rss_mb_end`` (process RSS after the warm-up and at the end),
-``rss_growth_pct``, ``soak_s``, ``offline_frames_per_s`` (``mocap-process`` on the demo
+in flight at the end are not counted as dropped), ``rss_mb_start`` / ``rss_mb_end``
+(process RSS after the warm-up and at the end), ``rss_growth_pct``, ``soak_s``, ``offline_frames_per_s`` (``mocap-process`` on the demo
 keypoint bag, whole loop incl. reading and writing), ``load_avg_1min`` at the start and end
 (other processes share the 2 cores), ``targets`` and ``targets_met``. Soak length:
 ``MOCAP_E2E_SOAK_S`` (default 600 s).
