@@ -700,16 +700,22 @@ class PhysicsStage:
         """Current physics (q, v), None before initialisation."""
         return (None if self._q is None else self._q.copy(), None if self._v is None else self._v.copy())
 
-    def passthrough(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], status: str) -> PhysicsResult:
-        """Output the kinematic estimate ``q_kin`` (42,) / ``qd_kin`` (41,) for this frame
-        without simulating (fallback "passthrough", forces NaN), for a caller that knows the
-        physics cannot run yet (e.g. no contact estimate has arrived); any physics state is
-        dropped, so the next :meth:`step` (re-)initialises. Counted in ``passthrough``."""
+    def _checked_kinematics(self, q_kin, qd_kin) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """``q_kin`` (nq,) and ``qd_kin`` (nv,) or None as float arrays; wrong shapes raise
+        :class:`InputShapeError`."""
         q_kin = np.asarray(q_kin, float)
         check_shape("q_kin", q_kin, (self.nq,))
         if qd_kin is not None:
             qd_kin = np.asarray(qd_kin, float)
             check_shape("qd_kin", qd_kin, (self.nv,))
+        return q_kin, qd_kin
+
+    def passthrough(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], status: str) -> PhysicsResult:
+        """Output the kinematic estimate ``q_kin`` (42,) / ``qd_kin`` (41,) for this frame
+        without simulating (fallback "passthrough", forces NaN), for a caller that knows the
+        physics cannot run yet (e.g. no contact estimate has arrived); any physics state is
+        dropped, so the next :meth:`step` (re-)initialises. Counted in ``passthrough``."""
+        q_kin, qd_kin = self._checked_kinematics(q_kin, qd_kin)
         self.counters["frames"] += 1
         self._clear_state()
         return self._passthrough(q_kin, qd_kin, np.zeros(N_CONTACTS, bool), "passthrough", str(status))
@@ -734,11 +740,7 @@ class PhysicsStage:
         ``bad_extra_contact`` and skipped.
         Raises only :class:`InputShapeError` (wrong shapes); bad data -> fallbacks.
         """
-        q_kin = np.asarray(q_kin, float)
-        check_shape("q_kin", q_kin, (self.nq,))
-        if qd_kin is not None:
-            qd_kin = np.asarray(qd_kin, float)
-            check_shape("qd_kin", qd_kin, (self.nv,))
+        q_kin, qd_kin = self._checked_kinematics(q_kin, qd_kin)
         if not isinstance(contacts, ContactState):
             contacts = ContactState(contacts)
         c = self.counters
