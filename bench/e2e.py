@@ -9,8 +9,12 @@ moved and scaled from frame to frame (a 2 s cycle of 60 precomputed frames; scal
 lower-body landmarks are low-confidence: this measures throughput, latency and memory, not
 accuracy (see ``bench/scenarios.py`` and the demo for accuracy).
 
-Graph (:mod:`mocap_nodes.bringup`, one MultiThreadedExecutor): keypoint_node (BlazePose
-``full``), contact_node, physics_node, with their package configs. The image publisher stamps
+Graph (:mod:`mocap_nodes.bringup`, one executor thread per node, all in this process):
+keypoint_node (BlazePose ``full``), contact_node, physics_node, with their package configs.
+``MOCAP_E2E_GRAPH=processes`` / ``both`` runs the same soak with every node in its own
+process (as ``ros2 launch`` starts them; key ``processes``, RSS = this process + the node
+processes, ``rss_mb_node_processes_end`` the node processes alone), with the package's Fast
+DDS profile (docs/bringup.md). The image publisher stamps
 every image with the wall clock at publication; the monitor takes latency = arrival time of
 ``/humans/bodies/<id>/joint_states`` minus its stamp (the image stamp it copies).
 
@@ -33,7 +37,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -59,13 +63,17 @@ def make_frames(n: int = 60) -> list[bytes]:
     return out
 
 
-def rss_mb() -> float:
-    """Resident set size of this process [MB] (Linux /proc)."""
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return float(line.split()[1]) / 1024.0
-    return float("nan")
+def rss_mb(pids: Sequence[int] = (), include_self: bool = True) -> float:
+    """Resident set size of this process (``include_self``) plus the processes ``pids`` [MB]
+    (Linux /proc)."""
+    total = 0.0
+    for who in (["self"] if include_self else []) + [str(p) for p in pids]:
+        try:
+            with open(f"/proc/{who}/status") as f:
+                total += next(float(line.split()[1]) / 1024.0 for line in f if line.startswith("VmRSS:"))
+        except (OSError, StopIteration):
+            return float("nan")
+    return total
 
 
 class ImageSource:
@@ -126,13 +134,16 @@ def _joint_state_topics(stats: dict) -> list[str]:
     return [t for t in stats if t.startswith("/humans/bodies/") and t.endswith("/joint_states")]
 
 
-def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "full") -> dict:
+def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "full",
+                   processes: bool = False) -> dict:
     """Run the image-fed graph for ``warmup_s`` + ``soak_s`` seconds; the figures cover the
-    soak only."""
+    soak only. ``processes``: every node in its own process (as ``ros2 launch`` starts
+    them; node counters then come from their last /diagnostics), else all in this one."""
+    from mocap_nodes.launch_config import node_specs, parse_launch_args, use_node_environment
+    use_node_environment()  # the image source's participant: the nodes' Fast DDS profile
     import rclpy
 
     from mocap_nodes.bringup import Bringup, TopicMonitor
-    from mocap_nodes.launch_config import node_specs, parse_launch_args
     specs = node_specs(parse_launch_args({"nodes": "keypoint_node,contact_node,physics_node"}))
     for s in specs:
         if s.name == "keypoint_node":
@@ -141,32 +152,45 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
     res: dict = {}
     out_stamps: set = set()  # image stamps that came out as joint_states (any person)
 
+    diag: dict = {}  # node name -> its last diagnostics values
+
     def on_message(topic, msg, _arrival):
-        if topic.endswith("/joint_states"):
+        if topic == "/diagnostics":
+            for st in msg.status:
+                diag[st.name] = {kv.key: kv.value for kv in st.values}
+        elif topic.endswith("/joint_states"):
             out_stamps.add(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
 
-    with Bringup(specs) as graph:
+    with Bringup(specs, processes=processes) as graph:
         mon = graph.add(TopicMonitor(context=graph.context, prefixes=("/humans/bodies/",),
-                                     suffixes=("/joint_states",), topics=("/mocap/keypoints",), latency=True,
+                                     suffixes=("/joint_states",), topics=("/mocap/keypoints", "/diagnostics"),
+                                     latency=True,
                                      on_message=on_message))
         src_node = graph.add(rclpy.create_node("e2e_image_source", context=graph.context))
         src = ImageSource(src_node, frames)
+        deadline = time.monotonic() + 60.0  # the keypoint node subscribes once its models are loaded
+        while src.pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
         src.start()
         time.sleep(warmup_s)
         base = mon.stats()
         pub0, t0 = src.published, time.perf_counter()
-        res["rss_mb_start"] = rss_mb()
+        pids = [p.popen.pid for p in graph.processes.values()]
+        res["rss_mb_start"] = rss_mb(pids)
         res["load_avg_1min_start"] = os.getloadavg()[0]
         time.sleep(soak_s)
         end = mon.stats()
         pub1, t1 = src.published, time.perf_counter()
-        res["rss_mb_end"] = rss_mb()
+        res["rss_mb_end"] = rss_mb(pids)
+        if pids:  # the node processes alone (this one also holds what earlier runs left)
+            res["rss_mb_node_processes_end"] = rss_mb(pids, include_self=False)
         res["load_avg_1min_end"] = os.getloadavg()[0]
         time.sleep(1.0)  # the soak's last frames are still in the graph
         src.stop()
         window = src.stamps_ns[pub0:pub1]
         n_out = len(out_stamps.intersection(window))
-        counters = {n: dict(getattr(node, "counters", {})) for n, node in graph.nodes.items()}
+        counters = ({n: dict(diag.get(n, {})) for n in graph.processes} if processes else
+                    {n: dict(getattr(node, "counters", {})) for n, node in graph.nodes.items()})
     dur = t1 - t0
     js = _joint_state_topics(end)
     n_js = sum(end[t].count - (base[t].count if t in base else 0) for t in js)
@@ -186,6 +210,7 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
         "keypoints_latency_ms_p50": float(np.percentile(kp_lat, 50)) if kp_lat else None,
         "keypoints_latency_ms_p95": float(np.percentile(kp_lat, 95)) if kp_lat else None,
         "persons": sorted(t.split("/")[3] for t in js), "node_counters": counters,
+        "images_published": src.published, "graph": "processes" if processes else "in_process",
     })
     res["rss_growth_pct"] = 100.0 * (res["rss_mb_end"] / res["rss_mb_start"] - 1.0)
     return res
@@ -212,20 +237,34 @@ def offline_speed(bag: Optional[Path] = None, max_frames: int = 0) -> dict:
             "offline_pipeline_ms_mean": s.processing_ms_mean, "offline_bag": str(bag)}
 
 
+GRAPH_MODES = ("in_process", "processes", "both")
+
+
 def run() -> dict:
+    """The benchmark. ``MOCAP_E2E_GRAPH``: ``in_process`` (default: the checked figures, every
+    node in this process), ``processes`` (every node in its own process, as ``ros2 launch``
+    starts them; its figures under the key ``processes``) or ``both`` (the in-process
+    soak, then the same soak with processes; targets on the in-process figures)."""
     soak = float(os.environ.get("MOCAP_E2E_SOAK_S", "600"))
+    mode = os.environ.get("MOCAP_E2E_GRAPH", "in_process")
+    if mode not in GRAPH_MODES:
+        raise ValueError(f"MOCAP_E2E_GRAPH: expected one of {GRAPH_MODES}, got {mode!r}")
     out = {"description": "images 640x480 @ 30 fps -> keypoint_node -> contact_node -> physics_node, "
-                          "one process, real rclpy/Fast DDS", "machine_cpus": os.cpu_count()}
+                          "one process, real rclpy/Fast DDS", "machine_cpus": os.cpu_count(), "graph": mode}
     out.update(offline_speed())
-    out.update(run_graph_soak(soak))
+    if mode != "processes":
+        out.update(run_graph_soak(soak))
+    if mode != "in_process":
+        out["processes"] = run_graph_soak(soak, processes=True)
     out["targets"] = TARGETS
 
     def ok(v, cmp):
         return None if v is None else bool(cmp(v))
+    figures = out if mode != "processes" else {**out, **out["processes"]}
     out["targets_met"] = {
-        "latency_ms_p95": ok(out["latency_ms_p95"], lambda v: v <= TARGETS["latency_ms_p95_max"]),
-        "processed_fps": ok(out["processed_fps"], lambda v: v >= TARGETS["processed_fps_min"]),
-        "rss_growth_pct": ok(out["rss_growth_pct"], lambda v: v <= TARGETS["rss_growth_pct_max"]),
+        "latency_ms_p95": ok(figures["latency_ms_p95"], lambda v: v <= TARGETS["latency_ms_p95_max"]),
+        "processed_fps": ok(figures["processed_fps"], lambda v: v >= TARGETS["processed_fps_min"]),
+        "rss_growth_pct": ok(figures["rss_growth_pct"], lambda v: v <= TARGETS["rss_growth_pct_max"]),
         "offline_frames_per_s": ok(out["offline_frames_per_s"], lambda v: v >= TARGETS["offline_frames_per_s_min"]),
     }
     return out

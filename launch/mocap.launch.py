@@ -25,7 +25,8 @@ def _nodes(context, *_, **__):
     for s in specs + ([rsp] if rsp else []):
         actions.append(Node(package=s.package, executable=s.executable, name=s.name, output="screen",
                             parameters=list(s.parameter_files) + [s.parameters],
-                            remappings=list(s.remappings)))
+                            remappings=list(s.remappings),
+                            additional_env=dict(s.environment)))
     return actions
 
 

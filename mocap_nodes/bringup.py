@@ -1,10 +1,12 @@
-"""In-process bring-up: every node of the set in one process over real rclpy / DDS.
+"""Bring-up without launch_ros: every node of the set in one process over real rclpy / DDS,
+or (``Bringup(..., processes=True)``) each in its own process as ``ros2 launch`` starts them.
 
-What the demo, the end-to-end tests and the ``e2e`` benchmark use, and what a machine
-without ``launch_ros`` uses instead of ``ros2 launch``. The nodes are the same classes as
-the executables, built from the same :class:`~mocap_nodes.launch_config.NodeSpec` list as
-``launch/mocap.launch.py`` (package configs + user config + launch-argument overrides +
-remappings). Each node is spun by its own ``SingleThreadedExecutor`` in its own thread
+The in-process graph is what the demo, the end-to-end tests and the ``e2e`` benchmark use;
+both are what a machine without ``launch_ros`` uses instead of ``ros2 launch``. The nodes
+are the same classes as the executables, built from the same
+:class:`~mocap_nodes.launch_config.NodeSpec` list as ``launch/mocap.launch.py`` (package
+configs + user config + launch-argument overrides + remappings + environment). In-process,
+each node is spun by its own ``SingleThreadedExecutor`` in its own thread
 (so the nodes' callbacks run in parallel, one thread per node). rclpy's
 ``MultiThreadedExecutor`` is not used: when a node's mutually exclusive callback group is
 busy while more of its work is ready, its threads re-enter the wait set at once and spin at
@@ -26,6 +28,10 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -42,8 +48,10 @@ from rclpy.serialization import deserialize_message
 from .bag.io import BagWriter, resolve_msg_class
 from .core.errors import MocapError, ParameterError
 from .launch_config import NodeSpec, load_node_parameters
+from .nodes.base import PARENT_PID_ENV
 
-__all__ = ["Bringup", "TopicMonitor", "TopicStats", "make_node", "coerce_parameters"]
+__all__ = ["Bringup", "NodeProcess", "TopicMonitor", "TopicStats", "make_node", "node_parameters",
+           "remap_arguments", "coerce_parameters"]
 
 
 def _node_class(spec: NodeSpec):
@@ -75,39 +83,127 @@ def coerce_parameters(values: dict, declared: dict) -> dict:
     return out
 
 
-def make_node(spec: NodeSpec, context) -> Node:
-    """Instantiate the node class of ``spec`` in ``context`` with its merged parameters and
-    remappings (configure + activate happen in the node's constructor, as in ``main()``).
-    A parameter the node does not declare is a :class:`ParameterError` (a typo must not be
-    silently ignored), except names from ``/**`` wildcard sections."""
-    cls, declared = _node_class(spec)
+def node_parameters(spec: NodeSpec) -> dict:
+    """The parameter values ``spec``'s node gets: its YAML files and overrides merged
+    (:func:`~mocap_nodes.launch_config.load_node_parameters`), YAML ints for float parameters
+    cast (:func:`coerce_parameters`). A parameter the node does not declare is a
+    :class:`ParameterError` (a typo must not be silently ignored), except names from ``/**``
+    wildcard sections (dropped: they may be meant for other nodes)."""
+    _, declared = _node_class(spec)
     wildcard: set = set()
     values = coerce_parameters(load_node_parameters(spec, wildcard), declared)
-    if declared:  # names from "/**" sections may be meant for other nodes: dropped if unknown
+    if declared:
         values = {k: v for k, v in values.items() if k in declared or k == "use_sim_time" or k not in wildcard}
     unknown = sorted(set(values) - set(declared) - {"use_sim_time"}) if declared else []
     if unknown:
         raise ParameterError(f"node {spec.name}: unknown parameters {unknown}")
-    overrides = [Parameter(k, value=v) for k, v in values.items()]
-    cli = ["--ros-args"]
+    return values
+
+
+def remap_arguments(spec: NodeSpec) -> list[str]:
+    """``spec``'s remappings as ROS arguments (``-r from:=to`` ...; empty if none)."""
+    out: list[str] = []
     for src, dst in spec.remappings:
-        cli += ["-r", f"{src}:={dst}"]
+        out += ["-r", f"{src}:={dst}"]
+    return out
+
+
+def make_node(spec: NodeSpec, context) -> Node:
+    """Instantiate the node class of ``spec`` in ``context`` with its merged parameters
+    (:func:`node_parameters`) and remappings (configure + activate happen in the node's
+    constructor, as in ``main()``)."""
+    cls, _ = _node_class(spec)
+    overrides = [Parameter(k, value=v) for k, v in node_parameters(spec).items()]
+    remaps = remap_arguments(spec)
     return cls(spec.name, context=context, parameter_overrides=overrides,
-               cli_args=cli if len(cli) > 1 else None, use_global_arguments=False)
+               cli_args=["--ros-args"] + remaps if remaps else None, use_global_arguments=False)
+
+
+def _ready(probe: Node, name: str, namespace: str) -> bool:
+    """A node process is ready once it publishes /diagnostics: every mocap node creates that
+    publisher last in its activation, after its input subscriptions
+    (:meth:`mocap_nodes.nodes.base.MocapNode.start_diagnostics`)."""
+    try:
+        pubs = probe.get_publisher_names_and_types_by_node(name, namespace)
+    except Exception:  # noqa: BLE001 - the node vanished between the two graph queries
+        return False
+    return any(topic == "/diagnostics" for topic, _types in pubs)
+
+
+class NodeProcess:
+    """One node of a spec in its own Python process (what ``ros2 launch`` does): the node's
+    module run as ``python -m <module> --ros-args -r __node:=<name> --params-file <yaml>
+    -r from:=to ...`` with the parameters of :func:`node_parameters` written to
+    ``params_dir``, on ROS domain ``domain_id``, with ``spec.environment`` added to this
+    process's environment (e.g. the Fast DDS profile); its output goes to this process's
+    stdout / stderr. :meth:`stop` sends SIGINT (the node's clean shutdown), then SIGTERM /
+    SIGKILL. The node ends with this process even when it is killed outright (Linux;
+    ``PARENT_PID_ENV``, :func:`mocap_nodes.nodes.base.end_with_parent`)."""
+
+    def __init__(self, spec: NodeSpec, params_dir: str, domain_id: int) -> None:
+        import yaml
+        _node_class(spec)  # importable, has a class: a clear error before anything starts
+        self.spec = spec
+        self.params_file = os.path.join(params_dir, f"{spec.name}.yaml")
+        with open(self.params_file, "w") as fh:
+            yaml.safe_dump({spec.name: {"ros__parameters": node_parameters(spec)}}, fh)
+        self.argv = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
+                     "--params-file", self.params_file] + remap_arguments(spec)
+        env = dict(os.environ, **spec.environment)
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+        env[PARENT_PID_ENV] = str(os.getpid())  # the node ends with this process (run_node)
+        self.popen = subprocess.Popen(self.argv, env=env)
+
+    @property
+    def returncode(self) -> Optional[int]:
+        """None while running, else the exit code (negative: killed by that signal)."""
+        return self.popen.poll()
+
+    def interrupt(self) -> None:
+        """Send SIGINT (the start of a clean shutdown) without waiting."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+
+    def stop(self, timeout_s: float = 5.0) -> Optional[int]:
+        """SIGINT, then SIGTERM / SIGKILL if it has not exited after ``timeout_s`` / 2 s more;
+        the exit code."""
+        if self.popen.poll() is None:
+            for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+                self.popen.send_signal(sig)
+                try:
+                    self.popen.wait(wait_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        return self.popen.poll()
 
 
 class Bringup:
-    """Run nodes of ``specs`` (plus any node given to :meth:`add`) in one process, each on its
-    own executor thread (see the module docstring for why not MultiThreadedExecutor). ``context``: an initialised rclpy Context (default: a new one on
-    ``domain_id`` / $ROS_DOMAIN_ID, shut down on :meth:`stop`)."""
+    """Run the nodes of ``specs`` (plus any node given to :meth:`add`) over one rclpy
+    ``context`` (default: a new one on ``domain_id`` / $ROS_DOMAIN_ID, shut down on
+    :meth:`stop`).
+
+    ``processes=False`` (in-process): every node in this process, each on its own executor
+    thread (see the module docstring for why not MultiThreadedExecutor); they share one GIL.
+    ``processes=True``: every spec's node in its own process (:class:`NodeProcess`, as
+    ``ros2 launch`` starts them) on the context's domain; :meth:`start` returns once all of
+    them are ready (publish /diagnostics, i.e. configured and subscribed; at most
+    ``start_timeout_s``) and raises :class:`MocapError` if one exits first. Nodes given to
+    :meth:`add` (monitors, players) run in this process either way. ``nodes`` holds the
+    in-process nodes, ``processes`` the node processes."""
 
     def __init__(self, specs: Sequence[NodeSpec] = (), *, context=None,
-                 domain_id: Optional[int] = None) -> None:
+                 domain_id: Optional[int] = None, processes: bool = False,
+                 start_timeout_s: float = 60.0) -> None:
         self.specs = list(specs)
         self._own_context = context is None
         self.context = context
         self.domain_id = domain_id
+        self.use_processes = bool(processes)
+        self.start_timeout_s = float(start_timeout_s)
         self.nodes: dict[str, Node] = {}
+        self.processes: dict[str, NodeProcess] = {}
+        self._params_dir: Optional[tempfile.TemporaryDirectory] = None
         #: per-node (executor, thread); None while stopped
         self.executor: Optional[dict] = None
 
@@ -120,12 +216,45 @@ class Bringup:
             rclpy.init(args=[], context=self.context, domain_id=dom)
         self.executor = {}
         try:
-            for spec in self.specs:
-                self.add(make_node(spec, self.context), spec.name)
+            if self.use_processes:
+                self._start_processes()
+            else:
+                for spec in self.specs:
+                    self.add(make_node(spec, self.context), spec.name)
         except Exception:
             self.stop()
             raise
         return self
+
+    def _start_processes(self) -> None:
+        for spec in self.specs:  # every configuration is checked before anything starts
+            node_parameters(spec)
+        self._params_dir = tempfile.TemporaryDirectory(prefix="mocap_bringup_")
+        for spec in self.specs:
+            self.processes[spec.name] = NodeProcess(spec, self._params_dir.name, self.context.get_domain_id())
+        probe = rclpy.create_node("mocap_bringup_probe", context=self.context)
+        try:
+            deadline = time.monotonic() + self.start_timeout_s
+            waiting = set(self.processes)
+            while waiting:
+                for name in sorted(waiting):
+                    rc = self.processes[name].returncode
+                    if rc is not None:
+                        raise MocapError(f"node {name} exited with code {rc} during start-up "
+                                         f"(its log is above; command: {' '.join(self.processes[name].argv)})")
+                present = {n: ns for n, ns in probe.get_node_names_and_namespaces()}
+                waiting -= {n for n in waiting if n in present and _ready(probe, n, present[n])}
+                if waiting and time.monotonic() > deadline:
+                    raise MocapError(f"nodes {sorted(waiting)} not ready {self.start_timeout_s:g} s after their "
+                                     f"start (no /diagnostics publisher yet)")
+                if waiting:
+                    time.sleep(0.1)
+        finally:
+            probe.destroy_node()
+
+    def exited(self) -> dict[str, int]:
+        """Node processes that have exited: name -> exit code (empty in-process)."""
+        return {n: rc for n, p in self.processes.items() if (rc := p.returncode) is not None}
 
     @staticmethod
     def _spin(executor) -> None:
@@ -148,7 +277,16 @@ class Bringup:
         return node
 
     def stop(self) -> None:
-        """Stop every executor, destroy every node, shut the own context down."""
+        """Stop every node process, every executor, destroy every node, shut the own context
+        down."""
+        for proc in self.processes.values():  # all at once, then wait for each
+            proc.interrupt()
+        for proc in self.processes.values():
+            proc.stop()
+        self.processes.clear()
+        if self._params_dir is not None:
+            self._params_dir.cleanup()
+            self._params_dir = None
         for ex, _ in (self.executor or {}).values():
             ex.shutdown(timeout_sec=2.0)
         for _, th in (self.executor or {}).values():

@@ -30,12 +30,18 @@ nodes            ``""``                   comma-separated subset of nodes; "" = 
                                           available
 rsp_person_id    ``""``                   start robot_state_publisher with this person's
                                           URDF (5-letter id; "" = none)
+fastdds_profile  ``auto``                 Fast DDS XML profile of the node processes
+                                          (:func:`node_environment`): ``auto`` = the
+                                          package's ``config/fastdds_large_data.xml`` unless
+                                          the environment already names one, ``none`` =
+                                          Fast DDS defaults, else a file
 ================ ======================== ==================================================
 """
 from __future__ import annotations
 
 import importlib.util
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Optional
@@ -51,6 +57,13 @@ REPO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 #: should lose no frame while the machine is briefly busier than real time.
 REPLAY_QUEUE_SIZE = 128
 
+#: The package's Fast DDS profile for images between processes (shared-memory segment of
+#: 16 MiB instead of 512 KiB; docs/bringup.md "Images between processes").
+FASTDDS_PROFILE_FILE = "fastdds_large_data.xml"
+#: Environment variables through which Fast DDS reads a default XML profile (the first is
+#: the one Fast DDS 2.x, ROS 2 Jazzy, reads; the second its newer name).
+FASTDDS_PROFILE_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
 #: name -> (default string, description). The launch file declares exactly these.
 LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "image": ("/camera/image_raw", "input image topic (raw; '<image>/compressed' with compressed:=true)"),
@@ -65,6 +78,9 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
                         f"(queue_size {REPLAY_QUEUE_SIZE} instead of 3)"),
     "nodes": ("", "comma-separated subset of nodes to start; empty = every available node"),
     "rsp_person_id": ("", "start robot_state_publisher with this person's URDF (5-letter id; empty = none)"),
+    "fastdds_profile": ("auto", "Fast DDS XML profile of the node processes: auto = the package's "
+                                f"config/{FASTDDS_PROFILE_FILE} (large images between processes) unless "
+                                "the environment names one; none = Fast DDS defaults; or a file"),
 }
 
 
@@ -110,6 +126,7 @@ class LaunchArgs:
     replay: bool = False
     nodes: tuple = ()
     rsp_person_id: str = ""
+    fastdds_profile: str = "auto"
 
 
 @dataclass
@@ -117,7 +134,8 @@ class NodeSpec:
     """Everything needed to start one node, for launch_ros or the in-process bring-up.
 
     ``parameter_files``: YAML files keyed by node name (applied in order);
-    ``parameters``: overrides applied last; ``remappings``: (from, to) topic pairs.
+    ``parameters``: overrides applied last; ``remappings``: (from, to) topic pairs;
+    ``environment``: variables added to the node process's environment.
     """
     name: str
     executable: str
@@ -127,6 +145,7 @@ class NodeSpec:
     parameter_files: list = field(default_factory=list)
     parameters: dict = field(default_factory=dict)
     remappings: list = field(default_factory=list)
+    environment: dict = field(default_factory=dict)
 
 
 def _bool(name: str, s) -> bool:
@@ -180,13 +199,17 @@ def parse_launch_args(values: Optional[Mapping[str, object]] = None) -> LaunchAr
     pid = str(v["rsp_person_id"]).strip()
     if pid and not is_valid_id(pid):
         raise ParameterError(f"launch argument rsp_person_id: expected 5 lowercase letters, got {pid!r}")
+    prof = str(v["fastdds_profile"]).strip()
+    if prof not in ("auto", "none") and not Path(prof).is_file():
+        raise ParameterError(f"launch argument fastdds_profile: expected auto, none or an existing XML "
+                             f"file, got {prof!r}")
     return LaunchArgs(
         image=_topic("image", v["image"]), camera_info=_topic("camera_info", v["camera_info"]),
         compressed=_bool("compressed", v["compressed"]), config=cfg,
         height_m=_float("height_m", v["height_m"], 0.5, 2.5),
         mass_kg=_float("mass_kg", v["mass_kg"], 10.0, 300.0), max_people=int(mp),
         use_sim_time=_bool("use_sim_time", v["use_sim_time"]), replay=_bool("replay", v["replay"]),
-        nodes=nodes, rsp_person_id=pid)
+        nodes=nodes, rsp_person_id=pid, fastdds_profile=prof)
 
 
 def config_dir(share_dir: Optional[str] = None) -> Path:
@@ -214,6 +237,41 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
     }
 
 
+def node_environment(args: LaunchArgs, share_dir: Optional[str] = None,
+                     environ: Optional[Mapping[str, str]] = None) -> dict[str, str]:
+    """Environment variables for every node process (launch file: ``additional_env``;
+    :class:`~mocap_nodes.bringup.NodeProcess`): the Fast DDS profile of
+    ``args.fastdds_profile`` (``auto``: the package's :data:`FASTDDS_PROFILE_FILE`, unless
+    ``environ`` (default ``os.environ``) already names a profile in one of
+    :data:`FASTDDS_PROFILE_ENV` - the user's choice wins; ``none``: nothing; a path: that
+    file). Without it Fast DDS sends images above 512 KiB over UDP, where best-effort
+    subscriptions lose most of them (docs/bringup.md)."""
+    environ = os.environ if environ is None else environ
+    prof = args.fastdds_profile
+    if prof == "none":
+        return {}
+    if prof == "auto":
+        if any(environ.get(k) for k in FASTDDS_PROFILE_ENV):
+            return {}
+        path = config_dir(share_dir) / FASTDDS_PROFILE_FILE
+        if not path.is_file():
+            return {}
+        prof = str(path)
+    return {FASTDDS_PROFILE_ENV[0]: str(Path(prof).resolve())}
+
+
+def use_node_environment(args: Optional[LaunchArgs] = None) -> dict[str, str]:
+    """Put :func:`node_environment` of ``args`` (default: the default launch arguments) into
+    this process's environment where unset, and return what was set. For processes that
+    publish to or subscribe from the nodes themselves (bag player, image source, monitor):
+    Fast DDS reads the profile once, when the process creates its first participant, so
+    call this before the first ``rclpy.init``."""
+    env = node_environment(args if args is not None else parse_launch_args({}))
+    set_now = {k: v for k, v in env.items() if k not in os.environ}
+    os.environ.update(set_now)
+    return set_now
+
+
 def node_remappings(args: LaunchArgs) -> dict[str, list]:
     """Per-node topic remappings implied by the launch arguments."""
     img = [("image/compressed", args.image.rstrip("/") + "/compressed")] if args.compressed \
@@ -233,6 +291,7 @@ def node_specs(args: LaunchArgs, share_dir: Optional[str] = None,
     wanted = list(args.nodes) or list(NODES)
     overrides = node_overrides(args)
     remaps = node_remappings(args)
+    env = node_environment(args, share_dir)
     specs = []
     for name in wanted:
         info = NODES[name]
@@ -247,7 +306,8 @@ def node_specs(args: LaunchArgs, share_dir: Optional[str] = None,
         params["use_sim_time"] = args.use_sim_time
         specs.append(NodeSpec(name=name, executable=name, module=info.module,
                               class_name=info.class_name, parameter_files=files,
-                              parameters=params, remappings=list(remaps.get(name, []))))
+                              parameters=params, remappings=list(remaps.get(name, [])),
+                              environment=dict(env)))
     return specs
 
 

@@ -132,6 +132,75 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
     assert js_stamps == bag_stamps[len(bag_stamps) - len(js_stamps):]
 
 
+def test_graph_in_processes_replays_a_bag(ros_context, short_bag):
+    """processes=True: contact + physics nodes each in its own process (as ros2 launch
+    starts them), fed by a bag player in this one over DDS: outputs carry the bag's stamps;
+    stop() ends the processes cleanly (SIGINT, exit 0)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from mocap_nodes.bag.player import BagPlayer
+    from mocap_nodes.bringup import Bringup, TopicMonitor
+    bag, gt = short_bag
+    specs = node_specs(parse_launch_args({"use_sim_time": "true", "replay": "true",
+                                          "nodes": "contact_node,physics_node", "height_m": "1.6", "mass_kg": "55"}))
+    T = np.linalg.inv(gt["camera_T_cam_world"])
+    specs[1].parameters.update({"ground_mode": "transform", "T_world_cam": T.ravel().tolist()})
+    diag: dict = {}
+    stamps: list = []
+    graph = Bringup(specs, context=ros_context, processes=True)
+    with graph:
+        assert set(graph.processes) == {"contact_node", "physics_node"} and not graph.nodes
+        assert not graph.exited()
+        procs = dict(graph.processes)
+        mon = graph.add(TopicMonitor(context=ros_context, prefixes=("/humans/bodies/simsm/",),
+                                     suffixes=("/joint_states",)))
+        pnode = graph.add(rclpy.create_node("test_player_p", context=ros_context))
+        pnode.create_subscription(
+            DiagnosticArray, "/diagnostics",
+            lambda m: diag.update({st.name: {kv.key: kv.value for kv in st.values} for st in m.status}), 10)
+        pnode.create_subscription(
+            __import__("sensor_msgs.msg", fromlist=["JointState"]).JointState,
+            "/humans/bodies/simsm/joint_states",
+            lambda m: stamps.append(int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)), 50)
+        player = BagPlayer(pnode, str(bag), rate=1.0, start_delay_s=1.5)
+        player.start()
+        assert player.join(20.0)
+        deadline = time.monotonic() + 30.0
+        bag_stamps = [int(s) for s in gt["stamps_ns"][:45]]
+        while time.monotonic() < deadline and (not stamps or stamps[-1] < bag_stamps[-1]):
+            time.sleep(0.1)
+        assert mon.count("/humans/bodies/simsm/joint_states") >= 30
+    # the per-person topic appears with the person, so its first messages may go before this
+    # process has discovered it; from then on every frame comes out, in order
+    assert len(stamps) >= 30 and stamps == bag_stamps[len(bag_stamps) - len(stamps):]
+    # diagnostics run on the node clock (sim time: they stop with the bag's /clock)
+    pd = diag["physics_node"]
+    assert int(pd["received"]) >= 30 and int(pd["dropped"]) == 0 and int(pd["errors"]) == 0, pd
+    assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
+    assert not graph.processes and graph.executor is None
+
+
+def test_graph_in_processes_start_failures(ros_context, tmp_path):
+    """A bad parameter name fails before any process starts; a node that exits during
+    start-up (its configuration error, exit 2) is a MocapError naming it; nothing keeps running."""
+    from mocap_nodes.bringup import Bringup
+    from mocap_nodes.core.errors import MocapError
+    spec = node_specs(parse_launch_args({"nodes": "contact_node"}))[0]
+    spec.parameters["no_such_parameter"] = 1
+    g = Bringup([spec], context=ros_context, processes=True)
+    with pytest.raises(ParameterError, match="unknown parameters"):
+        g.start()
+    assert not g.processes and g.executor is None
+    spec = node_specs(parse_launch_args({"nodes": "contact_node"}))[0]
+    spec.parameters["estimator"] = "psychic"  # the node's own validation: exits with code 2
+    g = Bringup([spec], context=ros_context, processes=True, start_timeout_s=60.0)
+    t0 = time.monotonic()
+    with pytest.raises(MocapError, match="node contact_node exited with code 2 during start-up"):
+        g.start()
+    assert time.monotonic() - t0 < 50.0 and not g.processes and g.executor is None
+
+
 def test_bringup_cli_bad_arguments(capsys):
     from mocap_nodes.tools.bringup import main
     assert main(["height_m:=tall"]) == 2
@@ -159,3 +228,58 @@ def test_e2e_short_soak():
     kp = r["node_counters"]["keypoint_node"]
     assert kp["errors"] == 0 and kp["processed"] > 0
     assert r["node_counters"]["physics_node"]["no_camera_info"] == 0
+
+
+def test_e2e_short_soak_in_processes():
+    """The e2e graph with every node in its own process: 640x480 images cross processes
+    through the package's Fast DDS profile (set by the conftest, as by the launchers)
+    without transport losses (without it Fast DDS sent them over UDP and this machine
+    lost ~60 % of them, best effort)."""
+    from bench.e2e import run_graph_soak
+    r = run_graph_soak(soak_s=10.0, warmup_s=5.0, processes=True)
+    kp = r["node_counters"]["keypoint_node"]
+    assert int(kp["image_lost_in_transport"]) == 0, kp
+    # images published before the subscription matched are neither received nor lost
+    assert int(kp["received"]) >= 0.8 * r["images_published"], (kp, r["images_published"])
+    assert int(kp["errors"]) == 0 and int(kp["processed"]) > 0
+    assert r["persons"] and r["processed_fps"] > 3.0 and r["graph"] == "processes"
+    assert r["rss_mb_end"] > 300.0  # this process + the three node processes
+
+
+def test_node_processes_end_with_a_killed_bringup(tmp_path):
+    """A bring-up killed outright (SIGKILL: no clean-up runs) leaves no orphaned node
+    process: they get SIGTERM from the kernel (Linux parent-death signal) and exit."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    script = ("import sys, time\n"
+              "from mocap_nodes.bringup import Bringup\n"
+              "from mocap_nodes.launch_config import node_specs, parse_launch_args\n"
+              "g = Bringup(node_specs(parse_launch_args({'nodes': 'contact_node'})), processes=True).start()\n"
+              "print(g.processes['contact_node'].popen.pid, flush=True)\n"
+              "time.sleep(120)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                              cwd=str(REPO), env=dict(os.environ, PYTHONPATH=str(REPO)))
+    try:
+        child = int(parent.stdout.readline())
+        assert os.path.exists(f"/proc/{child}")
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+
+        def running() -> bool:  # a zombie (exited, not yet reaped by the new parent) counts as ended
+            try:
+                with open(f"/proc/{child}/stat") as f:
+                    return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+            except OSError:
+                return False
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and running():
+            time.sleep(0.1)
+        alive = running()
+        if alive:
+            os.kill(child, signal.SIGKILL)
+        assert not alive, "the node process outlived its bring-up"
+    finally:
+        if parent.poll() is None:
+            parent.kill()

@@ -244,3 +244,44 @@ def test_node_with_user_heatmap_model(ros_context, tmp_path):
         h.close()
     with pytest.raises(ParameterError, match="heatmap_model"):
         KeypointNode(context=ros_context, parameter_overrides=[Parameter("model_family", value="heatmap_coco17")])
+
+
+def test_transport_losses_are_counted_and_warned(ros_context):
+    """The image subscription reports the RMW's message-lost events (best-effort samples
+    that never arrived whole): counted, warned with the remedy, diagnostics WARN."""
+    from types import SimpleNamespace
+
+    from rclpy.event_handler import QoSSubscriptionEventType
+    h = Harness(ros_context, id_seed=3)
+    try:
+        assert h.node.counters["image_lost_in_transport"] == 0
+        assert not h.node.recent_transport_loss()
+        subs = [s for s in h.node.subscriptions if s.topic_name == "/image"]
+        assert len(subs) == 1
+        lost = [e for e in subs[0].event_handlers
+                if e.event_type == QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST]
+        assert len(lost) == 1  # Fast DDS reports the event
+        lost[0].callback(SimpleNamespace(total_count=7, total_count_change=7))
+        lost[0].callback(SimpleNamespace(total_count=9, total_count_change=2))
+        assert h.node.counters["image_lost_in_transport"] == 9
+        assert h.node.recent_transport_loss()
+        st = h.node.diagnostics_status()
+        assert st.level == DiagnosticStatus.WARN and "9 images lost in transport" in st.message
+        assert "fastdds_large_data.xml" in h.node.last_error
+    finally:
+        h.close()
+
+
+def test_incompatible_image_publisher_is_counted(ros_context):
+    """image_reliability reliable against a best-effort camera: nothing can arrive; the node
+    says so (counter, warning naming the parameter) instead of staying silent."""
+    h = Harness(ros_context, id_seed=4, image_reliability="reliable")
+    try:
+        be = h.peer.create_publisher(Image, "image", qos_profile_sensor_data)  # best effort
+        assert h.spin_until(lambda: h.node.counters["image_incompatible_publishers"] >= 1, 10.0)
+        assert "image_reliability" in h.node.last_error and "RELIABILITY" in h.node.last_error.upper()
+        assert be.get_subscription_count() == 0
+        st = h.node.diagnostics_status()
+        assert st.level == DiagnosticStatus.WARN and "incompatible QoS" in st.message
+    finally:
+        h.close()

@@ -49,6 +49,33 @@ def test_launch_file_declares_exactly_the_arguments():
     assert "lc.LAUNCH_ARGUMENTS" in text and "lc.node_specs" in text and "lc.robot_state_publisher_spec" in text
     # names used as LaunchConfiguration must all be declared arguments (they come from the table)
     assert "LaunchConfiguration(k)" in text
+    assert "additional_env=dict(s.environment)" in text  # the Fast DDS profile reaches the nodes
+
+
+def test_fastdds_profile_environment(tmp_path):
+    """fastdds_profile: auto = the package's profile unless the environment names one (the
+    user's wins), none = nothing, a path = that file; every spec carries it."""
+    var = lc.FASTDDS_PROFILE_ENV[0]
+    shipped = (lc.REPO_CONFIG_DIR / lc.FASTDDS_PROFILE_FILE).resolve()
+    import xml.etree.ElementTree as ET
+    root = ET.parse(shipped).getroot()  # well-formed, a large shared-memory segment
+    sizes = [int(e.text) for e in root.iter() if e.tag.endswith("segment_size")]
+    assert sizes and min(sizes) >= 8 * 1024 * 1024
+    auto = lc.parse_launch_args({})
+    assert auto.fastdds_profile == "auto"
+    assert lc.node_environment(auto, environ={}) == {var: str(shipped)}
+    for v in lc.FASTDDS_PROFILE_ENV:
+        assert lc.node_environment(auto, environ={v: "/their/profile.xml"}) == {}
+    assert lc.node_environment(lc.parse_launch_args({"fastdds_profile": "none"}), environ={}) == {}
+    mine = tmp_path / "mine.xml"
+    mine.write_text("<profiles/>")
+    own = lc.parse_launch_args({"fastdds_profile": str(mine)})
+    assert lc.node_environment(own, environ={var: "/x.xml"}) == {var: str(mine.resolve())}
+    assert lc.node_environment(auto, share_dir=str(tmp_path), environ={}) == {}  # not installed there
+    with pytest.raises(ParameterError, match="fastdds_profile"):
+        lc.parse_launch_args({"fastdds_profile": str(tmp_path / "missing.xml")})
+    specs = lc.node_specs(own, include_unavailable=True)
+    assert specs and all(s.environment == {var: str(mine.resolve())} for s in specs)
 
 
 def test_defaults_and_specs():

@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 
 from ..core.errors import ParameterError
 from ..ros_io.joint_state import ns_to_stamp
-from .io import BagReader, BagSummary
+from .io import BagError, BagReader, BagSummary, resolve_msg_class
 
 
 def parse_remaps(remaps: Iterable[str]) -> dict[str, str]:
@@ -74,9 +74,26 @@ class BagPlayer:
             self._pubs[out_topic] = pub
         return pub, out_topic
 
+    def _create_publishers(self) -> None:
+        """Every topic's publisher before the start delay (as ``ros2 bag play`` does), so that
+        subscribers in other processes can discover them during the delay instead of missing
+        the first messages; topics without a message class are left to :meth:`_publisher`."""
+        try:
+            types = self.reader.topic_types()
+        except BagError:
+            return  # iterating the reader reports it
+        for topic, msgtype in types.items():
+            if self.reader.topics is not None and topic not in self.reader.topics:
+                continue
+            cls = resolve_msg_class(msgtype)
+            out_topic = self.remap.get(topic, topic)
+            if cls is not None and out_topic not in self._pubs:
+                self._pubs[out_topic] = self.node.create_publisher(cls, out_topic, self._qos)
+
     def play(self) -> PlayStats:
         """Publish the whole bag (or until stop()); returns the statistics."""
         t_wall0 = time.perf_counter()
+        self._create_publishers()
         if self.start_delay_s > 0:
             self._stop.wait(self.start_delay_s)
         t_bag0 = None

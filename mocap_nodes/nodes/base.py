@@ -7,13 +7,18 @@ implements :meth:`MocapNode.diagnostics_values`; its ``main`` is ``run_node(TheN
 """
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import threading
+import time
 from typing import Iterable, Optional
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.qos import qos_policy_name_from_kind
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
@@ -28,7 +33,11 @@ class MocapNode(Node):
     :meth:`count`); :meth:`warn` (throttled by the ``log_throttle_sec`` parameter when it
     exists, else 5 s); :meth:`on_camera_info` keeps the latest valid intrinsics in
     ``self.intrinsics``; :meth:`start_diagnostics` publishes one DiagnosticStatus on
-    ``/diagnostics`` per period."""
+    ``/diagnostics`` per period; :meth:`create_lossy_subscription` counts what a best-effort
+    subscription loses in transport."""
+
+    #: how long after the last transport loss :meth:`recent_transport_loss` says so [s]
+    TRANSPORT_LOSS_RECENT_S = 10.0
 
     def __init__(self, node_name: str, parameters: dict, counters: Iterable[str], **kwargs) -> None:
         super().__init__(node_name, **kwargs)
@@ -37,6 +46,7 @@ class MocapNode(Node):
         self._counter_lock = threading.Lock()
         self.counters = {k: 0 for k in counters}
         self.counters.setdefault("bad_camera_info", 0)
+        self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
         self.intrinsics: Optional[CameraIntrinsics] = None
         self._diag_pub = None
@@ -64,6 +74,47 @@ class MocapNode(Node):
         self.last_error = text
         throttle = float(self.p("log_throttle_sec")) if self.has_parameter("log_throttle_sec") else 5.0
         self.get_logger().warning(text, throttle_duration_sec=throttle)
+
+    def create_lossy_subscription(self, msg_type, topic: str, callback, qos, what: str):
+        """``create_subscription`` for large best-effort messages (images): the RMW's
+        message-lost events (samples that never arrived whole) are counted in
+        ``<what>_lost_in_transport`` and warned (rate-limited) with the remedy; publishers
+        whose QoS does not match (e.g. best effort against a reliable subscription: nothing
+        arrives) in ``<what>_incompatible_publishers``, warned. With Fast DDS
+        that happens to images above its 512 KiB shared-memory segment sent between
+        processes (docs/bringup.md, "Images between processes"). An RMW without the event
+        gets a plain subscription (logged once; losses are then invisible)."""
+        counter = f"{what}_lost_in_transport"
+        self.count(counter, 0)
+
+        def on_lost(info) -> None:
+            self.count(counter, int(info.total_count_change))
+            self._last_transport_loss = time.monotonic()
+            self.warn(f"{info.total_count} {what} messages lost in transport on {topic} so far (best-effort "
+                      f"samples that did not arrive whole; with Fast DDS: messages above 512 KiB between "
+                      f"processes): start the publisher (camera driver, bag player) with "
+                      f"FASTRTPS_DEFAULT_PROFILES_FILE=<mocap_nodes share>/config/fastdds_large_data.xml, or "
+                      f"publish reliably and set image_reliability: reliable (docs/bringup.md)")
+        incompatible = f"{what}_incompatible_publishers"
+        self.count(incompatible, 0)
+
+        def on_incompatible(info) -> None:
+            self.count(incompatible, int(info.total_count_change))
+            self.warn(f"a publisher on {topic} offers QoS incompatible with this subscription (policy "
+                      f"{qos_policy_name_from_kind(info.last_policy_kind)}): none of its messages arrive "
+                      f"(a best-effort publisher needs image_reliability: best_effort)")
+        try:
+            return self.create_subscription(msg_type, topic, callback, qos,
+                                            event_callbacks=SubscriptionEventCallbacks(
+                                                message_lost=on_lost, incompatible_qos=on_incompatible))
+        except UnsupportedEventTypeError:
+            self.get_logger().info(f"this RMW does not report lost messages: {topic} losses are not counted")
+            return self.create_subscription(msg_type, topic, callback, qos)
+
+    def recent_transport_loss(self) -> bool:
+        """True when a lossy subscription lost messages in the last
+        :data:`TRANSPORT_LOSS_RECENT_S` seconds."""
+        return time.monotonic() - self._last_transport_loss <= self.TRANSPORT_LOSS_RECENT_S
 
     def guarded(self, what: str, fn, *args) -> None:
         """Run ``fn(*args)`` for one input (callback or worker item): a MocapError is bad
@@ -111,6 +162,9 @@ class MocapNode(Node):
 
     # -- diagnostics ---------------------------------------------------------------------------
     def start_diagnostics(self, period_s: float) -> None:
+        """Publish :meth:`diagnostics_status` on /diagnostics every ``period_s`` [s]. Call it
+        last in the node's activation, after the input subscriptions: launchers take the
+        /diagnostics publisher as "ready" (:class:`mocap_nodes.bringup.Bringup`)."""
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(float(period_s), self.publish_diagnostics)
 
@@ -131,9 +185,35 @@ class MocapNode(Node):
                                                    status=[self.diagnostics_status()]))
 
 
+#: environment variable: the pid of the launcher whose death must end this node process
+#: (set by :class:`mocap_nodes.bringup.NodeProcess`)
+PARENT_PID_ENV = "MOCAP_NODES_PARENT_PID"
+
+
+def end_with_parent() -> None:
+    """With :data:`PARENT_PID_ENV` set (Linux): ask the kernel for SIGTERM when the parent
+    dies (``PR_SET_PDEATHSIG``), so that a launcher killed outright leaves no orphaned
+    node; exit at once if it is already gone. Otherwise a no-op. (The kernel signals when
+    the *thread* that started the process ends: start node processes from a thread that
+    lives as long as the launcher, e.g. its main thread.)"""
+    want = os.environ.get(PARENT_PID_ENV)
+    if not want or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != want:  # died before the request
+        sys.exit(0)
+
+
 def run_node(node_cls, args=None) -> int:
     """``main()`` of a node: init, build (a configuration error is a clear message and exit
-    code 2, not a traceback), spin until Ctrl-C / shutdown, clean up."""
+    code 2, not a traceback), spin until Ctrl-C / SIGTERM / shutdown, clean up (a second
+    SIGINT during the clean-up, e.g. Ctrl-C reaching a launcher's whole process group and
+    then the launcher's own stop signal, is ignored rather than a traceback)."""
+    end_with_parent()
     rclpy.init(args=args)
     try:
         node = node_cls()
@@ -146,6 +226,7 @@ def run_node(node_cls, args=None) -> int:
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -149,9 +149,9 @@ class KeypointNode(MocapNode):
                              reliability=rel, durability=qos_profile_sensor_data.durability)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         if self.p("image_transport") == "compressed":
-            self.create_subscription(CompressedImage, "image/compressed", self._on_compressed, img_qos)
+            self.create_lossy_subscription(CompressedImage, "image/compressed", self._on_compressed, img_qos, "image")
         else:
-            self.create_subscription(Image, "image", self._on_image, img_qos)
+            self.create_lossy_subscription(Image, "image", self._on_image, img_qos, "image")
         self.create_subscription(CameraInfo, "camera_info", self.on_camera_info, img_qos)
         self.pub_kp = self.create_publisher(PointCloud2, str(self.p("keypoints_topic")), out_qos)
         self.pub_ids = self.create_publisher(String, str(self.p("tracked_topic")), out_qos)
@@ -269,7 +269,8 @@ class KeypointNode(MocapNode):
     def diagnostics_values(self):
         c = self.counters
         infer = float(np.mean(self._infer_ms)) if self._infer_ms else 0.0
-        values = {"input_fps": f"{self._rate(self._rx_times):.2f}",
+        in_fps = self._rate(self._rx_times)
+        values = {"input_fps": f"{in_fps:.2f}",
                   "processed_fps": f"{self._rate(self._proc_times):.2f}",
                   "inference_ms": f"{infer:.2f}",
                   "dropped_frames": str(c["dropped"]),
@@ -281,6 +282,12 @@ class KeypointNode(MocapNode):
         level, message = DiagnosticStatus.OK, "ok"
         if self.intrinsics is None:
             level, message = DiagnosticStatus.WARN, "no camera_info: absolute 3D unavailable"
+        if c["image_incompatible_publishers"] and in_fps == 0.0:
+            level, message = DiagnosticStatus.WARN, ("no images: an image publisher offers incompatible QoS "
+                                                     "(see image_reliability)")
+        if self.recent_transport_loss():
+            level, message = DiagnosticStatus.WARN, (f"{c['image_lost_in_transport']} images lost in transport "
+                                                     f"(see the log for the remedy)")
         if c["bad_input"] or c["errors"]:
             level, message = DiagnosticStatus.WARN, f"{c['bad_input']} bad frames, {c['errors']} errors: {self.last_error}"
         return level, message, values

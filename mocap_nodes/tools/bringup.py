@@ -1,14 +1,16 @@
-"""`mocap-bringup [name:=value ...]`: run the whole node set in one process (no launch_ros).
+"""`mocap-bringup [name:=value ...]`: start the node set without launch_ros.
 
     mocap-bringup image:=/camera/image_raw camera_info:=/camera/camera_info
     mocap-bringup use_sim_time:=true --bag bench/data/bags/demo_stand_sway   # replay a bag
 
 Arguments ``name:=value`` are the launch file's (``mocap_nodes.launch_config``); the nodes
-get exactly the parameters and remappings ``ros2 launch mocap_nodes mocap.launch.py`` gives
-them. ``--bag`` replays a rosbag2 recording onto the graph (with /clock) and stops once it is
-played (with ``--bag`` the default is ``replay:=true``: the physics node queues frames instead
-of dropping all but the newest); otherwise runs until Ctrl-C or ``--duration``. Prints
-per-topic rates at the end.
+get exactly the parameters, remappings and environment ``ros2 launch mocap_nodes
+mocap.launch.py`` gives them; all of them in this one process (they share its GIL), or with
+``--processes`` each in its own, as ``ros2 launch`` starts them (a node that dies is
+reported, the others go on, exit code 1). ``--bag`` replays a rosbag2 recording onto the
+graph (with /clock) and stops once it is played (with ``--bag`` the default is
+``replay:=true``: the physics node queues frames instead of dropping all but the newest);
+otherwise runs until Ctrl-C or ``--duration``. Prints per-topic rates at the end.
 """
 from __future__ import annotations
 
@@ -47,25 +49,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1.0, help="bag replay speed (<= 0: as fast as possible)")
     ap.add_argument("--remap", action="append", default=[], help="bag topic remap /from:=/to")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)")
+    ap.add_argument("--processes", action="store_true",
+                    help="run every node in its own process, as ros2 launch does (default: all in this one)")
     a = ap.parse_args(argv)
 
     from ..core.errors import MocapError
-    from ..launch_config import node_specs
+    from ..launch_config import node_specs, use_node_environment
     try:
-        specs = node_specs(cli_launch_args(a.args, bool(a.bag)))
+        largs = cli_launch_args(a.args, bool(a.bag))
+        specs = node_specs(largs)
     except MocapError as exc:
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2
+    # this process hosts the bag player and the monitor: the same transport profile as the
+    # nodes (read by Fast DDS when the first participant is created, below)
+    use_node_environment(largs)
 
     import rclpy
 
     from ..bag.io import BagError
     from ..bag.player import BagPlayer, parse_remaps
     from ..bringup import Bringup, TopicMonitor
-    print("mocap-bringup: nodes " + ", ".join(s.name for s in specs), flush=True)
+    mode = "one process each" if a.processes else "in this process"
+    print(f"mocap-bringup: nodes {', '.join(s.name for s in specs)} ({mode})", flush=True)
     t0 = time.monotonic()
     try:
-        with Bringup(specs) as graph:
+        with Bringup(specs, processes=a.processes) as graph:
             mon = graph.add(TopicMonitor(context=graph.context, prefixes=("/humans/", "/mocap/")))
             player = None
             if a.bag:
@@ -73,9 +82,15 @@ def main(argv: list[str] | None = None) -> int:
                 player = BagPlayer(pnode, a.bag, rate=a.rate, remap=parse_remaps(a.remap),
                                    start_delay_s=1.0)
                 player.start()
+            died: dict = {}
             try:
                 while True:
                     time.sleep(0.2)
+                    for name, rc in graph.exited().items():
+                        if name not in died:  # as ros2 launch: reported, the others go on
+                            died[name] = rc
+                            print(f"mocap-bringup: error: node {name} exited with code {rc}",
+                                  file=sys.stderr, flush=True)
                     if player is not None and player.join(0):
                         time.sleep(1.0)  # let the last outputs arrive
                         break
@@ -92,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     except (MocapError, BagError) as exc:
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    return 1 if died else 0
 
 
 if __name__ == "__main__":
