@@ -19,14 +19,19 @@ Physics methods also report ``grf_rmse_bw_pct`` / ``grf_vertical_rmse_bw_pct`` (
 GT stance frames, against MuJoCo's contact forces; the published forces, after the output
 low-pass ``PhysicsParams.output_force_cutoff_hz``), the same of the unfiltered frame means
 (``grf_rmse_raw_bw_pct`` / ``grf_vertical_rmse_raw_bw_pct``) and ``root_residual_bw_pct`` (mean
-norm of the unfiltered root residual force / body weight). Records the generator flags inconsistent get
-metrics but no force figures (not force ground truth) and are left out of ``mean``.
+norm of the unfiltered root residual force / body weight), ``root_residual_moment_pct_bw_m``
+/ ``root_residual_moment_published_pct_bw_m`` (mean norm of the root residual moment about
+the body origin / body weight [% BW x 1 m], unfiltered / as published; no target).
+Records the generator flags inconsistent get metrics but no force figures (not force
+ground truth) and are left out of ``mean``.
 Top level: ``fit_frames_per_s`` and ``stage3_frames_per_s`` (wall time of each stage inside
 the pipeline, process pinned to one core), ``pipeline_frames_per_s``,
 ``walk_grf_rmse_bw_pct`` (mean over the ``walk`` records) and
 ``stand_squat_walk_grf_vertical_rmse_bw_pct`` (mean vertical per-foot RMSE over the
 stand_sway / squat / walk records: the set the vertical-GRF target names), both also
-``*_raw_*`` (unfiltered).
+``*_raw_*`` (unfiltered); ``walk_grf_body_rmse_bw_pct`` and
+``stand_squat_walk_grf_body_vertical_rmse_bw_pct``: the same of the body's total GRF (both
+feet summed; an additional reading, the targets are scored per foot).
 """
 from __future__ import annotations
 
@@ -47,12 +52,17 @@ from .scenarios import SIM_CACHE_DIR, evaluate
 
 METHODS = ("kinematic", "one_euro", "physics", "physics_geometric")
 FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_pct",
-              "grf_rmse_raw_bw_pct", "grf_vertical_rmse_raw_bw_pct")
+              "grf_rmse_raw_bw_pct", "grf_vertical_rmse_raw_bw_pct",
+              "grf_body_rmse_bw_pct", "grf_body_vertical_rmse_bw_pct",
+              "root_residual_moment_pct_bw_m", "root_residual_moment_published_pct_bw_m")
 
 
-def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool) -> dict:
-    """Run the pipeline over one record; returns per-frame arrays and stage timings."""
-    cam = rig["frontal"]
+def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal") -> dict:
+    """Run the pipeline over one record seen by camera ``view`` of ``rig``; returns
+    per-frame arrays (configurations, forces, the physics CoM ``com_phys`` (T, 3) and base
+    of support ``support_polygon`` (T lists of (K, 2) vertices), NaN / empty where no
+    person) and stage timings."""
+    cam = rig[view]
     obs = MonocularErrorModel().apply(record, cam, seed)
     stamps = (np.asarray(record["t_s"], float) * 1e9).astype(np.int64) + 1_000_000_000
     frames = obs.keypoint_frames(stamps)
@@ -65,6 +75,9 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool) -> d
     for k in ("foot_force", "foot_force_raw"):
         out[k] = np.full((T, 2, 3), np.nan)
     out["root_residual"] = np.full((T, 6), np.nan)
+    out["root_residual_published"] = np.full((T, 6), np.nan)
+    out["com_phys"] = np.full((T, 3), np.nan)
+    out["support_polygon"] = [np.zeros((0, 2))] * T
     t0 = time.perf_counter()
     for i, fr in enumerate(frames):
         contacts = None
@@ -77,7 +90,10 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool) -> d
         out["q_raw"][i] = st.fit.q_raw
         out["q_fit"][i] = st.fit.q
         out["q_phys"][i] = st.physics.q
+        out["com_phys"][i] = st.physics.com_world_m
+        out["support_polygon"][i] = np.asarray(st.physics.support_polygon_world_m, float).reshape(-1, 2)
         out["foot_force"][i] = st.physics.foot_force_world_N
+        out["root_residual_published"][i] = st.physics.root_residual_wrench
         if st.physics.foot_force_raw_world_N is not None:  # None on fallback frames
             out["foot_force_raw"][i] = st.physics.foot_force_raw_world_N
             out["root_residual"][i] = st.physics.root_residual_raw_wrench
@@ -122,8 +138,11 @@ def _evaluate(L: np.ndarray, record: Mapping, rig: CameraRig, feet: np.ndarray) 
 
 def force_metrics(run: Mapping, record: Mapping) -> dict:
     """GRF RMSE per foot over GT stance frames [% BW] of the published (output low-passed)
-    forces and, ``*_raw_*``, of the unfiltered frame means; the root residual [% BW] of the
-    unfiltered wrench (the physical-consistency figure, not smoothed)."""
+    forces and, ``*_raw_*``, of the unfiltered frame means; ``grf_body_*``: the same of the
+    published forces summed over both feet (GT frames with any stance: the body's total
+    GRF, blind to the left/right split); the root residual force [% BW] of the unfiltered
+    wrench (the physical-consistency figure, not smoothed); its moment about the body
+    origin, mean norm / (m g) [% BW x 1 m], unfiltered and as published (output low-pass)."""
     gt = np.asarray(record["foot_force_world"], float)
     out = {k: math.nan for k in FORCE_KEYS}
     for key, sfx in (("foot_force", ""), ("foot_force_raw", "_raw")):
@@ -134,10 +153,21 @@ def force_metrics(run: Mapping, record: Mapping) -> dict:
         err = metrics.grf_rmse(pred[ok], gt[ok], float(record["mass_kg"]))
         out[f"grf_rmse{sfx}_bw_pct"] = err.total_pct_bw
         out[f"grf_vertical_rmse{sfx}_bw_pct"] = err.vertical_pct_bw
+        if not sfx:
+            body = metrics.grf_rmse(pred[ok].sum(axis=1), gt[ok].sum(axis=1), float(record["mass_kg"]))
+            out["grf_body_rmse_bw_pct"] = body.total_pct_bw
+            out["grf_body_vertical_rmse_bw_pct"] = body.vertical_pct_bw
     rr = np.asarray(run["root_residual"])
     okr = np.all(np.isfinite(rr), axis=1)
     if okr.any():
         out["root_residual_bw_pct"] = metrics.root_residual_force_pct(rr[okr], float(record["mass_kg"]))
+        out["root_residual_moment_pct_bw_m"] = metrics.root_residual_force_pct(
+            rr[okr], float(record["mass_kg"]), force_slice=slice(3, 6))
+    rp = np.asarray(run["root_residual_published"])
+    okp = np.all(np.isfinite(rp), axis=1)
+    if okp.any():
+        out["root_residual_moment_published_pct_bw_m"] = metrics.root_residual_force_pct(
+            rp[okp], float(record["mass_kg"]), force_slice=slice(3, 6))
     return out
 
 
@@ -211,6 +241,10 @@ def run() -> dict:
             float(np.mean([results[n]["physics"][f"grf_rmse{sfx}_bw_pct"] for n in walk])) if walk else None)
         out[f"stand_squat_walk_grf_vertical_rmse{sfx}_bw_pct"] = (
             float(np.mean([results[n]["physics"][f"grf_vertical_rmse{sfx}_bw_pct"] for n in ssw])) if ssw else None)
+    out["walk_grf_body_rmse_bw_pct"] = (
+        float(np.mean([results[n]["physics"]["grf_body_rmse_bw_pct"] for n in walk])) if walk else None)
+    out["stand_squat_walk_grf_body_vertical_rmse_bw_pct"] = (
+        float(np.mean([results[n]["physics"]["grf_body_vertical_rmse_bw_pct"] for n in ssw])) if ssw else None)
     _print_table(out)
     return out
 

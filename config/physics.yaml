@@ -23,6 +23,7 @@ physics_node:
     scene_support_min_normal_z: 0.7  # scene contacts are used only where the scene normal's world z is at least this (0.7: seats, table tops; -1: also walls)
     queue_size: 3  # keypoint frames waiting for processing; older ones are dropped (counted)
     publish_markers: true  # publish /mocap/markers (only while somebody subscribes)
+    publish_tf: true  # broadcast world_frame -> body_<id> (the physics root pose) and world_frame -> the images' camera frame on /tf when tf2_ros imports (full ROS 2 installs; not a pip wheel: then logged once, root_pose only)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]
     fit.w_ik: 1.0  # FitParams.w_ik (see the FitParams docstring / docs)
@@ -85,8 +86,8 @@ physics_node:
     physics.grf_contact_consistent: true  # PhysicsParams.grf_contact_consistent (see the PhysicsParams docstring / docs)
     physics.grf_temporal_weight: 0.0  # PhysicsParams.grf_temporal_weight (see the PhysicsParams docstring / docs)
     physics.grf_angular_momentum_scale: 1.0  # PhysicsParams.grf_angular_momentum_scale (see the PhysicsParams docstring / docs)
-    physics.w_track_root_angular: 100.0  # PhysicsParams.w_track_root_angular (see the PhysicsParams docstring / docs)
-    physics.w_track_root_linear: 100.0  # PhysicsParams.w_track_root_linear (see the PhysicsParams docstring / docs)
+    physics.w_track_root_angular: 300.0  # PhysicsParams.w_track_root_angular (see the PhysicsParams docstring / docs)
+    physics.w_track_root_linear: 1000.0  # PhysicsParams.w_track_root_linear (see the PhysicsParams docstring / docs)
     physics.pose_correction: true  # PhysicsParams.pose_correction (see the PhysicsParams docstring / docs)
     physics.lean_rate: 10.0  # PhysicsParams.lean_rate (see the PhysicsParams docstring / docs)
     physics.lean_done_rad: 0.05  # PhysicsParams.lean_done_rad (see the PhysicsParams docstring / docs)

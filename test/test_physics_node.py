@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PointStamped, WrenchStamped
+from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from std_msgs.msg import String
@@ -95,6 +95,8 @@ def test_outputs_carry_input_stamps(ros_context, scene):
         _, _, diag = h.node.diagnostics_values()
         assert diag[f"{PID}_last_frame"] == "physics: ok"          # what the last frame was
         assert diag["pipeline_contact_warmup_frames"] >= 10         # ~0.5 s waiting (no contact node)
+        assert diag["ground_mode"] == "transform" and diag["ground_source"] == "parameters"
+        assert float(diag["camera_height_m"]) == pytest.approx(cam.T_world_cam[2, 3], abs=1e-3)
     finally:
         h.close()
 
@@ -216,5 +218,73 @@ def test_stable_scene_scale_rebuilds_the_body(ros_context, scene):
         assert h.node.pipeline.body_for(PID).params.height_m == pytest.approx(1.87)
         assert h.spin_until(lambda: len(h.got["urdf"]) >= 2, 5.0)  # re-published for the new body
         assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
+def test_tf_when_tf2_ros_imports_and_none_without(ros_context, scene, monkeypatch):
+    """publish_tf: with tf2_ros importable (full installs; a recording stand-in here, tf2_ros
+    is not a wheel) every root_pose also goes out as world_frame -> body_<id> with the same
+    stamp and pose, and the camera pose as world_frame -> the keypoints' frame; without
+    tf2_ros, or with publish_tf off, the node runs without TF."""
+    import sys
+    import types
+    body, cam, frames, stamps = scene
+    sent = []
+
+    class RecordingBroadcaster:
+        def __init__(self, node):
+            self.node = node
+
+        def sendTransform(self, t):  # noqa: N802 - tf2_ros's name
+            sent.append(t)
+
+    monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(TransformBroadcaster=RecordingBroadcaster))
+    h = Harness(ros_context, cam)
+    poses = []
+    h.peer.create_subscription(PoseStamped, f"/humans/bodies/{PID}/root_pose", poses.append,
+                               QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    try:
+        assert isinstance(h.node.tf_broadcaster, RecordingBroadcaster) and h.node.tf_broadcaster.node is h.node
+        assert h.wait_matched()
+        for k, fr in enumerate(frames[:20]):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+        assert h.spin_until(lambda: len(poses) >= 15 and len(sent) >= 15, 20.0)
+        # "processed" is counted after a frame's transforms went out
+        assert h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] == 20, 10.0)
+        sent = list(sent)
+        assert {t.header.frame_id for t in sent} == {"mocap_world"}
+        cam_tf = [t for t in sent if t.child_frame_id == frames[0].frame_id]
+        body_tf = [t for t in sent if t.child_frame_id == f"body_{PID}"]
+        assert len(cam_tf) + len(body_tf) == len(sent)
+        # the camera pose goes out for every frame with a person; the body's only with a finite
+        # physics state (as root_pose)
+        assert {stamp_to_ns(t.header.stamp) for t in body_tf} <= {stamp_to_ns(t.header.stamp) for t in cam_tf}
+        assert len(cam_tf) >= 19 and len(body_tf) >= 15
+        # the camera pose of the frames (ground_mode transform): T_world_cam
+        from transforms3d.quaternions import quat2mat
+        c = cam_tf[-1].transform
+        R = quat2mat([c.rotation.w, c.rotation.x, c.rotation.y, c.rotation.z])
+        assert np.allclose(R, cam.T_world_cam[:3, :3], atol=1e-9)
+        assert np.allclose([c.translation.x, c.translation.y, c.translation.z], cam.T_world_cam[:3, 3])
+        by_stamp = {stamp_to_ns(t.header.stamp): t for t in body_tf}
+        for p in poses:
+            t = by_stamp[stamp_to_ns(p.header.stamp)]
+            assert (t.transform.translation.x, t.transform.translation.y, t.transform.translation.z) == \
+                (p.pose.position.x, p.pose.position.y, p.pose.position.z)
+            assert t.transform.rotation.w == p.pose.orientation.w and t.transform.rotation.z == p.pose.orientation.z
+    finally:
+        h.close()
+    h = Harness(ros_context, cam, publish_tf=False)
+    try:
+        assert h.node.tf_broadcaster is None
+    finally:
+        h.close()
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)  # import fails, as on a pip-only install
+    h = Harness(ros_context, cam)
+    try:
+        assert h.node.tf_broadcaster is None and h.node.counters["errors"] == 0
     finally:
         h.close()

@@ -183,3 +183,90 @@ def test_set_subject_rebuilds_the_person():
     import pytest as _pt
     with _pt.raises(ParameterError):
         pipe.set_subject("abcde", -1.0)
+
+
+def test_ground_status_reports_the_floor_in_use(data, monkeypatch):
+    """ground_status(): parameters (confidence 1); auto: the initial guess (confidence 0,
+    with the estimator's reason while it has no plane), then the adopted estimate."""
+    from mocap_nodes.core.ground_plane import GroundPlane, GroundPlaneEstimate
+    _, _, cam, frames = data
+    g = _pipe(cam).ground_status()
+    assert g["mode"] == "transform" and g["source"] == "parameters" and g["confidence"] == 1.0
+    assert g["camera_height_m"] == pytest.approx(cam.T_world_cam[2, 3])
+    assert g["latest_estimate_confidence"] is None
+    pipe = MocapPipeline(PipelineConfig(ground_mode="auto", camera_height_m=1.0, camera_pitch_rad=0.0))
+    for fr in frames[:5]:
+        pipe.process(fr, cam.intrinsics)
+    g = pipe.ground_status()
+    assert g["source"] == "initial guess" and g["confidence"] == 0.0 and g["camera_height_m"] == 1.0
+    assert g["latest_estimate_confidence"] == 0.0 and g["latest_estimate_reason"]  # e.g. too few points
+    truth = GroundPlane.from_transform(cam.T_world_cam)
+    truth.confidence = 0.8
+    monkeypatch.setattr(pipe.ground_estimator, "estimate",
+                        lambda up_hint_cam=None: GroundPlaneEstimate(plane=truth, confidence=0.8, n_points=100))
+    for fr in frames[5:]:
+        pipe.process(fr, cam.intrinsics)
+    g = pipe.ground_status()
+    assert g["source"] == "estimated" and g["confidence"] == 0.8 and g["latest_estimate_reason"] is None
+    assert g["camera_height_m"] == pytest.approx(cam.T_world_cam[2, 3]) and pipe.counters["ground_updates"] >= 1
+
+
+def _corrupt(kp, rng):
+    """One seeded corruption of a person's keypoints (the inputs a broken upstream node or
+    a hand-written publisher can produce)."""
+    from dataclasses import replace
+    uv, c, rel = kp.uv_px.copy(), kp.confidence.copy(), kp.xyz_rel_cam_m.copy()
+    k = int(rng.integers(9))
+    idx = rng.choice(33, size=int(rng.integers(1, 34)), replace=False)
+    if k == 0:
+        uv[idx] = np.nan
+    elif k == 1:
+        rel[idx] = np.inf
+    elif k == 2:
+        c[:] = 0.0                               # confidence collapse
+    elif k == 3:
+        uv[idx] *= 1e9                           # absurd pixels
+    elif k == 4:
+        rel[idx] *= 1e6                          # absurd metric landmarks
+    elif k == 5:
+        c[idx] = rng.choice([-1.0, 2.0, np.nan])  # confidences out of range
+    elif k == 6:
+        return replace(kp, uv_px=uv[:17])        # wrong size
+    elif k == 7:
+        rel[:] = 0.0                             # degenerate: every landmark at the hip
+    else:
+        uv[:] = uv[0]                            # every pixel on one point
+    return replace(kp, uv_px=uv, confidence=c, xyz_rel_cam_m=rel)
+
+
+def test_random_bad_input_never_raises_and_good_frames_recover(data):
+    """Seeded corruptions, stamp jumps and stamps going backwards between good frames:
+    process() never raises, every output is finite or passed through / held, malformed
+    persons are counted, and good frames after the storm are tracked again."""
+    _, _, cam, frames = data
+    rng = np.random.default_rng(7)
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    stamp = frames[0].stamp_ns
+    n_bad_shape_or_value = 0
+    for i in range(120):
+        fr = frames[i % len(frames)]
+        stamp += int(rng.choice([33_333_333, 33_333_333, 5 * 10**9, -10**8]))
+        kp = fr.persons[0]
+        if rng.random() < 0.5:
+            kp = _corrupt(kp, rng)
+            try:
+                kp.validate()
+            except (ValueError, IndexError):
+                n_bad_shape_or_value += 1
+        out = pipe.process(KeypointFrame(stamp, fr.frame_id, [kp]), cam.intrinsics)
+        for st in out.persons:
+            ph = st.physics
+            assert np.all(np.isfinite(ph.q)) and (not st.fit.valid or np.all(np.isfinite(st.fit.q)))
+            forces = (ph.tau_joint_Nm, ph.foot_force_world_N, ph.root_residual_wrench)
+            assert ph.fallback is not None or all(np.all(np.isfinite(f)) for f in forces)
+    assert n_bad_shape_or_value > 0 and pipe.counters["bad_person"] == n_bad_shape_or_value
+    for fr in frames[:10]:
+        stamp += 33_333_333
+        out = pipe.process(KeypointFrame(stamp, fr.frame_id, fr.persons), cam.intrinsics)
+    st = out.persons[0]
+    assert st.fit.valid and st.physics.fallback is None and st.physics.solver_status == "ok"

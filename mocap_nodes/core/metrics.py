@@ -426,7 +426,7 @@ def root_residual_force_pct(root_residual, body_mass_kg: float, force_slice=slic
 
     ``root_residual``: (T, 6) the 6 root ("virtual") entries of tau [N, N m]; ``f_t`` is
     its force part, ``force_slice`` (default entries 0:3, pinocchio's free-flyer order
-    linear then angular). No frames -> NaN.
+    linear then angular; ``slice(3, 6)`` gives the moment, in % BW x 1 m). No frames -> NaN.
     """
     r = _arr("root_residual", root_residual, (None, 6))
     mass = check_finite_positive("body_mass_kg", body_mass_kg)

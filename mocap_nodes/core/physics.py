@@ -221,18 +221,23 @@ class PhysicsParams:
         a roll moment in single support (the character then tips sideways unless the root
         residual holds it).
     Tracking weights (eq. 3.9 weighs every DoF's ||qdd - qdd_des|| alike):
-      w_track_root_angular = 100: weight of the root orientation rows of the tracking term
+      w_track_root_angular = 300: weight of the root orientation rows of the tracking term
         (all other DoF 1; addition). When planted feet and the joint targets are not
         consistent (monocular targets never are), the thesis' equal weights let the QP tilt
         the whole body (physics root 4-5 deg mean, up to 20 deg, from its target), which
         costs every landmark; with a heavy root weight the legs absorb it. Subset MPJPE
-        67.7 -> 62.4 (10) -> 62.2 mm (100), with the thesis gains.
-      w_track_root_linear = 100: the same for the root position rows while any contact point
+        67.7 -> 62.4 (10) -> 62.2 mm (100), with the thesis gains. 300 with the linear
+        weight 1000: see below.
+      w_track_root_linear = 1000: the same for the root position rows while any contact point
         may carry force (addition; without contact the weight is 1, so that a body in flight
         falls, qdd = g, instead of being held by the root residual). Subset
-        (current other defaults, drift rate 5 / max 0.1): MPJPE 53.3 -> 51.3 mm, root error
-        42.9 -> 41.3, e_smooth 8.7 -> 7.6, GRF 50.1 -> 49.4 % BW; 1000 (with the angular
-        weight 1000): 52.5 mm, residual 3.7 % BW.
+        (drift rate 5 / max 0.1): 1 -> 100: MPJPE 53.3 -> 51.3 mm, root error 42.9 -> 41.3,
+        e_smooth 8.7 -> 7.6, GRF 50.1 -> 49.4 % BW. 2026-12-19, bench physics over five
+        error draws (chosen on draws 0-2, checked on 3-4), 100/100 -> 1000/300
+        (linear/angular): physics-minus-one_euro root error +0.22 / +0.95 / +0.82 / +0.94 /
+        +1.06 -> +0.20 / +0.56 / +0.65 / +0.75 / +0.85 mm, MPJPE -0.1 to -0.5 mm, per-foot
+        GRF -0.4 to -0.8 % BW, residual 2.1 -> 2.4 % BW; 3000/100: root +0.17 / +0.72 /
+        +0.61 but residual 3.7-4.0 % BW.
       grf_angular_momentum_scale = 1.0: eq. 3.6 is solved about the CoM with the rate of the
         centroidal angular momentum dL/dt scaled by this (1 = the root rows as printed; the
         same balance). 0 (quasi-static CoP): GRF 55.1 -> 52.6 % BW, MPJPE +0.5 mm; the
@@ -313,8 +318,8 @@ class PhysicsParams:
     grf_moment_weight: Optional[float] = None
     grf_temporal_weight: float = 0.0
     grf_angular_momentum_scale: float = 1.0
-    w_track_root_angular: float = 100.0
-    w_track_root_linear: float = 100.0
+    w_track_root_angular: float = 300.0
+    w_track_root_linear: float = 1000.0
     pose_correction: bool = True
     lean_rate: float = 10.0
     lean_done_rad: float = 0.05

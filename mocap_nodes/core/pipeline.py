@@ -31,7 +31,7 @@ import numpy as np
 
 from .body_model import BodyModel, build_body
 from .contacts import ContactEstimate, GeometricContactEstimator
-from .errors import InputValueError, ParameterError
+from .errors import InputShapeError, InputValueError, ParameterError
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
@@ -315,6 +315,7 @@ class MocapPipeline:
         self.T_world_cam = self.ground.T_world_cam()
         self.ground_estimator = GroundPlaneEstimator() if self.config.ground_mode == "auto" else None
         self._last_ground_update_ns: Optional[int] = None
+        self._last_ground_estimate = None  # the latest auto GroundPlaneEstimate (accepted or not)
         self.persons: dict[str, PersonPipeline] = {}
         self._last_seen: dict[str, int] = {}
         self._bodies: dict[str, BodyModel] = {}
@@ -368,8 +369,8 @@ class MocapPipeline:
         for kp in frame.persons:
             try:
                 kp.validate()
-            except InputValueError:
-                self.counters["bad_person"] += 1
+            except (InputShapeError, InputValueError):
+                self.counters["bad_person"] += 1  # wrong sizes or confidences: skip this person
                 continue
             pp = self.persons.get(kp.person_id)
             if pp is None:
@@ -409,6 +410,7 @@ class MocapPipeline:
             return
         self._last_ground_update_ns = stamp_ns
         est = self.ground_estimator.estimate(up_hint_cam=self.ground.normal_cam)
+        self._last_ground_estimate = est
         if est.plane is None or est.confidence < self.config.auto_min_confidence:
             return
         # keep the world origin below the camera and x along the view (canonical frame)
@@ -417,6 +419,24 @@ class MocapPipeline:
         self.counters["ground_updates"] += 1
         for pp in self.persons.values():
             pp.restart_physics()  # its world-frame state belonged to the old floor
+
+    def ground_status(self) -> dict:
+        """The floor in use, for diagnostics: ``mode`` (ground_mode), ``source``
+        ("parameters"; auto: "initial guess" until an estimate reached
+        ``auto_min_confidence``, then "estimated"), ``confidence`` of the plane in use (1 for
+        parameters, 0 for the initial guess), ``latest_estimate_confidence`` (auto: the last
+        estimate's, accepted or not; None before the first) and ``latest_estimate_reason``
+        (why that estimate has no plane, else None), ``camera_height_m`` [m] and
+        ``camera_pitch_rad`` [rad] of the camera above that floor."""
+        auto = self.ground_estimator is not None
+        source = ("estimated" if self.counters["ground_updates"] else "initial guess") if auto else "parameters"
+        last = self._last_ground_estimate
+        return {"mode": self.config.ground_mode, "source": source,
+                "confidence": 0.0 if source == "initial guess" else float(self.ground.confidence),
+                "latest_estimate_confidence": None if last is None else float(last.confidence),
+                "latest_estimate_reason": None if last is None or last.plane is not None else str(last.reason),
+                "camera_height_m": float(self.ground.camera_height_m),
+                "camera_pitch_rad": float(self.ground.pitch_rad)}
 
     def _forget(self, stamp_ns: int) -> None:
         limit = int(self.config.forget_after_s * 1e9)

@@ -33,7 +33,12 @@ Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the i
 (WrenchStamped, the root's virtual force in ``body_<id>``), ``urdf`` (std_msgs/String,
 transient local, once per person); ``/mocap/markers`` (MarkerArray, only when subscribed);
 ``/diagnostics``. Frames: ``world_frame`` (z up, floor z = 0) with the camera at
-``T_world_cam``; TF is not published (tf2 is not available as a wheel; see the README).
+``T_world_cam``. With ``publish_tf`` and an importable ``tf2_ros`` (full ROS 2 installs) the
+root pose also goes to ``/tf`` as ``world_frame -> body_<id>`` (the URDF's root link, so
+robot_state_publisher + RViz's RobotModel show the body), and the camera pose used for the
+frame as ``world_frame -> <the images' frame_id>`` (the keypoints' frame); ``tf2_ros`` is
+not a pip wheel, so without it nothing goes to /tf (logged once; ``root_pose`` carries the
+same pose).
 
 Heavy work is off the callbacks: keypoint frames go to a small queue (older frames beyond
 ``queue_size`` are dropped and counted), a worker thread runs the pipeline. Bad input
@@ -62,7 +67,8 @@ from mocap_nodes.core.physics import PhysicsParams
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
-from mocap_nodes.ros_io.physics import MARKERS_TOPIC, PersonMessageEncoder, scene_contacts_from_cloud
+from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
+                                        root_transform_msg, scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
 from .base import MocapNode, run_node
@@ -110,6 +116,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                         "this (0.7: seats, table tops; -1: also walls)"),
     "queue_size": (3, "keypoint frames waiting for processing; older ones are dropped (counted)"),
     "publish_markers": (True, "publish /mocap/markers (only while somebody subscribes)"),
+    "publish_tf": (True, "broadcast world_frame -> body_<id> (the physics root pose) and world_frame -> the "
+                         "images' camera frame on /tf when tf2_ros imports (full ROS 2 installs; not a pip "
+                         "wheel: then logged once, root_pose only)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }
@@ -200,8 +209,22 @@ class PhysicsNode(MocapNode):
         self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
                                  qos_profile_sensor_data)
         self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, _RESULTS)
+        self.tf_broadcaster = self._make_tf_broadcaster()
         self.start_diagnostics(float(self.p("diagnostics_period")))
         self.start_worker(self._run_worker, "physics_worker")
+
+    def _make_tf_broadcaster(self):
+        """tf2_ros.TransformBroadcaster on this node, or None (``publish_tf`` off, or no
+        tf2_ros: logged once, never an error)."""
+        if not bool(self.p("publish_tf")):
+            return None
+        try:
+            import tf2_ros
+        except ImportError:
+            self.get_logger().info("tf2_ros is not importable (no full ROS 2 install): TF is not published; "
+                                   "the root pose is on <id>/root_pose")
+            return None
+        return tf2_ros.TransformBroadcaster(self)
 
     # -- callbacks (cheap) -------------------------------------------------------------------
     def _on_keypoints(self, msg: PointCloud2) -> None:
@@ -319,6 +342,10 @@ class PhysicsNode(MocapNode):
                 io = self._io[st.person_id] = _PersonIO(self, st.person_id, self.pipeline.body_for(st.person_id),
                                                         self.pipeline.persons[st.person_id].fitter)
             self._publish_person(io, st)
+        if out.persons and self.tf_broadcaster is not None and frame.frame_id:
+            # the camera pose the frame was fitted with (fixed, or the floor estimate's)
+            self.tf_broadcaster.sendTransform(camera_transform_msg(
+                int(frame.stamp_ns), str(self.p("world_frame")), frame.frame_id, out.persons[0].T_world_cam))
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
 
@@ -353,11 +380,21 @@ class PhysicsNode(MocapNode):
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0
         for suffix, msg in io.encoder.messages(st, str(self.p("world_frame")), markers):
             (self.markers_pub if suffix == MARKERS_TOPIC else io.pubs[suffix]).publish(msg)
+            if suffix == "root_pose" and self.tf_broadcaster is not None:
+                self.tf_broadcaster.sendTransform(root_transform_msg(msg, f"body_{st.person_id}"))
 
     def diagnostics_values(self):
         v = {}
         if self.pipeline is not None:
             v.update({f"pipeline_{k}": n for k, n in self.pipeline.counters.items()})
+            g = self.pipeline.ground_status()
+            v.update({"ground_mode": g["mode"], "ground_source": g["source"],
+                      "ground_confidence": f"{g['confidence']:.2f}",
+                      "ground_latest_estimate": "n/a" if g["latest_estimate_confidence"] is None
+                      else f"{g['latest_estimate_confidence']:.2f}"
+                      + (f" ({g['latest_estimate_reason']})" if g["latest_estimate_reason"] else ""),
+                      "camera_height_m": f"{g['camera_height_m']:.3f}",
+                      "camera_pitch_deg": f"{math.degrees(g['camera_pitch_rad']):.1f}"})
             for pid, pp in list(self.pipeline.persons.items()):
                 v.update({f"{pid}_physics_{k}": n for k, n in pp.physics.counters.items()})
         for pid, io in list(self._io.items()):

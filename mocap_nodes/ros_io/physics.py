@@ -26,8 +26,8 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import (Point, Point32, PointStamped, PolygonStamped, PoseStamped, Quaternion, Vector3,
-                               WrenchStamped)
+from geometry_msgs.msg import (Point, Point32, PointStamped, PolygonStamped, PoseStamped, Quaternion,
+                               TransformStamped, Vector3, WrenchStamped)
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
@@ -98,6 +98,29 @@ def root_pose_msg(stamp_ns: int, frame_id: str, q: np.ndarray) -> PoseStamped:
     msg.pose.position = Point(x=float(q[0]), y=float(q[1]), z=float(q[2]))
     msg.pose.orientation = Quaternion(x=float(q[3]), y=float(q[4]), z=float(q[5]), w=float(q[6]))
     return msg
+
+
+def root_transform_msg(root_pose: PoseStamped, child_frame_id: str) -> TransformStamped:
+    """The root pose as a TF transform ``root_pose.header.frame_id -> child_frame_id``
+    (``body_<id>``), same stamp."""
+    p, o = root_pose.pose.position, root_pose.pose.orientation
+    t = TransformStamped(header=root_pose.header, child_frame_id=child_frame_id)
+    t.transform.translation = Vector3(x=p.x, y=p.y, z=p.z)
+    t.transform.rotation = Quaternion(x=o.x, y=o.y, z=o.z, w=o.w)
+    return t
+
+
+def camera_transform_msg(stamp_ns: int, world_frame: str, camera_frame: str,
+                         T_world_cam: np.ndarray) -> TransformStamped:
+    """TF ``world_frame -> camera_frame`` (the camera optical frame of the images) from the
+    4x4 camera pose ``T_world_cam`` [m]."""
+    from transforms3d.quaternions import mat2quat
+    T = np.asarray(T_world_cam, float)
+    w, x, y, z = mat2quat(T[:3, :3])
+    t = TransformStamped(header=_header(stamp_ns, world_frame), child_frame_id=camera_frame)
+    t.transform.translation = Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3]))
+    t.transform.rotation = Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
+    return t
 
 
 def polygon_msg(stamp_ns: int, frame_id: str, xy: np.ndarray) -> PolygonStamped:

@@ -22,7 +22,6 @@ world frame (``frame_id`` = the node's ``world_frame``: z up, floor z = 0) [m].
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import Pose, PoseStamped
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Header
 
@@ -30,6 +29,7 @@ from ..core.errors import InputShapeError
 from ..core.ids import decode_id, encode_id
 from ..core.scene import REGIONS, BodySurface, DenseContacts, SceneGeometry
 from .joint_state import ns_to_stamp
+from .physics import root_pose_msg  # noqa: F401 - re-exported: the scene node publishes it too
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 SCENE_MAP_DTYPE = np.dtype({"names": ["x", "y", "z", "probability", "person"],
@@ -154,15 +154,6 @@ def msg_to_correction(msg: JointState) -> tuple[np.ndarray, float]:
                               f"got {list(msg.name)} / {len(msg.position)} positions")
     v = [float(msg.position[idx[n]]) for n in CORRECTION_NAMES]
     return np.array(v[:3]), v[3]
-
-
-def root_pose_msg(stamp_ns: int, frame_id: str, q: np.ndarray) -> PoseStamped:
-    """Root (hip midpoint, frame body_<id>) pose of configuration ``q`` in the world."""
-    q = np.asarray(q, float)
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in q[:3])
-    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q[3:7])
-    return PoseStamped(header=_header(stamp_ns, frame_id), pose=pose)
 
 
 def scene_points_from_cloud(msg: PointCloud2) -> np.ndarray:

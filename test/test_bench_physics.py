@@ -1,0 +1,53 @@
+"""bench.physics force figures on hand-made forces (no simulation, no pipeline)."""
+import math
+
+import numpy as np
+
+from bench.physics import force_metrics
+
+
+def _record(T=40, mass=70.0):
+    bw = mass * 9.81
+    gt = np.zeros((T, 2, 3))
+    gt[:, 0, 2] = 0.55 * bw
+    gt[:, 1, 2] = 0.45 * bw
+    return {"foot_force_world": gt, "mass_kg": mass}, gt, bw
+
+
+def test_swapped_split_costs_per_foot_not_body_total():
+    record, gt, bw = _record()
+    pred = gt[:, ::-1].copy()                      # the feet's loads swapped, the total exact
+    run = {"foot_force": pred, "foot_force_raw": pred, "root_residual": np.zeros((len(gt), 6)),
+           "root_residual_published": np.zeros((len(gt), 6))}
+    m = force_metrics(run, record)
+    assert math.isclose(m["grf_vertical_rmse_bw_pct"], 10.0, rel_tol=1e-9)   # |0.55 - 0.45| BW
+    assert m["grf_body_vertical_rmse_bw_pct"] < 1e-9
+    assert m["grf_body_rmse_bw_pct"] < 1e-9
+    assert m["root_residual_bw_pct"] == 0.0
+
+
+def test_body_total_error_and_non_finite_frames_left_out():
+    record, gt, bw = _record()
+    pred = gt.copy()
+    pred[:, :, 2] += 0.05 * bw                     # each foot +5 % BW: the body total +10 % BW
+    pred[3] = np.nan                               # a passthrough frame without forces
+    rr = np.zeros((len(gt), 6))
+    rr[:, 2] = 0.02 * bw
+    run = {"foot_force": pred, "foot_force_raw": pred, "root_residual": rr, "root_residual_published": rr}
+    m = force_metrics(run, record)
+    assert math.isclose(m["grf_vertical_rmse_bw_pct"], 5.0, rel_tol=1e-9)
+    assert math.isclose(m["grf_body_vertical_rmse_bw_pct"], 10.0, rel_tol=1e-9)
+    assert math.isclose(m["root_residual_bw_pct"], 2.0, rel_tol=1e-9)
+
+
+def test_root_residual_moment_raw_and_published():
+    record, gt, bw = _record()
+    rr = np.zeros((len(gt), 6))
+    rr[:, 3] = 0.3 * bw                            # 0.3 BW x 1 m about the body x axis
+    pub = rr * 0.5
+    pub[0] = np.nan                                # a fallback frame
+    run = {"foot_force": gt, "foot_force_raw": gt, "root_residual": rr, "root_residual_published": pub}
+    m = force_metrics(run, record)
+    assert math.isclose(m["root_residual_moment_pct_bw_m"], 30.0, rel_tol=1e-9)
+    assert math.isclose(m["root_residual_moment_published_pct_bw_m"], 15.0, rel_tol=1e-9)
+    assert m["root_residual_bw_pct"] == 0.0
