@@ -26,15 +26,23 @@ carried frame before the put-down):
 * ``gt_kinematics_physics`` / ``gt_kinematics_fused``: GT body, sole points and object but
   no forces: static balance about the CoP reference (calibrated on the frames before the
   lift, ``mocap_nodes.core.mass.cop_reference``), without / with the kinematic prior.
-* ``pipeline_physics`` / ``pipeline_fused``: what the monocular pipeline sees: the
+* ``pipeline_physics`` / ``pipeline_fused``: what the deployed node graph sees: the
   frontal camera through ``bench.monocular.MonocularErrorModel`` (error seed
-  ``error_seed_for(<record>)``), the Stage I kinematic fit (``KinematicFitter``, default
-  params) -> body CoM (pinocchio, body model of the known height/mass), hand landmarks and
-  sole points (BoS = sole points within 5 cm of the floor; all four for the CoP reference); the object position is the GT object
+  ``error_seed_for(<record>)``), :class:`~mocap_nodes.core.pipeline.MocapPipeline` (Stage I
+  with E_floor, learned Stage II contacts, Stage III; camera pose known) -> the physics
+  node's body CoM and base of support, the sole points (all four, for the CoP reference)
+  and hand landmarks of the physics configuration (the node takes its hands from the
+  keypoints' 3D instead); the object position is the GT object
   position plus :data:`OBJECT_NOISE` standing in for ArUco (no rendered images: the ArUco
   path itself is tested in ``test/test_aruco.py``). No forces (the physics stage balances
-  the body alone, so its GRF carries no information about the object).
+  the body alone, so its GRF carries no information about the object). Until 2026-12-19
+  this source was the Stage I fit alone without contacts (no E_floor, no Stage III).
 * ``pipeline_kinematic``: the kinematic prior alone on the pipeline's hand states.
+* ``pipeline_side_physics`` / ``pipeline_side_fused``: the same pipeline with the camera at
+  the person's side (``CameraRig`` view ``side``, 90 deg from the frontal one; same error
+  model and seed): the forward-backward CoM shift a held object causes lies in that image
+  plane instead of along the camera's depth axis. Where to put the camera, not a
+  different estimator.
 
 Keys per method: ``mass_true_kg``, ``mass_est_kg``, ``sigma_kg``, ``interval_lo_kg``,
 ``interval_hi_kg``, ``abs_err_kg``, ``rel_err_pct``, ``class_true``, ``class_pred``,
@@ -67,9 +75,8 @@ ray and 1 % of the distance along it, plus a per-record depth bias uniform in +-
 (seeded). A 5-8 cm marker at ~3.5 m (the frontal camera) is ~10-15 px wide at 640 px;
 square-marker PnP depth errors of ~1-2 % are typical there (our synthetic test: < 1 %
 at 0.7-1 m)."""
-FOOT_CONTACT_HEIGHT_M = 0.05
 METHODS = ("gt_forces", "gt_kinematics_physics", "gt_kinematics_fused", "pipeline_physics",
-           "pipeline_fused", "pipeline_kinematic")
+           "pipeline_fused", "pipeline_kinematic", "pipeline_side_physics", "pipeline_side_fused")
 
 
 def records(skipped: dict) -> list[tuple[str, dict, bool]]:
@@ -164,34 +171,36 @@ def _gt_inputs(rec: dict, body, kin: _Kin, forces: bool) -> dict:
             "bos": bos, "feet": feet, "palm": palms, "cop": cop if forces else None, "grf": grf if forces else None}
 
 
-def _pipeline_inputs(name: str, rec: dict, body, kin: _Kin) -> dict:
-    """Per-frame inputs from the monocular pipeline (frontal camera, Stage I fit)."""
-    from mocap_nodes.core.kinematic_fit import FitParams, KinematicFitter
+def _pipeline_inputs(name: str, rec: dict, kin: _Kin, view: str = "frontal") -> dict:
+    """Per-frame inputs from the deployed monocular pipeline (camera ``view`` of
+    ``CameraRig``): :func:`bench.physics.run_pipeline` - Stage I with E_floor, Stage II from
+    the packaged learned contact estimator (the contact node's default), Stage III - as the
+    physics node runs it; body CoM and base of support are the physics outputs the node
+    publishes (``com``, ``base_of_support``), the sole points and hand landmarks those of
+    the physics configuration."""
     from mocap_nodes.core.mass_hands import palm_points
-    from mocap_nodes.core.types import PersonKeypoints
 
-    from .monocular import CameraRig, MonocularErrorModel, error_seed_for
-    cam = CameraRig.for_record(rec)["frontal"]
+    from .monocular import CameraRig, error_seed_for
+    from .physics import run_pipeline
+    rig = CameraRig.for_record(rec)
     seed = error_seed_for(name)
-    obs = MonocularErrorModel().apply(rec, cam, seed)
-    fitter = KinematicFitter(body, FitParams())
-    T = len(obs.t_s)
+    run = run_pipeline(rec, rig, seed, learned=True, view=view)
+    T = run["frames"]
     com = np.full((T, 3), np.nan)
     bos, palms, feet = [], [], []
     for k in range(T):
-        kp = PersonKeypoints(obs.person_id, obs.uv_px[k], obs.confidence[k], obs.xyz_rel_cam_m[k])
-        r = fitter.fit(kp, cam.intrinsics, cam.T_world_cam, float(obs.t_s[k]))
-        if not (r.valid and np.all(np.isfinite(r.q))):
+        q = run["q_phys"][k]
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(run["com_phys"][k]))):
             bos.append(np.zeros((0, 2)))
             palms.append(np.full((2, 3), np.nan))
             feet.append(None)
             continue
-        c, pos, lat, lm = kin(r.q)
-        com[k] = c
-        bos.append(kin.bos(pos, lat, pos[:, 2] < FOOT_CONTACT_HEIGHT_M))
+        _, pos, _, lm = kin(q)
+        com[k] = run["com_phys"][k]
+        bos.append(run["support_polygon"][k])
         feet.append(pos)
         palms.append(palm_points(lm, np.ones(33)))
-    return {"t": np.asarray(obs.t_s, float), "com": com, "obj": _object_observation(rec, cam, seed + 1),
+    return {"t": np.asarray(rec["t_s"], float), "com": com, "obj": _object_observation(rec, rig[view], seed + 1),
             "bos": bos, "feet": feet, "palm": palms, "cop": None, "grf": None}
 
 
@@ -274,12 +283,15 @@ def method_params():
     """MassParams per method (cue switches; everything else default)."""
     from mocap_nodes.core.mass import MassParams
     return {
-        "gt_forces": MassParams(com_sigma_m=0.002, object_sigma_m=0.002),  # GT positions
-        "gt_kinematics_physics": MassParams(use_kinematic=False, com_sigma_m=0.002, object_sigma_m=0.002),
-        "gt_kinematics_fused": MassParams(com_sigma_m=0.002, object_sigma_m=0.002),
+        "gt_forces": MassParams(com_sigma_m=0.002, object_sigma_m=0.002, com_bias_sigma_m=0.002),  # GT positions
+        "gt_kinematics_physics": MassParams(use_kinematic=False, com_sigma_m=0.002, object_sigma_m=0.002,
+                                            com_bias_sigma_m=0.002),
+        "gt_kinematics_fused": MassParams(com_sigma_m=0.002, object_sigma_m=0.002, com_bias_sigma_m=0.002),
         "pipeline_physics": MassParams(use_kinematic=False, balance_accelerations=False),
         "pipeline_fused": MassParams(balance_accelerations=False),
         "pipeline_kinematic": MassParams(use_static_balance=False, use_grf=False),
+        "pipeline_side_physics": MassParams(use_kinematic=False, balance_accelerations=False),
+        "pipeline_side_fused": MassParams(balance_accelerations=False),
     }
 
 
@@ -298,10 +310,12 @@ def run() -> dict:
         mb, mo = float(rec["mass_kg"]), float(rec["object_mass_kg"])
         inputs = {"gt_forces": _gt_inputs(rec, body, kin, True)}
         inputs["gt_kinematics"] = dict(inputs["gt_forces"], cop=None, grf=None)
-        inputs["pipeline"] = _pipeline_inputs(name, rec, body, kin)
+        inputs["pipeline"] = _pipeline_inputs(name, rec, kin)
+        inputs["pipeline_side"] = _pipeline_inputs(name, rec, kin, "side")
         scen[name] = {"held_out": held}
         for m in METHODS:
-            src = "gt_forces" if m == "gt_forces" else ("gt_kinematics" if m.startswith("gt_") else "pipeline")
+            src = ("gt_forces" if m == "gt_forces" else "gt_kinematics" if m.startswith("gt_")
+                   else "pipeline_side" if m.startswith("pipeline_side") else "pipeline")
             res = _score(run_estimator(inputs[src], mb, params[m]), mo)
             scen[name][m] = res
             (per_method_held if held else per_method)[m].append(res)

@@ -37,6 +37,9 @@ mass_cue_node:
     use_cop_reference: true  # balance about the CoP calibrated on the person standing without the object (before the grasp) instead of the BoS centroid
     calib_window_s: 1.0  # CoP reference: the last this many seconds of static frames without the object [s]
     cop_shift_sigma_m: 0.005  # CoP reference: 1-sigma shift of the person's own CoP between standing and hold [m]
+    stance_offset_sigma_m: 0.02  # CoP reference: 1-sigma of a standing person's own CoP offset from the feet centre [m]
+    com_bias_sigma_m: 0.05  # CoP reference: 1-sigma constant error of the body estimate's CoM relative to its feet [m] (monocular fit: several cm; ~0 for marker-based mocap)
+    hold_gap_s: 0.3  # hold: non-static gaps up to this long (tracking noise) are bridged [s]
     balance_accelerations: false  # ZMP acceleration terms in the balance cue (true only for smooth inputs)
     use_kinematic: true  # use the MACS kinematic prior (uncalibrated, see docs/mass.md)
     kin_unimanual_median_kg: 0.8  # kinematic prior: median mass of one-hand holds [kg]

@@ -96,18 +96,27 @@ def test_cop_reference_cancels_constant_cop_and_com_errors():
     prior = static_balance_cue(hold, MB, p)
     assert prior.note.startswith("CoP prior") and abs(prior.mass_kg - 2.0) > 5.0
     cue = static_balance_cue(hold, MB, p, reference=ref)
-    # the body term is bias-free; the CoP estimate carries the 3 cm CoM bias into the object's
-    # lever (0.34 m -> 0.31 m): m = 2 kg * 0.34 / 0.31 (~ +9 %)
-    x, p_true, bias = np.array([0.45, -0.1]), np.array([0.12, 0.0]), np.array([0.03, 0.0])
-    expected = 2.0 * np.dot(x - p_true, x - p_true - bias) / np.dot(x - p_true - bias, x - p_true - bias)
+    # the body term is bias-free; the object's lever starts at the feet centre + w x offset,
+    # w weighing the person's own offset (4.5 cm here) against the estimate's CoM bias (3 cm)
+    x, p_true, fc = np.array([0.45, -0.1]), np.array([0.12, 0.0]), np.array([0.075, 0.0])
+    so2, sb2 = p.stance_offset_sigma_m ** 2, p.com_bias_sigma_m ** 2
+    p_lever = fc + so2 / (so2 + sb2) * ref.offset_m
+    expected = 2.0 * np.dot(x - p_true, x - p_lever) / np.dot(x - p_lever, x - p_lever)
     assert cue.note.startswith("CoP reference") and cue.mass_kg == pytest.approx(expected, abs=1e-6)
-    assert 2.1 < expected < 2.25
-    # sigma: the CoP-shift assumption and the body CoM's varying error (reference and hold) at
-    # the ~0.31 m lever (no spread in the windows)
-    lever, m = np.linalg.norm(x - p_true - bias), cue.mass_kg
+    assert 1.75 < expected < 1.9
+    # sigma: the CoP-shift assumption, the body CoM's varying error (reference and hold) and
+    # the lever origin's error at the ~0.38 m lever (no spread in the windows)
+    lever, m = np.linalg.norm(x - p_lever), cue.mass_kg
     expected = np.sqrt(((MB + m) * p.cop_shift_sigma_m) ** 2 + 2 * (MB * p.com_sigma_m) ** 2
-                       + (m * p.object_sigma_m) ** 2) / lever
+                       + (m * p.object_sigma_m) ** 2 + m ** 2 * so2 * sb2 / (so2 + sb2)) / lever
     assert cue.sigma_kg == pytest.approx(expected, rel=1e-6)
+    # a body estimate declared bias-free: the lever starts at p = fc + offset, so the 3 cm
+    # bias enters it (0.34 m -> 0.31 m lever, ~ +9 %)
+    exact = static_balance_cue(hold, MB, MassParams(use_grf=False, use_kinematic=False, com_bias_sigma_m=1e-6),
+                               reference=ref)
+    bias = np.array([0.03, 0.0])
+    assert exact.mass_kg == pytest.approx(
+        2.0 * np.dot(x - p_true, x - p_true - bias) / np.dot(x - p_true - bias, x - p_true - bias), abs=1e-6)
     # noisy windows: a larger sigma, still close
     rng = np.random.default_rng(1)
     noisy = cop_reference(unloaded_frames(com_bias=(0.03, 0.0), rng=rng), p)
@@ -123,8 +132,8 @@ def test_cop_reference_cancels_constant_cop_and_com_errors():
 def test_cop_reference_on_sole_points_ignores_contact_changes():
     """The BoS centre jumps when the heels lift in the hold (polygon = forefeet only); the mean
     of the sole points (contact or not) does not: the reference on the sole points stays
-    exact, the one on the BoS centre is off by the jump."""
-    p = MassParams(use_grf=False, use_kinematic=False)
+    exact (a bias-free body estimate declared), the one on the BoS centre is off by the jump."""
+    p = MassParams(use_grf=False, use_kinematic=False, com_bias_sigma_m=1e-6)
     soles = np.array([[-0.05, -0.1], [0.2, -0.1], [-0.05, 0.1], [0.2, 0.1]])   # mean x 0.075
     fore = np.array([[0.15, -0.15], [0.2, -0.15], [0.2, 0.15], [0.15, 0.15]])  # centre x 0.175
     before = unloaded_frames(cop=(0.12, 0.0))
@@ -168,7 +177,7 @@ def test_estimator_calibrates_on_the_frames_before_the_grasp():
         f.body_com_world_m = f.body_com_world_m + [0.03, 0.0, 0.0]
     out = [est.update(f) for f in hold][-1]
     sb = out.cues["static_balance"]
-    assert sb.note.startswith("CoP reference") and sb.mass_kg == pytest.approx(3.0, rel=0.1)  # lever bias
+    assert sb.note.startswith("CoP reference") and sb.mass_kg == pytest.approx(3.0, rel=0.15)  # lever origin
     assert est._ep.reference.offset_m[0] == pytest.approx(0.12 + 0.03 - 0.075)   # the guard frames left out
     with pytest.raises(InputValueError):   # a carried frame needs the object position
         est.update(MassFrame(5.0, [0, 0, 1], None, FOOT, [False, True]), carried=True)
@@ -194,6 +203,57 @@ def test_hold_is_the_longest_static_run():
     assert m[:35].all() and not m[60:].any() and static_mask(frames, p)[62:].all()
     assert grf_load_cue(frames, MB, p).mass_kg == pytest.approx(3.0, abs=0.05)
     assert static_balance_cue(frames, MB, p).mass_kg == pytest.approx(3.0, abs=0.1)
+
+
+def test_balance_weighs_the_axes_by_the_fit_noise():
+    """A monocular fit's CoM drifts along the camera depth axis (world x here, 3 cm slow
+    drift) and little across it (3 mm): with a one-hand object held to the side the lateral
+    balance carries the information; the generalised least squares weighs the axes by the
+    spread of c - f (reference covariance), ordinary least squares is thrown off by the
+    depth drift."""
+    rng = np.random.default_rng(3)
+    p = MassParams(use_grf=False, use_kinematic=False, com_bias_sigma_m=1e-6)
+    before = unloaded_frames(n=60, cop=(0.075, 0.0))
+    hold = hold_frames(2.0, n=60, x_obj=(0.25, -0.3, 1.1), cop=(0.075, 0.0), with_cop=False, with_grf=False)
+    drift = np.cumsum(rng.normal(0, 0.004, (120, 2)), axis=0) * [1.0, 0.1]   # slow, x-dominated
+    drift -= drift.mean(axis=0)
+    for f, d in zip(before + hold, drift):
+        f.body_com_world_m = f.body_com_world_m + [d[0], d[1], 0.0]
+    ref = cop_reference(before, p)
+    assert ref.cov_m2[0, 0] > 25 * ref.cov_m2[1, 1]
+    cue = static_balance_cue(hold, MB, p, reference=ref)
+    # ordinary least squares on the same frames (the isotropic form)
+    c = np.array([f.body_com_world_m[:2] for f in hold])
+    x = np.array([f.object_pos_world_m[:2] for f in hold])
+    pc = FOOT.mean(axis=0) + ref.offset_m
+    ols = -MB * np.sum((c - pc) * (x - pc)) / np.sum((x - pc) ** 2)
+    assert abs(cue.mass_kg - 2.0) < 0.5 * abs(ols - 2.0) and abs(cue.mass_kg - 2.0) < 0.3
+
+
+def test_hold_bridges_short_tracking_blips():
+    """A 3 s hold whose object track jumps for 3 frames now and then (tracking noise crossing
+    the speed threshold), then a shorter clean stop at another height: without bridging the
+    stop would be the longest run; with hold_gap_s the hold stays one run, the blip frames
+    themselves left out. Gaps longer than hold_gap_s still split."""
+    p = MassParams()
+    frames = hold_frames(3.0, n=90)
+    blips = [20, 21, 22, 50, 51, 52]
+    for k in blips:
+        frames[k].object_pos_world_m = frames[k].object_pos_world_m + [0.0, 0.0, 0.04 * (1 + k % 3)]
+    for k in range(40):   # the put-down: a clean stop 10 cm lower
+        f = hold_frames(3.0, n=1)[0]
+        frames.append(MassFrame((90 + k) / 30.0, f.body_com_world_m, f.object_pos_world_m - [0, 0, 0.1],
+                                FOOT, [False, True], f.cop_world_m, f.grf_vertical_N))
+    st = static_mask(frames, p)
+    assert not st[18:26].all() and not st[48:56].all()        # the blips break the static run
+    m = hold_mask(frames, p)
+    assert m[:12].all() and m[60:80].all() and not m[95:].any()
+    assert not m[blips].any()
+    # (without the ZMP acceleration terms, which the blips' neighbours would pick up)
+    cue = static_balance_cue(frames, MB, MassParams(balance_accelerations=False))
+    assert cue.mass_kg == pytest.approx(3.0, abs=1e-6)
+    short = hold_mask(frames, MassParams(hold_gap_s=0.05))   # 2 frames: no bridging
+    assert short[95:125].any() and not short[:12].any()
 
 
 def test_grf_load_cue_dynamic_lift():

@@ -133,7 +133,8 @@ def _pt(x, y, z):
 def test_node_grasp_lift_hold_release(ros_context, forces):
     """With measured forces (GRF + CoP topics) and without: then the balance cue uses the CoP
     calibrated on the frames before the grasp (off the BoS centroid here)."""
-    h = Harness(ros_context, **({} if forces else {"grf_topic": "", "cop_topic": "", "use_kinematic": False}))
+    h = Harness(ros_context, **({} if forces else {"grf_topic": "", "cop_topic": "", "use_kinematic": False,
+                                                   "com_bias_sigma_m": 1e-6}))   # exact synthetic body
     try:
         stamps = {}
         # standing 1.5 s (calibrates the CoP reference: > calib_guard_s before the lift)

@@ -21,9 +21,15 @@ Cues, each a likelihood of the object mass ``m`` [kg] (:class:`CueEstimate`):
    centre) measured then - in the same, possibly biased, body estimate - gives
    ``p = f + r0`` in the hold, cancelling the constant errors of the body fit and the
    person's own stance offset (assumption: the CoP stays put relative to the feet, up to
-   ``cop_shift_sigma_m``). Without a reference: the centroid of the base of support (BoS)
-   with a 1-sigma uncertainty of ``cop_prior_sigma_fraction`` x the BoS extent along the
-   lever direction (default 1/sqrt(12): CoP uniform over the BoS). That prior is weak by
+   ``cop_shift_sigma_m``) in the body term ``c - p``. The object's lever ``x - p`` would
+   keep the estimate's bias, so it starts at ``f + w r0`` instead, ``w`` weighing the
+   person's own offset (``stance_offset_sigma_m``) against the estimate's constant CoM
+   bias (``com_bias_sigma_m``). The two horizontal axes are weighed by the inverse
+   covariance of ``c - f`` over the reference and the hold (generalised least squares: a
+   monocular fit's CoM drifts most along the camera's depth axis). Without a reference:
+   the centroid of the base of support (BoS) with a 1-sigma uncertainty of
+   ``cop_prior_sigma_fraction`` x the BoS extent along the lever direction (default
+   1/sqrt(12): CoP uniform over the BoS). That prior is weak by
    construction: a 1 cm CoP error is ~m_body / 40 kg at a 0.4 m lever.
 2. ``grf_load`` (dynamics, needs a measured vertical GRF): Newton for person + object,
    ``F_z = m_body (g + a_com,z) + m (g + a_obj,z)`` while the object is carried (no other
@@ -114,6 +120,12 @@ class MassParams:
     calib_max_feet_shift_m: float = 0.05 #: foot point moved more than this since: reference void
     cop_shift_sigma_m: float = 0.005     #: 1-sigma change of the person's own CoP offset
                                          #: (relative to the feet) between quiet stance and hold
+    hold_gap_s: float = 0.3              #: hold: non-static gaps up to this long are bridged
+    stance_offset_sigma_m: float = 0.02  #: CoP reference: 1-sigma of a standing person's own
+                                         #: CoP offset from the feet centre [m]
+    com_bias_sigma_m: float = 0.05       #: CoP reference: 1-sigma constant error of the body
+                                         #: estimate's CoM relative to its feet [m] (monocular
+                                         #: fit: several cm; ~0 for marker-based mocap)
 
     def validated(self) -> "MassParams":
         for f in fields(self):
@@ -252,6 +264,10 @@ class CopReference:
     frames: int
     stamp_s: float
     feet: bool = False
+    #: (2, 2) covariance of c - f about ``offset_m`` over the static unloaded frames [m^2]
+    #: (a monocular fit's error is larger along the camera's depth axis); None = isotropic
+    #: ``sigma_m``
+    cov_m2: Optional[np.ndarray] = None
 
 
 def _bos_centre(frame: "MassFrame") -> np.ndarray:
@@ -292,9 +308,11 @@ def cop_reference(frames: Sequence[MassFrame], params: MassParams) -> Optional[C
     b = np.array([_foot_reference(fr[i]) for i in idx])
     off = np.median(r, axis=0)  # robust to single-frame fit / contact glitches
     # spread over every static unloaded frame (seconds: more of the fit's slow drift)
-    sd = float(np.sqrt(np.mean(np.sum((r_all - off) ** 2, axis=1)) / 2.0))  # per axis
+    dev = r_all - off
+    cov = dev.T @ dev / len(dev)
+    sd = float(np.sqrt(np.trace(cov) / 2.0))  # per axis
     return CopReference(off, sd, b.mean(axis=0), len(idx),
-                        float(t[idx[-1]]), all(fr[i].feet_world_m is not None for i in idx))
+                        float(t[idx[-1]]), all(fr[i].feet_world_m is not None for i in idx), cov)
 
 
 def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
@@ -344,8 +362,9 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
             # taken as the error of its mean (not / sqrt(n): the slow drift of a monocular
             # fit is correlated over seconds), and the person's own CoP shift
             r = c - fc
-            sd = float(np.sqrt(np.mean(np.sum((r - r.mean(axis=0)) ** 2, axis=1)) / 2.0))
-            sp = math.sqrt(reference.sigma_m ** 2 + params.cop_shift_sigma_m ** 2 + sd ** 2)
+            dev = r - r.mean(axis=0)
+            cov_ref = reference.cov_m2 if reference.cov_m2 is not None else reference.sigma_m ** 2 * np.eye(2)
+            cov = cov_ref + dev.T @ dev / len(dev) + params.cop_shift_sigma_m ** 2 * np.eye(2)
             differential = True
         else:
             mode = "CoP prior: BoS centroid" + ("" if reference is None or not params.use_cop_reference
@@ -357,22 +376,42 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
             ext = np.array([float(np.ptp(f.support_polygon_world_m @ ui)) for f, ui in zip(sel, u)])
             sp = float(np.mean(params.cop_prior_sigma_fraction * ext))
     # moment balance about p (horizontal), each point mass i contributing
-    # (x_i - p)(g + a_i,z) - z_i a_i,xy  [m^2/s^2]; static: g (x_i - p)
-    d = (x - p) * (G + a_o[:, 2:3]) - x3[:, 2:3] * a_o[:, :2]
+    # (x_i - p)(g + a_i,z) - z_i a_i,xy  [m^2/s^2]; static: g (x_i - p). With the CoP
+    # reference, p = fc + offset is right for the body term (the estimate's constant CoM
+    # bias b cancels in c - p) but not for the object's lever x - p, where b would stay:
+    # the measured offset is the person's own o plus b. The lever starts at
+    # fc + w offset, w = s_o^2 / (s_o^2 + s_b^2) (the estimate of o from offset = o + b
+    # with the priors o ~ N(0, stance_offset_sigma_m), b ~ N(0, com_bias_sigma_m)), whose
+    # error has the variance s_o^2 s_b^2 / (s_o^2 + s_b^2)
+    p_lever, lever_sigma = p, 0.0
+    if differential:
+        so2, sb2 = params.stance_offset_sigma_m ** 2, params.com_bias_sigma_m ** 2
+        p_lever = fc + (so2 / (so2 + sb2)) * reference.offset_m
+        lever_sigma = math.sqrt(so2 * sb2 / (so2 + sb2))
+    d = (x - p_lever) * (G + a_o[:, 2:3]) - x3[:, 2:3] * a_o[:, :2]
     e = (c - p) * (G + a_c[:, 2:3]) - c3[:, 2:3] * a_c[:, :2]
-    dd = float(np.sum(d * d))
-    lever = float(np.sqrt(dd / len(sel))) / G
+    lever = float(np.sqrt(np.sum(d * d) / len(sel))) / G
     if lever < params.min_lever_m:
         return CueEstimate("static_balance", math.nan, frames=len(sel),
                            note=f"lever {lever:.3f} m < {params.min_lever_m} m")
-    m = -mb * float(np.sum(e * d)) / dd
+    # generalised least squares over the two horizontal axes: W = the inverse covariance
+    # of the balance residual per frame (differential: the reference's and the hold's
+    # spread per axis; else isotropic)
+    W = np.linalg.inv(cov) if differential else np.eye(2) / sp ** 2
+    dWd = float(np.einsum("ki,ij,kj->", d, W, d))
+    m = -mb * float(np.einsum("ki,ij,kj->", e, W, d)) / dWd
     mp = max(m, 0.0)
     # errors of p are common to the frames (a bias, not averaged away), likewise the body
     # CoM / object position model errors: the per-frame sigma, not divided by sqrt(n).
     # With the CoP reference the body CoM's constant error cancels; what changes between the
     # reference and the hold (com_sigma_m each, independent) does not.
     com_term = mb * params.com_sigma_m * (math.sqrt(2.0) if differential else 1.0)
-    sigma = math.sqrt(((mb + mp) * sp) ** 2 + com_term ** 2 + (mp * params.object_sigma_m) ** 2) / lever
+    lever_term = mp * lever_sigma
+    # (mb + mp) sp / lever generalised: the per-frame information d' W d (not summed over
+    # frames, the errors are correlated over seconds)
+    cop_term = (mb + mp) / math.sqrt(dWd / len(sel)) * G
+    sigma = math.sqrt(cop_term ** 2 + (com_term ** 2 + (mp * params.object_sigma_m) ** 2 + lever_term ** 2)
+                      / lever ** 2)
     return CueEstimate("static_balance", m, sigma, frames=len(sel), note=mode)
 
 
@@ -453,22 +492,34 @@ def hold_mask(frames: Sequence[MassFrame], params: MassParams) -> np.ndarray:
     """(N,) bool: the longest contiguous run of :func:`static_mask` frames - the hold itself,
     not the brief stops while the object is put down (then often resting on its support
     while the hands are still on it) - restricted to the frames whose object height is
-    within ``hold_height_tol_m`` of the run's median (a slow put-down is "static" too)."""
+    within ``hold_height_tol_m`` of the run's median (a slow put-down is "static" too).
+    Non-static gaps of at most ``hold_gap_s`` inside a run are bridged (and kept out of
+    the hold): a monocular body CoM or object track crosses the speed threshold for a few
+    frames at a time in a still hold, which would otherwise cut the hold into pieces and
+    leave the put-down as the longest one."""
     st = static_mask(frames, params)
+    dt = _dt(frames)
+    gap = int(round(params.hold_gap_s / dt)) if dt > 0 else 0
+    joined = st.copy()
+    for a, b in _runs(~st):
+        if 0 < a and b < len(st) and b - a <= gap:  # bounded by static frames on both sides
+            joined[a:b] = True
     out = np.zeros_like(st)
-    best, start = (0, 0), None
-    for i, s in enumerate(np.append(st, False)):
-        if s and start is None:
-            start = i
-        elif not s and start is not None:
-            if i - start > best[1] - best[0]:
-                best = (start, i)
-            start = None
-    out[best[0]:best[1]] = True
+    runs = _runs(joined)
+    if runs:
+        a, b = max(runs, key=lambda r: r[1] - r[0])  # the first of the longest
+        out[a:b] = True
+    out &= st  # the bridged frames themselves are not static
     if out.any():  # a slow put-down can join the hold: keep the frames at the hold height
         z = np.array([f.object_pos_world_m[2] for f in frames])
         out &= np.abs(z - np.median(z[out])) <= params.hold_height_tol_m
     return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs (end exclusive) of the runs of True in a 1-D bool array."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
 def _dt(frames: Sequence[MassFrame]) -> float:

@@ -105,6 +105,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                 "(before the grasp) instead of the BoS centroid"),
     "calib_window_s": (1.0, "CoP reference: the last this many seconds of static frames without the object [s]"),
     "cop_shift_sigma_m": (0.005, "CoP reference: 1-sigma shift of the person's own CoP between standing and hold [m]"),
+    "stance_offset_sigma_m": (0.02, "CoP reference: 1-sigma of a standing person's own CoP offset from the feet "
+                                    "centre [m]"),
+    "com_bias_sigma_m": (0.05, "CoP reference: 1-sigma constant error of the body estimate's CoM relative to its "
+                               "feet [m] (monocular fit: several cm; ~0 for marker-based mocap)"),
+    "hold_gap_s": (0.3, "hold: non-static gaps up to this long (tracking noise) are bridged [s]"),
     "balance_accelerations": (False, "ZMP acceleration terms in the balance cue (true only for smooth inputs)"),
     "use_kinematic": (True, "use the MACS kinematic prior (uncalibrated, see docs/mass.md)"),
     "kin_unimanual_median_kg": (0.8, "kinematic prior: median mass of one-hand holds [kg]"),
@@ -170,6 +175,9 @@ class MassCueNode(MocapNode):
                             use_cop_reference=bool(self.p("use_cop_reference")),
                             calib_window_s=float(self.p("calib_window_s")),
                             cop_shift_sigma_m=float(self.p("cop_shift_sigma_m")),
+                            stance_offset_sigma_m=float(self.p("stance_offset_sigma_m")),
+                            com_bias_sigma_m=float(self.p("com_bias_sigma_m")),
+                            hold_gap_s=float(self.p("hold_gap_s")),
                             use_kinematic=bool(self.p("use_kinematic")),
                             kin_unimanual_median_kg=float(self.p("kin_unimanual_median_kg")),
                             kin_bimanual_median_kg=float(self.p("kin_bimanual_median_kg")),
@@ -206,7 +214,8 @@ class MassCueNode(MocapNode):
         if self.aruco is None:
             self.create_subscription(PoseStamped, str(self.p("object_pose_topic")), self._on_object_pose, rel)
         else:
-            self.create_subscription(Image, str(self.p("image_topic")), self._on_image, qos_profile_sensor_data)
+            self.create_lossy_subscription(Image, str(self.p("image_topic")), self._on_image,
+                                           qos_profile_sensor_data, "image")
             self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
                                      qos_profile_sensor_data)
         t_inertia, t_est = mass_topics(str(self.p("output_prefix")), str(self.p("object_name")))
