@@ -227,6 +227,27 @@ def test_refine_from_heatmap_moves_to_peak():
     np.testing.assert_allclose(out[1:], xy[1:])   # low-confidence windows unchanged
 
 
+def test_refine_from_heatmap_at_the_border_and_bad_points():
+    """Windows are clipped at the heatmap border (cells past it weigh nothing); landmarks
+    outside the heatmap or not finite keep their position; fewer heatmap channels than
+    landmarks refine only the first ones."""
+    hm = np.full((64, 64, 3), -10.0)
+    hm[0, 0, 0] = 5.0          # corner peak: window rows/cols 0..3 only
+    hm[0, 1, 0] = 5.0
+    hm[10, 10, 1] = 5.0
+    xy = np.array([[0.5 / 64, 0.5 / 64], [np.nan, 0.2], [1.2, 0.5], [10 / 64, 10 / 64]])
+    out = refine_from_heatmap(xy, hm)
+    w = 1.0 / (1.0 + np.exp(-5.0))      # the two peak cells' confidence
+    e = 1.0 / (1.0 + np.exp(10.0))      # every other cell of the 4 x 4 clipped window
+    s = 2 * w + 14 * e
+    col = (w * 1 + e * (sum(c for r in range(4) for c in range(4)) - 1)) / s
+    row = (e * (sum(r for r in range(4) for c in range(4)))) / s
+    assert out[0, 0] == pytest.approx(col / 64, rel=1e-9) and out[0, 1] == pytest.approx(row / 64, rel=1e-9)
+    assert np.isnan(out[1, 0]) and out[1, 1] == 0.2      # not finite: unchanged, no error
+    np.testing.assert_array_equal(out[2], xy[2])         # outside the heatmap
+    np.testing.assert_array_equal(out[3], xy[3])         # no heatmap channel for it
+
+
 def test_person_gets_absolute_xyz_from_root_placement():
     """The pipeline's camera-frame x, y, z = hip-centred 3D + the least-squares root
     (core.camera.solve_root_translation); without enough confident points they stay None."""

@@ -213,24 +213,32 @@ class LandmarkResult:
 def refine_from_heatmap(xy_unit: np.ndarray, heatmap: np.ndarray, kernel: int = HEATMAP_KERNEL,
                         min_conf: float = HEATMAP_MIN_CONF) -> np.ndarray:
     """MediaPipe ``RefineLandmarksFromHeatmapCalculator``: replace each landmark by the
-    sigmoid-confidence-weighted mean position in a kernel x kernel heatmap window around it,
-    if the window's max confidence >= ``min_conf``. ``xy_unit`` (N, 2) in [0, 1],
-    ``heatmap`` (Hh, Wh, N) raw logits."""
+    sigmoid-confidence-weighted mean position in a kernel x kernel heatmap window around it
+    (clipped at the heatmap's border), if the window's max confidence >= ``min_conf``.
+    ``xy_unit`` (N, 2) in [0, 1], ``heatmap`` (Hh, Wh, N) raw logits. Landmarks outside the
+    heatmap or not finite keep their position. All windows at once (one gather)."""
     hh, hw, n = heatmap.shape
     out = np.array(xy_unit, dtype=float, copy=True)
-    off = (kernel - 1) // 2
-    for i in range(min(n, len(out))):
-        cc, cr = int(out[i, 0] * hw), int(out[i, 1] * hh)
-        if not (0 <= cc < hw and 0 <= cr < hh):
-            continue
-        r0, r1 = max(0, cr - off), min(hh - 1, cr + off)
-        c0, c1 = max(0, cc - off), min(hw - 1, cc + off)
-        conf = sigmoid(heatmap[r0:r1 + 1, c0:c1 + 1, i].astype(np.float64))
-        s = conf.sum()
-        if conf.max() >= min_conf and s > 0:
-            rows, cols = np.mgrid[r0:r1 + 1, c0:c1 + 1]
-            out[i, 0] = (cols * conf).sum() / hw / s
-            out[i, 1] = (rows * conf).sum() / hh / s
+    m = min(n, len(out))
+    if m == 0:
+        return out
+    xy = out[:m]
+    finite = np.all(np.isfinite(xy), axis=1)
+    cc = np.where(finite, xy[:, 0] * hw, -1.0).astype(np.int64)  # truncation as int()
+    cr = np.where(finite, xy[:, 1] * hh, -1.0).astype(np.int64)
+    inside = finite & (cc >= 0) & (cc < hw) & (cr >= 0) & (cr < hh)
+    off = np.arange(kernel) - (kernel - 1) // 2
+    rows, cols = cr[:, None] + off, cc[:, None] + off  # (m, k) window indices
+    valid = (((rows >= 0) & (rows < hh))[:, :, None] & ((cols >= 0) & (cols < hw))[:, None, :])
+    win = heatmap[np.clip(rows, 0, hh - 1)[:, :, None], np.clip(cols, 0, hw - 1)[:, None, :],
+                  np.arange(m)[:, None, None]]
+    conf = sigmoid(win.astype(np.float64)) * valid  # (m, k, k); cells past the border weigh 0
+    s = conf.sum(axis=(1, 2))
+    ok = inside & (conf.max(axis=(1, 2)) >= min_conf) & (s > 0)
+    if ok.any():
+        s_ok = s[ok]
+        xy[ok, 0] = np.einsum("mrc,mc->m", conf[ok], cols[ok]) / hw / s_ok
+        xy[ok, 1] = np.einsum("mrc,mr->m", conf[ok], rows[ok]) / hh / s_ok
     return out
 
 
