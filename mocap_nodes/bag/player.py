@@ -66,11 +66,12 @@ class BagPlayer:
         self._thread: Optional[threading.Thread] = None
         self.stats = PlayStats()
 
-    def _publisher(self, topic: str, msg):
+    def _publisher(self, topic: str, msg_class):
+        """(publisher, output topic) of bag ``topic`` (remapped), created on first use."""
         out_topic = self.remap.get(topic, topic)
         pub = self._pubs.get(out_topic)
         if pub is None:
-            pub = self.node.create_publisher(type(msg), out_topic, self._qos)
+            pub = self.node.create_publisher(msg_class, out_topic, self._qos)
             self._pubs[out_topic] = pub
         return pub, out_topic
 
@@ -86,9 +87,8 @@ class BagPlayer:
             if self.reader.topics is not None and topic not in self.reader.topics:
                 continue
             cls = resolve_msg_class(msgtype)
-            out_topic = self.remap.get(topic, topic)
-            if cls is not None and out_topic not in self._pubs:
-                self._pubs[out_topic] = self.node.create_publisher(cls, out_topic, self._qos)
+            if cls is not None:
+                self._publisher(topic, cls)
 
     def play(self) -> PlayStats:
         """Publish the whole bag (or until stop()); returns the statistics."""
@@ -110,7 +110,7 @@ class BagPlayer:
                     break
             if self._clock_pub is not None:
                 self._clock_pub.publish(Clock(clock=ns_to_stamp(stamp_ns)))
-            pub, out_topic = self._publisher(topic, msg)
+            pub, out_topic = self._publisher(topic, type(msg))
             pub.publish(msg)
             self.stats.published[out_topic] = self.stats.published.get(out_topic, 0) + 1
             self.stats.bag_span_s = (stamp_ns - t_bag0) * 1e-9
