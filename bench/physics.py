@@ -236,15 +236,14 @@ def run() -> dict:
            "stage3_frames_per_s": tim["frames"] / tim["physics_s"] if tim["physics_s"] > 0 else None,
            "pipeline_frames_per_s": tim["frames"] / tim["wall_s"] if tim["wall_s"] > 0 else None,
            }
+    def physics_mean(key: str, group: list):
+        return float(np.mean([results[n]["physics"][key] for n in group])) if group else None
+
     for sfx in ("", "_raw"):
-        out[f"walk_grf_rmse{sfx}_bw_pct"] = (
-            float(np.mean([results[n]["physics"][f"grf_rmse{sfx}_bw_pct"] for n in walk])) if walk else None)
-        out[f"stand_squat_walk_grf_vertical_rmse{sfx}_bw_pct"] = (
-            float(np.mean([results[n]["physics"][f"grf_vertical_rmse{sfx}_bw_pct"] for n in ssw])) if ssw else None)
-    out["walk_grf_body_rmse_bw_pct"] = (
-        float(np.mean([results[n]["physics"]["grf_body_rmse_bw_pct"] for n in walk])) if walk else None)
-    out["stand_squat_walk_grf_body_vertical_rmse_bw_pct"] = (
-        float(np.mean([results[n]["physics"]["grf_body_vertical_rmse_bw_pct"] for n in ssw])) if ssw else None)
+        out[f"walk_grf_rmse{sfx}_bw_pct"] = physics_mean(f"grf_rmse{sfx}_bw_pct", walk)
+        out[f"stand_squat_walk_grf_vertical_rmse{sfx}_bw_pct"] = physics_mean(f"grf_vertical_rmse{sfx}_bw_pct", ssw)
+    out["walk_grf_body_rmse_bw_pct"] = physics_mean("grf_body_rmse_bw_pct", walk)
+    out["stand_squat_walk_grf_body_vertical_rmse_bw_pct"] = physics_mean("grf_body_vertical_rmse_bw_pct", ssw)
     _print_table(out)
     return out
 
