@@ -138,6 +138,7 @@ def test_graph_in_processes_replays_a_bag(ros_context, short_bag):
     stop() ends the processes cleanly (SIGINT, exit 0)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
 
     from mocap_nodes.bag.player import BagPlayer
     from mocap_nodes.bringup import Bringup, TopicMonitor
@@ -160,8 +161,7 @@ def test_graph_in_processes_replays_a_bag(ros_context, short_bag):
             DiagnosticArray, "/diagnostics",
             lambda m: diag.update({st.name: {kv.key: kv.value for kv in st.values} for st in m.status}), 10)
         pnode.create_subscription(
-            __import__("sensor_msgs.msg", fromlist=["JointState"]).JointState,
-            "/humans/bodies/simsm/joint_states",
+            JointState, "/humans/bodies/simsm/joint_states",
             lambda m: stamps.append(int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)), 50)
         player = BagPlayer(pnode, str(bag), rate=1.0, start_delay_s=1.5)
         player.start()
