@@ -43,6 +43,9 @@ carried frame before the put-down):
   model and seed): the forward-backward CoM shift a held object causes lies in that image
   plane instead of along the camera's depth axis. Where to put the camera, not a
   different estimator.
+* ``gt_kinematics_dynamic`` / ``pipeline_dynamic``: ``gt_kinematics_physics`` /
+  ``pipeline_fused`` plus the dynamic (lift) balance cue (``use_dynamic_balance``,
+  ``mocap_nodes.core.mass.dynamic_balance_cue``), which the node leaves off by default.
 
 Keys per method: ``mass_true_kg``, ``mass_est_kg``, ``sigma_kg``, ``interval_lo_kg``,
 ``interval_hi_kg``, ``abs_err_kg``, ``rel_err_pct``, ``class_true``, ``class_pred``,
@@ -76,7 +79,8 @@ ray and 1 % of the distance along it, plus a per-record depth bias uniform in +-
 square-marker PnP depth errors of ~1-2 % are typical there (our synthetic test: < 1 %
 at 0.7-1 m)."""
 METHODS = ("gt_forces", "gt_kinematics_physics", "gt_kinematics_fused", "pipeline_physics",
-           "pipeline_fused", "pipeline_kinematic", "pipeline_side_physics", "pipeline_side_fused")
+           "pipeline_fused", "pipeline_kinematic", "pipeline_side_physics", "pipeline_side_fused",
+           "gt_kinematics_dynamic", "pipeline_dynamic")
 
 
 def records(skipped: dict) -> list[tuple[str, dict, bool]]:
@@ -292,6 +296,9 @@ def method_params():
         "pipeline_kinematic": MassParams(use_static_balance=False, use_grf=False),
         "pipeline_side_physics": MassParams(use_kinematic=False, balance_accelerations=False),
         "pipeline_side_fused": MassParams(balance_accelerations=False),
+        "gt_kinematics_dynamic": MassParams(use_kinematic=False, com_sigma_m=0.002, object_sigma_m=0.002,
+                                            com_bias_sigma_m=0.002, use_dynamic_balance=True),
+        "pipeline_dynamic": MassParams(balance_accelerations=False, use_dynamic_balance=True),
     }
 
 

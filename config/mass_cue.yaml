@@ -41,6 +41,7 @@ mass_cue_node:
     com_bias_sigma_m: 0.05  # CoP reference: 1-sigma constant error of the body estimate's CoM relative to its feet [m] (monocular fit: several cm; ~0 for marker-based mocap)
     hold_gap_s: 0.3  # hold: non-static gaps up to this long (tracking noise) are bridged [s]
     balance_accelerations: false  # ZMP acceleration terms in the balance cue (true only for smooth inputs)
+    use_dynamic_balance: false  # also the lift's ZMP balance as a cue (accelerations: true only for smooth inputs, see docs/mass.md)
     use_kinematic: true  # use the MACS kinematic prior (uncalibrated, see docs/mass.md)
     kin_unimanual_median_kg: 0.8  # kinematic prior: median mass of one-hand holds [kg]
     kin_bimanual_median_kg: 4.0  # kinematic prior: median mass of two-hand holds [kg]

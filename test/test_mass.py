@@ -7,8 +7,8 @@ import pytest
 from mocap_nodes.core.body_model import G
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.mass import (MassEstimator, MassFrame, MassParams, MassPosterior, CueEstimate,
-                                   cop_reference, grf_load_cue, hold_mask, kinematic_cue, kinematic_features,
-                                   mass_class, static_balance_cue, static_mask)
+                                   cop_reference, dynamic_balance_cue, grf_load_cue, hold_mask, kinematic_cue,
+                                   kinematic_features, lift_mask, mass_class, static_balance_cue, static_mask)
 from mocap_nodes.core.mass_hands import HAND_LANDMARKS, HandObjectTracker, HandParams, palm_points
 
 MB = 70.0
@@ -275,6 +275,58 @@ def test_grf_load_cue_dynamic_lift():
                               f.grf_vertical_N) for f in frames]
     assert abs(grf_load_cue(frames_wrong, MB, MassParams()).mass_kg - m_obj) > 0.05
     assert math.isnan(grf_load_cue(hold_frames(1.0, with_grf=False), MB, MassParams()).mass_kg)
+
+
+def _lift_frames(m_obj, fps=30.0, n=45):
+    """A lift with accelerations (cubic paths: the Savitzky-Golay derivatives are exact) and
+    the measured CoP at the zero-moment point of body + object."""
+    t = np.arange(n) / fps
+    xo = np.stack([0.35 + 0.06 * t + 0.02 * t ** 2, -0.1 + 0 * t, 0.9 + 0.25 * t + 0.1 * t ** 2 - 0.02 * t ** 3], 1)
+    ao = np.stack([0.04 + 0 * t, 0 * t, 0.2 - 0.12 * t], 1)
+    c = np.stack([0.05 - 0.02 * t + 0.03 * t ** 2 - 0.01 * t ** 3, 0.01 * t ** 2, 1.0 - 0.01 * t], 1)
+    ac = np.stack([0.06 - 0.06 * t, 0.02 + 0 * t, 0 * t], 1)
+    w = [MB * (G + ac[:, 2]), m_obj * (G + ao[:, 2])]
+    num = MB * (c[:, :2] * (G + ac[:, 2:3]) - c[:, 2:3] * ac[:, :2]) + m_obj * (
+        xo[:, :2] * (G + ao[:, 2:3]) - xo[:, 2:3] * ao[:, :2])
+    cop = num / (w[0] + w[1])[:, None]
+    return [MassFrame(t[k], c[k], xo[k], FOOT, [False, True], [cop[k, 0], cop[k, 1], 0.0]) for k in range(n)]
+
+
+@pytest.mark.parametrize("m_obj", [0.5, 4.0])
+def test_dynamic_balance_recovers_mass_during_a_lift(m_obj):
+    """ZMP balance over the lift: exact with the accelerations, wrong without them."""
+    frames = _lift_frames(m_obj)
+    p = MassParams()
+    assert not hold_mask(frames, p).any() and lift_mask(frames, p).all()   # moving throughout
+    cue = dynamic_balance_cue(frames, MB, p)
+    assert cue.name == "dynamic_balance" and cue.note == "measured CoP" and cue.frames == len(frames)
+    assert cue.mass_kg == pytest.approx(m_obj, abs=1e-3 * m_obj + 1e-6)
+    quasi_static = static_balance_cue(frames, MB, MassParams(balance_accelerations=False, min_static_s=0.1),
+                                      hold=np.ones(len(frames), bool))
+    assert abs(quasi_static.mass_kg - m_obj) > 0.1   # the acceleration terms matter here
+    # the estimator adds the cue only when asked to
+    assert "dynamic_balance" not in MassEstimator(MB, p).estimate(frames).cues
+    est = MassEstimator(MB, MassParams(use_dynamic_balance=True)).estimate(frames)
+    assert est.cues["dynamic_balance"].mass_kg == pytest.approx(m_obj, abs=1e-3 * m_obj + 1e-6)
+
+
+def test_lift_mask_stops_at_the_hold():
+    """Lift frames: moving and before the hold; the put-down after it does not count."""
+    lift = _lift_frames(2.0)
+    last = lift[-1]
+    hold = [MassFrame(last.stamp_s + (k + 1) / 30.0, last.body_com_world_m, last.object_pos_world_m, FOOT,
+                      [False, True]) for k in range(60)]
+    down = [MassFrame(hold[-1].stamp_s + (k + 1) / 30.0, last.body_com_world_m,
+                      last.object_pos_world_m - [0.0, 0.0, 0.3 * (k + 1) / 30.0], FOOT, [False, True])
+            for k in range(30)]
+    frames = lift + hold + down
+    p = MassParams()
+    h, lm = hold_mask(frames, p), lift_mask(frames, p)
+    assert h[len(lift) + 10:len(lift) + 50].all()
+    assert lm[:len(lift) - 5].all() and not lm[int(np.argmax(h)):].any()
+    assert not lm[len(lift) + len(hold):].any() and not static_mask(down, p).any()   # moving, yet not lift
+    assert math.isnan(dynamic_balance_cue(hold, MB, p).mass_kg)   # no lift: no estimate
+    assert dynamic_balance_cue(hold, MB, p).note == "no lift long enough"
 
 
 def test_posterior_gaussian_and_classes():

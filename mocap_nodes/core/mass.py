@@ -46,6 +46,13 @@ Cues, each a likelihood of the object mass ``m`` [kg] (:class:`CueEstimate`):
    acceleration and range of the object are measured and reported (:class:`KinematicFeatures`)
    but do not enter the estimate (there is no speed term in this cue) because there is no
    calibration source independent of the benchmark generator.
+4. ``dynamic_balance`` (dynamics, off by default: ``use_dynamic_balance``): the same
+   balance during the lift (the carried frames before the hold, not static), in the ZMP
+   form with the accelerations of the object and the body CoM - the hand wrench
+   ``m (g + a_obj)`` the body must take to follow the observed motion with its CoP where
+   the reference puts it. From a monocular body estimate the accelerations are noise
+   (docs/mass.md, measured), and the lift shares the hold's CoP reference (not an
+   independent cue).
 
 Fusion: a grid posterior over ``m`` in [``min_mass_kg``, ``max_mass_kg``] with a
 log-uniform prior (``p(m) ~ 1/m``, the scale-invariant prior of a positive scale
@@ -107,6 +114,10 @@ class MassParams:
     kin_bimanual_median_kg: float = 4.0
     kin_log_sigma: float = 1.0
     use_static_balance: bool = True
+    use_dynamic_balance: bool = False    #: the lift's ZMP balance (:func:`dynamic_balance_cue`)
+                                         #: as a further cue; off: from monocular video its
+                                         #: accelerations are noise (docs/mass.md)
+    min_lift_s: float = 0.2              #: lift frames needed before the dynamic cue counts [s]
     use_grf: bool = True
     max_episode_s: float = 30.0          #: frames older than this in a hold are dropped (bounded cost)
     use_cop_reference: bool = True       #: no measured CoP: the CoP calibrated before the lift
@@ -323,18 +334,60 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
     when the CoP is not measured. CoP: measured if every hold frame has one; else, with a
     ``reference`` (and ``use_cop_reference``, feet not moved), BoS centre + the calibrated
     offset (the differential balance); else the BoS centroid prior."""
-    mb = check_finite_positive("body_mass_kg", body_mass_kg)
     st = hold_mask(frames, params) if hold is None else np.asarray(hold, bool)
+    return _balance_cue("static_balance", frames, body_mass_kg, params, st, reference,
+                        params.balance_accelerations, params.min_static_s, "no static hold long enough")
+
+
+def lift_mask(frames: Sequence[MassFrame], params: MassParams,
+              hold: Optional[np.ndarray] = None) -> np.ndarray:
+    """(N,) bool: the carried frames of the lift - before the first frame of the hold
+    (:func:`hold_mask`; no hold yet: every frame so far) and not static. Frames after the
+    hold are left out: during a put-down the object may already rest on its support while
+    the hands are still on it."""
+    h = hold_mask(frames, params) if hold is None else np.asarray(hold, bool)
+    end = int(np.argmax(h)) if h.any() else len(frames)
+    out = ~static_mask(frames, params)
+    out[end:] = False
+    return out
+
+
+def dynamic_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
+                        hold: Optional[np.ndarray] = None,
+                        reference: Optional[CopReference] = None) -> CueEstimate:
+    """The balance of :func:`static_balance_cue` during the lift (:func:`lift_mask`), in
+    its dynamic (ZMP) form: the hand wrench ``m (g + a_obj)`` at the object and the body's
+    ``m_body (g + a_com)`` at its CoM must put the zero-moment point on the CoP (measured,
+    or the CoP reference), ``sum_i m_i [(x_i - p)(g + a_i,z) - z_i a_i,xy] = 0``, least
+    squares over the lift frames (at least ``min_lift_s``); the sigma of the static cue plus
+    the spread of the per-frame residual (acceleration noise). The body's angular momentum
+    about its own CoM is neglected, as in the hold. Accelerations are second derivatives of
+    the tracked positions: with a monocular body estimate their noise dominates (see
+    docs/mass.md: off by default, ``use_dynamic_balance``). The lift shares the CoP
+    reference with the hold, so its errors are not independent of the static cue's."""
+    st = lift_mask(frames, params, hold)
+    return _balance_cue("dynamic_balance", frames, body_mass_kg, params, st, reference,
+                        True, params.min_lift_s, "no lift long enough", residual_sigma=True)
+
+
+def _balance_cue(name: str, frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
+                 st: np.ndarray, reference: Optional[CopReference], accelerations: bool,
+                 min_s: float, too_short: str, residual_sigma: bool = False) -> CueEstimate:
+    """Moment balance about the CoP over the frames ``st`` (N,) bool (the body of
+    :func:`static_balance_cue` / :func:`dynamic_balance_cue`); ``accelerations``: the ZMP
+    terms; at least ``min_s`` [s] of frames, else a cue without an estimate, note
+    ``too_short``; ``residual_sigma``: the fit's residual spread enters the sigma."""
+    mb = check_finite_positive("body_mass_kg", body_mass_kg)
     measured = all(f.cop_world_m is not None and np.all(np.isfinite(f.cop_world_m))
                    for f, s in zip(frames, st) if s)
     if not measured:
         st = st & np.array([len(f.support_polygon_world_m) > 0 for f in frames], bool)
-    if st.sum() * _dt(frames) < params.min_static_s or st.sum() < 2:
-        return CueEstimate("static_balance", math.nan, note="no static hold long enough")
+    if st.sum() * _dt(frames) < min_s or st.sum() < 2:
+        return CueEstimate(name, math.nan, note=too_short)
     idx = np.nonzero(st)[0]
     sel = [frames[i] for i in idx]
     # accelerations (small in a hold) for the two-point-mass ZMP form of the balance
-    if params.balance_accelerations:
+    if accelerations:
         a_c = _accel(frames, "body_com_world_m", params)[idx]
         a_o = _accel(frames, "object_pos_world_m", params)[idx]
     else:
@@ -392,7 +445,7 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
     e = (c - p) * (G + a_c[:, 2:3]) - c3[:, 2:3] * a_c[:, :2]
     lever = float(np.sqrt(np.sum(d * d) / len(sel))) / G
     if lever < params.min_lever_m:
-        return CueEstimate("static_balance", math.nan, frames=len(sel),
+        return CueEstimate(name, math.nan, frames=len(sel),
                            note=f"lever {lever:.3f} m < {params.min_lever_m} m")
     # generalised least squares over the two horizontal axes: W = the inverse covariance
     # of the balance residual per frame (differential: the reference's and the hold's
@@ -412,7 +465,13 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
     cop_term = (mb + mp) / math.sqrt(dWd / len(sel)) * G
     sigma = math.sqrt(cop_term ** 2 + (com_term ** 2 + (mp * params.object_sigma_m) ** 2 + lever_term ** 2)
                       / lever ** 2)
-    return CueEstimate("static_balance", m, sigma, frames=len(sel), note=mode)
+    if residual_sigma:
+        # the spread of the per-frame balance residual mb e + m d about the fit (e.g. the
+        # noise of differentiated positions), as the error of m over ~n / 10 independent
+        # samples (the grf_load cue's rule)
+        r = mb * e + m * d
+        sigma = math.hypot(sigma, math.sqrt(float(np.sum(r * r)) / float(np.sum(d * d)) / max(len(sel) / 10.0, 1.0)))
+    return CueEstimate(name, m, sigma, frames=len(sel), note=mode)
 
 
 def grf_load_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
@@ -656,6 +715,8 @@ class MassEstimator:
         hold = hold_mask(frames, p)
         if p.use_static_balance:
             cues["static_balance"] = static_balance_cue(frames, self.body_mass_kg, p, hold, reference)
+        if p.use_dynamic_balance:
+            cues["dynamic_balance"] = dynamic_balance_cue(frames, self.body_mass_kg, p, hold, reference)
         if p.use_grf:
             cues["grf_load"] = grf_load_cue(frames, self.body_mass_kg, p, hold)
         feats = kinematic_features(frames, p)

@@ -111,6 +111,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                "feet [m] (monocular fit: several cm; ~0 for marker-based mocap)"),
     "hold_gap_s": (0.3, "hold: non-static gaps up to this long (tracking noise) are bridged [s]"),
     "balance_accelerations": (False, "ZMP acceleration terms in the balance cue (true only for smooth inputs)"),
+    "use_dynamic_balance": (False, "also the lift's ZMP balance as a cue (accelerations: true only for smooth "
+                                   "inputs, see docs/mass.md)"),
     "use_kinematic": (True, "use the MACS kinematic prior (uncalibrated, see docs/mass.md)"),
     "kin_unimanual_median_kg": (0.8, "kinematic prior: median mass of one-hand holds [kg]"),
     "kin_bimanual_median_kg": (4.0, "kinematic prior: median mass of two-hand holds [kg]"),
@@ -172,6 +174,7 @@ class MassCueNode(MocapNode):
                             object_sigma_m=float(self.p("object_sigma_m")),
                             cop_prior_sigma_fraction=float(self.p("cop_prior_sigma_fraction")),
                             balance_accelerations=bool(self.p("balance_accelerations")),
+                            use_dynamic_balance=bool(self.p("use_dynamic_balance")),
                             use_cop_reference=bool(self.p("use_cop_reference")),
                             calib_window_s=float(self.p("calib_window_s")),
                             cop_shift_sigma_m=float(self.p("cop_shift_sigma_m")),

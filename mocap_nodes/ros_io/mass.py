@@ -22,7 +22,7 @@ p_heavy         FLOAT32 posterior probability of > 3 kg
 mass_class      UINT8   0 light, 1 medium, 2 heavy (largest posterior probability)
 hands           UINT8   bit 0 left hand holding, bit 1 right hand holding
 cues            UINT8   cues that carried information: bit 0 static balance, bit 1 GRF
-                        load, bit 2 kinematic prior
+                        load, bit 2 kinematic prior, bit 3 dynamic (lift) balance
 =============== ======= =====================================================================
 
 Nothing is published while no object is carried.
@@ -49,7 +49,7 @@ ESTIMATE_DTYPE = np.dtype({
     "offsets": [4 * i for i in range(10)] + [40, 41, 42],
     "itemsize": 44,
 })
-CUE_BITS = {"static_balance": 1, "grf_load": 2, "kinematic": 4}
+CUE_BITS = {"static_balance": 1, "grf_load": 2, "kinematic": 4, "dynamic_balance": 8}
 
 
 def mass_topics(prefix: str, object_name: str) -> tuple[str, str]:
