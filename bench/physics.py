@@ -136,6 +136,11 @@ def _evaluate(L: np.ndarray, record: Mapping, rig: CameraRig, feet: np.ndarray) 
     return evaluate(L, record, rig, valid=ok, foot_points_world=feet)
 
 
+def evaluate_configurations(fitter, Q: np.ndarray, record: Mapping, rig: CameraRig) -> dict:
+    """:func:`_evaluate` of the configurations ``Q`` (T, 42): their landmarks and sole points."""
+    return _evaluate(_landmarks(fitter, Q), record, rig, _sole_points(fitter, Q))
+
+
 def force_metrics(run: Mapping, record: Mapping) -> dict:
     """GRF RMSE per foot over GT stance frames [% BW] of the published (output low-passed)
     forces and, ``*_raw_*``, of the unfiltered frame means; ``grf_body_*``: the same of the
@@ -203,14 +208,14 @@ def run() -> dict:
                         gt_feet = _sole_points(fitter, np.asarray(record["q"], float))
                         gt_eval = _evaluate(np.asarray(record["landmarks_world"], float), record, rig, gt_feet)
                         entry["gt"].update({k: gt_eval[k] for k in ("mpe_mm", "pnp_pct", "foot_slide_mm")})
-                        entry["kinematic"] = _evaluate(_landmarks(fitter, run_["q_raw"]), record, rig, _sole_points(fitter, run_["q_raw"]))
-                        entry["one_euro"] = _evaluate(_landmarks(fitter, run_["q_fit"]), record, rig, _sole_points(fitter, run_["q_fit"]))
+                        entry["kinematic"] = evaluate_configurations(fitter, run_["q_raw"], record, rig)
+                        entry["one_euro"] = evaluate_configurations(fitter, run_["q_fit"], record, rig)
                         tm = run_["timing"]
                         tim["fit_s"] += tm["fit_s"]
                         tim["physics_s"] += tm["physics_s"]
                         tim["frames"] += tm["frames"]
                         tim["wall_s"] += run_["wall_s"]
-                    entry[method] = _evaluate(_landmarks(fitter, run_["q_phys"]), record, rig, _sole_points(fitter, run_["q_phys"]))
+                    entry[method] = evaluate_configurations(fitter, run_["q_phys"], record, rig)
                     fm = force_metrics(run_, record)
                     if not consistent:
                         fm = {k: None for k in fm}

@@ -16,6 +16,7 @@ import sys
 import time
 
 BENCHMARKS = ("scenarios", "keypoints", "fit_speed", "physics", "contacts", "e2e", "scene", "mass")
+STUDIES = ("physics_draws",)  #: longer studies behind a benchmark's figures: by name only, not in "all"
 RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 
@@ -58,7 +59,8 @@ def run_one(name: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print(f"usage: python -m bench.run NAME|all   (NAME in {', '.join(BENCHMARKS)})", file=sys.stderr)
+        print(f"usage: python -m bench.run NAME|all   (NAME in {', '.join(BENCHMARKS + STUDIES)}; "
+              f"all = {', '.join(BENCHMARKS)})", file=sys.stderr)
         return 2
     names = BENCHMARKS if argv[0] == "all" else (argv[0],)
     missing = []
