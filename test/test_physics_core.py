@@ -645,3 +645,26 @@ def test_raised_floor_plane_supports_the_body(body):
     assert r.contact_active.all()
     assert abs(r.contact_force_world_N[:, 2].sum() - _weight(body)) < 0.01 * _weight(body)
     assert r.cop_world_m[2] == pytest.approx(0.25)
+
+
+def test_mujoco_standing_grf_per_foot_with_exact_kinematics():
+    """Exact MuJoCo kinematics and contact labels of quiet standing (bench.sim stand_sway,
+    small subject; simulated once and cached in bench/data/scenarios): the per-foot GRF of
+    the raw frame means matches MuJoCo's within 3 % BW (RMSE over stance frames). Without
+    ``grf_demand_planted`` the PD demand's slide of the planted feet (within the sliding
+    allowance) moves the load between the feet: > 4 % BW."""
+    from bench.sim import generate_to_file, load
+    from mocap_nodes.core import metrics
+    rec = load(generate_to_file("stand_sway", "small", 0, out_dir="bench/data/scenarios"))
+    assert rec["consistent"], rec["notes"]
+    body = build_body(rec["height_m"], rec["mass_kg"], rec["person_id"])
+    Q, V = np.asarray(rec["q"], float), np.asarray(rec["v"], float)
+    labels = np.asarray(rec["contact_labels"], float)
+    err = {}
+    for planted in (True, False):
+        stage = PhysicsStage(body, PhysicsParams(grf_demand_planted=planted))
+        raw = np.array([stage.step(Q[k], V[k], ContactState(labels[k]), 1.0 / float(rec["fps"]), False)
+                        .foot_force_raw_world_N for k in range(len(Q))])
+        err[planted] = metrics.grf_rmse(raw, np.asarray(rec["foot_force_world"], float), rec["mass_kg"]).total_pct_bw
+    assert err[True] < 3.0, err
+    assert err[False] > 4.0, err

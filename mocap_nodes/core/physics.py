@@ -204,6 +204,18 @@ class PhysicsParams:
         that contact forces would add to make the active points respect the pose QP's
         velocity bounds (Gauss' principle); False = qdd_des as printed. Addition: without
         it each frame's first sub-step shows large root-residual spikes.
+      grf_demand_planted = True: ... and for that projection the tangential (t, b) bounds
+        of the loaded links are narrowed to the velocity in [lo, hi] closest to zero: the
+        forces balance the motion with the loaded feet not sliding, not the part of the PD
+        demand that would slide them within the pose QP's allowance (sliding sigma,
+        drift). A joint target that planted feet cannot reach (a monocular target, or a
+        MuJoCo foot 1 mm in the floor) otherwise turns into a wrench demand: a standing
+        pose at rest put its CoP 6 cm from under its CoM (walk__small's last second, exact
+        MuJoCo kinematics and contacts). The normal rows keep their bounds (narrowing them
+        too biased the mean vertical force of a standing body with a jittering target by
+        18 % BW). Addition. Exact kinematics and contacts, per-foot GRF RMSE unfiltered,
+        False -> True: stand_sway small 6.2 -> 1.6, walk small / large 20.2 / 21.9 ->
+        16.2 / 17.7 % BW; bench physics: see docs/physics.md.
     Pose correction (3.4.3.1):
       pose_correction = True; lean_rate = 10 (theta / 10 per frame);
       lean_done_rad = 0.05 [rad]: "theta already very small" (no value given) -> start
@@ -315,6 +327,7 @@ class PhysicsParams:
     w_tau_root_moment: Optional[float] = 3e-3
     grf_regularisation: float = 1e-5
     grf_contact_consistent: bool = True
+    grf_demand_planted: bool = True
     grf_moment_weight: Optional[float] = None
     grf_temporal_weight: float = 0.0
     grf_angular_momentum_scale: float = 1.0
@@ -382,7 +395,7 @@ class PhysicsParams:
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError(f"qp_solver: expected one of {QP_SOLVERS}, got {self.qp_solver!r}")
         for name in ("nonpenetration_all_points", "pose_correction", "feedforward_acceleration",
-                     "grf_contact_consistent", "grf_touching_only"):
+                     "grf_contact_consistent", "grf_demand_planted", "grf_touching_only"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name}: expected a bool, got {getattr(self, name)!r}")
         return self
@@ -595,6 +608,7 @@ class PhysicsStage:
         for k in (2, 4, 6, 8):  # the sole points' usual counts: no solver set-up mid-sequence
             self._grf_qp(k)
         self._edge_sign = np.array([1.0, -1.0])[None, :, None]
+        self._tan_rows: dict[int, np.ndarray] = {}
         self._w_track = np.ones(self.nv)  # tracking weights of eq. 3.9 per DoF
         self._w_track[:3] = p.w_track_root_linear
         self._w_track[3:6] = p.w_track_root_angular
@@ -1010,8 +1024,13 @@ class PhysicsStage:
             if any_loaded:
                 qdd_grf = qdd_des
                 if p.grf_contact_consistent:
+                    lo_g, hi_g = lo[row_active], hi[row_active]
+                    if p.grf_demand_planted:  # loaded links do not slide (as far as the bounds allow)
+                        tan = self._tangential_rows(slots)[row_active]
+                        z = np.minimum(np.maximum(0.0, lo_g), hi_g)
+                        lo_g, hi_g = np.where(tan, z, lo_g), np.where(tan, z, hi_g)
                     qdd_grf = self._contact_consistent(q, M, rows[row_active], r0[row_active], qdd_des,
-                                                       lo[row_active], hi[row_active], phi)
+                                                       lo_g, hi_g, phi)
                 cols = self._loaded_columns(pt_active)  # the loaded points' force components
                 grf = self._grf_qp(len(cols) // 3)
                 if p.grf_angular_momentum_scale == 1.0:
@@ -1143,6 +1162,15 @@ class PhysicsStage:
         A[:3] = R.transpose(1, 0, 2)
         A[3:] = np.matmul(skew(P_world - c), R).transpose(1, 0, 2)
         return A.reshape(6, -1), b
+
+    def _tangential_rows(self, slots: int) -> np.ndarray:
+        """(N_ROWS + 3 slots,) bool: the tangential (t, b) rows among the velocity rows of
+        the sole links (t, b, n, n each) and the scene-contact slots (t, b, n each)."""
+        m = self._tan_rows.get(slots)
+        if m is None:
+            m = np.concatenate([np.tile([True, True, False, False], N_CONTACTS), np.tile([True, True, False], slots)])
+            self._tan_rows[slots] = m
+        return m
 
     def _contact_consistent(self, q, M, rows, r0, qdd_des, lo, hi, phi) -> np.ndarray:
         """qdd_des plus the acceleration that contact forces along the active velocity
