@@ -364,7 +364,8 @@ def dynamic_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params
     about its own CoM is neglected, as in the hold. Accelerations are second derivatives of
     the tracked positions: with a monocular body estimate their noise dominates (see
     docs/mass.md: off by default, ``use_dynamic_balance``). The lift shares the CoP
-    reference with the hold, so its errors are not independent of the static cue's."""
+    reference with the hold, so its errors are not independent of the static cue's.
+    ``hold`` (N,) bool: the hold whose first frame ends the lift (default :func:`hold_mask`)."""
     st = lift_mask(frames, params, hold)
     return _balance_cue("dynamic_balance", frames, body_mass_kg, params, st, reference,
                         True, params.min_lift_s, "no lift long enough", residual_sigma=True)
