@@ -84,7 +84,7 @@ physics_node:
     physics.w_tau_root_moment: 0.003  # PhysicsParams.w_tau_root_moment (see the PhysicsParams docstring / docs)
     physics.grf_regularisation: 1.0e-05  # PhysicsParams.grf_regularisation (see the PhysicsParams docstring / docs)
     physics.grf_contact_consistent: true  # PhysicsParams.grf_contact_consistent (see the PhysicsParams docstring / docs)
-    physics.grf_demand_planted: true  # PhysicsParams.grf_demand_planted (see the PhysicsParams docstring / docs)
+    physics.grf_from_realised: true  # PhysicsParams.grf_from_realised (see the PhysicsParams docstring / docs)
     physics.grf_temporal_weight: 0.0  # PhysicsParams.grf_temporal_weight (see the PhysicsParams docstring / docs)
     physics.grf_angular_momentum_scale: 1.0  # PhysicsParams.grf_angular_momentum_scale (see the PhysicsParams docstring / docs)
     physics.w_track_root_angular: 300.0  # PhysicsParams.w_track_root_angular (see the PhysicsParams docstring / docs)

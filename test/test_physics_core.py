@@ -439,6 +439,34 @@ def test_initialisation_places_a_floating_flagged_estimate_on_the_floor(body, on
     assert abs(stage.contact_heights(stage.state[0])[0].min() - stage.params.floor_clearance_m) < 1e-9
 
 
+def test_failed_realised_grf_solve_keeps_the_first_forces(body, monkeypatch):
+    """Step 5b's GRF solve failing (every second call of the GRF QP: the first call of each
+    sub-step is the one the motion needs) is counted and the sub-step publishes the
+    first forces; no fallback, the motion is unchanged."""
+    q0 = body.neutral_q()
+    runs = {}
+    for fail in (False, True):
+        stage = PhysicsStage(body, PhysicsParams(output_force_cutoff_hz=0.0))
+        stage.reset(q0)
+        if fail:
+            qp = stage._grf_qp(8)   # standing on all four links: 8 loaded edge points
+            calls = {"n": 0}
+            real = qp.solve
+
+            def solve():
+                calls["n"] += 1
+                return QPResult(False, "forced failure") if calls["n"] % 2 == 0 else real()
+            monkeypatch.setattr(qp, "solve", solve)
+        r = stage.step(q0, None, ContactState.all_contacts(), DT, False)
+        runs[fail] = r
+    ok, failed = runs[False], runs[True]
+    assert failed.solver_status == "ok" and failed.fallback is None
+    assert failed.counters["grf_realised_failed"] == failed.substeps and ok.counters["grf_realised_failed"] == 0
+    np.testing.assert_allclose(failed.q, ok.q, atol=1e-12)
+    assert np.all(np.isfinite(failed.foot_force_world_N))
+    assert failed.foot_force_world_N.sum(axis=0)[2] == pytest.approx(_weight(body), rel=0.05)
+
+
 def test_qp_failure_falls_back_to_passthrough(body, stage, monkeypatch):
     q0 = body.neutral_q()
     stage.reset(q0)
@@ -651,8 +679,8 @@ def test_mujoco_standing_grf_per_foot_with_exact_kinematics():
     """Exact MuJoCo kinematics and contact labels of quiet standing (bench.sim stand_sway,
     small subject; simulated once and cached in bench/data/scenarios): the per-foot GRF of
     the raw frame means matches MuJoCo's within 3 % BW (RMSE over stance frames). Without
-    ``grf_demand_planted`` the PD demand's slide of the planted feet (within the sliding
-    allowance) moves the load between the feet: > 4 % BW."""
+    ``grf_from_realised`` the published forces are those of the desired accelerations,
+    which the planted feet do not let happen: the load moves between the feet, > 4 % BW."""
     from bench.sim import generate_to_file, load
     from mocap_nodes.core import metrics
     rec = load(generate_to_file("stand_sway", "small", 0, out_dir="bench/data/scenarios"))
@@ -661,10 +689,35 @@ def test_mujoco_standing_grf_per_foot_with_exact_kinematics():
     Q, V = np.asarray(rec["q"], float), np.asarray(rec["v"], float)
     labels = np.asarray(rec["contact_labels"], float)
     err = {}
-    for planted in (True, False):
-        stage = PhysicsStage(body, PhysicsParams(grf_demand_planted=planted))
+    for realised in (True, False):
+        stage = PhysicsStage(body, PhysicsParams(grf_from_realised=realised))
         raw = np.array([stage.step(Q[k], V[k], ContactState(labels[k]), 1.0 / float(rec["fps"]), False)
                         .foot_force_raw_world_N for k in range(len(Q))])
-        err[planted] = metrics.grf_rmse(raw, np.asarray(rec["foot_force_world"], float), rec["mass_kg"]).total_pct_bw
+        err[realised] = metrics.grf_rmse(raw, np.asarray(rec["foot_force_world"], float), rec["mass_kg"]).total_pct_bw
     assert err[True] < 3.0, err
     assert err[False] > 4.0, err
+
+
+@pytest.mark.parametrize("realised", [True, False])
+def test_unreachable_knee_targets_keep_the_cop_under_the_com(body, realised):
+    """Both knee targets 3 deg more bent than the planted feet and the root target allow: the
+    body stays still, so its forces must put the CoP under the CoM and carry the weight. The
+    forces of the realised motion (``grf_from_realised``) do; those of the desired
+    accelerations (False) put the CoP centimetres away."""
+    model, _ = body.pinocchio
+    q0 = body.neutral_q()
+    q = q0.copy()
+    for side in "lr":
+        q[_iq(body, f"{side}_knee_flexion")] += math.radians(3.0)
+    stage = PhysicsStage(body, PhysicsParams(grf_from_realised=realised, output_force_cutoff_hz=0.0))
+    stage.reset(q0)
+    for _ in range(60):
+        r = stage.step(q, None, ContactState.all_contacts(), 1 / 30, stationary=False)
+    assert r.solver_status == "ok" and np.abs(r.v).max() < 1e-3      # at rest
+    offset = np.linalg.norm(r.cop_world_m[:2] - r.com_world_m[:2])
+    if realised:
+        assert offset < 0.005
+        assert np.linalg.norm(r.root_residual_wrench[:3]) < 0.01 * _weight(body)
+        assert r.contact_force_world_N.sum(axis=0)[2] == pytest.approx(_weight(body), rel=0.01)
+    else:
+        assert offset > 0.02

@@ -204,18 +204,17 @@ class PhysicsParams:
         that contact forces would add to make the active points respect the pose QP's
         velocity bounds (Gauss' principle); False = qdd_des as printed. Addition: without
         it each frame's first sub-step shows large root-residual spikes.
-      grf_demand_planted = True: ... and for that projection the tangential (t, b) bounds
-        of the loaded links are narrowed to the velocity in [lo, hi] closest to zero: the
-        forces balance the motion with the loaded feet not sliding, not the part of the PD
-        demand that would slide them within the pose QP's allowance (sliding sigma,
-        drift). A joint target that planted feet cannot reach (a monocular target, or a
-        MuJoCo foot 1 mm in the floor) otherwise turns into a wrench demand: a standing
-        pose at rest put its CoP 6 cm from under its CoM (walk__small's last second, exact
-        MuJoCo kinematics and contacts). The normal rows keep their bounds (narrowing them
-        too biased the mean vertical force of a standing body with a jittering target by
-        18 % BW). Addition. Exact kinematics and contacts, per-foot GRF RMSE unfiltered,
-        False -> True: stand_sway small 6.2 -> 1.6, walk small / large 20.2 / 21.9 ->
-        16.2 / 17.7 % BW; bench physics: see docs/physics.md.
+      grf_from_realised = True: after the pose QP, eq. 3.6 is solved once more at the
+        accelerations the pose QP realised, and those forces are the published ones (and
+        give the joint torques and the root residual); the motion is the one solved with
+        the first forces. Addition: the first forces balance the *desired* accelerations,
+        which planted feet and the root tracking may not let happen (a standing body whose
+        knee targets it cannot reach stays still, but those forces put its CoP 4-5 cm from
+        under its CoM, the root residual moment making up the difference). One more GRF
+        solve per sub-step (Stage III ~11 % slower). Exact MuJoCo kinematics and contact
+        labels, per-foot GRF unfiltered, False -> True: stand_sway small 6.2 -> 1.0, walk
+        small / large 20.2 / 21.9 -> 14.7 / 16.1 % BW, root residual force ~0; bench
+        physics: see docs/physics.md.
     Pose correction (3.4.3.1):
       pose_correction = True; lean_rate = 10 (theta / 10 per frame);
       lean_done_rad = 0.05 [rad]: "theta already very small" (no value given) -> start
@@ -327,7 +326,7 @@ class PhysicsParams:
     w_tau_root_moment: Optional[float] = 3e-3
     grf_regularisation: float = 1e-5
     grf_contact_consistent: bool = True
-    grf_demand_planted: bool = True
+    grf_from_realised: bool = True
     grf_moment_weight: Optional[float] = None
     grf_temporal_weight: float = 0.0
     grf_angular_momentum_scale: float = 1.0
@@ -395,7 +394,7 @@ class PhysicsParams:
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError(f"qp_solver: expected one of {QP_SOLVERS}, got {self.qp_solver!r}")
         for name in ("nonpenetration_all_points", "pose_correction", "feedforward_acceleration",
-                     "grf_contact_consistent", "grf_demand_planted", "grf_touching_only"):
+                     "grf_contact_consistent", "grf_from_realised", "grf_touching_only"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name}: expected a bool, got {getattr(self, name)!r}")
         return self
@@ -540,7 +539,7 @@ COUNTER_KEYS = ("frames", "init", "reinit_stamp_backwards", "reinit_time_jump",
                 "reinit_after_hold", "hold_nonfinite_input", "hold_low_confidence",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
-                "extra_contacts_dropped")
+                "extra_contacts_dropped", "grf_realised_failed")
 
 
 class PhysicsStage:
@@ -608,7 +607,6 @@ class PhysicsStage:
         for k in (2, 4, 6, 8):  # the sole points' usual counts: no solver set-up mid-sequence
             self._grf_qp(k)
         self._edge_sign = np.array([1.0, -1.0])[None, :, None]
-        self._tan_rows: dict[int, np.ndarray] = {}
         self._w_track = np.ones(self.nv)  # tracking weights of eq. 3.9 per DoF
         self._w_track[:3] = p.w_track_root_linear
         self._w_track[3:6] = p.w_track_root_angular
@@ -1024,21 +1022,20 @@ class PhysicsStage:
             if any_loaded:
                 qdd_grf = qdd_des
                 if p.grf_contact_consistent:
-                    lo_g, hi_g = lo[row_active], hi[row_active]
-                    if p.grf_demand_planted:  # loaded links do not slide (as far as the bounds allow)
-                        tan = self._tangential_rows(slots)[row_active]
-                        z = np.minimum(np.maximum(0.0, lo_g), hi_g)
-                        lo_g, hi_g = np.where(tan, z, lo_g), np.where(tan, z, hi_g)
                     qdd_grf = self._contact_consistent(q, M, rows[row_active], r0[row_active], qdd_des,
-                                                       lo_g, hi_g, phi)
+                                                       lo[row_active], hi[row_active], phi)
                 cols = self._loaded_columns(pt_active)  # the loaded points' force components
                 grf = self._grf_qp(len(cols) // 3)
-                if p.grf_angular_momentum_scale == 1.0:
-                    A6 = J_edge_flat[cols, :6].T  # (6, 3 k): J_1^T R per loaded point
-                    b6 = M[:6] @ qdd_grf + h_nle[:6]
-                else:
-                    A6, b6 = self._centroidal_rows(q, v, qdd_grf, P_pts, R_pl if R_pts is None else R_pts)
-                    A6 = A6[:, cols]
+                R_grf = R_pl if R_pts is None else R_pts
+
+                def wrench_rows(qdd_w):
+                    """(A6 (6, 3 k), b6 (6,)) of eq. 3.6 for the accelerations ``qdd_w``."""
+                    if p.grf_angular_momentum_scale == 1.0:
+                        return J_edge_flat[cols, :6].T, M[:6] @ qdd_w + h_nle[:6]  # J_1^T R per point
+                    A, b = self._centroidal_rows(q, v, qdd_w, P_pts, R_grf)
+                    return A[:, cols], b
+
+                A6, b6 = wrench_rows(qdd_grf)
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
                 grf.H.flat[::len(cols) + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
@@ -1066,6 +1063,20 @@ class PhysicsStage:
                 status = f"pose_failed: {res.status}"
                 break
             qdd = pose.x.copy()
+            if any_loaded and p.grf_from_realised:
+                # the forces of the motion the pose QP realised: eq. 3.6 again at its qdd (the
+                # same QP, only the linear term changes); they give the published forces,
+                # joint torques and root residual, the motion stays as solved
+                A6, b6 = wrench_rows(qdd)
+                grf.g[:] = -2.0 * ((A6 * self._grf_row_w[:, None]).T @ b6 + p.grf_temporal_weight * lam_prev[cols])
+                res = grf.solve()
+                if res.success:
+                    lam = np.zeros(3 * n_pts)
+                    lam[cols] = grf.x
+                    lam_prev = lam
+                    JtL = lam @ J_edge_flat
+                else:  # keep the first forces (the motion was solved with them)
+                    self.counters["grf_realised_failed"] += 1
             tau_sum += M @ qdd + h_nle - JtL
             lam_sum += lam.reshape(n_pts, 3)
             # --- semi-implicit Euler (eq. 3.1)
@@ -1162,15 +1173,6 @@ class PhysicsStage:
         A[:3] = R.transpose(1, 0, 2)
         A[3:] = np.matmul(skew(P_world - c), R).transpose(1, 0, 2)
         return A.reshape(6, -1), b
-
-    def _tangential_rows(self, slots: int) -> np.ndarray:
-        """(N_ROWS + 3 slots,) bool: the tangential (t, b) rows among the velocity rows of
-        the sole links (t, b, n, n each) and the scene-contact slots (t, b, n each)."""
-        m = self._tan_rows.get(slots)
-        if m is None:
-            m = np.concatenate([np.tile([True, True, False, False], N_CONTACTS), np.tile([True, True, False], slots)])
-            self._tan_rows[slots] = m
-        return m
 
     def _contact_consistent(self, q, M, rows, r0, qdd_des, lo, hi, phi) -> np.ndarray:
         """qdd_des plus the acceleration that contact forces along the active velocity
