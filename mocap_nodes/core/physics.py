@@ -1027,15 +1027,12 @@ class PhysicsStage:
                 cols = self._loaded_columns(pt_active)  # the loaded points' force components
                 grf = self._grf_qp(len(cols) // 3)
                 R_grf = R_pl if R_pts is None else R_pts
-
-                def wrench_rows(qdd_w):
-                    """(A6 (6, 3 k), b6 (6,)) of eq. 3.6 for the accelerations ``qdd_w``."""
-                    if p.grf_angular_momentum_scale == 1.0:
-                        return J_edge_flat[cols, :6].T, M[:6] @ qdd_w + h_nle[:6]  # J_1^T R per point
-                    A, b = self._centroidal_rows(q, v, qdd_w, P_pts, R_grf)
-                    return A[:, cols], b
-
-                A6, b6 = wrench_rows(qdd_grf)
+                if p.grf_angular_momentum_scale == 1.0:
+                    A6 = J_edge_flat[cols, :6].T  # (6, 3 k): J_1^T R per loaded point
+                    b6 = M[:6] @ qdd_grf + h_nle[:6]
+                else:
+                    A6, b6 = self._centroidal_rows(q, v, qdd_grf, P_pts, R_grf)
+                    A6 = A6[:, cols]
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
                 grf.H.flat[::len(cols) + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
@@ -1065,10 +1062,11 @@ class PhysicsStage:
             qdd = pose.x.copy()
             if any_loaded and p.grf_from_realised:
                 # the forces of the motion the pose QP realised: eq. 3.6 again at its qdd (the
-                # same QP, only the linear term changes); they give the published forces,
-                # joint torques and root residual, the motion stays as solved
-                A6, b6 = wrench_rows(qdd)
-                grf.g[:] = -2.0 * ((A6 * self._grf_row_w[:, None]).T @ b6 + p.grf_temporal_weight * lam_prev[cols])
+                # same QP and rows A6, only the target b6 changes); they give the published
+                # forces, joint torques and root residual, the motion stays as solved
+                b6 = (M[:6] @ qdd + h_nle[:6] if p.grf_angular_momentum_scale == 1.0
+                      else self._centroidal_rows(q, v, qdd, P_pts, R_grf)[1])
+                grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev[cols])
                 res = grf.solve()
                 if res.success:
                     lam = np.zeros(3 * n_pts)
