@@ -86,6 +86,7 @@ physics_node:
     physics.grf_contact_consistent: true  # PhysicsParams.grf_contact_consistent (see the PhysicsParams docstring / docs)
     physics.grf_from_realised: true  # PhysicsParams.grf_from_realised (see the PhysicsParams docstring / docs)
     physics.grf_temporal_weight: 0.0  # PhysicsParams.grf_temporal_weight (see the PhysicsParams docstring / docs)
+    physics.grf_split_prior_weight: 0.001  # PhysicsParams.grf_split_prior_weight (see the PhysicsParams docstring / docs)
     physics.grf_angular_momentum_scale: 1.0  # PhysicsParams.grf_angular_momentum_scale (see the PhysicsParams docstring / docs)
     physics.w_track_root_angular: 300.0  # PhysicsParams.w_track_root_angular (see the PhysicsParams docstring / docs)
     physics.w_track_root_linear: 1000.0  # PhysicsParams.w_track_root_linear (see the PhysicsParams docstring / docs)

@@ -679,8 +679,9 @@ def test_mujoco_standing_grf_per_foot_with_exact_kinematics():
     """Exact MuJoCo kinematics and contact labels of quiet standing (bench.sim stand_sway,
     small subject; simulated once and cached in bench/data/scenarios): the per-foot GRF of
     the raw frame means matches MuJoCo's within 3 % BW (RMSE over stance frames). Without
-    ``grf_from_realised`` the published forces are those of the desired accelerations,
-    which the planted feet do not let happen: the load moves between the feet, > 4 % BW."""
+    ``grf_from_realised`` (and without the split prior, which would hide it) the published
+    forces are those of the desired accelerations, which the planted feet do not let
+    happen: the load moves between the feet, > 4 % BW."""
     from bench.sim import generate_to_file, load
     from mocap_nodes.core import metrics
     rec = load(generate_to_file("stand_sway", "small", 0, out_dir="bench/data/scenarios"))
@@ -690,7 +691,9 @@ def test_mujoco_standing_grf_per_foot_with_exact_kinematics():
     labels = np.asarray(rec["contact_labels"], float)
     err = {}
     for realised in (True, False):
-        stage = PhysicsStage(body, PhysicsParams(grf_from_realised=realised))
+        stage = PhysicsStage(body, PhysicsParams(grf_from_realised=realised,
+                                                 grf_split_prior_weight=PhysicsParams().grf_split_prior_weight
+                                                 if realised else 0.0))
         raw = np.array([stage.step(Q[k], V[k], ContactState(labels[k]), 1.0 / float(rec["fps"]), False)
                         .foot_force_raw_world_N for k in range(len(Q))])
         err[realised] = metrics.grf_rmse(raw, np.asarray(rec["foot_force_world"], float), rec["mass_kg"]).total_pct_bw
@@ -721,3 +724,32 @@ def test_unreachable_knee_targets_keep_the_cop_under_the_com(body, realised):
         assert r.contact_force_world_N.sum(axis=0)[2] == pytest.approx(_weight(body), rel=0.01)
     else:
         assert offset > 0.02
+
+
+@pytest.mark.parametrize("weight", [0.0, 1e-3])
+def test_double_support_split_prior_follows_the_lever_rule(body, weight):
+    """Trunk bent 20 deg sideways, both feet planted, at rest: eq. 3.6 fixes the CoP under the
+    CoM but not how the two feet share the load (each foot's CoP may move across its sole).
+    With ``grf_split_prior_weight`` the share is the lever rule of the CoM between the soles'
+    centres; the CoP, the body weight and the root residual are the same with and without."""
+    q = body.neutral_q()
+    for name in ("lumbar_lateral", "thoracic_lateral"):
+        q[_iq(body, name)] += math.radians(10.0)
+    stage = PhysicsStage(body, PhysicsParams(grf_split_prior_weight=weight, output_force_cutoff_hz=0.0))
+    stage.reset(q)
+    for _ in range(40):
+        r = stage.step(q, None, ContactState.all_contacts(), 1 / 30, stationary=True)
+    assert r.solver_status == "ok" and np.abs(r.v).max() < 1e-3
+    assert r.contact_force_world_N.sum(axis=0)[2] == pytest.approx(_weight(body), rel=0.01)
+    np.testing.assert_allclose(r.cop_world_m[:2], r.com_world_m[:2], atol=5e-3)
+    assert np.linalg.norm(r.root_residual_wrench[:3]) < 0.01 * _weight(body)
+    soles = _contact_points(body, r.q)[:, :2]
+    c_l, c_r = soles[0:2].mean(axis=0), soles[2:4].mean(axis=0)
+    d = c_r - c_l
+    share_lever = float(np.dot(r.com_world_m[:2] - c_l, d) / (d @ d))
+    share = r.foot_force_world_N[1, 2] / r.foot_force_world_N[:, 2].sum()
+    assert abs(share_lever - 0.5) > 0.1        # the lean moves the CoM well off the middle
+    if weight > 0.0:
+        assert share == pytest.approx(share_lever, abs=0.02)
+    else:
+        assert abs(share - share_lever) > 0.02  # min-norm split (0.63 vs 0.67): another static answer

@@ -194,6 +194,16 @@ class PhysicsParams:
         it puts into the PD loop costs tracking: bench physics w_s = 1: GRF RMSE 52 -> 36 %
         BW, MPJPE 75.6 -> 86.4 mm; w_s = 100: MPJPE 108 mm. Off. (A first-order low-pass
         of eq. 3.6's target wrench, 3 Hz, was worse still: oscillation, e_smooth 26 mm.)
+      grf_split_prior_weight = 1e-3 [1/N^2]: weight of a load-distribution prior added to
+        eq. 3.6 while both feet carry force: w ((1 - s) F_R - s F_L)^2 on the feet's normal
+        forces, s = the right foot's quasi-static share, the lever rule of the CoM's floor
+        projection between the two loaded soles' centres. Addition: eq. 3.6 fixes the total
+        wrench, not how double support divides it (each foot's CoP may move within its
+        sole), and from monocular input the dynamic moment rows that decide it are noisy.
+        0 = off. bench physics (2026-12-20): per-foot GRF 23.4 -> 19.6 % BW (stand / squat
+        / lift: 3-6 % BW better each; walking 36.8 -> 36.6), root residual force unchanged;
+        with exact MuJoCo kinematics (double support in gait is not quasi-static) walking
+        14.7 / 16.1 -> 15.0 / 16.6, standing 1.0 -> 1.5 % BW (docs/physics.md).
       grf_moment_weight = None: weight of the moment rows of eq. 3.6 relative to the force
         rows; None = w_tau_root_moment / w_tau_root (the pose QP's ratio), 1 = as printed.
         (Lower ratios, or a larger grf_regularisation, split the load more evenly and lower
@@ -329,6 +339,7 @@ class PhysicsParams:
     grf_from_realised: bool = True
     grf_moment_weight: Optional[float] = None
     grf_temporal_weight: float = 0.0
+    grf_split_prior_weight: float = 1e-3
     grf_angular_momentum_scale: float = 1.0
     w_track_root_angular: float = 300.0
     w_track_root_linear: float = 1000.0
@@ -364,6 +375,7 @@ class PhysicsParams:
                      "floor_collision_margin_m", "friction_mu", "sliding_sigma_mps",
                      "w_tau_joint", "grf_regularisation", "contact_force_threshold_N",
                      "floor_clearance_m", "sliding_height_m", "grf_temporal_weight",
+                     "grf_split_prior_weight",
                      "liftoff_target_speed_mps", "penetration_recovery_max_mps",
                      "pose_correction_margin_m", "contact_drift_rate_hz", "grf_angular_momentum_scale",
                      "contact_drift_max_mps", "contact_drift_deadband_m", "output_force_cutoff_hz"):
@@ -573,6 +585,7 @@ class PhysicsStage:
         self._geo_T = np.empty((N_CONTACTS, 4, 4))
         self._zero_tb = np.zeros((N_CONTACTS, 2))  # no drift
         self._balance_eval: Optional[tuple[np.ndarray, np.ndarray]] = None  # (q, contact positions)
+        self._split_cache: dict = {}  # pt_active pattern -> _split_prior_row constants
         self._columns_cache: dict[bytes, np.ndarray] = {}
         p = self.params
         self._kp = np.full(self.nv, p.kp_joint)
@@ -1036,6 +1049,14 @@ class PhysicsStage:
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
                 grf.H.flat[::len(cols) + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
+                if p.grf_split_prior_weight > 0.0:
+                    # CoM from the composite inertia of the whole body (the free-flyer block of
+                    # M, root frame: M[:3, 3:6] = -m [c]x), no extra kinematics pass
+                    S = M[:3, 3:6] / M[0, 0]
+                    com_w = data.oMi[1].act(np.array([S[1, 2], -S[0, 2], S[0, 1]]))
+                    a_split = self._split_prior_row(com_w, P_pts, pt_active, cols)
+                    if a_split is not None:
+                        grf.H[:] += 2.0 * p.grf_split_prior_weight * np.outer(a_split, a_split)
                 grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev[cols])
                 res = grf.solve()
                 if not res.success:
@@ -1111,6 +1132,34 @@ class PhysicsStage:
             res.extra_contact_points_world_m = np.array(
                 [self.data.oMf[f].act(extra.p_link[i]) for i, f in enumerate(extra.fid)])
         return res
+
+    def _split_prior_row(self, com_world_m, P_pts, pt_active, cols) -> Optional[np.ndarray]:
+        """Row a (3 k,) over the loaded force components ``cols`` (contact axes; sole
+        points first, ``P_pts`` [m, world]) with a @ lambda = (1 - s) F_R,n - s F_L,n [N],
+        s = the right foot's quasi-static share in [0, 1] (lever rule of the floor
+        projection of ``com_world_m`` (3,) between the loaded sole points' centres of each
+        foot); None unless both feet carry force (PhysicsParams.grf_split_prior_weight)."""
+        key = pt_active.tobytes()
+        pattern = self._split_cache.get(key)
+        if pattern is None:
+            if len(self._split_cache) >= 1024:
+                self._split_cache.clear()
+            left, right = pt_active[0:4], pt_active[4:N_POINTS]  # points 0-3 left foot, 4-7 right
+            if left.any() and right.any():
+                k = cols[2::3] // 3  # point index of each loaded point's normal component
+                a_l, a_r = np.zeros(len(cols)), np.zeros(len(cols))
+                a_l[2::3], a_r[2::3] = k < 4, (k >= 4) & (k < N_POINTS)
+                pattern = (left / left.sum(), right / right.sum(), a_l + a_r, a_r)
+            self._split_cache[key] = pattern
+        if pattern is None:
+            return None
+        w_l, w_r, a_both, a_r = pattern
+        c_l = w_l @ P_pts[0:4]
+        axes = self.plane.R_world_plane[:, :2]
+        d = (w_r @ P_pts[4:N_POINTS] - c_l) @ axes
+        share = float((com_world_m - c_l) @ axes @ d) / max(float(d @ d), 1e-9)
+        share = min(max(share, 0.0), 1.0)
+        return a_r - share * a_both
 
     def _contact_geometry(self) -> "_ContactGeometry":
         """Contact links at the configuration of the last forward kinematics / joint
