@@ -585,8 +585,7 @@ class PhysicsStage:
         self._geo_T = np.empty((N_CONTACTS, 4, 4))
         self._zero_tb = np.zeros((N_CONTACTS, 2))  # no drift
         self._balance_eval: Optional[tuple[np.ndarray, np.ndarray]] = None  # (q, contact positions)
-        self._split_cache: dict = {}  # pt_active pattern -> _split_prior_row constants
-        self._columns_cache: dict[bytes, np.ndarray] = {}
+        self._columns_cache: dict[bytes, tuple] = {}  # pt_active pattern -> _loaded_columns
         p = self.params
         self._kp = np.full(self.nv, p.kp_joint)
         self._kd = np.full(self.nv, p.kd_joint)
@@ -685,17 +684,25 @@ class PhysicsStage:
             self._grf_qps[n_loaded] = qp
         return qp
 
-    def _loaded_columns(self, pt_active: np.ndarray) -> np.ndarray:
-        """Force-vector indices (3 k,) of the loaded points ``pt_active`` (n_pts,), cached
-        per pattern."""
+    def _loaded_columns(self, pt_active: np.ndarray) -> tuple[np.ndarray, Optional[tuple]]:
+        """Force-vector indices (3 k,) of the loaded points ``pt_active`` (n_pts,) and the
+        constant part of :meth:`_split_prior_row` for them (None unless both feet carry
+        force), cached per pattern."""
         key = pt_active.tobytes()
-        idx = self._columns_cache.get(key)
-        if idx is None:
+        entry = self._columns_cache.get(key)
+        if entry is None:
             if len(self._columns_cache) >= 1024:  # many scene contact slots: stay bounded
                 self._columns_cache.clear()
             pts = np.flatnonzero(pt_active)
-            idx = self._columns_cache[key] = (3 * pts[:, None] + np.arange(3)).ravel()
-        return idx
+            idx = (3 * pts[:, None] + np.arange(3)).ravel()
+            split = None
+            left, right = pt_active[0:4], pt_active[4:N_POINTS]  # points 0-3 left foot, 4-7 right
+            if left.any() and right.any():
+                a_l, a_r = np.zeros(len(idx)), np.zeros(len(idx))  # normal components per foot
+                a_l[2::3], a_r[2::3] = pts < 4, (pts >= 4) & (pts < N_POINTS)
+                split = (left / left.sum(), right / right.sum(), a_l + a_r, a_r)
+            entry = self._columns_cache[key] = (idx, split)
+        return entry
 
     def _clear_state(self) -> None:
         self._q = None
@@ -1037,7 +1044,7 @@ class PhysicsStage:
                 if p.grf_contact_consistent:
                     qdd_grf = self._contact_consistent(q, M, rows[row_active], r0[row_active], qdd_des,
                                                        lo[row_active], hi[row_active], phi)
-                cols = self._loaded_columns(pt_active)  # the loaded points' force components
+                cols, split = self._loaded_columns(pt_active)  # the loaded points' force components
                 grf = self._grf_qp(len(cols) // 3)
                 R_grf = R_pl if R_pts is None else R_pts
                 if p.grf_angular_momentum_scale == 1.0:
@@ -1049,14 +1056,13 @@ class PhysicsStage:
                 WA = A6 * self._grf_row_w[:, None]  # row weights: force rows 1, moment rows r
                 grf.H[:] = 2.0 * (A6.T @ WA)
                 grf.H.flat[::len(cols) + 1] += 2.0 * (p.grf_regularisation + p.grf_temporal_weight)
-                if p.grf_split_prior_weight > 0.0:
+                if p.grf_split_prior_weight > 0.0 and split is not None:
                     # CoM from the composite inertia of the whole body (the free-flyer block of
                     # M, root frame: M[:3, 3:6] = -m [c]x), no extra kinematics pass
                     S = M[:3, 3:6] / M[0, 0]
                     com_w = data.oMi[1].act(np.array([S[1, 2], -S[0, 2], S[0, 1]]))
-                    a_split = self._split_prior_row(com_w, P_pts, pt_active, cols)
-                    if a_split is not None:
-                        grf.H[:] += 2.0 * p.grf_split_prior_weight * np.outer(a_split, a_split)
+                    a_split = self._split_prior_row(com_w, P_pts, split)
+                    grf.H[:] += 2.0 * p.grf_split_prior_weight * np.outer(a_split, a_split)
                 grf.g[:] = -2.0 * (WA.T @ b6 + p.grf_temporal_weight * lam_prev[cols])
                 res = grf.solve()
                 if not res.success:
@@ -1133,33 +1139,18 @@ class PhysicsStage:
                 [self.data.oMf[f].act(extra.p_link[i]) for i, f in enumerate(extra.fid)])
         return res
 
-    def _split_prior_row(self, com_world_m, P_pts, pt_active, cols) -> Optional[np.ndarray]:
-        """Row a (3 k,) over the loaded force components ``cols`` (contact axes; sole
-        points first, ``P_pts`` [m, world]) with a @ lambda = (1 - s) F_R,n - s F_L,n [N],
-        s = the right foot's quasi-static share in [0, 1] (lever rule of the floor
-        projection of ``com_world_m`` (3,) between the loaded sole points' centres of each
-        foot); None unless both feet carry force (PhysicsParams.grf_split_prior_weight)."""
-        key = pt_active.tobytes()
-        pattern = self._split_cache.get(key)
-        if pattern is None:
-            if len(self._split_cache) >= 1024:
-                self._split_cache.clear()
-            left, right = pt_active[0:4], pt_active[4:N_POINTS]  # points 0-3 left foot, 4-7 right
-            if left.any() and right.any():
-                k = cols[2::3] // 3  # point index of each loaded point's normal component
-                a_l, a_r = np.zeros(len(cols)), np.zeros(len(cols))
-                a_l[2::3], a_r[2::3] = k < 4, (k >= 4) & (k < N_POINTS)
-                pattern = (left / left.sum(), right / right.sum(), a_l + a_r, a_r)
-            self._split_cache[key] = pattern
-        if pattern is None:
-            return None
-        w_l, w_r, a_both, a_r = pattern
+    def _split_prior_row(self, com_world_m: np.ndarray, P_pts: np.ndarray, split: tuple) -> np.ndarray:
+        """Row a (3 k,) over the loaded force components (contact axes) with a @ lambda =
+        (1 - s) F_R,n - s F_L,n [N], s = the right foot's quasi-static share in [0, 1]: the
+        lever rule of the floor projection of ``com_world_m`` (3,) between the loaded sole
+        points' centres of each foot (``P_pts`` [m, world], sole points first; ``split``
+        from :meth:`_loaded_columns`; PhysicsParams.grf_split_prior_weight)."""
+        w_l, w_r, a_both, a_r = split
         c_l = w_l @ P_pts[0:4]
         axes = self.plane.R_world_plane[:, :2]
         d = (w_r @ P_pts[4:N_POINTS] - c_l) @ axes
         share = float((com_world_m - c_l) @ axes @ d) / max(float(d @ d), 1e-9)
-        share = min(max(share, 0.0), 1.0)
-        return a_r - share * a_both
+        return a_r - min(max(share, 0.0), 1.0) * a_both
 
     def _contact_geometry(self) -> "_ContactGeometry":
         """Contact links at the configuration of the last forward kinematics / joint
