@@ -340,21 +340,24 @@ def static_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params:
 
 
 def lift_mask(frames: Sequence[MassFrame], params: MassParams,
-              hold: Optional[np.ndarray] = None) -> np.ndarray:
+              hold: Optional[np.ndarray] = None, static: Optional[np.ndarray] = None) -> np.ndarray:
     """(N,) bool: the carried frames of the lift - before the first frame of the hold
     (:func:`hold_mask`; no hold yet: every frame so far) and not static. Frames after the
     hold are left out: during a put-down the object may already rest on its support while
-    the hands are still on it."""
-    h = hold_mask(frames, params) if hold is None else np.asarray(hold, bool)
+    the hands are still on it. ``static`` (N,) bool: :func:`static_mask`, if already known."""
+    if static is None:
+        static = static_mask(frames, params)
+    h = hold_mask(frames, params, static) if hold is None else np.asarray(hold, bool)
     end = int(np.argmax(h)) if h.any() else len(frames)
-    out = ~static_mask(frames, params)
+    out = ~np.asarray(static, bool)
     out[end:] = False
     return out
 
 
 def dynamic_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassParams,
                         hold: Optional[np.ndarray] = None,
-                        reference: Optional[CopReference] = None) -> CueEstimate:
+                        reference: Optional[CopReference] = None,
+                        static: Optional[np.ndarray] = None) -> CueEstimate:
     """The balance of :func:`static_balance_cue` during the lift (:func:`lift_mask`), in
     its dynamic (ZMP) form: the hand wrench ``m (g + a_obj)`` at the object and the body's
     ``m_body (g + a_com)`` at its CoM must put the zero-moment point on the CoP (measured,
@@ -365,8 +368,9 @@ def dynamic_balance_cue(frames: Sequence[MassFrame], body_mass_kg: float, params
     the tracked positions: with a monocular body estimate their noise dominates (see
     docs/mass.md: off by default, ``use_dynamic_balance``). The lift shares the CoP
     reference with the hold, so its errors are not independent of the static cue's.
-    ``hold`` (N,) bool: the hold whose first frame ends the lift (default :func:`hold_mask`)."""
-    st = lift_mask(frames, params, hold)
+    ``hold`` (N,) bool: the hold whose first frame ends the lift (default :func:`hold_mask`);
+    ``static`` (N,) bool: :func:`static_mask`, if already known."""
+    st = lift_mask(frames, params, hold, static)
     return _balance_cue("dynamic_balance", frames, body_mass_kg, params, st, reference,
                         True, params.min_lift_s, "no lift long enough", residual_sigma=True)
 
@@ -548,7 +552,8 @@ def static_mask(frames: Sequence[MassFrame], params: MassParams,
     return out
 
 
-def hold_mask(frames: Sequence[MassFrame], params: MassParams) -> np.ndarray:
+def hold_mask(frames: Sequence[MassFrame], params: MassParams,
+              static: Optional[np.ndarray] = None) -> np.ndarray:
     """(N,) bool: the longest contiguous run of :func:`static_mask` frames - the hold itself,
     not the brief stops while the object is put down (then often resting on its support
     while the hands are still on it) - restricted to the frames whose object height is
@@ -556,8 +561,9 @@ def hold_mask(frames: Sequence[MassFrame], params: MassParams) -> np.ndarray:
     Non-static gaps of at most ``hold_gap_s`` inside a run are bridged (and kept out of
     the hold): a monocular body CoM or object track crosses the speed threshold for a few
     frames at a time in a still hold, which would otherwise cut the hold into pieces and
-    leave the put-down as the longest one."""
-    st = static_mask(frames, params)
+    leave the put-down as the longest one. ``static`` (N,) bool: :func:`static_mask`, if
+    already known."""
+    st = static_mask(frames, params) if static is None else np.asarray(static, bool)
     dt = _dt(frames)
     gap = int(round(params.hold_gap_s / dt)) if dt > 0 else 0
     joined = st.copy()
@@ -713,11 +719,12 @@ class MassEstimator:
             raise InputValueError("frames: expected at least one MassFrame, got none")
         p = self.params
         cues = {}
-        hold = hold_mask(frames, p)
+        static = static_mask(frames, p)
+        hold = hold_mask(frames, p, static)
         if p.use_static_balance:
             cues["static_balance"] = static_balance_cue(frames, self.body_mass_kg, p, hold, reference)
         if p.use_dynamic_balance:
-            cues["dynamic_balance"] = dynamic_balance_cue(frames, self.body_mass_kg, p, hold, reference)
+            cues["dynamic_balance"] = dynamic_balance_cue(frames, self.body_mass_kg, p, hold, reference, static)
         if p.use_grf:
             cues["grf_load"] = grf_load_cue(frames, self.body_mass_kg, p, hold)
         feats = kinematic_features(frames, p)
