@@ -72,6 +72,7 @@ physics_node:
     physics.penetration_recovery_max_mps: 0.1  # PhysicsParams.penetration_recovery_max_mps (see the PhysicsParams docstring / docs)
     physics.liftoff_sigma_mps: 0.02  # PhysicsParams.liftoff_sigma_mps (see the PhysicsParams docstring / docs)
     physics.liftoff_target_speed_mps: 0.1  # PhysicsParams.liftoff_target_speed_mps (see the PhysicsParams docstring / docs)
+    physics.hold_contacts_when_stationary: true  # PhysicsParams.hold_contacts_when_stationary (see the PhysicsParams docstring / docs)
     physics.contact_target_speed_mps: 0.5  # PhysicsParams.contact_target_speed_mps (see the PhysicsParams docstring / docs)
     physics.sliding_height_m: 0.01  # PhysicsParams.sliding_height_m (see the PhysicsParams docstring / docs)
     physics.contact_drift_rate_hz: 8.0  # PhysicsParams.contact_drift_rate_hz (see the PhysicsParams docstring / docs)

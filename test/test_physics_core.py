@@ -753,3 +753,29 @@ def test_double_support_split_prior_follows_the_lever_rule(body, weight):
         assert share == pytest.approx(share_lever, abs=0.02)
     else:
         assert abs(share - share_lever) > 0.02  # min-norm split (0.63 vs 0.67): another static answer
+
+
+@pytest.mark.parametrize("stationary, hold, held", [(True, True, True), (True, False, False), (False, True, False)])
+def test_stationary_person_keeps_a_flagged_foot_planted(body, stationary, hold, held):
+    """All four contacts flagged while Stage I's target lifts the left heel 66 mm in 0.1 s (a
+    monocular glitch of a standing person's foot): with ``hold_contacts_when_stationary`` and
+    Stage II reporting the person stationary, the flagged heel stays on the floor (it may
+    separate at ``liftoff_sigma_mps`` only); otherwise its rising target frees it."""
+    q0 = body.neutral_q()
+    q1 = q0.copy()
+    q1[_iq(body, "l_knee_flexion")] += math.radians(40.0)
+    q1[_iq(body, "l_hip_flexion")] += math.radians(20.0)
+    stage = PhysicsStage(body, PhysicsParams(hold_contacts_when_stationary=hold))
+    stage.reset(q0)
+    for _ in range(20):
+        stage.step(q0, None, ContactState.all_contacts(), 1 / 30, stationary=stationary)
+    for k in range(10):
+        r = stage.step(q0 + min(1.0, (k + 1) / 3) * (q1 - q0), None, ContactState.all_contacts(), 1 / 30,
+                       stationary=stationary)
+    assert r.solver_status == "ok"
+    assert stage.contact_heights(q1)[0][0] > 0.06   # the target's heel
+    heel_m = stage.contact_heights(r.q)[0][0]
+    if held:
+        assert heel_m < 0.01
+    else:
+        assert heel_m > 0.04

@@ -165,6 +165,16 @@ class PhysicsParams:
         hopped and diverged: stand_sway MPJPE 381 vs 115 mm); the rising-target exception
         frees a foot that Stage II wrongly flags while the kinematics lift it (an
         unconditional cap glues it to the floor: MuJoCo walk MPJPE 96 mm).
+      hold_contacts_when_stationary = True: while Stage II reports the person stationary,
+        its contact flags outrank the target's foot motion: neither a rising target
+        (liftoff_target_speed_mps) nor a fast one (contact_target_speed_mps) frees a
+        flagged link (addition). A monocular glitch lifted a standing person's target heel
+        15 cm for 25 frames with all four links flagged, and the physics foot followed it.
+        bench physics (2026-12-20): MPJPE 48.68 -> 48.31 mm, root 42.93 -> 42.85, sliding
+        4.28 -> 3.48, MPE 4.93 -> 3.54, per-foot GRF 19.6 -> 17.9 % BW (walking 36.6 ->
+        32.8); better in each of five error draws. Cost: a swing foot that Stage II flags
+        in a slow walk (its "stationary" means root speed < 0.2 m/s) is held too (walk
+        large MPJPE 61.4 -> 65.0).
     QP weights (eq. 3.9 writes ||qdd - qdd_des|| + ||tau|| without weights):
       w_tau_joint = 1e-4 [1/(N m)^2 relative to (rad/s^2)^2]: joint torque regulariser;
         with weight 1 the character sags visibly (gravity torques ~100 N m dominate the
@@ -324,6 +334,7 @@ class PhysicsParams:
     penetration_recovery_max_mps: float = 0.1
     liftoff_sigma_mps: Optional[float] = 0.02
     liftoff_target_speed_mps: float = 0.1
+    hold_contacts_when_stationary: bool = True
     contact_target_speed_mps: Optional[float] = 0.5
     sliding_height_m: float = 0.01
     contact_drift_rate_hz: float = 8.0
@@ -406,7 +417,8 @@ class PhysicsParams:
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError(f"qp_solver: expected one of {QP_SOLVERS}, got {self.qp_solver!r}")
         for name in ("nonpenetration_all_points", "pose_correction", "feedforward_acceleration",
-                     "grf_contact_consistent", "grf_from_realised", "grf_touching_only"):
+                     "grf_contact_consistent", "grf_from_realised", "grf_touching_only",
+                     "hold_contacts_when_stationary"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name}: expected a bool, got {getattr(self, name)!r}")
         return self
@@ -850,7 +862,8 @@ class PhysicsStage:
             q_tgt, corrected = self._corrector.correct(q_kin, bool(stationary))
             if corrected:
                 c["pose_corrections"] += 1
-        return self._simulate(q_tgt, qd_kin, qdd_kin, flags, dt, corrected, fallback, extra)
+        hold = bool(stationary) and self.params.hold_contacts_when_stationary
+        return self._simulate(q_tgt, qd_kin, qdd_kin, flags, dt, corrected, fallback, extra, hold)
 
     def _prepare_extra(self, extra_contacts) -> Optional[_ExtraContacts]:
         """Validate scene contacts into arrays (None when there are none)."""
@@ -908,7 +921,8 @@ class PhysicsStage:
         return gap - self.params.floor_clearance_m, J, P
 
     # ----------------------------------------------------------------- the physics loop
-    def _simulate(self, q_tgt, v_tgt, a_tgt, flags, dt, corrected, fallback, extra=None) -> PhysicsResult:
+    def _simulate(self, q_tgt, v_tgt, a_tgt, flags, dt, corrected, fallback, extra=None,
+                  hold_flagged: bool = False) -> PhysicsResult:
         pin, model, data, p = self._pin, self.model, self.data, self.params
         if p.step_s is None:
             n = max(p.iterations, int(math.ceil(dt / p.max_step_s - 1e-9)))
@@ -948,11 +962,14 @@ class PhysicsStage:
             tb_lp = self._prev_tgt_tb + a * (tb_tgt - self._prev_tgt_tb)
             step_tb = tb_lp - self._prev_tgt_tb
             fast = np.sqrt(np.einsum("ij,ij->i", step_tb, step_tb)) / dt > p.contact_target_speed_mps
-            flags = flags & ~fast
+            if not hold_flagged:  # stationary: Stage II's contact outranks the target's motion
+                flags = flags & ~fast
             self._prev_tgt_tb = tb_lp
         rising = ((h_tgt - self._prev_tgt_h) / dt > p.liftoff_target_speed_mps
                   if self._prev_tgt_h is not None else np.zeros(N_CONTACTS, bool))
         self._prev_tgt_h = h_tgt
+        if hold_flagged:
+            rising[:] = False
         for _ in range(n):
             M = pin.crba(model, data, q)
             h_nle = pin.nonLinearEffects(model, data, q, v)
