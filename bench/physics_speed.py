@@ -6,7 +6,9 @@ Sequence (synthetic, deterministic, no dependency on generated data): the defaul
 (1.70 m, 70 kg) at 25 fps for 8 s: 2 s standing, 3 s of squats (feet kept planted by
 forward kinematics), a 0.4 s jump (contact flags off in flight), 2.6 s standing; the
 kinematic target carries seeded white noise (3 mm root, 0.3 deg joints) so the QPs see
-changing active sets. Contacts: all four flagged except in flight.
+changing active sets. Contacts: all four flagged except in flight. A camera 3.5 m in
+front at 1.4 m height is passed (``CAMERA_POSITION_WORLD_M``), so the lean prior's kinematics
+run as in the pipeline.
 
 Per solver in :data:`~mocap_nodes.core.physics_qp.QP_SOLVERS`, with default
 :class:`~mocap_nodes.core.physics.PhysicsParams` otherwise (n = 4 sub-steps per frame):
@@ -41,6 +43,7 @@ import numpy as np  # noqa: E402
 FPS = 25.0
 WARMUP = 25
 REPEATS = 3
+CAMERA_POSITION_WORLD_M = np.array([3.5, 0.0, 1.4])  # [m] world, for the lean prior
 
 
 def _sequence(body):
@@ -91,7 +94,7 @@ def _run_solver(body, solver: str, Q, F):
     contacts = [ContactState(f) for f in F]
     stage.reset(Q[0])
     for k in range(1, WARMUP):
-        stage.step(Q[k], None, contacts[k], dt, stationary=False)
+        stage.step(Q[k], None, contacts[k], dt, stationary=False, camera_position_world_m=CAMERA_POSITION_WORLD_M)
     state0 = stage.state
     best = None
     out = None
@@ -102,7 +105,8 @@ def _run_solver(body, solver: str, Q, F):
         c0 = time.process_time()
         for k in range(WARMUP, len(Q)):
             t0 = time.perf_counter()
-            r = stage.step(Q[k], None, contacts[k], dt, stationary=False)
+            r = stage.step(Q[k], None, contacts[k], dt, stationary=False,
+                           camera_position_world_m=CAMERA_POSITION_WORLD_M)
             times.append(time.perf_counter() - t0)
             qs.append(r.q)
             grf.append(r.contact_force_world_N.sum(axis=0))

@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from mocap_nodes.core.balance import FloorPlane, centre_of_pressure, support_polygon
+from mocap_nodes.core.balance import FloorPlane, LeanPrior, centre_of_pressure, support_polygon
 from mocap_nodes.core.body_model import G, build_body
 from mocap_nodes.core.errors import InputShapeError, ParameterError
 from mocap_nodes.core.physics import (COUNTER_KEYS, ContactState, PhysicsParams, PhysicsStage,
@@ -779,3 +779,143 @@ def test_stationary_person_keeps_a_flagged_foot_planted(body, stationary, hold, 
         assert heel_m < 0.01
     else:
         assert heel_m > 0.04
+
+
+# ----------------------------------------------------------------- lean prior
+def _leaned(body, q, axis, pivot, angle_rad):
+    R = pin.exp3(np.asarray(axis, float) * angle_rad)
+    T = pin.SE3(R, pivot - R @ pivot)
+    out = q.copy()
+    out[:7] = pin.SE3ToXYZQUAT(T * pin.XYZQUATToSE3(q[:7]))
+    return out
+
+
+def _com_offset_along(body, q, e):
+    """CoM minus sole-point centroid along the horizontal unit vector e [m]."""
+    model, _ = body.pinocchio
+    com = pin.centerOfMass(model, model.createData(), q)
+    c = _contact_points(body, q).mean(axis=0)
+    return float((com - c)[:2] @ e[:2])
+
+
+@pytest.mark.parametrize("camera", [(3.5, 0.0, 1.4), (0.5, -3.0, 2.2)])
+def test_lean_prior_removes_a_lean_the_camera_cannot_see(body, camera):
+    """A standing target leaned 4 deg away from the camera about its hips (the monocular
+    artefact): with the camera position the prior brings the CoM back over the middle of
+    the feet along the viewing direction; without it the target stays leaned."""
+    q0 = body.neutral_q()
+    cam = np.array(camera)
+    feet = _contact_points(body, q0).mean(axis=0)
+    e = feet - cam
+    e[2] = 0.0
+    e /= np.linalg.norm(e)
+    hips = q0[:3].copy()
+    leaned = _leaned(body, q0, np.cross([0.0, 0.0, 1.0], e), hips, math.radians(4.0))
+    assert _com_offset_along(body, leaned, e) > 0.05  # CoM 5+ cm behind the feet, seen from the camera
+    with_prior, without = PhysicsStage(body, PhysicsParams()), PhysicsStage(body, PhysicsParams())
+    for stage in (with_prior, without):
+        stage.reset(leaned)
+    for _ in range(150):
+        r = with_prior.step(leaned, None, ContactState.all_contacts(), 1 / 30, stationary=True,
+                            camera_position_world_m=cam)
+        r0 = without.step(leaned, None, ContactState.all_contacts(), 1 / 30, stationary=True)
+    assert r.solver_status == "ok"
+    assert abs(_com_offset_along(body, r.q_target, e)) < 0.015
+    assert abs(_com_offset_along(body, r.q, e)) < 0.03
+    np.testing.assert_allclose(r0.q_target, leaned, atol=1e-12)
+    assert r.counters["lean_prior_updates"] == 150 and r0.counters["lean_prior_updates"] == 0
+    # the lateral offset is not touched, the feet stay on the floor
+    lat = np.cross([0.0, 0.0, 1.0], e)
+    assert abs(_com_offset_along(body, r.q_target, lat) - _com_offset_along(body, leaned, lat)) < 1e-3
+    # the soles keep their mean height (the rotation pitches them by the lean only)
+    assert abs(_contact_points(body, r.q_target)[:, 2].mean() - _contact_points(body, leaned)[:, 2].mean()) < 0.003
+
+
+def test_lean_prior_learns_only_from_standing_still_on_both_feet(body):
+    q0 = body.neutral_q()
+    cam = np.array([3.5, 0.0, 1.4])
+    stage = PhysicsStage(body, PhysicsParams())
+    stage.reset(q0)
+    left_only = ContactState.from_flags(True, True, False, False)
+    for flags, stationary in ((ContactState.all_contacts(), False), (left_only, True)):
+        for _ in range(5):
+            r = stage.step(q0, None, flags, 1 / 30, stationary=stationary, camera_position_world_m=cam)
+    assert r.counters["lean_prior_updates"] == 0
+    # a squatting (low CoM) target does not count either
+    squat = q0.copy()
+    for side in "lr":
+        squat[_iq(body, f"{side}_hip_flexion")] += math.radians(80.0)
+        squat[_iq(body, f"{side}_knee_flexion")] += math.radians(120.0)
+    squat[2] -= _contact_points(body, squat)[:, 2].min()  # soles back on the floor
+    r = stage.step(squat, None, ContactState.all_contacts(), 1 / 30, stationary=True, camera_position_world_m=cam)
+    assert r.counters["lean_prior_updates"] == 0
+    r = stage.step(q0, None, ContactState.all_contacts(), 1 / 30, stationary=True, camera_position_world_m=cam)
+    assert r.counters["lean_prior_updates"] == 1
+
+
+@pytest.mark.parametrize("cam", [np.array([np.nan, 0.0, 1.0]), np.zeros(2), "here"])
+def test_lean_prior_bad_camera_position_is_counted(body, cam):
+    q0 = body.neutral_q()
+    stage = PhysicsStage(body, PhysicsParams())
+    stage.reset(q0)
+    r = stage.step(q0, None, ContactState.all_contacts(), 1 / 30, stationary=True, camera_position_world_m=cam)
+    assert r.solver_status == "ok"
+    assert r.counters["bad_camera_position"] == 1 and r.counters["lean_prior_updates"] == 0
+    np.testing.assert_allclose(r.q_target, q0, atol=1e-12)
+
+
+def test_lean_prior_estimate_forgets_and_shrinks():
+    plane = FloorPlane()
+    prior = LeanPrior(tau_s=10.0, prior_frames=10.0, min_com_height_ratio=0.8)
+    soles = np.array([[-0.05, 0.1, 0.0], [0.15, 0.1, 0.0], [-0.05, -0.1, 0.0], [0.15, -0.1, 0.0]])
+    e = np.array([1.0, 0.0, 0.0])
+    com = np.array([0.05 + 0.9 * math.tan(0.05), 0.0, 0.9])  # 0.05 rad away from the camera
+    assert prior.lean_rad == 0.0
+    assert not prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=False)
+    assert not prior.update(1 / 30, com * [1, 1, 0.5], soles, e, plane, 0.9, qualifies=True)  # low CoM
+    assert prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=True)
+    assert prior.lean_rad == pytest.approx(0.05 / 11)  # shrunk by the 10 prior frames
+    for _ in range(600):
+        prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=True)
+    assert prior.lean_rad == pytest.approx(0.05, rel=0.05)
+    for _ in range(1800):  # 60 s without qualifying frames: the evidence fades towards 0
+        prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=False)
+    assert 0.0 < prior.lean_rad < 0.05 * 0.2
+    prior.reset()
+    assert prior.lean_rad == 0.0
+    cam_above = np.array([0.05, 0.1, 3.0])
+    assert prior.viewing_axis(soles.mean(axis=0), cam_above, plane) is None
+    for bad in ({"tau_s": 0.0}, {"prior_frames": -1.0}, {"min_com_height_ratio": float("nan")}):
+        with pytest.raises(ParameterError):
+            LeanPrior(**bad)
+
+
+def test_lean_prior_pivot_moves_the_image_least():
+    """The pivot minimises the first-order image motion of a small rotation about the axis
+    across the viewing direction: rotating about it moves the projections of a standing
+    body's points less than rotating about the feet or the hips."""
+    rng = np.random.default_rng(3)
+    plane = FloorPlane()
+    X = np.column_stack([rng.uniform(-0.15, 0.15, 40), rng.uniform(-0.25, 0.25, 40), rng.uniform(0.0, 1.75, 40)])
+    X[:4, 2] = 0.0
+    cam = np.array([3.5, 0.4, 1.4])
+    centre = np.array([X[:4, 0].mean(), X[:4, 1].mean(), 0.0])
+    e = centre - cam
+    e[2] = 0.0
+    e /= np.linalg.norm(e)
+    axis = np.cross(plane.normal_world, e)
+
+    def image_motion(pivot, angle=math.radians(0.5)):
+        """RMS change of the points' viewing rays (unit vectors from the camera) [rad]."""
+        R = pin.exp3(axis * angle)
+        Y = (X - pivot) @ R.T + pivot
+        ray = lambda P: (P - cam) / np.linalg.norm(P - cam, axis=1)[:, None]
+        return float(np.sqrt(np.mean(np.sum((ray(Y) - ray(X)) ** 2, axis=1))))
+
+    p = LeanPrior.pivot(X, cam, centre, e, plane)
+    np.testing.assert_allclose(p[:2], centre[:2], atol=1e-12)  # above the sole centre
+    assert 0.0 < p[2] < 0.9
+    m_p = image_motion(p)
+    for h in np.linspace(0.0, 1.8, 37):  # the feet, the hips, ... any other height
+        if abs(h - p[2]) > 0.01:
+            assert m_p < image_motion(centre + h * plane.normal_world)

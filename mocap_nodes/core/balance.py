@@ -9,6 +9,7 @@ plane's tangent axes (columns 0 and 1 of ``R_world_plane``), ``n`` the plane nor
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -299,3 +300,114 @@ class PoseCorrector:
                 remaining = abs(q_c[idx])
                 self.straighten_rad[name] += remaining / self.rate
         return self._apply(q_kin, raw), True
+
+
+class LeanPrior:
+    """Balance prior on the lean that one camera cannot see (addition to 3.4.3.1).
+
+    Monocular 3D leans the whole body towards or away from the camera by a few degrees
+    that the image does not show (VNect's "unnatural body leaning", Sec. 3.5.3.2): the CoM
+    then stands centimetres in front of or behind the feet along the viewing direction,
+    still inside the base of support, so the thesis' test (CoM outside it) never fires.
+    The prior assumes that a person standing still on both feet keeps the CoM, averaged
+    over seconds, above the centre of the sole points along the horizontal camera-to-person
+    direction ``e``, and removes the estimated lean angle from the target.
+
+    * Estimate: beta = atan2((c - s) . e, h) per qualifying frame (c the CoM, s the sole
+      points' centroid on the floor, h the CoM height above it); the lean is the mean of
+      beta with exponential forgetting (time constant ``tau_s``), shrunk towards 0 by
+      ``prior_frames`` frames of zero lean: lean = S / (W + prior_frames), S and W the
+      forgetting sums of beta and of 1. A frame qualifies when Stage II reports the person
+      stationary, both feet have a flagged link, no scene contact carries the body and
+      h >= ``min_com_height_ratio`` x the standing CoM height (not seated or squatting).
+    * Correction, every frame once estimated: rotate the whole target by -lean about the
+      horizontal axis across ``e``, through the pivot that moves the body's points least in
+      the image (first order, least squares over the joint and sole points): the image
+      stays what the camera saw, the depth changes.
+
+    Angles [rad], lengths [m], world frame with the plane normal ``n``.
+    """
+
+    def __init__(self, tau_s: float = 10.0, prior_frames: float = 15.0, min_com_height_ratio: float = 0.8,
+                 min_horizontal_distance_m: float = 0.5):
+        for name, v in (("tau_s", tau_s), ("min_horizontal_distance_m", min_horizontal_distance_m)):
+            if not (math.isfinite(v) and v > 0.0):
+                raise ParameterError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(prior_frames) and prior_frames >= 0.0):
+            raise ParameterError(f"prior_frames must be finite and >= 0, got {prior_frames}")
+        if not (math.isfinite(min_com_height_ratio) and 0.0 <= min_com_height_ratio <= 1.5):
+            raise ParameterError(f"min_com_height_ratio must be in [0, 1.5], got {min_com_height_ratio}")
+        self.tau_s, self.prior_frames = float(tau_s), float(prior_frames)
+        self.min_com_height_ratio = float(min_com_height_ratio)
+        self.min_horizontal_distance_m = float(min_horizontal_distance_m)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate."""
+        self._sum_rad = 0.0
+        self._weight = 0.0
+
+    @property
+    def lean_rad(self) -> float:
+        """Current lean estimate [rad] (positive: the CoM leans away from the camera)."""
+        return self._sum_rad / (self._weight + self.prior_frames) if self._weight > 0.0 else 0.0
+
+    def viewing_axis(self, sole_centre_world_m: np.ndarray, camera_position_world_m: np.ndarray,
+                     plane: FloorPlane) -> Optional[np.ndarray]:
+        """Horizontal unit vector from the camera to ``sole_centre_world_m``, or None when the
+        camera is (nearly) above the person."""
+        n = plane.normal_world
+        e = np.asarray(sole_centre_world_m, float) - np.asarray(camera_position_world_m, float)
+        e = e - n * float(e @ n)
+        dist = float(np.linalg.norm(e))
+        if not (math.isfinite(dist) and dist >= self.min_horizontal_distance_m):
+            return None
+        return e / dist
+
+    def update(self, dt_s: float, com_world_m: np.ndarray, sole_points_world_m: np.ndarray,
+               axis_e: np.ndarray, plane: FloorPlane, standing_com_height_m: float,
+               qualifies: bool) -> bool:
+        """Forget by ``dt_s`` [s] and, if ``qualifies`` and the CoM is high enough, add this
+        frame's lean (CoM ``com_world_m`` (3,), sole points (K, 3), viewing axis ``axis_e``);
+        returns whether the frame was added."""
+        if math.isfinite(dt_s) and dt_s > 0.0:
+            decay = math.exp(-dt_s / self.tau_s)
+            self._sum_rad *= decay
+            self._weight *= decay
+        if not qualifies:
+            return False
+        s = plane.from_plane_2d(plane.to_plane_2d(np.asarray(sole_points_world_m, float).mean(axis=0)))
+        c = np.asarray(com_world_m, float)
+        h = float(plane.height(c))
+        if not (h >= self.min_com_height_ratio * standing_com_height_m and h > 0.0):
+            return False
+        beta = math.atan2(float((c - s) @ axis_e), h)
+        if not math.isfinite(beta):
+            return False
+        self._sum_rad += beta
+        self._weight += 1.0
+        return True
+
+    @staticmethod
+    def pivot(points_world_m: np.ndarray, camera_position_world_m: np.ndarray, sole_centre_world_m: np.ndarray,
+              axis_e: np.ndarray, plane: FloorPlane) -> np.ndarray:
+        """Point p = s + w n above the sole centre s (on the floor) about which a small
+        rotation about ``n x e`` moves ``points_world_m`` (N, 3) least in the image: w
+        minimises sum_i ||P_i (a x (x_i - p))||^2, P_i = (I - r_i r_i^T) / |x_i - C|, r_i
+        the unit ray from the camera C. p stays above the sole centre so that the feet keep
+        their height (a pivot offset along e would lift or lower the whole body)."""
+        n = plane.normal_world
+        a = np.cross(n, axis_e)
+        X = np.asarray(points_world_m, float)
+        s = np.asarray(sole_centre_world_m, float)
+        r = X - np.asarray(camera_position_world_m, float)
+        dist = np.linalg.norm(r, axis=1)
+        rh = r / dist[:, None]
+
+        def image(v):  # (N, 3) displacements -> their components across the rays / distance
+            return (v - rh * np.einsum("ij,ij->i", v, rh)[:, None]) / dist[:, None]
+
+        rhs = image(np.cross(a, X - s)).ravel()
+        col = image(np.broadcast_to(axis_e, X.shape)).ravel()  # a x (w n) = w e
+        w = float(col @ rhs) / max(float(col @ col), 1e-12)
+        return s + w * n

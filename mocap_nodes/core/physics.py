@@ -58,7 +58,8 @@ from typing import Optional
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
-from .balance import BalanceState, FloorPlane, PoseCorrector, centre_of_pressure, support_polygon
+from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre_of_pressure,
+                      support_polygon)
 from .camera import skew
 from .errors import InputShapeError, ParameterError, check_shape
 from .filters import smoothing_factor
@@ -245,6 +246,30 @@ class PhysicsParams:
         kinematic CoM a few cm outside; correcting those leaned the whole character
         (bench physics MPJPE 65.8 (0) / 65.0 (0.05) -> 61.1 mm; sit_on_box small 108 ->
         62 mm). At 0.1 m no benchmark frame is corrected.
+      lean_prior = True: the balance prior on the lean one camera cannot see (addition;
+        :class:`~mocap_nodes.core.balance.LeanPrior`, needs the camera position, which the
+        pipeline passes): monocular 3D leans the body towards or away from the camera by
+        a few degrees ("unnatural body leaning", 3.5.3.2), which keeps the CoM inside the
+        base of support, so the thesis' test above never fires. While the person stands
+        still on both feet, the angle between the vertical and the line from the soles'
+        centre to the CoM, along the horizontal camera-to-person direction, is averaged;
+        every frame's target is rotated back by that mean, about the horizontal axis across
+        the viewing direction through the point above the soles' centre that moves the
+        body least in the image. Assumes that a person standing still keeps the CoM above
+        the middle of the sole points (heel / forefoot) on average; a real offset of d
+        along the viewing direction is put in as a lean of about d / (0.9 m). bench physics
+        (2026-12-20): MPJPE 48.3 -> 37.2 mm, root 42.9 -> 35.6 mm (one_euro 47.6 / 42.7),
+        walking / stand-squat-walk vertical per-foot GRF 32.8 / 16.1 -> 31.2 / 14.9 % BW; on
+        the benchmark the MuJoCo plans put the standing CoM over the soles' centre and the
+        error model's lean is constant per sequence plus a slow drift, so these gains are
+        an upper bound (docs/physics.md).
+      lean_prior_tau_s = 10 [s]: forgetting time of the mean (longer than sway and than the
+        error drifts of a per-frame 3D estimator).
+      lean_prior_frames = 15: the mean is shrunk towards no lean by this many frames of
+        zero lean (the first seconds are corrected partly).
+      lean_prior_min_com_height_ratio = 0.8: frames count only while the CoM is at least
+        this fraction of the standing CoM height above the floor (not while seated or in
+        a squat, where the CoM is not above the feet's middle or the pose is in motion).
       contact_half_width_m = None [m]: each contact link (heel, forefoot) carries its force
         at two edge points this far to either side of the link centre along the foot's
         lateral axis, and the base of support uses the same points. None = half the body
@@ -358,6 +383,10 @@ class PhysicsParams:
     lean_rate: float = 10.0
     lean_done_rad: float = 0.05
     pose_correction_margin_m: float = 0.1
+    lean_prior: bool = True
+    lean_prior_tau_s: float = 10.0
+    lean_prior_frames: float = 15.0
+    lean_prior_min_com_height_ratio: float = 0.8
     contact_half_width_m: Optional[float] = None
     feedforward_acceleration: bool = False
     target_velocity_cutoff_hz: Optional[float] = 3.0
@@ -392,9 +421,11 @@ class PhysicsParams:
                      "contact_drift_max_mps", "contact_drift_deadband_m", "output_force_cutoff_hz"):
             num(name, 0.0)
         for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "w_track_root_linear", "lean_rate", "lean_done_rad", "qp_tol",
-                     "max_gap_s", "max_speed", "max_root_error_m"):
+                     "max_gap_s", "max_speed", "max_root_error_m", "lean_prior_tau_s"):
             num(name, 0.0, lo_open=True)
         num("contact_threshold", 0.0, hi=1.0)
+        num("lean_prior_frames", 0.0)
+        num("lean_prior_min_com_height_ratio", 0.0, hi=1.5)
         num("min_confidence", 0.0, hi=1.0)
         num("penetration_recovery", 0.0, hi=1.0)
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 1:
@@ -418,7 +449,7 @@ class PhysicsParams:
             raise ParameterError(f"qp_solver: expected one of {QP_SOLVERS}, got {self.qp_solver!r}")
         for name in ("nonpenetration_all_points", "pose_correction", "feedforward_acceleration",
                      "grf_contact_consistent", "grf_from_realised", "grf_touching_only",
-                     "hold_contacts_when_stationary"):
+                     "hold_contacts_when_stationary", "lean_prior"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name}: expected a bool, got {getattr(self, name)!r}")
         return self
@@ -563,7 +594,8 @@ COUNTER_KEYS = ("frames", "init", "reinit_stamp_backwards", "reinit_time_jump",
                 "reinit_after_hold", "hold_nonfinite_input", "hold_low_confidence",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
-                "extra_contacts_dropped", "grf_realised_failed")
+                "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates",
+                "bad_camera_position")
 
 
 class PhysicsStage:
@@ -638,6 +670,10 @@ class PhysicsStage:
         self._w_track_flight[:3] = 1.0
         self.counters = {k: 0 for k in COUNTER_KEYS}
         self._flags_for_balance = np.zeros(N_CONTACTS, bool)
+        self._lean = (LeanPrior(p.lean_prior_tau_s, p.lean_prior_frames, p.lean_prior_min_com_height_ratio)
+                      if p.lean_prior else None)
+        com0, pos0, _ = self._kinematics(pin.neutral(model))
+        self._standing_com_height_m = float(com0[2] - pos0[:, 2].min())  # neutral pose, soles down
         self._clear_state()
 
     # ----------------------------------------------------------------- set-up helpers
@@ -770,7 +806,8 @@ class PhysicsStage:
         return self._passthrough(q_kin, qd_kin, np.zeros(N_CONTACTS, bool), "passthrough", str(status))
 
     def step(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], contacts, dt_s: float,
-             stationary: bool, confidence: float = 1.0, extra_contacts=None) -> PhysicsResult:
+             stationary: bool, confidence: float = 1.0, extra_contacts=None,
+             camera_position_world_m=None) -> PhysicsResult:
         """Advance one frame towards the kinematic estimate.
 
         ``q_kin`` (42,) kinematic configuration; ``qd_kin`` (41,) its velocity (body frame
@@ -787,6 +824,9 @@ class PhysicsStage:
         becomes a contact point on the half-space through ``scene_point_world`` (see
         ``max_extra_contacts`` in :class:`PhysicsParams`); malformed entries are counted in
         ``bad_extra_contact`` and skipped.
+        ``camera_position_world_m`` (3,) [m]: the camera centre, for the lean prior
+        (``PhysicsParams.lean_prior``; None = no lean prior this frame; a non-finite or
+        malformed one is counted in ``bad_camera_position`` and ignored).
         Raises only :class:`InputShapeError` (wrong shapes); bad data -> fallbacks.
         """
         q_kin, qd_kin = self._checked_kinematics(q_kin, qd_kin)
@@ -856,14 +896,45 @@ class PhysicsStage:
 
         extra = self._prepare_extra(extra_contacts)
         q_tgt, corrected = q_kin, False
+        if self._lean is not None and camera_position_world_m is not None:
+            q_tgt = self._lean_corrected(q_kin, flags, bool(stationary) and extra is None, dt,
+                                         camera_position_world_m)
         self._balance_eval = None
         if self.params.pose_correction and extra is None:
             self._flags_for_balance = flags
-            q_tgt, corrected = self._corrector.correct(q_kin, bool(stationary))
+            q_tgt, corrected = self._corrector.correct(q_tgt, bool(stationary))
             if corrected:
                 c["pose_corrections"] += 1
         hold = bool(stationary) and self.params.hold_contacts_when_stationary
         return self._simulate(q_tgt, qd_kin, qdd_kin, flags, dt, corrected, fallback, extra, hold)
+
+    def _lean_corrected(self, q_kin: np.ndarray, flags: np.ndarray, stationary: bool, dt: float,
+                        camera_position_world_m) -> np.ndarray:
+        """The lean prior (:class:`~mocap_nodes.core.balance.LeanPrior`): update its estimate
+        from ``q_kin`` when the person stands still on both feet, and return ``q_kin`` with
+        the estimated lean removed."""
+        try:
+            cam = np.asarray(camera_position_world_m, float).reshape(3)
+        except (TypeError, ValueError):
+            cam = None
+        if cam is None or not np.isfinite(cam).all():
+            self.counters["bad_camera_position"] += 1
+            return q_kin
+        com, pos, _ = self._kinematics(q_kin)  # FK of q_kin now in self.data
+        plane = self.plane
+        centre = plane.from_plane_2d(plane.to_plane_2d(pos.mean(axis=0)))
+        e = self._lean.viewing_axis(centre, cam, plane)
+        if e is None:
+            return q_kin
+        qualifies = stationary and bool(flags[:2].any()) and bool(flags[2:].any())
+        if self._lean.update(dt, com, pos, e, plane, self._standing_com_height_m, qualifies):
+            self.counters["lean_prior_updates"] += 1
+        lean = self._lean.lean_rad
+        if lean == 0.0:
+            return q_kin
+        pts = np.vstack([np.array([T.translation for T in self.data.oMi[1:]]), pos])
+        pivot = LeanPrior.pivot(pts, cam, centre, e, plane)
+        return self._apply_lean(q_kin, np.cross(plane.normal_world, e), pivot, -lean)
 
     def _prepare_extra(self, extra_contacts) -> Optional[_ExtraContacts]:
         """Validate scene contacts into arrays (None when there are none)."""

@@ -297,7 +297,8 @@ class PersonPipeline:
             phys = self.physics.passthrough(q_kin, qd_kin, "waiting for contacts")
         else:
             phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
-                                     bool(contacts.stationary), confidence=conf, extra_contacts=extra)
+                                     bool(contacts.stationary), confidence=conf, extra_contacts=extra,
+                                     camera_position_world_m=T_world_cam[:3, 3])
         tm = self.timing
         tm["fit_s"] += t1 - t0
         tm["contacts_s"] += t2 - t1
