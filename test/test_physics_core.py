@@ -821,6 +821,7 @@ def test_lean_prior_removes_a_lean_the_camera_cannot_see(body, camera):
         r0 = without.step(leaned, None, ContactState.all_contacts(), 1 / 30, stationary=True)
     assert r.solver_status == "ok"
     assert abs(_com_offset_along(body, r.q_target, e)) < 0.015
+    assert with_prior.lean_prior_rad > math.radians(3.0) and without.lean_prior_rad == 0.0
     assert abs(_com_offset_along(body, r.q, e)) < 0.03
     np.testing.assert_allclose(r0.q_target, leaned, atol=1e-12)
     assert r.counters["lean_prior_updates"] == 150 and r0.counters["lean_prior_updates"] == 0

@@ -908,6 +908,12 @@ class PhysicsStage:
         hold = bool(stationary) and self.params.hold_contacts_when_stationary
         return self._simulate(q_tgt, qd_kin, qdd_kin, flags, dt, corrected, fallback, extra, hold)
 
+    @property
+    def lean_prior_rad(self) -> float:
+        """The lean prior's current estimate [rad] (removed from every target; positive: the
+        kinematic CoM leans away from the camera), 0 when ``lean_prior`` is off."""
+        return 0.0 if self._lean is None else self._lean.lean_rad
+
     def _lean_corrected(self, q_kin: np.ndarray, flags: np.ndarray, stationary: bool, dt: float,
                         camera_position_world_m) -> np.ndarray:
         """The lean prior (:class:`~mocap_nodes.core.balance.LeanPrior`): update its estimate

@@ -397,6 +397,7 @@ class PhysicsNode(MocapNode):
                       "camera_pitch_deg": f"{math.degrees(g['camera_pitch_rad']):.1f}"})
             for pid, pp in list(self.pipeline.persons.items()):
                 v.update({f"{pid}_physics_{k}": n for k, n in pp.physics.counters.items()})
+                v[f"{pid}_lean_prior_deg"] = f"{math.degrees(pp.physics.lean_prior_rad):.2f}"
         for pid, io in list(self._io.items()):
             # e.g. "physics: ok", "passthrough: waiting for contacts", "hold: low confidence"
             v[f"{pid}_last_frame"] = io.last_frame
