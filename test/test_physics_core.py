@@ -850,6 +850,15 @@ def test_lean_prior_learns_only_from_standing_still_on_both_feet(body):
     squat[2] -= _contact_points(body, squat)[:, 2].min()  # soles back on the floor
     r = stage.step(squat, None, ContactState.all_contacts(), 1 / 30, stationary=True, camera_position_world_m=cam)
     assert r.counters["lean_prior_updates"] == 0
+    # nor holding the hands out in front (they may carry a load the body leans against)
+    reach = q0.copy()
+    for side in "lr":
+        reach[_iq(body, f"{side}_shoulder_flexion")] += math.radians(70.0)
+    for sign in (1.0, -1.0):
+        reach_s = q0 + sign * (reach - q0)
+        r = stage.step(reach_s, None, ContactState.all_contacts(), 1 / 30, stationary=True,
+                       camera_position_world_m=cam)
+        assert r.counters["lean_prior_updates"] == 0
     r = stage.step(q0, None, ContactState.all_contacts(), 1 / 30, stationary=True, camera_position_world_m=cam)
     assert r.counters["lean_prior_updates"] == 1
 

@@ -270,6 +270,9 @@ class PhysicsParams:
       lean_prior_min_com_height_ratio = 0.8: frames count only while the CoM is at least
         this fraction of the standing CoM height above the floor (not while seated or in
         a squat, where the CoM is not above the feet's middle or the pose is in motion).
+      lean_prior_max_hand_reach_m = 0.25 [m]: ... and while each wrist is within this
+        horizontal distance of the same side's hip (arms by the body; a hand out in front may
+        hold a load that the body leans back against, which is not lean; None = no test).
       contact_half_width_m = None [m]: each contact link (heel, forefoot) carries its force
         at two edge points this far to either side of the link centre along the foot's
         lateral axis, and the base of support uses the same points. None = half the body
@@ -387,6 +390,7 @@ class PhysicsParams:
     lean_prior_tau_s: float = 10.0
     lean_prior_frames: float = 15.0
     lean_prior_min_com_height_ratio: float = 0.8
+    lean_prior_max_hand_reach_m: Optional[float] = 0.25
     contact_half_width_m: Optional[float] = None
     feedforward_acceleration: bool = False
     target_velocity_cutoff_hz: Optional[float] = 3.0
@@ -426,6 +430,8 @@ class PhysicsParams:
         num("contact_threshold", 0.0, hi=1.0)
         num("lean_prior_frames", 0.0)
         num("lean_prior_min_com_height_ratio", 0.0, hi=1.5)
+        if self.lean_prior_max_hand_reach_m is not None:
+            num("lean_prior_max_hand_reach_m", 0.0, lo_open=True)
         num("min_confidence", 0.0, hi=1.0)
         num("penetration_recovery", 0.0, hi=1.0)
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 1:
@@ -672,6 +678,8 @@ class PhysicsStage:
         self._flags_for_balance = np.zeros(N_CONTACTS, bool)
         self._lean = (LeanPrior(p.lean_prior_tau_s, p.lean_prior_frames, p.lean_prior_min_com_height_ratio)
                       if p.lean_prior else None)
+        self._lean_reach_joints = [(model.getJointId(body.name(f"{side}_wrist_flexion")),
+                                    model.getJointId(body.name(f"{side}_hip_flexion"))) for side in "lr"]
         com0, pos0, _ = self._kinematics(pin.neutral(model))
         self._standing_com_height_m = float(com0[2] - pos0[:, 2].min())  # neutral pose, soles down
         self._clear_state()
@@ -933,6 +941,15 @@ class PhysicsStage:
         if e is None:
             return q_kin
         qualifies = stationary and bool(flags[:2].any()) and bool(flags[2:].any())
+        reach = self.params.lean_prior_max_hand_reach_m
+        if qualifies and reach is not None:
+            # quiet stance only: a hand out in front may hold a load the body leans against
+            oMi, axes = self.data.oMi, plane.R_world_plane[:, :2]
+            for wrist, hip in self._lean_reach_joints:
+                d = (oMi[wrist].translation - oMi[hip].translation) @ axes
+                if float(d @ d) > reach * reach:
+                    qualifies = False
+                    break
         if self._lean.update(dt, com, pos, e, plane, self._standing_com_height_m, qualifies):
             self.counters["lean_prior_updates"] += 1
         lean = self._lean.lean_rad
