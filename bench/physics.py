@@ -176,6 +176,14 @@ def force_metrics(run: Mapping, record: Mapping) -> dict:
     return out
 
 
+def grf_target_groups(names) -> tuple[list, list]:
+    """The issue's GRF target groups among record names ``<scenario>__<subject>``: (walking
+    records, stand / squat / walk records)."""
+    names = list(names)
+    return ([n for n in names if n.startswith("walk")],
+            [n for n in names if n.split("__")[0] in ("stand_sway", "squat", "walk")])
+
+
 def run() -> dict:
     from bench import sim
     try:
@@ -234,8 +242,7 @@ def run() -> dict:
             vals = [results[n][m][k] for n in names
                     if isinstance(results[n][m].get(k), (int, float)) and math.isfinite(results[n][m][k])]
             mean[m][k] = float(np.mean(vals)) if vals else None
-    walk = [n for n in names if n.startswith("walk")]
-    ssw = [n for n in names if n.split("__")[0] in ("stand_sway", "squat", "walk")]
+    walk, ssw = grf_target_groups(names)
     out = {"scenarios": results, "mean": mean, "mean_entries": names,
            "fit_frames_per_s": tim["frames"] / tim["fit_s"] if tim["fit_s"] > 0 else None,
            "stage3_frames_per_s": tim["frames"] / tim["physics_s"] if tim["physics_s"] > 0 else None,

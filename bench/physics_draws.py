@@ -9,7 +9,9 @@ method) with the error seeds of base seeds :data:`DRAWS` (0 = the benchmark's ow
 reports, per draw, the means over the consistent records of ``one_euro`` and ``physics``:
 ``root_err_mm``, ``mpjpe_mm``, ``foot_slide_mm`` and the per-foot GRF figures of
 :func:`bench.physics.force_metrics`, and ``root_gap_mm`` = physics - one_euro root error
-(< 0: physics better, the issue's target). Top level: ``root_gap_mm_per_draw``,
+(< 0: physics better, the issue's target), and the issue's GRF groups of ``physics``
+(``walk_grf_rmse_bw_pct``, ``stand_squat_walk_grf_vertical_rmse_bw_pct``; NaN when the
+records include none). Top level: ``root_gap_mm_per_draw``,
 ``draws_physics_better`` (how many draws meet the root target).
 """
 from __future__ import annotations
@@ -30,7 +32,7 @@ def run(draws=DRAWS, records=None) -> dict:
     from bench import sim
 
     from .monocular import CameraRig, error_seed_for
-    from .physics import evaluate_configurations, force_metrics, run_pipeline
+    from .physics import evaluate_configurations, force_metrics, grf_target_groups, run_pipeline
     from .scenarios import SIM_CACHE_DIR
     pairs = records or [(s, p) for s in sim.SCENARIOS for p in sim.SUBJECTS]
     t0 = time.perf_counter()
@@ -53,6 +55,11 @@ def run(draws=DRAWS, records=None) -> dict:
         entry = {m: {k: float(np.mean([r[k] for r in rows])) for k in KEYS} for m, rows in per.items()}
         for k in FORCE_KEYS:
             entry["physics"][k] = float(np.mean([r[k] for r in per["physics"]]))
+        by_name = {name: r for (name, _), r in zip(loaded, per["physics"])}
+        walk, ssw = grf_target_groups(by_name)
+        for key, group, metric in (("walk_grf_rmse_bw_pct", walk, "grf_rmse_bw_pct"),
+                                   ("stand_squat_walk_grf_vertical_rmse_bw_pct", ssw, "grf_vertical_rmse_bw_pct")):
+            entry["physics"][key] = float(np.mean([by_name[n][metric] for n in group])) if group else math.nan
         entry["root_gap_mm"] = entry["physics"]["root_err_mm"] - entry["one_euro"]["root_err_mm"]
         entry["root_gap_mm_per_record"] = {name: p["root_err_mm"] - o["root_err_mm"]
                                            for (name, _), p, o in zip(loaded, per["physics"], per["one_euro"])}

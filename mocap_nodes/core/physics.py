@@ -258,11 +258,13 @@ class PhysicsParams:
         body least in the image. Assumes that a person standing still keeps the CoM above
         the middle of the sole points (heel / forefoot) on average; a real offset of d
         along the viewing direction is put in as a lean of about d / (0.9 m). bench physics
-        (2026-12-20): MPJPE 48.3 -> 37.2 mm, root 42.9 -> 35.6 mm (one_euro 47.6 / 42.7),
+        (2026-12-20): MPJPE 48.3 -> 37.4 mm, root 42.9 -> 35.6 mm (one_euro 47.6 / 42.7),
         walking / stand-squat-walk vertical per-foot GRF 32.8 / 16.1 -> 31.2 / 14.9 % BW; on
         the benchmark the MuJoCo plans put the standing CoM over the soles' centre and the
         error model's lean is constant per sequence plus a slow drift, so these gains are
-        an upper bound (docs/physics.md).
+        an upper bound (docs/physics.md). The estimate is kept when the stage re-initialises
+        (it describes how the keypoint estimator sees this person, not the physics state);
+        passthrough frames output the kinematic estimate as it is.
       lean_prior_tau_s = 10 [s]: forgetting time of the mean (longer than sway and than the
         error drifts of a per-frame 3D estimator).
       lean_prior_frames = 15: the mean is shrunk towards no lean by this many frames of
