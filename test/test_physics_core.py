@@ -39,6 +39,15 @@ def _contact_points(body, q):
     return np.array([data.oMf[model.getFrameId(f)].translation for f in body.contact_frame_names])
 
 
+def _leaned(q, axis, pivot, angle_rad):
+    """q with the whole body rotated by angle_rad [rad] about the world axis through pivot [m]."""
+    R = pin.exp3(np.asarray(axis, float) * angle_rad)
+    T = pin.SE3(R, pivot - R @ pivot)
+    out = q.copy()
+    out[:7] = pin.SE3ToXYZQUAT(T * pin.XYZQUATToSE3(q[:7]))
+    return out
+
+
 def _weight(body):
     return body.total_mass * G
 
@@ -264,10 +273,7 @@ def test_pose_correction_leans_unbalanced_stationary_pose_back(body):
     q0 = body.neutral_q()
     # lean the whole body 12 deg forward about the toes' line: CoM ahead of the feet
     toes = _contact_points(body, q0)[[1, 3]].mean(axis=0)
-    R = pin.exp3(np.array([0.0, 1.0, 0.0]) * math.radians(12.0))
-    T = pin.SE3(R, toes - R @ toes)
-    leaning = q0.copy()
-    leaning[:7] = pin.SE3ToXYZQUAT(T * pin.XYZQUATToSE3(q0[:7]))
+    leaning = _leaned(q0, [0.0, 1.0, 0.0], toes, math.radians(12.0))
     flags = ContactState.all_contacts()
     stage.reset(q0)
     r = stage.step(leaning, None, flags, DT, stationary=True)
@@ -292,8 +298,7 @@ def test_pose_correction_does_not_lean_when_it_would_move_the_com_outwards(body)
     heels = _contact_points(body, q0)[[0, 2]].mean(axis=0)
     q = q0.copy()  # whole body 10 deg backwards (CoM behind the heels), trunk bent forward
     q[_iq(body, "lumbar_flexion")], q[_iq(body, "thoracic_flexion")] = 0.6, 0.36
-    R = pin.exp3(np.array([0.0, -1.0, 0.0]) * math.radians(10.0))
-    q[:7] = pin.SE3ToXYZQUAT(pin.SE3(R, heels - R @ heels) * pin.XYZQUATToSE3(q[:7]))
+    q = _leaned(q, [0.0, -1.0, 0.0], heels, math.radians(10.0))
     stage.reset(q)
     for _ in range(10):
         r = stage.step(q, None, ContactState.all_contacts(), DT, stationary=True)
@@ -311,9 +316,7 @@ def test_pose_correction_margin(body):
     out = {}
     for deg in (10.0, 20.0):
         stage = PhysicsStage(body, PhysicsParams())
-        R = pin.exp3(np.array([0.0, 1.0, 0.0]) * math.radians(deg))
-        q = q0.copy()
-        q[:7] = pin.SE3ToXYZQUAT(pin.SE3(R, toes - R @ toes) * pin.XYZQUATToSE3(q0[:7]))
+        q = _leaned(q0, [0.0, 1.0, 0.0], toes, math.radians(deg))
         stage.reset(q0)
         com = pin.centerOfMass(body.pinocchio[0], body.pinocchio[0].createData(), q)
         out[deg] = (com[0] - toes[0], stage.step(q, None, flags, DT, stationary=True).pose_corrected)
@@ -782,14 +785,6 @@ def test_stationary_person_keeps_a_flagged_foot_planted(body, stationary, hold, 
 
 
 # ----------------------------------------------------------------- lean prior
-def _leaned(body, q, axis, pivot, angle_rad):
-    R = pin.exp3(np.asarray(axis, float) * angle_rad)
-    T = pin.SE3(R, pivot - R @ pivot)
-    out = q.copy()
-    out[:7] = pin.SE3ToXYZQUAT(T * pin.XYZQUATToSE3(q[:7]))
-    return out
-
-
 def _com_offset_along(body, q, e):
     """CoM minus sole-point centroid along the horizontal unit vector e [m]."""
     model, _ = body.pinocchio
@@ -810,7 +805,7 @@ def test_lean_prior_removes_a_lean_the_camera_cannot_see(body, camera):
     e[2] = 0.0
     e /= np.linalg.norm(e)
     hips = q0[:3].copy()
-    leaned = _leaned(body, q0, np.cross([0.0, 0.0, 1.0], e), hips, math.radians(4.0))
+    leaned = _leaned(q0, np.cross([0.0, 0.0, 1.0], e), hips, math.radians(4.0))
     assert _com_offset_along(body, leaned, e) > 0.05  # CoM 5+ cm behind the feet, seen from the camera
     with_prior, without = PhysicsStage(body, PhysicsParams()), PhysicsStage(body, PhysicsParams())
     for stage in (with_prior, without):
