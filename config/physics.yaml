@@ -100,6 +100,7 @@ physics_node:
     physics.lean_prior_frames: 15.0  # PhysicsParams.lean_prior_frames (see the PhysicsParams docstring / docs)
     physics.lean_prior_min_com_height_ratio: 0.8  # PhysicsParams.lean_prior_min_com_height_ratio (see the PhysicsParams docstring / docs)
     physics.lean_prior_max_hand_reach_m: 0.25  # PhysicsParams.lean_prior_max_hand_reach_m (see the PhysicsParams docstring / docs)
+    physics.lean_prior_max_rad: 0.2  # PhysicsParams.lean_prior_max_rad (see the PhysicsParams docstring / docs)
     physics.feedforward_acceleration: false  # PhysicsParams.feedforward_acceleration (see the PhysicsParams docstring / docs)
     physics.target_velocity_cutoff_hz: 3.0  # PhysicsParams.target_velocity_cutoff_hz (see the PhysicsParams docstring / docs)
     physics.contact_force_threshold_N: 10.0  # PhysicsParams.contact_force_threshold_N (see the PhysicsParams docstring / docs)

@@ -878,6 +878,7 @@ def test_lean_prior_estimate_forgets_and_shrinks():
     assert prior.lean_rad == 0.0
     assert not prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=False)
     assert not prior.update(1 / 30, com * [1, 1, 0.5], soles, e, plane, 0.9, qualifies=True)  # low CoM
+    assert not prior.update(1 / 30, com + [0.3, 0, 0], soles, e, plane, 0.9, qualifies=True)  # off the feet
     assert prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=True)
     assert prior.lean_rad == pytest.approx(0.05 / 11)  # shrunk by the 10 prior frames
     for _ in range(600):
@@ -890,7 +891,8 @@ def test_lean_prior_estimate_forgets_and_shrinks():
     assert prior.lean_rad == 0.0
     cam_above = np.array([0.05, 0.1, 3.0])
     assert prior.viewing_axis(soles.mean(axis=0), cam_above, plane) is None
-    for bad in ({"tau_s": 0.0}, {"prior_frames": -1.0}, {"min_com_height_ratio": float("nan")}):
+    for bad in ({"tau_s": 0.0}, {"prior_frames": -1.0}, {"min_com_height_ratio": float("nan")},
+                {"max_lean_rad": 0.0}):
         with pytest.raises(ParameterError):
             LeanPrior(**bad)
 

@@ -318,8 +318,10 @@ class LeanPrior:
       beta with exponential forgetting (time constant ``tau_s``), shrunk towards 0 by
       ``prior_frames`` frames of zero lean: lean = S / (W + prior_frames), S and W the
       forgetting sums of beta and of 1. A frame qualifies when Stage II reports the person
-      stationary, both feet have a flagged link, no scene contact carries the body and
-      h >= ``min_com_height_ratio`` x the standing CoM height (not seated or squatting).
+      stationary, both feet have a flagged link, no scene contact carries the body,
+      h >= ``min_com_height_ratio`` x the standing CoM height (not seated or squatting)
+      and |beta| <= ``max_lean_rad`` (0.2 rad puts the CoM ~18 cm from the feet's middle,
+      outside a standing base of support: a failed fit, not a lean).
     * Correction, every frame once estimated: rotate the whole target by -lean about the
       horizontal axis across ``e``, through the pivot that moves the body's points least in
       the image (first order, least squares over the joint and sole points): the image
@@ -329,8 +331,9 @@ class LeanPrior:
     """
 
     def __init__(self, tau_s: float = 10.0, prior_frames: float = 15.0, min_com_height_ratio: float = 0.8,
-                 min_horizontal_distance_m: float = 0.5):
-        for name, v in (("tau_s", tau_s), ("min_horizontal_distance_m", min_horizontal_distance_m)):
+                 min_horizontal_distance_m: float = 0.5, max_lean_rad: float = 0.2):
+        for name, v in (("tau_s", tau_s), ("min_horizontal_distance_m", min_horizontal_distance_m),
+                        ("max_lean_rad", max_lean_rad)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ParameterError(f"{name} must be finite and > 0, got {v}")
         if not (math.isfinite(prior_frames) and prior_frames >= 0.0):
@@ -340,6 +343,7 @@ class LeanPrior:
         self.tau_s, self.prior_frames = float(tau_s), float(prior_frames)
         self.min_com_height_ratio = float(min_com_height_ratio)
         self.min_horizontal_distance_m = float(min_horizontal_distance_m)
+        self.max_lean_rad = float(max_lean_rad)
         self.reset()
 
     def reset(self) -> None:
@@ -382,8 +386,8 @@ class LeanPrior:
         if not (h >= self.min_com_height_ratio * standing_com_height_m and h > 0.0):
             return False
         beta = math.atan2(float((c - s) @ axis_e), h)
-        if not math.isfinite(beta):
-            return False
+        if not (math.isfinite(beta) and abs(beta) <= self.max_lean_rad):
+            return False  # not a lean of the keypoint estimator: the CoM is off the feet
         self._sum_rad += beta
         self._weight += 1.0
         return True

@@ -275,6 +275,9 @@ class PhysicsParams:
       lean_prior_max_hand_reach_m = 0.25 [m]: ... and while each wrist is within this
         horizontal distance of the same side's hip (arms by the body; a hand out in front may
         hold a load that the body leans back against, which is not lean; None = no test).
+      lean_prior_max_rad = 0.2 [rad]: ... and while the frame's lean is at most this (0.2 rad
+        puts the CoM ~18 cm from the feet's middle, outside a standing base of support: a
+        failed fit, not a lean; monocular leans are a few degrees).
       contact_half_width_m = None [m]: each contact link (heel, forefoot) carries its force
         at two edge points this far to either side of the link centre along the foot's
         lateral axis, and the base of support uses the same points. None = half the body
@@ -393,6 +396,7 @@ class PhysicsParams:
     lean_prior_frames: float = 15.0
     lean_prior_min_com_height_ratio: float = 0.8
     lean_prior_max_hand_reach_m: Optional[float] = 0.25
+    lean_prior_max_rad: float = 0.2
     contact_half_width_m: Optional[float] = None
     feedforward_acceleration: bool = False
     target_velocity_cutoff_hz: Optional[float] = 3.0
@@ -427,7 +431,7 @@ class PhysicsParams:
                      "contact_drift_max_mps", "contact_drift_deadband_m", "output_force_cutoff_hz"):
             num(name, 0.0)
         for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "w_track_root_linear", "lean_rate", "lean_done_rad", "qp_tol",
-                     "max_gap_s", "max_speed", "max_root_error_m", "lean_prior_tau_s"):
+                     "max_gap_s", "max_speed", "max_root_error_m", "lean_prior_tau_s", "lean_prior_max_rad"):
             num(name, 0.0, lo_open=True)
         num("contact_threshold", 0.0, hi=1.0)
         num("lean_prior_frames", 0.0)
@@ -678,8 +682,8 @@ class PhysicsStage:
         self._w_track_flight[:3] = 1.0
         self.counters = {k: 0 for k in COUNTER_KEYS}
         self._flags_for_balance = np.zeros(N_CONTACTS, bool)
-        self._lean = (LeanPrior(p.lean_prior_tau_s, p.lean_prior_frames, p.lean_prior_min_com_height_ratio)
-                      if p.lean_prior else None)
+        self._lean = (LeanPrior(p.lean_prior_tau_s, p.lean_prior_frames, p.lean_prior_min_com_height_ratio,
+                                max_lean_rad=p.lean_prior_max_rad) if p.lean_prior else None)
         self._lean_reach_joints = [(model.getJointId(body.name(f"{side}_wrist_flexion")),
                                     model.getJointId(body.name(f"{side}_hip_flexion"))) for side in "lr"]
         com0, pos0, _ = self._kinematics(pin.neutral(model))
