@@ -317,8 +317,9 @@ class LeanPrior:
       points' centroid on the floor, h the CoM height above it); the lean is the mean of
       beta with exponential forgetting (time constant ``tau_s``), shrunk towards 0 by
       ``prior_frames`` frames of zero lean: lean = S / (W + prior_frames), S and W the
-      forgetting sums of beta and of 1. A frame qualifies when Stage II reports the person
-      stationary, both feet have a flagged link, no scene contact carries the body,
+      forgetting sums of beta and of 1. A frame counts when the caller says it
+      ``qualifies`` (PhysicsStage: Stage II reports the person stationary, both feet have a
+      flagged link, no scene contact carries the body, both hands are by the body),
       h >= ``min_com_height_ratio`` x the standing CoM height (not seated or squatting)
       and |beta| <= ``max_lean_rad`` (0.2 rad puts the CoM ~18 cm from the feet's middle,
       outside a standing base of support: a failed fit, not a lean).
