@@ -873,19 +873,20 @@ def test_lean_prior_estimate_forgets_and_shrinks():
     plane = FloorPlane()
     prior = LeanPrior(tau_s=10.0, prior_frames=10.0, min_com_height_ratio=0.8)
     soles = np.array([[-0.05, 0.1, 0.0], [0.15, 0.1, 0.0], [-0.05, -0.1, 0.0], [0.15, -0.1, 0.0]])
+    centre = np.array([0.05, 0.0, 0.0])  # the soles' centroid on the floor
     e = np.array([1.0, 0.0, 0.0])
     com = np.array([0.05 + 0.9 * math.tan(0.05), 0.0, 0.9])  # 0.05 rad away from the camera
     assert prior.lean_rad == 0.0
-    assert not prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=False)
-    assert not prior.update(1 / 30, com * [1, 1, 0.5], soles, e, plane, 0.9, qualifies=True)  # low CoM
-    assert not prior.update(1 / 30, com + [0.3, 0, 0], soles, e, plane, 0.9, qualifies=True)  # off the feet
-    assert prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=True)
+    assert not prior.update(1 / 30, com, centre, e, plane, 0.9, qualifies=False)
+    assert not prior.update(1 / 30, com * [1, 1, 0.5], centre, e, plane, 0.9, qualifies=True)  # low CoM
+    assert not prior.update(1 / 30, com + [0.3, 0, 0], centre, e, plane, 0.9, qualifies=True)  # off the feet
+    assert prior.update(1 / 30, com, centre, e, plane, 0.9, qualifies=True)
     assert prior.lean_rad == pytest.approx(0.05 / 11)  # shrunk by the 10 prior frames
     for _ in range(600):
-        prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=True)
+        prior.update(1 / 30, com, centre, e, plane, 0.9, qualifies=True)
     assert prior.lean_rad == pytest.approx(0.05, rel=0.05)
     for _ in range(1800):  # 60 s without qualifying frames: the evidence fades towards 0
-        prior.update(1 / 30, com, soles, e, plane, 0.9, qualifies=False)
+        prior.update(1 / 30, com, centre, e, plane, 0.9, qualifies=False)
     assert 0.0 < prior.lean_rad < 0.05 * 0.2
     prior.reset()
     assert prior.lean_rad == 0.0

@@ -369,19 +369,20 @@ class LeanPrior:
             return None
         return e / dist
 
-    def update(self, dt_s: float, com_world_m: np.ndarray, sole_points_world_m: np.ndarray,
+    def update(self, dt_s: float, com_world_m: np.ndarray, sole_centre_world_m: np.ndarray,
                axis_e: np.ndarray, plane: FloorPlane, standing_com_height_m: float,
                qualifies: bool) -> bool:
         """Forget by ``dt_s`` [s] and, if ``qualifies`` and the CoM is high enough, add this
-        frame's lean (CoM ``com_world_m`` (3,), sole points (K, 3), viewing axis ``axis_e``);
-        returns whether the frame was added."""
+        frame's lean (CoM ``com_world_m`` (3,), the sole points' centroid on the floor
+        ``sole_centre_world_m`` (3,), viewing axis ``axis_e``); returns whether the frame
+        was added."""
         if math.isfinite(dt_s) and dt_s > 0.0:
             decay = math.exp(-dt_s / self.tau_s)
             self._sum_rad *= decay
             self._weight *= decay
         if not qualifies:
             return False
-        s = plane.from_plane_2d(plane.to_plane_2d(np.asarray(sole_points_world_m, float).mean(axis=0)))
+        s = np.asarray(sole_centre_world_m, float)
         c = np.asarray(com_world_m, float)
         h = float(plane.height(c))
         if not (h >= self.min_com_height_ratio * standing_com_height_m and h > 0.0):

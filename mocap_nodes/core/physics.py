@@ -956,7 +956,7 @@ class PhysicsStage:
                 if float(d @ d) > reach * reach:
                     qualifies = False
                     break
-        if self._lean.update(dt, com, pos, e, plane, self._standing_com_height_m, qualifies):
+        if self._lean.update(dt, com, centre, e, plane, self._standing_com_height_m, qualifies):
             self.counters["lean_prior_updates"] += 1
         lean = self._lean.lean_rad
         if lean == 0.0:
