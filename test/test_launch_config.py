@@ -162,3 +162,49 @@ def test_bad_parameter_file(tmp_path):
     spec.parameter_files = [str(tmp_path / "broken.yaml")]
     with pytest.raises(ParameterError, match="cannot read"):
         lc.load_node_parameters(spec)
+
+
+def test_field_summaries_from_dataclass_docstrings():
+    """Each stage parameter's yaml comment is the first sentence of its docstring entry: a
+    shared head names both fields, continuation lines join, the next sentence is cut, a field
+    the docstring does not document is left out (the caller falls back to its name)."""
+    import dataclasses
+
+    from mocap_nodes.nodes.params import field_summaries
+
+    @dataclasses.dataclass
+    class P:
+        """Parameters.
+
+        Gains:
+          kp / kd = 10 / 2 [1/s^2, 1/s]: the PD gains
+            of all joints. 2026-12-20, measured: long story.
+          alpha: mentions beta_gain here. Second sentence.
+        Other:
+          gamma_s = 0.5 [s]: a time constant (the thesis' value).
+        """
+        kp: float = 10.0
+        kd: float = 2.0
+        alpha: float = 1.0
+        beta_gain: float = 0.0
+        gamma_s: float = 0.5
+        undocumented: int = 3
+
+    s = field_summaries(P)
+    assert s["kp"] == s["kd"] == "kp / kd = 10 / 2 [1/s^2, 1/s]: the PD gains of all joints"
+    assert s["alpha"] == "alpha: mentions beta_gain here"
+    assert s["beta_gain"] == s["alpha"]          # mentioned in another entry, not a head
+    assert s["gamma_s"] == "gamma_s = 0.5 [s]: a time constant (the thesis' value)"
+    assert "undocumented" not in s
+    assert field_summaries(type("NoDoc", (), {"__doc__": None, "__dataclass_fields__": {}})) == {}
+    long = field_summaries(P, max_chars=20)["kp"]
+    assert len(long) <= 20 and long.endswith("...") and long.startswith("kp / kd = 10")
+
+
+def test_physics_yaml_comments_document_every_stage_parameter():
+    """Every fit.* / physics.* key of the physics node has a docstring summary, not just its name."""
+    from mocap_nodes.nodes import physics_node as pn
+    stage = {k: d for k, (_, d) in pn.PARAMETERS.items() if k.startswith(("fit.", "physics."))}
+    assert len(stage) > 50
+    bare = [k for k, d in stage.items() if d.startswith(("FitParams.", "PhysicsParams."))]
+    assert not bare, f"stage parameters without a docstring entry: {bare}"

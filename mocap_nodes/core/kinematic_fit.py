@@ -167,8 +167,10 @@ class FitParams:
       calibration_frames: number of valid frames the input scale is estimated over.
       input_scale: if set, a fixed input scale (no calibration).
       scale_bounds: accepted range of the calibrated scale (clipped).
-    Output filter (One Euro, Casiez 2012): filter_enabled, one_euro_min_cutoff_hz,
-      one_euro_beta, one_euro_d_cutoff_hz.
+    Output filter (One Euro, Casiez 2012):
+      filter_enabled: One Euro filter on the fitted configuration (False = the raw fit).
+      one_euro_min_cutoff_hz [Hz], one_euro_beta [s/m or s/rad], one_euro_d_cutoff_hz [Hz]:
+        the filter's minimum cut-off, speed coefficient and cut-off of its derivative.
     """
     w_ik: float = 1.0
     ik_depth_weight: float = 1.0

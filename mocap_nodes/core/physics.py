@@ -237,7 +237,9 @@ class PhysicsParams:
         small / large 20.2 / 21.9 -> 14.7 / 16.1 % BW, root residual force ~0; bench
         physics: see docs/physics.md.
     Pose correction (3.4.3.1):
-      pose_correction = True; lean_rate = 10 (theta / 10 per frame);
+      pose_correction = True: correct a stationary kinematic pose whose CoM projection lies
+        outside the base of support (the thesis' lean towards the support, then straightening).
+      lean_rate = 10: the lean angle theta is applied as theta / 10 per frame.
       lean_done_rad = 0.05 [rad]: "theta already very small" (no value given) -> start
         straightening knees and hips.
       pose_correction_margin_m = 0.1 [m]: a stationary kinematic pose is corrected only

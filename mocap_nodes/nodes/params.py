@@ -4,7 +4,9 @@ that the YAML keys equal the declared parameters). :func:`render_yaml` writes th
 the description as the comment of every key, so the two cannot drift."""
 from __future__ import annotations
 
+import dataclasses
 import json
+import re
 
 
 def _yaml_value(v) -> str:
@@ -18,6 +20,44 @@ def _yaml_value(v) -> str:
             r = r.replace("e", ".0e")
         return r
     return json.dumps(v)
+
+
+_SENTENCE_END = re.compile(r"\.\s+(?=[A-Z(]|\d{4}-\d\d-)")  # a capital, "(" or a date starts the next sentence
+
+
+def field_summaries(cls, max_chars: int = 320) -> dict[str, str]:
+    """``{field: summary}`` of a parameter dataclass from its docstring, which documents
+    the fields as indented entries (``name = default [unit]: text`` or ``name: text``, a
+    head may name several fields, ``a / b = 1 / 2: ...``; continuation lines indented
+    deeper, section titles less): the first sentence of the entry whose head names the
+    field, else of the first entry that mentions it; fields it does not document are left
+    out. Whitespace is collapsed; longer summaries are cut at ``max_chars`` with "..."."""
+    lines = (cls.__doc__ or "").expandtabs().splitlines()[1:]
+    indents = [len(ln) - len(ln.lstrip()) for ln in lines if ln.strip()]
+    if not indents:
+        return {}
+    entry_indent = min(i for i in indents if i > min(indents)) if len(set(indents)) > 1 else min(indents)
+    entries: list[str] = []
+    for ln in lines:
+        ind = len(ln) - len(ln.lstrip())
+        if not ln.strip():
+            continue
+        if ind == entry_indent:
+            entries.append(ln.strip())
+        elif ind > entry_indent and entries:
+            entries[-1] += " " + ln.strip()
+    heads = [re.split(r"[:=]", e, maxsplit=1)[0] for e in entries]
+    out = {}
+    for f in dataclasses.fields(cls):
+        word = re.compile(rf"(?<![\w.]){re.escape(f.name)}(?![\w])")
+        hit = next((e for e, h in zip(entries, heads) if word.search(h)), None)
+        if hit is None:
+            hit = next((e for e in entries if word.search(e)), None)
+        if hit is None:
+            continue
+        text = " ".join(_SENTENCE_END.split(hit, maxsplit=1)[0].split()).rstrip(".")
+        out[f.name] = text if len(text) <= max_chars else text[:max_chars - 3].rstrip() + "..."
+    return out
 
 
 def render_yaml(node_name: str, parameters: dict, header: str = "") -> str:

@@ -72,18 +72,22 @@ from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, cam
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
 from .base import MocapNode, run_node
+from .params import field_summaries
 
 NODE_NAME = "physics_node"
 
 
 def _stage_parameters(prefix: str, cls, doc: str) -> dict:
-    """``<prefix>.<field>`` parameters for every scalar field of a stage dataclass (the
-    dataclass docstring documents value, unit and source of each default)."""
+    """``<prefix>.<field>`` parameters for every scalar field of a stage dataclass, each
+    described by the first sentence of its entry in the dataclass docstring (which
+    documents value, unit and source of each default; the rest there and in docs/)."""
     out = {}
+    summaries = field_summaries(cls)
     for f in dataclasses.fields(cls):
         default = f.default
         if isinstance(default, (bool, int, float, str)):
-            out[f"{prefix}.{f.name}"] = (default, f"{doc}.{f.name} (see the {doc} docstring / docs)")
+            text = summaries.get(f.name, f"{doc}.{f.name}")
+            out[f"{prefix}.{f.name}"] = (default, f"{text} (more: {doc} docstring)")
     return out
 
 
