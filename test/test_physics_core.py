@@ -568,6 +568,40 @@ def test_dense_qp_solution_and_infeasibility(solver):
     assert not qp.solve().success
 
 
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+def test_dense_qp_warm_start(solver):
+    """A solved QP's primal and dual solution become the next solve's start, reset clears
+    them, and a warm-started re-solve of a changed problem gives the cold solution; qpOASES
+    (the one plugin that reports iterations) needs fewer iterations warm."""
+    rng = np.random.default_rng(3)
+    n, m = 30, 12
+    M = rng.normal(size=(n, n))
+    H, g, A = M @ M.T + 0.1 * np.eye(n), rng.normal(size=n), rng.normal(size=(m, n))
+
+    def setup(qp, g):
+        qp.H[:], qp.g[:], qp.A[:] = H, g, A
+        qp.lba[:], qp.uba[:], qp.lbx[:], qp.ubx[:] = -0.5, 0.5, -0.3, 0.3
+
+    qp = DenseQP(n, m, solver)
+    setup(qp, g)
+    assert qp.solve().success
+    iters_cold = qp.solver_stats().get("iter_count", -1)
+    np.testing.assert_array_equal(qp._in["x0"], qp.x)             # the next solve starts here
+    assert np.any(qp._in["lam_x0"] != 0.0) or np.any(qp._in["lam_a0"] != 0.0)  # active bounds' duals
+    g2 = g + 1e-3 * rng.normal(size=n)
+    setup(qp, g2)
+    assert qp.solve().success
+    warm_x, iters_warm = qp.x.copy(), qp.solver_stats().get("iter_count", -1)
+    cold = DenseQP(n, m, solver)
+    setup(cold, g2)
+    assert cold.solve().success
+    np.testing.assert_allclose(warm_x, cold.x, atol=2e-3 if solver in ("osqp", "proxqp") else 1e-6)
+    qp.reset_warm_start()
+    assert not np.any(qp._in["x0"]) and not np.any(qp._in["lam_x0"]) and not np.any(qp._in["lam_a0"])
+    if solver == "qpoases":
+        assert iters_cold > 5 and iters_warm < iters_cold
+
+
 # ----------------------------------------------------------------- geometry helpers
 def test_floor_collision_matches_coal(body, stage):
     import coal

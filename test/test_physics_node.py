@@ -289,3 +289,61 @@ def test_tf_when_tf2_ros_imports_and_none_without(ros_context, scene, monkeypatc
         assert h.node.tf_broadcaster is None and h.node.counters["errors"] == 0
     finally:
         h.close()
+
+
+def _contact_msgs(stamps):
+    """foot_contacts of a contact node that sees both feet planted, one per frame stamp."""
+    from mocap_nodes.core.contacts import ContactEstimate
+    from mocap_nodes.ros_io.contacts import contact_estimate_to_msg
+    return [contact_estimate_to_msg(ContactEstimate(int(s), PID, np.full(4, 0.95), np.ones(4, bool), 0.9, True, True),
+                                    "mocap_world") for s in stamps]
+
+
+@pytest.mark.parametrize("publish_markers", [True, False])
+def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_markers):
+    """foot_contacts with the frames' stamps are paired (no warm-up passthrough, no geometric
+    rule); the contact cloud holds the 4 sole points with their links and the forces the foot
+    wrenches sum; /mocap/markers is published to a subscriber only when publish_markers."""
+    from visualization_msgs.msg import MarkerArray
+    from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
+    from mocap_nodes.ros_io.scene import LINK_NAMES
+    body, cam, frames, stamps = scene
+    h = Harness(ros_context, cam, contact_wait_s=0.5, publish_markers=publish_markers)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    ns = f"/humans/bodies/{PID}"
+    contact_pub = h.peer.create_publisher(PointCloud2, f"{ns}/foot_contacts", qos)
+    clouds, markers = [], []
+    h.peer.create_subscription(PointCloud2, f"{ns}/contacts", clouds.append, qos)
+    h.peer.create_subscription(MarkerArray, "/mocap/markers", markers.append, qos)
+    contacts = _contact_msgs(stamps)
+    n = 30
+    try:
+        assert h.wait_matched()
+        for k, fr in enumerate(frames[:n]):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            if k == 0:  # the person's foot_contacts subscription exists after its first frame
+                assert h.spin_until(lambda: contact_pub.get_subscription_count() > 0, 5.0)
+            contact_pub.publish(contacts[k])
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 3.0)
+        assert h.spin_until(lambda: len(clouds) >= n - 5, 10.0)
+        assert h.node.counters["contacts_paired"] >= n - 5 and h.node.counters["contacts_bad"] == 0
+        assert h.node.pipeline.counters["contact_warmup_frames"] <= 1   # paired from the start
+        sent = {int(s) for s in stamps}
+        arr = pointcloud2_to_array(clouds[-1])
+        assert stamp_to_ns(clouds[-1].header.stamp) in sent and clouds[-1].header.frame_id == "mocap_world"
+        assert list(arr["point"]) == [0, 1, 2, 3]
+        assert [LINK_NAMES[i] for i in arr["link"]] == ["l_foot", "l_foot", "r_foot", "r_foot"]
+        assert np.all(arr["active"] == 1)                                # planted, flagged
+        assert np.all(np.abs(arr["z"]) < 0.03)                            # sole points on the floor
+        f = np.stack([arr["fx"], arr["fy"], arr["fz"]], 1).astype(float)
+        assert abs(f[:, 2].sum() - 70 * 9.81) < 0.25 * 70 * 9.81         # body weight on the soles
+        if publish_markers:
+            assert h.spin_until(lambda: len(markers) > 0, 5.0)
+            assert all(stamp_to_ns(m.markers[0].header.stamp) in sent for m in markers if m.markers)
+        else:
+            h.spin_until(lambda: False, 0.5)
+            assert not markers
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()

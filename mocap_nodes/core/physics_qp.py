@@ -5,7 +5,10 @@ point, pose: 41). To reach hundreds of frames per second the casadi problem is c
 a fixed dense sparsity pattern, and its numerical inputs live in preallocated numpy
 buffers bound to a ``casadi.FunctionBuffer`` (zero copy, no per-call argument conversion:
 about 4x less overhead than a keyword call). The previous solution (primal and duals) is
-fed back as the warm start of the next solve; solvers that use it do, the others ignore it.
+fed back as the warm start (``x0``, ``lam_x0``, ``lam_a0``) of the next solve; solvers that
+use it do, the others ignore it. qpOASES also hot-starts from its own last active set (a
+slightly changed problem re-solves in 0 iterations instead of ~45, tested); casadi's daqp,
+proxqp and osqp plugins report no iteration count, so their use of it is not observed here.
 
 Problem form (casadi conic convention)::
 
@@ -170,6 +173,11 @@ class DenseQP:
         if self._lam_a is not None:
             self._in["lam_a0"][:] = self._lam_a
         return QPResult(True, "ok")
+
+    def solver_stats(self) -> dict:
+        """The solver's statistics of the last solve (casadi ``stats()``: return status,
+        ``iter_count`` where the plugin reports it, timings); costs a call, so not per solve."""
+        return dict(self._buf.stats())
 
     @staticmethod
     def _status(stats: dict) -> str:

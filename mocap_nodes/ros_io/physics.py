@@ -10,7 +10,9 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
 * ``contacts``: sensor_msgs/PointCloud2 of the 4 sole contact points in the world frame:
   fields x, y, z [m], fx, fy, fz [N] (force on the body, world frame), active (UINT8,
   refined contact of the physics stage), point (UINT8: 0 l_heel, 1 l_forefoot, 2 r_heel,
-  3 r_forefoot);
+  3 r_forefoot), link (UINT16, the body link the point belongs to: index into
+  :data:`mocap_nodes.ros_io.scene.LINK_NAMES`, ``l_foot`` / ``r_foot``; links are suffixed
+  ``_<id>`` in the URDF and TF);
 * ``scene_contact_forces``: sensor_msgs/PointCloud2 of the body-scene contact points Stage III
   used (seat, table; from the scene-contact node), world frame: x, y, z [m] (body point),
   fx, fy, fz [N] (force on the body), link (UINT16, index into
@@ -18,8 +20,11 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
 * ``root_pose``: geometry_msgs/PoseStamped, pose of ``body_<id>`` (hip midpoint) in the world
   (physics state; with ``joint_states`` the full configuration);
 * ``com``: geometry_msgs/PointStamped, whole-body CoM in the world frame [m];
-* ``balance``: geometry_msgs/PolygonStamped, base of support (world x, y at the floor,
-  z = 0) — the CoP is its own topic ``cop`` (PointStamped, NaN without contact force);
+* ``base_of_support``: geometry_msgs/PolygonStamped, base of support (world x, y at the
+  floor, z = 0); ``cop``: geometry_msgs/PointStamped, the centre of pressure (NaN without
+  contact force);
+* ``root_residual``: geometry_msgs/WrenchStamped, the residual ("virtual") root wrench in
+  ``body_<id>`` [N, N m];
 * ``/mocap/markers``: visualization_msgs/MarkerArray (skeleton, GRF arrows, CoM, base of
   support) — display only.
 """
@@ -41,11 +46,12 @@ from .joint_state import JointStateCodec, ns_to_stamp
 from .pointcloud import array_to_pointcloud2
 
 CONTACT_CLOUD_DTYPE = np.dtype({
-    "names": ["x", "y", "z", "fx", "fy", "fz", "active", "point"],
-    "formats": ["<f4"] * 6 + ["u1", "u1"],
-    "offsets": [0, 4, 8, 12, 16, 20, 24, 25],
+    "names": ["x", "y", "z", "fx", "fy", "fz", "active", "point", "link"],
+    "formats": ["<f4"] * 6 + ["u1", "u1", "<u2"],
+    "offsets": [0, 4, 8, 12, 16, 20, 24, 25, 26],
     "itemsize": 28,
 })
+CONTACT_POINT_LINKS = ("l_foot", "l_foot", "r_foot", "r_foot")  #: link of each sole point, order of ``point``
 SCENE_FORCE_DTYPE = np.dtype({
     "names": ["x", "y", "z", "fx", "fy", "fz", "link"],
     "formats": ["<f4"] * 6 + ["<u2"],
@@ -82,6 +88,8 @@ def contact_cloud_msg(stamp_ns: int, frame_id: str, positions_m: np.ndarray, for
     arr["fx"], arr["fy"], arr["fz"] = f.T
     arr["active"] = a
     arr["point"] = np.arange(4)
+    from .scene import LINK_NAMES
+    arr["link"] = [LINK_NAMES.index(n) for n in CONTACT_POINT_LINKS]
     return array_to_pointcloud2(arr, _header(stamp_ns, frame_id), is_dense=bool(np.all(np.isfinite(f))))
 
 
