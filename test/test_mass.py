@@ -483,3 +483,48 @@ def test_bad_inputs():
         palm_points(np.zeros((32, 3)), np.ones(33))
     with pytest.raises(InputShapeError):
         HandObjectTracker().update(0.0, np.zeros((3, 3)), None)
+
+
+def test_palms_from_the_physics_joint_state():
+    """UrdfHandKinematics (URDF + joint state + root pose, what the physics node publishes)
+    gives the palm points of the model's own landmarks; names in any order, extra names
+    ignored; bad URDF / missing joints / non-finite values are clear errors."""
+    import transforms3d
+
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.core.errors import InputValueError
+    from mocap_nodes.core.kinematic_fit import KinematicFitter
+    from mocap_nodes.core.mass_hands import UrdfHandKinematics, palm_points
+    body = build_body(1.62, 58.0, "qwert")
+    fitter = KinematicFitter(body)
+    kin = UrdfHandKinematics(body.urdf())
+    model = body.pinocchio[0]
+    rng = np.random.default_rng(5)
+    q = body.neutral_q()
+    q[:3] = [0.4, -1.2, 0.95]
+    quat_wxyz = transforms3d.euler.euler2quat(0.1, -0.2, 2.0)
+    q[3:7] = np.r_[quat_wxyz[1:], quat_wxyz[0]]
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    q[7:] = lo + rng.uniform(0.2, 0.8, lo.shape) * (hi - lo)
+    joint_names = [model.names[j] for j in range(2, model.njoints)]   # what joint_states carries
+    joint_q = [q[model.joints[j].idx_q] for j in range(2, model.njoints)]
+    order = rng.permutation(len(joint_names))
+    names = [joint_names[i] for i in order] + ["some_other_joint"]
+    pos = [joint_q[i] for i in order] + [0.3]
+    got = kin.palms(names, pos, q[:3], 3.0 * q[3:7])            # the quaternion need not be unit
+    want = palm_points(fitter.landmarks_world(q), np.ones(33))
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    with pytest.raises(InputValueError):
+        UrdfHandKinematics("<robot name='x'><link name='a'/></robot>")   # no landmark frames
+    with pytest.raises(InputValueError):
+        UrdfHandKinematics("not xml")
+    with pytest.raises(InputShapeError):
+        kin.palms(names[:-5], pos[:-5], q[:3], q[3:7])               # joints missing
+    with pytest.raises(InputShapeError):
+        kin.palms(names, pos[:-1], q[:3], q[3:7])                    # names / positions differ
+    bad = list(pos)
+    bad[0] = float("nan")
+    with pytest.raises(InputValueError):
+        kin.palms(names, bad, q[:3], q[3:7])
+    with pytest.raises(InputValueError):
+        kin.palms(names, pos, q[:3], np.zeros(4))

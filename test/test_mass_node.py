@@ -171,6 +171,8 @@ def test_node_grasp_lift_hold_release(ros_context, forces):
             assert "grf_load" not in last["cues"]
         assert h.inertia[-1].inertia.m == pytest.approx(last["mass_kg"], abs=1e-4)
         assert h.node.counters["grasps"] == 1 and h.node.counters["releases"] == 1
+        # no physics joint states here: the default hand_source physics used the keypoints
+        assert h.node.counters["hands_from_keypoints"] >= 110 and h.node.counters["hands_from_physics"] == 0
         vals = {kv.key: kv.value for kv in h.node.diagnostics_status().values}
         assert vals["carried"] == "False" and vals["estimates"] == str(n)
         # another person: its own body topics, the old ones are dropped
@@ -178,8 +180,11 @@ def test_node_grasp_lift_hold_release(ros_context, forces):
         assert h.spin_until(lambda: h.node._followed == "fghij")
         assert h.node._body_topic_names == {"com": "/humans/bodies/fghij/com",
                                             "bos": "/humans/bodies/fghij/base_of_support",
-                                            "feet": "/humans/bodies/fghij/contacts"}
-        assert "com" not in h.node._latest and len(h.node._body_subs) == 3
+                                            "feet": "/humans/bodies/fghij/contacts",
+                                            "js": "/humans/bodies/fghij/joint_states",
+                                            "root": "/humans/bodies/fghij/root_pose",
+                                            "urdf": "/humans/bodies/fghij/urdf"}
+        assert "com" not in h.node._latest and len(h.node._body_subs) == 6
     finally:
         h.close()
 
@@ -243,5 +248,63 @@ def test_node_aruco_object_pose(ros_context):
         assert np.linalg.norm(p_world - expected) < 0.01
         # camera optical z (depth 0.9 m) is world +x from the camera at x = 1 m
         assert p_world[0] == pytest.approx(1.0 + p_cam[2], abs=0.01)
+    finally:
+        h.close()
+
+
+def _js_names_positions(body, q):
+    """Joint names and positions as the physics node's joint_states carries them."""
+    model = body.pinocchio[0]
+    return ([model.names[j] for j in range(2, model.njoints)], [q[model.joints[j].idx_q] for j in range(2, model.njoints)])
+
+
+@pytest.mark.parametrize("hand_source", ["physics", "keypoints"])
+def test_hands_from_the_physics_joint_state(ros_context, hand_source):
+    """hand_source physics: the palms come from the physics node's urdf + joint_states +
+    root_pose (here the only hand that reaches the object; the keypoint hands stay away), so
+    the grasp and the estimate follow them; hand_source keypoints ignores them."""
+    from rclpy.qos import DurabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.core.mass_hands import UrdfHandKinematics
+    from mocap_nodes.ros_io.joint_state import JointStateCodec
+    body = build_body(1.70, MB, "abcde")
+    q0 = body.neutral_q()
+    q0[:3] = 0.0
+    palm_r0 = UrdfHandKinematics(body.urdf()).palms(*_js_names_positions(body, q0), q0[:3], q0[3:7])[1]
+    h = Harness(ros_context, person_id="abcde", hand_source=hand_source, grf_topic="", cop_topic="")
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    urdf_pub = h.peer.create_publisher(String, "/humans/bodies/abcde/urdf", latched)
+    js_pub = h.peer.create_publisher(JointState, "/humans/bodies/abcde/joint_states", RELIABLE)
+    root_pub = h.peer.create_publisher(PoseStamped, "/humans/bodies/abcde/root_pose", RELIABLE)
+    codec = JointStateCodec(body)
+    try:
+        urdf_pub.publish(String(data=body.urdf()))
+        if hand_source == "physics":
+            assert h.spin_until(lambda: h.matched(js_pub, root_pub) and h.node._hand_kin is not None)
+        for k in range(90):
+            stamp = T0 + k * DT
+            z = 1.0 if k < 55 else 1.1
+            palm_r = [0.0, -0.4, 0.8] if k < 40 else [0.45, -0.18, z]   # the physics body's right palm
+            root = PoseStamped(header=Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world"))
+            root.pose.position = _pt(*(np.asarray(palm_r) - palm_r0))
+            root.pose.orientation.w = 1.0
+            root_pub.publish(root)
+            js_pub.publish(codec.to_msg(stamp, q0))
+            if hand_source == "physics":
+                assert h.spin_until(lambda: h.node._latest.get("js", (0,))[0] == stamp
+                                    and h.node._latest.get("root", (0,))[0] == stamp)
+            h.frame(k, z, [0.0, -0.4, 0.8])                          # keypoint hands: always away
+        c = h.node.counters
+        if hand_source == "physics":
+            assert c["hands_from_physics"] == 90 and c["hands_from_keypoints"] == 0
+            assert c["grasps"] == 1 and c["estimates"] >= 20
+            assert h.spin_until(lambda: len(h.estimates) == c["estimates"])
+            assert estimate_from_msg(h.estimates[-1])["hands"] == (False, True)
+        else:
+            assert c["hands_from_physics"] == 0 and c["grasps"] == 0 and c["estimates"] == 0
+        assert c["errors"] == 0 and c["bad_input"] == 0
     finally:
         h.close()

@@ -106,8 +106,10 @@ class MassParams:
     cop_prior_sigma_fraction: float = 1.0 / math.sqrt(12.0)  #: CoP prior sigma / BoS extent
     grf_sigma_N: float = 5.0             #: 1-sigma error of a measured total vertical GRF
     accel_window_s: float = 0.2          #: Savitzky-Golay window for the accelerations
-    balance_accelerations: bool = True   #: ZMP acceleration terms in the balance cue (off
-                                         #: for jittery monocular positions: noise dominates)
+    balance_accelerations: bool = True   #: ZMP acceleration terms in the balance cue; True
+                                         #: suits exact / smooth kinematics (the benchmark's
+                                         #: gt_* methods); the mass node declares False, as
+                                         #: for jittery monocular positions noise dominates
     min_grf_frames: int = 5
     use_kinematic: bool = True
     kin_unimanual_median_kg: float = 0.8

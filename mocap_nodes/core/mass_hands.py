@@ -19,8 +19,8 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import InputShapeError, ParameterError, check_finite_positive
-from .landmarks import LANDMARK_INDEX
+from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
+from .landmarks import BLAZEPOSE_NAMES, LANDMARK_INDEX
 
 HAND_LANDMARKS = {
     side: tuple(LANDMARK_INDEX[f"{name}_{part}"] for part in ("wrist", "index", "pinky", "thumb"))
@@ -78,6 +78,69 @@ def palm_points(landmarks_world_m: np.ndarray, confidence: np.ndarray, min_confi
         if w.sum() > 0:
             out[k] = w @ np.nan_to_num(X[idx]) / w.sum()
     return out
+
+
+class UrdfHandKinematics:
+    """Palm points of a body from its joint state: the physics node's per-person URDF
+    (``<id>/urdf``, with a frame ``lm_<BlazePose name>[_<id>]`` per landmark), joint
+    positions by name (``<id>/joint_states``) and the root pose (``<id>/root_pose``).
+
+    :meth:`palms` gives what :func:`palm_points` gives for the model's landmarks: the mean of
+    each hand's wrist, index, pinky and thumb landmark frames [m, world]. Raises
+    :class:`InputValueError` for a URDF pinocchio cannot read or without those frames."""
+
+    def __init__(self, urdf_text: str):
+        import pinocchio as pin
+        try:
+            model = pin.buildModelFromXML(str(urdf_text), pin.JointModelFreeFlyer())
+        except (RuntimeError, ValueError) as exc:
+            raise InputValueError(f"urdf: not a URDF pinocchio can read ({str(exc).splitlines()[0][:120]})") from exc
+        self._pin, self.model, self.data = pin, model, model.createData()
+        by_name = {}
+        for fid, fr in enumerate(model.frames):
+            for idx in (i for side in "lr" for i in HAND_LANDMARKS[side]):
+                stem = f"lm_{BLAZEPOSE_NAMES[idx]}"
+                if fr.name == stem or (fr.name.startswith(stem + "_") and fr.name[len(stem) + 1:].isalnum()):
+                    by_name.setdefault(idx, fid)
+        missing = [BLAZEPOSE_NAMES[i] for side in "lr" for i in HAND_LANDMARKS[side] if i not in by_name]
+        if missing:
+            raise InputValueError(f"urdf: no landmark frames for {missing} (expected frames lm_<name>[_<id>])")
+        self._frames = by_name
+        # revolute joints (one coordinate each) after the universe and the free flyer
+        self.joint_names = [model.names[j] for j in range(2, model.njoints)]
+        self._idx_q = {model.names[j]: model.joints[j].idx_q for j in range(2, model.njoints)}
+        self._q = pin.neutral(model)
+        self._conf = np.zeros(33)
+        self._conf[list(by_name)] = 1.0
+
+    def palms(self, joint_names, positions_rad, root_position_m, root_quaternion_xyzw) -> np.ndarray:
+        """(2, 3) palm points [m, world] (left, right). Every joint of the URDF must be
+        named (extra names are ignored); all values finite (:class:`InputShapeError` /
+        :class:`InputValueError` otherwise)."""
+        pos = np.asarray(positions_rad, float).reshape(-1)
+        names = list(joint_names)
+        if len(names) != pos.shape[0]:
+            raise InputShapeError(f"joint state: {len(names)} names but {pos.shape[0]} positions")
+        index = {n: i for i, n in enumerate(names)}
+        missing = [n for n in self.joint_names if n not in index]
+        if missing:
+            raise InputShapeError(f"joint state: missing joints {missing[:3]}{'...' if len(missing) > 3 else ''}")
+        p, quat = np.asarray(root_position_m, float), np.asarray(root_quaternion_xyzw, float)
+        if p.shape != (3,) or quat.shape != (4,):
+            raise InputShapeError(f"root pose: expected 3 + 4 numbers, got {p.shape} / {quat.shape}")
+        vals = np.array([pos[index[n]] for n in self.joint_names])
+        nq = float(np.linalg.norm(quat))
+        if not (np.all(np.isfinite(vals)) and np.all(np.isfinite(p)) and math.isfinite(nq) and nq > 1e-9):
+            raise InputValueError("joint state / root pose: non-finite values or a zero quaternion")
+        q = self._q
+        q[:3], q[3:7] = p, quat / nq                       # pinocchio's free flyer: x, y, z, qx, qy, qz, qw
+        for n, v in zip(self.joint_names, vals):
+            q[self._idx_q[n]] = v
+        self._pin.framesForwardKinematics(self.model, self.data, q)
+        X = np.full((33, 3), np.nan)
+        for idx, fid in self._frames.items():
+            X[idx] = self.data.oMf[fid].translation
+        return palm_points(X, self._conf)
 
 
 class HandObjectTracker:

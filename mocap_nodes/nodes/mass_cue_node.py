@@ -3,9 +3,16 @@
 Inputs (all topics are parameters):
 
 * ``keypoints_topic`` (sensor_msgs/PointCloud2, :mod:`mocap_nodes.ros_io.keypoints`): the
-  hand landmarks (wrist, index, pinky, thumb) of person ``person_id`` (empty = the first
-  person seen, followed while it is in the frames) in the camera optical frame; needs the absolute x, y, z fields
-  (keypoint node with intrinsics). Each keypoint frame drives one estimator step.
+  frames of person ``person_id`` (empty = the first person seen, followed while it is in
+  the frames). Each keypoint frame drives one estimator step.
+* the hands (palm point = mean of the wrist, index, pinky and thumb landmarks):
+  ``hand_source`` = ``physics`` (default): from the physics node's ``joint_states``,
+  ``root_pose`` and ``urdf`` of the person (relative names under ``<bodies_prefix>/<id>/``
+  like the body inputs below; the model's landmark frames, world frame, the same body state
+  the CoM comes from), and for a frame without a fresh physics state from the keypoints
+  (counted ``hands_from_keypoints``); ``keypoints``: always from the keypoint landmarks' x,
+  y, z in the camera optical frame (needs the absolute x, y, z fields: keypoint node with
+  intrinsics) and the camera pose parameters.
 * the object pose: ``object_source`` = ``pose``: geometry_msgs/PoseStamped on
   ``object_pose_topic`` (another tracker), in ``world_frame`` or, for any other frame_id, in
   the camera optical frame; ``aruco``: sensor_msgs/Image on ``image_topic`` + CameraInfo on
@@ -47,12 +54,13 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import InertiaStamped, PointStamped, PolygonStamped, PoseStamped, WrenchStamped
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from std_msgs.msg import String
 
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.mass import MassEstimate, MassEstimator, MassFrame, MassParams
-from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, palm_points
+from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, UrdfHandKinematics, palm_points
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
 from mocap_nodes.ros_io.mass import estimate_to_msgs, mass_topics
@@ -67,6 +75,15 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic (needs absolute x, y, z)"),
     "person_id": ("", "person to follow (5-letter id); empty = the first person seen, kept while it is in the frames"),
     "object_source": ("pose", "pose (PoseStamped topic) | aruco (marker on the object, from the image)"),
+    "hand_source": ("physics", "palm points from: physics (joint_states + root_pose + urdf of the physics node, "
+                               "the keypoints for frames without a fresh physics state) | keypoints (the keypoint "
+                               "landmarks' x, y, z and the camera pose parameters)"),
+    "joint_states_topic": ("joint_states", "hand_source physics: sensor_msgs/JointState of the physics state; "
+                                           "relative = <bodies_prefix>/<id>/<name>"),
+    "root_pose_topic": ("root_pose", "hand_source physics: geometry_msgs/PoseStamped root pose (world); "
+                                     "relative = <bodies_prefix>/<id>/<name>"),
+    "urdf_topic": ("urdf", "hand_source physics: std_msgs/String per-person URDF (transient local); "
+                           "relative = <bodies_prefix>/<id>/<name>"),
     "object_pose_topic": ("/mocap/object_pose", "pose: geometry_msgs/PoseStamped of the object"),
     "image_topic": ("image_raw", "aruco: sensor_msgs/Image (mono8 / bgr8 / rgb8)"),
     "camera_info_topic": ("camera_info", "aruco: sensor_msgs/CameraInfo (intrinsics, distortion)"),
@@ -144,7 +161,8 @@ class MassCueNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("keypoint_frames", "estimates", "no_person", "no_xyz", "no_object",
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
-                                                 "grasps", "releases"), **kwargs)
+                                                 "grasps", "releases", "hands_from_physics",
+                                                 "hands_from_keypoints"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -155,6 +173,7 @@ class MassCueNode(MocapNode):
         self._followed = ""                      # person whose hands / body the estimator follows
         self._body_subs: list = []
         self._body_topic_names: Optional[dict] = None
+        self._hand_kin: Optional[UrdfHandKinematics] = None   # from the followed person's urdf
         if autostart:
             self.configure()
             self.activate()
@@ -165,6 +184,8 @@ class MassCueNode(MocapNode):
         src = str(self.p("object_source"))
         if src not in ("pose", "aruco"):
             raise ParameterError(f"parameter object_source: expected pose | aruco, got {src!r}")
+        if str(self.p("hand_source")) not in ("physics", "keypoints"):
+            raise ParameterError(f"parameter hand_source: expected physics | keypoints, got {self.p('hand_source')!r}")
         self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg")
         half = np.asarray(self.p("object_half_extents_m"), float)
         if half.shape != (3,) or not np.all(half > 0):
@@ -235,10 +256,14 @@ class MassCueNode(MocapNode):
                                     np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).reshape(-1, 3).astype(float))
 
     def _body_topics(self, pid: str) -> Optional[dict]:
-        """``{"com": topic, "bos": topic[, "feet": topic]}`` of person ``pid`` (relative names under
-        ``<bodies_prefix>/<pid>/``); None when a relative name needs an id and ``pid`` is empty."""
+        """``{"com": topic, "bos": topic[, "feet": topic][, "js", "root", "urdf": topics]}`` of
+        person ``pid`` (relative names under ``<bodies_prefix>/<pid>/``; the last three with
+        ``hand_source`` physics); None when a relative name needs an id and ``pid`` is empty."""
         out = {}
-        for key, par in (("com", "com_topic"), ("bos", "support_polygon_topic"), ("feet", "feet_topic")):
+        keys = [("com", "com_topic"), ("bos", "support_polygon_topic"), ("feet", "feet_topic")]
+        if str(self.p("hand_source")) == "physics":
+            keys += [("js", "joint_states_topic"), ("root", "root_pose_topic"), ("urdf", "urdf_topic")]
+        for key, par in keys:
             name = str(self.p(par))
             if not name and key == "feet":
                 continue
@@ -257,16 +282,39 @@ class MassCueNode(MocapNode):
         for sub in self._body_subs:
             self.destroy_subscription(sub)
         self._body_subs = []
-        for key in ("com", "bos", "feet"):
+        for key in ("com", "bos", "feet", "js", "root"):
             self._latest.pop(key, None)
+        self._hand_kin = None
         self._body_topic_names = topics
         if topics is not None:
             self._body_subs = [self.create_subscription(PointStamped, topics["com"], self._store("com"), self._rel),
                                self.create_subscription(PolygonStamped, topics["bos"], self._store("bos"), self._rel)]
             if "feet" in topics:
                 self._body_subs.append(self.create_subscription(PointCloud2, topics["feet"], self._on_feet, self._rel))
+            if "js" in topics:
+                latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                self._body_subs += [
+                    self.create_subscription(JointState, topics["js"], self._store("js"), self._rel),
+                    self.create_subscription(PoseStamped, topics["root"], self._store("root"), self._rel),
+                    self.create_subscription(String, topics["urdf"], self._on_urdf, latched)]
             self.get_logger().info(f"body inputs: {', '.join(topics.values())}")
 
+
+    def _on_urdf(self, msg: String) -> None:
+        kin = self.decode(lambda m: UrdfHandKinematics(m.data), msg, "urdf (hand kinematics)")
+        if kin is not None:
+            self._hand_kin = kin
+
+    def _physics_palms(self, stamp_ns: int) -> Optional[np.ndarray]:
+        """(2, 3) palm points [m, world] of the physics state (``hand_source`` physics), or None
+        without a model, a fresh joint state and root pose, or for a malformed one (counted)."""
+        js, root = self._fresh("js", stamp_ns), self._fresh("root", stamp_ns)
+        if self._hand_kin is None or js is None or root is None:
+            return None
+        p, o = root.pose.position, root.pose.orientation
+        return self.decode(lambda m: self._hand_kin.palms(m.name, m.position, [p.x, p.y, p.z], [o.x, o.y, o.z, o.w]),
+                           js, "joint state (hand kinematics)")
 
     def _store(self, key: str):
         def cb(msg) -> None:
@@ -344,12 +392,19 @@ class MassCueNode(MocapNode):
             self.estimator.reset()
             self.tracker.reset()
             self._follow_body(pid or kp.person_id)
-        if kp.xyz_cam_m is None:
-            self.count("no_xyz")
-            self.warn("keypoints carry no absolute x, y, z (no intrinsics at the keypoint node); frame skipped")
-            return
-        X_w = kp.xyz_cam_m @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
-        palms = palm_points(X_w, kp.confidence)
+        palms = self._physics_palms(stamp) if str(self.p("hand_source")) == "physics" else None
+        if palms is not None:
+            self.count("hands_from_physics")
+        else:
+            if kp.xyz_cam_m is None:
+                self.count("no_xyz")
+                self.warn("no hands: no fresh physics state and the keypoints carry no absolute x, y, z "
+                          "(no intrinsics at the keypoint node); frame skipped")
+                return
+            if str(self.p("hand_source")) == "physics":
+                self.count("hands_from_keypoints")
+            X_w = kp.xyz_cam_m @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+            palms = palm_points(X_w, kp.confidence)
         obj = self._fresh("object", stamp)
         if obj is None:
             self.count("no_object")
