@@ -94,6 +94,7 @@ def test_outputs_carry_input_stamps(ros_context, scene):
         assert h.node.counters["errors"] == 0
         _, _, diag = h.node.diagnostics_values()
         assert diag[f"{PID}_last_frame"] == "physics: ok"          # what the last frame was
+        assert diag[f"{PID}_balanced"] == "True"                    # standing: CoM over the feet
         assert abs(float(diag[f"{PID}_lean_prior_deg"])) < 20.0     # the lean prior's estimate
         assert diag["pipeline_contact_warmup_frames"] >= 10         # ~0.5 s waiting (no contact node)
         assert diag["ground_mode"] == "transform" and diag["ground_source"] == "parameters"

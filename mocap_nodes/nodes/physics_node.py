@@ -152,6 +152,7 @@ class _PersonIO:
             PointCloud2, f"{ns}/foot_contacts", lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
         self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
+        self.balanced: Optional[bool] = None  # its CoM over the base of support (PhysicsResult.balanced)
         self.pending_body = None  # a rebuilt body (scene scale) whose encoder / URDF are due
         if bool(node.p("scene_input")):
             self.scene_subs = (
@@ -381,6 +382,7 @@ class PhysicsNode(MocapNode):
         if st.physics.fallback is not None:
             self.count("fallback_frames")
         io.last_frame = f"{st.physics.fallback or 'physics'}: {st.physics.solver_status}"
+        io.balanced = bool(st.physics.balanced)
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0
         for suffix, msg in io.encoder.messages(st, str(self.p("world_frame")), markers):
             (self.markers_pub if suffix == MARKERS_TOPIC else io.pubs[suffix]).publish(msg)
@@ -405,6 +407,7 @@ class PhysicsNode(MocapNode):
         for pid, io in list(self._io.items()):
             # e.g. "physics: ok", "passthrough: waiting for contacts", "hold: low confidence"
             v[f"{pid}_last_frame"] = io.last_frame
+            v[f"{pid}_balanced"] = "n/a" if io.balanced is None else str(io.balanced)
         v["processing_ms_p50"] = f"{np.median(self._proc_ms):.2f}" if self._proc_ms else "n/a"
         v["tracked_persons"] = " ".join(sorted(self._io))
         if self.intrinsics is None:
