@@ -348,3 +348,44 @@ def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_m
         assert h.node.counters["errors"] == 0
     finally:
         h.close()
+
+
+def test_two_people_get_their_own_topics(ros_context, scene):
+    """Two persons in the keypoint frames: each gets its own /humans/bodies/<id>/ topics
+    (its URDF with its own link names, joint states of its own body, stamps of the frames)."""
+    body, cam, frames, stamps = scene
+    other = "vwxyz"
+    q = np.tile(body.neutral_q(), (len(frames), 1))
+    q[:, 1] += 0.8
+    rec = kinematic_record(q, 30.0, build_body(1.70, 70.0, other), person_id=other)
+    frames_b = MonocularErrorModel.zero().apply(rec, cam, seed=1).keypoint_frames(stamps, person_id=other)
+    from mocap_nodes.core.types import KeypointFrame
+    both = [KeypointFrame(a.stamp_ns, a.frame_id, list(a.persons) + list(b.persons)) for a, b in zip(frames, frames_b)]
+    h = Harness(ros_context, cam)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    got = {pid: {"js": [], "root": [], "urdf": []} for pid in (PID, other)}
+    for pid in got:
+        h.peer.create_subscription(JointState, f"/humans/bodies/{pid}/joint_states", got[pid]["js"].append, qos)
+        h.peer.create_subscription(PoseStamped, f"/humans/bodies/{pid}/root_pose", got[pid]["root"].append, qos)
+        h.peer.create_subscription(String, f"/humans/bodies/{pid}/urdf", got[pid]["urdf"].append, latched)
+    try:
+        assert h.wait_matched()
+        for k, fr in enumerate(both[:30]):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 3.0)
+        assert h.spin_until(lambda: all(len(g["js"]) >= 25 and g["urdf"] for g in got.values()), 20.0)
+        sent = {int(s) for s in stamps}
+        for pid, g in got.items():
+            foreign = other if pid == PID else PID
+            assert {stamp_to_ns(m.header.stamp) for m in g["js"]} <= sent
+            assert all(n.endswith(f"_{pid}") for n in g["js"][-1].name), pid
+            assert f"body_{pid}" in g["urdf"][0].data and f"_{foreign}" not in g["urdf"][0].data
+        y = {pid: g["root"][-1].pose.position.y for pid, g in got.items()}
+        assert y[other] - y[PID] == pytest.approx(0.8, abs=0.05)       # each where it stands
+        _, _, diag = h.node.diagnostics_values()
+        assert diag["tracked_persons"] == " ".join(sorted([PID, other]))
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()

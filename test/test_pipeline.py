@@ -270,3 +270,37 @@ def test_random_bad_input_never_raises_and_good_frames_recover(data):
         out = pipe.process(KeypointFrame(stamp, fr.frame_id, fr.persons), cam.intrinsics)
     st = out.persons[0]
     assert st.fit.valid and st.physics.fallback is None and st.physics.solver_status == "ok"
+
+
+def test_two_people_are_tracked_independently(data):
+    """Two persons in one camera: each keeps its own fit, contacts and physics (no cross-talk:
+    each root where that person stands, each carrying its own weight); one walking out of the
+    view is forgotten while the other goes on unchanged."""
+    body, rec, cam, frames = data
+    other = "asdfg"
+    q_b = np.array(rec["q"], float).copy()
+    q_b[:, 1] += 0.8                                  # 0.8 m to the side of the first person
+    rec_b = kinematic_record(q_b, 30.0, build_body(1.70, 70.0, other), person_id=other)
+    frames_b = MonocularErrorModel.zero().apply(rec_b, cam, seed=1).keypoint_frames(
+        [fr.stamp_ns for fr in frames], person_id=other)
+    both = [KeypointFrame(a.stamp_ns, a.frame_id, list(a.persons) + list(b.persons))
+            for a, b in zip(frames, frames_b)]
+    pipe = _pipe(cam, forget_after_s=0.2)             # 6 frames
+    solo = _pipe(cam)
+    outs = [pipe.process(fr, cam.intrinsics) for fr in both[:30]]
+    solo_outs = [solo.process(fr, cam.intrinsics) for fr in frames[:30]]
+    assert all(sorted(p.person_id for p in o.persons) == sorted([PID, other]) for o in outs)
+    last = {p.person_id: p for p in outs[-1].persons}
+    for pid, q_true in ((PID, rec["q"][29]), (other, q_b[29])):
+        st = last[pid]
+        assert np.linalg.norm(st.fit.q[:3] - q_true[:3]) < 0.03, pid
+        assert np.linalg.norm(st.physics.q[:3] - q_true[:3]) < 0.05, pid
+        assert abs(st.physics.foot_force_world_N[:, 2].sum() - 70 * 9.81) < 0.15 * 70 * 9.81, pid
+    # the first person's result does not depend on the second being there
+    np.testing.assert_allclose(last[PID].fit.q, solo_outs[-1].persons[0].fit.q, atol=1e-9)
+    np.testing.assert_allclose(last[PID].physics.q, solo_outs[-1].persons[0].physics.q, atol=1e-9)
+    # the second walks out of the view: forgotten after forget_after_s, the first goes on
+    for fr in frames[30:40]:
+        o = pipe.process(fr, cam.intrinsics)
+        assert [p.person_id for p in o.persons] == [PID]
+    assert other not in pipe.persons and PID in pipe.persons and pipe.counters["forgotten"] == 1
