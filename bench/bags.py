@@ -15,6 +15,13 @@ topic                      type                         content
                                                         reprojection-LS root (NaN if none)
 ``/humans/bodies/tracked`` std_msgs/msg/String          tracked ids, space separated (as
                                                         ``keypoint_node``)
+``/mocap/object_pose``     geometry_msgs/msg/PoseStamped records with a hand-held object
+                                                        (``lift_and_hold``) only: its position
+                                                        in ``mocap_world`` with the mass
+                                                        benchmark's tracker noise
+                                                        (``bench.mass.OBJECT_NOISE``, seed =
+                                                        error seed + 1), what ``mass_cue_node``
+                                                        reads (``object_source: pose``)
 ========================== ============================ ===================================
 
 Stamps (header and log time) = :data:`EPOCH_NS` + the record's ``t_s``. The ground truth
@@ -57,7 +64,8 @@ EPOCH_NS = 1_767_225_600 * 1_000_000_000
 """Stamp of record time 0: 2026-01-01T00:00:00Z [ns] (any fixed epoch > 0 works)."""
 
 TOPICS = {"camera_info": "/camera/camera_info", "keypoints": DEFAULT_TOPIC,
-          "tracked": "/humans/bodies/tracked"}
+          "tracked": "/humans/bodies/tracked", "object_pose": "/mocap/object_pose"}
+WORLD_FRAME = "mocap_world"  #: frame of the object pose (the physics node's default world frame)
 DEFAULT_OUT_DIR = Path(__file__).resolve().parent / "data" / "bags"
 
 
@@ -170,6 +178,7 @@ def write_scenario_bag(record: Mapping, bag_path, camera: str = "frontal",
     xyz_cam = obs.xyz_rel_cam_m + placement.root_cam_m[:, None, :]  # NaN rows: no root
     stamps = stamps_ns(obs.t_s)
     frames = obs.keypoint_frames(stamps, cam.frame_id, xyz_cam, pid)
+    objects = _object_poses(record, cam, error_seed, stamps)
     bag_path.parent.mkdir(parents=True, exist_ok=True)
     with BagWriter(bag_path, storage=storage) as bag:
         for st, frame in zip(stamps, frames):
@@ -177,10 +186,33 @@ def write_scenario_bag(record: Mapping, bag_path, camera: str = "frontal",
             bag.write(TOPICS["camera_info"], camera_info_msg(cam, st), st)
             bag.write(TOPICS["keypoints"], keypoint_frame_to_msg(frame), st)
             bag.write(TOPICS["tracked"], String(data=" ".join(p.person_id for p in frame.persons)), st)
+            if objects is not None:
+                bag.write(TOPICS["object_pose"], objects[st], st)
     tmp = gt_path.with_name(gt_path.name + ".tmp.npz")
     np.savez_compressed(tmp, **_gt_arrays(record, rig, cam, obs, model, error_seed, stamps, xyz_cam))
     tmp.replace(gt_path)
     return ScenarioBag(bag_path, gt_path, obs.num_frames, camera)
+
+
+def _object_poses(record: Mapping, cam: Camera, error_seed: int, stamps: np.ndarray) -> Optional[dict]:
+    """{stamp: PoseStamped} of the record's hand-held object as a tracker sees it (the mass
+    benchmark's observation model), or None for a record without an object."""
+    m = record.get("object_mass_kg")
+    if m is None or not np.isfinite(float(m)) or float(m) <= 0.0 or "object_pos_world" not in record:
+        return None
+    from geometry_msgs.msg import PoseStamped
+
+    from .mass import _object_observation
+    pos = _object_observation(record, cam, error_seed + 1)
+    quat = np.asarray(record.get("object_quat_wxyz", np.tile([1.0, 0, 0, 0], (len(pos), 1))), float)
+    out = {}
+    for k, st in enumerate(stamps):
+        msg = PoseStamped(header=Header(stamp=ns_to_stamp(int(st)), frame_id=WORLD_FRAME))
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pos[k])
+        msg.pose.orientation.w, msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z = (
+            float(v) for v in quat[k])
+        out[int(st)] = msg
+    return out
 
 
 def load_ground_truth(bag_or_npz) -> dict:

@@ -29,6 +29,8 @@ mass_cue_node:
     camera_quaternion_world_xyzw: [-0.5, 0.5, -0.5, 0.5]  # camera optical frame orientation in the world (x, y, z, w); default = level camera looking along world +x
     output_prefix: "/mocap/mass"  # outputs: <prefix>/<object_name>/inertia and .../estimate
     max_input_age_s: 0.5  # CoM / polygon / object / force inputs older than this are not used [s]
+    body_wait_s: 1.0  # a keypoint frame waits for the physics outputs with its stamp until none came for this long (wall time), then it is processed with the latest ones [s]; 0 = no wait
+    max_pending_frames: 300  # keypoint frames waiting for their physics outputs; beyond, the oldest are processed at once (counted dropped_wait)
     grasp_distance_m: 0.1  # hand near the object: palm point within this of its surface [m]
     grasp_onset_s: 0.2  # near this long -> holding [s]
     grasp_release_s: 0.2  # away this long -> released [s]

@@ -40,9 +40,9 @@ def test_round_trip(tmp_path, record, storage):
     assert res.num_frames == T and res.gt_path == tmp_path / "demo.gt.npz"
     msgs, summary = _read(res.bag_path)
     assert summary.ok and summary.storage == storage
-    assert set(msgs) == set(TOPICS.values())
+    assert set(msgs) == set(TOPICS.values()) - {TOPICS["object_pose"]}   # no object in this record
     expected_stamps = EPOCH_NS + np.round(record["t_s"] * 1e9).astype(np.int64)
-    for topic in TOPICS.values():
+    for topic in msgs:
         assert [s for s, _ in msgs[topic]] == expected_stamps.tolist(), topic
 
     gt = load_ground_truth(res.bag_path)
@@ -110,3 +110,20 @@ def test_bad_inputs(tmp_path, record):
         load_ground_truth(tmp_path / "missing")
     assert gt_path_of(tmp_path / "z").name == "z.gt.npz"
     assert stamps_ns([0.0, 1.5])[1] - stamps_ns([0.0, 1.5])[0] == 1_500_000_000
+
+
+def test_object_pose_of_a_record_with_an_object(tmp_path, record):
+    """A record with a hand-held object also carries its tracked pose (world frame, every
+    frame's stamp, within the tracker noise of the truth)."""
+    from bench.bags import WORLD_FRAME
+    rec = dict(record)
+    rec["object_mass_kg"] = 2.0
+    rec["object_pos_world"] = np.tile([0.4, -0.1, 1.0], (T, 1)) + np.linspace(0, 0.1, T)[:, None] * [0, 0, 1]
+    res = write_scenario_bag(rec, tmp_path / "obj", error_seed=3)
+    msgs, summary = _read(res.bag_path)
+    poses = msgs[TOPICS["object_pose"]]
+    assert [st for st, _ in poses] == [st for st, _ in msgs[TOPICS["keypoints"]]]
+    p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in poses])
+    assert all(m.header.frame_id == WORLD_FRAME for _, m in poses)
+    err = np.linalg.norm(p - rec["object_pos_world"], axis=1)
+    assert np.all(err < 0.15) and np.all(err > 0.0)      # noisy, like a tracker, not the truth

@@ -283,3 +283,69 @@ def test_node_processes_end_with_a_killed_bringup(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+@pytest.fixture(scope="module")
+def lift_bag(tmp_path_factory):
+    """A generated bag of the MuJoCo lift_and_hold_2kg (small subject) record: keypoints,
+    camera_info and the object's tracked pose, + its ground truth."""
+    from bench import sim
+    from bench.bags import load_ground_truth, write_scenario_bag
+    rec = sim.load(sim.generate_to_file("lift_and_hold_2kg", "small", 0, out_dir=str(REPO / "bench" / "data" / "scenarios")))
+    out = tmp_path_factory.mktemp("bags") / "lift"
+    write_scenario_bag(rec, out)
+    return out, load_ground_truth(out), rec
+
+
+def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
+    """contact -> physics -> mass_cue nodes (launch specs, sim time) on a generated lift-and-hold
+    bag replayed at twice real time: the mass node pairs each keypoint frame with the physics
+    outputs of its stamp (the physics node runs behind), takes its hands from the physics
+    joint states, detects the grasp, and publishes estimates only while the object is
+    carried, stamped with frame stamps."""
+    import rclpy
+    from sensor_msgs.msg import PointCloud2
+
+    from mocap_nodes.bag.player import BagPlayer
+    from mocap_nodes.bringup import Bringup
+    from mocap_nodes.ros_io.joint_state import stamp_to_ns
+    from mocap_nodes.ros_io.mass import estimate_from_msg
+    bag, gt, rec = lift_bag
+    specs = node_specs(parse_launch_args({"use_sim_time": "true", "replay": "true",
+                                          "nodes": "contact_node,physics_node,mass_cue_node",
+                                          "height_m": f"{rec['height_m']:.3f}", "mass_kg": f"{rec['mass_kg']:.2f}"}))
+    by = {s.name: s for s in specs}
+    T = np.linalg.inv(gt["camera_T_cam_world"])
+    by["physics_node"].parameters.update({"ground_mode": "transform", "T_world_cam": T.ravel().tolist()})
+    got = []
+    n_frames = len(rec["t_s"])
+    with Bringup(specs, context=ros_context) as graph:
+        mass = graph.nodes["mass_cue_node"]
+        probe = graph.add(rclpy.create_node("test_mass_probe", context=ros_context))
+        probe.create_subscription(PointCloud2, "/mocap/mass/object/estimate", got.append, 100)
+        player = BagPlayer(probe, str(bag), rate=2.0, start_delay_s=1.5)
+        player.start()
+        assert player.join(30.0)
+        deadline = time.monotonic() + 30.0
+        # the first frames may go out before discovery completes; the rest are all processed
+        while time.monotonic() < deadline and (mass.counters["keypoint_frames"] < n_frames - 3 or mass._pending
+                                               or len(got) < mass.counters["estimates"]):
+            time.sleep(0.1)
+        c = dict(mass.counters)
+        published = graph.nodes["physics_node"].counters["processed"]   # frames with physics outputs
+    assert c["keypoint_frames"] >= n_frames - 3 and c["errors"] == 0 and c["bad_input"] == 0, c
+    assert c["hands_from_physics"] >= 0.9 * c["keypoint_frames"], c   # physics joint states, not keypoints
+    # replayed at 2x, the physics node runs behind (and may drop frames from its queue): every
+    # frame it publishes for is paired with those outputs, except the person's first ones
+    # (before the mass node subscribed to the person's topics)
+    assert c["body_paired"] >= published - 15 and published >= 0.5 * n_frames, (c, published)
+    assert c["grasps"] >= 1 and c["estimates"] >= 30 and len(got) == c["estimates"], c
+    stamps = np.asarray(gt["stamps_ns"], np.int64)
+    held = stamps[np.asarray(rec["held"], bool)]
+    est_stamps = np.array([stamp_to_ns(m.header.stamp) for m in got])
+    assert set(est_stamps.tolist()) <= set(stamps.tolist())                    # frame stamps
+    # only while carried: from the lift (after the grasp) to shortly after the put-down
+    assert est_stamps.min() >= held.min() and est_stamps.max() <= held.max() + int(0.7e9)
+    last = estimate_from_msg(got[-1])
+    assert 0.05 <= last["lo_kg"] <= last["mass_kg"] <= last["hi_kg"] <= 40.0, last
+    assert last["hands"] != (False, False)

@@ -308,3 +308,40 @@ def test_hands_from_the_physics_joint_state(ros_context, hand_source):
         assert c["errors"] == 0 and c["bad_input"] == 0
     finally:
         h.close()
+
+
+def test_keypoint_frames_wait_for_the_physics_outputs_of_their_stamp(ros_context):
+    """The physics outputs of a frame come after its keypoints (seconds later when the
+    physics node runs behind): frames wait for the com / base_of_support of their own stamp
+    and are then processed with them (paired), oldest first; with body_wait_s 0 at once."""
+    for wait in (5.0, 0.0):
+        h = Harness(ros_context, person_id="abcde", grf_topic="", cop_topic="", body_wait_s=wait)
+        try:
+            h.frame(0, 1.0, [0.0, -0.4, 0.8])              # the body inputs have been seen once
+            base = dict(h.node.counters)
+            stamps = [T0 + k * DT for k in range(1, 6)]
+            for st in stamps:                              # keypoints of 5 frames first
+                h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(st, "cam", [_person([0.0, -0.4, 0.8])])))
+            assert h.spin_until(lambda: h.node.counters["keypoint_frames"] == base["keypoint_frames"] + 5)
+            processed = lambda: (h.node.counters["body_paired"] + h.node.counters["body_unpaired"]
+                                 - base["body_paired"] - base["body_unpaired"])
+            if wait:
+                h.spin_until(lambda: False, 0.3)
+                assert processed() == 0 and len(h.node._pending) == 5     # waiting for the physics outputs
+            else:
+                assert h.spin_until(lambda: processed() == 5) and not h.node._pending
+            for st in stamps:                              # ... then the physics outputs
+                hdr = Header(stamp=ns_to_stamp(st), frame_id="mocap_world")
+                h.pubs["com"].publish(PointStamped(header=hdr, point=_pt(0.1, 0.0, 1.0)))
+                poly = PolygonStamped(header=hdr)
+                poly.polygon.points = [Point32(x=a, y=b, z=0.0) for a, b in [(-0.05, -0.15), (0.2, 0.0), (-0.05, 0.15)]]
+                h.pubs["bos"].publish(poly)
+            assert h.spin_until(lambda: processed() == 5) and not h.node._pending
+            c = h.node.counters
+            if wait:
+                assert c["body_paired"] - base["body_paired"] == 5 and c["body_unpaired"] == base["body_unpaired"]
+            else:
+                assert c["body_unpaired"] - base["body_unpaired"] == 5
+            assert c["errors"] == 0
+        finally:
+            h.close()

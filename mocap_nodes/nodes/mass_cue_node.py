@@ -35,6 +35,16 @@ Inputs (all topics are parameters):
   carries no information on the object (see :mod:`mocap_nodes.core.mass`).
   Inputs older than ``max_input_age_s`` relative to the keypoint stamp are not used.
 
+Pairing: the physics node's outputs of a frame arrive after the keypoints of that frame
+(and seconds later when it lags, e.g. in a bag replay faster than it runs). So a keypoint
+frame waits until the body inputs with its own stamp are there (``com``,
+``base_of_support``; with ``hand_source`` physics also ``joint_states``, ``root_pose``),
+until the physics node has moved past that stamp (it dropped the frame), or until no
+physics output came for ``body_wait_s`` (while they keep coming the frame waits: the physics
+node may run behind); then it is processed with the inputs of its stamp where they exist and
+the latest ones within ``max_input_age_s`` otherwise (counters ``body_paired`` /
+``body_unpaired``; frames beyond ``max_pending_frames`` waiting are dropped, counted).
+
 The camera pose in the world is ``camera_position_world_m`` / ``camera_quaternion_world_xyzw``
 (TF is not available everywhere, see DESIGN.md §4).
 
@@ -47,8 +57,9 @@ runs in the callbacks. Lifecycle-style: parameters in ``__init__``, core objects
 """
 from __future__ import annotations
 
+import math
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from typing import Optional
 
 import numpy as np
@@ -109,6 +120,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                      "default = level camera looking along world +x"),
     "output_prefix": ("/mocap/mass", "outputs: <prefix>/<object_name>/inertia and .../estimate"),
     "max_input_age_s": (0.5, "CoM / polygon / object / force inputs older than this are not used [s]"),
+    "body_wait_s": (1.0, "a keypoint frame waits for the physics outputs with its stamp until none came for this "
+                         "long (wall time), then it is processed with the latest ones [s]; 0 = no wait"),
+    "max_pending_frames": (300, "keypoint frames waiting for their physics outputs; beyond, the oldest are "
+                                "processed at once (counted dropped_wait)"),
     "grasp_distance_m": (0.10, "hand near the object: palm point within this of its surface [m]"),
     "grasp_onset_s": (0.2, "near this long -> holding [s]"),
     "grasp_release_s": (0.2, "away this long -> released [s]"),
@@ -162,10 +177,14 @@ class MassCueNode(MocapNode):
         super().__init__(node_name, PARAMETERS, ("keypoint_frames", "estimates", "no_person", "no_xyz", "no_object",
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
                                                  "grasps", "releases", "hands_from_physics",
-                                                 "hands_from_keypoints"), **kwargs)
+                                                 "hands_from_keypoints", "body_paired", "body_unpaired",
+                                                 "dropped_wait"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
+        self._history: dict[str, OrderedDict] = {}       # body key -> {stamp_ns: value}, the last ones
+        self._pending: deque = deque()                   # (arrival monotonic s, stamp_ns, keypoint msg)
+        self._last_body_arrival = -math.inf              # monotonic s of the last physics output
         self._lat_ms: deque = deque(maxlen=200)
         self._D: Optional[np.ndarray] = None   # distortion of the accepted camera_info (ArUco on the raw image)
         self.last_estimate: Optional[MassEstimate] = None
@@ -186,7 +205,9 @@ class MassCueNode(MocapNode):
             raise ParameterError(f"parameter object_source: expected pose | aruco, got {src!r}")
         if str(self.p("hand_source")) not in ("physics", "keypoints"):
             raise ParameterError(f"parameter hand_source: expected physics | keypoints, got {self.p('hand_source')!r}")
-        self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg")
+        self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames")
+        if not float(self.p("body_wait_s")) >= 0.0:
+            raise ParameterError(f"parameter body_wait_s: expected >= 0, got {self.p('body_wait_s')}")
         half = np.asarray(self.p("object_half_extents_m"), float)
         if half.shape != (3,) or not np.all(half > 0):
             raise ParameterError(f"parameter object_half_extents_m: expected 3 positive numbers, got {half.tolist()}")
@@ -226,7 +247,9 @@ class MassCueNode(MocapNode):
     def activate(self) -> None:
         if self.estimator is None:
             raise MocapError("activate() before configure()")
-        rel = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # small messages: 100 deep, so that bursts (a bag replayed faster than real time, a busy
+        # executor) queue instead of overwriting each other
+        rel = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, rel)
         self._rel = rel
@@ -246,14 +269,15 @@ class MassCueNode(MocapNode):
         self.pub_inertia = self.create_publisher(InertiaStamped, t_inertia, out_qos)
         self.pub_estimate = self.create_publisher(PointCloud2, t_est, out_qos)
         self.start_diagnostics(float(self.p("diagnostics_period")))
+        self.create_timer(0.05, self._drain)   # frames whose wait ran out while no message came
         self.active = True
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_feet(self, msg: PointCloud2) -> None:
         arr = self.decode(lambda m: pointcloud2_to_array(m, required=("x", "y", "z")), msg, "sole point cloud")
         if arr is not None and arr.size:
-            self._latest["feet"] = (stamp_to_ns(msg.header.stamp),
-                                    np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).reshape(-1, 3).astype(float))
+            self._keep("feet", stamp_to_ns(msg.header.stamp),
+                       np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).reshape(-1, 3).astype(float))
 
     def _body_topics(self, pid: str) -> Optional[dict]:
         """``{"com": topic, "bos": topic[, "feet": topic][, "js", "root", "urdf": topics]}`` of
@@ -284,6 +308,7 @@ class MassCueNode(MocapNode):
         self._body_subs = []
         for key in ("com", "bos", "feet", "js", "root"):
             self._latest.pop(key, None)
+            self._history.pop(key, None)
         self._hand_kin = None
         self._body_topic_names = topics
         if topics is not None:
@@ -316,12 +341,79 @@ class MassCueNode(MocapNode):
         return self.decode(lambda m: self._hand_kin.palms(m.name, m.position, [p.x, p.y, p.z], [o.x, o.y, o.z, o.w]),
                            js, "joint state (hand kinematics)")
 
+    _HISTORY = 600  #: stamps kept per input (20 s at 30 fps; more than max_pending_frames)
+    _BODY_KEYS = ("com", "bos", "feet", "js", "root", "object")
+
+    def _keep(self, key: str, stamp_ns: int, value) -> None:
+        """The latest value of ``key``; body inputs also by stamp (pairing, module docstring)."""
+        self._latest[key] = (stamp_ns, value)
+        if key in self._BODY_KEYS:
+            h = self._history.setdefault(key, OrderedDict())
+            h[stamp_ns] = value
+            while len(h) > self._HISTORY:
+                h.popitem(last=False)
+        if key in ("com", "bos", "js", "root"):
+            self._last_body_arrival = time.monotonic()
+            self._drain()
+
     def _store(self, key: str):
         def cb(msg) -> None:
-            self._latest[key] = (stamp_to_ns(msg.header.stamp), msg)
+            self._keep(key, stamp_to_ns(msg.header.stamp), msg)
         return cb
 
+    def _required_body_keys(self) -> tuple:
+        return ("com", "bos") + (("js", "root") if str(self.p("hand_source")) == "physics" else ())
+
+    def _body_ready(self, stamp_ns: int) -> Optional[bool]:
+        """True: every awaited body input of ``stamp_ns`` is there; False: one will not come
+        (its source is past that stamp); None: still to wait. Awaited are the required inputs
+        that have arrived at least once for the followed person (none yet: wait)."""
+        keys = [k for k in self._required_body_keys() if k in self._latest]
+        if not keys:
+            return None
+        ready = True
+        for key in keys:
+            if stamp_ns in self._history.get(key, ()):
+                continue
+            latest = self._latest.get(key)
+            if latest is not None and latest[0] > stamp_ns:
+                ready = False
+                continue
+            return None
+        return ready
+
+    def _on_keypoints(self, msg: PointCloud2) -> None:
+        self.count("keypoint_frames")
+        self._pending.append((time.monotonic(), stamp_to_ns(msg.header.stamp), msg))
+        while len(self._pending) > int(self.p("max_pending_frames")):
+            self.count("dropped_wait")
+            self._run_frame(self._pending.popleft()[2], None)
+        self._drain()
+
+    def _drain(self) -> None:
+        """Process the waiting keypoint frames, oldest first, as far as their body inputs
+        allow (pairing, module docstring)."""
+        wait = float(self.p("body_wait_s"))
+        while self._pending:
+            t_arr, stamp, msg = self._pending[0]
+            ready = self._body_ready(stamp) if (self._body_subs and wait > 0.0) else False
+            # wait while the physics outputs keep coming (it may run behind), at most body_wait_s
+            # after the frame's arrival or the last physics output, whichever is later
+            if ready is None and time.monotonic() - max(t_arr, self._last_body_arrival) < wait:
+                return
+            self._pending.popleft()
+            self._run_frame(msg, ready)
+
+    def _run_frame(self, msg: PointCloud2, paired: Optional[bool]) -> None:
+        if self._body_subs:
+            self.count("body_paired" if paired else "body_unpaired")
+        self.guarded("a keypoint frame", self._process, msg)
+
     def _fresh(self, key: str, stamp_ns: int):
+        """The input ``key`` of ``stamp_ns`` if it arrived, else the latest within ``max_input_age_s``."""
+        exact = self._history.get(key)
+        if exact is not None and stamp_ns in exact:
+            return exact[stamp_ns]
         item = self._latest.get(key)
         if item is None or abs(stamp_ns - item[0]) > float(self.p("max_input_age_s")) * 1e9:
             return None
@@ -337,8 +429,8 @@ class MassCueNode(MocapNode):
     def _on_object_pose(self, msg: PoseStamped) -> None:
         p = msg.pose.position
         self.count("object_poses")
-        self._latest["object"] = (stamp_to_ns(msg.header.stamp),
-                                  self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id))
+        self._keep("object", stamp_to_ns(msg.header.stamp),
+                   self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
         """The base class keeps the intrinsics; the distortion of an accepted message is kept too."""
@@ -369,11 +461,7 @@ class MassCueNode(MocapNode):
             self.count("aruco_misses")
             return
         self.count("object_poses")
-        self._latest["object"] = (stamp_to_ns(msg.header.stamp), self._object_world(T[:3, 3], "camera"))
-
-    def _on_keypoints(self, msg: PointCloud2) -> None:
-        self.count("keypoint_frames")
-        self.guarded("a keypoint frame", self._process, msg)
+        self._keep("object", stamp_to_ns(msg.header.stamp), self._object_world(T[:3, 3], "camera"))
 
     def _process(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()

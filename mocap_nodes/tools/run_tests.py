@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     if code == 0 and counter.passed == 0:
         print("run_tests: no test passed: this counts as a failure", file=sys.stderr)
         return 1
-    print(f"run_tests: {counter.passed} tests passed")
+    print(f"run_tests: {counter.passed} tests passed" + (f"; pytest exit code {code}: FAILED" if code else ""))
     return int(code)
 
 
