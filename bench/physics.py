@@ -32,6 +32,11 @@ stand_sway / squat / walk records: the set the vertical-GRF target names), both 
 ``*_raw_*`` (unfiltered); ``walk_grf_body_rmse_bw_pct`` and
 ``stand_squat_walk_grf_body_vertical_rmse_bw_pct``: the same of the body's total GRF (both
 feet summed; an additional reading, the targets are scored per foot).
+``lift_and_hold_object_load``: on the ``lift_and_hold`` records, ``physics`` against the same
+pipeline with the held object's *true* weight on the hands that hold it while MuJoCo holds
+it (``physics_object_load`` per record; Stage III's ``hand_load_world_N``, what the physics
+node does with a mass node's estimate, here with an oracle mass): GRF, MPJPE, root error and
+root residual means over those records. Not part of ``mean``.
 """
 from __future__ import annotations
 
@@ -39,7 +44,7 @@ import math
 import os
 import sys
 import time
-from typing import Mapping
+from typing import Mapping, Optional
 
 import numpy as np
 
@@ -57,8 +62,11 @@ FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_p
               "root_residual_moment_pct_bw_m", "root_residual_moment_published_pct_bw_m")
 
 
-def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal") -> dict:
-    """Run the pipeline over one record seen by camera ``view`` of ``rig``; returns
+def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal",
+                 hand_loads: Optional[np.ndarray] = None) -> dict:
+    """Run the pipeline over one record seen by camera ``view`` of ``rig`` (``hand_loads``
+    (T, 2, 3) [N, world]: forces on the person's palms per frame, Stage III's
+    ``hand_load_world_N``; None = none); returns
     per-frame arrays (configurations, forces, the physics CoM ``com_phys`` (T, 3) and base
     of support ``support_polygon`` (T lists of (K, 2) vertices), NaN / empty where no
     person) and stage timings."""
@@ -83,7 +91,10 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
         contacts = None
         if estimator is not None:
             contacts = {c.person_id: c for c in estimator.update_frame(fr.stamp_ns, fr.persons, cam.intrinsics)}
-        res = pipe.process(fr, cam.intrinsics, contacts)
+        loads = None
+        if hand_loads is not None and fr.persons:
+            loads = {p.person_id: hand_loads[i] for p in fr.persons}
+        res = pipe.process(fr, cam.intrinsics, contacts, None, loads)
         if not res.persons:
             continue
         st = res.persons[0]
@@ -103,6 +114,16 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     out["fitter"] = pp.fitter
     out["frames"] = T
     return out
+
+
+def true_object_loads(record: Mapping) -> np.ndarray:
+    """(T, 2, 3) [N, world]: the record's object weight on the hands that hold it
+    (``hands_holding``) in the frames MuJoCo holds it (``held``), zeros elsewhere."""
+    from mocap_nodes.core.physics import held_object_load
+    held = np.asarray(record["held"], bool)
+    hands = np.asarray(record["hands_holding"], bool)
+    m = float(record["object_mass_kg"])
+    return np.array([held_object_load(m, hands[k]) if held[k] else np.zeros((2, 3)) for k in range(len(held))])
 
 
 def _per_frame(fk, Q: np.ndarray, shape: tuple) -> np.ndarray:
@@ -228,6 +249,12 @@ def run() -> dict:
                     if not consistent:
                         fm = {k: None for k in fm}
                     entry[method].update(fm)
+                if scenario.startswith("lift_and_hold") and consistent:
+                    # the held object's true weight on the holding hands while MuJoCo holds it
+                    # (what the physics node does with a mass node's estimate; oracle mass)
+                    run_ = run_pipeline(record, rig, seed, True, hand_loads=true_object_loads(record))
+                    entry["physics_object_load"] = evaluate_configurations(run_["fitter"], run_["q_phys"], record, rig)
+                    entry["physics_object_load"].update(force_metrics(run_, record))
                 results[name] = entry
                 print(f"physics: {name} done ({time.perf_counter() - t_start:.1f} s)", file=sys.stderr)
     finally:
@@ -255,6 +282,15 @@ def run() -> dict:
         out[f"walk_grf_rmse{sfx}_bw_pct"] = physics_mean(f"grf_rmse{sfx}_bw_pct", walk)
         out[f"stand_squat_walk_grf_vertical_rmse{sfx}_bw_pct"] = physics_mean(f"grf_vertical_rmse{sfx}_bw_pct", ssw)
     out["walk_grf_body_rmse_bw_pct"] = physics_mean("grf_body_rmse_bw_pct", walk)
+    lifts = [n for n in names if "physics_object_load" in results[n]]
+    if lifts:
+        keys = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "grf_body_vertical_rmse_bw_pct", "mpjpe_mm",
+                "root_err_mm", "root_residual_bw_pct")
+        out["lift_and_hold_object_load"] = {
+            "records": lifts,
+            "physics": {k: float(np.mean([results[n]["physics"][k] for n in lifts])) for k in keys},
+            "physics_object_load": {k: float(np.mean([results[n]["physics_object_load"][k] for n in lifts]))
+                                    for k in keys}}
     out["stand_squat_walk_grf_body_vertical_rmse_bw_pct"] = physics_mean("grf_body_vertical_rmse_bw_pct", ssw)
     _print_table(out)
     return out

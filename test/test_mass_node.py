@@ -49,6 +49,8 @@ def test_wire_format_round_trip_and_bad_clouds():
     assert d["mass_kg"] == pytest.approx(2.5) and (d["lo_kg"], d["hi_kg"]) == pytest.approx((2.1, 2.9))
     assert d["mass_class"] == "medium" and d["hands"] == (False, True) and d["cues"] == ("static_balance",)
     assert d["p_medium"] == pytest.approx(0.8) and d["stamp_ns"] == T0 + 5
+    assert d["person"] == ""                                       # holder unknown
+    assert estimate_from_msg(estimate_to_msgs(_estimate(), T0, "world", "qwert")[1])["person"] == "qwert"
     assert mass_topics("/mocap/mass/", "box") == ("/mocap/mass/box/inertia", "/mocap/mass/box/estimate")
     with pytest.raises(InputShapeError):
         estimate_from_msg(array_to_pointcloud2(np.zeros(2, ESTIMATE_DTYPE), Header()))
@@ -303,6 +305,7 @@ def test_hands_from_the_physics_joint_state(ros_context, hand_source):
             assert c["grasps"] == 1 and c["estimates"] >= 20
             assert h.spin_until(lambda: len(h.estimates) == c["estimates"])
             assert estimate_from_msg(h.estimates[-1])["hands"] == (False, True)
+            assert estimate_from_msg(h.estimates[-1])["person"] == "abcde"
         else:
             assert c["hands_from_physics"] == 0 and c["grasps"] == 0 and c["estimates"] == 0
         assert c["errors"] == 0 and c["bad_input"] == 0

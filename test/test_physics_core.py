@@ -10,7 +10,7 @@ import pytest
 from mocap_nodes.core.balance import FloorPlane, LeanPrior, centre_of_pressure, support_polygon
 from mocap_nodes.core.body_model import G, build_body
 from mocap_nodes.core.errors import InputShapeError, ParameterError
-from mocap_nodes.core.physics import (COUNTER_KEYS, ContactState, PhysicsParams, PhysicsStage,
+from mocap_nodes.core.physics import (COUNTER_KEYS, ContactState, PhysicsParams, PhysicsStage, held_object_load,
                                       finite_difference_velocity)
 from mocap_nodes.core.physics_qp import QP_SOLVERS, DenseQP, QPResult
 
@@ -74,6 +74,70 @@ def test_static_standing_grf_equals_weight(body, stage):
     assert r.support_polygon_world_m.shape[1] == 2 and len(r.support_polygon_world_m) >= 4
     # symmetric stance: left and right feet share the load
     assert r.foot_force_world_N[0, 2] == pytest.approx(r.foot_force_world_N[1, 2], rel=0.02)
+
+
+def _palms(body, q):
+    """(2, 3) palm points [m, world] of q: the mean of each hand's four landmark frames."""
+    from mocap_nodes.core.landmarks import HAND_LANDMARKS
+    model, _ = body.pinocchio
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    names = body.landmark_frame_names
+    return np.array([np.mean([data.oMf[model.getFrameId(names[i])].translation for i in HAND_LANDMARKS[s]], axis=0)
+                     for s in "lr"])
+
+
+def test_held_object_load_enters_the_dynamics(body):
+    """A 10 kg object held still in the right hand (forearm forward): the soles carry body +
+    object, the CoP moves to under the combined CoM, the elbow holds the extra moment, the
+    root residual stays small; no load gives the unloaded result exactly; the lean prior does
+    not learn while loaded; a malformed load is counted and ignored."""
+    q0 = body.neutral_q()
+    q0[_iq(body, "r_elbow_flexion")] = 1.5
+    q0[_iq(body, "r_shoulder_flexion")] = 0.3
+    m_obj = 10.0
+    load = held_object_load(m_obj, [False, True])
+    np.testing.assert_allclose(load, [[0, 0, 0], [0, 0, -m_obj * 9.81]])
+    cam = np.array([3.0, 0.0, 1.3])
+
+    def run(load, n=40, q=q0):
+        st = PhysicsStage(body, PhysicsParams(output_force_cutoff_hz=0.0))
+        st.reset(q)
+        for _ in range(n):
+            r = st.step(q, None, ContactState.all_contacts(), DT, True, camera_position_world_m=cam,
+                        hand_load_world_N=load)
+        return st, r
+
+    st0, r0 = run(None)
+    st1, r1 = run(load)
+    W, Wo = _weight(body), m_obj * 9.81
+    assert r1.solver_status == "ok" and r1.fallback is None
+    assert r1.contact_force_world_N[:, 2].sum() == pytest.approx(W + Wo, rel=0.01)
+    assert r0.contact_force_world_N[:, 2].sum() == pytest.approx(W, rel=0.01)
+    palm = _palms(body, r1.q)[1]
+    c_all = (body.total_mass * r1.com_world_m[:2] + m_obj * palm[:2]) / (body.total_mass + m_obj)
+    np.testing.assert_allclose(r1.cop_world_m[:2], c_all, atol=0.01)        # CoP under body + object
+    assert np.linalg.norm(r1.root_residual_force_world_N) < 0.02 * (W + Wo)
+    j = st1.joint_names.index(body.name("r_elbow_flexion"))
+    model, _ = body.pinocchio
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, r1.q)
+    elbow = data.oMi[model.getJointId(body.name("r_elbow_flexion"))].translation
+    lever = np.linalg.norm((palm - elbow)[:2])                                # horizontal lever [m]
+    assert abs(r1.tau_joint_Nm[j] - r0.tau_joint_Nm[j]) == pytest.approx(Wo * lever, rel=0.15)
+    assert st1.counters["hand_load_frames"] == 40
+    # arms down (a bag at the side): the lean prior learns without the load, not with it
+    assert run(None, q=body.neutral_q())[0].counters["lean_prior_updates"] > 0
+    assert run(held_object_load(5.0, [True, False]), q=body.neutral_q())[0].counters["lean_prior_updates"] == 0
+    # zero and malformed loads: as without
+    st2, r2 = run(np.zeros((2, 3)))
+    np.testing.assert_allclose(r2.q, r0.q, atol=1e-12)
+    st3, r3 = run(np.full((2, 3), np.nan), n=3)
+    assert st3.counters["bad_hand_load"] == 3 and r3.solver_status == "ok"
+    with pytest.raises(ParameterError):
+        held_object_load(-1.0, [True, True])
+    np.testing.assert_allclose(held_object_load(4.0, [True, True])[:, 2], [-2 * 9.81, -2 * 9.81])
+    assert not held_object_load(4.0, [False, False]).any()
 
 
 def test_free_fall_no_grf_gravity_acceleration(body, stage):

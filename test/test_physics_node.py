@@ -389,3 +389,39 @@ def test_two_people_get_their_own_topics(ros_context, scene):
         assert h.node.counters["errors"] == 0
     finally:
         h.close()
+
+
+def test_held_object_estimate_loads_the_holders_hands(ros_context, scene):
+    """A mass node's estimate (10 kg in the right hand of this person) with the frames'
+    stamps: Stage III puts the weight on that hand, so the soles carry body + object; a
+    malformed estimate is counted; held_object_load false ignores them."""
+    from mocap_nodes.core.mass import CueEstimate, MassEstimate
+    from mocap_nodes.ros_io.mass import estimate_to_msgs
+    body, cam, frames, stamps = scene
+    est = MassEstimate(0.0, 10.0, 1.0, (9.0, 11.0), "heavy", np.array([0.0, 0.0, 1.0]), np.array([0.3, -0.2, 1.0]),
+                       {"static_balance": CueEstimate("static_balance", 10.0, 1.0)}, None, np.array([False, True]))
+    for load_on in (True, False):
+        h = Harness(ros_context, cam, held_object_load=load_on, contact_wait_s=0.0)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        mass_pub = h.peer.create_publisher(PointCloud2, "/mocap/mass/object/estimate", qos)
+        try:
+            assert h.wait_matched() and h.spin_until(lambda: h.matched(mass_pub))
+            bad = PointCloud2()
+            bad.width, bad.height, bad.point_step, bad.row_step, bad.data = 1, 1, 4, 4, b"\x00"
+            mass_pub.publish(bad)
+            for k, fr in enumerate(frames):
+                h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+                mass_pub.publish(estimate_to_msgs(est, int(stamps[k]), "mocap_world", PID)[1])
+                h.spin_until(lambda: h.node.counters["held_objects_received"] > k, 1.0)
+                h.kp_pub.publish(keypoint_frame_to_msg(fr))
+                h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+            assert h.spin_until(lambda: len(h.got["lw"]) >= 20 and len(h.got["rw"]) >= 20, 10.0)
+            fz = np.array([m.wrench.force.z for m in h.got["lw"][-5:]]) + np.array([m.wrench.force.z for m in h.got["rw"][-5:]])
+            want = (70.0 + (10.0 if load_on else 0.0)) * 9.81
+            assert np.all(np.abs(fz - want) < 0.05 * want), (load_on, fz)
+            c = h.node.counters
+            assert c["held_objects_bad"] == 1 and c["held_objects_received"] >= 40
+            assert (c["held_object_frames"] >= 40) == load_on and (c["held_object_frames"] == 0) == (not load_on)
+            assert (h.node.pipeline.persons[PID].physics.counters["hand_load_frames"] > 20) == load_on
+        finally:
+            h.close()

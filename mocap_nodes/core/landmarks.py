@@ -26,6 +26,11 @@ BLAZEPOSE_NAMES: tuple[str, ...] = (
 NUM_LANDMARKS = 33
 assert len(BLAZEPOSE_NAMES) == NUM_LANDMARKS
 LANDMARK_INDEX: dict[str, int] = {n: i for i, n in enumerate(BLAZEPOSE_NAMES)}
+HAND_LANDMARKS: dict[str, tuple[int, ...]] = {
+    side: tuple(LANDMARK_INDEX[f"{name}_{part}"] for part in ("wrist", "index", "pinky", "thumb"))
+    for side, name in (("l", "left"), ("r", "right"))
+}
+"""BlazePose indices (wrist, index, pinky, thumb) per hand ``l`` / ``r``: the palm point is their mean."""
 
 # Skeleton edges for drawing (pairs of landmark indices).
 BLAZEPOSE_EDGES: tuple[tuple[int, int], ...] = (

@@ -20,13 +20,8 @@ from typing import Optional
 import numpy as np
 
 from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
-from .landmarks import BLAZEPOSE_NAMES, LANDMARK_INDEX
+from .landmarks import BLAZEPOSE_NAMES, HAND_LANDMARKS  # noqa: F401 - HAND_LANDMARKS re-exported
 
-HAND_LANDMARKS = {
-    side: tuple(LANDMARK_INDEX[f"{name}_{part}"] for part in ("wrist", "index", "pinky", "thumb"))
-    for side, name in (("l", "left"), ("r", "right"))
-}
-"""BlazePose indices (wrist, index, pinky, thumb) per hand ``l`` / ``r``."""
 
 
 @dataclass

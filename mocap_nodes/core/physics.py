@@ -63,6 +63,7 @@ from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre
 from .camera import skew
 from .errors import InputShapeError, ParameterError, check_shape
 from .filters import smoothing_factor
+from .landmarks import HAND_LANDMARKS
 from .physics_qp import QP_SOLVERS, DenseQP
 
 N_CONTACTS = 4           # contact links (heel, forefoot per foot)
@@ -558,6 +559,24 @@ class PhysicsResult:
         return _quat_to_R(self.q[3:7]) @ self.root_residual_wrench[:3]
 
 
+def held_object_load(mass_kg: float, holding, up_world=(0.0, 0.0, 1.0), g_mps2: float = 9.81) -> np.ndarray:
+    """(2, 3) forces [N, world] on the left / right palm of a body holding a still object of
+    ``mass_kg`` [kg] with the hands ``holding`` (2,) bool: its weight ``-m g up`` split evenly
+    over the holding hands (zeros when none holds it) - the ``hand_load_world_N`` of
+    :meth:`PhysicsStage.step`. The object's own acceleration is not included (slow lifts:
+    a few % of g). Raises ParameterError for a negative or non-finite mass."""
+    m = float(mass_kg)
+    if not (math.isfinite(m) and m >= 0.0):
+        raise ParameterError(f"held_object_load: expected a mass >= 0 kg, got {mass_kg!r}")
+    h = np.asarray(holding, bool).reshape(2)
+    up = np.asarray(up_world, float).reshape(3)
+    up = up / np.linalg.norm(up)
+    out = np.zeros((2, 3))
+    if h.any():
+        out[h] = -m * g_mps2 * up / h.sum()
+    return out
+
+
 def _foot_forces(link_forces: np.ndarray) -> np.ndarray:
     """Per-foot forces (2, 3) (left, right) from per-link forces (4, 3) in CONTACT_ORDER."""
     return np.stack([link_forces[0] + link_forces[1], link_forces[2] + link_forces[3]])
@@ -609,7 +628,7 @@ COUNTER_KEYS = ("frames", "init", "reinit_stamp_backwards", "reinit_time_jump",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
                 "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates",
-                "bad_camera_position")
+                "bad_camera_position", "bad_hand_load", "hand_load_frames")
 
 
 class PhysicsStage:
@@ -688,6 +707,9 @@ class PhysicsStage:
                                 max_lean_rad=p.lean_prior_max_rad) if p.lean_prior else None)
         self._lean_reach_joints = [(model.getJointId(body.name(f"{side}_wrist_flexion")),
                                     model.getJointId(body.name(f"{side}_hip_flexion"))) for side in "lr"]
+        lm_frames = body.landmark_frame_names
+        self._hand_fids = [[model.getFrameId(lm_frames[i]) for i in HAND_LANDMARKS[side]] for side in "lr"]
+        self._hand_load: Optional[np.ndarray] = None
         com0, pos0, _ = self._kinematics(pin.neutral(model))
         self._standing_com_height_m = float(com0[2] - pos0[:, 2].min())  # neutral pose, soles down
         self._clear_state()
@@ -823,7 +845,7 @@ class PhysicsStage:
 
     def step(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], contacts, dt_s: float,
              stationary: bool, confidence: float = 1.0, extra_contacts=None,
-             camera_position_world_m=None) -> PhysicsResult:
+             camera_position_world_m=None, hand_load_world_N=None) -> PhysicsResult:
         """Advance one frame towards the kinematic estimate.
 
         ``q_kin`` (42,) kinematic configuration; ``qd_kin`` (41,) its velocity (body frame
@@ -843,6 +865,12 @@ class PhysicsStage:
         ``camera_position_world_m`` (3,) [m]: the camera centre, for the lean prior
         (``PhysicsParams.lean_prior``; None = no lean prior this frame; a non-finite or
         malformed one is counted in ``bad_camera_position`` and ignored).
+        ``hand_load_world_N`` (2, 3) [N, world]: external forces on the body at the left /
+        right palm (the mean of each hand's wrist, index, pinky and thumb landmark frames),
+        e.g. the weight of a held object (:func:`held_object_load`); they enter the equation
+        of motion of eqs. 3.6 / 3.9 (so the soles carry the object too and the joint torques
+        hold it), and the lean prior does not learn while a load is applied. None = none; a
+        non-finite or malformed one is counted in ``bad_hand_load`` and ignored.
         Raises only :class:`InputShapeError` (wrong shapes); bad data -> fallbacks.
         """
         q_kin, qd_kin = self._checked_kinematics(q_kin, qd_kin)
@@ -911,10 +939,13 @@ class PhysicsStage:
         self._prev_q_kin, self._prev_v_kin = q_kin, qd_kin
 
         extra = self._prepare_extra(extra_contacts)
+        self._hand_load = self._checked_hand_load(hand_load_world_N)
+        if self._hand_load is not None:
+            c["hand_load_frames"] += 1
         q_tgt, corrected = q_kin, False
         if self._lean is not None and camera_position_world_m is not None:
-            q_tgt = self._lean_corrected(q_kin, flags, bool(stationary) and extra is None, dt,
-                                         camera_position_world_m)
+            q_tgt = self._lean_corrected(q_kin, flags, bool(stationary) and extra is None and self._hand_load is None,
+                                         dt, camera_position_world_m)
         self._balance_eval = None
         if self.params.pose_correction and extra is None:
             self._flags_for_balance = flags
@@ -966,6 +997,32 @@ class PhysicsStage:
         pts = np.vstack([np.array([T.translation for T in self.data.oMi[1:]]), pos])
         pivot = LeanPrior.pivot(pts, cam, centre, e, plane)
         return self._apply_lean(q_kin, np.cross(plane.normal_world, e), pivot, -lean)
+
+    def _checked_hand_load(self, load) -> Optional[np.ndarray]:
+        """(2, 3) hand forces [N, world] or None (none / all zero / malformed: counted)."""
+        if load is None:
+            return None
+        try:
+            f = np.asarray(load, float).reshape(2, 3)
+        except (TypeError, ValueError):
+            f = None
+        if f is None or not np.isfinite(f).all():
+            self.counters["bad_hand_load"] += 1
+            return None
+        return f if np.any(f != 0.0) else None
+
+    def _hand_load_generalised(self) -> np.ndarray:
+        """J^T F (nv,) of :attr:`_hand_load` at the palm points (frame Jacobians of the
+        current ``self.data``: after computeJointJacobians + updateFramePlacements)."""
+        pin, out = self._pin, np.zeros(self.nv)
+        for side, fids in enumerate(self._hand_fids):
+            f = self._hand_load[side] / len(fids)
+            if not np.any(f):
+                continue
+            for fid in fids:
+                J = pin.getFrameJacobian(self.model, self.data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+                out += J.T @ f
+        return out
 
     def _prepare_extra(self, extra_contacts) -> Optional[_ExtraContacts]:
         """Validate scene contacts into arrays (None when there are none)."""
@@ -1077,6 +1134,8 @@ class PhysicsStage:
             h_nle = pin.nonLinearEffects(model, data, q, v)
             pin.computeJointJacobians(model, data, q)
             pin.updateFramePlacements(model, data)
+            if self._hand_load is not None:  # external hand forces: M qdd + h = tau + J_c^T lambda + J_h^T F
+                h_nle = h_nle - self._hand_load_generalised()
             R_q = data.oMi[1].rotation
             Rrel = R_q.T @ R_tgt
             vt = v_tgt.copy()

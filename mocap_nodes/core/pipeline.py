@@ -244,7 +244,8 @@ class PersonPipeline:
 
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
-             counters: dict, scene: Optional[SceneInput] = None) -> PersonState:
+             counters: dict, scene: Optional[SceneInput] = None,
+             hand_load_world_N: Optional[np.ndarray] = None) -> PersonState:
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
@@ -298,7 +299,8 @@ class PersonPipeline:
         else:
             phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
                                      bool(contacts.stationary), confidence=conf, extra_contacts=extra,
-                                     camera_position_world_m=T_world_cam[:3, 3])
+                                     camera_position_world_m=T_world_cam[:3, 3],
+                                     hand_load_world_N=hand_load_world_N)
         tm = self.timing
         tm["fit_s"] += t1 - t0
         tm["contacts_s"] += t2 - t1
@@ -354,10 +356,13 @@ class MocapPipeline:
         return self._bodies[person_id]
 
     def process(self, frame: KeypointFrame, intrinsics: Optional[CameraIntrinsics],
-                contacts: Optional[dict] = None, scene: Optional[dict] = None) -> PipelineFrame:
+                contacts: Optional[dict] = None, scene: Optional[dict] = None,
+                hand_loads: Optional[dict] = None) -> PipelineFrame:
         """Process one keypoint frame. ``contacts``: {person_id: ContactEstimate} from the
         contact node (None/missing ids -> geometric rule); ``scene``: {person_id:
-        :class:`SceneInput`} from the scene-contact node (optional). Without intrinsics
+        :class:`SceneInput`} from the scene-contact node (optional); ``hand_loads``:
+        {person_id: (2, 3) forces [N, world] at the left / right palm}, e.g. a held object's
+        weight from the mass node (:func:`mocap_nodes.core.physics.held_object_load`). Without intrinsics
         nothing can be fitted (metric world poses need the camera): the frame is counted and
         returns empty."""
         self.counters["frames"] += 1
@@ -386,7 +391,7 @@ class MocapPipeline:
                     self.counters["bad_scene_input"] += 1  # malformed scene input: run without it
                     sc = None
             state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
-                            contacts.get(kp.person_id), self.counters, sc)
+                            contacts.get(kp.person_id), self.counters, sc, (hand_loads or {}).get(kp.person_id))
             self._last_seen[kp.person_id] = frame.stamp_ns
             out.persons.append(state)
             if self.ground_estimator is not None and state.fit.valid:

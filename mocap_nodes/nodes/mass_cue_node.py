@@ -514,7 +514,7 @@ class MassCueNode(MocapNode):
                                     hs.carried)
         if est is None:
             return
-        inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")))
+        inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")), kp.person_id)
         self.pub_inertia.publish(inertia)
         self.pub_estimate.publish(cloud)
         self.last_estimate = est

@@ -22,6 +22,13 @@ physics) on every keypoint frame. Subscribes:
   physics restart, ``urdf`` re-published; counted as ``pipeline_subject_changes``). The latest message of each is used while it is at most
   ``scene_max_age_s`` from the frame stamp (older: ``scene_stale``); nothing is waited for.
   Both nodes must share ``world_frame`` / the camera pose.
+* ``held_object_topics`` (default the mass node's ``/mocap/mass/object/estimate``): mass
+  estimates of held objects (:mod:`mocap_nodes.ros_io.mass`; their ``person`` and
+  ``hands``). With ``held_object_load`` (default on) a fresh estimate (at most
+  ``held_object_max_age_s`` from the frame stamp; the mass node publishes only while the
+  object is carried) puts the object's weight on that person's holding hands in Stage III
+  (:func:`mocap_nodes.core.physics.held_object_load`): the soles carry it, the joint torques
+  hold it, and the lean prior does not learn meanwhile. The published CoM stays the body's.
 
 Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the image stamp):
 ``joint_states`` (physics; effort = joint torque [N m]), ``joint_states_kinematic``,
@@ -63,10 +70,11 @@ from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.errors import ParameterError
 from mocap_nodes.core.kinematic_fit import FitParams
-from mocap_nodes.core.physics import PhysicsParams
+from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
+from mocap_nodes.ros_io.mass import estimate_from_msg
 from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
                                         root_transform_msg, scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
@@ -123,6 +131,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "publish_tf": (True, "broadcast world_frame -> body_<id> (the physics root pose) and world_frame -> the "
                          "images' camera frame on /tf when tf2_ros imports (full ROS 2 installs; not a pip "
                          "wheel: then logged once, root_pose only)"),
+    "held_object_topics": (["/mocap/mass/object/estimate"], "mass estimate clouds of held objects (mass_cue_node's "
+                                                            "<output_prefix>/<object>/estimate); [''] = none"),
+    "held_object_load": (True, "put a held object's estimated weight on its holder's hands in Stage III"),
+    "held_object_max_age_s": (0.2, "held-object estimates further than this from the frame stamp are not used [s] "
+                                   "(the load ends this long after the mass node stops publishing: put down)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }
@@ -169,7 +182,8 @@ class PhysicsNode(MocapNode):
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "contacts_received", "contacts_paired",
                                                  "contacts_bad", "fallback_frames", "scene_received",
-                                                 "scene_bad", "scene_used", "scene_stale"), **kwargs)
+                                                 "scene_bad", "scene_used", "scene_stale", "held_objects_received",
+                                                 "held_objects_bad", "held_object_frames"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._queue: deque = deque()
         self._contacts: dict = {}          # (pid, stamp_ns) -> ContactEstimate
@@ -213,6 +227,9 @@ class PhysicsNode(MocapNode):
         # sensor-data QoS (best effort) matches both reliable and best-effort camera_info publishers
         self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
                                  qos_profile_sensor_data)
+        self._held: dict = {}   # topic -> decoded latest estimate (ros_io.mass.estimate_from_msg)
+        for topic in [str(t) for t in self.p("held_object_topics") if str(t)]:
+            self.create_subscription(PointCloud2, topic, lambda m, t=topic: self._on_held_object(t, m), _RESULTS)
         self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, _RESULTS)
         self.tf_broadcaster = self._make_tf_broadcaster()
         self.start_diagnostics(float(self.p("diagnostics_period")))
@@ -283,6 +300,31 @@ class PhysicsNode(MocapNode):
             self.count("scene_received")
             self._scene.setdefault(pid, {})[kind] = (stamp_ns, value)
 
+    def _on_held_object(self, topic: str, msg: PointCloud2) -> None:
+        est = self.decode(estimate_from_msg, msg, f"held-object estimate on {topic}", "held_objects_bad")
+        if est is None:
+            return
+        if not (math.isfinite(est["mass_kg"]) and est["mass_kg"] >= 0.0):
+            self.count("held_objects_bad")
+            self.warn(f"dropped a held-object estimate on {topic}: mass {est['mass_kg']}")
+            return
+        with self._cv:
+            self.count("held_objects_received")
+            self._held[topic] = est
+
+    def _hand_loads_for(self, frame) -> dict:
+        """{pid: (2, 3) hand forces [N, world]} of the fresh held-object estimates (caller holds the lock)."""
+        if not bool(self.p("held_object_load")) or not self._held:
+            return {}
+        max_age_ns = float(self.p("held_object_max_age_s")) * 1e9
+        out: dict = {}
+        present = {p.person_id for p in frame.persons}
+        for est in self._held.values():
+            pid = est["person"] or (next(iter(present)) if len(present) == 1 else "")
+            if pid in present and abs(frame.stamp_ns - est["stamp_ns"]) <= max_age_ns and any(est["hands"]):
+                out[pid] = out.get(pid, 0.0) + held_object_load(est["mass_kg"], est["hands"])  # world z up
+        return out
+
     def _scene_for(self, frame) -> dict:
         """{pid: SceneInput} of the fresh scene messages for this frame (caller holds the lock)."""
         out = {}
@@ -328,9 +370,10 @@ class PhysicsNode(MocapNode):
                 contacts = {p.person_id: self._contacts.pop((p.person_id, frame.stamp_ns))
                             for p in frame.persons if (p.person_id, frame.stamp_ns) in self._contacts}
                 scene = self._scene_for(frame)
-            self.guarded("a keypoint frame", self._process, frame, contacts, scene)
+                loads = self._hand_loads_for(frame)
+            self.guarded("a keypoint frame", self._process, frame, contacts, scene, loads)
 
-    def _process(self, frame, contacts: dict, scene: Optional[dict] = None) -> None:
+    def _process(self, frame, contacts: dict, scene: Optional[dict] = None, loads: Optional[dict] = None) -> None:
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")
@@ -340,7 +383,9 @@ class PhysicsNode(MocapNode):
         if bool(self.p("scene_scale_adopt")):
             self._adopt_scales(frame)
         self.count("contacts_paired", len(contacts))
-        out = self.pipeline.process(frame, intr, contacts, scene)
+        if loads:
+            self.count("held_object_frames")
+        out = self.pipeline.process(frame, intr, contacts, scene, loads)
         for st in out.persons:
             io = self._io.get(st.person_id)
             if io is None:

@@ -23,6 +23,8 @@ mass_class      UINT8   0 light, 1 medium, 2 heavy (largest posterior probabilit
 hands           UINT8   bit 0 left hand holding, bit 1 right hand holding
 cues            UINT8   cues that carried information: bit 0 static balance, bit 1 GRF
                         load, bit 2 kinematic prior, bit 3 dynamic (lift) balance
+person          UINT32  the holder's REP-155 id, base-26 coded (``core.ids.encode_id``);
+                        0xFFFFFFFF = unknown
 =============== ======= =====================================================================
 
 Nothing is published while no object is carried.
@@ -37,18 +39,20 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
 from ..core.errors import InputShapeError
+from ..core.ids import decode_id, encode_id
 from ..core.mass import MASS_CLASSES, MassEstimate
 from .joint_state import ns_to_stamp, stamp_to_ns
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 ESTIMATE_FIELDS = ("x", "y", "z", "mass_kg", "sigma_kg", "lo_kg", "hi_kg", "p_light", "p_medium",
-                   "p_heavy", "mass_class", "hands", "cues")
+                   "p_heavy", "mass_class", "hands", "cues", "person")
 ESTIMATE_DTYPE = np.dtype({
     "names": list(ESTIMATE_FIELDS),
-    "formats": ["<f4"] * 10 + ["u1"] * 3,
-    "offsets": [4 * i for i in range(10)] + [40, 41, 42],
-    "itemsize": 44,
+    "formats": ["<f4"] * 10 + ["u1"] * 3 + ["<u4"],
+    "offsets": [4 * i for i in range(10)] + [40, 41, 42, 44],
+    "itemsize": 48,
 })
+NO_PERSON = 0xFFFFFFFF  #: ``person`` of an estimate whose holder is unknown
 CUE_BITS = {"static_balance": 1, "grf_load": 2, "kinematic": 4, "dynamic_balance": 8}
 
 
@@ -58,8 +62,10 @@ def mass_topics(prefix: str, object_name: str) -> tuple[str, str]:
     return base + "/inertia", base + "/estimate"
 
 
-def estimate_to_msgs(est: MassEstimate, stamp_ns: int, frame_id: str) -> tuple[InertiaStamped, PointCloud2]:
-    """The InertiaStamped and the 1-point estimate cloud of one estimate."""
+def estimate_to_msgs(est: MassEstimate, stamp_ns: int, frame_id: str,
+                     person_id: str = "") -> tuple[InertiaStamped, PointCloud2]:
+    """The InertiaStamped and the 1-point estimate cloud of one estimate (held by
+    ``person_id``, "" = unknown)."""
     header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
     pos = np.asarray(est.object_pos_world_m, float)
     if pos.shape != (3,):
@@ -77,12 +83,14 @@ def estimate_to_msgs(est: MassEstimate, stamp_ns: int, frame_id: str) -> tuple[I
     arr["hands"] = int(h[0]) | (int(h[1]) << 1)
     arr["cues"] = sum(bit for name, bit in CUE_BITS.items()
                       if name in est.cues and math.isfinite(est.cues[name].mass_kg))
+    arr["person"] = encode_id(person_id) if person_id else NO_PERSON
     return inertia, array_to_pointcloud2(arr, header, is_dense=True)
 
 
 def estimate_from_msg(msg: PointCloud2) -> dict:
     """Decode an estimate cloud: dict of the fields (floats/ints), ``mass_class`` as its
-    name, ``hands`` as (left, right) bools, ``stamp_ns`` and ``frame_id``."""
+    name, ``hands`` as (left, right) bools, ``person`` as the holder's id ("" = unknown),
+    ``stamp_ns`` and ``frame_id``."""
     arr = pointcloud2_to_array(msg, required=ESTIMATE_FIELDS).reshape(-1)
     if arr.shape != (1,):
         raise InputShapeError(f"mass estimate cloud: expected 1 point, got {arr.shape[0]}")
@@ -94,6 +102,8 @@ def estimate_from_msg(msg: PointCloud2) -> dict:
     out["mass_class"] = MASS_CLASSES[cls]
     out["hands"] = (bool(r["hands"] & 1), bool(r["hands"] & 2))
     out["cues"] = tuple(n for n, b in CUE_BITS.items() if int(r["cues"]) & b)
+    code = int(r["person"])
+    out["person"] = "" if code == NO_PERSON else decode_id(code)
     out["stamp_ns"] = stamp_to_ns(msg.header.stamp)
     out["frame_id"] = msg.header.frame_id
     return out
