@@ -302,7 +302,7 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
     bag replayed at twice real time: the mass node pairs each keypoint frame with the physics
     outputs of its stamp (the physics node runs behind), takes its hands from the physics
     joint states, detects the grasp, and publishes estimates only while the object is
-    carried, stamped with frame stamps."""
+    carried, stamped with frame stamps; the physics node applies them as hand loads."""
     import rclpy
     from sensor_msgs.msg import PointCloud2
 
@@ -333,6 +333,7 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
             time.sleep(0.1)
         c = dict(mass.counters)
         published = graph.nodes["physics_node"].counters["processed"]   # frames with physics outputs
+        loaded = graph.nodes["physics_node"].counters["held_object_frames"]
     assert c["keypoint_frames"] >= n_frames - 3 and c["errors"] == 0 and c["bad_input"] == 0, c
     assert c["hands_from_physics"] >= 0.9 * c["keypoint_frames"], c   # physics joint states, not keypoints
     # replayed at 2x, the physics node runs behind (and may drop frames from its queue): every
@@ -346,6 +347,8 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
     assert set(est_stamps.tolist()) <= set(stamps.tolist())                    # frame stamps
     # only while carried: from the lift (after the grasp) to shortly after the put-down
     assert est_stamps.min() >= held.min() and est_stamps.max() <= held.max() + int(0.7e9)
+    # ... and the physics node puts the estimated weight on the holder's hands (loop closed)
+    assert loaded >= 0.5 * c["estimates"], (loaded, c["estimates"])
     last = estimate_from_msg(got[-1])
     assert 0.05 <= last["lo_kg"] <= last["mass_kg"] <= last["hi_kg"] <= 40.0, last
     assert last["hands"] != (False, False)
