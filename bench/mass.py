@@ -31,8 +31,8 @@ carried frame before the put-down):
   ``error_seed_for(<record>)``), :class:`~mocap_nodes.core.pipeline.MocapPipeline` (Stage I
   with E_floor, learned Stage II contacts, Stage III; camera pose known) -> the physics
   node's body CoM and base of support, the sole points (all four, for the CoP reference)
-  and hand landmarks of the physics configuration (the node takes its hands from the
-  keypoints' 3D instead); the object position is the GT object
+  and hand landmarks of the physics configuration (the node's default ``hand_source:
+  physics``); the object position is the GT object
   position plus :data:`OBJECT_NOISE` standing in for ArUco (no rendered images: the ArUco
   path itself is tested in ``test/test_aruco.py``). No forces (the physics stage balances
   the body alone, so its GRF carries no information about the object). Until 2026-12-19
@@ -43,6 +43,11 @@ carried frame before the put-down):
   model and seed): the forward-backward CoM shift a held object causes lies in that image
   plane instead of along the camera's depth axis. Where to put the camera, not a
   different estimator.
+* ``pipeline_fused_loop``: ``pipeline_fused`` with the loop the node graph closes: the
+  physics stage of each frame gets the previous frame's estimate as a hand load
+  (``hand_load_world_N`` = :func:`mocap_nodes.core.physics.held_object_load`, as the physics
+  node does with ``held_object_load``), which also pauses its lean prior while the object
+  is carried; the estimator runs frame by frame on that physics output.
 * ``gt_kinematics_dynamic`` / ``pipeline_dynamic``: ``gt_kinematics_physics`` /
   ``pipeline_fused`` plus the dynamic (lift) balance cue (``use_dynamic_balance``,
   ``mocap_nodes.core.mass.dynamic_balance_cue``), which the node leaves off by default.
@@ -80,7 +85,7 @@ square-marker PnP depth errors of ~1-2 % are typical there (our synthetic test: 
 at 0.7-1 m)."""
 METHODS = ("gt_forces", "gt_kinematics_physics", "gt_kinematics_fused", "pipeline_physics",
            "pipeline_fused", "pipeline_kinematic", "pipeline_side_physics", "pipeline_side_fused",
-           "gt_kinematics_dynamic", "pipeline_dynamic")
+           "gt_kinematics_dynamic", "pipeline_dynamic", "pipeline_fused_loop")
 
 
 def records(skipped: dict) -> list[tuple[str, dict, bool]]:
@@ -208,39 +213,82 @@ def _pipeline_inputs(name: str, rec: dict, kin: _Kin, view: str = "frontal") -> 
             "bos": bos, "feet": feet, "palm": palms, "cop": None, "grf": None}
 
 
-def run_estimator(inp: dict, body_mass_kg: float, params) -> dict:
-    """Hand tracker + :class:`MassEstimator` over a sequence; the estimate of the last
-    carried frame (None if the object was never carried), mean update time [ms]."""
-    from mocap_nodes.core.mass import MassEstimator, MassFrame, hold_mask
-    from mocap_nodes.core.mass_hands import HandObjectTracker
-    tracker = HandObjectTracker(object_half_extents_m=[OBJECT_RADIUS_M])
-    est = MassEstimator(body_mass_kg, params)
-    final, ms, carried, best_frames = None, [], 0, []
-    frames: list = []
-    for k in range(len(inp["t"])):
-        t = float(inp["t"][k])
-        hs = tracker.update(t, inp["palm"][k], inp["obj"][k])
-        body = bool(np.all(np.isfinite(inp["com"][k])))
-        ok = hs.carried and body
-        fr = None
-        if body:   # not carried: calibrates the CoP reference
-            fr = MassFrame(t, inp["com"][k], inp["obj"][k], inp["bos"][k], hs.holding,
-                           None if inp["cop"] is None else inp["cop"][k],
-                           None if inp["grf"] is None else inp["grf"][k],
-                           inp["feet"][k] if inp.get("feet") is not None else None)
+class _OnlineMass:
+    """Hand tracker + :class:`MassEstimator`, one frame at a time (what the mass node does per
+    keypoint frame): :meth:`update` returns the frame's estimate (None while not carried);
+    :meth:`result` the estimate of the last carried frame, mean update time [ms], carried
+    and static frame counts."""
+
+    def __init__(self, body_mass_kg: float, params):
+        from mocap_nodes.core.mass import MassEstimator
+        from mocap_nodes.core.mass_hands import HandObjectTracker
+        self.tracker = HandObjectTracker(object_half_extents_m=[OBJECT_RADIUS_M])
+        self.est = MassEstimator(body_mass_kg, params)
+        self.final, self.ms, self.carried = None, [], 0
+        self.best_frames, self.frames = [], []
+
+    def update(self, t: float, palm, obj, com, bos, feet=None, cop=None, grf=None):
+        from mocap_nodes.core.mass import MassFrame
+        hs = self.tracker.update(t, palm, obj)
+        body = bool(np.all(np.isfinite(com)))
+        fr = MassFrame(t, com, obj, bos, hs.holding, cop, grf, feet) if body else None  # not carried: calibrates
         t0 = time.perf_counter()
-        e = est.update(fr, hs.carried)
-        if ok:
-            ms.append((time.perf_counter() - t0) * 1e3)
-            carried += 1
-            frames.append(fr)
-            final = e
-        elif frames:
-            best_frames, frames = (frames if len(frames) > len(best_frames) else best_frames), []
-    if frames and len(frames) > len(best_frames):
-        best_frames = frames
-    return {"estimate": final, "latency_ms": float(np.mean(ms)) if ms else math.nan,
-            "carried_frames": carried, "static_frames": int(hold_mask(best_frames, est.params).sum()) if best_frames else 0}
+        e = self.est.update(fr, hs.carried)
+        if hs.carried and body:
+            self.ms.append((time.perf_counter() - t0) * 1e3)
+            self.carried += 1
+            self.frames.append(fr)
+            self.final = e
+            return e
+        if self.frames:
+            self.best_frames, self.frames = (self.frames if len(self.frames) > len(self.best_frames)
+                                             else self.best_frames), []
+        return None
+
+    def result(self) -> dict:
+        from mocap_nodes.core.mass import hold_mask
+        best = self.frames if len(self.frames) > len(self.best_frames) else self.best_frames
+        return {"estimate": self.final, "latency_ms": float(np.mean(self.ms)) if self.ms else math.nan,
+                "carried_frames": self.carried,
+                "static_frames": int(hold_mask(best, self.est.params).sum()) if best else 0}
+
+
+def run_estimator(inp: dict, body_mass_kg: float, params) -> dict:
+    """:class:`_OnlineMass` over a sequence of per-frame inputs (:func:`_gt_inputs`,
+    :func:`_pipeline_inputs`)."""
+    om = _OnlineMass(body_mass_kg, params)
+    for k in range(len(inp["t"])):
+        om.update(float(inp["t"][k]), inp["palm"][k], inp["obj"][k], inp["com"][k], inp["bos"][k],
+                  inp["feet"][k] if inp.get("feet") is not None else None,
+                  None if inp["cop"] is None else inp["cop"][k], None if inp["grf"] is None else inp["grf"][k])
+    return om.result()
+
+
+def _pipeline_loop(name: str, rec: dict, kin: "_Kin", body_mass_kg: float, params) -> dict:
+    """``pipeline_fused_loop``: the frontal pipeline with the estimator in the loop - each
+    frame's estimate is the next frame's hand load in Stage III (module docstring)."""
+    from mocap_nodes.core.mass_hands import palm_points
+    from mocap_nodes.core.physics import held_object_load
+
+    from .monocular import CameraRig, error_seed_for
+    from .physics import run_pipeline
+    rig = CameraRig.for_record(rec)
+    seed = error_seed_for(name)
+    obj = _object_observation(rec, rig["frontal"], seed + 1)
+    t_s = np.asarray(rec["t_s"], float)
+    om = _OnlineMass(body_mass_kg, params)
+
+    def on_frame(k: int, st):
+        if st is None or not (np.all(np.isfinite(st.physics.q)) and np.all(np.isfinite(st.physics.com_world_m))):
+            om.update(float(t_s[k]), np.full((2, 3), np.nan), obj[k], np.full(3, np.nan), np.zeros((0, 2)))
+            return None
+        _, pos, _, lm = kin(st.physics.q)
+        bos = np.asarray(st.physics.support_polygon_world_m, float).reshape(-1, 2)
+        e = om.update(float(t_s[k]), palm_points(lm, np.ones(33)), obj[k], st.physics.com_world_m, bos, pos)
+        return None if e is None else held_object_load(e.mass_kg, e.hands_holding)
+
+    run_pipeline(rec, rig, seed, learned=True, on_frame=on_frame)
+    return om.result()
 
 
 def _score(out: dict, m_true: float) -> dict:
@@ -299,6 +347,7 @@ def method_params():
         "gt_kinematics_dynamic": MassParams(use_kinematic=False, com_sigma_m=0.002, object_sigma_m=0.002,
                                             com_bias_sigma_m=0.002, use_dynamic_balance=True),
         "pipeline_dynamic": MassParams(balance_accelerations=False, use_dynamic_balance=True),
+        "pipeline_fused_loop": MassParams(balance_accelerations=False),
     }
 
 
@@ -323,7 +372,10 @@ def run() -> dict:
         for m in METHODS:
             src = ("gt_forces" if m == "gt_forces" else "gt_kinematics" if m.startswith("gt_")
                    else "pipeline_side" if m.startswith("pipeline_side") else "pipeline")
-            res = _score(run_estimator(inputs[src], mb, params[m]), mo)
+            if m == "pipeline_fused_loop":
+                res = _score(_pipeline_loop(name, rec, kin, mb, params[m]), mo)
+            else:
+                res = _score(run_estimator(inputs[src], mb, params[m]), mo)
             scen[name][m] = res
             (per_method_held if held else per_method)[m].append(res)
         print(f"mass: {name}: " + ", ".join(f"{m} {scen[name][m]['mass_est_kg']}" for m in METHODS),

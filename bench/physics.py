@@ -63,10 +63,12 @@ FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_p
 
 
 def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal",
-                 hand_loads: Optional[np.ndarray] = None) -> dict:
+                 hand_loads: Optional[np.ndarray] = None, on_frame=None) -> dict:
     """Run the pipeline over one record seen by camera ``view`` of ``rig`` (``hand_loads``
     (T, 2, 3) [N, world]: forces on the person's palms per frame, Stage III's
-    ``hand_load_world_N``; None = none); returns
+    ``hand_load_world_N``; None = none; ``on_frame(i, PersonState or None)`` after each frame
+    may return the next frame's hand load instead, (2, 3) or None); returns ``physics_counters``
+    (the person's Stage III counters at the end) and
     per-frame arrays (configurations, forces, the physics CoM ``com_phys`` (T, 3) and base
     of support ``support_polygon`` (T lists of (K, 2) vertices), NaN / empty where no
     person) and stage timings."""
@@ -87,6 +89,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     out["com_phys"] = np.full((T, 3), np.nan)
     out["support_polygon"] = [np.zeros((0, 2))] * T
     t0 = time.perf_counter()
+    next_load = None
     for i, fr in enumerate(frames):
         contacts = None
         if estimator is not None:
@@ -94,7 +97,11 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
         loads = None
         if hand_loads is not None and fr.persons:
             loads = {p.person_id: hand_loads[i] for p in fr.persons}
+        elif next_load is not None and fr.persons:
+            loads = {p.person_id: next_load for p in fr.persons}
         res = pipe.process(fr, cam.intrinsics, contacts, None, loads)
+        if on_frame is not None:
+            next_load = on_frame(i, res.persons[0] if res.persons else None)
         if not res.persons:
             continue
         st = res.persons[0]
@@ -111,6 +118,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     out["wall_s"] = time.perf_counter() - t0
     pp = next(iter(pipe.persons.values()))
     out["timing"] = dict(pp.timing)
+    out["physics_counters"] = dict(pp.physics.counters)
     out["fitter"] = pp.fitter
     out["frames"] = T
     return out

@@ -26,7 +26,7 @@ physics_node:
     publish_tf: true  # broadcast world_frame -> body_<id> (the physics root pose) and world_frame -> the images' camera frame on /tf when tf2_ros imports (full ROS 2 installs; not a pip wheel: then logged once, root_pose only)
     held_object_topics: ["/mocap/mass/object/estimate"]  # mass estimate clouds of held objects (mass_cue_node's <output_prefix>/<object>/estimate); [''] = none
     held_object_load: true  # put a held object's estimated weight on its holder's hands in Stage III
-    held_object_max_age_s: 0.2  # held-object estimates further than this from the frame stamp are not used [s] (the load ends this long after the mass node stops publishing: put down)
+    held_object_max_age_s: 0.2  # a held-object estimate is used while it is at most this far from the frame stamp or this long since it arrived (wall time) [s]: the load ends this long after the mass node stops publishing (put down)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]
     fit.w_ik: 1.0  # w_ik: 3D landmark term, per landmark and confidence (more: FitParams docstring)

@@ -1,8 +1,9 @@
-"""bench.physics force figures on hand-made forces (no simulation, no pipeline)."""
+"""bench.physics force figures on hand-made forces (no simulation), and run_pipeline's load hook."""
 import math
 
 import numpy as np
 
+import bench.physics as bp
 from bench.physics import force_metrics
 
 
@@ -51,3 +52,23 @@ def test_root_residual_moment_raw_and_published():
     assert math.isclose(m["root_residual_moment_pct_bw_m"], 30.0, rel_tol=1e-9)
     assert math.isclose(m["root_residual_moment_published_pct_bw_m"], 15.0, rel_tol=1e-9)
     assert m["root_residual_bw_pct"] == 0.0
+
+
+def test_run_pipeline_applies_the_loads_of_on_frame_to_the_next_frame():
+    """run_pipeline's on_frame hook: its return value is the next frame's Stage III hand load
+    (the mass node -> physics node loop of bench.mass's pipeline_fused_loop)."""
+    from bench.monocular import CameraRig, kinematic_record
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.core.physics import held_object_load
+    body = build_body(1.70, 70.0, "zxcvb")
+    rec = kinematic_record(np.tile(body.neutral_q(), (40, 1)), 30.0, body, person_id="zxcvb")
+    seen = []
+
+    def on_frame(i, st):
+        seen.append((i, st is not None))
+        return held_object_load(5.0, [True, False]) if i >= 19 else None
+
+    run = bp.run_pipeline(rec, CameraRig.for_record(rec), 0, learned=False, on_frame=on_frame)
+    assert [i for i, _ in seen] == list(range(40)) and all(ok for _, ok in seen)
+    # frames 20..39 got the load (the first 0.5 s the pipeline passes the fit through: no load)
+    assert run["physics_counters"]["hand_load_frames"] == 20

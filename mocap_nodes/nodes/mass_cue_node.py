@@ -9,8 +9,9 @@ Inputs (all topics are parameters):
   ``hand_source`` = ``physics`` (default): from the physics node's ``joint_states``,
   ``root_pose`` and ``urdf`` of the person (relative names under ``<bodies_prefix>/<id>/``
   like the body inputs below; the model's landmark frames, world frame, the same body state
-  the CoM comes from), and for a frame without a fresh physics state from the keypoints
-  (counted ``hands_from_keypoints``); ``keypoints``: always from the keypoint landmarks' x,
+  the CoM comes from); while no joint state of the person has arrived (no physics node)
+  from the keypoints (counted ``hands_from_keypoints``), and once one has, a frame without
+  a fresh one is skipped (``no_hands``: the two sources are not mixed); ``keypoints``: always from the keypoint landmarks' x,
   y, z in the camera optical frame (needs the absolute x, y, z fields: keypoint node with
   intrinsics) and the camera pose parameters.
 * the object pose: ``object_source`` = ``pose``: geometry_msgs/PoseStamped on
@@ -177,7 +178,7 @@ class MassCueNode(MocapNode):
         super().__init__(node_name, PARAMETERS, ("keypoint_frames", "estimates", "no_person", "no_xyz", "no_object",
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
                                                  "grasps", "releases", "hands_from_physics",
-                                                 "hands_from_keypoints", "body_paired", "body_unpaired",
+                                                 "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
                                                  "dropped_wait"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
@@ -480,9 +481,18 @@ class MassCueNode(MocapNode):
             self.estimator.reset()
             self.tracker.reset()
             self._follow_body(pid or kp.person_id)
-        palms = self._physics_palms(stamp) if str(self.p("hand_source")) == "physics" else None
+        physics_hands = str(self.p("hand_source")) == "physics"
+        palms = self._physics_palms(stamp) if physics_hands else None
         if palms is not None:
             self.count("hands_from_physics")
+        elif physics_hands and "js" in self._latest:
+            # the person's physics state exists but not for this frame (dropped by the physics
+            # node, or too old): skip it rather than mix in keypoint hands, whose world pose
+            # depends on this node's camera parameters
+            self.count("no_hands")
+            self.warn("no fresh physics joint state for this frame; frame skipped")
+            self.estimator.update(None)
+            return
         else:
             if kp.xyz_cam_m is None:
                 self.count("no_xyz")

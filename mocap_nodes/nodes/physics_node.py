@@ -25,8 +25,8 @@ physics) on every keypoint frame. Subscribes:
 * ``held_object_topics`` (default the mass node's ``/mocap/mass/object/estimate``): mass
   estimates of held objects (:mod:`mocap_nodes.ros_io.mass`; their ``person`` and
   ``hands``). With ``held_object_load`` (default on) a fresh estimate (at most
-  ``held_object_max_age_s`` from the frame stamp; the mass node publishes only while the
-  object is carried) puts the object's weight on that person's holding hands in Stage III
+  ``held_object_max_age_s`` from the frame stamp or since it arrived; the mass node
+  publishes only while the object is carried) puts the object's weight on that person's holding hands in Stage III
   (:func:`mocap_nodes.core.physics.held_object_load`): the soles carry it, the joint torques
   hold it, and the lean prior does not learn meanwhile. The published CoM stays the body's.
 
@@ -134,8 +134,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "held_object_topics": (["/mocap/mass/object/estimate"], "mass estimate clouds of held objects (mass_cue_node's "
                                                             "<output_prefix>/<object>/estimate); [''] = none"),
     "held_object_load": (True, "put a held object's estimated weight on its holder's hands in Stage III"),
-    "held_object_max_age_s": (0.2, "held-object estimates further than this from the frame stamp are not used [s] "
-                                   "(the load ends this long after the mass node stops publishing: put down)"),
+    "held_object_max_age_s": (0.2, "a held-object estimate is used while it is at most this far from the frame "
+                                   "stamp or this long since it arrived (wall time) [s]: the load ends this long "
+                                   "after the mass node stops publishing (put down)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }
@@ -310,7 +311,7 @@ class PhysicsNode(MocapNode):
             return
         with self._cv:
             self.count("held_objects_received")
-            self._held[topic] = est
+            self._held[topic] = (time.monotonic(), est)
 
     def _hand_loads_for(self, frame) -> dict:
         """{pid: (2, 3) hand forces [N, world]} of the fresh held-object estimates (caller holds the lock)."""
@@ -319,9 +320,12 @@ class PhysicsNode(MocapNode):
         max_age_ns = float(self.p("held_object_max_age_s")) * 1e9
         out: dict = {}
         present = {p.person_id for p in frame.persons}
-        for est in self._held.values():
+        now = time.monotonic()
+        for t_rx, est in self._held.values():
             pid = est["person"] or (next(iter(present)) if len(present) == 1 else "")
-            if pid in present and abs(frame.stamp_ns - est["stamp_ns"]) <= max_age_ns and any(est["hands"]):
+            # fresh: near the frame's stamp, or just received (a replay this node runs behind)
+            fresh = abs(frame.stamp_ns - est["stamp_ns"]) <= max_age_ns or now - t_rx <= max_age_ns * 1e-9
+            if pid in present and fresh and any(est["hands"]):
                 out[pid] = out.get(pid, 0.0) + held_object_load(est["mass_kg"], est["hands"])  # world z up
         return out
 
