@@ -4,7 +4,7 @@ mass_cue_node:
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic (needs absolute x, y, z)
     person_id: ""  # person to follow (5-letter id); empty = the first person seen, kept while it is in the frames
     object_source: "pose"  # pose (PoseStamped topic) | aruco (marker on the object, from the image)
-    hand_source: "physics"  # palm points from: physics (joint_states + root_pose + urdf of the physics node, the keypoints for frames without a fresh physics state) | keypoints (the keypoint landmarks' x, y, z and the camera pose parameters)
+    hand_source: "physics"  # palm points from: physics (joint_states + root_pose + urdf of the physics node; the keypoints until the person's first joint state, then frames without a fresh one are skipped) | keypoints (the keypoint landmarks' x, y, z and the camera pose parameters)
     joint_states_topic: "joint_states"  # hand_source physics: sensor_msgs/JointState of the physics state; relative = <bodies_prefix>/<id>/<name>
     root_pose_topic: "root_pose"  # hand_source physics: geometry_msgs/PoseStamped root pose (world); relative = <bodies_prefix>/<id>/<name>
     urdf_topic: "urdf"  # hand_source physics: std_msgs/String per-person URDF (transient local); relative = <bodies_prefix>/<id>/<name>

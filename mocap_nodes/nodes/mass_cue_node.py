@@ -87,9 +87,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic (needs absolute x, y, z)"),
     "person_id": ("", "person to follow (5-letter id); empty = the first person seen, kept while it is in the frames"),
     "object_source": ("pose", "pose (PoseStamped topic) | aruco (marker on the object, from the image)"),
-    "hand_source": ("physics", "palm points from: physics (joint_states + root_pose + urdf of the physics node, "
-                               "the keypoints for frames without a fresh physics state) | keypoints (the keypoint "
-                               "landmarks' x, y, z and the camera pose parameters)"),
+    "hand_source": ("physics", "palm points from: physics (joint_states + root_pose + urdf of the physics node; the "
+                               "keypoints until the person's first joint state, then frames without a fresh one are "
+                               "skipped) | keypoints (the keypoint landmarks' x, y, z and the camera pose parameters)"),
     "joint_states_topic": ("joint_states", "hand_source physics: sensor_msgs/JointState of the physics state; "
                                            "relative = <bodies_prefix>/<id>/<name>"),
     "root_pose_topic": ("root_pose", "hand_source physics: geometry_msgs/PoseStamped root pose (world); "
@@ -326,7 +326,6 @@ class MassCueNode(MocapNode):
                     self.create_subscription(String, topics["urdf"], self._on_urdf, latched)]
             self.get_logger().info(f"body inputs: {', '.join(topics.values())}")
 
-
     def _on_urdf(self, msg: String) -> None:
         kin = self.decode(lambda m: UrdfHandKinematics(m.data), msg, "urdf (hand kinematics)")
         if kin is not None:
@@ -343,12 +342,13 @@ class MassCueNode(MocapNode):
                            js, "joint state (hand kinematics)")
 
     _HISTORY = 600  #: stamps kept per input (20 s at 30 fps; more than max_pending_frames)
-    _BODY_KEYS = ("com", "bos", "feet", "js", "root", "object")
+    _BY_STAMP = ("com", "bos", "feet", "js", "root", "object")  #: inputs also kept by stamp
 
     def _keep(self, key: str, stamp_ns: int, value) -> None:
-        """The latest value of ``key``; body inputs also by stamp (pairing, module docstring)."""
+        """The latest value of ``key``, those of :attr:`_BY_STAMP` also by stamp (pairing,
+        module docstring); a physics output may complete waiting frames."""
         self._latest[key] = (stamp_ns, value)
-        if key in self._BODY_KEYS:
+        if key in self._BY_STAMP:
             h = self._history.setdefault(key, OrderedDict())
             h[stamp_ns] = value
             while len(h) > self._HISTORY:
@@ -499,7 +499,7 @@ class MassCueNode(MocapNode):
                 self.warn("no hands: no fresh physics state and the keypoints carry no absolute x, y, z "
                           "(no intrinsics at the keypoint node); frame skipped")
                 return
-            if str(self.p("hand_source")) == "physics":
+            if physics_hands:
                 self.count("hands_from_keypoints")
             X_w = kp.xyz_cam_m @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
             palms = palm_points(X_w, kp.confidence)

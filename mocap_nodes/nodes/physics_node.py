@@ -228,7 +228,7 @@ class PhysicsNode(MocapNode):
         # sensor-data QoS (best effort) matches both reliable and best-effort camera_info publishers
         self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
                                  qos_profile_sensor_data)
-        self._held: dict = {}   # topic -> decoded latest estimate (ros_io.mass.estimate_from_msg)
+        self._held: dict = {}   # topic -> (arrival monotonic s, latest estimate: ros_io.mass.estimate_from_msg)
         for topic in [str(t) for t in self.p("held_object_topics") if str(t)]:
             self.create_subscription(PointCloud2, topic, lambda m, t=topic: self._on_held_object(t, m), _RESULTS)
         self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, _RESULTS)
