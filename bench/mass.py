@@ -187,30 +187,28 @@ def _pipeline_inputs(name: str, rec: dict, kin: _Kin, view: str = "frontal") -> 
     physics node runs it; body CoM and base of support are the physics outputs the node
     publishes (``com``, ``base_of_support``), the sole points and hand landmarks those of
     the physics configuration."""
-    from mocap_nodes.core.mass_hands import palm_points
-
     from .monocular import CameraRig, error_seed_for
     from .physics import run_pipeline
     rig = CameraRig.for_record(rec)
     seed = error_seed_for(name)
     run = run_pipeline(rec, rig, seed, learned=True, view=view)
-    T = run["frames"]
-    com = np.full((T, 3), np.nan)
-    bos, palms, feet = [], [], []
-    for k in range(T):
-        q = run["q_phys"][k]
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(run["com_phys"][k]))):
-            bos.append(np.zeros((0, 2)))
-            palms.append(np.full((2, 3), np.nan))
-            feet.append(None)
-            continue
-        _, pos, _, lm = kin(q)
-        com[k] = run["com_phys"][k]
-        bos.append(run["support_polygon"][k])
-        feet.append(pos)
-        palms.append(palm_points(lm, np.ones(33)))
-    return {"t": np.asarray(rec["t_s"], float), "com": com, "obj": _object_observation(rec, rig[view], seed + 1),
+    frames = [_physics_mass_inputs(kin, run["q_phys"][k], run["com_phys"][k], run["support_polygon"][k])
+              for k in range(run["frames"])]
+    palms, com, bos, feet = (list(x) for x in zip(*frames))
+    return {"t": np.asarray(rec["t_s"], float), "com": np.array(com), "obj": _object_observation(rec, rig[view], seed + 1),
             "bos": bos, "feet": feet, "palm": palms, "cop": None, "grf": None}
+
+
+def _physics_mass_inputs(kin: "_Kin", q, com, polygon) -> tuple:
+    """(palms (2, 3), body CoM (3,), base of support (K, 2), sole points (4, 3) or None) of one
+    physics frame, as the mass node reads them (hand_source physics); NaN / empty without a
+    finite physics state."""
+    from mocap_nodes.core.mass_hands import palm_points
+    q, com = np.asarray(q, float), np.asarray(com, float)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(com))):
+        return np.full((2, 3), np.nan), np.full(3, np.nan), np.zeros((0, 2)), None
+    _, pos, _, lm = kin(q)
+    return palm_points(lm, np.ones(33)), com, np.asarray(polygon, float).reshape(-1, 2), pos
 
 
 class _OnlineMass:
@@ -267,7 +265,6 @@ def run_estimator(inp: dict, body_mass_kg: float, params) -> dict:
 def _pipeline_loop(name: str, rec: dict, kin: "_Kin", body_mass_kg: float, params) -> dict:
     """``pipeline_fused_loop``: the frontal pipeline with the estimator in the loop - each
     frame's estimate is the next frame's hand load in Stage III (module docstring)."""
-    from mocap_nodes.core.mass_hands import palm_points
     from mocap_nodes.core.physics import held_object_load
 
     from .monocular import CameraRig, error_seed_for
@@ -278,13 +275,13 @@ def _pipeline_loop(name: str, rec: dict, kin: "_Kin", body_mass_kg: float, param
     t_s = np.asarray(rec["t_s"], float)
     om = _OnlineMass(body_mass_kg, params)
 
+    nan_q = np.full(42, np.nan)
+
     def on_frame(k: int, st):
-        if st is None or not (np.all(np.isfinite(st.physics.q)) and np.all(np.isfinite(st.physics.com_world_m))):
-            om.update(float(t_s[k]), np.full((2, 3), np.nan), obj[k], np.full(3, np.nan), np.zeros((0, 2)))
-            return None
-        _, pos, _, lm = kin(st.physics.q)
-        bos = np.asarray(st.physics.support_polygon_world_m, float).reshape(-1, 2)
-        e = om.update(float(t_s[k]), palm_points(lm, np.ones(33)), obj[k], st.physics.com_world_m, bos, pos)
+        ph = None if st is None else st.physics
+        palm, com, bos, feet = (_physics_mass_inputs(kin, ph.q, ph.com_world_m, ph.support_polygon_world_m)
+                                if ph is not None else _physics_mass_inputs(kin, nan_q, nan_q[:3], ()))
+        e = om.update(float(t_s[k]), palm, obj[k], com, bos, feet)
         return None if e is None else held_object_load(e.mass_kg, e.hands_holding)
 
     run_pipeline(rec, rig, seed, learned=True, on_frame=on_frame)
