@@ -34,9 +34,10 @@ Cues, each a likelihood of the object mass ``m`` [kg] (:class:`CueEstimate`):
 2. ``grf_load`` (dynamics, needs a measured vertical GRF): Newton for person + object,
    ``F_z = m_body (g + a_com,z) + m (g + a_obj,z)`` while the object is carried (no other
    support), least squares over every held frame (lifting and holding). Accelerations come
-   from a Savitzky-Golay second derivative of the positions. A physics stage that does not
-   model the object (``PhysicsStage`` balances the body alone) yields no information here:
-   feed this cue only with forces that were measured.
+   from a Savitzky-Golay second derivative of the positions. A physics stage's forces are no
+   measurement (``PhysicsStage`` balances the body alone, or the body plus a given hand load:
+   this estimator's own output when the physics node applies it) and yield no information
+   here: feed this cue only with forces that were measured.
 3. ``kinematic`` (MACS signatures): MACS reports that heavier objects are moved more
    slowly, with smaller accelerations, and held with both hands / the whole palm, light ones
    with the fingertips (dissertation Figs. 7.6, 7.8, Sec. 7.5). The dissertation gives no

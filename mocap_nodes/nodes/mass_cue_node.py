@@ -32,8 +32,9 @@ Inputs (all topics are parameters):
   centre). Frames without the object carried calibrate the person's CoP offset
   (:func:`mocap_nodes.core.mass.cop_reference`). Optional measured forces: total ground reaction force (geometry_msgs/WrenchStamped,
   world, ``grf_topic``) and centre of pressure (PointStamped, ``cop_topic``), e.g. force
-  plates. Do not feed the physics stage's own GRF there: it balances the body alone and
-  carries no information on the object (see :mod:`mocap_nodes.core.mass`).
+  plates. Do not feed the physics stage's own GRF there: it balances the body alone (or
+  with its ``held_object_load``, the body plus this node's own estimate) and carries no
+  measured information on the object (see :mod:`mocap_nodes.core.mass`).
   Inputs older than ``max_input_age_s`` relative to the keypoint stamp are not used.
 
 Pairing: the physics node's outputs of a frame arrive after the keypoints of that frame
