@@ -425,3 +425,30 @@ def test_held_object_estimate_loads_the_holders_hands(ros_context, scene):
             assert (h.node.pipeline.persons[PID].physics.counters["hand_load_frames"] > 20) == load_on
         finally:
             h.close()
+
+
+def test_held_object_estimates_go_to_their_holder_only(ros_context, scene):
+    """Which person a held-object estimate loads: its holder's id; without an id only a lone
+    person; stale ones (far from the frame stamp and not just received) none."""
+    import time as _time
+
+    from mocap_nodes.core.types import KeypointFrame
+    body, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    try:
+        import dataclasses
+        kp = frames[0].persons[0]
+        other = dataclasses.replace(kp, person_id="vwxyz")
+        st = int(stamps[0])
+        est = {"person": "", "stamp_ns": st, "hands": (True, False), "mass_kg": 4.0}
+        h.node._held = {"/t": (_time.monotonic(), est)}
+        one, two = KeypointFrame(st, "cam", [kp]), KeypointFrame(st, "cam", [kp, other])
+        loads = h.node._hand_loads_for(one)
+        np.testing.assert_allclose(loads[PID], [[0, 0, -4.0 * 9.81], [0, 0, 0]])
+        assert h.node._hand_loads_for(two) == {}                       # no id, two people: nobody
+        h.node._held = {"/t": (_time.monotonic(), dict(est, person="vwxyz"))}
+        assert set(h.node._hand_loads_for(two)) == {"vwxyz"}
+        h.node._held = {"/t": (_time.monotonic() - 5.0, dict(est, stamp_ns=st - 10**9))}
+        assert h.node._hand_loads_for(one) == {}                       # stale
+    finally:
+        h.close()
