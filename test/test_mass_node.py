@@ -313,6 +313,28 @@ def test_hands_from_the_physics_joint_state(ros_context, hand_source):
         h.close()
 
 
+def test_joint_states_without_a_urdf_leave_the_keypoint_hands(ros_context):
+    """hand_source physics, joint states but no URDF (no physics hands at all): the keypoint
+    hands stay the one source, no frame is skipped."""
+    from sensor_msgs.msg import JointState
+
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.ros_io.joint_state import JointStateCodec
+    body = build_body(1.70, MB, "abcde")
+    h = Harness(ros_context, person_id="abcde", grf_topic="", cop_topic="")
+    js_pub = h.peer.create_publisher(JointState, "/humans/bodies/abcde/joint_states", RELIABLE)
+    try:
+        assert h.spin_until(lambda: h.matched(js_pub))
+        for k in range(10):
+            js_pub.publish(JointStateCodec(body).to_msg(T0 + k * DT, body.neutral_q()))
+            assert h.spin_until(lambda: h.node._latest.get("js", (0,))[0] == T0 + k * DT)
+            h.frame(k, 1.0, [0.0, -0.4, 0.8])
+        c = h.node.counters
+        assert c["hands_from_keypoints"] == 10 and c["no_hands"] == 0 and h.node._hand_kin is None
+    finally:
+        h.close()
+
+
 def test_keypoint_frames_wait_for_the_physics_outputs_of_their_stamp(ros_context):
     """The physics outputs of a frame come after its keypoints (seconds later when the
     physics node runs behind): frames wait for the com / base_of_support of their own stamp

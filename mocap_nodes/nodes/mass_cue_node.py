@@ -9,9 +9,9 @@ Inputs (all topics are parameters):
   ``hand_source`` = ``physics`` (default): from the physics node's ``joint_states``,
   ``root_pose`` and ``urdf`` of the person (relative names under ``<bodies_prefix>/<id>/``
   like the body inputs below; the model's landmark frames, world frame, the same body state
-  the CoM comes from); while no joint state of the person has arrived (no physics node)
-  from the keypoints (counted ``hands_from_keypoints``), and once one has, a frame without
-  a fresh one is skipped (``no_hands``: the two sources are not mixed); ``keypoints``: always from the keypoint landmarks' x,
+  the CoM comes from); while no joint state and URDF of the person have arrived (no
+  physics node) from the keypoints (counted ``hands_from_keypoints``), and once they have, a
+  frame without a fresh joint state is skipped (``no_hands``: the two sources are not mixed); ``keypoints``: always from the keypoint landmarks' x,
   y, z in the camera optical frame (needs the absolute x, y, z fields: keypoint node with
   intrinsics) and the camera pose parameters.
 * the object pose: ``object_source`` = ``pose``: geometry_msgs/PoseStamped on
@@ -486,10 +486,11 @@ class MassCueNode(MocapNode):
         palms = self._physics_palms(stamp) if physics_hands else None
         if palms is not None:
             self.count("hands_from_physics")
-        elif physics_hands and "js" in self._latest:
+        elif physics_hands and self._hand_kin is not None and "js" in self._latest:
             # the person's physics state exists but not for this frame (dropped by the physics
             # node, or too old): skip it rather than mix in keypoint hands, whose world pose
-            # depends on this node's camera parameters
+            # depends on this node's camera parameters (without the URDF there are no physics
+            # hands at all: the keypoints are then the one source)
             self.count("no_hands")
             self.warn("no fresh physics joint state for this frame; frame skipped")
             self.estimator.update(None)
