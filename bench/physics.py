@@ -21,7 +21,13 @@ low-pass ``PhysicsParams.output_force_cutoff_hz``), the same of the unfiltered f
 (``grf_rmse_raw_bw_pct`` / ``grf_vertical_rmse_raw_bw_pct``) and ``root_residual_bw_pct`` (mean
 norm of the unfiltered root residual force / body weight), ``root_residual_moment_pct_bw_m``
 / ``root_residual_moment_published_pct_bw_m`` (mean norm of the root residual moment about
-the body origin / body weight [% BW x 1 m], unfiltered / as published; no target).
+the body origin / body weight [% BW x 1 m], unfiltered / as published; no target),
+``root_residual_published_bw_pct`` (the published residual force: with
+``output_horizontal_force_cutoff_hz`` it also takes the horizontal force of the motion's
+jitter that the published GRF leave out; no target), ``joint_torque_rmse_Nm`` /
+``leg_torque_rmse_Nm`` (published joint torques against MuJoCo's, every frame with forces;
+all 35 joints / the hip, knee and ankle joints; no target; ``leg_torque_gt_rms_Nm``: the RMS
+of MuJoCo's leg torques on those frames, what a prediction of zero would score).
 Records the generator flags inconsistent get metrics but no force figures (not force
 ground truth) and are left out of ``mean``.
 Top level: ``fit_frames_per_s`` and ``stage3_frames_per_s`` (wall time of each stage inside
@@ -59,7 +65,11 @@ METHODS = ("kinematic", "one_euro", "physics", "physics_geometric")
 FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_pct",
               "grf_rmse_raw_bw_pct", "grf_vertical_rmse_raw_bw_pct",
               "grf_body_rmse_bw_pct", "grf_body_vertical_rmse_bw_pct",
-              "root_residual_moment_pct_bw_m", "root_residual_moment_published_pct_bw_m")
+              "root_residual_moment_pct_bw_m", "root_residual_moment_published_pct_bw_m",
+              "root_residual_published_bw_pct", "joint_torque_rmse_Nm", "leg_torque_rmse_Nm",
+              "leg_torque_gt_rms_Nm")
+LEG_JOINT_KEYS = ("hip", "knee", "ankle")
+"""Joints whose names contain one of these make up ``leg_torque_rmse_Nm``."""
 
 
 def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal",
@@ -86,6 +96,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
         out[k] = np.full((T, 2, 3), np.nan)
     out["root_residual"] = np.full((T, 6), np.nan)
     out["root_residual_published"] = np.full((T, 6), np.nan)
+    out["tau_joint"] = np.full((T, nq - 7), np.nan)
     out["com_phys"] = np.full((T, 3), np.nan)
     out["support_polygon"] = [np.zeros((0, 2))] * T
     t0 = time.perf_counter()
@@ -112,6 +123,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
         out["support_polygon"][i] = np.asarray(st.physics.support_polygon_world_m, float).reshape(-1, 2)
         out["foot_force"][i] = st.physics.foot_force_world_N
         out["root_residual_published"][i] = st.physics.root_residual_wrench
+        out["tau_joint"][i] = st.physics.tau_joint_Nm
         if st.physics.foot_force_raw_world_N is not None:  # None on fallback frames
             out["foot_force_raw"][i] = st.physics.foot_force_raw_world_N
             out["root_residual"][i] = st.physics.root_residual_raw_wrench
@@ -120,6 +132,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     out["timing"] = dict(pp.timing)
     out["physics_counters"] = dict(pp.physics.counters)
     out["fitter"] = pp.fitter
+    out["joint_names"] = list(pp.physics.joint_names)
     out["frames"] = T
     return out
 
@@ -202,6 +215,18 @@ def force_metrics(run: Mapping, record: Mapping) -> dict:
     if okp.any():
         out["root_residual_moment_published_pct_bw_m"] = metrics.root_residual_force_pct(
             rp[okp], float(record["mass_kg"]), force_slice=slice(3, 6))
+        out["root_residual_published_bw_pct"] = metrics.root_residual_force_pct(rp[okp], float(record["mass_kg"]))
+    if "tau_joint" not in run or "tau" not in record:
+        return out
+    tau = np.asarray(run["tau_joint"], float)
+    gt_tau = np.asarray(record["tau"], float)[:, 6:]  # MuJoCo's joint torques, pinocchio v order
+    okt = np.all(np.isfinite(tau), axis=1)
+    if okt.any() and gt_tau.shape == tau.shape:
+        d = tau[okt] - gt_tau[okt]
+        legs = [i for i, n in enumerate(run["joint_names"]) if any(k in n for k in LEG_JOINT_KEYS)]
+        out["joint_torque_rmse_Nm"] = float(np.sqrt(np.mean(d * d)))
+        out["leg_torque_rmse_Nm"] = float(np.sqrt(np.mean(d[:, legs] ** 2)))
+        out["leg_torque_gt_rms_Nm"] = float(np.sqrt(np.mean(gt_tau[okt][:, legs] ** 2)))
     return out
 
 

@@ -52,6 +52,25 @@ def test_root_residual_moment_raw_and_published():
     assert math.isclose(m["root_residual_moment_pct_bw_m"], 30.0, rel_tol=1e-9)
     assert math.isclose(m["root_residual_moment_published_pct_bw_m"], 15.0, rel_tol=1e-9)
     assert m["root_residual_bw_pct"] == 0.0
+    assert m["root_residual_published_bw_pct"] == 0.0
+
+
+def test_joint_torque_rmse_all_and_legs():
+    record, gt, bw = _record()
+    names = ["l_hip_flexion_x", "l_knee_flexion_x", "neck_flexion_x", "l_ankle_flexion_x"]
+    tau_gt = np.zeros((len(gt), 6 + len(names)))
+    tau_gt[:, 6:] = [10.0, -20.0, 3.0, 5.0]
+    pred = tau_gt[:, 6:].copy()
+    pred[:, 0] += 4.0                              # hip off by 4 N m
+    pred[:, 2] += 8.0                              # neck off by 8 N m (not a leg joint)
+    pred[5] = np.nan                               # a fallback frame
+    record["tau"] = tau_gt
+    run = {"foot_force": gt, "foot_force_raw": gt, "root_residual": np.zeros((len(gt), 6)),
+           "root_residual_published": np.zeros((len(gt), 6)), "tau_joint": pred, "joint_names": names}
+    m = force_metrics(run, record)
+    assert math.isclose(m["joint_torque_rmse_Nm"], math.sqrt((16 + 64) / 4), rel_tol=1e-9)
+    assert math.isclose(m["leg_torque_rmse_Nm"], math.sqrt(16 / 3), rel_tol=1e-9)
+    assert math.isclose(m["leg_torque_gt_rms_Nm"], math.sqrt((100 + 400 + 25) / 3), rel_tol=1e-9)
 
 
 def test_run_pipeline_applies_the_loads_of_on_frame_to_the_next_frame():

@@ -160,7 +160,7 @@ def test_output_lowpass_of_forces(body, cutoff_hz):
     (the body weight) and vary far less from frame to frame; the motion is the same."""
     runs = {}
     for fc in sorted({0.0, cutoff_hz}):  # the filter off, and the case under test
-        stage = PhysicsStage(body, PhysicsParams(output_force_cutoff_hz=fc))
+        stage = PhysicsStage(body, PhysicsParams(output_force_cutoff_hz=fc, output_horizontal_force_cutoff_hz=0.0))
         q0 = body.neutral_q()
         stage.reset(q0)
         pub, raw, qs = [], [], []
@@ -188,6 +188,63 @@ def test_output_lowpass_of_forces(body, cutoff_hz):
         assert jitter_raw > 0.02 * w            # the jitter is there ...
         assert jitter_pub < 0.3 * jitter_raw    # ... and mostly filtered out
         np.testing.assert_allclose(pub.mean(axis=0), raw.mean(axis=0), atol=0.02 * w)
+
+
+def test_output_horizontal_total_force(body):
+    """Standing with a root target that jitters +-5 mm forward every frame: with the
+    horizontal-total low-pass the published soles' total horizontal force is the two-stage
+    low-pass (from 0) of the raw totals, spread over the feet by their normal forces; the
+    normal forces, CoP and motion equal those without it, and the published torques and
+    root residual change by exactly -J^T of the force change (the equation of motion still
+    holds with the published forces)."""
+    fc, dt = 1.0, 1 / 30
+    runs = {}
+    for f in (0.0, fc):
+        stage = PhysicsStage(body, PhysicsParams(output_horizontal_force_cutoff_hz=f))
+        q0 = body.neutral_q()
+        stage.reset(q0)
+        out = []
+        for i in range(45):
+            q = q0.copy()
+            q[0] += 0.005 * (-1) ** i
+            r = stage.step(q, None, ContactState.all_contacts(), dt, stationary=True)
+            assert r.solver_status == "ok"
+            out.append(r)
+        runs[f] = out
+    off, on = runs[0.0], runs[fc]
+    a = 2.0 * math.pi * fc * dt / (2.0 * math.pi * fc * dt + 1.0)  # filters.smoothing_factor
+    s1 = s2 = np.zeros(3)
+    model, _ = body.pinocchio
+    data = model.createData()
+    fids = [model.getFrameId(n) for n in body.contact_frame_names]
+    for r0, r1 in zip(off, on):
+        np.testing.assert_allclose(r1.q, r0.q, atol=1e-12)                  # same motion
+        np.testing.assert_allclose(r1.foot_force_raw_world_N, r0.foot_force_raw_world_N, atol=1e-9)
+        np.testing.assert_allclose(r1.contact_force_world_N[:, 2], r0.contact_force_world_N[:, 2], atol=1e-9)
+        np.testing.assert_allclose(r1.cop_world_m, r0.cop_world_m, atol=1e-12)
+        h = r1.foot_force_raw_world_N.sum(axis=0)
+        h[2] = 0.0
+        s1 = s1 + a * (h - s1)
+        s2 = s2 + a * (s1 - s2)
+        np.testing.assert_allclose(r1.foot_force_world_N.sum(axis=0)[:2], s2[:2], atol=1e-6)
+        share = r1.contact_force_world_N[:, 2] / r1.contact_force_world_N[:, 2].sum()
+        np.testing.assert_allclose(r1.contact_force_world_N[:, :2], np.outer(share, s2[:2]), atol=1e-6)
+        # torques: -J^T dF, with the Jacobians of the contact frames at the frame's q (the
+        # stage uses its edge points at the last sub-step: equal within a fraction of |dtau|)
+        pin.computeJointJacobians(model, data, r1.q)
+        pin.updateFramePlacements(model, data)
+        dtau = np.zeros(model.nv)
+        for c, f in enumerate(fids):
+            J = pin.getFrameJacobian(model, data, f, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+            dtau -= J.T @ (r1.contact_force_world_N[c] - r0.contact_force_world_N[c])
+        got = np.concatenate([r1.root_residual_wrench - r0.root_residual_wrench, r1.tau_joint_Nm - r0.tau_joint_Nm])
+        np.testing.assert_allclose(got[:3], dtau[:3], atol=1e-6 + 1e-3 * np.abs(dtau[:3]).max())  # root force
+        assert np.linalg.norm(got - dtau) <= 0.05 * np.linalg.norm(dtau) + 1e-6
+    # the jitter's horizontal force is mostly gone from the published total
+    h_off = np.array([r.foot_force_world_N.sum(axis=0)[0] for r in off[15:]])
+    h_on = np.array([r.foot_force_world_N.sum(axis=0)[0] for r in on[15:]])
+    assert np.abs(np.diff(h_off)).mean() > 0.02 * _weight(body)
+    assert np.abs(np.diff(h_on)).mean() < 0.1 * np.abs(np.diff(h_off)).mean()
 
 
 def test_output_lowpass_no_force_on_a_lifted_foot(body):

@@ -330,6 +330,20 @@ class PhysicsParams:
         unfiltered frame means stay available as ``foot_force_raw_world_N`` /
         ``root_residual_raw_wrench``. Scene contact forces are not filtered (their points
         change from frame to frame). Measured in docs/physics.md.
+      output_horizontal_force_cutoff_hz = 1.0 [Hz]: the soles' *total* horizontal force
+        (the sum over both feet, along the floor) is published low-passed at this cut-off
+        (two cascaded first-order stages on the unfiltered frame means) and divided over
+        the loaded sole points in proportion to their published normal forces (bounded by
+        the friction pyramid); the published joint torques and root residual change by
+        -J^T (the change of the point forces), so the published forces, torques and
+        residual still satisfy the equation of motion of the realised motion. 0 = off.
+        The normal forces, the CoP and the motion (q, v) are unchanged. Why: the body's
+        horizontal GRF is m times its CoM's horizontal acceleration, and a monocular CoM's
+        horizontal acceleration is noise at the frequencies the 6 Hz low-pass passes (its
+        depth jitter); the horizontal GRF of standing, squatting and walking is a fraction
+        of that noise. Measured offline on the benchmark records (2026-12-20, 0.5 / 1 / 2 Hz
+        alike): per-foot GRF -4 to -5 % BW on every scenario, the leg joint torques'
+        RMSE against MuJoCo halved on stand / squat (docs/physics.md).
       qp_solver = "daqp": one of QP_SOLVERS; daqp is the fastest robust one here (see
         docs/physics.md for measured figures). qp_tol = 1e-8: solver tolerance.
       max_gap_s = 0.5 [s]: a frame interval above this re-initialises from q_kin.
@@ -405,6 +419,7 @@ class PhysicsParams:
     target_velocity_cutoff_hz: Optional[float] = 3.0
     contact_force_threshold_N: float = 10.0
     output_force_cutoff_hz: float = 6.0
+    output_horizontal_force_cutoff_hz: float = 1.0
     qp_solver: str = "daqp"
     qp_tol: float = 1e-8
     max_gap_s: float = 0.5
@@ -431,7 +446,8 @@ class PhysicsParams:
                      "grf_split_prior_weight",
                      "liftoff_target_speed_mps", "penetration_recovery_max_mps",
                      "pose_correction_margin_m", "contact_drift_rate_hz", "grf_angular_momentum_scale",
-                     "contact_drift_max_mps", "contact_drift_deadband_m", "output_force_cutoff_hz"):
+                     "contact_drift_max_mps", "contact_drift_deadband_m", "output_force_cutoff_hz",
+                     "output_horizontal_force_cutoff_hz"):
             num(name, 0.0)
         for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "w_track_root_linear", "lean_rate", "lean_done_rad", "qp_tol",
                      "max_gap_s", "max_speed", "max_root_error_m", "lean_prior_tau_s", "lean_prior_max_rad"):
@@ -800,6 +816,7 @@ class PhysicsStage:
         self._prev_tgt_tb = None  # low-passed target link centres (plane t, b) [m]
         self._lam_prev = {}  # per QP size: previous sub-step's forces (contact axes)
         self._out_lp = None  # output low-pass state: (2, 8 x 3 + nv) [N, N m]
+        self._out_h_lp = None  # the soles' total horizontal force, low-pass state (2, 3) [N, world]
         self._last = None
         self._corrector.reset()
         for qp in (*self._qps.values(), *self._grf_qps.values()):
@@ -1304,6 +1321,7 @@ class PhysicsStage:
         lam_mean = lam_sum / n
         lam_raw = lam_mean[:N_POINTS] @ R_pl.T  # (8, 3) world, per edge point
         lam_w, tau = self._output_lowpass(lam_raw, tau_raw, dt)
+        lam_w, tau = self._output_horizontal_total(lam_w, lam_raw, tau, J_edge_pl, R_pl, dt)
         res = self._result(q, v, qdd, q_tgt, v_tgt, tau, lam_w, active, status, fallback,
                            corrected, n, phi)
         res.foot_force_raw_world_N = _foot_forces(lam_raw.reshape(N_CONTACTS, 2, 3).sum(axis=1))
@@ -1468,6 +1486,43 @@ class PhysicsStage:
         unloaded = ~np.any(lam_pts_w.reshape(N_CONTACTS, 6) != 0.0, axis=1)  # per link
         lam.reshape(N_CONTACTS, 2, 3)[unloaded] = 0.0
         return lam, y[3 * N_POINTS:].copy()
+
+    def _output_horizontal_total(self, lam_w: np.ndarray, lam_raw: np.ndarray, tau: np.ndarray,
+                                 J_edge_pl: np.ndarray, R_pl: np.ndarray, dt: float):
+        """(edge-point forces (8, 3) [N, world], tau (nv,)) with the soles' total horizontal
+        force low-passed (PhysicsParams.output_horizontal_force_cutoff_hz) and divided over
+        the points by their share of the normal force in ``lam_w``; tau changes by -J^T of the
+        force change (``J_edge_pl`` (>= 8, 3, nv): the points' Jacobians in the plane axes
+        ``R_pl`` (3, 3), world <- plane, of the frame's last sub-step) so that the equation of
+        motion still holds with the published forces. ``lam_raw``: unfiltered frame means."""
+        fc = self.params.output_horizontal_force_cutoff_hz
+        if fc <= 0.0:
+            return lam_w, tau
+        n = self.plane.normal_world
+        h = lam_raw.sum(axis=0)
+        h = h - float(h @ n) * n  # total horizontal force of the frame [N, world]
+        if self._out_h_lp is None:
+            # starts from 0, the horizontal force of a body that is not accelerating: the
+            # first frames of a track are the noisiest (a start at their value decays for ~1 s)
+            self._out_h_lp = np.zeros((2, 3))
+        if math.isfinite(dt) and dt > 0.0:
+            a = float(smoothing_factor(fc, dt))
+            st = self._out_h_lp
+            st[0] += a * (h - st[0])
+            st[1] += a * (st[0] - st[1])
+        fn = np.maximum(lam_w @ n, 0.0)  # (8,) published normal forces [N]
+        total_n = float(fn.sum())
+        if total_n <= self.params.contact_force_threshold_N:
+            return lam_w, tau
+        h_lp = self._out_h_lp[1].copy()
+        cap = self.params.friction_mu * total_n  # |t|, |b| <= mu n at every point (eq. 2.5)
+        norm = float(np.linalg.norm(h_lp))
+        if norm > cap:
+            h_lp *= cap / norm
+        lam = np.outer(lam_w @ n, n) + np.outer(fn / total_n, h_lp)
+        d_pl = (lam - lam_w) @ R_pl  # (8, 3) force change in the plane axes
+        tau = tau - np.einsum("pi,pin->n", d_pl, J_edge_pl[:N_POINTS])
+        return lam, tau
 
     def _nan_result(self, q, v, q_tgt, v_tgt, flags, status, fallback) -> PhysicsResult:
         """A result whose forces/torques are unknown (NaN): hold / passthrough frames. The
