@@ -70,6 +70,7 @@ def test_demo_runs_the_graph_end_to_end(tmp_path, capsys):
     assert acc["matched_frames"] >= 0.5 * acc["gt_frames"], acc
     assert acc["pa_mpjpe_mm"] is not None and 0 < acc["pa_mpjpe_mm"] < 150, acc
     assert acc["grf_rmse_vertical_pct_bw"] is not None and acc["root_residual_pct_bw"] is not None
+    assert acc["joint_torque_rmse_Nm"] is not None and 0 < acc["joint_torque_rmse_Nm"] < 100, acc
     po = load_person_outputs(tmp_path / "graph_output", "simsm")
     assert po.counts["joint_states"] == acc["matched_frames"] and len(po.joint_names) == 35, (po.counts, acc)
     # the person stands: total vertical GRF about body weight on most frames (55 kg subject)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import re
 from pathlib import Path
 
@@ -188,3 +189,32 @@ def test_report_and_progress_units(tmp_path):
     quiet = io.StringIO()
     ProgressBar(10, stream=quiet, enabled=False).update(3)
     assert quiet.getvalue() == ""
+
+
+def test_accuracy_joint_torque_rmse_on_hand_made_outputs():
+    """accuracy_against_ground_truth scores the published torques against gt['tau'] in the
+    joints' own order (pinocchio velocity indices), frames without torques left out."""
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.offline.readback import PersonOutputs, accuracy_against_ground_truth
+    body = build_body(1.70, 70.0, "abcde")
+    model, _ = body.pinocchio
+    names = [model.names[j] for j in range(2, model.njoints)][::-1]  # not the model's order
+    T = 6
+    stamps = np.arange(T, dtype=np.int64) * 33_000_000 + 1_000_000_000
+    rng = np.random.default_rng(3)
+    tau_gt = np.zeros((T, model.nv))
+    tau_gt[:, 6:] = rng.normal(0.0, 20.0, (T, model.nv - 6))
+    idx_v = [model.idx_vs[model.getJointId(n)] for n in names]
+    tau = tau_gt[:, idx_v] + 2.0                       # every joint off by 2 N m
+    tau[4] = np.nan                                    # a frame without torques
+    nan = np.full
+    po = PersonOutputs("abcde", stamps, names, nan((T, len(names)), np.nan), tau, nan((T, 4, 3), np.nan),
+                       np.zeros((T, 4), bool), nan((T, 3), np.nan), nan((T, 2), np.nan), nan((T, 2), np.nan),
+                       nan((T, 6), np.nan))
+    gt = {"stamps_ns": stamps, "mass_kg": 70.0, "height_m": 1.70, "person_id": "abcde",
+          "q": np.tile(body.neutral_q(), (T, 1)), "tau": tau_gt, "consistent": False}
+    acc = accuracy_against_ground_truth(po, gt)
+    assert acc["matched_frames"] == T
+    assert math.isclose(acc["joint_torque_rmse_Nm"], 2.0, rel_tol=1e-9)
+    del gt["tau"]
+    assert accuracy_against_ground_truth(po, gt)["joint_torque_rmse_Nm"] is None

@@ -146,8 +146,11 @@ def accuracy_against_ground_truth(po: PersonOutputs, gt: Mapping) -> dict:
     (Procrustes-aligned landmark error of the joint angles: the root pose is not a standard
     topic, so the root is aligned away); ``joint_angle_mae_deg``; ``grf_rmse_vertical_pct_bw``
     and ``grf_rmse_total_pct_bw`` per foot over GT stance (only if ``gt['consistent']``);
-    ``root_residual_pct_bw`` (mean); ``contact_f1`` (physics-active contacts vs
-    ``contact_labels``).
+    ``root_residual_pct_bw`` (mean of the published residual force: it includes the
+    horizontal force of the target's jitter that the published GRF leave out,
+    ``PhysicsParams.output_horizontal_force_cutoff_hz``); ``joint_torque_rmse_Nm`` (published
+    joint torques against ``gt['tau']`` (T, 41), pinocchio velocity order, where given);
+    ``contact_f1`` (physics-active contacts vs ``contact_labels``).
     """
     from ..core import metrics
     from ..core.body_model import build_body
@@ -186,6 +189,15 @@ def accuracy_against_ground_truth(po: PersonOutputs, gt: Mapping) -> dict:
         out["grf_rmse_total_pct_bw"] = num(e.total_pct_bw)
     else:
         out["grf_rmse_vertical_pct_bw"] = out["grf_rmse_total_pct_bw"] = None
+    tau_gt = np.asarray(gt["tau"], float) if "tau" in gt else None
+    tau = po.tau_Nm[pi]
+    tok = np.all(np.isfinite(tau), 1) if po.joint_names else np.zeros(len(pi), bool)
+    if tau_gt is not None and tau_gt.ndim == 2 and tau_gt.shape[1] == model.nv and tok.any():
+        idx_v = [model.idx_vs[model.getJointId(n)] for n in po.joint_names]
+        d = tau[tok] - tau_gt[gi][tok][:, idx_v]
+        out["joint_torque_rmse_Nm"] = num(np.sqrt(np.mean(d * d)))
+    else:
+        out["joint_torque_rmse_Nm"] = None
     res = po.root_residual[pi]
     rok = np.all(np.isfinite(res), 1)
     out["root_residual_pct_bw"] = num(metrics.root_residual_force_pct(res[rok], mass)) if rok.any() else None

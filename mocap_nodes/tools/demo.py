@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     labels = {"pa_mpjpe_mm": ("PA-MPJPE", "mm"), "joint_angle_mae_deg": ("joint angle MAE", "deg"),
               "grf_rmse_vertical_pct_bw": ("GRF RMSE vertical per foot", "% BW"),
               "grf_rmse_total_pct_bw": ("GRF RMSE total per foot", "% BW"),
-              "root_residual_pct_bw": ("root residual force", "% BW"), "contact_f1": ("contact F1", "")}
+              "joint_torque_rmse_Nm": ("joint torque RMSE", "N m"),
+              "root_residual_pct_bw": ("root residual force (published)", "% BW"), "contact_f1": ("contact F1", "")}
     for k, (lab, unit) in labels.items():
         v = acc.get(k)
         print(f"  {lab:<28s} " + ("n/a" if v is None else f"{v:.3g} {unit}"))
