@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
               "root_residual_pct_bw": ("root residual force (published)", "% BW"), "contact_f1": ("contact F1", "")}
     for k, (lab, unit) in labels.items():
         v = acc.get(k)
-        print(f"  {lab:<28s} " + ("n/a" if v is None else f"{v:.3g} {unit}"))
+        print(f"  {lab:<32s} " + ("n/a" if v is None else f"{v:.3g} {unit}"))
     print(f"wrote {out / 'graph_output'} (MCAP), {report}, {out / 'accuracy.json'}")
     print("not in the demo: " + "; ".join(NOT_IN_DEMO))
     print(f"demo finished in {time.perf_counter() - t0:.1f} s")
