@@ -247,6 +247,31 @@ def test_output_horizontal_total_force(body):
     assert np.abs(np.diff(h_on)).mean() < 0.1 * np.abs(np.diff(h_off)).mean()
 
 
+def test_output_horizontal_total_bounded_by_friction_and_off_in_flight(body):
+    """The published horizontal total stays inside the friction pyramid of the published
+    normal forces, and without normal force (flight) the forces pass unchanged."""
+    stage = PhysicsStage(body, PhysicsParams(output_horizontal_force_cutoff_hz=1000.0))  # ~no lag
+    nv = stage.nv
+    J = np.zeros((8, 3, nv))
+    R = np.eye(3)
+    lam_w = np.zeros((8, 3))
+    lam_w[:4, 2] = 125.0                              # left foot's points carry 500 N
+    lam_raw = lam_w.copy()
+    lam_raw[:, 0] = 250.0                             # 2000 N horizontal: beyond mu x 500 N
+    tau = np.arange(nv, dtype=float)
+    for _ in range(20):
+        lam, tau_out = stage._output_horizontal_total(lam_w, lam_raw, tau, J, R, 1 / 30)
+    h = lam.sum(axis=0)
+    assert math.isclose(float(np.linalg.norm(h[:2])), stage.params.friction_mu * 500.0, rel_tol=1e-9)
+    np.testing.assert_allclose(lam[:, 2], lam_w[:, 2])
+    assert np.all(lam[4:] == 0.0)                     # unloaded points get no horizontal force
+    np.testing.assert_array_equal(tau_out, tau)       # zero Jacobians: torques unchanged
+    lam2, tau2 = stage._output_horizontal_total(np.zeros((8, 3)), lam_raw, tau, J, R, 1 / 30)
+    assert np.all(lam2 == 0.0) and np.array_equal(tau2, tau)
+    with pytest.raises(ParameterError):
+        PhysicsParams(output_horizontal_force_cutoff_hz=-1.0).validated()
+
+
 def test_output_lowpass_no_force_on_a_lifted_foot(body):
     """The right foot's target rises 15 cm with its contact flags off: from the frame on which
     the raw forces of that foot are zero, the published ones are zero too (no filter tail)."""
