@@ -141,3 +141,22 @@ def test_reset_and_reset_on_bad_stamp_and_gap():
     # reset also frees the shape when it was not fixed at construction
     f.reset()
     assert f(np.zeros(5), 0.0).shape == (5,)
+
+
+def test_cascade_lowpass_update_step_response():
+    """Two first-order stages in place: after k steps of a unit step from 0 the output is
+    1 - (1 - a)^k - k a (1 - a)^k (two identical exponential smoothers in cascade), the
+    first stage 1 - (1 - a)^k, and the returned value is the state's second row."""
+    import math
+
+    from mocap_nodes.core.filters import cascade_lowpass_update, smoothing_factor
+    fc, dt = 2.0, 0.04
+    a = float(smoothing_factor(fc, dt))
+    st = np.zeros((2, 3))
+    for k in range(1, 30):
+        y = cascade_lowpass_update(st, np.ones(3), fc, dt)
+        # second stage of two identical smoothers from 0: 1 - (1-a)^k - k a (1-a)^k
+        expect = 1.0 - (1.0 - a) ** k - k * a * (1.0 - a) ** k
+        np.testing.assert_allclose(y, expect, rtol=1e-12)
+        assert y is not None and np.shares_memory(y, st)
+    assert math.isclose(st[0, 0], 1.0 - (1.0 - a) ** 29, rel_tol=1e-12)

@@ -33,6 +33,16 @@ def smoothing_factor(cutoff_hz, dt_s: float):
     return r / (r + 1.0)
 
 
+def cascade_lowpass_update(state: np.ndarray, x, cutoff_hz: float, dt_s: float) -> np.ndarray:
+    """One step of two cascaded first-order low-passes at ``cutoff_hz`` [Hz] over ``dt_s`` [s]:
+    ``state`` (2, ...) (stage outputs, updated in place) takes the new input ``x``; returns
+    the second stage (the filtered value, a view of ``state[1]``)."""
+    a = float(smoothing_factor(cutoff_hz, dt_s))
+    state[0] += a * (x - state[0])
+    state[1] += a * (state[0] - state[1])
+    return state[1]
+
+
 class OneEuroFilter:
     """One Euro filter over arrays of any fixed shape, driven by time stamps [s].
 

@@ -62,7 +62,7 @@ from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre
                       support_polygon)
 from .camera import skew
 from .errors import InputShapeError, ParameterError, check_shape
-from .filters import smoothing_factor
+from .filters import cascade_lowpass_update, smoothing_factor
 from .landmarks import HAND_LANDMARKS
 from .physics_qp import QP_SOLVERS, DenseQP
 
@@ -1477,10 +1477,7 @@ class PhysicsStage:
         if self._out_lp is None or not (math.isfinite(dt) and dt > 0.0):
             self._out_lp = np.stack([x, x])
         else:
-            a = float(smoothing_factor(fc, dt))
-            st = self._out_lp
-            st[0] += a * (x - st[0])
-            st[1] += a * (st[0] - st[1])
+            cascade_lowpass_update(self._out_lp, x, fc, dt)
         y = self._out_lp[1]
         lam = y[:3 * N_POINTS].reshape(N_POINTS, 3).copy()
         unloaded = ~np.any(lam_pts_w.reshape(N_CONTACTS, 6) != 0.0, axis=1)  # per link
@@ -1506,10 +1503,7 @@ class PhysicsStage:
             # first frames of a track are the noisiest (a start at their value decays for ~1 s)
             self._out_h_lp = np.zeros((2, 3))
         if math.isfinite(dt) and dt > 0.0:
-            a = float(smoothing_factor(fc, dt))
-            st = self._out_h_lp
-            st[0] += a * (h - st[0])
-            st[1] += a * (st[0] - st[1])
+            cascade_lowpass_update(self._out_h_lp, h, fc, dt)
         fn = np.maximum(lam_w @ n, 0.0)  # (8,) published normal forces [N]
         total_n = float(fn.sum())
         if total_n <= self.params.contact_force_threshold_N:
