@@ -207,10 +207,10 @@ def test_accuracy_joint_torque_rmse_on_hand_made_outputs():
     idx_v = [model.idx_vs[model.getJointId(n)] for n in names]
     tau = tau_gt[:, idx_v] + 2.0                       # every joint off by 2 N m
     tau[4] = np.nan                                    # a frame without torques
-    nan = np.full
-    po = PersonOutputs("abcde", stamps, names, nan((T, len(names)), np.nan), tau, nan((T, 4, 3), np.nan),
-                       np.zeros((T, 4), bool), nan((T, 3), np.nan), nan((T, 2), np.nan), nan((T, 2), np.nan),
-                       nan((T, 6), np.nan))
+    def nans(*shape):
+        return np.full(shape, np.nan)
+    po = PersonOutputs("abcde", stamps, names, nans(T, len(names)), tau, nans(T, 4, 3), np.zeros((T, 4), bool),
+                       nans(T, 3), nans(T, 2), nans(T, 2), nans(T, 6))
     gt = {"stamps_ns": stamps, "mass_kg": 70.0, "height_m": 1.70, "person_id": "abcde",
           "q": np.tile(body.neutral_q(), (T, 1)), "tau": tau_gt, "consistent": False}
     acc = accuracy_against_ground_truth(po, gt)
