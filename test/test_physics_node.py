@@ -350,6 +350,37 @@ def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_m
         h.close()
 
 
+def test_a_topic_subscribed_later_gets_the_frames_from_then_on(ros_context, scene):
+    """Messages are built only for topics with subscribers: ``cop`` (no subscriber for the
+    first 20 frames) receives every frame processed after its subscription matched."""
+    body, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    ns = f"/humans/bodies/{PID}"
+    cops = []
+    try:
+        assert h.wait_matched()
+
+        def feed(k):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            h.kp_pub.publish(keypoint_frame_to_msg(frames[k]))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 3.0)
+        for k in range(20):
+            feed(k)
+        assert h.node._io[PID].pubs["cop"].get_subscription_count() == 0
+        h.peer.create_subscription(PointStamped, f"{ns}/cop", cops.append, qos)
+        assert h.spin_until(lambda: h.node._io[PID].pubs["cop"].get_subscription_count() > 0, 10.0)
+        for k in range(20, 45):
+            feed(k)
+        assert h.spin_until(lambda: len(h.got["js"]) >= 40, 10.0)
+        h.spin_until(lambda: len(cops) >= 25, 5.0)
+        got = [stamp_to_ns(m.header.stamp) for m in cops]
+        assert got == [int(s) for s in stamps[20:45]][:len(got)] and len(got) >= 20
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
 def test_two_people_get_their_own_topics(ros_context, scene):
     """Two persons in the keypoint frames: each gets its own /humans/bodies/<id>/ topics
     (its URDF with its own link names, joint states of its own body, stamps of the frames)."""

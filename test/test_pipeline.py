@@ -304,3 +304,28 @@ def test_two_people_are_tracked_independently(data):
         o = pipe.process(fr, cam.intrinsics)
         assert [p.person_id for p in o.persons] == [PID]
     assert other not in pipe.persons and PID in pipe.persons and pipe.counters["forgotten"] == 1
+
+
+def test_message_encoder_builds_the_wanted_topics_only(data):
+    """PersonMessageEncoder.messages: ``wanted`` selects the suffixes (the physics node passes
+    the topics with subscribers); None builds all of them; a selected message equals its copy
+    in the full set."""
+    from mocap_nodes.ros_io.physics import MARKERS_TOPIC, PersonMessageEncoder
+    body, rec, cam, frames = data
+    pipe = _pipe(cam)
+    for fr in frames[:25]:
+        out = pipe.process(fr, cam.intrinsics)
+    st = out.persons[0]
+    assert np.all(np.isfinite(st.physics.contact_force_world_N))  # forces: every topic applies
+    enc = PersonMessageEncoder(pipe.persons[PID].body, pipe.persons[PID].fitter)
+    full = dict(enc.messages(st, "mocap_world", markers=False))
+    assert set(full) == {"joint_states", "root_pose", "joint_states_kinematic", "left_foot_wrench",
+                         "right_foot_wrench", "contacts", "root_residual", "scene_contact_forces",
+                         "com", "cop", "base_of_support"}
+    for wanted in ({"joint_states"}, {"right_foot_wrench", "cop"}, {"contacts", "base_of_support"}, set()):
+        part = enc.messages(st, "mocap_world", markers=False, wanted=wanted)
+        assert [s for s, _ in part] == [s for s in full if s in wanted]
+        for s, msg in part:
+            assert msg == full[s], s
+    with_markers = enc.messages(st, "mocap_world", markers=True, wanted=set())
+    assert [s for s, _ in with_markers] == [MARKERS_TOPIC]

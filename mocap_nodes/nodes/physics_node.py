@@ -39,7 +39,8 @@ Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the i
 (PointStamped, world), ``base_of_support`` (PolygonStamped), ``root_residual``
 (WrenchStamped, the root's virtual force in ``body_<id>``), ``urdf`` (std_msgs/String,
 transient local, once per person); ``/mocap/markers`` (MarkerArray, only when subscribed);
-``/diagnostics``. Frames: ``world_frame`` (z up, floor z = 0) with the camera at
+``/diagnostics``. A frame's messages are built only for the topics that have subscribers
+(a message published to none would be lost anyway; ``root_pose`` always when TF is on). Frames: ``world_frame`` (z up, floor z = 0) with the camera at
 ``T_world_cam``. With ``publish_tf`` and an importable ``tf2_ros`` (full ROS 2 installs) the
 root pose also goes to ``/tf`` as ``world_frame -> body_<id>`` (the URDF's root link, so
 robot_state_publisher + RViz's RobotModel show the body), and the camera pose used for the
@@ -433,7 +434,11 @@ class PhysicsNode(MocapNode):
         io.last_frame = f"{st.physics.fallback or 'physics'}: {st.physics.solver_status}"
         io.balanced = bool(st.physics.balanced)
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0
-        for suffix, msg in io.encoder.messages(st, str(self.p("world_frame")), markers):
+        # messages are built only for topics with subscribers (a publish to none is lost anyway)
+        wanted = {sfx for sfx, pub in io.pubs.items() if pub.get_subscription_count() > 0}
+        if self.tf_broadcaster is not None:
+            wanted.add("root_pose")  # also goes to /tf
+        for suffix, msg in io.encoder.messages(st, str(self.p("world_frame")), markers, wanted):
             (self.markers_pub if suffix == MARKERS_TOPIC else io.pubs[suffix]).publish(msg)
             if suffix == "root_pose" and self.tf_broadcaster is not None:
                 self.tf_broadcaster.sendTransform(root_transform_msg(msg, f"body_{st.person_id}"))

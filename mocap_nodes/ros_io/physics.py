@@ -37,7 +37,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from typing import Optional
+from typing import Collection, Optional
 
 from ..core.errors import InputShapeError
 from ..core.landmarks import BLAZEPOSE_EDGES
@@ -191,11 +191,13 @@ class PersonMessageEncoder:
     """All standard output messages of one person and frame — the one mapping used by the
     physics node (publishing) and offline processing (writing a bag).
 
-    ``messages(state, world_frame, markers)`` -> ``[(suffix, msg), ...]`` with suffixes
-    relative to ``<bodies_prefix>/<id>/`` except :data:`MARKERS_TOPIC` (absolute); ``urdf`` is
-    not included (published once per person). Rules: physics joint states only with a finite
-    physics state (effort/velocity dropped when not finite); kinematic joint states only for
-    valid fits; wrenches, contacts and root residual only with finite contact forces.
+    ``messages(state, world_frame, markers, wanted=None)`` -> ``[(suffix, msg), ...]`` with
+    suffixes relative to ``<bodies_prefix>/<id>/`` except :data:`MARKERS_TOPIC` (absolute);
+    ``urdf`` is not included (published once per person); ``wanted``: the suffixes to build
+    (None = all; the node passes the topics that have subscribers). Rules: physics joint
+    states only with a finite physics state (effort/velocity dropped when not finite);
+    kinematic joint states only for valid fits; wrenches, contacts and root residual only
+    with finite contact forces.
     """
 
     def __init__(self, body, fitter):
@@ -204,30 +206,45 @@ class PersonMessageEncoder:
         self.codec = JointStateCodec(body)
         self.wrenches = FootWrenches(body)
 
-    def messages(self, st: PersonState, world_frame: str, markers: bool = True) -> list:
+    def messages(self, st: PersonState, world_frame: str, markers: bool = True,
+                 wanted: Optional[Collection[str]] = None) -> list:
         ph, fit, stamp = st.physics, st.fit, st.stamp_ns
         out: list = []
+
+        def want(suffix: str) -> bool:
+            return wanted is None or suffix in wanted
+
         finite_q = bool(np.all(np.isfinite(ph.q)))
         if finite_q:
-            v = ph.v if np.all(np.isfinite(ph.v)) else None
-            tau = ph.tau_joint_Nm if np.all(np.isfinite(ph.tau_joint_Nm)) else None
-            out.append(("joint_states", self.codec.to_msg(stamp, ph.q, v, tau)))
-            out.append(("root_pose", root_pose_msg(stamp, world_frame, ph.q)))
-        if fit.valid and np.all(np.isfinite(fit.q)):
+            if want("joint_states"):
+                v = ph.v if np.all(np.isfinite(ph.v)) else None
+                tau = ph.tau_joint_Nm if np.all(np.isfinite(ph.tau_joint_Nm)) else None
+                out.append(("joint_states", self.codec.to_msg(stamp, ph.q, v, tau)))
+            if want("root_pose"):
+                out.append(("root_pose", root_pose_msg(stamp, world_frame, ph.q)))
+        if want("joint_states_kinematic") and fit.valid and np.all(np.isfinite(fit.q)):
             out.append(("joint_states_kinematic", self.codec.to_msg(stamp, fit.q, fit.qd)))
         pos: Optional[np.ndarray] = None
         if finite_q and np.all(np.isfinite(ph.contact_force_world_N)):
-            w = self.wrenches.compute(ph.q, ph.contact_force_world_N)
-            for side, name in enumerate(("left_foot_wrench", "right_foot_wrench")):
-                out.append((name, wrench_msg(stamp, self.wrenches.foot_frames[side], w[side])))
-            pos = self.fitter.contact_points_world(ph.q)
-            out.append(("contacts", contact_cloud_msg(stamp, world_frame, pos, ph.contact_force_world_N,
-                                                      ph.contact_active)))
-            out.append(("root_residual", wrench_msg(stamp, self.body.name("body"), ph.root_residual_wrench)))
-            out.append(("scene_contact_forces", self._scene_forces_msg(stamp, world_frame, ph)))
-        out.append(("com", point_msg(stamp, world_frame, ph.com_world_m)))
-        out.append(("cop", point_msg(stamp, world_frame, ph.cop_world_m)))
-        out.append(("base_of_support", polygon_msg(stamp, world_frame, ph.support_polygon_world_m)))
+            wrenches = ("left_foot_wrench", "right_foot_wrench")
+            if any(want(name) for name in wrenches):
+                w = self.wrenches.compute(ph.q, ph.contact_force_world_N)
+                out += [(name, wrench_msg(stamp, self.wrenches.foot_frames[side], w[side]))
+                        for side, name in enumerate(wrenches) if want(name)]
+            if want("contacts"):
+                pos = self.fitter.contact_points_world(ph.q)
+                out.append(("contacts", contact_cloud_msg(stamp, world_frame, pos, ph.contact_force_world_N,
+                                                          ph.contact_active)))
+            if want("root_residual"):
+                out.append(("root_residual", wrench_msg(stamp, self.body.name("body"), ph.root_residual_wrench)))
+            if want("scene_contact_forces"):
+                out.append(("scene_contact_forces", self._scene_forces_msg(stamp, world_frame, ph)))
+        if want("com"):
+            out.append(("com", point_msg(stamp, world_frame, ph.com_world_m)))
+        if want("cop"):
+            out.append(("cop", point_msg(stamp, world_frame, ph.cop_world_m)))
+        if want("base_of_support"):
+            out.append(("base_of_support", polygon_msg(stamp, world_frame, ph.support_polygon_world_m)))
         if markers and finite_q:
             if pos is None:
                 pos = self.fitter.contact_points_world(ph.q)
