@@ -376,6 +376,10 @@ def test_a_topic_subscribed_later_gets_the_frames_from_then_on(ros_context, scen
         h.spin_until(lambda: len(cops) >= 25, 5.0)
         got = [stamp_to_ns(m.header.stamp) for m in cops]
         assert got == [int(s) for s in stamps[20:45]][:len(got)] and len(got) >= 20
+        # the node's publishers carry no default event handlers (MocapNode.create_publisher):
+        # the executor's waitables are the subscriptions' only
+        n_pub, n_sub = len(list(h.node.publishers)), len(list(h.node.subscriptions))
+        assert n_pub >= 12 and len(list(h.node.waitables)) <= 2 * n_sub, (n_pub, n_sub, len(list(h.node.waitables)))
         assert h.node.counters["errors"] == 0
     finally:
         h.close()

@@ -17,7 +17,7 @@ from typing import Iterable, Optional
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
@@ -74,6 +74,17 @@ class MocapNode(Node):
         self.last_error = text
         throttle = float(self.p("log_throttle_sec")) if self.has_parameter("log_throttle_sec") else 5.0
         self.get_logger().warning(text, throttle_duration_sec=throttle)
+
+    def create_publisher(self, msg_type, topic, qos_profile, *, event_callbacks=None, **kwargs):
+        """``Node.create_publisher`` without rclpy's default publisher event handlers unless
+        ``event_callbacks`` is given. Each default handler (the publishing side's warning
+        about a subscription with incompatible QoS or type) is a waitable that the executor
+        handles on every spin; the physics node publishes ~17 topics per person, and in one
+        process that GIL time costs latency (docs/bringup.md, measured). The subscribing side
+        still warns about an incompatible publisher (rclpy's default subscription handlers)."""
+        if event_callbacks is None:
+            event_callbacks = PublisherEventCallbacks(use_default_callbacks=False)
+        return super().create_publisher(msg_type, topic, qos_profile, event_callbacks=event_callbacks, **kwargs)
 
     def create_lossy_subscription(self, msg_type, topic: str, callback, qos, what: str):
         """``create_subscription`` for large best-effort messages (images): the RMW's
