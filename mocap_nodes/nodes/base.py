@@ -79,7 +79,7 @@ class MocapNode(Node):
         """``Node.create_publisher`` without rclpy's default publisher event handlers unless
         ``event_callbacks`` is given. Each default handler (the publishing side's warning
         about a subscription with incompatible QoS or type) is a waitable that the executor
-        handles on every spin; the physics node publishes ~17 topics per person, and in one
+        handles on every spin; the physics node publishes 12 topics per person, and in one
         process that GIL time costs latency (docs/bringup.md, measured). The subscribing side
         still warns about an incompatible publisher (rclpy's default subscription handlers)."""
         if event_callbacks is None:

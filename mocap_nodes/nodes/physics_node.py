@@ -40,8 +40,8 @@ Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the i
 (WrenchStamped, the root's virtual force in ``body_<id>``), ``urdf`` (std_msgs/String,
 transient local, once per person); ``/mocap/markers`` (MarkerArray, only when subscribed);
 ``/diagnostics``. A frame's messages are built only for the topics that have subscribers
-(a message published to none would be lost anyway; ``root_pose`` always when TF is on). Frames: ``world_frame`` (z up, floor z = 0) with the camera at
-``T_world_cam``. With ``publish_tf`` and an importable ``tf2_ros`` (full ROS 2 installs) the
+(a message published to none would be lost anyway; ``root_pose`` always when TF is on).
+Frames: ``world_frame`` (z up, floor z = 0) with the camera at ``T_world_cam``. With ``publish_tf`` and an importable ``tf2_ros`` (full ROS 2 installs) the
 root pose also goes to ``/tf`` as ``world_frame -> body_<id>`` (the URDF's root link, so
 robot_state_publisher + RViz's RobotModel show the body), and the camera pose used for the
 frame as ``world_frame -> <the images' frame_id>`` (the keypoints' frame); ``tf2_ros`` is
