@@ -60,6 +60,7 @@ from scipy.linalg.lapack import dposv as _dposv
 
 from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre_of_pressure,
                       support_polygon)
+from .body_model import G
 from .camera import skew
 from .errors import InputShapeError, ParameterError, check_shape
 from .filters import cascade_lowpass_update, smoothing_factor
@@ -575,7 +576,7 @@ class PhysicsResult:
         return _quat_to_R(self.q[3:7]) @ self.root_residual_wrench[:3]
 
 
-def held_object_load(mass_kg: float, holding, up_world=(0.0, 0.0, 1.0), g_mps2: float = 9.81) -> np.ndarray:
+def held_object_load(mass_kg: float, holding, up_world=(0.0, 0.0, 1.0), g_mps2: float = G) -> np.ndarray:
     """(2, 3) forces [N, world] on the left / right palm of a body holding a still object of
     ``mass_kg`` [kg] with the hands ``holding`` (2,) bool: its weight ``-m g up`` split evenly
     over the holding hands (zeros when none holds it) - the ``hand_load_world_N`` of
@@ -1504,7 +1505,8 @@ class PhysicsStage:
             self._out_h_lp = np.zeros((2, 3))
         if math.isfinite(dt) and dt > 0.0:
             cascade_lowpass_update(self._out_h_lp, h, fc, dt)
-        fn = np.maximum(lam_w @ n, 0.0)  # (8,) published normal forces [N]
+        fn_signed = lam_w @ n  # (8,) published normal forces [N]
+        fn = np.maximum(fn_signed, 0.0)
         total_n = float(fn.sum())
         if total_n <= self.params.contact_force_threshold_N:
             return lam_w, tau
@@ -1513,7 +1515,7 @@ class PhysicsStage:
         norm = float(np.linalg.norm(h_lp))
         if norm > cap:
             h_lp *= cap / norm
-        lam = np.outer(lam_w @ n, n) + np.outer(fn / total_n, h_lp)
+        lam = np.outer(fn_signed, n) + np.outer(fn / total_n, h_lp)
         d_pl = (lam - lam_w) @ R_pl  # (8, 3) force change in the plane axes
         tau = tau - np.einsum("pi,pin->n", d_pl, J_edge_pl[:N_POINTS])
         return lam, tau
