@@ -137,6 +137,37 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
             Harness(ros_context, cam, **params)
 
 
+def test_every_stage_field_is_a_parameter_optional_as_minus_one(ros_context, scene):
+    # None-default and tuple fields too: -1.0 stands for None, lists for tuples
+    import dataclasses
+    from mocap_nodes.core.kinematic_fit import FitParams
+    from mocap_nodes.core.physics import PhysicsParams
+    for prefix, cls in (("fit", FitParams), ("physics", PhysicsParams)):
+        assert {f"{prefix}.{f.name}" for f in dataclasses.fields(cls)} <= set(PARAMETERS)
+    _, cam, _, _ = scene
+    h = Harness(ros_context, cam)
+    try:
+        cfg = h.node.pipeline.config
+        assert cfg.physics.step_s is None and cfg.physics.contact_half_width_m is None
+        assert cfg.fit.input_scale is None and cfg.fit.scale_bounds == (0.5, 2.0)
+        assert cfg.physics.target_velocity_cutoff_hz == 3.0
+    finally:
+        h.close()
+    h = Harness(ros_context, cam, **{"physics.step_s": 0.008, "physics.contact_half_width_m": 0.0,
+                                     "physics.target_velocity_cutoff_hz": -1.0, "fit.scale_bounds": [0.7, 1.4],
+                                     "fit.input_scale": 1.1})
+    try:
+        cfg = h.node.pipeline.config
+        assert cfg.physics.step_s == 0.008 and cfg.physics.contact_half_width_m == 0.0
+        assert cfg.physics.target_velocity_cutoff_hz is None
+        assert cfg.fit.scale_bounds == (0.7, 1.4) and cfg.fit.input_scale == 1.1
+    finally:
+        h.close()
+    for params in ({"physics.step_s": -0.5}, {"fit.scale_bounds": [2.0, 1.0]}):
+        with pytest.raises(ParameterError):
+            Harness(ros_context, cam, **params)
+
+
 def _seat_cloud(body, stamp_ns: int):
     """A scene_body_contacts cloud: 4 pelvis underside points touching a seat (+ a foot point,
     which the physics node must ignore: the soles are its own)."""

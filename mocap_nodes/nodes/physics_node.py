@@ -58,6 +58,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import typing
 from collections import deque
 from typing import Optional
 
@@ -86,17 +87,51 @@ from .params import field_summaries
 NODE_NAME = "physics_node"
 
 
+#: the ROS value of an Optional stage field for None (the "unset" rule its docstring gives),
+#: since a ROS parameter cannot hold None
+UNSET = -1.0
+
+
+def _optional_fields(cls) -> set[str]:
+    """Names of the dataclass fields annotated ``Optional[...]`` (None is a valid value)."""
+    hints = typing.get_type_hints(cls)
+    return {name for name, hint in hints.items() if type(None) in typing.get_args(hint)}
+
+
 def _stage_parameters(prefix: str, cls, doc: str) -> dict:
-    """``<prefix>.<field>`` parameters for every scalar field of a stage dataclass, each
-    described by the first sentence of its entry in the dataclass docstring (which
-    documents value, unit and source of each default; the rest there and in docs/)."""
+    """``<prefix>.<field>`` parameters for every field of a stage dataclass, each described
+    by the first sentence of its entry in the dataclass docstring (which documents value,
+    unit and source of each default; the rest there and in docs/). ``Optional`` fields take
+    :data:`UNSET` (-1.0) for None; tuples are lists."""
     out = {}
     summaries = field_summaries(cls)
+    optional = _optional_fields(cls)
     for f in dataclasses.fields(cls):
         default = f.default
-        if isinstance(default, (bool, int, float, str)):
-            text = summaries.get(f.name, f"{doc}.{f.name}")
-            out[f"{prefix}.{f.name}"] = (default, f"{text} (more: {doc} docstring)")
+        text = summaries.get(f.name, f"{doc}.{f.name}")
+        more = f"{UNSET:g} = None; more: {doc} docstring" if f.name in optional else f"more: {doc} docstring"
+        if default is None:
+            default = UNSET
+        elif isinstance(default, tuple):
+            default = [float(x) for x in default]
+        elif not isinstance(default, (bool, int, float, str)):
+            raise TypeError(f"{doc}.{f.name}: no ROS parameter type for default {default!r}")
+        out[f"{prefix}.{f.name}"] = (default, f"{text} ({more})")
+    return out
+
+
+def _stage_values(node: "MocapNode", prefix: str, cls) -> dict:
+    """The dataclass keyword arguments from the node's ``<prefix>.*`` parameters (the inverse
+    of :func:`_stage_parameters`; the dataclass validates the values)."""
+    out = {}
+    optional = _optional_fields(cls)
+    for f in dataclasses.fields(cls):
+        value = node.p(f"{prefix}.{f.name}")
+        if f.name in optional and value == UNSET:
+            value = None
+        elif isinstance(f.default, tuple):
+            value = tuple(value)
+        out[f.name] = value
     return out
 
 
@@ -201,10 +236,8 @@ class PhysicsNode(MocapNode):
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
         """Validate the parameters and build the pipeline; raises ParameterError on bad ones."""
-        fit = FitParams(**{f.name: self.p(f"fit.{f.name}") for f in dataclasses.fields(FitParams)
-                           if f"fit.{f.name}" in PARAMETERS})
-        phys = PhysicsParams(**{f.name: self.p(f"physics.{f.name}") for f in dataclasses.fields(PhysicsParams)
-                                if f"physics.{f.name}" in PARAMETERS})
+        fit = FitParams(**_stage_values(self, "fit", FitParams))
+        phys = PhysicsParams(**_stage_values(self, "physics", PhysicsParams))
         T = [float(x) for x in self.p("T_world_cam")]
         T_world_cam = None
         if len(T) == 16:
