@@ -137,6 +137,20 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
             Harness(ros_context, cam, **params)
 
 
+def test_parameters_are_read_only_after_start_up(ros_context, scene):
+    # the node reads them when it configures: a later set is refused with a reason, not ignored
+    from rclpy.parameter import Parameter
+    _, cam, _, _ = scene
+    h = Harness(ros_context, cam, **{"physics.kp_joint": 800.0})
+    try:
+        assert h.node.p("physics.kp_joint") == 800.0 and h.node.pipeline.config.physics.kp_joint == 800.0
+        (res,) = h.node.set_parameters([Parameter("physics.kp_joint", value=100.0)])
+        assert not res.successful and "read-only" in res.reason
+        assert h.node.p("physics.kp_joint") == 800.0
+    finally:
+        h.close()
+
+
 def test_every_stage_field_is_a_parameter_optional_as_minus_one(ros_context, scene):
     # None-default and tuple fields too: -1.0 stands for None, lists for tuples
     import dataclasses
@@ -250,6 +264,51 @@ def test_stable_scene_scale_rebuilds_the_body(ros_context, scene):
         assert h.spin_until(lambda: h.node.pipeline.counters["subject_changes"] == 1, 5.0)
         assert h.node.pipeline.body_for(PID).params.height_m == pytest.approx(1.87)
         assert h.spin_until(lambda: len(h.got["urdf"]) >= 2, 5.0)  # re-published for the new body
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
+def test_implausible_scene_scale_is_rejected_and_frames_go_on(ros_context, scene):
+    # a stable scene scale whose stature the body model rejects (1.6 x 1.70 m = 2.72 m) is
+    # counted and warned once per settled run; the person's frames keep being processed
+    from collections import deque
+    _, cam, frames, _ = scene
+    h = Harness(ros_context, cam, scene_scale_frames=10)
+    try:
+        h.node.intrinsics = cam.intrinsics
+        h.node._process(frames[0], {})
+        h.node._scales[PID] = deque([1.6] * 10, maxlen=10)
+        for fr in frames[1:6]:
+            h.node._process(fr, {})
+        assert h.node.counters["scene_scale_rejected"] == 1
+        assert h.node.pipeline.counters["subject_changes"] == 0
+        assert h.node.counters["processed"] == 6 and h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
+def test_forgotten_persons_release_their_topics(ros_context, scene):
+    # the keypoint node gives every re-detection a new id: persons the pipeline forgot
+    # (unseen for forget_after_s) must not keep their publishers, subscriptions and bodies
+    import copy
+    from mocap_nodes.core.ids import decode_id
+    _, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    try:
+        h.node.intrinsics = cam.intrinsics
+        h.node._process(frames[0], {})
+        n_pubs, n_subs = len(list(h.node.publishers)), len(list(h.node.subscriptions))
+        for i in range(12):
+            f = copy.deepcopy(frames[0])
+            f.persons[0].person_id = decode_id(1000 + i)
+            f.stamp_ns = int(stamps[0]) + (i + 1) * 10_000_000_000  # each 10 s after the previous
+            h.node._process(f, {})
+        assert set(h.node._io) == {decode_id(1011)} == set(h.node.pipeline.persons)
+        assert len(h.node.pipeline._bodies) == 1
+        assert h.node.counters["persons_released"] == 12
+        assert len(list(h.node.publishers)) == n_pubs and len(list(h.node.subscriptions)) == n_subs
+        assert h.node.diagnostics_values()[2]["tracked_persons"] == decode_id(1011)
         assert h.node.counters["errors"] == 0
     finally:
         h.close()

@@ -449,6 +449,7 @@ class MocapPipeline:
         for pid in [p for p, t in self._last_seen.items() if stamp_ns - t > limit]:
             self._last_seen.pop(pid)
             self.persons.pop(pid, None)
+            self._bodies.pop(pid, None)
             self.counters["forgotten"] += 1
 
 

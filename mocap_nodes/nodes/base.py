@@ -29,9 +29,9 @@ from ..ros_io.camera_info import intrinsics_from_camera_info
 
 
 class MocapNode(Node):
-    """Base node: declares ``parameters`` with descriptors; ``counters`` (thread-safe
-    :meth:`count`); :meth:`warn` (throttled by the ``log_throttle_sec`` parameter when it
-    exists, else 5 s); :meth:`on_camera_info` keeps the latest valid intrinsics in
+    """Base node: declares ``parameters`` with descriptors, read-only (set them at start-up);
+    ``counters`` (thread-safe :meth:`count`); :meth:`warn` (throttled by the
+    ``log_throttle_sec`` parameter when it exists, else 5 s); :meth:`on_camera_info` keeps the latest valid intrinsics in
     ``self.intrinsics``; :meth:`start_diagnostics` publishes one DiagnosticStatus on
     ``/diagnostics`` per period; :meth:`create_lossy_subscription` counts what a best-effort
     subscription loses in transport."""
@@ -41,8 +41,10 @@ class MocapNode(Node):
 
     def __init__(self, node_name: str, parameters: dict, counters: Iterable[str], **kwargs) -> None:
         super().__init__(node_name, **kwargs)
+        # read-only: the nodes read their parameters when they configure; a later
+        # ``ros2 param set`` is refused with a reason instead of being silently ignored
         for name, (default, desc) in parameters.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc))
+            self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=True))
         self._counter_lock = threading.Lock()
         self.counters = {k: 0 for k in counters}
         self.counters.setdefault("bad_camera_info", 0)

@@ -70,7 +70,7 @@ from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from mocap_nodes.core.errors import ParameterError
+from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
@@ -210,6 +210,15 @@ class _PersonIO:
                                          lambda m, pid=pid: node._on_scene_contacts(pid, m), _RESULTS),
                 node.create_subscription(JointState, f"{ns}/scene_correction",
                                          lambda m, pid=pid: node._on_scene_correction(pid, m), _RESULTS))
+        else:
+            self.scene_subs = ()
+
+    def destroy(self, node: "PhysicsNode") -> None:
+        """Release the person's publishers and subscriptions (the pipeline forgot the person)."""
+        for pub in (*self.pubs.values(), self.urdf):
+            node.destroy_publisher(pub)
+        for sub in (self.contact_sub, *self.scene_subs):
+            node.destroy_subscription(sub)
 
 
 class PhysicsNode(MocapNode):
@@ -220,7 +229,8 @@ class PhysicsNode(MocapNode):
                                                  "no_camera_info", "contacts_received", "contacts_paired",
                                                  "contacts_bad", "fallback_frames", "scene_received",
                                                  "scene_bad", "scene_used", "scene_stale", "held_objects_received",
-                                                 "held_objects_bad", "held_object_frames"), **kwargs)
+                                                 "held_objects_bad", "held_object_frames", "persons_released",
+                                                 "scene_scale_rejected"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._queue: deque = deque()
         self._contacts: dict = {}          # (pid, stamp_ns) -> ContactEstimate
@@ -327,11 +337,15 @@ class PhysicsNode(MocapNode):
             self._store_scene(pid, "correction", msg, corr)
             if math.isfinite(scale) and scale > 0:
                 with self._cv:
+                    if pid not in self._io:
+                        return
                     self._scales.setdefault(pid, deque(maxlen=int(self.p("scene_scale_frames")))).append(float(scale))
 
     def _store_scene(self, pid: str, kind: str, msg, value) -> None:
         stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         with self._cv:
+            if pid not in self._io:  # a late message of a forgotten person
+                return
             self.count("scene_received")
             self._scene.setdefault(pid, {})[kind] = (stamp_ns, value)
 
@@ -424,11 +438,14 @@ class PhysicsNode(MocapNode):
         if loads:
             self.count("held_object_frames")
         out = self.pipeline.process(frame, intr, contacts, scene, loads)
+        self._release_forgotten()
         for st in out.persons:
             io = self._io.get(st.person_id)
             if io is None:
-                io = self._io[st.person_id] = _PersonIO(self, st.person_id, self.pipeline.body_for(st.person_id),
-                                                        self.pipeline.persons[st.person_id].fitter)
+                io = _PersonIO(self, st.person_id, self.pipeline.body_for(st.person_id),
+                               self.pipeline.persons[st.person_id].fitter)
+                with self._cv:
+                    self._io[st.person_id] = io
             self._publish_person(io, st)
         if out.persons and self.tf_broadcaster is not None and frame.frame_id:
             # the camera pose the frame was fitted with (fixed, or the floor estimate's)
@@ -436,6 +453,21 @@ class PhysicsNode(MocapNode):
                 int(frame.stamp_ns), str(self.p("world_frame")), frame.frame_id, out.persons[0].T_world_cam))
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _release_forgotten(self) -> None:
+        """Free the topics and scene state of the persons the pipeline has forgotten (unseen
+        for ``forget_after_s``): ids are not reused, so a long-running node would otherwise
+        keep the publishers and subscriptions of every person it has ever seen."""
+        gone = [pid for pid in self._io if pid not in self.pipeline.persons]
+        for pid in gone:
+            with self._cv:
+                io = self._io.pop(pid)
+                for table in (self._scene, self._scales, self._scale_used):
+                    table.pop(pid, None)
+                for key in [k for k in self._contacts if k[0] == pid]:
+                    self._contacts.pop(key)
+            io.destroy(self)
+            self.count("persons_released")
 
     def _adopt_scales(self, frame) -> None:
         """Rebuild a person's body at the scene node's scale once its estimates are stable."""
@@ -449,7 +481,16 @@ class PhysicsNode(MocapNode):
             if abs(s / self._scale_used.get(pid, 1.0) - 1.0) <= float(self.p("scene_scale_tolerance")):
                 continue
             height = s * float(self.p("subject_height_m"))
-            body = self.pipeline.set_subject(pid, height)
+            try:
+                body = self.pipeline.set_subject(pid, height)
+            except MocapError as exc:
+                # an implausible scale (stature outside the body model's range): keep the
+                # body; the estimates must settle anew before the next attempt
+                with self._cv:
+                    self._scales.pop(pid, None)
+                self.count("scene_scale_rejected")
+                self.warn(f"{pid}: scene scale {s:.3f} not adopted ({exc})")
+                continue
             self._scale_used[pid] = s
             self.get_logger().info(f"{pid}: body model rebuilt at the scene scale {s:.3f} "
                                    f"(stature {height:.3f} m)")
