@@ -142,6 +142,13 @@ def test_image_bag_runs_the_keypoint_stage(tmp_path):
     assert s.mode == "images" and s.topics["image"] == "/cam/image" and s.frames_processed == 4
     assert s.written["/mocap/keypoints"] == 4 and len(s.persons) == 1  # the astronaut is found
     assert s.report == ""
+    # camera_info of another resolution: metric poses would be wrong, so the frames are skipped
+    big = CameraIntrinsics(1000.0, 1000.0, 640.0, 480.0, 1280, 960)
+    bad = _write(tmp_path / "imgs_big_info",
+                 [(t, st, camera_info_from_intrinsics(big, st, "cam") if t.endswith("camera_info") else m)
+                  for t, st, m in msgs])
+    s = OfflineProcessor(ProcessConfig(keypoint_model="lite")).process(bad, tmp_path / "out2", None, progress=False)
+    assert s.frames_processed == 0 and s.skipped == {"camera_info size differs from the image": 4}
 
 
 def test_bad_inputs(demo, tmp_path):

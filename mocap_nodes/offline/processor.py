@@ -304,7 +304,12 @@ class OfflineProcessor:
                     if mode == "keypoints":
                         frame: KeypointFrame = msg_to_keypoint_frame(msg)
                     else:
-                        frame = self._image_frame(kp_stage, msg, topics["image_type"], stamp, intr)
+                        rgb = self._decode_image(msg, topics["image_type"])
+                        if intr.width and intr.height and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
+                            # intrinsics of another resolution would give wrong metric poses
+                            summary.skip("camera_info size differs from the image")
+                            continue
+                        frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
                     est = {}
                     if contacts is not None and frame.persons:
                         for p in frame.persons:
@@ -354,15 +359,12 @@ class OfflineProcessor:
         return summary
 
     @staticmethod
-    def _image_frame(kp_stage, msg, msgtype: str, stamp: int, intr) -> KeypointFrame:
+    def _decode_image(msg, msgtype: str) -> np.ndarray:
+        """The (H, W, 3) uint8 RGB image of an Image / CompressedImage message."""
         from ..core.keypoints.image import decode_compressed, decode_raw
         if msgtype == TYPE_COMPRESSED:
-            rgb = decode_compressed(msg.format, msg.data)
-        else:
-            rgb = decode_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, msg.is_bigendian)
-        h, w = rgb.shape[:2]
-        use = intr if not (intr.width and intr.height) or (intr.width, intr.height) == (w, h) else None
-        return kp_stage.process(rgb, stamp, msg.header.frame_id, use)
+            return decode_compressed(msg.format, msg.data)
+        return decode_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, msg.is_bigendian)
 
 
 def report_summary(s: ProcessSummary) -> dict:
