@@ -18,13 +18,22 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <!-- launch/mocap.launch.py and the package's share directory -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- optional: TF of the physics root pose and the camera (logged and skipped without it) -->
+  <exec_depend>tf2_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-transforms3d</exec_depend>
-  <!-- pinocchio, casadi, onnxruntime, rosbags, mujoco: pip (see requirements.lock) or rosdep keys
-       ros-${ROS_DISTRO}-pinocchio where available -->
+  <!-- pinocchio (with coal), casadi (with daqp / qpOASES), onnxruntime, rosbags, mujoco, onnx,
+       scikit-image, ai-edge-litert (model conversion and its check): pip at the versions of
+       requirements.lock, or rosdep keys such as ros-${ROS_DISTRO}-pinocchio where available -->
   <exec_depend>pinocchio</exec_depend>
   <exec_depend condition="$ROS_VERSION == 2">robot_state_publisher</exec_depend>
 
