@@ -1,8 +1,8 @@
 """Benchmark runner: `python -m bench.run NAME` (or `all`).
 
 Each benchmark is a module ``bench/<NAME>.py`` with ``run() -> dict``. The runner writes the
-dict to ``bench/results/<NAME>.json`` (git-ignored: results are produced, not committed) and
-prints it. Layout shared by every benchmark: ``scenarios.<scenario>.<method>.<key>``,
+dict to ``bench/results/<NAME>.json`` (git-ignored: results are produced, not committed),
+prints it (stdout) and its means and scalars as tables (stderr). Layout shared by every benchmark: ``scenarios.<scenario>.<method>.<key>``,
 ``mean.<method>.<key>``, plain top-level keys for scalars; ``null`` where a figure could not
 be computed.
 """
@@ -37,6 +37,30 @@ def _clean(obj):
     return obj
 
 
+def _cell(v) -> str:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return "-" if v is None else str(v)
+    return f"{v:.4g}"
+
+
+def format_table(result: dict) -> str:
+    """The result as text tables: ``mean`` with one row per key and one column per method,
+    then the top-level scalars (the JSON holds everything, per scenario too)."""
+    lines = []
+    mean = result.get("mean")
+    if isinstance(mean, dict) and mean and all(isinstance(v, dict) for v in mean.values()):
+        methods = list(mean)
+        keys = sorted({k for v in mean.values() for k, x in v.items() if not isinstance(x, (dict, list))})
+        rows = [["mean"] + methods] + [[k] + [_cell(mean[m].get(k)) for m in methods] for k in keys]
+        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+        lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows] + [""]
+    scalars = {k: v for k, v in sorted(result.items()) if not isinstance(v, (dict, list))}
+    if scalars:
+        w = max(len(k) for k in scalars)
+        lines += [f"{k.ljust(w)}  {_cell(v)}" for k, v in scalars.items()]
+    return "\n".join(lines)
+
+
 def run_one(name: str) -> dict:
     try:
         module = importlib.import_module(f"bench.{name}")
@@ -52,6 +76,7 @@ def run_one(name: str) -> dict:
     with open(path, "w", encoding="utf-8") as f:
         json.dump(result, f, indent=2, sort_keys=True)
     print(json.dumps(result, indent=2, sort_keys=True))
+    print(format_table(result), file=sys.stderr)  # stdout stays the JSON
     print(f"bench: wrote {path}", file=sys.stderr)
     return result
 

@@ -91,3 +91,13 @@ def test_run_pipeline_applies_the_loads_of_on_frame_to_the_next_frame():
     assert [i for i, _ in seen] == list(range(40)) and all(ok for _, ok in seen)
     # frames 20..39 got the load (the first 0.5 s the pipeline passes the fit through: no load)
     assert run["physics_counters"]["hand_load_frames"] == 20
+
+
+def test_runner_prints_means_and_scalars_as_tables():
+    from bench.run import format_table
+    text = format_table({"mean": {"a": {"x_mm": 1.23456, "n": 3}, "b": {"x_mm": None}},
+                         "fps": 30.5, "note": "ok", "scenarios": {"s": {"a": {"x_mm": 9}}}})
+    lines = text.splitlines()
+    assert lines[0].split() == ["mean", "a", "b"]
+    assert lines[1].split() == ["n", "3", "-"] and lines[2].split() == ["x_mm", "1.235", "-"]
+    assert lines[-2].split() == ["fps", "30.5"] and lines[-1].split() == ["note", "ok"] and "scenarios" not in text

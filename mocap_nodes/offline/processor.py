@@ -15,7 +15,7 @@ images; topics are found by type when not given. Output (MCAP, definitions embed
 * per person ``/humans/bodies/<id>/``: ``joint_states``, ``joint_states_kinematic``,
   ``left_foot_wrench``, ``right_foot_wrench``, ``root_residual``, ``contacts``, ``com``,
   ``cop``, ``base_of_support``, ``foot_contacts``, ``urdf`` (once), and ``/mocap/markers``
-  (:mod:`.outputs`, the physics node's topics and encoders);
+  (:mod:`mocap_nodes.ros_io.physics`, the physics node's topics and encoders);
 * ``/mocap/frames`` (``mocap_nodes/msg/MocapFrame``: per frame all ``PersonFrame`` records).
 
 Robustness: undecodable records and unknown types are skipped by the reader; frames without
