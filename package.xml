@@ -31,7 +31,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-transforms3d</exec_depend>
-  <!-- pinocchio (with coal), casadi (with daqp / qpOASES), onnxruntime, rosbags, mujoco, onnx,
+  <!-- pinocchio (with coal), casadi (with daqp / qpOASES), onnxruntime, rosbags, mcap, mujoco, onnx,
        scikit-image, ai-edge-litert (model conversion and its check): pip at the versions of
        requirements.lock, or rosdep keys such as ros-${ROS_DISTRO}-pinocchio where available -->
   <exec_depend>pinocchio</exec_depend>

@@ -253,3 +253,36 @@ def test_type_resolution():
     assert resolve_msg_class("bad type") is None
     assert msgtype_of(WrenchStamped()) == "geometry_msgs/msg/WrenchStamped"
     assert msgtype_of(CameraInfo) == "sensor_msgs/msg/CameraInfo"
+
+
+def test_interrupted_mcap_recording_is_read_up_to_its_last_complete_chunk(tmp_path):
+    # an interrupted recording: the MCAP file ends mid-chunk (no summary, no footer) and its
+    # folder may lack metadata.yaml; the complete chunks (1 MiB each here) are still read
+    n = 10
+    with BagWriter(tmp_path / "bag") as bag:
+        for k in range(n):
+            img = Image(height=480, width=640, encoding="rgb8", step=1920, data=bytes([k]) * (640 * 480 * 3))
+            img.header.stamp = _stamp(SEC + k)
+            bag.write("/camera/image_raw", img)
+    f = next((tmp_path / "bag").glob("*.mcap"))
+    data = f.read_bytes()
+    f.write_bytes(data[: int(len(data) * 0.6)])
+    with pytest.raises(BagError):
+        BagReader(tmp_path / "bag")._open_reader()  # the indexed reader cannot
+    reader = BagReader(tmp_path / "bag")
+    got = list(reader)
+    assert 3 <= len(got) < n
+    assert [m.msg.data[0] for m in got] == list(range(len(got)))           # in order, intact
+    assert [m.stamp_ns for m in got] == [SEC + k for k in range(len(got))]
+    assert reader.summary.storage == "mcap (unindexed)" and len(reader.summary.errors) == 2
+    assert "reading stopped" in reader.summary.errors[1] and not reader.summary.ok
+    assert reader.topic_types() == {"/camera/image_raw": "sensor_msgs/msg/Image"}
+    # the same file alone, and without metadata.yaml in the folder
+    (tmp_path / "bag" / "metadata.yaml").unlink()
+    assert len(list(BagReader(tmp_path / "bag"))) == len(got)
+    assert len(list(BagReader(f, topics=["/other"]))) == 0
+    # a complete file in a folder without metadata.yaml: everything, in file order
+    _write(tmp_path / "full", "mcap")
+    (tmp_path / "full" / "metadata.yaml").unlink()
+    r = BagReader(tmp_path / "full")
+    assert len(list(r)) == len(_messages()) and "metadata" in r.summary.errors[0]

@@ -323,6 +323,58 @@ def _header_ns(msg) -> Optional[int]:
         return None
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class _UnindexedConnection(NamedTuple):
+    """An MCAP channel as the reader's decode loop needs it (like a rosbags Connection)."""
+    id: int
+    topic: str
+    msgtype: str
+    msgdef: Any  #: ``.data``: the embedded message definition text
+
+
+def _unindexed_records(mcap_file: Path, errors: Optional[list] = None):
+    """MCAP records of a file read front to back with the ``mcap`` library (chunk CRCs
+    checked where written); a truncated or damaged end stops the read (noted in
+    ``errors``)."""
+    from mcap.exceptions import McapError
+    from mcap.stream_reader import StreamReader
+    with open(mcap_file, "rb") as fh:
+        try:
+            yield from StreamReader(fh, validate_crcs=True).records
+        except (McapError, OSError, ValueError, EOFError) as exc:
+            if errors is not None:
+                errors.append(f"{mcap_file.name}: reading stopped at byte {fh.tell()}: "
+                              f"{type(exc).__name__} {exc}".rstrip())
+
+
+def _unindexed_connections(mcap_file: Path) -> list[_UnindexedConnection]:
+    return [c for c, _, _ in _unindexed_messages(mcap_file, None, connections_only=True)]
+
+
+def _unindexed_messages(mcap_file: Path, errors: Optional[list], connections_only: bool = False):
+    """``(connection, log time [ns], raw CDR)`` of an MCAP file in file order; with
+    ``connections_only`` one ``(connection, None, None)`` per channel instead."""
+    from mcap.records import Channel, Message, Schema
+    schemas: dict[int, Schema] = {}
+    conns: dict[int, _UnindexedConnection] = {}
+    for rec in _unindexed_records(mcap_file, errors):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            schema = schemas.get(rec.schema_id)
+            text = bytes(schema.data).decode("utf-8", "replace") if schema is not None else ""
+            conns[rec.id] = _UnindexedConnection(rec.id, rec.topic, schema.name if schema else "",
+                                                 type("MsgDef", (), {"data": text})())
+            if connections_only:
+                yield conns[rec.id], None, None
+        elif isinstance(rec, Message) and not connections_only:
+            conn = conns.get(rec.channel_id)
+            if conn is not None:
+                yield conn, int(rec.log_time), rec.data
+
+
 class BagReader:
     """Read a bag as ``(topic, stamp_ns, msg)`` with a :class:`BagSummary`.
 
@@ -334,7 +386,10 @@ class BagReader:
     Tolerance: a record that does not deserialise is skipped and counted in
     ``summary.skipped_corrupt``; a type with no message class in
     ``summary.skipped_unknown_type``; a storage error mid-file ends the iteration and is
-    recorded in ``summary.errors``. Opening a missing/unreadable bag raises
+    recorded in ``summary.errors``. A single MCAP file that the indexed reader cannot open
+    (an interrupted recording: no summary / footer, or its folder has no metadata.yaml) is
+    read front to back up to its last complete chunk instead (``summary.storage`` "mcap
+    (unindexed)", the reason in ``summary.errors``). Opening a missing/unreadable bag raises
     :class:`BagError`. Iterating again reads the bag again (the summary is reset).
     """
 
@@ -344,6 +399,7 @@ class BagReader:
         self.topics = None if topics is None else set(topics)
         self.rosbags_fallback = bool(rosbags_fallback)
         self.summary = BagSummary(path=str(self.path))
+        self._open_error = ""
         if not self.path.exists():
             raise BagError(f"bag {self.path} does not exist")
 
@@ -361,55 +417,100 @@ class BagReader:
             raise BagError(f"cannot open bag {self.path}: {exc}") from exc
         return reader
 
+    def _mcap_file(self) -> Optional[Path]:
+        """The bag's single MCAP file, or None (sqlite3, several files)."""
+        if self.path.is_file():
+            return self.path if self.path.suffix == ".mcap" else None
+        files = sorted(self.path.glob("*.mcap")) if self.path.is_dir() else []
+        return files[0] if len(files) == 1 else None
+
+    def _open_or_recover(self):
+        """``(rosbags Reader, None)``, or ``(None, mcap file)`` when rosbags cannot open the
+        bag but it is one MCAP file that starts like one: an interrupted recording (no
+        summary / footer, or no metadata.yaml), read sequentially instead. Raises BagError."""
+        try:
+            return self._open_reader(), None
+        except BagError as exc:
+            f = self._mcap_file()
+            try:
+                with open(f, "rb") as fh:
+                    starts_like_mcap = fh.read(8) == _MCAP_MAGIC
+            except (OSError, TypeError):  # TypeError: no single MCAP file (f is None)
+                starts_like_mcap = False
+            if not starts_like_mcap:
+                raise
+            self._open_error = str(exc)
+            return None, f
+
     def topic_types(self) -> dict[str, str]:
         """``{topic: msgtype}`` of the bag's connections."""
-        reader = self._open_reader()
+        reader, mcap_file = self._open_or_recover()
+        if reader is None:
+            return {c.topic: c.msgtype for c in _unindexed_connections(mcap_file)}
         try:
             return {c.topic: c.msgtype for c in reader.connections}
         finally:
             reader.close()
 
+    def _indexed(self, reader) -> Iterator[tuple]:
+        """``(connection, log time [ns], raw CDR)`` in log-time order from rosbags."""
+        s = self.summary
+        storage = type(reader.storage).__name__
+        if storage == "DirectoryReader":
+            storages = {type(x).__name__ for x in getattr(reader.storage, "storages", [])}
+            storage = ",".join(sorted(storages)) or storage
+        s.storage = {"McapReader": "mcap", "Sqlite3Reader": "sqlite3"}.get(storage, storage)
+        conns = [c for c in reader.connections if self.topics is None or c.topic in self.topics]
+        if not conns:
+            return
+        it = reader.messages(connections=conns)
+        while True:
+            try:
+                yield next(it)
+            except StopIteration:
+                return
+            except (ReaderError, OSError, ValueError, KeyError) as exc:
+                s.errors.append(f"storage error, reading stopped: {exc}")
+                _LOG.warning("bag %s: %s", self.path, s.errors[-1])
+                return
+
+    def _unindexed(self, mcap_file: Path) -> Iterator[tuple]:
+        """The same from an MCAP file without summary, in file order, up to where it ends
+        (an interrupted recording loses its last, unfinished chunk)."""
+        s = self.summary
+        s.storage = "mcap (unindexed)"
+        s.errors.append(f"{self._open_error} -> read {mcap_file.name} in file order up to its last "
+                        "complete record (an interrupted recording?)")
+        _LOG.warning("bag %s: %s", self.path, s.errors[-1])
+        for conn, stamp, raw in _unindexed_messages(mcap_file, s.errors):
+            if self.topics is None or conn.topic in self.topics:
+                yield conn, stamp, raw
+
     def __iter__(self) -> Iterator[BagMessage]:
         s = self.summary
         s.__dict__.update(BagSummary(path=str(self.path)).__dict__)  # reset in place
-        reader = self._open_reader()
+        reader, mcap_file = self._open_or_recover()
+        records = self._indexed(reader) if reader is not None else self._unindexed(mcap_file)
         try:
-            storage = type(reader.storage).__name__
-            if storage == "DirectoryReader":
-                storages = {type(x).__name__ for x in getattr(reader.storage, "storages", [])}
-                storage = ",".join(sorted(storages)) or storage
-            s.storage = {"McapReader": "mcap", "Sqlite3Reader": "sqlite3"}.get(storage, storage)
-            conns = [c for c in reader.connections
-                     if self.topics is None or c.topic in self.topics]
-            if not conns:
-                return
             fallback_ts = None
-            decoders: dict[int, Any] = {}
-            for c in conns:
-                cls = resolve_msg_class(c.msgtype)
-                if cls is None and self.rosbags_fallback:
-                    if fallback_ts is None:
-                        fallback_ts = make_typestore()
-                    if self._register_embedded(fallback_ts, c):
-                        cls = ("rosbags", c.msgtype)
-                decoders[c.id] = cls
+            decoders: dict[tuple, Any] = {}
             last_log: dict[str, int] = {}
             last_hdr: dict[str, int] = {}
-            it = reader.messages(connections=conns)
-            while True:
-                try:
-                    conn, stamp, raw = next(it)
-                except StopIteration:
-                    break
-                except (ReaderError, OSError, ValueError, KeyError) as exc:
-                    s.errors.append(f"storage error, reading stopped: {exc}")
-                    _LOG.warning("bag %s: %s", self.path, s.errors[-1])
-                    break
+            for conn, stamp, raw in records:
                 topic = conn.topic
+                key = (conn.id, topic)
+                if key not in decoders:
+                    cls = resolve_msg_class(conn.msgtype)
+                    if cls is None and self.rosbags_fallback:
+                        if fallback_ts is None:
+                            fallback_ts = make_typestore()
+                        if self._register_embedded(fallback_ts, conn):
+                            cls = ("rosbags", conn.msgtype)
+                    decoders[key] = cls
                 if topic in last_log and stamp < last_log[topic]:
                     _inc(s.nonmonotonic_log, topic)
                 last_log[topic] = stamp
-                cls = decoders.get(conn.id)
+                cls = decoders[key]
                 if cls is None:
                     _inc(s.skipped_unknown_type, topic)
                     s.unknown_types[topic] = conn.msgtype
@@ -435,7 +536,9 @@ class BagReader:
                 s.last_stamp_ns = stamp
                 yield BagMessage(topic, int(stamp), msg)
         finally:
-            reader.close()
+            records.close()
+            if reader is not None:
+                reader.close()
 
     @staticmethod
     def _register_embedded(typestore, conn) -> bool:
