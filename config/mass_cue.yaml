@@ -9,8 +9,8 @@ mass_cue_node:
     root_pose_topic: "root_pose"  # hand_source physics: geometry_msgs/PoseStamped root pose (world); relative = <bodies_prefix>/<id>/<name>
     urdf_topic: "urdf"  # hand_source physics: std_msgs/String per-person URDF (transient local); relative = <bodies_prefix>/<id>/<name>
     object_pose_topic: "/mocap/object_pose"  # pose: geometry_msgs/PoseStamped of the object
-    image_topic: "image_raw"  # aruco: sensor_msgs/Image (mono8 / bgr8 / rgb8)
-    camera_info_topic: "camera_info"  # aruco: sensor_msgs/CameraInfo (intrinsics, distortion)
+    image_topic: "image_raw"  # aruco: sensor_msgs/Image (bgr8, bgra8, mono8, rgb8, rgba8, uyvy, yuv422, yuv422_yuy2, yuyv)
+    camera_info_topic: "camera_info"  # aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / rational_polynomial, or D all zeros; the image size)
     aruco_dictionary: "DICT_4X4_50"  # aruco: cv2.aruco predefined dictionary name
     aruco_marker_id: -1  # aruco: marker id on the object; -1 = any
     aruco_marker_length_m: 0.08  # aruco: marker side length [m]
@@ -52,6 +52,6 @@ mass_cue_node:
     kin_unimanual_median_kg: 0.8  # kinematic prior: median mass of one-hand holds [kg]
     kin_bimanual_median_kg: 4.0  # kinematic prior: median mass of two-hand holds [kg]
     kin_log_sigma: 1.0  # kinematic prior: log-normal sigma
-    max_mass_kg: 40.0  # upper end of the mass prior [kg]
+    max_mass_kg: 40.0  # upper end of the mass prior [kg] (<= 100, the estimate wire format's bound)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from transforms3d.euler import euler2mat
 
-from mocap_nodes.core.aruco import ArucoPoseEstimator, marker_object_points
-from mocap_nodes.core.errors import InputShapeError, ParameterError
+from mocap_nodes.core.aruco import (DIST_COEFF_LENGTHS, ArucoPoseEstimator, check_dist_coeffs, marker_object_points,
+                                    pinhole_dist_coeffs)
+from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 LENGTH = 0.08  # marker side [m]
@@ -69,3 +70,47 @@ def test_bad_inputs():
     with pytest.raises(InputShapeError):
         est.detect(np.zeros((48, 64), np.uint8), np.eye(2))
     assert marker_object_points(0.1).shape == (4, 3)
+
+
+def test_bad_images_and_distortion_are_mocap_errors():
+    """What OpenCV asserts on (empty image, a distortion length it does not take) is a clear
+    MocapError, and so is a cv2.error that still comes out of OpenCV."""
+    est = ArucoPoseEstimator(LENGTH, marker_id=7)
+    img = render(pose(np.pi + 0.2, 0.1, 0.0, [0.05, 0.02, 0.9]))
+    for bad in (np.zeros((0, 0), np.uint8), np.zeros((0, 640, 3), np.uint8)):
+        with pytest.raises(InputShapeError, match="H, W > 0"):
+            est.detect(bad, K)
+    with pytest.raises(InputValueError, match="uint8"):
+        est.detect(img.astype(np.float32), K)
+    with pytest.raises(InputValueError, match="fx, fy > 0"):
+        est.detect(img, np.full((3, 3), np.nan))
+    with pytest.raises(InputShapeError, match="got 3"):
+        est.detect(img, K, [0.01, 0.0, 0.0])        # OpenCV: undistortPoints assertion
+    with pytest.raises(InputValueError, match="finite"):
+        est.detect(img, K, [np.nan, 0.0, 0.0, 0.0, 0.0])
+    p0 = est.object_pose(img, K)
+    for n in DIST_COEFF_LENGTHS:                     # every length OpenCV takes (zeros: the same pose)
+        assert np.allclose(est.object_pose(img, K, np.zeros(n)), p0, atol=1e-6)
+
+    class Failing:
+        def detectMarkers(self, image):
+            return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(0)).detectMarkers(np.zeros((0, 0), np.uint8))
+    est.detector = Failing()
+    with pytest.raises(InputValueError, match="OpenCV rejected the input: !_image.empty"):
+        est.detect(img, K)
+
+
+def test_pinhole_dist_coeffs_of_camera_info_models():
+    """plumb_bob / rational_polynomial D are OpenCV's; an all-zero or empty D is none whatever
+    the model; any other model (fisheye) with a non-zero D is refused, as is a bad length."""
+    d5 = [0.1, -0.05, 0.001, 0.002, 0.01]
+    assert np.array_equal(pinhole_dist_coeffs("plumb_bob", d5), d5)
+    assert pinhole_dist_coeffs("rational_polynomial", np.r_[d5, 0.0, 0.0, 0.001]).shape == (8,)
+    for model, d in (("plumb_bob", []), ("", []), ("equidistant", [0.0] * 4), ("", [0.0] * 5)):
+        assert pinhole_dist_coeffs(model, d) is None
+    for model in ("equidistant", "fisheye", ""):
+        with pytest.raises(InputValueError, match="distortion_model"):
+            pinhole_dist_coeffs(model, [0.3, 0.1, 0.05, 0.02])
+    with pytest.raises(InputShapeError):
+        pinhole_dist_coeffs("plumb_bob", [0.1, 0.0, 0.0])
+    assert check_dist_coeffs(None) is None and check_dist_coeffs([]) is None

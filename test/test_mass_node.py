@@ -12,13 +12,14 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
 from mocap_nodes.core.body_model import G
-from mocap_nodes.core.errors import InputShapeError, ParameterError
+from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.mass import CueEstimate, MassEstimate
 from mocap_nodes.core.mass_hands import HAND_LANDMARKS
 from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
 from mocap_nodes.nodes.mass_cue_node import PARAMETERS, MassCueNode
 from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg, ns_to_stamp, stamp_to_ns
-from mocap_nodes.ros_io.mass import ESTIMATE_DTYPE, estimate_from_msg, estimate_to_msgs, mass_topics
+from mocap_nodes.ros_io.mass import (ESTIMATE_DTYPE, ESTIMATE_FIELDS, MAX_MASS_KG, NO_PERSON, estimate_from_msg,
+                                     estimate_to_msgs, mass_topics)
 from mocap_nodes.ros_io.physics import contact_cloud_msg
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2
 from node_harness import NodeHarness, assert_config_yaml_matches
@@ -54,10 +55,47 @@ def test_wire_format_round_trip_and_bad_clouds():
     assert mass_topics("/mocap/mass/", "box") == ("/mocap/mass/box/inertia", "/mocap/mass/box/estimate")
     with pytest.raises(InputShapeError):
         estimate_from_msg(array_to_pointcloud2(np.zeros(2, ESTIMATE_DTYPE), Header()))
-    bad = np.zeros(1, ESTIMATE_DTYPE)
-    bad["mass_class"] = 7
-    with pytest.raises(InputShapeError):
-        estimate_from_msg(array_to_pointcloud2(bad, Header()))
+
+
+def _estimate_cloud(formats=None, **values):
+    """A 1-point estimate cloud with the documented fields, ``formats`` {name: numpy type}
+    overriding their datatypes, ``values`` theirs (default: a valid 3 kg estimate)."""
+    fmts = {k: ESTIMATE_DTYPE[k].str for k in ESTIMATE_FIELDS}
+    fmts.update(formats or {})
+    a = np.zeros(1, np.dtype([(k, fmts[k]) for k in ESTIMATE_FIELDS]))
+    a["mass_kg"], a["hands"], a["person"] = 3.0, 3, NO_PERSON if fmts["person"] == "<u4" else 0
+    for k, v in values.items():
+        a[k] = v
+    return array_to_pointcloud2(a, Header())
+
+
+@pytest.mark.parametrize("formats, values, match", [
+    ({"hands": "<f4"}, {"hands": 3.0}, "hands FLOAT32 \\(expected UINT8\\)"),
+    ({"mass_class": "<f4"}, {"mass_class": np.nan}, "mass_class FLOAT32"),
+    ({"person": "<f8"}, {"person": np.nan}, "person FLOAT64 \\(expected UINT32\\)"),
+    ({"mass_class": "i1"}, {"mass_class": -1}, "mass_class INT8"),   # was MASS_CLASSES[-1] = "heavy"
+    ({"mass_kg": "<f8"}, {}, "mass_kg FLOAT64"),
+    ({}, {"mass_kg": 1e6}, "mass_kg: expected 0 < m <= 100"),
+    ({}, {"mass_kg": 0.0}, "mass_kg: expected 0 < m"),
+    ({}, {"mass_kg": -2.0}, "mass_kg: expected 0 < m"),
+    ({}, {"mass_kg": np.inf}, "finite"),
+    ({}, {"x": np.nan}, "x nan"),
+    ({}, {"mass_class": 7}, "mass_class: expected 0..2"),
+    ({}, {"hands": 4}, "hands: expected 0..3"),
+    ({}, {"cues": 16}, "cues: expected 0..15"),
+    ({}, {"person": 26 ** 5}, "person code"),
+])
+def test_estimate_decoder_rejects_bad_fields(formats, values, match):
+    """Datatypes other than the documented ones and out-of-range values are a clear
+    InputValueError (MocapError: every caller counts it), never a TypeError or a wrong answer."""
+    with pytest.raises(InputValueError, match=match):
+        estimate_from_msg(_estimate_cloud(formats, **values))
+
+
+def test_estimate_decoder_accepts_the_limits():
+    d = estimate_from_msg(_estimate_cloud(mass_kg=MAX_MASS_KG, mass_class=2, hands=1, cues=15))
+    assert d["mass_kg"] == MAX_MASS_KG and d["mass_class"] == "heavy" and d["hands"] == (True, False)
+    assert len(d["cues"]) == 4 and d["person"] == ""
 
 
 def _person(right_palm_world, pid="abcde"):
@@ -199,6 +237,8 @@ def test_node_bad_input_and_configuration_errors(ros_context):
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="aruco"),
                                                               Parameter("aruco_dictionary", value="DICT_NOPE")])
+    with pytest.raises(ParameterError, match="wire format"):   # its estimates would be refused downstream
+        MassCueNode(context=ros_context, parameter_overrides=[Parameter("max_mass_kg", value=MAX_MASS_KG + 1)])
     h = Harness(ros_context, person_id="abcde")   # subscribed to the person's topics from the start
     try:
         assert h.node._body_topic_names["com"] == "/humans/bodies/abcde/com"
@@ -217,32 +257,61 @@ def test_node_bad_input_and_configuration_errors(ros_context):
         h.close()
 
 
+class ArucoHarness(NodeHarness):
+    """mass_cue_node with object_source aruco (marker 7 of test_aruco's renders) and the peer's
+    image / camera_info publishers."""
+
+    def __init__(self, ctx):
+        from sensor_msgs.msg import CameraInfo, Image
+        from test_aruco import LENGTH
+        super().__init__(ctx, MassCueNode, "mass_aruco_peer", {
+            "object_source": "aruco", "aruco_marker_id": 7, "aruco_marker_length_m": LENGTH,
+            "marker_to_object_m": [0.0, 0.0, -0.05], "camera_position_world_m": [1.0, 0.0, 1.3],
+            "camera_quaternion_world_xyzw": [-0.5, 0.5, -0.5, 0.5]}, spin_period=0.01)
+        self.pub_img = self.peer.create_publisher(Image, "image_raw", 10)
+        self.pub_info = self.peer.create_publisher(CameraInfo, "camera_info", 10)
+        assert self.spin_until(lambda: self.matched(self.pub_img, self.pub_info))
+
+    @staticmethod
+    def info(width=640, height=480, scale=1.0, model="plumb_bob", d=()):
+        """CameraInfo of test_aruco's K (scaled by ``scale``) for a ``width`` x ``height`` image."""
+        from sensor_msgs.msg import CameraInfo
+        from test_aruco import K
+        msg = CameraInfo(width=width, height=height, distortion_model=model, d=[float(v) for v in d])
+        msg.k = (K * np.array([[scale], [scale], [1.0]])).reshape(-1).tolist()
+        return msg
+
+    @staticmethod
+    def image(T, width=640, height=480):
+        """mono8 image (stamp T0) of the marker at ``T``; another size: an empty one of that size."""
+        from sensor_msgs.msg import Image
+        from test_aruco import render
+        data = render(T).tobytes() if (width, height) == (640, 480) else bytes(width * height)
+        return Image(header=Header(stamp=ns_to_stamp(T0), frame_id="cam"), height=height, width=width,
+                     encoding="mono8", step=width, data=data)
+
+    def send_until(self, cond, info=None, image=None) -> bool:
+        """Publish ``info`` and / or ``image`` (again every few spins: best-effort subscriptions)
+        until ``cond()``; an exception out of a node callback fails the test."""
+        end = time.monotonic() + self.default_timeout
+        while time.monotonic() < end and not cond():
+            for pub, msg in ((self.pub_info, info), (self.pub_img, image)):
+                if msg is not None:
+                    pub.publish(msg)
+            for _ in range(5):
+                self.ex.spin_once(timeout_sec=self.spin_period)
+        return bool(cond())
+
+
 def test_node_aruco_object_pose(ros_context):
     """object_source aruco: a rendered marker image + CameraInfo -> object position in the world."""
-    from sensor_msgs.msg import CameraInfo, Image
-    from test_aruco import K, LENGTH, pose, render
+    from test_aruco import pose
 
-    h = NodeHarness(ros_context, MassCueNode, "mass_aruco_peer", {
-        "object_source": "aruco", "aruco_marker_id": 7, "aruco_marker_length_m": LENGTH,
-        "marker_to_object_m": [0.0, 0.0, -0.05], "camera_position_world_m": [1.0, 0.0, 1.3],
-        "camera_quaternion_world_xyzw": [-0.5, 0.5, -0.5, 0.5]}, spin_period=0.01)
-    node, ex = h.node, h.ex
+    h = ArucoHarness(ros_context)
+    node = h.node
     try:
-        pub_img = h.peer.create_publisher(Image, "image_raw", 10)
-        pub_info = h.peer.create_publisher(CameraInfo, "camera_info", 10)
-        h.spin_until(lambda: h.matched(pub_img, pub_info), 10.0)
-        info = CameraInfo(width=640, height=480)
-        info.k = K.reshape(-1).tolist()
         T = pose(np.pi + 0.2, 0.1, 0.0, [0.05, 0.02, 0.9])
-        img = render(T)
-        msg = Image(header=Header(stamp=ns_to_stamp(T0), frame_id="cam"), height=480, width=640, encoding="mono8",
-                    step=640, data=img.tobytes())
-        end = time.monotonic() + 10
-        while time.monotonic() < end and "object" not in node._latest:
-            pub_info.publish(info)
-            pub_img.publish(msg)
-            for _ in range(5):
-                ex.spin_once(timeout_sec=0.01)
+        assert h.send_until(lambda: "object" in node._latest, h.info(), h.image(T))
         stamp, p_world = node._latest["object"]
         assert stamp == T0
         p_cam = (T @ np.array([0.0, 0.0, -0.05, 1.0]))[:3]
@@ -250,6 +319,46 @@ def test_node_aruco_object_pose(ros_context):
         assert np.linalg.norm(p_world - expected) < 0.01
         # camera optical z (depth 0.9 m) is world +x from the camera at x = 1 m
         assert p_world[0] == pytest.approx(1.0 + p_cam[2], abs=0.01)
+        for enc in ("rgb8", "bgr8"):                      # colour encodings: the same pose
+            msg = h.image(T)
+            msg.encoding, msg.step = enc, 3 * msg.width
+            msg.data = np.repeat(np.frombuffer(bytes(msg.data), np.uint8), 3).tobytes()
+            node._latest.pop("object")
+            assert h.send_until(lambda: "object" in node._latest, image=msg)
+            assert np.linalg.norm(node._latest["object"][1] - p_world) < 1e-6
+    finally:
+        h.close()
+
+
+def test_node_aruco_bad_camera_info_and_images(ros_context):
+    """A distortion OpenCV cannot use (3 coefficients; a fisheye model) is ignored, an image of
+    another size than the CameraInfo's or an empty one skipped: each counted and warned, no
+    object pose (no silently wrong one) and no exception out of the callbacks; a valid pair
+    afterwards still gives the pose."""
+    from test_aruco import pose
+
+    h = ArucoHarness(ros_context)
+    node, c = h.node, h.node.counters
+    T = pose(np.pi + 0.2, 0.1, 0.0, [0.05, 0.02, 0.9])
+    try:
+        assert h.send_until(lambda: c["bad_camera_info"] >= 1, h.info(d=[0.01, 0.0, 0.0]))  # OpenCV asserts on 3
+        assert h.send_until(lambda: c["no_camera_info"] >= 1, image=h.image(T))              # so no intrinsics
+        assert h.send_until(lambda: "distortion_model" in node.last_error,
+                            h.info(model="equidistant", d=[0.3, 0.1, 0.05, 0.02]))
+        assert node.intrinsics is None and node._D is None
+        # camera_info of 1280x960 (K doubled) with 640x480 images: depth would come out doubled
+        assert h.send_until(lambda: node.intrinsics is not None, h.info(1280, 960, 2.0))
+        assert h.send_until(lambda: "differs from the image 640x480" in node.last_error, image=h.image(T))
+        # the right camera_info (rational_polynomial, zero D: no distortion), then an empty image
+        assert h.send_until(lambda: node.intrinsics.width == 640, h.info(model="rational_polynomial", d=[0.0] * 8))
+        assert h.send_until(lambda: c["bad_input"] >= 1, image=h.image(T, 0, 0))
+        assert "object" not in node._latest and c["object_poses"] == 0 and c["errors"] == 0
+        assert h.send_until(lambda: "object" in node._latest, image=h.image(T))
+        p_cam = (T @ np.array([0.0, 0.0, -0.05, 1.0]))[:3]
+        p_world = node.T_world_cam[:3, :3] @ p_cam + node.T_world_cam[:3, 3]
+        assert np.linalg.norm(node._latest["object"][1] - p_world) < 0.01
+        vals = {kv.key: kv.value for kv in node.diagnostics_status().values}
+        assert vals["bad_camera_info"] == str(c["bad_camera_info"]) and vals["no_camera_info"] != "0"
     finally:
         h.close()
 

@@ -7,16 +7,27 @@ Marker frame (OpenCV convention): origin at the marker centre, x right, y up, z 
 marker plane towards the camera; corners ordered top-left, top-right, bottom-right,
 bottom-left. ``T_marker_object`` maps object coordinates into the marker frame (the marker's
 placement on the object), so ``T_cam_object = T_cam_marker @ T_marker_object``.
+
+Inputs are validated (image, K, distortion: :class:`InputShapeError` / :class:`InputValueError`)
+and an error OpenCV still raises (``cv2.error``) becomes an :class:`InputValueError` with its
+message, so a caller catches :class:`MocapError` alone. :func:`pinhole_dist_coeffs` maps a
+CameraInfo-style (distortion model, D) to OpenCV's distortion vector.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Sequence
 
 import cv2
 import numpy as np
 
-from .errors import InputShapeError, ParameterError, check_finite_positive
+from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
+
+#: distortion vector lengths OpenCV accepts: k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]]
+DIST_COEFF_LENGTHS = (0, 4, 5, 8, 12, 14)
+#: CameraInfo distortion models that are OpenCV's pinhole model (ROS image_geometry names)
+PINHOLE_DISTORTION_MODELS = ("plumb_bob", "rational_polynomial")
 
 
 @dataclass
@@ -33,6 +44,56 @@ def marker_object_points(marker_length_m: float) -> np.ndarray:
     """(4, 3) corner coordinates [m] in the marker frame, in ArUco corner order."""
     h = 0.5 * check_finite_positive("marker_length_m", marker_length_m)
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+def check_dist_coeffs(dist_coeffs: Optional[Sequence[float]]) -> Optional[np.ndarray]:
+    """OpenCV distortion vector (n,) of ``dist_coeffs``, None when None or empty; raises
+    :class:`InputShapeError` unless n is in :data:`DIST_COEFF_LENGTHS`, :class:`InputValueError`
+    for non-finite coefficients."""
+    if dist_coeffs is None:
+        return None
+    D = np.asarray(dist_coeffs, float).reshape(-1)
+    if D.size not in DIST_COEFF_LENGTHS:
+        raise InputShapeError(f"distortion coefficients: expected {' / '.join(map(str, DIST_COEFF_LENGTHS))} "
+                              f"values (OpenCV pinhole model), got {D.size}")
+    if not np.all(np.isfinite(D)):
+        raise InputValueError(f"distortion coefficients: expected finite values, got {D.tolist()}")
+    return D if D.size else None
+
+
+def pinhole_dist_coeffs(model: str, dist_coeffs: Sequence[float]) -> Optional[np.ndarray]:
+    """OpenCV distortion vector of a camera's (``model``, D) (sensor_msgs/CameraInfo
+    ``distortion_model``, ``d``): None when D is empty or all zeros (any model), else the checked
+    D of a :data:`PINHOLE_DISTORTION_MODELS` model; any other model with a non-zero D
+    (equidistant fisheye, unnamed, ...) raises :class:`InputValueError`."""
+    D = check_dist_coeffs(dist_coeffs)
+    if D is None or not np.any(D):
+        return None
+    if model not in PINHOLE_DISTORTION_MODELS:
+        raise InputValueError(f"distortion_model: expected {' / '.join(PINHOLE_DISTORTION_MODELS)} (or D all "
+                              f"zeros), got {model!r} with D = {D.tolist()}")
+    return D
+
+
+@contextmanager
+def _opencv(what: str):
+    """Re-raise a ``cv2.error`` of the block as :class:`InputValueError` naming ``what``."""
+    try:
+        yield
+    except cv2.error as exc:
+        detail = (getattr(exc, "err", None) or str(exc)).strip()
+        raise InputValueError(f"{what}: OpenCV rejected the input: {detail}") from exc
+
+
+def check_image(image: np.ndarray) -> np.ndarray:
+    """``image`` as a contiguous (H, W) or (H, W, 3) uint8 array with H, W > 0; raises
+    :class:`InputShapeError` / :class:`InputValueError` (dtype) otherwise."""
+    img = np.asarray(image)
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)) or 0 in img.shape:
+        raise InputShapeError(f"image: expected shape (H, W) or (H, W, 3) with H, W > 0, got {img.shape}")
+    if img.dtype != np.uint8:
+        raise InputValueError(f"image: expected dtype uint8, got {img.dtype}")
+    return np.ascontiguousarray(img)
 
 
 class ArucoPoseEstimator:
@@ -57,17 +118,19 @@ class ArucoPoseEstimator:
         self._obj_pts = marker_object_points(self.marker_length_m)
 
     def detect(self, image: np.ndarray, K: np.ndarray, dist_coeffs: Optional[np.ndarray] = None) -> list[MarkerPose]:
-        """Markers in ``image`` (H, W) grey or (H, W, 3) BGR uint8 with intrinsics ``K`` (3, 3)."""
-        img = np.asarray(image)
-        if img.ndim == 3 and img.shape[2] == 3:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        if img.ndim != 2:
-            raise InputShapeError(f"image: expected shape (H, W) or (H, W, 3), got {np.shape(image)}")
+        """Markers in ``image`` (H, W) grey or (H, W, 3) BGR uint8 with intrinsics ``K`` (3, 3)
+        [px] and OpenCV ``dist_coeffs`` (:func:`check_dist_coeffs`; None = no distortion)."""
+        img = check_image(image)
         K = np.asarray(K, float)
         if K.shape != (3, 3):
             raise InputShapeError(f"K: expected shape (3, 3), got {K.shape}")
-        D = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).reshape(-1)
-        corners, ids, _ = self.detector.detectMarkers(img)
+        if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0):
+            raise InputValueError(f"K: expected finite values with fx, fy > 0, got {K.tolist()}")
+        D = check_dist_coeffs(dist_coeffs)
+        with _opencv("ArUco detection"):
+            if img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            corners, ids, _ = self.detector.detectMarkers(img)
         out = []
         if ids is None:
             return out
@@ -75,10 +138,11 @@ class ArucoPoseEstimator:
             if self.marker_id is not None and int(i) != self.marker_id:
                 continue
             c = c.reshape(4, 2).astype(np.float64)
-            ok, rvec, tvec = cv2.solvePnP(self._obj_pts, c, K, D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-            if not ok:
-                continue
-            proj, _ = cv2.projectPoints(self._obj_pts, rvec, tvec, K, D)
+            with _opencv(f"marker {int(i)} pose"):
+                ok, rvec, tvec = cv2.solvePnP(self._obj_pts, c, K, D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                if not ok:
+                    continue
+                proj, _ = cv2.projectPoints(self._obj_pts, rvec, tvec, K, D)
             err = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - c) ** 2, axis=1))))
             T = np.eye(4)
             T[:3, :3] = cv2.Rodrigues(rvec)[0]

@@ -19,7 +19,12 @@ Inputs (all topics are parameters):
   the camera optical frame; ``aruco``: sensor_msgs/Image on ``image_topic`` + CameraInfo on
   ``camera_info_topic``, ArUco marker ``aruco_marker_id`` of ``aruco_dictionary`` with side
   ``aruco_marker_length_m`` (:class:`mocap_nodes.core.aruco.ArucoPoseEstimator`), the object
-  centre at ``marker_to_object_m`` in the marker frame.
+  centre at ``marker_to_object_m`` in the marker frame. A CameraInfo whose distortion OpenCV's
+  pinhole model cannot represent (:func:`mocap_nodes.core.aruco.pinhole_dist_coeffs`: a model
+  other than plumb_bob / rational_polynomial with a non-zero D, or a D length OpenCV does not
+  accept) is ignored, and an image whose size differs from the CameraInfo's is skipped (both
+  counted ``bad_camera_info``, warned); images before any CameraInfo are counted
+  ``no_camera_info``, a malformed image or one OpenCV rejects ``bad_input``.
 * the body-only CoM (geometry_msgs/PointStamped, world, ``com_topic``, default ``com``) and
   base of support (geometry_msgs/PolygonStamped, world x, y, ``support_polygon_topic``,
   default ``base_of_support``) of the physics stage. A relative name is resolved per person
@@ -72,11 +77,12 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import String
 
 from mocap_nodes.core.errors import MocapError, ParameterError
+from mocap_nodes.core.keypoints.image import SUPPORTED_ENCODINGS, decode_raw
 from mocap_nodes.core.mass import MassEstimate, MassEstimator, MassFrame, MassParams
 from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, UrdfHandKinematics, palm_points
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
-from mocap_nodes.ros_io.mass import estimate_to_msgs, mass_topics
+from mocap_nodes.ros_io.mass import MAX_MASS_KG, estimate_to_msgs, mass_topics
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 
 from .base import MocapNode, run_node
@@ -98,8 +104,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "urdf_topic": ("urdf", "hand_source physics: std_msgs/String per-person URDF (transient local); "
                            "relative = <bodies_prefix>/<id>/<name>"),
     "object_pose_topic": ("/mocap/object_pose", "pose: geometry_msgs/PoseStamped of the object"),
-    "image_topic": ("image_raw", "aruco: sensor_msgs/Image (mono8 / bgr8 / rgb8)"),
-    "camera_info_topic": ("camera_info", "aruco: sensor_msgs/CameraInfo (intrinsics, distortion)"),
+    "image_topic": ("image_raw", f"aruco: sensor_msgs/Image ({', '.join(SUPPORTED_ENCODINGS)})"),
+    "camera_info_topic": ("camera_info", "aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / "
+                                         "rational_polynomial, or D all zeros; the image size)"),
     "aruco_dictionary": ("DICT_4X4_50", "aruco: cv2.aruco predefined dictionary name"),
     "aruco_marker_id": (-1, "aruco: marker id on the object; -1 = any"),
     "aruco_marker_length_m": (0.08, "aruco: marker side length [m]"),
@@ -151,7 +158,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "kin_unimanual_median_kg": (0.8, "kinematic prior: median mass of one-hand holds [kg]"),
     "kin_bimanual_median_kg": (4.0, "kinematic prior: median mass of two-hand holds [kg]"),
     "kin_log_sigma": (1.0, "kinematic prior: log-normal sigma"),
-    "max_mass_kg": (40.0, "upper end of the mass prior [kg]"),
+    "max_mass_kg": (40.0, f"upper end of the mass prior [kg] (<= {MAX_MASS_KG:g}, the estimate wire format's bound)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }
@@ -180,7 +187,7 @@ class MassCueNode(MocapNode):
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
                                                  "grasps", "releases", "hands_from_physics",
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
-                                                 "dropped_wait"), **kwargs)
+                                                 "dropped_wait", "no_camera_info"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -210,6 +217,9 @@ class MassCueNode(MocapNode):
         self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames")
         if not float(self.p("body_wait_s")) >= 0.0:
             raise ParameterError(f"parameter body_wait_s: expected >= 0, got {self.p('body_wait_s')}")
+        if not 0.0 < float(self.p("max_mass_kg")) <= MAX_MASS_KG:
+            raise ParameterError(f"parameter max_mass_kg: expected 0 < m <= {MAX_MASS_KG} kg (the estimate wire "
+                                 f"format's bound), got {self.p('max_mass_kg')}")
         half = np.asarray(self.p("object_half_extents_m"), float)
         if half.shape != (3,) or not np.all(half > 0):
             raise ParameterError(f"parameter object_half_extents_m: expected 3 positive numbers, got {half.tolist()}")
@@ -435,30 +445,40 @@ class MassCueNode(MocapNode):
                    self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
-        """The base class keeps the intrinsics; the distortion of an accepted message is kept too."""
+        """The base class keeps the intrinsics; the OpenCV distortion of an accepted message is
+        kept too. A distortion OpenCV's pinhole model cannot represent: the message is ignored
+        (counted ``bad_camera_info``, warned)."""
+        from mocap_nodes.core.aruco import pinhole_dist_coeffs
+        try:
+            D = pinhole_dist_coeffs(msg.distortion_model, msg.d)
+        except MocapError as exc:
+            self.count("bad_camera_info")
+            self.warn(f"ignoring camera_info: {exc}")
+            return
         before = self.intrinsics
         super().on_camera_info(msg)
         if self.intrinsics is not before:
-            self._D = np.asarray(msg.d, float) if len(msg.d) else None
+            self._D = D
 
     def _on_image(self, msg: Image) -> None:
         intr = self.intrinsics
         if intr is None:
-            self.warn("aruco: no camera_info yet; image skipped")
+            self.count("no_camera_info")
+            self.warn("aruco: no valid camera_info yet; image skipped")
             return
-        try:
-            ch = {"mono8": 1, "bgr8": 3, "rgb8": 3}.get(msg.encoding)
-            if ch is None:
-                raise MocapError(f"image encoding: expected mono8 / bgr8 / rgb8, got {msg.encoding!r}")
-            img = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)[:, :msg.width * ch]
-            img = img.reshape(msg.height, msg.width, ch) if ch == 3 else img
-            if msg.encoding == "rgb8":
-                img = img[..., ::-1]
-            T = self.aruco.object_pose(np.ascontiguousarray(img), intr.K, self._D)
-        except (MocapError, ValueError) as exc:
-            self.count("bad_input")
-            self.warn(f"aruco: image dropped ({exc})")
+        self.guarded("an image (aruco)", self._detect_object, msg, intr, self._D)
+
+    def _detect_object(self, msg: Image, intr, D: Optional[np.ndarray]) -> None:
+        """Keep the object pose seen in one image with the camera's ``intr`` and distortion ``D``;
+        an image of another size than ``intr`` is skipped (counted ``bad_camera_info``), a malformed
+        one raises MocapError (:meth:`guarded`)."""
+        rgb = decode_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, msg.is_bigendian)
+        if (intr.width, intr.height) != (msg.width, msg.height):
+            self.count("bad_camera_info")
+            self.warn(f"aruco: camera_info size {intr.width}x{intr.height} differs from the image "
+                      f"{msg.width}x{msg.height}: image skipped")
             return
+        T = self.aruco.object_pose(rgb[..., ::-1], intr.K, D)
         if T is None:
             self.count("aruco_misses")
             return
@@ -549,6 +569,9 @@ class MassCueNode(MocapNode):
             level, message = DiagnosticStatus.WARN, f"{c['bad_input']} bad inputs, {c['errors']} errors: {self.last_error}"
         elif c["no_body"]:
             level, message = DiagnosticStatus.WARN, "object carried without CoM / support polygon input"
+        elif c["bad_camera_info"]:
+            level, message = DiagnosticStatus.WARN, (f"{c['bad_camera_info']} camera_info messages or image sizes "
+                                                     "unusable for ArUco")
         e = self.last_estimate
         values = {"holding_left": str(bool(self.last_hands[0])), "holding_right": str(bool(self.last_hands[1])),
                   "carried": str(self.estimator.holding),

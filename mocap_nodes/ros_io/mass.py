@@ -27,7 +27,10 @@ person          UINT32  the holder's REP-155 id, base-26 coded (``core.ids.encod
                         0xFFFFFFFF = unknown
 =============== ======= =====================================================================
 
-Nothing is published while no object is carried.
+Nothing is published while no object is carried. :func:`estimate_from_msg` accepts exactly
+these datatypes and finite floats, ``0 < mass_kg <=`` :data:`MAX_MASS_KG`, a ``mass_class``
+0..2, ``hands`` 0..3, ``cues`` 0..15 and a valid ``person``; anything else raises
+:class:`InputValueError` (a malformed estimate is dropped, never half-used).
 """
 from __future__ import annotations
 
@@ -38,7 +41,7 @@ from geometry_msgs.msg import InertiaStamped
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from ..core.errors import InputShapeError
+from ..core.errors import InputShapeError, InputValueError
 from ..core.ids import decode_id, encode_id
 from ..core.mass import MASS_CLASSES, MassEstimate
 from .joint_state import ns_to_stamp, stamp_to_ns
@@ -54,6 +57,9 @@ ESTIMATE_DTYPE = np.dtype({
 })
 NO_PERSON = 0xFFFFFFFF  #: ``person`` of an estimate whose holder is unknown
 CUE_BITS = {"static_balance": 1, "grf_load": 2, "kinematic": 4, "dynamic_balance": 8}
+#: largest ``mass_kg`` [kg] an estimate may carry: a hand-held object (the estimator's grid ends
+#: at its ``max_mass_kg``, 40 kg by default, which mass_cue_node keeps <= this)
+MAX_MASS_KG = 100.0
 
 
 def mass_topics(prefix: str, object_name: str) -> tuple[str, str]:
@@ -94,14 +100,25 @@ def estimate_from_msg(msg: PointCloud2) -> dict:
     arr = pointcloud2_to_array(msg, required=ESTIMATE_FIELDS).reshape(-1)
     if arr.shape != (1,):
         raise InputShapeError(f"mass estimate cloud: expected 1 point, got {arr.shape[0]}")
+    wrong = [f"{k} {arr.dtype[k].name.upper()} (expected {ESTIMATE_DTYPE[k].name.upper()})"
+             for k in ESTIMATE_FIELDS if arr.dtype[k].name != ESTIMATE_DTYPE[k].name]
+    if wrong:
+        raise InputValueError(f"mass estimate cloud: wrong field datatypes: {', '.join(wrong)}")
     r = arr[0]
     out = {k: float(r[k]) for k in ESTIMATE_FIELDS[:10]}
-    cls = int(r["mass_class"])
-    if cls >= len(MASS_CLASSES):
-        raise InputShapeError(f"mass_class: expected 0..{len(MASS_CLASSES) - 1}, got {cls}")
+    bad = [k for k, v in out.items() if not math.isfinite(v)]
+    if bad:
+        raise InputValueError(f"mass estimate: expected finite values, got {', '.join(f'{k} {out[k]}' for k in bad)}")
+    if not 0.0 < out["mass_kg"] <= MAX_MASS_KG:
+        raise InputValueError(f"mass_kg: expected 0 < m <= {MAX_MASS_KG} kg, got {out['mass_kg']}")
+    cls, hands, cues = int(r["mass_class"]), int(r["hands"]), int(r["cues"])
+    for name, v, hi in (("mass_class", cls, len(MASS_CLASSES) - 1), ("hands", hands, 3),
+                        ("cues", cues, sum(CUE_BITS.values()))):
+        if v > hi:
+            raise InputValueError(f"{name}: expected 0..{hi}, got {v}")
     out["mass_class"] = MASS_CLASSES[cls]
-    out["hands"] = (bool(r["hands"] & 1), bool(r["hands"] & 2))
-    out["cues"] = tuple(n for n, b in CUE_BITS.items() if int(r["cues"]) & b)
+    out["hands"] = (bool(hands & 1), bool(hands & 2))
+    out["cues"] = tuple(n for n, b in CUE_BITS.items() if cues & b)
     code = int(r["person"])
     out["person"] = "" if code == NO_PERSON else decode_id(code)
     out["stamp_ns"] = stamp_to_ns(msg.header.stamp)
