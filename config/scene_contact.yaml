@@ -11,6 +11,7 @@ scene_contact_node:
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic
     scene_cloud_topic: ""  # scene PointCloud2 topic (depth camera / map); empty = primitives only
+    scene_cloud_qos: "sensor"  # QoS of the scene cloud subscription: sensor = best effort, volatile (matches every publisher: depth cameras, live clouds) | map = reliable, transient local (also receives a latched map published before this node started; needs a reliable, transient-local publisher)
     T_world_cloud: [0.0]  # pose of the scene cloud's frame in the world, 16 numbers row-major; [0.0] = identity
     cloud_viewpoint: [0.0, 0.0, 0.0]  # sensor origin in the cloud frame (orients the normals) [m]
     scene_primitives_json: "[{\"name\": \"floor\", \"type\": \"plane\", \"pos\": [0.0, 0.0, 0.0]}]"  # static primitives: JSON list of {name, type: plane|box, pos, quat_wxyz, size (half extents)}

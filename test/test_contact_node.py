@@ -17,7 +17,7 @@ from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
 from mocap_nodes.nodes.contact_node import PARAMETERS, ContactNode
 from mocap_nodes.ros_io.contacts import (CONTACT_DTYPE, contact_estimate_to_msg, contact_topic,
                                          msg_to_contact_estimate)
-from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg, ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg, ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2, pointcloud2_to_array
 from node_harness import NodeHarness, assert_config_yaml_matches
 
@@ -54,6 +54,18 @@ def test_contact_cloud_round_trip_and_bad_clouds():
         msg_to_contact_estimate(array_to_pointcloud2(arr, msg.header))
     with pytest.raises(InputShapeError):
         msg_to_contact_estimate(array_to_pointcloud2(np.zeros(3, CONTACT_DTYPE), msg.header))
+    # values a consumer would misread: probabilities outside [0, 1] / NaN on a valid estimate,
+    # flags other than 0 / 1; an invalid estimate's probabilities are not used
+    good = pointcloud2_to_array(msg)
+    for field, value in (("probability", np.nan), ("probability", -5.0), ("probability", np.inf),
+                         ("stationary_probability", 1.5), ("contact", 7), ("valid", 2)):
+        arr = good.copy()
+        arr[field][1] = value
+        with pytest.raises(InputValueError, match=field):
+            msg_to_contact_estimate(array_to_pointcloud2(arr, msg.header))
+    arr = good.copy()
+    arr["valid"], arr["probability"] = 0, np.nan
+    assert not msg_to_contact_estimate(array_to_pointcloud2(arr, msg.header)).valid
     with pytest.raises(InputShapeError):
         contact_estimate_to_msg(ContactEstimate(0, PID, np.zeros(3), np.zeros(3, bool), 0.5, False, True))
     with pytest.raises(InputValueError):
@@ -181,3 +193,66 @@ def test_node_geometric_mode_and_configuration_errors(ros_context, tmp_path):
         assert not got.valid                       # reference heights need 10 frames
     finally:
         h.close()
+
+
+def _frame_with_bad_second_person(stamp_ns, good, other, field="confidence", value=1.01):
+    """Keypoint cloud of two persons, one landmark of the second (``other``) made bad on the
+    wire (``keypoint_frame_to_msg`` validates, so the array is edited after encoding)."""
+    arr = keypoint_frame_to_array(KeypointFrame(int(stamp_ns), "cam_optical", [good, other]))
+    arr[field][33 + 5] = value
+    return array_to_pointcloud2(arr, Header(stamp=ns_to_stamp(int(stamp_ns)), frame_id="cam_optical"),
+                                is_dense=False)
+
+
+@pytest.mark.parametrize("estimator", ["learned", "geometric"])
+def test_node_one_bad_person_is_skipped_others_published(ros_context, tmp_path, estimator):
+    """D8: a frame whose second person has a confidence of 1.01 (or NaN) still gives the first
+    person's estimate; the bad person is skipped and counted (bad_person), not the frame."""
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), estimator=estimator)
+    try:
+        h.camera_info()
+        rng = np.random.default_rng(5)
+        for k, value in enumerate([1.01, np.nan, -0.1]):
+            h.pub_kp.publish(_frame_with_bad_second_person(T0 + k * DT, _person(rng, k, xyz=True),
+                                                           _person(rng, k, "fghij", xyz=True), value=value))
+            assert h.spin_until(lambda: len(h.out) == k + 1), f"good person's output lost in frame {k}"
+        assert [stamp_to_ns(m.header.stamp) for m in h.out] == [T0, T0 + DT, T0 + 2 * DT]
+        c = h.node.counters
+        assert c["bad_person"] == 3 and c["bad_input"] == 0 and c["errors"] == 0
+        assert c["processed"] == 3 and c["persons_out"] == 3
+        assert "fghij" not in h.node._pubs
+        # the person is not blacklisted: a good frame of it is published
+        h.send(T0 + 3 * DT, [_person(rng, 3, xyz=True), _person(rng, 3, "fghij", xyz=True)])
+        assert h.spin_until(lambda: h.node.counters["persons_out"] == 5)
+        assert set(h.node._pubs) == {PID, "fghij"}
+        status = h.node.diagnostics_status()
+        assert {kv.key: kv.value for kv in status.values}["bad_person"] == "3"
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("estimator", ["learned", "geometric"])
+@pytest.mark.parametrize("bad", [
+    {"person_timeout_s": -1.0}, {"person_timeout_s": 0.0}, {"max_gap_s": 0.0}, {"max_gap_s": float("inf")},
+    {"diagnostics_period": -1.0}, {"log_throttle_sec": float("nan")},
+    {"contact_threshold": 1.5}, {"stationary_threshold": 0.0}, {"num_threads": 0},
+    {"velocity_threshold_mps": -0.05}, {"height_margin_m": 0.0}, {"root_speed_threshold_mps": float("nan")},
+    {"reference_frames": 0}, {"velocity_window": -1},
+    {"camera_position_world_m": [0.0, 1.0]}, {"camera_quaternion_world_xyzw": [0.0, 0.0, 0.0, 0.0]},
+    {"output_prefix": "/bad prefix!"}, {"output_prefix": "/humans//bodies"}, {"output_prefix": "1abc"},
+    {"output_prefix": "/x/{nope}"},
+])
+def test_node_rejects_every_bad_numeric_parameter_and_output_prefix(ros_context, tmp_path, estimator, bad):
+    """Every numeric parameter is checked at configure time whichever estimator is used, and
+    an output_prefix that gives invalid topic names is a ParameterError at start-up (not an
+    InvalidTopicNameException for each new person)."""
+    params = {"estimator": estimator, "model_path": str(_model(tmp_path)), **bad}
+    with pytest.raises(ParameterError, match=f"{next(iter(bad))}\\b"):
+        ContactNode(context=ros_context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+def test_node_accepts_valid_output_prefixes(ros_context, tmp_path):
+    for prefix in ("/humans/bodies", "/humans/bodies/", "humans", "~/contacts", ""):
+        n = ContactNode(context=ros_context, parameter_overrides=[
+            Parameter("model_path", value=str(_model(tmp_path))), Parameter("output_prefix", value=prefix)])
+        n.destroy_node()

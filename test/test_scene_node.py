@@ -3,20 +3,25 @@ map, body contacts, summary, corrected pose, correction out with the input stamp
 scene wire formats, and config YAML == declared parameters."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
+import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
+from std_msgs.msg import Header
 
 from bench.monocular import CameraRig, MonocularErrorModel, kinematic_record
 from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.scene import BodySurface, DenseContactEstimator, SceneGeometry, ScenePrimitive
+from mocap_nodes.core.types import KeypointFrame
 from mocap_nodes.nodes.scene_contact_node import NODE_NAME, PARAMETERS, SceneContactNode
 from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
-from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg
+from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg, ns_to_stamp
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2
 from mocap_nodes.ros_io.scene import (LINK_NAMES, REGION_NAMES, SCENE_MAP_DTYPE, body_contacts_msg,
                                       correction_msg, msg_to_body_contacts, msg_to_correction,
@@ -161,6 +166,83 @@ def test_node_outputs_with_cloud_scene(ros_context, sequence):
 def test_node_rejects_bad_parameters(ros_context, sequence):
     _, cam, _, _ = sequence
     for bad in ({"T_world_cloud": [1.0, 2.0]}, {"scene_primitives_json": "[{"}, {"window": 0},
-                {"map_min_probability": 1.5}):
+                {"map_min_probability": 1.5}, {"scene_cloud_qos": "reliable"}, {"scene_cloud_qos": ""},
+                {"bodies_prefix": "/bad prefix!"}, {"bodies_prefix": "/a//b"}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **bad)
+
+
+def test_node_one_bad_person_is_skipped_others_published(ros_context, sequence):
+    """D8: the second person of a frame with one landmark confidence of 1.01 (or NaN) is skipped
+    and counted (bad_person); the first person's outputs and the frame are not lost."""
+    _, cam, frames, stamps = sequence
+    h = Harness(ros_context, cam)
+    try:
+        assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
+        h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
+        assert h.spin_until(lambda: h.node.intrinsics is not None, 10)
+        n = 6
+        for k in range(n):
+            other = copy.deepcopy(frames[k].persons[0])
+            other.person_id = "fghij"
+            arr = keypoint_frame_to_array(KeypointFrame(int(stamps[k]), "camera_optical",
+                                                        [frames[k].persons[0], other]))
+            arr["confidence"][33 + 7] = 1.01 if k % 2 else np.nan
+            h.kp_pub.publish(array_to_pointcloud2(arr, Header(stamp=ns_to_stamp(int(stamps[k])),
+                                                              frame_id="camera_optical"), is_dense=False))
+            assert h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 10)
+        assert h.spin_until(lambda: len(h.got["corr"]) == h.node.counters["processed"], 10)
+        c = h.node.counters
+        assert c["processed"] >= 1 and c["bad_person"] == c["processed"]
+        assert c["bad_input"] == 0 and c["errors"] == 0
+        assert len(h.got["js"]) == len(h.got["root"]) == len(h.got["summary"]) == c["processed"]
+        assert set(h.node._persons) == {PID}
+    finally:
+        h.close()
+
+
+def test_node_scene_cloud_and_camera_info_from_best_effort_publishers(ros_context, sequence):
+    """Depth cameras and camera drivers publish best effort: with the default scene_cloud_qos
+    "sensor" both the cloud and camera_info arrive (a reliable subscription would never match)."""
+    _, cam, _, stamps = sequence
+    h = Harness(ros_context, cam)
+    try:
+        be = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+        cloud_pub = h.peer.create_publisher(PointCloud2, "/scene/points", be)
+        ci_pub = h.peer.create_publisher(CameraInfo, "/camera/camera_info", be)
+        assert h.spin_until(lambda: h.matched(cloud_pub, ci_pub), 10), "best-effort publishers never matched"
+        cloud = array_to_pointcloud2(_floor_cloud(2000))
+        info = camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical")
+
+        def sent():
+            cloud_pub.publish(cloud)
+            ci_pub.publish(info)
+            return h.node.counters["scene_updates"] >= 1 and h.node.intrinsics is not None
+        assert h.spin_until(sent, 10)
+        assert h.node.counters["scene_bad"] == 0 and h.node.counters["scene_cloud_incompatible_publishers"] == 0
+    finally:
+        h.close()
+
+
+def test_node_scene_cloud_qos_map_receives_a_latched_map(ros_context, sequence):
+    """scene_cloud_qos "map": a reliable, transient-local publisher that published its map
+    before the node started is received (once, no re-publishing)."""
+    _, cam, _, _ = sequence
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    mapper = rclpy.create_node("scene_test_mapper", context=ros_context)
+    try:
+        map_pub = mapper.create_publisher(PointCloud2, "/scene/points", latched)
+        map_pub.publish(array_to_pointcloud2(_floor_cloud(2000)))
+        h = Harness(ros_context, cam, scene_cloud_qos="map")
+        try:
+            assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10), "latched map not received"
+            assert h.node.counters["scene_updates"] == 1 and h.node.scene.cloud_world is not None
+            # a best-effort publisher cannot match "map": counted and warned, not silent
+            h.peer.create_publisher(PointCloud2, "/scene/points",
+                                    QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            assert h.spin_until(lambda: h.node.counters["scene_cloud_incompatible_publishers"] >= 1, 10)
+        finally:
+            h.close()
+    finally:
+        mapper.destroy_node()

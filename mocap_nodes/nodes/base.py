@@ -19,11 +19,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.qos import qos_policy_name_from_kind
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from ..core.errors import MocapError, ParameterError
+from ..core.errors import InputShapeError, InputValueError, MocapError, ParameterError
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 
@@ -67,6 +68,32 @@ class MocapNode(Node):
             v = self.p(name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
                 raise ParameterError(f"parameter {name}: expected > 0, got {v!r}")
+
+    def check_topic_prefix(self, param: str, example_topic: str) -> None:
+        """ParameterError unless ``example_topic`` (a per-person topic built from the prefix
+        parameter ``param``) is a valid ROS topic name once expanded for this node: what
+        ``create_publisher`` would otherwise reject for every new person."""
+        try:
+            validate_full_topic_name(self.resolve_topic_name(example_topic))
+        except Exception as exc:  # noqa: BLE001 - rclpy raises RCLError, InvalidTopicNameException or ValueError
+            raise ParameterError(f"parameter {param}: {self.p(param)!r} does not give valid topic names "
+                                 f"(e.g. {example_topic!r}: {exc})") from exc
+
+    def valid_persons(self, persons: list) -> list:
+        """The persons of a decoded keypoint frame that pass ``PersonKeypoints.validate``; a
+        bad one (wrong sizes, confidence non-finite or outside [0, 1]) is skipped, counted in
+        ``bad_person`` and warned, and the frame's other persons go on (as the physics
+        pipeline does, its ``bad_person`` counter)."""
+        good = []
+        for p in persons:
+            try:
+                p.validate()
+            except (InputShapeError, InputValueError) as exc:
+                self.count("bad_person")
+                self.warn(f"person {p.person_id}: skipped in this frame, bad keypoints ({exc})")
+                continue
+            good.append(p)
+        return good
 
     def count(self, name: str, n: int = 1) -> None:
         with self._counter_lock:

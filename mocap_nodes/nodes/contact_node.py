@@ -70,7 +70,8 @@ class ContactNode(MocapNode):
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "persons_out", "bad_input", "errors",
-                                                 "no_camera_info", "bad_camera_info", "unplaceable"), **kwargs)
+                                                 "no_camera_info", "bad_camera_info", "unplaceable",
+                                                 "bad_person"), **kwargs)
         self.estimator = None
         self.mode = ""
         self.active = False
@@ -87,7 +88,9 @@ class ContactNode(MocapNode):
         est = str(self.p("estimator"))
         if est not in ("auto", "learned", "geometric"):
             raise ParameterError(f"parameter estimator: expected auto | learned | geometric, got {est!r}")
-        self.positive("diagnostics_period", "log_throttle_sec", "person_timeout_s", "max_gap_s")
+        self._check_numbers()
+        self.T_world_cam = self._camera_pose()
+        self.check_topic_prefix("output_prefix", contact_topic(str(self.p("output_prefix")), "abcde"))
         if est in ("auto", "learned"):
             try:
                 self.estimator = LearnedContactEstimator(
@@ -104,18 +107,34 @@ class ContactNode(MocapNode):
                                int(self.p("velocity_window")))
             self.estimator = GeometricContactEstimator(rule, max_gap_s=float(self.p("max_gap_s")))
             self.mode = "geometric"
-            self.T_world_cam = self._camera_pose()
         self.get_logger().info(f"configured: {self.mode} contact estimator")
+
+    def _check_numbers(self) -> None:
+        """Every numeric parameter, whichever estimator is used (ParameterError)."""
+        for name in ("diagnostics_period", "log_throttle_sec", "person_timeout_s", "max_gap_s",
+                     "velocity_threshold_mps", "height_margin_m", "root_speed_threshold_mps"):
+            v = self.p(name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"parameter {name}: expected a finite number > 0, got {v!r}")
+        for name in ("contact_threshold", "stationary_threshold"):
+            v = self.p(name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v < 1.0:
+                raise ParameterError(f"parameter {name}: expected in (0, 1), got {v!r}")
+        for name in ("num_threads", "reference_frames", "velocity_window"):
+            v = self.p(name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ParameterError(f"parameter {name}: expected an integer >= 1, got {v!r}")
 
     def _camera_pose(self) -> np.ndarray:
         import transforms3d
         p = np.asarray(self.p("camera_position_world_m"), float)
         qxyzw = np.asarray(self.p("camera_quaternion_world_xyzw"), float)
         if p.shape != (3,) or qxyzw.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(qxyzw))):
-            raise ParameterError(f"camera pose: expected 3 + 4 finite numbers, got {p.tolist()} / {qxyzw.tolist()}")
+            raise ParameterError(f"parameters camera_position_world_m / camera_quaternion_world_xyzw: expected "
+                                 f"3 + 4 finite numbers, got {p.tolist()} / {qxyzw.tolist()}")
         n = np.linalg.norm(qxyzw)
         if n < 1e-9:
-            raise ParameterError("camera_quaternion_world_xyzw: expected a non-zero quaternion")
+            raise ParameterError("parameter camera_quaternion_world_xyzw: expected a non-zero quaternion")
         T = np.eye(4)
         T[:3, :3] = transforms3d.quaternions.quat2mat(np.r_[qxyzw[3], qxyzw[:3]] / n)
         T[:3, 3] = p
@@ -147,22 +166,21 @@ class ContactNode(MocapNode):
             self.warn("no camera_info received yet: contacts need the intrinsics; frame skipped")
             return
         t0 = time.perf_counter()
-        for p in frame.persons:
-            p.validate()
+        persons = self.valid_persons(frame.persons)
         if self.mode == "learned":
-            estimates = self.estimator.update_frame(frame.stamp_ns, frame.persons, intr)
+            estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
         else:
             estimates = []
-            for p in frame.persons:
+            for p in persons:
                 try:
                     estimates.append(self.estimator.update_from_keypoints(frame.stamp_ns, p, intr,
                                                                           self.T_world_cam))
                 except MocapError as exc:
                     self.count("unplaceable")
                     self.warn(f"person {p.person_id}: cannot place the keypoints in 3D ({exc})")
-        self._lat_ms.append((time.perf_counter() - t0) * 1e3 / max(1, len(frame.persons)))
+        self._lat_ms.append((time.perf_counter() - t0) * 1e3 / max(1, len(persons)))
         now = time.monotonic()
-        by_id = {p.person_id: p for p in frame.persons}
+        by_id = {p.person_id: p for p in persons}
         for est in estimates:
             p = by_id[est.person_id]
             pos = None
@@ -190,8 +208,9 @@ class ContactNode(MocapNode):
         level, message = DiagnosticStatus.OK, f"ok ({self.mode})"
         if self.intrinsics is None:
             level, message = DiagnosticStatus.WARN, "no camera_info: contacts not estimated"
-        if c["bad_input"] or c["errors"]:
-            level, message = DiagnosticStatus.WARN, f"{c['bad_input']} bad frames, {c['errors']} errors: {self.last_error}"
+        if c["bad_input"] or c["errors"] or c["bad_person"]:
+            level, message = DiagnosticStatus.WARN, (f"{c['bad_input']} bad frames, {c['bad_person']} bad persons, "
+                                                     f"{c['errors']} errors: {self.last_error}")
         values = {"estimator": self.mode, "persons": str(len(self._pubs)),
                   "window_resets": str(getattr(self.estimator, "resets", 0)),
                   "latency_ms_per_person": f"{float(np.mean(self._lat_ms)) if self._lat_ms else 0.0:.3f}"}

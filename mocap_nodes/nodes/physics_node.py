@@ -255,6 +255,7 @@ class PhysicsNode(MocapNode):
         elif T != [0.0]:
             raise ParameterError(f"T_world_cam: expected 16 numbers (row-major 4x4) or [0.0], got {len(T)}")
         self.positive("diagnostics_period", "log_throttle_sec", "queue_size")
+        self.check_topic_prefix("bodies_prefix", f"{self.p('bodies_prefix')}/abcde/joint_states")
         self.positive("scene_max_age_s", "scene_contacts_per_link", "scene_scale_tolerance", "scene_scale_frames")
         if not float(self.p("contact_wait_s")) >= 0:
             raise ParameterError(f"contact_wait_s: expected >= 0, got {self.p('contact_wait_s')}")

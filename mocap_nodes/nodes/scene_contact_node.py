@@ -9,6 +9,10 @@ contacts with hysteresis).
 Subscribes: ``keypoints_topic`` (PointCloud2 keypoint wire format), ``camera_info_topic``
 (CameraInfo) and, when ``scene_cloud_topic`` is set, a scene PointCloud2 (depth camera or
 map, any frame: ``T_world_cloud`` gives its pose since tf2 is not available as a wheel).
+QoS: keypoints reliable; camera_info sensor data (best effort: matches reliable and
+best-effort drivers); the scene cloud by ``scene_cloud_qos`` - ``sensor`` (default, best
+effort + volatile: matches every publisher) or ``map`` (reliable + transient local: also gets
+a latched map published before the node started).
 The scene is the cloud plus the ``scene_primitives_json`` primitives (default: the floor).
 Voxel down-sampling, normals and the KD-tree are computed once per scene update (at most
 every ``scene_update_period_s``), never per frame.
@@ -24,7 +28,9 @@ and body scale, the documented feedback for the physics stage), ``/mocap/scene_m
 counters, timings).
 
 Worker thread with a latest-frame slot (older frames are dropped and counted); callbacks only
-decode. Bad input is counted and never fatal.
+decode. Bad input is counted and never fatal; a person with bad keypoints (confidence outside
+[0, 1] or non-finite, wrong sizes) is skipped and counted (``bad_person``) while the other
+persons of the frame are processed.
 """
 from __future__ import annotations
 
@@ -36,7 +42,9 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind,
+                       qos_profile_sensor_data)
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -68,6 +76,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
     "scene_cloud_topic": ("", "scene PointCloud2 topic (depth camera / map); empty = primitives only"),
+    "scene_cloud_qos": ("sensor", "QoS of the scene cloud subscription: sensor = best effort, volatile (matches "
+                                  "every publisher: depth cameras, live clouds) | map = reliable, transient local "
+                                  "(also receives a latched map published before this node started; needs a "
+                                  "reliable, transient-local publisher)"),
     "T_world_cloud": ([0.0], "pose of the scene cloud's frame in the world, 16 numbers row-major; [0.0] = identity"),
     "cloud_viewpoint": ([0.0, 0.0, 0.0], "sensor origin in the cloud frame (orients the normals) [m]"),
     "scene_primitives_json": (FLOOR_JSON, "static primitives: JSON list of {name, type: plane|box, pos, quat_wxyz, size (half extents)}"),
@@ -86,6 +98,13 @@ PARAMETERS: dict[str, tuple[object, str]] = {
 }
 
 _RESULTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: scene cloud subscription QoS by ``scene_cloud_qos``: "sensor" (best effort, volatile) matches
+#: reliable and best-effort publishers alike; "map" (reliable, transient local) also gets the
+#: last cloud a latched (transient-local) publisher sent before this node started
+SCENE_CLOUD_QOS = {
+    "sensor": QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE),
+    "map": QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+}
 
 
 def _transform_param(name: str, values) -> Optional[np.ndarray]:
@@ -126,7 +145,7 @@ class SceneContactNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "fit_invalid", "scene_updates",
-                                                 "scene_bad", "localized_windows"), **kwargs)
+                                                 "scene_bad", "localized_windows", "bad_person"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
         self._persons: dict[str, _Person] = {}
         self._slot = None
@@ -152,6 +171,10 @@ class SceneContactNode(MocapNode):
         if len(vp) != 3:
             raise ParameterError(f"cloud_viewpoint: expected 3 numbers, got {vp}")
         self.primitives = parse_scene(str(self.p("scene_primitives_json")))
+        qos = str(self.p("scene_cloud_qos"))
+        if qos not in SCENE_CLOUD_QOS:
+            raise ParameterError(f"parameter scene_cloud_qos: expected sensor | map, got {qos!r}")
+        self.check_topic_prefix("bodies_prefix", topic(str(self.p("bodies_prefix")), "abcde", "scene_correction"))
         mp = float(self.p("map_min_probability"))
         if not 0.0 <= mp < 1.0:
             raise ParameterError(f"map_min_probability: expected in [0, 1), got {mp}")
@@ -168,13 +191,43 @@ class SceneContactNode(MocapNode):
 
     def activate(self) -> None:
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, _RESULTS)
-        self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info, _RESULTS)
+        # sensor-data QoS (best effort) matches both reliable and best-effort camera_info publishers
+        self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
+                                 qos_profile_sensor_data)
         if str(self.p("scene_cloud_topic")):
-            self.create_subscription(PointCloud2, str(self.p("scene_cloud_topic")), self._on_cloud, _RESULTS)
+            self._subscribe_cloud(str(self.p("scene_cloud_topic")), str(self.p("scene_cloud_qos")))
         self.pub_map = self.create_publisher(PointCloud2, "/mocap/scene_contacts", _RESULTS)
         self.pub_markers = self.create_publisher(MarkerArray, "/mocap/scene_markers", _RESULTS)
         self.start_diagnostics(float(self.p("diagnostics_period")))
         self.start_worker(self._run_worker, "scene_worker")
+
+    def _subscribe_cloud(self, name: str, mode: str) -> None:
+        """The scene cloud subscription with ``SCENE_CLOUD_QOS[mode]``; clouds lost in transport
+        (best effort) are counted in ``scene_cloud_lost_in_transport``, publishers whose QoS
+        cannot match (nothing arrives) in ``scene_cloud_incompatible_publishers``, both warned."""
+        self.count("scene_cloud_lost_in_transport", 0)
+        self.count("scene_cloud_incompatible_publishers", 0)
+
+        def on_lost(info) -> None:
+            self.count("scene_cloud_lost_in_transport", int(info.total_count_change))
+            self.warn(f"{info.total_count} scene clouds lost in transport on {name} so far (best effort; with "
+                      f"Fast DDS: clouds above 512 KiB between processes): give the publisher "
+                      f"FASTRTPS_DEFAULT_PROFILES_FILE=<mocap_nodes share>/config/fastdds_large_data.xml "
+                      f"(docs/bringup.md), or publish reliably + transient local and set scene_cloud_qos: map")
+
+        def on_incompatible(info) -> None:
+            self.count("scene_cloud_incompatible_publishers", int(info.total_count_change))
+            self.warn(f"a publisher on {name} offers QoS incompatible with scene_cloud_qos {mode!r} (policy "
+                      f"{qos_policy_name_from_kind(info.last_policy_kind)}): none of its clouds arrive"
+                      + (" (map needs a reliable, transient-local publisher; use sensor for others)"
+                         if mode == "map" else ""))
+        try:
+            self.create_subscription(PointCloud2, name, self._on_cloud, SCENE_CLOUD_QOS[mode],
+                                     event_callbacks=SubscriptionEventCallbacks(
+                                         message_lost=on_lost, incompatible_qos=on_incompatible))
+        except UnsupportedEventTypeError:
+            self.get_logger().info(f"this RMW does not report lost messages: {name} losses are not counted")
+            self.create_subscription(PointCloud2, name, self._on_cloud, SCENE_CLOUD_QOS[mode])
 
     # -- callbacks (decode only) ------------------------------------------------------------
     def _on_keypoints(self, msg: PointCloud2) -> None:
@@ -237,8 +290,7 @@ class SceneContactNode(MocapNode):
         now = time.monotonic()
         maps = []
         world = str(self.p("world_frame"))
-        for kp in frame.persons:
-            kp.validate()
+        for kp in self.valid_persons(frame.persons):
             p = self._persons.get(kp.person_id)
             if p is None:
                 p = self._persons[kp.person_id] = _Person(self, kp.person_id)
@@ -295,7 +347,7 @@ class SceneContactNode(MocapNode):
         v["processing_ms_p50"] = f"{np.nanmedian(ms):.2f}"
         if self.intrinsics is None:
             return DiagnosticStatus.WARN, "no camera_info", v
-        if self.counters["errors"] or self.counters["bad_input"]:
+        if self.counters["errors"] or self.counters["bad_input"] or self.counters["bad_person"]:
             return DiagnosticStatus.WARN, self.last_error or "bad input", v
         return DiagnosticStatus.OK, "ok", v
 

@@ -77,13 +77,24 @@ def contact_estimate_to_msg(est: ContactEstimate, frame_id: str = "",
 
 
 def msg_to_contact_estimate(msg: PointCloud2, person_id: str = "") -> ContactEstimate:
-    """Parse a foot-contact cloud (points in any order, each index 0..3 once)."""
+    """Parse a foot-contact cloud (points in any order, each index 0..3 once). Raises
+    InputShapeError / InputValueError for another shape, flags other than 0 / 1, or (when
+    ``valid``) probabilities outside [0, 1] or NaN."""
     arr = pointcloud2_to_array(msg, required=CONTACT_FIELDS)
     if arr.ndim != 1 or len(arr) != 4:
         raise InputShapeError(f"foot-contact cloud: expected 1x4 points, got {msg.height}x{msg.width}")
     arr = arr[np.argsort(arr["point"], kind="stable")]
     if not np.array_equal(arr["point"], np.arange(4)):
         raise InputValueError(f"foot-contact cloud: expected points 0..3 once each, got {sorted(arr['point'].tolist())}")
+    for name in ("contact", "stationary", "valid"):
+        flags = arr[name].astype(float)
+        if not np.all((flags == 0) | (flags == 1)):
+            raise InputValueError(f"foot-contact cloud: {name} must be 0 or 1, got {flags.tolist()}")
+    if bool(arr["valid"][0]):
+        for name in ("probability", "stationary_probability"):
+            p = arr[name].astype(float)
+            if not np.all((p >= 0.0) & (p <= 1.0)):  # NaN fails too
+                raise InputValueError(f"foot-contact cloud: {name} must be within [0, 1], got {p.tolist()}")
     pos = np.stack([arr["x"], arr["y"], arr["z"]], 1).astype(float)
     return ContactEstimate(
         stamp_ns=stamp_to_ns(msg.header.stamp), person_id=person_id,
