@@ -288,6 +288,26 @@ def test_implausible_scene_scale_is_rejected_and_frames_go_on(ros_context, scene
         h.close()
 
 
+def test_a_person_with_incomplete_landmarks_is_left_out_not_the_frame(ros_context, scene):
+    from mocap_nodes.core.types import KeypointFrame
+    from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2, pointcloud2_to_array
+    body, cam, frames, stamps = scene
+    other = KeypointFrame(frames[0].stamp_ns, frames[0].frame_id, [frames[0].persons[0]])
+    other.persons[0] = type(other.persons[0])(**{**vars(frames[0].persons[0]), "person_id": "vwxyz"})
+    both = KeypointFrame(frames[0].stamp_ns, frames[0].frame_id, list(frames[0].persons) + other.persons)
+    msg = keypoint_frame_to_msg(both)
+    arr = pointcloud2_to_array(msg)[:-1]                   # vwxyz loses its last landmark
+    h = Harness(ros_context, cam)
+    try:
+        h.node.intrinsics = cam.intrinsics
+        h.node._on_keypoints(array_to_pointcloud2(arr, msg.header))
+        assert h.node.counters["bad_person"] == 1 and h.node.counters["bad_input"] == 0
+        assert h.spin_until(lambda: h.node.counters["processed"] >= 1, 10.0)
+        assert set(h.node._io) == {PID}                     # the complete person was processed
+    finally:
+        h.close()
+
+
 def test_forgotten_persons_release_their_topics(ros_context, scene):
     # the keypoint node gives every re-detection a new id: persons the pipeline forgot
     # (unseen for forget_after_s) must not keep their publishers, subscriptions and bodies

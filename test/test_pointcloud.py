@@ -129,3 +129,19 @@ def test_incomplete_person_rejected():
     bad = array_to_pointcloud2(arr, msg.header)
     with pytest.raises(InputValueError, match="landmarks 0..32"):
         msg_to_keypoint_frame(bad)
+
+
+def test_incomplete_person_left_out_when_asked():
+    # with on_bad_person, a person with a missing / duplicated landmark or an invalid id code
+    # is reported and left out; the other persons of the message are kept
+    msg = keypoint_frame_to_msg(KeypointFrame(0, "c", [_person("abcde", 2), _person("fghij", 3), _person("klmno", 4)]))
+    arr = pointcloud2_to_array(msg)
+    arr["landmark"][33 + 5] = 4                 # fghij: landmark 4 twice, 5 missing
+    arr["person"][66:] = 26 ** 5 + 7            # klmno's code -> outside the id space
+    bad = array_to_pointcloud2(arr, msg.header)
+    reported = []
+    frame = msg_to_keypoint_frame(bad, on_bad_person=lambda code, exc: reported.append((code, type(exc))))
+    assert [p.person_id for p in frame.persons] == ["abcde"]
+    assert reported == [(encode_id("fghij"), InputValueError), (26 ** 5 + 7, InputValueError)]
+    with pytest.raises(InputValueError):
+        msg_to_keypoint_frame(bad)

@@ -27,6 +27,7 @@ from std_msgs.msg import Header
 from ..core.errors import InputShapeError, InputValueError, MocapError, ParameterError
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
+from ..ros_io.keypoints import msg_to_keypoint_frame
 
 
 class MocapNode(Node):
@@ -78,6 +79,15 @@ class MocapNode(Node):
         except Exception as exc:  # noqa: BLE001 - rclpy raises RCLError, InvalidTopicNameException or ValueError
             raise ParameterError(f"parameter {param}: {self.p(param)!r} does not give valid topic names "
                                  f"(e.g. {example_topic!r}: {exc})") from exc
+
+    def decode_keypoints(self, msg):
+        """The keypoint frame of a keypoint cloud (``ros_io.keypoints``; raises MocapError for
+        a malformed message); a person in it with incomplete landmarks or an invalid id is
+        left out, counted in ``bad_person`` and warned, and the others go on."""
+        def skip(code: int, exc: Exception) -> None:
+            self.count("bad_person")
+            self.warn(f"person code {code}: left out of a keypoint message ({exc})")
+        return msg_to_keypoint_frame(msg, on_bad_person=skip)
 
     def valid_persons(self, persons: list) -> list:
         """The persons of a decoded keypoint frame that pass ``PersonKeypoints.validate``; a

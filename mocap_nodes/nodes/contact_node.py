@@ -33,7 +33,7 @@ from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, ContactRule, Geometric
                                        LearnedContactEstimator)
 from mocap_nodes.core.errors import MocapError, ModelNotFoundError, ParameterError
 from mocap_nodes.ros_io.contacts import contact_estimate_to_msg, contact_topic
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 
 from .base import MocapNode, run_node
 
@@ -159,7 +159,7 @@ class ContactNode(MocapNode):
         self.guarded("a keypoint frame", self._process, msg)
 
     def _process(self, msg: PointCloud2) -> None:
-        frame = msg_to_keypoint_frame(msg)
+        frame = self.decode_keypoints(msg)
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")

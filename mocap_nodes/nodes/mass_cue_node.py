@@ -81,7 +81,7 @@ from mocap_nodes.core.keypoints.image import SUPPORTED_ENCODINGS, decode_raw
 from mocap_nodes.core.mass import MassEstimate, MassEstimator, MassFrame, MassParams
 from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, UrdfHandKinematics, palm_points
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import MAX_MASS_KG, estimate_to_msgs, mass_topics
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 
@@ -187,7 +187,7 @@ class MassCueNode(MocapNode):
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
                                                  "grasps", "releases", "hands_from_physics",
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
-                                                 "dropped_wait", "no_camera_info"), **kwargs)
+                                                 "dropped_wait", "no_camera_info", "bad_person"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -487,7 +487,7 @@ class MassCueNode(MocapNode):
 
     def _process(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()
-        frame = msg_to_keypoint_frame(msg)
+        frame = self.decode_keypoints(msg)
         stamp = frame.stamp_ns
         pid = str(self.p("person_id"))
         persons = [p for p in frame.persons if p.person_id == (pid or self._followed)] or \

@@ -75,7 +75,7 @@ from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
 from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
                                         root_transform_msg, scene_contacts_from_cloud)
@@ -229,7 +229,7 @@ class PhysicsNode(MocapNode):
                                                  "no_camera_info", "contacts_received", "contacts_paired",
                                                  "contacts_bad", "fallback_frames", "scene_received",
                                                  "scene_bad", "scene_used", "scene_stale", "held_objects_received",
-                                                 "held_objects_bad", "held_object_frames", "persons_released",
+                                                 "held_objects_bad", "held_object_frames", "persons_released", "bad_person",
                                                  "scene_scale_rejected"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._queue: deque = deque()
@@ -297,7 +297,7 @@ class PhysicsNode(MocapNode):
     # -- callbacks (cheap) -------------------------------------------------------------------
     def _on_keypoints(self, msg: PointCloud2) -> None:
         self.count("received")
-        frame = self.decode(msg_to_keypoint_frame, msg, "keypoint message")
+        frame = self.decode(self.decode_keypoints, msg, "keypoint message")
         if frame is None:
             return
         with self._cv:

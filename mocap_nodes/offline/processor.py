@@ -302,7 +302,8 @@ class OfflineProcessor:
                 tf = time.perf_counter()
                 try:
                     if mode == "keypoints":
-                        frame: KeypointFrame = msg_to_keypoint_frame(msg)
+                        frame: KeypointFrame = msg_to_keypoint_frame(
+                            msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints"))
                     else:
                         rgb = self._decode_image(msg, topics["image_type"])
                         if intr.width and intr.height and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):

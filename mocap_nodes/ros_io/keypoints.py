@@ -24,7 +24,7 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from ..core.errors import InputShapeError, InputValueError
+from ..core.errors import InputShapeError, InputValueError, MocapError
 from ..core.ids import decode_id, encode_id
 from ..core.landmarks import NUM_LANDMARKS
 from ..core.types import KeypointFrame, PersonKeypoints
@@ -66,8 +66,10 @@ def keypoint_frame_to_msg(frame: KeypointFrame, header: Header | None = None) ->
     return array_to_pointcloud2(keypoint_frame_to_array(frame), header, is_dense=False)
 
 
-def msg_to_keypoint_frame(msg: PointCloud2) -> KeypointFrame:
-    """Parse a keypoint cloud back; raises on missing fields or incomplete persons."""
+def msg_to_keypoint_frame(msg: PointCloud2, on_bad_person=None) -> KeypointFrame:
+    """Parse a keypoint cloud back; raises on missing fields or a wrong shape. A person whose
+    landmarks are not 0..32 once each (or whose id code is invalid) raises too, unless
+    ``on_bad_person(code, error)`` is given: then that person is left out and reported."""
     arr = pointcloud2_to_array(msg, required=KEYPOINT_FIELDS)
     if arr.ndim != 1:
         raise InputShapeError(f"keypoint cloud: expected height 1, got {msg.height}")
@@ -76,12 +78,19 @@ def msg_to_keypoint_frame(msg: PointCloud2) -> KeypointFrame:
     for code in codes[np.argsort(first)]:
         rows = arr[arr["person"] == code]
         rows = rows[np.argsort(rows["landmark"], kind="stable")]
-        if len(rows) != NUM_LANDMARKS or not np.array_equal(rows["landmark"], np.arange(NUM_LANDMARKS)):
-            raise InputValueError(f"keypoint cloud: person {code}: expected landmarks 0..32 once each, "
-                                  f"got {sorted(rows['landmark'].tolist())}")
+        try:
+            if len(rows) != NUM_LANDMARKS or not np.array_equal(rows["landmark"], np.arange(NUM_LANDMARKS)):
+                raise InputValueError(f"keypoint cloud: person {code}: expected landmarks 0..32 once each, "
+                                      f"got {sorted(rows['landmark'].tolist())}")
+            person_id = decode_id(int(code))
+        except MocapError as exc:
+            if on_bad_person is None:
+                raise
+            on_bad_person(int(code), exc)
+            continue
         xyz = np.stack([rows["x"], rows["y"], rows["z"]], 1).astype(float)
         persons.append(PersonKeypoints(
-            person_id=decode_id(int(code)),
+            person_id=person_id,
             uv_px=np.stack([rows["u"], rows["v"]], 1).astype(float),
             confidence=rows["confidence"].astype(float),
             xyz_rel_cam_m=np.stack([rows["rx"], rows["ry"], rows["rz"]], 1).astype(float),
