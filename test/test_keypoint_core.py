@@ -267,6 +267,52 @@ def test_person_gets_absolute_xyz_from_root_placement():
     assert BlazePosePipeline._to_person("abcde", res, None).xyz_cam_m is None
 
 
+def test_distorted_camera_pixels_are_published_undistorted_to_K():
+    """With lens distortion in the intrinsics (CameraInfo D), the pixels the landmark model
+    finds in the raw image are published as the pinhole pixels of K (what every later stage
+    projects with), and the root placement sees them so: the exact translation comes back."""
+    import cv2
+    from mocap_nodes.core.keypoints.blazepose import BlazePosePipeline, LandmarkResult
+    rng = np.random.default_rng(1)
+    rel = rng.normal(scale=0.4, size=(39, 3))
+    t = np.array([0.6, -0.3, 3.0])
+    D = (-0.28, 0.09, 0.001, -0.0005, -0.012)          # a wide-angle lens (plumb_bob)
+    intr = CameraIntrinsics(600, 610, 320, 240, 640, 480, D)
+    raw, _ = cv2.projectPoints((rel + t).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), intr.K, np.array(D))
+    raw = raw.reshape(-1, 2)
+    p = rel + t
+    ideal = np.stack([600 * p[:, 0] / p[:, 2] + 320, 610 * p[:, 1] / p[:, 2] + 240], 1)
+    assert np.abs(raw - ideal).max() > 20.0             # the distortion matters at these points
+    res = LandmarkResult(uv=raw, z=np.zeros(39), visibility=np.ones(39), presence=np.ones(39),
+                         pose_score=1.0, world=rel[:33], roi=None)
+    person = BlazePosePipeline._to_person("abcde", res, intr)
+    np.testing.assert_allclose(person.uv_px, ideal[:33], atol=1e-3)
+    np.testing.assert_allclose(person.xyz_cam_m, rel[:33] + t, atol=1e-5)
+    np.testing.assert_array_equal(res.uv, raw)          # tracking keeps the raw pixels
+    # without intrinsics the pixels stay the raw ones
+    np.testing.assert_array_equal(BlazePosePipeline._to_person("abcde", res, None).uv_px, raw[:33])
+
+
+def test_undistort_and_distort_pixels_invert_each_other():
+    from mocap_nodes.core.distortion import distort_pixels, pinhole_dist_coeffs, undistort_pixels
+    from mocap_nodes.core.errors import InputShapeError, InputValueError
+    K = CameraIntrinsics(500, 500, 320, 240, 640, 480).K
+    D = (-0.3, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01)       # rational_polynomial
+    uv = np.array([[5.0, 5.0], [320.0, 240.0], [630.0, 470.0], [np.nan, 1.0]])
+    back = undistort_pixels(distort_pixels(uv, K, D), K, D)
+    np.testing.assert_allclose(back[:3], uv[:3], atol=1e-3)
+    assert np.isnan(back[3, 0])
+    np.testing.assert_allclose(distort_pixels(uv, K, D)[1], [320.0, 240.0], atol=1e-9)  # the centre stays
+    np.testing.assert_array_equal(undistort_pixels(uv[:3], K, ()), uv[:3])
+    assert pinhole_dist_coeffs("equidistant", [0.0] * 4) is None
+    with pytest.raises(InputValueError, match="distortion_model"):
+        pinhole_dist_coeffs("equidistant", [0.1, 0.0, 0.0, 0.0])
+    with pytest.raises(InputShapeError):
+        CameraIntrinsics(500, 500, 320, 240, 640, 480, (0.1, 0.2, 0.3)).validate()
+    with pytest.raises(InputShapeError):
+        undistort_pixels(np.zeros(4), K, D)
+
+
 def test_densify_csr():
     dense = np.array([[[[0, 1.5, 0, 2.0]]], [[[0, 0, 0, 0]]], [[[3.0, 0, 0, 4.0]]]], np.float16)
 

@@ -345,7 +345,7 @@ def test_node_aruco_bad_camera_info_and_images(ros_context):
         assert h.send_until(lambda: c["no_camera_info"] >= 1, image=h.image(T))              # so no intrinsics
         assert h.send_until(lambda: "distortion_model" in node.last_error,
                             h.info(model="equidistant", d=[0.3, 0.1, 0.05, 0.02]))
-        assert node.intrinsics is None and node._D is None
+        assert node.intrinsics is None
         # camera_info of 1280x960 (K doubled) with 640x480 images: depth would come out doubled
         assert h.send_until(lambda: node.intrinsics is not None, h.info(1280, 960, 2.0))
         assert h.send_until(lambda: "differs from the image 640x480" in node.last_error, image=h.image(T))

@@ -145,3 +145,27 @@ def test_incomplete_person_left_out_when_asked():
     assert reported == [(encode_id("fghij"), InputValueError), (26 ** 5 + 7, InputValueError)]
     with pytest.raises(InputValueError):
         msg_to_keypoint_frame(bad)
+
+
+def test_camera_info_round_trip_with_distortion_and_bad_ones():
+    from sensor_msgs.msg import CameraInfo
+    from mocap_nodes.core.errors import InputShapeError
+    from mocap_nodes.core.types import CameraIntrinsics
+    from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics, intrinsics_from_camera_info
+    for D, model in (((), "plumb_bob"), ((-0.2, 0.05, 0.001, 0.0, -0.01), "plumb_bob"),
+                     ((-0.2, 0.05, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0), "rational_polynomial")):
+        intr = CameraIntrinsics(600.0, 610.0, 320.0, 240.0, 640, 480, D)
+        msg = camera_info_from_intrinsics(intr, 5, "cam")
+        assert msg.distortion_model == model
+        back = intrinsics_from_camera_info(msg)
+        assert back.K.tolist() == intr.K.tolist() and back.dist_coeffs == pytest.approx(D)
+    msg = camera_info_from_intrinsics(CameraIntrinsics(600.0, 610.0, 320.0, 240.0, 640, 480), 5, "cam")
+    msg.distortion_model, msg.d = "equidistant", [0.1, 0.0, 0.0, 0.0]   # fisheye: rectify first
+    with pytest.raises(InputValueError, match="distortion_model"):
+        intrinsics_from_camera_info(msg)
+    msg.distortion_model, msg.d = "plumb_bob", [0.1, 0.0, 0.0]
+    with pytest.raises(InputShapeError):
+        intrinsics_from_camera_info(msg)
+    msg.d = [float("nan")] * 5
+    with pytest.raises(InputValueError):
+        intrinsics_from_camera_info(msg)

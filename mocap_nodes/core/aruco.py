@@ -10,25 +10,20 @@ placement on the object), so ``T_cam_object = T_cam_marker @ T_marker_object``.
 
 Inputs are validated (image, K, distortion: :class:`InputShapeError` / :class:`InputValueError`)
 and an error OpenCV still raises (``cv2.error``) becomes an :class:`InputValueError` with its
-message, so a caller catches :class:`MocapError` alone. :func:`pinhole_dist_coeffs` maps a
+message, so a caller catches :class:`MocapError` alone. :func:`~mocap_nodes.core.distortion.pinhole_dist_coeffs` maps a
 CameraInfo-style (distortion model, D) to OpenCV's distortion vector.
 """
 from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Optional
 
 import cv2
 import numpy as np
 
+from .distortion import DIST_COEFF_LENGTHS, PINHOLE_DISTORTION_MODELS, check_dist_coeffs, pinhole_dist_coeffs  # noqa: F401 (re-exported)
 from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
-
-#: distortion vector lengths OpenCV accepts: k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]]
-DIST_COEFF_LENGTHS = (0, 4, 5, 8, 12, 14)
-#: CameraInfo distortion models that are OpenCV's pinhole model (ROS image_geometry names)
-PINHOLE_DISTORTION_MODELS = ("plumb_bob", "rational_polynomial")
-
 
 @dataclass
 class MarkerPose:
@@ -44,35 +39,6 @@ def marker_object_points(marker_length_m: float) -> np.ndarray:
     """(4, 3) corner coordinates [m] in the marker frame, in ArUco corner order."""
     h = 0.5 * check_finite_positive("marker_length_m", marker_length_m)
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-
-
-def check_dist_coeffs(dist_coeffs: Optional[Sequence[float]]) -> Optional[np.ndarray]:
-    """OpenCV distortion vector (n,) of ``dist_coeffs``, None when None or empty; raises
-    :class:`InputShapeError` unless n is in :data:`DIST_COEFF_LENGTHS`, :class:`InputValueError`
-    for non-finite coefficients."""
-    if dist_coeffs is None:
-        return None
-    D = np.asarray(dist_coeffs, float).reshape(-1)
-    if D.size not in DIST_COEFF_LENGTHS:
-        raise InputShapeError(f"distortion coefficients: expected {' / '.join(map(str, DIST_COEFF_LENGTHS))} "
-                              f"values (OpenCV pinhole model), got {D.size}")
-    if not np.all(np.isfinite(D)):
-        raise InputValueError(f"distortion coefficients: expected finite values, got {D.tolist()}")
-    return D if D.size else None
-
-
-def pinhole_dist_coeffs(model: str, dist_coeffs: Sequence[float]) -> Optional[np.ndarray]:
-    """OpenCV distortion vector of a camera's (``model``, D) (sensor_msgs/CameraInfo
-    ``distortion_model``, ``d``): None when D is empty or all zeros (any model), else the checked
-    D of a :data:`PINHOLE_DISTORTION_MODELS` model; any other model with a non-zero D
-    (equidistant fisheye, unnamed, ...) raises :class:`InputValueError`."""
-    D = check_dist_coeffs(dist_coeffs)
-    if D is None or not np.any(D):
-        return None
-    if model not in PINHOLE_DISTORTION_MODELS:
-        raise InputValueError(f"distortion_model: expected {' / '.join(PINHOLE_DISTORTION_MODELS)} (or D all "
-                              f"zeros), got {model!r} with D = {D.tolist()}")
-    return D
 
 
 @contextmanager

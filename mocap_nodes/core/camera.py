@@ -6,8 +6,8 @@ Frames and conventions (see ``core/types.py``):
 * ``cam``: camera optical frame, x right, y down, z forward (along the optical axis) [m].
 * ``T_cam_world`` (4, 4): homogeneous transform mapping world points into the camera frame,
   ``X_cam = R_cam_world @ X_world + t_cam_world``.
-* ``K`` (3, 3): pinhole intrinsics [px] (``CameraIntrinsics.K``); no lens distortion
-  (inputs are assumed rectified).
+* ``K`` (3, 3): pinhole intrinsics [px] (``CameraIntrinsics.K``); no lens distortion here:
+  pixels are ideal pinhole pixels (the keypoint stage undistorts, ``core.distortion``).
 
 Pure numpy; no ROS import.
 """

@@ -17,13 +17,16 @@ from .landmarks import NUM_LANDMARKS
 
 @dataclass
 class CameraIntrinsics:
-    """Pinhole intrinsics of the (rectified) image [px]."""
+    """Pinhole intrinsics of the image [px]; ``dist_coeffs``: the raw image's lens distortion
+    (OpenCV order, :mod:`~mocap_nodes.core.distortion`; empty = none / rectified). Keypoint
+    pixels are undistorted to ``K`` by the keypoint stage, so later stages use ``K`` alone."""
     fx: float
     fy: float
     cx: float
     cy: float
     width: int
     height: int
+    dist_coeffs: tuple = ()
 
     @property
     def K(self) -> np.ndarray:
@@ -35,6 +38,8 @@ class CameraIntrinsics:
             raise InputValueError(f"camera intrinsics must be finite with fx, fy > 0, got {vals}")
         if self.width <= 0 or self.height <= 0:
             raise InputValueError(f"image size must be > 0, got {self.width}x{self.height}")
+        from .distortion import check_dist_coeffs
+        check_dist_coeffs(self.dist_coeffs)
 
 
 @dataclass

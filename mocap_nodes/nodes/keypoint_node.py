@@ -30,6 +30,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
 
+from mocap_nodes.core.distortion import distort_pixels
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.keypoints import models as M
 from mocap_nodes.core.keypoints.image import decode_compressed, decode_raw
@@ -233,16 +234,17 @@ class KeypointNode(MocapNode):
         self.pub_kp.publish(keypoint_frame_to_msg(frame, header))
         self.pub_ids.publish(String(data=" ".join(p.person_id for p in frame.persons)))
         if self.pub_dbg is not None and self.pub_dbg.get_subscription_count() > 0:
-            self.pub_dbg.publish(self._debug_image(rgb, frame, header))
+            self.pub_dbg.publish(self._debug_image(rgb, frame, header, intr))
         self.count("processed")
         self._proc_times.append(time.monotonic())
 
     @staticmethod
-    def _debug_image(rgb: np.ndarray, frame: KeypointFrame, header) -> Image:
+    def _debug_image(rgb: np.ndarray, frame: KeypointFrame, header, intr: Optional[CameraIntrinsics] = None) -> Image:
         import cv2
         img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
         for p in frame.persons:
-            uv = p.uv_px
+            # published pixels are undistorted to K; drawn where they are in the raw image
+            uv = p.uv_px if intr is None else distort_pixels(p.uv_px, intr.K, intr.dist_coeffs)
             for a, b in BLAZEPOSE_EDGES:
                 if p.confidence[a] > 0.3 and p.confidence[b] > 0.3 and np.all(np.isfinite(uv[[a, b]])):
                     cv2.line(img, tuple(int(v) for v in uv[a]), tuple(int(v) for v in uv[b]), (0, 255, 0), 2)

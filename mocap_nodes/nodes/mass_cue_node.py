@@ -20,7 +20,7 @@ Inputs (all topics are parameters):
   ``camera_info_topic``, ArUco marker ``aruco_marker_id`` of ``aruco_dictionary`` with side
   ``aruco_marker_length_m`` (:class:`mocap_nodes.core.aruco.ArucoPoseEstimator`), the object
   centre at ``marker_to_object_m`` in the marker frame. A CameraInfo whose distortion OpenCV's
-  pinhole model cannot represent (:func:`mocap_nodes.core.aruco.pinhole_dist_coeffs`: a model
+  pinhole model cannot represent (:func:`mocap_nodes.core.distortion.pinhole_dist_coeffs`: a model
   other than plumb_bob / rational_polynomial with a non-zero D, or a D length OpenCV does not
   accept) is ignored, and an image whose size differs from the CameraInfo's is skipped (both
   counted ``bad_camera_info``, warned); images before any CameraInfo are counted
@@ -195,7 +195,6 @@ class MassCueNode(MocapNode):
         self._pending: deque = deque()                   # (arrival monotonic s, stamp_ns, keypoint msg)
         self._last_body_arrival = -math.inf              # monotonic s of the last physics output
         self._lat_ms: deque = deque(maxlen=200)
-        self._D: Optional[np.ndarray] = None   # distortion of the accepted camera_info (ArUco on the raw image)
         self.last_estimate: Optional[MassEstimate] = None
         self.last_hands = np.zeros(2, bool)
         self._followed = ""                      # person whose hands / body the estimator follows
@@ -444,29 +443,13 @@ class MassCueNode(MocapNode):
         self._keep("object", stamp_to_ns(msg.header.stamp),
                    self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id))
 
-    def on_camera_info(self, msg: CameraInfo) -> None:
-        """The base class keeps the intrinsics; the OpenCV distortion of an accepted message is
-        kept too. A distortion OpenCV's pinhole model cannot represent: the message is ignored
-        (counted ``bad_camera_info``, warned)."""
-        from mocap_nodes.core.aruco import pinhole_dist_coeffs
-        try:
-            D = pinhole_dist_coeffs(msg.distortion_model, msg.d)
-        except MocapError as exc:
-            self.count("bad_camera_info")
-            self.warn(f"ignoring camera_info: {exc}")
-            return
-        before = self.intrinsics
-        super().on_camera_info(msg)
-        if self.intrinsics is not before:
-            self._D = D
-
     def _on_image(self, msg: Image) -> None:
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")
             self.warn("aruco: no valid camera_info yet; image skipped")
             return
-        self.guarded("an image (aruco)", self._detect_object, msg, intr, self._D)
+        self.guarded("an image (aruco)", self._detect_object, msg, intr, intr.dist_coeffs or None)
 
     def _detect_object(self, msg: Image, intr, D: Optional[np.ndarray]) -> None:
         """Keep the object pose seen in one image with the camera's ``intr`` and distortion ``D``;

@@ -32,6 +32,7 @@ from typing import Optional
 import numpy as np
 
 from ..camera import solve_root_translation
+from ..distortion import undistort_pixels
 from ..errors import InputShapeError, MocapError, ModelNotFoundError, ParameterError
 from ..ids import IdGenerator
 from ..landmarks import MIRROR, NUM_LANDMARKS
@@ -550,6 +551,8 @@ class BlazePosePipeline:
         rel = res.world.copy()
         xyz = None
         if intr is not None:
+            # raw-image pixels -> the pinhole pixels of K (tracking keeps the raw ones)
+            uv = undistort_pixels(uv, intr.K, intr.dist_coeffs)
             # approximate absolute placement: least-squares reprojection of the hip-centred
             # 3D landmarks (landmarks below ROOT_MIN_CONFIDENCE are left out)
             w = np.where(conf >= ROOT_MIN_CONFIDENCE, conf, 0.0)

@@ -26,6 +26,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..distortion import undistort_pixels
 from ..errors import ModelNotFoundError, ParameterError
 from ..ids import IdGenerator
 from ..landmarks import NUM_LANDMARKS
@@ -164,7 +165,8 @@ class HeatmapPipeline:
             now.append((pid, box))
             uv = np.full((NUM_LANDMARKS, 2), np.nan)
             conf = np.zeros(NUM_LANDMARKS)
-            uv[list(COCO17_TO_BLAZEPOSE)] = uv17
+            uv[list(COCO17_TO_BLAZEPOSE)] = uv17 if intrinsics is None else \
+                undistort_pixels(uv17, intrinsics.K, intrinsics.dist_coeffs)
             conf[list(COCO17_TO_BLAZEPOSE)] = c17
             persons.append(PersonKeypoints(pid, uv, conf, np.full((NUM_LANDMARKS, 3), np.nan), None))
         self._prev = now
