@@ -12,9 +12,10 @@ scene_contact_node:
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic
     scene_cloud_topic: ""  # scene PointCloud2 topic (depth camera / map); empty = primitives only
     scene_cloud_qos: "sensor"  # QoS of the scene cloud subscription: sensor = best effort, volatile (matches every publisher: depth cameras, live clouds) | map = reliable, transient local (also receives a latched map published before this node started; needs a reliable, transient-local publisher)
-    T_world_cloud: [0.0]  # pose of the scene cloud's frame in the world, 16 numbers row-major; [0.0] = identity
+    T_world_cloud: [0.0]  # pose of the scene cloud's frame in the world, 16 numbers row-major; when set it wins over tf2; [0.0] = from tf2 (world_frame <- the cloud's frame_id at its stamp) when tf2_ros imports, else identity (the cloud is in world_frame)
+    tf_timeout_s: 0.1  # timeout of the tf2 lookup of a scene cloud's pose (tf2_ros and T_world_cloud unset) [s]
     cloud_viewpoint: [0.0, 0.0, 0.0]  # sensor origin in the cloud frame (orients the normals) [m]
-    scene_primitives_json: "[{\"name\": \"floor\", \"type\": \"plane\", \"pos\": [0.0, 0.0, 0.0]}]"  # static primitives: JSON list of {name, type: plane|box, pos, quat_wxyz, size (half extents)}
+    scene_primitives_json: "[{\"name\": \"floor\", \"type\": \"plane\", \"pos\": [0.0, 0.0, 0.0]}]"  # static primitives: JSON list of {name, type: plane|box|mesh, pos, quat_wxyz, size (box half extents [m]), file (mesh: OBJ/STL/PLY/DAE/... path), scale (mesh: 3 numbers or one, file units -> m)}
     voxel_size_m: 0.02  # voxel size of the scene cloud down-sampling [m]
     primitive_spacing_m: 0.03  # sample spacing of the primitives' contact-map points [m]
     plane_half_extent_m: 3.0  # half size of the sampled patch of planes (contact map only) [m]

@@ -597,3 +597,17 @@ def test_held_object_estimates_go_to_their_holder_only(ros_context, scene):
         assert h.node._hand_loads_for(one) == {}                       # stale
     finally:
         h.close()
+
+
+def test_transform_msg_round_trip():
+    from transforms3d.euler import euler2mat
+    from mocap_nodes.core.errors import InputValueError
+    from mocap_nodes.ros_io.physics import camera_transform_msg, transform_msg_to_matrix
+    T = np.eye(4)
+    T[:3, :3] = euler2mat(0.3, -1.1, 2.0)
+    T[:3, 3] = [1.0, -2.0, 0.5]
+    msg = camera_transform_msg(T0, "mocap_world", "cam", T)
+    np.testing.assert_allclose(transform_msg_to_matrix(msg), T, atol=1e-12)
+    msg.transform.rotation.w = msg.transform.rotation.x = msg.transform.rotation.y = msg.transform.rotation.z = 0.0
+    with pytest.raises(InputValueError):
+        transform_msg_to_matrix(msg)

@@ -11,7 +11,7 @@ from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.camera import invert_transform, look_at, project_points
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.scene import (BodySurface, ContactParams, DenseContactEstimator, SceneGeometry,
-                                    ScenePrimitive, box_signed_distance,
+                                    ScenePrimitive, TriangleMesh, box_signed_distance,
                                     extra_contact_points, parse_scene, voxel_downsample)
 from mocap_nodes.core.scene_fit import (BatchedKinematics, CollisionResolver, ContactLocalizer,
                                         LocalizationFrame, ResolveParams, SceneContactTracker,
@@ -101,6 +101,146 @@ def test_parse_scene_json_and_bad_inputs():
         ScenePrimitive("b", "box", (0, 0, 0), (0.1, -0.1, 0.1))
     with pytest.raises(ParameterError):
         parse_scene({"type": "box"})
+
+
+def test_bad_mesh_specs_raise_parameter_error(tmp_path):
+    good = write_mesh(tmp_path / "cube.obj", CUBE_V, CUBE_F)
+    (tmp_path / "garbage.obj").write_text("this is not a mesh\n")
+    (tmp_path / "points.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    cases = [({"file": str(tmp_path / "missing.obj")}, "not found"),
+             ({"file": str(tmp_path / "garbage.obj")}, "cannot read"),
+             ({"file": str(tmp_path / "points.obj")}, "cannot read"),
+             ({"file": str(tmp_path / "flat.obj")}, "empty mesh"),
+             ({}, "needs 'file'"), ({"file": 3}, "needs 'file'"), ({"file": ""}, "file path"),
+             ({"file": good, "scale": 0.0}, "scale"), ({"file": good, "scale": [1.0, -1.0, 1.0]}, "scale"),
+             ({"file": good, "scale": [1.0, 2.0]}, "scale"), ({"file": good, "scale": "big"}, "scale"),
+             ({"file": good, "scale": [1.0, float("nan"), 1.0]}, "scale")]
+    for extra, match in cases:
+        with pytest.raises(ParameterError, match=match):
+            parse_scene([{"name": "m", "type": "mesh", "pos": [0, 0, 0], **extra}])
+    prims = parse_scene(json.dumps([{"name": "m", "type": "mesh", "pos": [0, 0, 0.5], "file": good, "scale": 0.5}]))
+    assert prims[0].scale == (0.5, 0.5, 0.5) and prims[0].as_dict()["file"] == good
+    assert prims[0].distance(np.array([[0.0, 0.0, 1.5]]))[0] == pytest.approx(0.5)
+
+
+# ----------------------------------------------------------------------------- meshes
+#: the unit cube [-1, 1]^3 as 8 vertices and 12 triangles, counter-clockwise seen from outside
+CUBE_V = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
+                   [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], float)
+CUBE_F = np.array([[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+                   [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+
+
+def write_mesh(path, V, F, fmt="obj"):
+    """An ASCII OBJ / STL / PLY file of a triangle mesh (test asset, written to tmp_path)."""
+    with open(path, "w") as f:
+        if fmt == "obj":
+            f.writelines([f"v {a} {b} {c}\n" for a, b, c in V] + [f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F])
+        elif fmt == "stl":
+            f.write("solid m\n")
+            for t in F:
+                a, b, c = V[t]
+                n = np.cross(b - a, c - a)
+                n /= np.linalg.norm(n)
+                f.write(f"facet normal {n[0]} {n[1]} {n[2]}\n outer loop\n"
+                        + "".join(f"  vertex {x} {y} {z}\n" for x, y, z in (a, b, c)) + " endloop\nendfacet\n")
+            f.write("endsolid m\n")
+        else:
+            f.write(f"ply\nformat ascii 1.0\nelement vertex {len(V)}\nproperty float x\nproperty float y\n"
+                    f"property float z\nelement face {len(F)}\nproperty list uchar int vertex_indices\nend_header\n")
+            f.writelines([f"{a} {b} {c}\n" for a, b, c in V] + [f"3 {a} {b} {c}\n" for a, b, c in F])
+    return str(path)
+
+
+def _box_and_mesh(tmp_path, fmt="obj"):
+    half = (0.3, 0.2, 0.25)
+    q = np.array([np.cos(0.3), 0.0, 0.2 * np.sin(0.3), np.sin(0.3)])
+    q = tuple(q / np.linalg.norm(q))
+    box = ScenePrimitive("b", "box", (1.0, 0.2, 0.25), half, q)
+    mesh = ScenePrimitive("m", "mesh", (1.0, 0.2, 0.25), quat_wxyz=q,
+                          file=write_mesh(tmp_path / f"cube.{fmt}", CUBE_V, CUBE_F, fmt), scale=half)
+    return box, mesh
+
+
+@pytest.mark.parametrize("fmt", ["obj", "stl", "ply"])
+def test_mesh_box_signed_distance_equals_box_primitive(tmp_path, fmt):
+    """A box written as a 12-triangle mesh (scaled, rotated) gives the box primitive's signed
+    distances and outward normals: random points around it and points near its edges and
+    corners (where the pseudo-normals decide inside / outside)."""
+    box, mesh = _box_and_mesh(tmp_path, fmt)
+    assert mesh.mesh.closed and mesh.mesh.triangles.shape == (12, 3)
+    rng = np.random.default_rng(0)
+    X_local = np.r_[rng.uniform(-0.6, 0.6, (4000, 3)),
+                    np.array(box.size) * np.sign(rng.uniform(-1, 1, (4000, 3))) + rng.normal(0, 0.01, (4000, 3))]
+    X = X_local @ box.R_world_local.T + np.asarray(box.pos_world)
+    d_box, n_box = box.signed_distance(X)
+    d_mesh, n_mesh = mesh.signed_distance(X)
+    assert np.count_nonzero(d_box < 0) > 500 and np.count_nonzero(np.abs(d_box) < 0.01) > 1000
+    np.testing.assert_allclose(d_mesh, d_box, atol=1e-9)
+    np.testing.assert_allclose(n_mesh, n_box, atol=1e-6)
+    np.testing.assert_allclose(mesh.distance(X), d_box, atol=1e-9)
+    # the contact-map samples lie on the surface with the box's outward normals
+    g = SceneGeometry.from_primitives([mesh], sample_spacing_m=0.05)
+    P, N = g.points_world, g.normals_world
+    d, n = box.signed_distance(P)
+    assert P.shape[0] > 50 and np.abs(d).max() < 1e-9 and np.allclose(N, n, atol=1e-9)
+
+
+def test_mesh_scene_contacts_and_resolution_equal_box(tmp_path, body, surface):
+    """Through the API the tracker uses (SceneGeometry signed distances, dense contacts, the
+    collision resolver) a mesh seat gives the box seat's contacts and penetration results."""
+    q, seat = _sitting(body, surface)
+    path = write_mesh(tmp_path / "seat.obj", CUBE_V * np.asarray(seat.size), CUBE_F)
+    mesh = ScenePrimitive("seat", "mesh", seat.pos_world, file=path)
+    scenes = [SceneGeometry.from_primitives([FLOOR, p], plane_half_extent_m=1.5) for p in (seat, mesh)]
+    q_low = q.copy()
+    q_low[2] -= 0.03   # 3 cm into the seat and the floor
+    out = []
+    for scene in scenes:
+        c = DenseContactEstimator(surface).update(surface.pose(q_low), scene, 0.0)
+        T_cw = look_at([3.5, 0.0, 1.3], [0.0, 0.0, 0.6])
+        uv = project_points(_Attached(surface).pose(q[None])[0][0], K, T_cw)
+        r = CollisionResolver(surface, ResolveParams(n_samples=60)).resolve(
+            q_low, 1.0, scene, uv, np.full(33, 0.9), K, invert_transform(T_cw), (640, 480))
+        out.append((c, r))
+    (cb, rb), (cm, rm) = out
+    assert cb.penetration_ratio > 0 and cb.link_contact["l_thigh"]
+    # assimp reads vertices in single precision: ~1e-8 m here
+    np.testing.assert_allclose(cm.signed_distance_m, cb.signed_distance_m, atol=1e-6)
+    np.testing.assert_allclose(cm.probability, cb.probability, atol=1e-5)
+    assert np.array_equal(cm.contact, cb.contact) and cm.link_contact == cb.link_contact
+    assert cm.penetration_ratio == cb.penetration_ratio
+    assert cm.max_penetration_m == pytest.approx(cb.max_penetration_m, abs=1e-6)
+    assert rb.inside_before > 0 and (rm.inside_before, rm.inside_after) == (rb.inside_before, rb.inside_after)
+    np.testing.assert_allclose(rm.q, rb.q, atol=1e-4)
+
+
+def test_concave_closed_mesh_inside_outside(tmp_path):
+    """An L-shaped prism (concave edges): the sign of the mesh distance is the exact
+    inside / outside of the solid (point-in-polygon of the L times the height)."""
+    L = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)  # counter-clockwise
+    n = len(L)
+    V = np.r_[np.c_[L, np.zeros(n)], np.c_[L, np.ones(n)]]
+    fan = [(3, k, k + 1) for k in (4, 0, 1)] + [(3, 5, 0)]  # from the reflex vertex 3
+    F = [(a, c, b) for a, b, c in fan] + [(a + n, b + n, c + n) for a, b, c in fan]
+    for k in range(n):
+        j = (k + 1) % n
+        F += [(k, j, j + n), (k, j + n, k + n)]
+    mesh = TriangleMesh.load(write_mesh(tmp_path / "l.obj", V, np.array(F)), name="L")
+    assert mesh.closed
+    X = np.random.default_rng(1).uniform(-0.5, 2.5, (20000, 3))
+    X[:, 2] = np.random.default_rng(2).uniform(-0.5, 1.5, 20000)
+    x, y, z = X.T
+    inside = (0 < z) & (z < 1) & (((0 < x) & (x < 2) & (0 < y) & (y < 1)) | ((0 < x) & (x < 1) & (0 < y) & (y < 2)))
+    d, nrm = mesh.signed_distance(X)
+    clear = np.abs(d) > 1e-6
+    assert np.array_equal((d < 0)[clear], inside[clear]) and clear.mean() > 0.99
+    # next to the reflex edge (x = y = 1): in the notch outside, across the edge inside
+    d, nrm = mesh.signed_distance(np.array([[1.01, 1.01, 0.5], [0.99, 0.99, 0.5]]))
+    assert d[0] == pytest.approx(0.01) and d[1] < 0
+    # equidistant from the notch faces x = 1 and y = 1: either outward normal
+    assert min(np.abs(nrm[0] - [1, 0, 0]).max(), np.abs(nrm[0] - [0, 1, 0]).max()) < 1e-9
 
 
 # ----------------------------------------------------------------------------- clouds

@@ -4,11 +4,14 @@ scene wire formats, and config YAML == declared parameters."""
 from __future__ import annotations
 
 import copy
+import json
+import sys
+import types
 
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from std_msgs.msg import Header
@@ -28,6 +31,7 @@ from mocap_nodes.ros_io.scene import (LINK_NAMES, REGION_NAMES, SCENE_MAP_DTYPE,
                                       msg_to_scene_map, msg_to_summary, scene_map_msg,
                                       scene_points_from_cloud, summary_msg)
 from node_harness import NodeHarness, assert_config_yaml_matches
+from test_scene import CUBE_F, CUBE_V, write_mesh
 
 PID = "scnab"
 T0 = 1_800_000_000_000_000_000
@@ -167,7 +171,9 @@ def test_node_rejects_bad_parameters(ros_context, sequence):
     _, cam, _, _ = sequence
     for bad in ({"T_world_cloud": [1.0, 2.0]}, {"scene_primitives_json": "[{"}, {"window": 0},
                 {"map_min_probability": 1.5}, {"scene_cloud_qos": "reliable"}, {"scene_cloud_qos": ""},
-                {"bodies_prefix": "/bad prefix!"}, {"bodies_prefix": "/a//b"}):
+                {"bodies_prefix": "/bad prefix!"}, {"bodies_prefix": "/a//b"}, {"tf_timeout_s": 0.0},
+                {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": "/no/such.obj"}])},
+                {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": __file__}])}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **bad)
 
@@ -246,3 +252,122 @@ def test_node_scene_cloud_qos_map_receives_a_latched_map(ros_context, sequence):
             h.close()
     finally:
         mapper.destroy_node()
+
+
+def test_node_mesh_scene_from_parameter(ros_context, sequence, tmp_path):
+    """scene_primitives_json with a mesh (a floor slab written as a 12-triangle OBJ): the node
+    loads it, its samples are the contact map, the feet find it and the scale is estimated
+    from it as from the floor plane."""
+    rec, cam, frames, stamps = sequence
+    path = write_mesh(tmp_path / "slab.obj", CUBE_V, CUBE_F)
+    spec = [{"name": "slab", "type": "mesh", "file": path, "pos": [float(rec["q"][0, 0]), float(rec["q"][0, 1]), -0.05],
+             "scale": [1.5, 1.5, 0.05]}]
+    h = Harness(ros_context, cam, scene_primitives_json=json.dumps(spec), scene_cloud_topic="")
+    try:
+        prim = h.node.scene.primitives[0]
+        assert prim.type == "mesh" and prim.mesh.closed and prim.scale == (1.5, 1.5, 0.05)
+        top = h.node.scene.points_world[h.node.scene.normals_world[:, 2] > 0.99]
+        assert top.shape[0] > 1000 and np.allclose(top[:, 2], 0.0, atol=1e-6)
+        assert h.spin_until(lambda: h.matched(h.kp_pub), 10)
+        for k, fr in enumerate(frames):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 3.0)
+        assert h.spin_until(lambda: len(h.got["corr"]) >= 15, 20)
+        assert h.node.counters["errors"] == 0 and h.node.counters["localized_windows"] >= 1
+        _, scale = msg_to_correction(h.got["corr"][-1])
+        assert scale * 1.70 == pytest.approx(1.60, abs=0.04)
+        assert msg_to_summary(h.got["summary"][-1])["feet"]["contact"]
+    finally:
+        h.close()
+
+
+def _fake_tf2_ros(monkeypatch, lookup):
+    """A stand-in tf2_ros module (tf2_ros is not a wheel): Buffer.lookup_transform calls
+    ``lookup(target, source, time)``; returns the list of lookups made and the exception type."""
+    calls = []
+
+    class TransformException(Exception):
+        pass
+
+    class Buffer:
+        def lookup_transform(self, target, source, time, timeout=None):
+            calls.append((target, source, time, timeout))
+            return lookup(target, source, time, TransformException)
+
+    class TransformListener:
+        def __init__(self, buffer, node):
+            self.buffer, self.node = buffer, node
+
+    monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
+        Buffer=Buffer, TransformListener=TransformListener, TransformException=TransformException))
+    return calls
+
+
+def _cloud_msg(z, stamp_ns, frame_id):
+    a = _floor_cloud(2000)
+    a["z"] = z
+    return array_to_pointcloud2(a, Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id))
+
+
+def _scene_z(h):
+    return float(np.median(h.node.scene.cloud_world[:, 2]))
+
+
+def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, sequence, monkeypatch):
+    """T_world_cloud unset and tf2_ros importable: each cloud's pose is looked up
+    world_frame <- header.frame_id at its stamp with tf_timeout_s; a failed lookup skips the
+    cloud (scene_tf_unavailable, previous scene kept). T_world_cloud set wins (no lookup).
+    Without tf2_ros and without the parameter the cloud is taken to be in the world frame."""
+    _, cam, _, _ = sequence
+    fail = []
+
+    def lookup(target, source, time, exc):
+        if fail:
+            raise exc(f"{source} does not exist")
+        t = TransformStamped()
+        t.header.frame_id, t.child_frame_id = target, source
+        t.transform.translation.z = 1.0  # the depth frame is 1 m below the world origin
+        t.transform.rotation.w = 1.0
+        return t
+    calls = _fake_tf2_ros(monkeypatch, lookup)
+    h = Harness(ros_context, cam, scene_update_period_s=0.01, tf_timeout_s=0.25)
+    try:
+        assert h.node._tf_buffer is not None and h.node._tf_listener.node is h.node
+        assert h.spin_until(lambda: h.matched(h.cloud_pub), 10)
+        h.cloud_pub.publish(_cloud_msg(-1.0, T0, "depth_optical"))
+        assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10)
+        assert _scene_z(h) == pytest.approx(0.0, abs=1e-6)
+        target, source, time, timeout = calls[0]
+        assert (target, source) == ("mocap_world", "depth_optical")
+        assert time.nanoseconds == T0 and timeout.nanoseconds == 250_000_000
+        fail.append(True)
+        scene = h.node.scene
+        h.cloud_pub.publish(_cloud_msg(-2.0, T0 + 10**9, "depth_optical"))
+        assert h.spin_until(lambda: h.node.counters["scene_tf_unavailable"] >= 1, 10)
+        assert h.node.scene is scene and h.node.counters["scene_updates"] == 1 and h.node.counters["errors"] == 0
+        assert "depth_optical" in h.node.last_error
+    finally:
+        h.close()
+    calls.clear()
+    T = np.eye(4)
+    T[2, 3] = 2.0
+    h = Harness(ros_context, cam, scene_update_period_s=0.01, T_world_cloud=[float(x) for x in T.ravel()])
+    try:
+        assert h.node._tf_buffer is None
+        assert h.spin_until(lambda: h.matched(h.cloud_pub), 10)
+        h.cloud_pub.publish(_cloud_msg(-2.0, T0, "depth_optical"))
+        assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10)
+        assert _scene_z(h) == pytest.approx(0.0, abs=1e-6) and calls == []
+    finally:
+        h.close()
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)  # import fails, as on a pip-only install
+    h = Harness(ros_context, cam, scene_update_period_s=0.01)
+    try:
+        assert h.node._tf_buffer is None
+        assert h.spin_until(lambda: h.matched(h.cloud_pub), 10)
+        h.cloud_pub.publish(_cloud_msg(-1.0, T0, "depth_optical"))
+        assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10)
+        assert _scene_z(h) == pytest.approx(-1.0, abs=1e-6) and h.node.counters["scene_tf_unavailable"] == 0
+    finally:
+        h.close()

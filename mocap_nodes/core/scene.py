@@ -4,12 +4,15 @@ Frames: ``world`` = ground-aligned, z up, floor z = 0 [m] (DESIGN.md); every arr
 ``*_world`` is in it. Scene clouds in another frame are mapped with ``T_world_frame``.
 
 * :class:`ScenePrimitive` - a static plane or box (half extents) with an analytic signed
-  distance; :func:`parse_scene` reads the benchmark's JSON scene / config lists.
+  distance, or a triangle mesh file (:class:`TriangleMesh`, read by coal's assimp loader,
+  exact signed distance with pseudo-normals); :func:`parse_scene` reads the benchmark's JSON
+  scene / config lists.
 * :class:`SceneGeometry` - the scene of one update: primitives and/or a point cloud.
   Clouds are voxel down-sampled, indexed in a ``scipy.spatial.cKDTree`` and given PCA
   normals ONCE per scene update (:meth:`SceneGeometry.from_cloud`), never per frame. Signed
-  distance (inside = negative): analytic for primitives; for clouds the point-to-plane
-  distance to the nearest scene point along its normal.
+  distance (inside = negative): analytic for planes / boxes, exact point-triangle distance
+  for meshes; for clouds the point-to-plane distance to the nearest scene point along its
+  normal.
 * :class:`BodySurface` - about 600 points with outward normals sampled on the collision
   proxies (boxes / cylinders / spheres) of ``body.pinocchio``'s GeometryModel (HULC down-samples
   SMPL-X to N = 655 vertices, Sec. 5.3.1), interior points (inside another proxy) dropped, even
@@ -30,7 +33,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable, Optional, Sequence
 
 import numpy as np
@@ -41,7 +44,8 @@ from transforms3d.quaternions import quat2mat
 from .body_model import BodyModel
 from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive, check_shape
 
-__all__ = ["ScenePrimitive", "parse_scene", "SceneGeometry", "voxel_downsample", "estimate_normals",
+__all__ = ["ScenePrimitive", "PRIMITIVE_TYPES", "TriangleMesh", "parse_scene", "SceneGeometry", "voxel_downsample",
+           "estimate_normals",
            "sample_primitive_surface", "BodySurface", "BodyPoints", "ContactParams", "DenseContacts",
            "DenseContactEstimator", "ExtraContact", "extra_contact_points", "REGIONS",
            "box_signed_distance"]
@@ -83,27 +87,215 @@ def box_signed_distance(p_local: np.ndarray, half: np.ndarray) -> tuple[np.ndarr
     k = np.argmax(qd, axis=-1)
     n_in = np.zeros_like(p_local)
     np.put_along_axis(n_in, k[..., None], np.take_along_axis(sgn, k[..., None], axis=-1), axis=-1)
-    n = np.where((out_norm > 0.0)[..., None], n_out, n_in)
+    n = np.where((out_norm > _EPS)[..., None], n_out, n_in)  # on the surface: the face normal
     return d, n
+
+
+def _closest_on_triangles(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    """Closest points (..., 3) on triangles ABC to points P (all (..., 3)) and the feature
+    they lie on (..., int): 0 = face interior, 1/2/3 = vertex A/B/C, 4/5/6 = edge AB/BC/CA
+    (the region tests of Ericson, Real-Time Collision Detection, 5.1.5)."""
+    ab, ac, ap, bp, cp = B - A, C - A, P - A, P - B, P - C
+    dot = lambda u, v: np.einsum("...i,...i->...", u, v)  # noqa: E731
+    d1, d2, d3, d4, d5, d6 = dot(ab, ap), dot(ac, ap), dot(ab, bp), dot(ac, bp), dot(ab, cp), dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ab = np.nan_to_num(d1 / (d1 - d3))
+        t_ca = np.nan_to_num(d2 / (d2 - d6))
+        t_bc = np.nan_to_num((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+        den = va + vb + vc
+        v, w = np.nan_to_num(vb / den), np.nan_to_num(vc / den)
+    conds = [(d1 <= 0) & (d2 <= 0), (d3 >= 0) & (d4 <= d3), (vc <= 0) & (d1 >= 0) & (d3 <= 0),
+             (d6 >= 0) & (d5 <= d6), (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+             (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)]
+    feature = np.select(conds, [1, 2, 4, 3, 6, 5], 0)
+    closest = np.select([c[..., None] for c in conds],
+                        [A, B, A + t_ab[..., None] * ab, C, A + t_ca[..., None] * ac,
+                         B + t_bc[..., None] * (C - B)], A + v[..., None] * ab + w[..., None] * ac)
+    return closest, feature
+
+
+def _sample_triangles(V: np.ndarray, F: np.ndarray, spacing_m: float, max_samples: int = 2_000_000):
+    """Regular samples of triangles: each triangle split into n^2 similar sub-triangles
+    (n = ceil(longest edge / spacing)), one sample at each centroid; returns points (M, 3),
+    triangle index (M,). The spacing grows if more than ``max_samples`` would result."""
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    edge = np.max(np.stack([np.linalg.norm(B - A, axis=1), np.linalg.norm(C - B, axis=1),
+                            np.linalg.norm(A - C, axis=1)]), axis=0)
+    n = np.maximum(1, np.ceil(edge / spacing_m)).astype(int)
+    total = int(np.sum(n * n))
+    if total > max_samples:
+        n = np.maximum(1, np.ceil(n * math.sqrt(max_samples / total))).astype(int)
+    pts, tri = [], []
+    for k in np.unique(n):
+        i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        up = (i + j) < k            # upright sub-triangles: k (k + 1) / 2
+        dn = (i + j) < k - 1        # inverted ones: k (k - 1) / 2
+        u = np.r_[(i[up] + 1 / 3) / k, (i[dn] + 2 / 3) / k]
+        w = np.r_[(j[up] + 1 / 3) / k, (j[dn] + 2 / 3) / k]
+        t = np.flatnonzero(n == k)
+        P = (A[t, None] + u[None, :, None] * (B - A)[t, None] + w[None, :, None] * (C - A)[t, None])
+        pts.append(P.reshape(-1, 3))
+        tri.append(np.repeat(t, u.size))
+    return np.concatenate(pts), np.concatenate(tri)
+
+
+class TriangleMesh:
+    """A triangle mesh in its local frame [m] with an exact signed distance (inside < 0).
+
+    ``vertices`` (V, 3), ``triangles`` (F, 3) (counter-clockwise seen from outside: the
+    outward normal follows the winding). Load with :meth:`load` (coal's assimp MeshLoader:
+    OBJ, STL, PLY, DAE, ...). Built once per scene: face normals, angle-weighted vertex and
+    edge pseudo-normals (Baerentzen & Aanaes 2005: the sign of ``(x - c) . n`` at the closest
+    point ``c`` is exact for a closed mesh; an open mesh counts "behind the surface" as
+    inside, like a plane) and a ``cKDTree`` over surface samples every ``index_spacing_m``.
+    A query takes the triangles of the ``candidates`` nearest samples and the exact
+    point-triangle distance to them: exact whenever the nearest triangle is among them
+    (always for points near the surface, up to ties), else within the sample spacing.
+    ``closed``: every edge has exactly two triangles.
+    """
+
+    def __init__(self, vertices, triangles, name: str = "mesh", index_spacing_m: float = 0.02,
+                 candidates: int = 4) -> None:
+        V = np.asarray(vertices, dtype=float)
+        F = np.asarray(triangles)
+        if V.ndim != 2 or V.shape[1] != 3 or not np.all(np.isfinite(V)):
+            raise ParameterError(f"mesh {name!r}: expected finite vertices (V, 3), got shape {V.shape}")
+        if F.ndim != 2 or F.shape[1] != 3 or (F.size and (F.min() < 0 or F.max() >= V.shape[0])):
+            raise ParameterError(f"mesh {name!r}: expected triangles (F, 3) indexing {V.shape[0]} vertices")
+        F = F.astype(np.int64)
+        cr = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]) if F.size else np.zeros((0, 3))
+        area2 = np.linalg.norm(cr, axis=1)
+        keep = area2 > 1e-12 * max(1.0, float(np.ptp(V, axis=0).max()) ** 2) if F.size else np.zeros(0, bool)
+        if not np.any(keep):
+            raise ParameterError(f"mesh {name!r}: no triangles of non-zero area (empty mesh)")
+        self.name, self.vertices, self.triangles = name, V, F[keep]
+        self.face_normals = cr[keep] / area2[keep, None]
+        F = self.triangles
+        # vertex pseudo-normals: incident face normals weighted by the face's angle there
+        vn = np.zeros_like(V)
+        for k in range(3):
+            e1 = V[F[:, (k + 1) % 3]] - V[F[:, k]]
+            e2 = V[F[:, (k + 2) % 3]] - V[F[:, k]]
+            cosang = np.einsum("ij,ij->i", e1, e2) / (np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1))
+            np.add.at(vn, F[:, k], np.arccos(np.clip(cosang, -1.0, 1.0))[:, None] * self.face_normals)
+        self.vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), _EPS)
+        # edge pseudo-normals: sum of the adjacent face normals; edge k of a face = (v_k, v_k+1)
+        E = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+        _, self._edge_id, count = np.unique(E, axis=0, return_inverse=True, return_counts=True)
+        self._edge_id = self._edge_id.reshape(-1, 3)
+        en = np.zeros((count.size, 3))
+        np.add.at(en, self._edge_id.ravel(), np.repeat(self.face_normals, 3, axis=0))
+        self.edge_normals = en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), _EPS)
+        self.closed = bool(np.all(count == 2))
+        if not isinstance(candidates, (int, np.integer)) or candidates < 1:
+            raise ParameterError(f"mesh {name!r}: candidates expected an integer >= 1, got {candidates!r}")
+        self.candidates = int(candidates)
+        S, self._sample_tri = _sample_triangles(V, F, check_finite_positive("index_spacing_m", index_spacing_m))
+        self._tree = cKDTree(S)
+
+    @classmethod
+    def load(cls, path: str, scale=(1.0, 1.0, 1.0), name: str = "mesh", **kw) -> "TriangleMesh":
+        """Read a mesh file with coal's MeshLoader (assimp; identical vertices joined), its
+        vertices scaled per axis by ``scale`` (3,) (file units -> [m]); ParameterError for a
+        missing, unreadable or empty file."""
+        import os
+        import coal
+        if not isinstance(path, str) or not path:
+            raise ParameterError(f"mesh {name!r}: expected a file path, got {path!r}")
+        path = os.path.expanduser(path)
+        if not os.path.isfile(path):
+            raise ParameterError(f"mesh {name!r}: file not found: {path}")
+        try:
+            bvh = coal.MeshLoader().load(path, np.asarray(scale, float))
+        except (ValueError, RuntimeError) as exc:
+            why = [ln for ln in str(exc).splitlines() if ln.strip() and not ln.startswith(("From", "in func", "at line",
+                                                                                           "Hint"))]
+            raise ParameterError(f"mesh {name!r}: cannot read {path}: {' / '.join(why) or exc}") from exc
+        if bvh.num_tris == 0:
+            raise ParameterError(f"mesh {name!r}: {path} has no triangles (empty mesh)")
+        tri = [bvh.tri_indices(i) for i in range(bvh.num_tris)]
+        F = np.array([[t[0], t[1], t[2]] for t in tri], dtype=np.int64)
+        return cls(np.array(bvh.vertices(), float), F, name=name, **kw)
+
+    def signed_distance(self, X_local) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance [m] (inside < 0) and outward unit normal (local axes) of points
+        (N, 3): the direction from the closest surface point (its pseudo-normal on the surface)."""
+        X = _points("X_local", X_local)
+        if X.shape[0] == 0:
+            return np.zeros(0), np.zeros((0, 3))
+        k = min(self.candidates, self._tree.n)
+        _, idx = self._tree.query(X, k=k)
+        T = self._sample_tri[np.asarray(idx).reshape(X.shape[0], k)]
+        F, V = self.triangles[T], self.vertices
+        Xk = np.broadcast_to(X[:, None], (X.shape[0], k, 3))
+        c, feat = _closest_on_triangles(Xk, V[F[..., 0]], V[F[..., 1]], V[F[..., 2]])
+        dist = np.linalg.norm(Xk - c, axis=-1)
+        best = np.argmin(dist, axis=1)[:, None]
+        t = np.take_along_axis(T, best, 1)[:, 0]
+        f = np.take_along_axis(feat, best, 1)[:, 0]
+        c = np.take_along_axis(c, best[..., None], 1)[:, 0]
+        dist = np.take_along_axis(dist, best, 1)[:, 0]
+        pn = self.face_normals[t]
+        vtx = (f >= 1) & (f <= 3)
+        pn[vtx] = self.vertex_normals[self.triangles[t[vtx], f[vtx] - 1]]
+        edg = f >= 4
+        pn[edg] = self.edge_normals[self._edge_id[t[edg], f[edg] - 4]]
+        diff = X - c
+        sgn = np.where(np.einsum("ni,ni->n", diff, pn) < 0.0, -1.0, 1.0)
+        n = np.where((dist > 1e-9)[:, None], sgn[:, None] * diff / np.maximum(dist, _EPS)[:, None], pn)
+        n[f == 0] = self.face_normals[t[f == 0]]  # exact (and stable near the surface) in a face
+        return sgn * dist, n
+
+    def sample_surface(self, spacing_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Regular surface samples every ~``spacing_m`` [m] with their face (outward) normals
+        (local frame, (M, 3) each)."""
+        P, t = _sample_triangles(self.vertices, self.triangles, check_finite_positive("spacing_m", spacing_m))
+        return P, self.face_normals[t]
+
+
+PRIMITIVE_TYPES = ("plane", "box", "mesh")
 
 
 @dataclass(frozen=True)
 class ScenePrimitive:
     """A static scene primitive in the world frame.
 
-    type ``'plane'`` (the local xy-plane, normal = local +z, infinite) or ``'box'``;
-    ``pos_world`` (3,) [m] centre; ``quat_wxyz`` (4,) orientation; ``size`` (3,) [m]: half
-    extents for boxes (ignored for planes). Same fields as the benchmark's JSON scene.
+    type ``'plane'`` (the local xy-plane, normal = local +z, infinite), ``'box'`` or
+    ``'mesh'``; ``pos_world`` (3,) [m] centre (mesh: its local origin); ``quat_wxyz`` (4,)
+    orientation; ``size`` (3,) [m]: half extents for boxes (ignored otherwise). Meshes:
+    ``file`` (any format coal's assimp MeshLoader reads: OBJ, STL, PLY, DAE, ...; ``~``
+    expanded, relative paths from the working directory) and ``scale`` (3,) per local axis
+    (file units -> [m]; one number = uniform), loaded into ``mesh`` (:class:`TriangleMesh`)
+    when the primitive is made. Same fields as the benchmark's JSON scene.
     """
     name: str
     type: str
     pos_world: tuple
     size: tuple = (0.0, 0.0, 0.0)
     quat_wxyz: tuple = (1.0, 0.0, 0.0, 0.0)
+    file: str = ""
+    scale: tuple = (1.0, 1.0, 1.0)
+    mesh: Optional[TriangleMesh] = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.type not in ("plane", "box"):
-            raise ParameterError(f"scene primitive {self.name!r}: expected type 'plane' or 'box', got {self.type!r}")
+        if self.type not in PRIMITIVE_TYPES:
+            raise ParameterError(f"scene primitive {self.name!r}: expected type 'plane', 'box' or 'mesh', "
+                                 f"got {self.type!r}")
+        s = self.scale
+        s = [s] if isinstance(s, (int, float, np.number)) and not isinstance(s, bool) else s
+        try:
+            s = np.asarray(s, dtype=float).ravel()
+        except (TypeError, ValueError):
+            s = np.zeros(0)
+        if s.size == 1:
+            s = np.repeat(s, 3)
+        if s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
+            raise ParameterError(f"scene primitive {self.name!r}: scale expected one or 3 finite numbers > 0, "
+                                 f"got {self.scale!r}")
+        object.__setattr__(self, "scale", tuple(float(x) for x in s))
+        if self.type == "mesh" and self.mesh is None:
+            object.__setattr__(self, "mesh", TriangleMesh.load(self.file, self.scale, name=self.name))
         for fname, n in (("pos_world", 3), ("size", 3), ("quat_wxyz", 4)):
             v = np.asarray(getattr(self, fname), dtype=float)
             if v.shape != (n,) or not np.all(np.isfinite(v)):
@@ -126,6 +318,8 @@ class ScenePrimitive:
         R = self.R_world_local
         if self.type == "plane":
             return (X_world - np.asarray(self.pos_world, float)) @ R[:, 2]
+        if self.type == "mesh":
+            return self.mesh.signed_distance(self.to_local(X_world))[0]
         qd = np.abs(self.to_local(X_world)) - np.asarray(self.size, float)
         return np.linalg.norm(np.maximum(qd, 0.0), axis=-1) + np.minimum(qd.max(axis=-1), 0.0)
 
@@ -136,17 +330,24 @@ class ScenePrimitive:
         if self.type == "plane":
             n = R[:, 2]
             return (X - np.asarray(self.pos_world, float)) @ n, np.broadcast_to(n, X.shape).copy()
-        d, n_loc = box_signed_distance(self.to_local(X), np.asarray(self.size, float))
+        if self.type == "mesh":
+            d, n_loc = self.mesh.signed_distance(self.to_local(X))
+        else:
+            d, n_loc = box_signed_distance(self.to_local(X), np.asarray(self.size, float))
         return d, n_loc @ R.T
 
     def as_dict(self) -> dict:
-        return {"name": self.name, "type": self.type, "pos": [float(x) for x in self.pos_world],
-                "quat_wxyz": [float(x) for x in self.quat_wxyz], "size": [float(x) for x in self.size]}
+        out = {"name": self.name, "type": self.type, "pos": [float(x) for x in self.pos_world],
+               "quat_wxyz": [float(x) for x in self.quat_wxyz], "size": [float(x) for x in self.size]}
+        if self.type == "mesh":
+            out.update(file=self.file, scale=list(self.scale))
+        return out
 
 
 def parse_scene(scene) -> list[ScenePrimitive]:
     """Primitives from a JSON string or a list of dicts ``{name, type, pos, quat_wxyz, size}``
-    (the benchmark record's ``scene`` key and the node's ``primitives_json`` parameter)."""
+    (meshes: ``{name, type: mesh, file, pos, quat_wxyz, scale}``; the benchmark record's
+    ``scene`` key and the node's ``scene_primitives_json`` parameter)."""
     if isinstance(scene, (str, bytes)):
         try:
             scene = json.loads(scene)
@@ -158,8 +359,12 @@ def parse_scene(scene) -> list[ScenePrimitive]:
     for i, p in enumerate(scene):
         if not isinstance(p, dict) or "type" not in p or "pos" not in p:
             raise ParameterError(f"scene[{i}]: expected a dict with 'type' and 'pos', got {p!r}")
+        if p["type"] == "mesh" and not isinstance(p.get("file"), str):
+            raise ParameterError(f"scene[{i}]: a mesh needs 'file' (a path string), got {p.get('file')!r}")
         out.append(ScenePrimitive(str(p.get("name", f"prim{i}")), str(p["type"]), tuple(p["pos"]),
-                                  tuple(p.get("size", (0.0, 0.0, 0.0))), tuple(p.get("quat_wxyz", (1.0, 0.0, 0.0, 0.0)))))
+                                  tuple(p.get("size", (0.0, 0.0, 0.0))),
+                                  tuple(p.get("quat_wxyz", (1.0, 0.0, 0.0, 0.0))), p.get("file", ""),
+                                  p.get("scale", 1.0)))
     return out
 
 
@@ -174,7 +379,8 @@ def _grid_face(c, u, v, hu, hv, spacing):
 def sample_primitive_surface(prim: ScenePrimitive, spacing_m: float, plane_half_extent_m: float = 3.0,
                              plane_center_world=None) -> tuple[np.ndarray, np.ndarray]:
     """Regular surface samples (points, outward normals; world, (M, 3) each) of a primitive at
-    ``spacing_m`` [m]. Planes are sampled on a square of half size ``plane_half_extent_m``
+    ``spacing_m`` [m] (meshes: triangle centroids of a regular subdivision, normals from the
+    winding). Planes are sampled on a square of half size ``plane_half_extent_m``
     around ``plane_center_world`` projected on the plane (default: the plane origin)."""
     spacing_m = check_finite_positive("spacing_m", spacing_m)
     R, c = prim.R_world_local, np.asarray(prim.pos_world, float)
@@ -184,6 +390,9 @@ def sample_primitive_surface(prim: ScenePrimitive, spacing_m: float, plane_half_
         ctr = ctr - ((ctr - c) @ n) * n
         P = _grid_face(ctr, R[:, 0], R[:, 1], plane_half_extent_m, plane_half_extent_m, spacing_m)
         return P, np.broadcast_to(n, P.shape).copy()
+    if prim.type == "mesh":
+        P, N = prim.mesh.sample_surface(spacing_m)
+        return P @ R.T + c, N @ R.T
     h = np.asarray(prim.size, float)
     pts, nrm = [], []
     for ax in range(3):
@@ -237,7 +446,8 @@ class SceneGeometry:
     """The static scene of one update (world frame): primitives and/or a cloud.
 
     ``points_world`` / ``normals_world`` (M, 3): the scene points the contact map is defined
-    on (the down-sampled cloud, or regular samples of the primitives), indexed by ``tree``.
+    on (the down-sampled cloud, or regular samples of the primitives, meshes included, every
+    ``sample_spacing_m``), indexed by ``tree``.
     Build with :meth:`from_primitives` or :meth:`from_cloud`; both do all per-scene work
     (down-sampling, normals, index) once.
     """

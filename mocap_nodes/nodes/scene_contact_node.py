@@ -8,12 +8,17 @@ contacts with hysteresis).
 
 Subscribes: ``keypoints_topic`` (PointCloud2 keypoint wire format), ``camera_info_topic``
 (CameraInfo) and, when ``scene_cloud_topic`` is set, a scene PointCloud2 (depth camera or
-map, any frame: ``T_world_cloud`` gives its pose since tf2 is not available as a wheel).
+map, any frame). The cloud's pose in ``world_frame``: ``T_world_cloud`` when set (it wins);
+else, with an importable ``tf2_ros`` (full ROS 2 installs), a tf2 lookup ``world_frame <-
+header.frame_id`` at the cloud's stamp (``tf_timeout_s``; no transform: the cloud is skipped,
+the previous scene kept, counted in ``scene_tf_unavailable``); else identity (the cloud is
+taken to be in ``world_frame``; logged once at start-up; tf2 is not a pip wheel).
 QoS: keypoints reliable; camera_info sensor data (best effort: matches reliable and
 best-effort drivers); the scene cloud by ``scene_cloud_qos`` - ``sensor`` (default, best
 effort + volatile: matches every publisher) or ``map`` (reliable + transient local: also gets
 a latched map published before the node started).
-The scene is the cloud plus the ``scene_primitives_json`` primitives (default: the floor).
+The scene is the cloud plus the ``scene_primitives_json`` primitives (default: the floor;
+planes, boxes and triangle-mesh files).
 Voxel down-sampling, normals and the KD-tree are computed once per scene update (at most
 every ``scene_update_period_s``), never per frame.
 
@@ -49,13 +54,14 @@ from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.body_model import build_body
-from mocap_nodes.core.errors import MocapError, ParameterError
+from mocap_nodes.core.errors import InputValueError, MocapError, ParameterError
 from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
 from mocap_nodes.ros_io.joint_state import JointStateCodec
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, msg_to_keypoint_frame
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
+from mocap_nodes.ros_io.physics import transform_msg_to_matrix
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
                                       scene_markers_msg, scene_points_from_cloud, summary_msg, topic)
 
@@ -80,9 +86,14 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                   "every publisher: depth cameras, live clouds) | map = reliable, transient local "
                                   "(also receives a latched map published before this node started; needs a "
                                   "reliable, transient-local publisher)"),
-    "T_world_cloud": ([0.0], "pose of the scene cloud's frame in the world, 16 numbers row-major; [0.0] = identity"),
+    "T_world_cloud": ([0.0], "pose of the scene cloud's frame in the world, 16 numbers row-major; when set it "
+                             "wins over tf2; [0.0] = from tf2 (world_frame <- the cloud's frame_id at its stamp) "
+                             "when tf2_ros imports, else identity (the cloud is in world_frame)"),
+    "tf_timeout_s": (0.1, "timeout of the tf2 lookup of a scene cloud's pose (tf2_ros and T_world_cloud unset) [s]"),
     "cloud_viewpoint": ([0.0, 0.0, 0.0], "sensor origin in the cloud frame (orients the normals) [m]"),
-    "scene_primitives_json": (FLOOR_JSON, "static primitives: JSON list of {name, type: plane|box, pos, quat_wxyz, size (half extents)}"),
+    "scene_primitives_json": (FLOOR_JSON, "static primitives: JSON list of {name, type: plane|box|mesh, pos, "
+                                          "quat_wxyz, size (box half extents [m]), file (mesh: OBJ/STL/PLY/DAE/... "
+                                          "path), scale (mesh: 3 numbers or one, file units -> m)}"),
     "voxel_size_m": (0.02, "voxel size of the scene cloud down-sampling [m]"),
     "primitive_spacing_m": (0.03, "sample spacing of the primitives' contact-map points [m]"),
     "plane_half_extent_m": (3.0, "half size of the sampled patch of planes (contact map only) [m]"),
@@ -145,11 +156,13 @@ class SceneContactNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "fit_invalid", "scene_updates",
-                                                 "scene_bad", "localized_windows", "bad_person"), **kwargs)
+                                                 "scene_bad", "scene_tf_unavailable", "localized_windows",
+                                                 "bad_person"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
         self._persons: dict[str, _Person] = {}
         self._slot = None
-        self._cloud_slot = None
+        self._cloud_slot = None  # (points (N, 3) in the cloud frame, header.frame_id, header.stamp)
+        self._tf_buffer = None
         self._proc_ms: deque = deque(maxlen=200)
         self._last_scene_update = -1e9
         if autostart:
@@ -160,7 +173,7 @@ class SceneContactNode(MocapNode):
     def configure(self) -> None:
         """Validate the parameters, build the static scene; raises ParameterError."""
         self.positive("subject_height_m", "subject_mass_kg", "voxel_size_m", "primitive_spacing_m",
-                      "plane_half_extent_m", "scene_update_period_s", "window", "person_timeout_s",
+                      "plane_half_extent_m", "scene_update_period_s", "tf_timeout_s", "window", "person_timeout_s",
                       "diagnostics_period", "log_throttle_sec")
         T = _transform_param("T_world_cam", self.p("T_world_cam"))
         self.T_world_cam = (T if T is not None else GroundPlane.from_camera_height_pitch(
@@ -180,12 +193,12 @@ class SceneContactNode(MocapNode):
             raise ParameterError(f"map_min_probability: expected in [0, 1), got {mp}")
         self.scene = self._build_scene(None)
 
-    def _build_scene(self, cloud: Optional[np.ndarray]) -> SceneGeometry:
+    def _build_scene(self, cloud: Optional[np.ndarray], T_world_cloud: Optional[np.ndarray] = None) -> SceneGeometry:
         kw = dict(sample_spacing_m=float(self.p("primitive_spacing_m")),
                   plane_half_extent_m=float(self.p("plane_half_extent_m")))
         if cloud is None:
             return SceneGeometry(self.primitives, **kw)
-        return SceneGeometry.from_cloud(cloud, self.T_world_cloud, voxel_m=float(self.p("voxel_size_m")),
+        return SceneGeometry.from_cloud(cloud, T_world_cloud, voxel_m=float(self.p("voxel_size_m")),
                                         viewpoint_frame=[float(x) for x in self.p("cloud_viewpoint")],
                                         primitives=self.primitives, **kw)
 
@@ -195,11 +208,50 @@ class SceneContactNode(MocapNode):
         self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
                                  qos_profile_sensor_data)
         if str(self.p("scene_cloud_topic")):
+            self._tf_buffer = self._make_tf_buffer()
             self._subscribe_cloud(str(self.p("scene_cloud_topic")), str(self.p("scene_cloud_qos")))
         self.pub_map = self.create_publisher(PointCloud2, "/mocap/scene_contacts", _RESULTS)
         self.pub_markers = self.create_publisher(MarkerArray, "/mocap/scene_markers", _RESULTS)
         self.start_diagnostics(float(self.p("diagnostics_period")))
         self.start_worker(self._run_worker, "scene_worker")
+
+    def _make_tf_buffer(self):
+        """tf2_ros.Buffer (+ TransformListener on this node) for the scene clouds' poses, or
+        None: ``T_world_cloud`` set (it wins), or no tf2_ros (clouds taken to be in
+        ``world_frame``: logged once, never an error)."""
+        if self.T_world_cloud is not None:
+            return None
+        try:
+            import tf2_ros
+        except ImportError:
+            self.get_logger().info("tf2_ros is not importable (no full ROS 2 install) and T_world_cloud is unset: "
+                                   "scene clouds are taken to be in world_frame (identity); set T_world_cloud for "
+                                   "a cloud in another frame")
+            return None
+        self._tf2 = tf2_ros
+        buf = tf2_ros.Buffer()
+        self._tf_listener = tf2_ros.TransformListener(buf, self)
+        return buf
+
+    def _cloud_pose(self, frame_id: str, stamp) -> tuple[bool, Optional[np.ndarray]]:
+        """(ok, T_world_cloud (4, 4) or None = identity) of one cloud: the parameter when set,
+        else the tf2 lookup ``world_frame <- frame_id`` at ``stamp`` (waits up to
+        ``tf_timeout_s``), else identity. No transform: (False, None), counted in
+        ``scene_tf_unavailable`` and warned."""
+        if self.T_world_cloud is not None or self._tf_buffer is None:
+            return True, self.T_world_cloud
+        from rclpy.duration import Duration
+        from rclpy.time import Time
+        world = str(self.p("world_frame"))
+        try:
+            t = self._tf_buffer.lookup_transform(world, frame_id, Time.from_msg(stamp),
+                                                 timeout=Duration(seconds=float(self.p("tf_timeout_s"))))
+            return True, transform_msg_to_matrix(t)
+        except (self._tf2.TransformException, InputValueError) as exc:
+            self.count("scene_tf_unavailable")
+            self.warn(f"no transform {world} <- {frame_id or '(empty frame_id)'} for a scene cloud within "
+                      f"tf_timeout_s: cloud skipped, previous scene kept ({exc})")
+            return False, None
 
     def _subscribe_cloud(self, name: str, mode: str) -> None:
         """The scene cloud subscription with ``SCENE_CLOUD_QOS[mode]``; clouds lost in transport
@@ -232,7 +284,7 @@ class SceneContactNode(MocapNode):
     # -- callbacks (decode only) ------------------------------------------------------------
     def _on_keypoints(self, msg: PointCloud2) -> None:
         self.count("received")
-        frame = self.decode(msg_to_keypoint_frame, msg, "keypoint message")
+        frame = self.decode(self.decode_keypoints, msg, "keypoint message")
         if frame is None:
             return
         with self._cv:
@@ -246,7 +298,7 @@ class SceneContactNode(MocapNode):
         if pts is None:
             return
         with self._cv:
-            self._cloud_slot = pts
+            self._cloud_slot = (pts, msg.header.frame_id, msg.header.stamp)
             self._cv.notify_all()
 
     # -- worker ------------------------------------------------------------------------------
@@ -267,10 +319,14 @@ class SceneContactNode(MocapNode):
             if frame is not None:
                 self.guarded("a frame", self._process, frame)
 
-    def _update_scene(self, cloud: np.ndarray) -> None:
+    def _update_scene(self, cloud: tuple) -> None:
+        pts, frame_id, stamp = cloud
         self._last_scene_update = time.monotonic()
+        ok, T = self._cloud_pose(frame_id, stamp)
+        if not ok:
+            return
         try:
-            scene = self._build_scene(cloud)
+            scene = self._build_scene(pts, T)
         except MocapError as exc:
             self.count("scene_bad")
             self.warn(f"scene cloud rejected: {exc}")

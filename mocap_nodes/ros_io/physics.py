@@ -39,7 +39,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from typing import Collection, Optional
 
-from ..core.errors import InputShapeError
+from ..core.errors import InputShapeError, InputValueError
 from ..core.landmarks import BLAZEPOSE_EDGES
 from ..core.pipeline import FootWrenches, PersonState
 from .joint_state import JointStateCodec, ns_to_stamp
@@ -129,6 +129,24 @@ def camera_transform_msg(stamp_ns: int, world_frame: str, camera_frame: str,
     t.transform.translation = Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3]))
     t.transform.rotation = Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
     return t
+
+
+def transform_msg_to_matrix(t) -> np.ndarray:
+    """4x4 pose [m] of a geometry_msgs/TransformStamped (or Transform): the child frame in
+    the header frame (the quaternion normalised); the inverse of :func:`camera_transform_msg`.
+    Raises InputValueError for a non-finite translation or a zero quaternion."""
+    from transforms3d.quaternions import quat2mat
+    tr = getattr(t, "transform", t)
+    q = np.array([tr.rotation.w, tr.rotation.x, tr.rotation.y, tr.rotation.z], float)
+    p = np.array([tr.translation.x, tr.translation.y, tr.translation.z], float)
+    n = float(np.linalg.norm(q))
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))) or n < 1e-9:
+        raise InputValueError(f"transform: expected a finite translation and a non-zero quaternion, got "
+                              f"{p.tolist()} / {q.tolist()}")
+    T = np.eye(4)
+    T[:3, :3] = quat2mat(q / n)
+    T[:3, 3] = p
+    return T
 
 
 def polygon_msg(stamp_ns: int, frame_id: str, xy: np.ndarray) -> PolygonStamped:
