@@ -256,3 +256,15 @@ def test_node_accepts_valid_output_prefixes(ros_context, tmp_path):
         n = ContactNode(context=ros_context, parameter_overrides=[
             Parameter("model_path", value=str(_model(tmp_path))), Parameter("output_prefix", value=prefix)])
         n.destroy_node()
+
+
+def test_node_executable_reports_a_wrongly_typed_parameter_without_a_traceback():
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", "0"))
+    out = subprocess.run([sys.executable, "-m", "mocap_nodes.nodes.contact_node", "--ros-args",
+                          "-p", "person_timeout_s:=3", "-p", "num_threads:=1.5"],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 2, out.stderr
+    assert "num_threads: expected an integer" in out.stderr and "Traceback" not in out.stderr

@@ -151,6 +151,37 @@ def test_parameters_are_read_only_after_start_up(ros_context, scene):
         h.close()
 
 
+def test_integer_for_a_float_parameter_is_taken_other_types_are_clear_errors(ros_context, scene):
+    _, cam, _, _ = scene
+    h = Harness(ros_context, cam, subject_height_m=2, camera_pitch_rad=0, **{"fit.scale_bounds": [1, 2]})
+    try:
+        assert h.node.p("subject_height_m") == 2.0 and isinstance(h.node.p("subject_height_m"), float)
+        assert h.node.pipeline.config.fit.scale_bounds == (1.0, 2.0)
+    finally:
+        h.close()
+    for params, text in (({"queue_size": 2.5}, "queue_size: expected an integer"),
+                         ({"subject_height_m": "tall"}, "subject_height_m: expected a float"),
+                         ({"publish_tf": 1}, "publish_tf: expected a bool")):
+        with pytest.raises(ParameterError, match=text):
+            Harness(ros_context, cam, **params)
+
+
+def test_a_refused_camera_info_drops_the_previous_intrinsics(ros_context, scene):
+    _, cam, _, _ = scene
+    h = Harness(ros_context, cam)
+    try:
+        good = camera_info_from_intrinsics(cam.intrinsics, T0, "camera_optical")
+        h.node.on_camera_info(good)
+        assert h.node.intrinsics is not None
+        bad = camera_info_from_intrinsics(cam.intrinsics, T0, "camera_optical")
+        bad.k[0] = 0.0
+        h.node.on_camera_info(bad)
+        assert h.node.intrinsics is None and h.node.counters["bad_camera_info"] == 1
+        assert h.node.diagnostics_values()[1] == "no camera_info"
+    finally:
+        h.close()
+
+
 def test_every_stage_field_is_a_parameter_optional_as_minus_one(ros_context, scene):
     # None-default and tuple fields too: -1.0 stands for None, lists for tuples
     import dataclasses

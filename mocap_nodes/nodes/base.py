@@ -17,10 +17,12 @@ from typing import Iterable, Optional
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
@@ -46,7 +48,13 @@ class MocapNode(Node):
         # read-only: the nodes read their parameters when they configure; a later
         # ``ros2 param set`` is refused with a reason instead of being silently ignored
         for name, (default, desc) in parameters.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=True))
+            self._coerce_override(name, default)
+            try:
+                self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=True))
+            except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+                given = self._parameter_overrides.get(name)
+                raise ParameterError(f"parameter {name}: expected {_type_name(default)} (default {default!r}), got "
+                                     f"{getattr(given, 'value', '?')!r}") from exc
         self._counter_lock = threading.Lock()
         self.counters = {k: 0 for k in counters}
         self.counters.setdefault("bad_camera_info", 0)
@@ -58,6 +66,20 @@ class MocapNode(Node):
         self._cv = threading.Condition()
         self._stop = False
         self._worker: Optional[threading.Thread] = None
+
+    def _coerce_override(self, name: str, default) -> None:
+        """An integer given for a float parameter (``-p height:=2``, ``height: 2`` in a YAML)
+        becomes that float, as does a list of integers for a list of floats: what the user
+        meant, where rclpy would refuse the type."""
+        given = self._parameter_overrides.get(name)
+        if given is None:
+            return
+        v = given.value
+        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+            self._parameter_overrides[name] = Parameter(name, value=float(v))
+        elif (isinstance(default, list) and default and all(isinstance(x, float) for x in default)
+              and isinstance(v, (list, tuple)) and v and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
+            self._parameter_overrides[name] = Parameter(name, value=[float(x) for x in v])
 
     def p(self, name: str):
         """Current value of parameter ``name``."""
@@ -193,8 +215,10 @@ class MocapNode(Node):
         try:
             self.intrinsics = intrinsics_from_camera_info(msg)
         except MocapError as exc:
+            # not the previous one either: it may belong to another camera / resolution
+            self.intrinsics = None
             self.count("bad_camera_info")
-            self.warn(f"ignoring camera_info: {exc}")
+            self.warn(f"ignoring camera_info (no intrinsics until a valid one arrives): {exc}")
 
     def start_worker(self, target, name: str) -> None:
         """Run ``target`` (a loop that waits on ``self._cv`` and returns once ``self._stop``)
@@ -256,6 +280,12 @@ def end_with_parent() -> None:
         return
     if str(os.getppid()) != want:  # died before the request
         sys.exit(0)
+
+
+def _type_name(default) -> str:
+    if isinstance(default, list):
+        return f"a list of {_type_name(default[0])}" if default else "a list"
+    return {bool: "a bool", int: "an integer", float: "a float", str: "a string"}.get(type(default), type(default).__name__)
 
 
 def run_node(node_cls, args=None) -> int:
