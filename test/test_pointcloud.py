@@ -169,3 +169,7 @@ def test_camera_info_round_trip_with_distortion_and_bad_ones():
     msg.d = [float("nan")] * 5
     with pytest.raises(InputValueError):
         intrinsics_from_camera_info(msg)
+    msg.d = [0.0] * 5
+    msg.k[2] = -5000.0                                # principal point far outside the image
+    with pytest.raises(InputValueError, match="principal point"):
+        intrinsics_from_camera_info(msg)

@@ -38,6 +38,10 @@ class CameraIntrinsics:
             raise InputValueError(f"camera intrinsics must be finite with fx, fy > 0, got {vals}")
         if self.width <= 0 or self.height <= 0:
             raise InputValueError(f"image size must be > 0, got {self.width}x{self.height}")
+        # a principal point well outside the image is a wrong K (e.g. of another resolution)
+        if not (-0.5 * self.width <= self.cx <= 1.5 * self.width and -0.5 * self.height <= self.cy <= 1.5 * self.height):
+            raise InputValueError(f"principal point ({self.cx}, {self.cy}) px lies far outside the "
+                                  f"{self.width}x{self.height} image")
         from .distortion import check_dist_coeffs
         check_dist_coeffs(self.dist_coeffs)
 
