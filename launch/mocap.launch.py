@@ -10,6 +10,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 from ament_index_python.packages import get_package_share_directory
 from mocap_nodes import launch_config as lc
@@ -23,8 +24,10 @@ def _nodes(context, *_, **__):
     rsp = lc.robot_state_publisher_spec(args)
     actions = [LogInfo(msg="mocap_nodes: starting " + ", ".join(s.name for s in specs))]
     for s in specs + ([rsp] if rsp else []):
+        # strings stay strings (launch_ros would read e.g. a topic "yes" or a URDF as YAML)
+        params = {k: ParameterValue(v, value_type=str) if isinstance(v, str) else v for k, v in s.parameters.items()}
         actions.append(Node(package=s.package, executable=s.executable, name=s.name, output="screen",
-                            parameters=list(s.parameter_files) + [s.parameters],
+                            parameters=list(s.parameter_files) + [params],
                             remappings=list(s.remappings),
                             additional_env=dict(s.environment)))
     return actions
