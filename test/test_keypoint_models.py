@@ -160,26 +160,83 @@ def test_missing_or_corrupt_model_is_a_clear_error(tmp_path):
 # ---------------------------------------------------------------------------------------
 # COCO-17 heatmap model family, with an ONNX model built by the test
 # ---------------------------------------------------------------------------------------
-def _dot_heatmap_model(path, in_h=64, in_w=48, stride=4):
+def dot_heatmap_model(path, in_h=64, in_w=48, stride=4, in_type=None, batch=1):
     """Heatmaps = AveragePool(stride) of the red channel, for all 17 joints: the peak sits
-    where the input crop is brightest, so the decoded keypoints must land on a bright dot."""
+    where the input crop is brightest, so the decoded keypoints must land on a bright dot.
+    ``in_type``: another input dtype (cast to float inside); ``batch``: int or a dim name."""
     import onnx
     from onnx import TensorProto, helper
     nodes = [
-        helper.make_node("Slice", ["input", "s0", "s1", "ax"], ["red"]),
+        helper.make_node("Slice", ["x", "s0", "s1", "ax"], ["red"]),
         helper.make_node("AveragePool", ["red"], ["pooled"], kernel_shape=[stride, stride], strides=[stride, stride]),
         helper.make_node("Tile", ["pooled", "reps"], ["heatmaps"]),
     ]
+    nodes.insert(0, helper.make_node("Cast", ["input"], ["x"], to=TensorProto.FLOAT) if in_type else
+                 helper.make_node("Identity", ["input"], ["x"]))
     inits = [helper.make_tensor("s0", TensorProto.INT64, [1], [0]), helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
              helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
              helper.make_tensor("reps", TensorProto.INT64, [4], [1, 17, 1, 1])]
-    g = helper.make_graph(nodes, "dot", [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, in_h, in_w])],
+    g = helper.make_graph(nodes, "dot", [helper.make_tensor_value_info("input", in_type or TensorProto.FLOAT,
+                                                                       [batch, 3, in_h, in_w])],
                           [helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT,
-                                                         [1, 17, in_h // stride, in_w // stride])], inits)
+                                                         [batch, 17, in_h // stride, in_w // stride])], inits)
     m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
     m.ir_version = 8
     onnx.save(m, str(path))
     return path
+
+
+def simcc_model(path, in_h=64, in_w=48, k=2, joints=(17, 17)):
+    """An RTMPose-style SimCC model (two 1-D classification outputs per joint): x-logits =
+    column profile of the red channel upsampled by ``k``, same for y; ``joints`` = the
+    keypoint counts of the x and y outputs."""
+    import onnx
+    from onnx import TensorProto, helper
+    nodes = [
+        helper.make_node("Slice", ["input", "s0", "s1", "ax"], ["red"]),
+        helper.make_node("ReduceMax", ["red"], ["colmax"], axes=[2], keepdims=0),       # 1 x 1 x W
+        helper.make_node("ReduceMax", ["red"], ["rowmax"], axes=[3], keepdims=0),       # 1 x 1 x H
+        helper.make_node("Resize", ["colmax", "", "scales"], ["cx"], mode="nearest"),
+        helper.make_node("Resize", ["rowmax", "", "scales"], ["cy"], mode="nearest"),
+        helper.make_node("Tile", ["cx", "reps_x"], ["simcc_x"]),
+        helper.make_node("Tile", ["cy", "reps_y"], ["simcc_y"]),
+    ]
+    inits = [helper.make_tensor("s0", TensorProto.INT64, [1], [0]), helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
+             helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
+             helper.make_tensor("scales", TensorProto.FLOAT, [3], [1.0, 1.0, float(k)]),
+             helper.make_tensor("reps_x", TensorProto.INT64, [3], [1, joints[0], 1]),
+             helper.make_tensor("reps_y", TensorProto.INT64, [3], [1, joints[1], 1])]
+    g = helper.make_graph(nodes, "simcc", [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, in_h, in_w])],
+                          [helper.make_tensor_value_info("simcc_x", TensorProto.FLOAT, [1, joints[0], in_w * k]),
+                           helper.make_tensor_value_info("simcc_y", TensorProto.FLOAT, [1, joints[1], in_h * k])], inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    onnx.save(m, str(path))
+    return path
+
+
+def const_model(path, in_shape, out_shapes, in_type=None, out_types=None):
+    """Input -> its mean, tiled to each of ``out_shapes`` (cast to ``out_types[i]`` if given):
+    a model with exactly the declared input/output signature and nothing else."""
+    import onnx
+    from onnx import TensorProto, helper
+    out_types = out_types or [TensorProto.FLOAT] * len(out_shapes)
+    nodes = [helper.make_node("Cast", ["input"], ["x"], to=TensorProto.FLOAT),
+             helper.make_node("ReduceMean", ["x"], ["m"], axes=list(range(len(in_shape))), keepdims=0)]
+    inits, outs = [], []
+    for i, (shape, typ) in enumerate(zip(out_shapes, out_types)):
+        inits += [helper.make_tensor(f"r{i}", TensorProto.INT64, [len(shape)], [1] * len(shape)),
+                  helper.make_tensor(f"t{i}", TensorProto.INT64, [len(shape)], list(shape))]
+        nodes += [helper.make_node("Reshape", ["m", f"r{i}"], [f"m{i}"]),
+                  helper.make_node("Tile", [f"m{i}", f"t{i}"], [f"f{i}"]),
+                  helper.make_node("Cast", [f"f{i}"], [f"out{i}"], to=typ)]
+        outs.append(helper.make_tensor_value_info(f"out{i}", typ, list(shape)))
+    g = helper.make_graph(nodes, "const", [helper.make_tensor_value_info("input", in_type or TensorProto.FLOAT,
+                                                                         list(in_shape))], outs, inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    onnx.save(m, str(path))
+    return str(path)
 
 
 def test_decode_heatmaps_subcell_shift():
@@ -193,7 +250,7 @@ def test_decode_heatmaps_subcell_shift():
 
 @pytest.mark.parametrize("dot", [(44.0, 64.0), (20.0, 100.0), (70.0, 30.0)])
 def test_heatmap_family_maps_back_to_image(tmp_path, dot):
-    model = _dot_heatmap_model(tmp_path / "dot.onnx")
+    model = dot_heatmap_model(tmp_path / "dot.onnx")
     pipe = HeatmapPipeline(str(model), None, mean=(0, 0, 0), std=(1, 1, 1), padding=1.0, id_seed=3)
     img = np.zeros((128, 96, 3), np.uint8)                 # 96 x 128: the model's 3:4 aspect
     ys, xs = np.mgrid[:128, :96]
@@ -212,7 +269,7 @@ def test_heatmap_family_maps_back_to_image(tmp_path, dot):
 
 
 def test_heatmap_family_with_detector_on_photo(tmp_path, astronaut):
-    model = _dot_heatmap_model(tmp_path / "dot.onnx", 256, 192, 4)
+    model = dot_heatmap_model(tmp_path / "dot.onnx", 256, 192, 4)
     det = str(M.verified_model_path(M.DETECTOR_MODEL))
     pipe = HeatmapPipeline(str(model), det, max_people=1, id_seed=4)
     frame = pipe.process(astronaut)
@@ -229,35 +286,12 @@ def test_heatmap_family_rejects_wrong_contract(tmp_path):
     m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
     m.ir_version = 8
     onnx.save(m, str(tmp_path / "bad.onnx"))
-    with pytest.raises(ModelNotFoundError, match="expected output 1x17"):
+    with pytest.raises(ModelNotFoundError, match=r"bad.onnx: output 0 \(heatmaps\): expected a float tensor 1x17xhxw"):
         HeatmapPipeline(str(tmp_path / "bad.onnx"))
 
 
 def test_simcc_family(tmp_path):
-    """An RTMPose-style SimCC model (two 1-D classification outputs per joint), built here:
-    x-logits = column profile of the red channel upsampled by k = 2, same for y."""
-    import onnx
-    from onnx import TensorProto, helper
-    in_h, in_w, k = 64, 48, 2
-    nodes = [
-        helper.make_node("Slice", ["input", "s0", "s1", "ax"], ["red"]),
-        helper.make_node("ReduceMax", ["red"], ["colmax"], axes=[2], keepdims=0),       # 1 x 1 x W
-        helper.make_node("ReduceMax", ["red"], ["rowmax"], axes=[3], keepdims=0),       # 1 x 1 x H
-        helper.make_node("Resize", ["colmax", "", "scales"], ["cx"], mode="nearest"),
-        helper.make_node("Resize", ["rowmax", "", "scales"], ["cy"], mode="nearest"),
-        helper.make_node("Tile", ["cx", "reps"], ["simcc_x"]),
-        helper.make_node("Tile", ["cy", "reps"], ["simcc_y"]),
-    ]
-    inits = [helper.make_tensor("s0", TensorProto.INT64, [1], [0]), helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
-             helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
-             helper.make_tensor("scales", TensorProto.FLOAT, [3], [1.0, 1.0, float(k)]),
-             helper.make_tensor("reps", TensorProto.INT64, [3], [1, 17, 1])]
-    g = helper.make_graph(nodes, "simcc", [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, in_h, in_w])],
-                          [helper.make_tensor_value_info("simcc_x", TensorProto.FLOAT, [1, 17, in_w * k]),
-                           helper.make_tensor_value_info("simcc_y", TensorProto.FLOAT, [1, 17, in_h * k])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    onnx.save(m, str(tmp_path / "simcc.onnx"))
+    simcc_model(tmp_path / "simcc.onnx")
     pipe = HeatmapPipeline(str(tmp_path / "simcc.onnx"), None, mean=(0, 0, 0), std=(1, 1, 1), padding=1.0)
     assert pipe.model.kind == "simcc"
     img = np.zeros((128, 96, 3), np.uint8)
@@ -266,6 +300,81 @@ def test_simcc_family(tmp_path):
     idx = list(COCO17_TO_BLAZEPOSE)
     assert np.abs(p.uv_px[idx] - (30.5, 80.5)).max() <= 1.5
     assert np.all(p.confidence[idx] > 0.9)
+
+
+def test_heatmap_family_refuses_input_dtype_batch_and_simcc_joints_at_load(tmp_path):
+    """The contract's input dtype, batch and both SimCC keypoint counts are checked at load,
+    not on every frame."""
+    from onnx import TensorProto
+    img = np.zeros((128, 96, 3), np.uint8)
+    for name, kw in (("fp16", dict(in_type=TensorProto.FLOAT16)), ("uint8", dict(in_type=TensorProto.UINT8)),
+                     ("batch2", dict(batch=2))):
+        path = dot_heatmap_model(tmp_path / f"{name}.onnx", **kw)
+        with pytest.raises(ModelNotFoundError, match=rf"{name}.onnx: expected one float32 input 1x3xHxW"):
+            HeatmapPipeline(str(path))
+    dyn = HeatmapPipeline(str(dot_heatmap_model(tmp_path / "dyn.onnx", batch="N")), None)   # dynamic batch: fine
+    assert len(dyn.process(img).persons) == 1
+    with pytest.raises(ModelNotFoundError, match=r"y5.onnx: output 1 \(SimCC y\): expected a float tensor "
+                                                 r"1x17xHk, got float32 \(1, 5, 128\)"):
+        HeatmapPipeline(str(simcc_model(tmp_path / "y5.onnx", joints=(17, 5))))
+    with pytest.raises(ModelNotFoundError, match=r"output 0 \(heatmaps\): expected a float tensor 1x17xhxw, "
+                                                 r"got int64 \(1, 17, 16, 12\)"):
+        HeatmapPipeline(const_model(tmp_path / "int.onnx", (1, 3, 64, 48), [(1, 17, 16, 12)],
+                                    out_types=[TensorProto.INT64]))
+
+
+def test_heatmap_family_validates_parameters(tmp_path):
+    model = str(dot_heatmap_model(tmp_path / "dot.onnx"))
+    for kw in (dict(std=(float("nan"), 1, 1)), dict(std=(0, 1, 1)), dict(mean=(float("inf"), 0, 0)),
+               dict(mean=(0, 0)), dict(padding=float("inf")), dict(min_detection_score=1.5),
+               dict(max_people=0), dict(num_threads=0)):
+        with pytest.raises(ParameterError):
+            HeatmapPipeline(model, None, **kw)
+
+
+def test_user_detector_model_outputs_checked_at_load(tmp_path):
+    """A user detector_model with the right input but outputs that do not match the 2254
+    anchors (or are not float) is refused when loaded, not blamed on every image."""
+    from onnx import TensorProto
+    from mocap_nodes.core.keypoints.blazepose import PoseDetector
+    inp = (1, 224, 224, 3)
+    PoseDetector(const_model(tmp_path / "ok.onnx", inp, [(1, 2254, 12), (1, 2254, 1)]))
+    for name, outs, kw, msg in (
+            ("a100", [(1, 100, 12), (1, 100, 1)], {}, r"output 0 \(boxes, 2254 anchors x 12\): expected a float "
+                                                      r"tensor with 27048 values, got float32 \(1, 100, 12\)"),
+            ("s100", [(1, 2254, 12), (1, 100, 1)], {}, r"output 1 \(scores, 2254 anchors\)"),
+            ("one", [(1, 2254, 12)], {}, r"expected 2 outputs"),
+            ("int", [(1, 2254, 12), (1, 2254, 1)], dict(out_types=[TensorProto.FLOAT, TensorProto.INT64]),
+             r"output 1 .* got int64"),
+            ("fp16in", [(1, 2254, 12), (1, 2254, 1)], dict(in_type=TensorProto.FLOAT16),
+             r"expected one float32 input 1x224x224x3")):
+        with pytest.raises(ModelNotFoundError, match=rf"detector .*{name}.onnx: {msg}"):
+            PoseDetector(const_model(tmp_path / f"{name}.onnx", inp, outs, **kw))
+    with pytest.raises(ModelNotFoundError, match="2254 anchors"):                       # the user path
+        BlazePosePipeline(PipelineConfig(detector_model=str(tmp_path / "a100.onnx")))
+
+
+def test_user_landmark_model_outputs_checked_at_load(tmp_path):
+    """A user landmark_model with the right input and 5 outputs (taken by position) of the
+    wrong sizes is refused when loaded; the used outputs follow refine_heatmap."""
+    from mocap_nodes.core.keypoints.blazepose import LandmarkModel
+    inp = (1, 256, 256, 3)
+    good = [(1, 195), (1, 1), (1, 256, 256, 1), (1, 64, 64, 39), (1, 117)]
+    ok = const_model(tmp_path / "ok.onnx", inp, good)
+    for refine in (True, False):
+        LandmarkModel(ok, refine_heatmap=refine)
+    for name, i, shape, msg in (("lm", 0, (1, 10), r"output 0 \(landmarks, 39 x 5\): expected a float tensor "
+                                                   r"with 195 values, got float32 \(1, 10\)"),
+                                ("flag", 1, (1, 4), r"output 1 \(pose flag\)"),
+                                ("heat", 3, (1, 64, 64, 33), r"output 2 \(heatmaps\): expected a float tensor 1xhxwx39"),
+                                ("world", 4, (1, 99), r"output 3 \(world landmarks, 39 x 3\)")):
+        outs = list(good)
+        outs[i] = shape
+        with pytest.raises(ModelNotFoundError, match=rf"landmark model .*{name}.onnx: {msg}"):
+            LandmarkModel(const_model(tmp_path / f"{name}.onnx", inp, outs))
+    LandmarkModel(str(tmp_path / "heat.onnx"), refine_heatmap=False)      # heatmaps unused: fine
+    with pytest.raises(ModelNotFoundError, match="195 values"):                          # the user path
+        BlazePosePipeline(PipelineConfig(landmark_model=str(tmp_path / "lm.onnx")))
 
 
 def test_landmark_stage_reproduces_mediapipe():

@@ -16,6 +16,7 @@ from mocap_nodes.nodes.keypoint_node import PARAMETERS, KeypointNode
 from mocap_nodes.ros_io.keypoints import msg_to_keypoint_frame, ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 from node_harness import NodeHarness, assert_config_yaml_matches
+from test_keypoint_models import dot_heatmap_model
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -212,19 +213,7 @@ def test_debug_image_dropped_frames_and_sim_time(ros_context, astronaut):
 
 def test_node_with_user_heatmap_model(ros_context, tmp_path):
     """model_family heatmap_coco17 with a small COCO-17 heatmap ONNX model built here."""
-    import onnx
-    from onnx import TensorProto, helper
-    nodes = [helper.make_node("Slice", ["input", "s0", "s1", "ax"], ["red"]),
-             helper.make_node("AveragePool", ["red"], ["pooled"], kernel_shape=[4, 4], strides=[4, 4]),
-             helper.make_node("Tile", ["pooled", "reps"], ["heatmaps"])]
-    inits = [helper.make_tensor("s0", TensorProto.INT64, [1], [0]), helper.make_tensor("s1", TensorProto.INT64, [1], [1]),
-             helper.make_tensor("ax", TensorProto.INT64, [1], [1]),
-             helper.make_tensor("reps", TensorProto.INT64, [4], [1, 17, 1, 1])]
-    g = helper.make_graph(nodes, "dot", [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, 64, 48])],
-                          [helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [1, 17, 16, 12])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    onnx.save(m, str(tmp_path / "dot.onnx"))
+    dot_heatmap_model(tmp_path / "dot.onnx")
     h = Harness(ros_context, model_family="heatmap_coco17", heatmap_model=str(tmp_path / "dot.onnx"),
                 heatmap_use_detector=False, heatmap_mean=[0.0, 0.0, 0.0], heatmap_std=[1.0, 1.0, 1.0], id_seed=9)
     try:
@@ -244,6 +233,22 @@ def test_node_with_user_heatmap_model(ros_context, tmp_path):
         h.close()
     with pytest.raises(ParameterError, match="heatmap_model"):
         KeypointNode(context=ros_context, parameter_overrides=[Parameter("model_family", value="heatmap_coco17")])
+
+
+@pytest.mark.parametrize("params", [
+    dict(min_detection_score=1.5), dict(min_detection_score=1.5, heatmap_use_detector=True),
+    dict(min_presence=0.0), dict(detect_interval=0), dict(lost_ttl=-1), dict(roi_refine_passes=6),
+    dict(num_threads=0), dict(max_people=17), dict(diagnostics_period=float("inf")),
+    dict(heatmap_std=[float("nan"), 1.0, 1.0]), dict(heatmap_std=[0.0, 1.0, 1.0]),
+    dict(heatmap_mean=[float("nan"), 0.0, 0.0])])
+def test_heatmap_family_validates_every_parameter(ros_context, tmp_path, params):
+    """heatmap_coco17 checks the same ranges as blazepose (and a finite heatmap_mean/std > 0)
+    at start-up, whether or not its pipeline uses the parameter."""
+    model = str(dot_heatmap_model(tmp_path / "dot.onnx"))
+    base = dict(model_family="heatmap_coco17", heatmap_model=model, heatmap_use_detector=False)
+    with pytest.raises(ParameterError, match="|".join(list(params) + ["mean/std"])):
+        KeypointNode(context=ros_context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in {**base, **params}.items()])
 
 
 def test_transport_losses_are_counted_and_warned(ros_context):

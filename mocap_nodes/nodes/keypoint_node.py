@@ -31,7 +31,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
 
 from mocap_nodes.core.distortion import distort_pixels
-from mocap_nodes.core.errors import MocapError, ParameterError
+from mocap_nodes.core.errors import MocapError, ParameterError, check_finite_positive
 from mocap_nodes.core.keypoints import models as M
 from mocap_nodes.core.keypoints.image import decode_compressed, decode_raw
 from mocap_nodes.core.landmarks import BLAZEPOSE_EDGES
@@ -110,19 +110,19 @@ class KeypointNode(MocapNode):
             if str(self.p(name)) not in allowed:
                 raise ParameterError(f"parameter {name}: expected one of {allowed}, got {self.p(name)!r}")
         for name in ("diagnostics_period", "log_throttle_sec"):
-            if not float(self.p(name)) > 0:
-                raise ParameterError(f"parameter {name} must be > 0, got {self.p(name)}")
+            check_finite_positive(f"parameter {name}", self.p(name))
         seed = int(self.p("id_seed"))
         seed = None if seed < 0 else seed
+        cfg = PipelineConfig(
+            landmark_model=str(self.p("landmark_model")), detector_model=str(self.p("detector_model")),
+            models_dir=str(self.p("models_dir")), max_people=int(self.p("max_people")),
+            tracking=bool(self.p("tracking")), min_detection_score=float(self.p("min_detection_score")),
+            min_presence=float(self.p("min_presence")), detect_interval=int(self.p("detect_interval")),
+            lost_ttl=int(self.p("lost_ttl")), num_threads=int(self.p("num_threads")),
+            refine_heatmap=bool(self.p("refine_heatmap")), flip_average=bool(self.p("flip_average")),
+            roi_refine_passes=int(self.p("roi_refine_passes")), id_seed=seed)
+        cfg.validate()          # every numeric parameter, whichever family uses it
         if fam == "blazepose":
-            cfg = PipelineConfig(
-                landmark_model=str(self.p("landmark_model")), detector_model=str(self.p("detector_model")),
-                models_dir=str(self.p("models_dir")), max_people=int(self.p("max_people")),
-                tracking=bool(self.p("tracking")), min_detection_score=float(self.p("min_detection_score")),
-                min_presence=float(self.p("min_presence")), detect_interval=int(self.p("detect_interval")),
-                lost_ttl=int(self.p("lost_ttl")), num_threads=int(self.p("num_threads")),
-                refine_heatmap=bool(self.p("refine_heatmap")), flip_average=bool(self.p("flip_average")),
-                roi_refine_passes=int(self.p("roi_refine_passes")), id_seed=seed)
             self.pipeline = BlazePosePipeline(cfg)
         else:
             from mocap_nodes.core.keypoints.heatmap import HeatmapPipeline
@@ -131,13 +131,10 @@ class KeypointNode(MocapNode):
                 raise ParameterError("model_family heatmap_coco17 needs the parameter heatmap_model (an .onnx path)")
             det = None
             if bool(self.p("heatmap_use_detector")):
-                det = str(M.check_model_file(self.p("detector_model"))) if self.p("detector_model") else \
-                    str(M.verified_model_path(M.DETECTOR_MODEL, self.p("models_dir") or None))
-            if not 1 <= int(self.p("max_people")) <= 16:
-                raise ParameterError(f"max_people must be in 1..16, got {self.p('max_people')}")
+                det = str(M.check_model_file(cfg.detector_model)) if cfg.detector_model else \
+                    str(M.verified_model_path(M.DETECTOR_MODEL, cfg.models_dir or None))
             self.pipeline = HeatmapPipeline(
-                path, det, int(self.p("max_people")), int(self.p("num_threads")),
-                float(self.p("min_detection_score")), seed,
+                path, det, cfg.max_people, cfg.num_threads, cfg.min_detection_score, seed,
                 list(self.p("heatmap_mean")), list(self.p("heatmap_std")))
         self.get_logger().info(f"configured: {fam} ({self.p('landmark_model') if fam == 'blazepose' else self.p('heatmap_model')})")
 

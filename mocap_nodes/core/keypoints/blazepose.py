@@ -86,6 +86,56 @@ def make_session(path, num_threads: int = 1, keep_outputs: Optional[list] = None
                                  f"(for the built-in models run: {M.FETCH_COMMAND})") from exc
 
 
+def _dims(spec) -> str:
+    """``(1, 17, "h", "w")`` -> ``"1x17xhxw"`` (a str entry = any size)."""
+    return "x".join(str(d) for d in spec)
+
+
+def model_input(session, what: str, shape: tuple):
+    """The one input of ``session``, which must be float32 of ``shape`` (int = that size, str
+    = any static size; the batch, always 1 here, may also be dynamic); else
+    :class:`ModelNotFoundError`."""
+    ins = session.get_inputs()
+    s = list(ins[0].shape) if len(ins) == 1 else []
+    ok = (len(ins) == 1 and ins[0].type == "tensor(float)" and len(s) == len(shape)
+          and (s[0] == 1 or not isinstance(s[0], int))
+          and all(isinstance(d, int) and d > 0 and (isinstance(e, str) or d == e)
+                  for d, e in zip(s[1:], shape[1:])))
+    if not ok:
+        got = ", ".join(f"{i.type} {i.shape}" for i in ins)
+        raise ModelNotFoundError(f"{what}: expected one float32 input {_dims(shape)} (batch 1 or dynamic), got {got}")
+    return ins[0]
+
+
+def probe_outputs(session, what: str, names: Optional[list] = None) -> list[np.ndarray]:
+    """Outputs ``names`` (None = all) of one inference on an all-zero batch-1 input (after
+    :func:`model_input`): their real shapes and dtypes, known before the first frame."""
+    inp = session.get_inputs()[0]
+    x = np.zeros([1] + [int(d) for d in inp.shape[1:]], np.float32)
+    try:
+        return [np.asarray(o) for o in session.run(names, {inp.name: x})]
+    except Exception as exc:  # onnxruntime raises its own exception types
+        raise ModelNotFoundError(f"{what}: inference on a zero input failed: "
+                                 f"{str(exc).splitlines()[0][:200]}") from exc
+
+
+def check_outputs(what: str, outs: list, expected: dict) -> None:
+    """:class:`ModelNotFoundError` unless the first outputs are floating point and match
+    ``expected`` (label -> number of values (int) or shape (tuple, see :func:`model_input`))."""
+    if len(outs) < len(expected):
+        raise ModelNotFoundError(f"{what}: expected {len(expected)} outputs ({'; '.join(expected)}), "
+                                 f"got {len(outs)}: {[a.shape for a in outs]}")
+    for i, ((label, spec), a) in enumerate(zip(expected.items(), outs)):
+        if isinstance(spec, int):
+            ok, desc = a.size == spec, f"with {spec} values"
+        else:
+            ok = a.ndim == len(spec) and all(isinstance(e, str) or e == d for e, d in zip(spec, a.shape))
+            desc = _dims(spec)
+        if not (ok and np.issubdtype(a.dtype, np.floating)):
+            raise ModelNotFoundError(f"{what}: output {i} ({label}): expected a float tensor {desc}, "
+                                     f"got {a.dtype} {a.shape}")
+
+
 def check_image(rgb) -> np.ndarray:
     if not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise InputShapeError(f"image: expected uint8 array (H, W, 3) RGB, got "
@@ -168,11 +218,13 @@ class PoseDetector:
     def __init__(self, model_path, num_threads: int = 1, min_score: float = 0.5,
                  nms_iou: float = NMS_IOU):
         self.session = make_session(model_path, num_threads)
-        inp = self.session.get_inputs()[0]
-        if list(inp.shape) != [1, DETECTOR_INPUT, DETECTOR_INPUT, 3]:
-            raise ModelNotFoundError(f"detector {model_path}: expected input 1x224x224x3, got {inp.shape}")
-        self.input_name = inp.name
+        what = f"detector {model_path}"
+        self.input_name = model_input(self.session, what, (1, DETECTOR_INPUT, DETECTOR_INPUT, 3)).name
         self.anchors = ssd_anchors(**POSE_DETECTOR_ANCHORS)
+        n = len(self.anchors)
+        self._outputs = [o.name for o in self.session.get_outputs()][:2]
+        check_outputs(what, probe_outputs(self.session, what, self._outputs),
+                      {f"boxes, {n} anchors x 12": n * 12, f"scores, {n} anchors": n})
         self.min_score = float(min_score)
         self.nms_iou = float(nms_iou)
 
@@ -183,7 +235,7 @@ class PoseDetector:
         x = cv2.warpAffine(rgb, lb.affine(), (DETECTOR_INPUT, DETECTOR_INPUT), flags=cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
         x = x.astype(np.float32) * (2.0 / 255.0) - 1.0
-        raw_boxes, raw_scores = self.session.run(None, {self.input_name: x[None]})
+        raw_boxes, raw_scores = self.session.run(self._outputs, {self.input_name: x[None]})
         scores, boxes, kps = decode_detections(raw_boxes, raw_scores, self.anchors,
                                                DETECTOR_INPUT, self.min_score)
         dets = []
@@ -320,17 +372,21 @@ class LandmarkModel:
         self.flip_average = bool(flip_average)
         keep = [self.OUTPUTS[i] for i in ((0, 1, 3, 4) if self.refine_heatmap else (0, 1, 4))]
         self.session = make_session(model_path, num_threads, keep_outputs=keep)
-        inp = self.session.get_inputs()[0]
-        if list(inp.shape) != [1, LANDMARK_INPUT, LANDMARK_INPUT, 3]:
-            raise ModelNotFoundError(f"landmark model {model_path}: expected input 1x256x256x3, got {inp.shape}")
+        what = f"landmark model {model_path}"
+        self.input_name = model_input(self.session, what, (1, LANDMARK_INPUT, LANDMARK_INPUT, 3)).name
         names = [o.name for o in self.session.get_outputs()]
         if names == keep:
             self._outputs = keep
         elif len(names) == 5:                 # foreign export with other names: positional
             self._outputs = [names[i] for i in ((0, 1, 3, 4) if self.refine_heatmap else (0, 1, 4))]
         else:
-            raise ModelNotFoundError(f"landmark model {model_path}: expected the 5 BlazePose outputs, got {names}")
-        self.input_name = inp.name
+            raise ModelNotFoundError(f"{what}: expected the 5 BlazePose outputs, got {names}")
+        n = NUM_MODEL_LANDMARKS
+        expected = {f"landmarks, {n} x 5": n * 5, "pose flag": 1}
+        if self.refine_heatmap:
+            expected["heatmaps"] = (1, "h", "w", n)
+        expected[f"world landmarks, {n} x 3"] = n * 3
+        check_outputs(what, probe_outputs(self.session, what, self._outputs), expected)
 
     def crop(self, rgb: np.ndarray, roi: Roi) -> np.ndarray:
         """256x256 RGB crop of the rotated ROI; outside the image the border is replicated
@@ -358,6 +414,17 @@ class LandmarkModel:
 # --------------------------------------------------------------------------------------
 # pipeline with tracking and ids
 # --------------------------------------------------------------------------------------
+def check_common_parameters(max_people: int, min_detection_score: float, num_threads: int) -> None:
+    """The ranges both model families need (:class:`ParameterError`): max_people 1..16,
+    min_detection_score in (0, 1), num_threads >= 1."""
+    if not 1 <= int(max_people) <= 16:
+        raise ParameterError(f"max_people must be in 1..16, got {max_people}")
+    if not 0.0 < float(min_detection_score) < 1.0:
+        raise ParameterError(f"min_detection_score must be in (0, 1), got {min_detection_score}")
+    if int(num_threads) < 1:
+        raise ParameterError(f"num_threads must be >= 1, got {num_threads}")
+
+
 @dataclass
 class PipelineConfig:
     landmark_model: str = "full"          # lite | full | heavy | path to an .onnx file
@@ -377,14 +444,12 @@ class PipelineConfig:
     id_seed: Optional[int] = None
 
     def validate(self) -> None:
-        if not (1 <= int(self.max_people) <= 16):
-            raise ParameterError(f"max_people must be in 1..16, got {self.max_people}")
-        for n in ("min_detection_score", "min_presence"):
-            v = float(getattr(self, n))
-            if not 0.0 < v < 1.0:
-                raise ParameterError(f"{n} must be in (0, 1), got {v}")
-        if int(self.detect_interval) < 1 or int(self.lost_ttl) < 0 or int(self.num_threads) < 1:
-            raise ParameterError("detect_interval >= 1, lost_ttl >= 0, num_threads >= 1 required")
+        check_common_parameters(self.max_people, self.min_detection_score, self.num_threads)
+        if not 0.0 < float(self.min_presence) < 1.0:
+            raise ParameterError(f"min_presence must be in (0, 1), got {self.min_presence}")
+        if int(self.detect_interval) < 1 or int(self.lost_ttl) < 0:
+            raise ParameterError(f"detect_interval >= 1 and lost_ttl >= 0 required, got "
+                                 f"{self.detect_interval}, {self.lost_ttl}")
         if not 0 <= int(self.roi_refine_passes) <= 5:
             raise ParameterError(f"roi_refine_passes must be in 0..5, got {self.roi_refine_passes}")
 

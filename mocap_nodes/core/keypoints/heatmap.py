@@ -2,15 +2,18 @@
 
 Model contract (what the usual exports of those families look like):
 
-* input: one float32 tensor ``1 x 3 x H x W`` (NCHW, RGB), values ``(pixel/255 - mean) /
-  std`` per channel; defaults are the ImageNet statistics mean = (0.485, 0.456, 0.406),
-  std = (0.229, 0.224, 0.225) (i.e. mmpose's 123.675/58.395 ... on 0..255). H, W static.
+* input: one float32 tensor ``1 x 3 x H x W`` (NCHW, RGB; batch 1 or dynamic, H, W static),
+  values ``(pixel/255 - mean) / std`` per channel; defaults are the ImageNet statistics
+  mean = (0.485, 0.456, 0.406), std = (0.229, 0.224, 0.225) (i.e. mmpose's 123.675/58.395
+  ... on 0..255).
 * output, either
   - heatmaps: ``1 x 17 x h x w`` (any stride H/h; HRNet, ViTPose, SimpleBaseline), decoded
     by arg-max plus the customary quarter-cell shift towards the larger neighbour, the
     confidence being the peak value clipped to [0, 1]; or
   - SimCC (RTMPose): two outputs ``1 x 17 x (W*k)`` and ``1 x 17 x (H*k)``, decoded by
     arg-max on each axis (k from the shapes), confidence = min of the two peaks clipped.
+* outputs are float; all of this is checked at load (one inference on a zero input), a
+  model that does not fit is a :class:`ModelNotFoundError`;
 * keypoint order COCO-17 (nose, eyes, ears, shoulders, elbows, wrists, hips, knees,
   ankles; left before right); they are placed at the matching BlazePose-33 indices, the
   other BlazePose landmarks get confidence 0 and NaN coordinates; no 3D (NaN).
@@ -27,11 +30,12 @@ from typing import Optional
 import numpy as np
 
 from ..distortion import undistort_pixels
-from ..errors import ModelNotFoundError, ParameterError
+from ..errors import ModelNotFoundError, ParameterError, check_finite_positive
 from ..ids import IdGenerator
 from ..landmarks import NUM_LANDMARKS
 from ..types import CameraIntrinsics, KeypointFrame, PersonKeypoints
-from .blazepose import PoseDetector, box_iou, check_image, make_session
+from .blazepose import (PoseDetector, box_iou, check_common_parameters, check_image, check_outputs,
+                        make_session, model_input, probe_outputs)
 from .geometry import Roi, crop_to_image, roi_affine
 
 COCO17_TO_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
@@ -62,30 +66,27 @@ class HeatmapPoseModel:
 
     def __init__(self, model_path, num_threads: int = 1, mean=IMAGENET_MEAN, std=IMAGENET_STD,
                  padding: float = 1.25):
+        mean, std = np.asarray(mean, float).ravel(), np.asarray(std, float).ravel()
+        if mean.size != 3 or std.size != 3 or not np.all(np.isfinite(mean)) or \
+                not (np.all(np.isfinite(std)) and np.all(std > 0)):
+            raise ParameterError(f"mean/std: expected 3 finite values each, std > 0, "
+                                 f"got {mean.tolist()}, {std.tolist()}")
+        self.mean, self.std = mean.astype(np.float32), std.astype(np.float32)
+        self.padding = check_finite_positive("padding", padding)
         self.session = make_session(model_path, num_threads)
-        ins = self.session.get_inputs()
-        if len(ins) != 1 or len(ins[0].shape) != 4 or ins[0].shape[1] != 3 or \
-                not all(isinstance(s, int) for s in ins[0].shape[2:]):
-            raise ModelNotFoundError(f"heatmap model {model_path}: expected one static input 1x3xHxW, "
-                                     f"got {[i.shape for i in ins]}")
-        self.input_name = ins[0].name
-        self.in_h, self.in_w = int(ins[0].shape[2]), int(ins[0].shape[3])
-        outs = self.session.get_outputs()
-        shapes = [o.shape for o in outs]
-        if len(outs) >= 1 and len(shapes[0]) == 4 and shapes[0][1] == 17:
-            self.kind = "heatmap"
-        elif len(outs) >= 2 and len(shapes[0]) == 3 and len(shapes[1]) == 3 and shapes[0][1] == 17:
-            self.kind = "simcc"
+        what = f"heatmap model {model_path}"
+        inp = model_input(self.session, what, (1, 3, "H", "W"))
+        self.input_name = inp.name
+        self.in_h, self.in_w = int(inp.shape[2]), int(inp.shape[3])
+        outs = probe_outputs(self.session, what)
+        if outs[0].ndim == 4:
+            self.kind, expected = "heatmap", {"heatmaps": (1, 17, "h", "w")}
+        elif len(outs) >= 2 and outs[0].ndim == outs[1].ndim == 3:
+            self.kind, expected = "simcc", {"SimCC x": (1, 17, "Wk"), "SimCC y": (1, 17, "Hk")}
         else:
-            raise ModelNotFoundError(f"heatmap model {model_path}: expected output 1x17xhxw (heatmaps) "
-                                     f"or two 1x17xL (SimCC), got {shapes}")
-        if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
-            raise ParameterError(f"mean/std: expected 3 values each, std > 0, got {mean}, {std}")
-        self.mean = np.asarray(mean, np.float32)
-        self.std = np.asarray(std, np.float32)
-        if not padding > 0:
-            raise ParameterError(f"padding must be > 0, got {padding}")
-        self.padding = float(padding)
+            raise ModelNotFoundError(f"{what}: expected output 1x17xhxw (heatmaps) "
+                                     f"or two 1x17xL (SimCC), got {[a.shape for a in outs]}")
+        check_outputs(what, outs, expected)
 
     def roi_for_box(self, box) -> Roi:
         """Axis-aligned ROI with the model's aspect, ``padding`` x the box (x0, y0, x1, y1)."""
@@ -126,6 +127,7 @@ class HeatmapPipeline:
     def __init__(self, model_path, detector_path: Optional[str] = None, max_people: int = 1,
                  num_threads: int = 1, min_detection_score: float = 0.5, id_seed=None,
                  mean=IMAGENET_MEAN, std=IMAGENET_STD, padding: float = 1.25):
+        check_common_parameters(max_people, min_detection_score, num_threads)
         self.model = HeatmapPoseModel(model_path, num_threads, mean, std, padding)
         self.detector = PoseDetector(detector_path, num_threads, min_detection_score) if detector_path else None
         self.max_people = int(max_people)
