@@ -51,7 +51,7 @@ from .launch_config import NodeSpec, load_node_parameters
 from .nodes.base import PARENT_PID_ENV
 
 __all__ = ["Bringup", "NodeProcess", "TopicMonitor", "TopicStats", "make_node", "node_parameters",
-           "remap_arguments", "coerce_parameters"]
+           "remap_arguments", "coerce_parameters", "check_parameter_types"]
 
 
 def _node_class(spec: NodeSpec):
@@ -68,19 +68,74 @@ def _node_class(spec: NodeSpec):
     return cls, getattr(mod, "PARAMETERS", {})
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def coerce_parameters(values: dict, declared: dict) -> dict:
     """Cast YAML values to the declared default's type where YAML is ambiguous (``1`` for a
     float parameter, ``[1, 2]`` for a float list); rclpy refuses such overrides otherwise.
-    Names not in ``declared`` (e.g. ``use_sim_time``) pass unchanged."""
+    Names not in ``declared`` (e.g. ``use_sim_time``) and values of another type pass
+    unchanged (:func:`check_parameter_types` reports those)."""
     out = {}
     for k, v in values.items():
         d = declared.get(k, (None,))[0]
         if isinstance(d, float) and isinstance(v, int) and not isinstance(v, bool):
             v = float(v)
-        elif isinstance(d, list) and d and isinstance(d[0], float) and isinstance(v, list):
+        elif (isinstance(d, list) and d and isinstance(d[0], float) and isinstance(v, list)
+              and all(_is_number(x) for x in v)):
             v = [float(x) for x in v]
         out[k] = v
     return out
+
+
+def _type_name(default) -> str:
+    """The ROS parameter type of ``default`` in words."""
+    if isinstance(default, bool):
+        return "a boolean (true / false)"
+    if isinstance(default, int):
+        return "an integer"
+    if isinstance(default, float):
+        return "a number"
+    if isinstance(default, str):
+        return "a string"
+    if isinstance(default, list):
+        inner = _type_name(default[0]) if default else "values"
+        inner = {"a boolean (true / false)": "booleans", "an integer": "integers", "a number": "numbers",
+                 "a string": "strings"}.get(inner, inner)
+        return f"a non-empty list of {inner}"
+    return type(default).__name__
+
+
+def _has_type(value, default) -> bool:
+    """True when ``value`` (after :func:`coerce_parameters`) has ``default``'s ROS type."""
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, int):
+        return isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, float)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    if isinstance(default, list):  # rclpy cannot type an empty list (it takes it for bytes)
+        return isinstance(value, list) and bool(value) and (not default or all(_has_type(x, default[0])
+                                                                               for x in value))
+    return True
+
+
+def check_parameter_types(node: str, values: dict, declared: dict, sources: Optional[dict] = None) -> None:
+    """ParameterError naming the file (``sources``: name -> file or "launch arguments"),
+    the node, the parameter and the expected type for the first value in ``values`` whose
+    type is not its declared default's (``use_sim_time``: a boolean); what rclpy would
+    otherwise refuse with an InvalidParameterTypeException when the node starts."""
+    types = {k: d for k, (d, *_rest) in declared.items()}
+    types.setdefault("use_sim_time", False)
+    for k, v in values.items():
+        if k in types and not _has_type(v, types[k]):
+            src = (sources or {}).get(k, "")
+            where = "" if not src else ("launch arguments: " if src == "launch arguments" else f"{src}: ")
+            raise ParameterError(f"{where}node {node}, parameter {k}: expected {_type_name(types[k])}, "
+                                 f"got {v!r}")
 
 
 def node_parameters(spec: NodeSpec) -> dict:
@@ -88,15 +143,19 @@ def node_parameters(spec: NodeSpec) -> dict:
     (:func:`~mocap_nodes.launch_config.load_node_parameters`), YAML ints for float parameters
     cast (:func:`coerce_parameters`). A parameter the node does not declare is a
     :class:`ParameterError` (a typo must not be silently ignored), except names from ``/**``
-    wildcard sections (dropped: they may be meant for other nodes)."""
+    wildcard sections (dropped: they may be meant for other nodes); so is a value of the
+    wrong type (:func:`check_parameter_types`: the file, node, parameter and expected type)."""
     _, declared = _node_class(spec)
     wildcard: set = set()
-    values = coerce_parameters(load_node_parameters(spec, wildcard), declared)
+    sources: dict = {}
+    values = coerce_parameters(load_node_parameters(spec, wildcard, sources), declared)
     if declared:
         values = {k: v for k, v in values.items() if k in declared or k == "use_sim_time" or k not in wildcard}
     unknown = sorted(set(values) - set(declared) - {"use_sim_time"}) if declared else []
     if unknown:
         raise ParameterError(f"node {spec.name}: unknown parameters {unknown}")
+    if declared:
+        check_parameter_types(spec.name, values, declared, sources)
     return values
 
 

@@ -4,7 +4,8 @@
 turns its ``LaunchConfiguration`` strings into a dict, calls :func:`node_specs` and wraps
 each :class:`NodeSpec` in a ``launch_ros.actions.Node``. The in-process bring-up
 (:mod:`mocap_nodes.bringup`) builds its nodes from the same specs, so both ways of running
-the graph get the same parameters and remappings. No ROS import here.
+the graph get the same parameters and remappings. No ROS import at module level (topic
+names are checked with rclpy's validation where rclpy imports, else with the same rules).
 
 Launch arguments (all strings on the command line, parsed by :func:`parse_launch_args`):
 
@@ -42,6 +43,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Optional
@@ -169,10 +171,45 @@ def _float(name: str, s, lo: float, hi: float) -> float:
     return v
 
 
+#: ROS 2 topic-name rules (rcl_validate_topic_name), for machines without rclpy: tokens of
+#: alphanumerics and '_' not starting with a digit, separated by single '/', optionally
+#: absolute ('/...') or private ('~', '~/...'); no trailing '/'.
+_TOPIC_RE = re.compile(r"^(/|~/|~$)?([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$")
+
+
+def topic_name_error(topic: str) -> str:
+    """Why ``topic`` is not a valid ROS 2 topic name for a remapping or a subscription
+    (absolute, relative or private; ``{}`` substitutions are refused: remap rules cannot
+    hold them), or "" when it is valid. Uses rclpy's validation where rclpy imports."""
+    t = str(topic)
+    if not t:
+        return "topic name must not be empty"
+    if "{" in t or "}" in t:
+        return "substitutions ('{...}') are not supported here"
+    try:
+        from rclpy.exceptions import InvalidTopicNameException
+        from rclpy.expand_topic_name import expand_topic_name
+        from rclpy.validate_full_topic_name import validate_full_topic_name
+        from rclpy.validate_topic_name import validate_topic_name
+    except ImportError:  # no ROS here (e.g. docs builds): the same rules
+        if not _TOPIC_RE.match(t) or t == "/":
+            return ("topic name must be '/'-separated tokens of letters, digits and '_' "
+                    "that do not start with a digit, with no trailing '/'")
+        return ""
+    try:
+        validate_topic_name(t)
+        validate_full_topic_name(expand_topic_name(t, "node", "/"))
+    except InvalidTopicNameException as exc:
+        first = str(exc).splitlines()[0]
+        return first.split(": ", 1)[-1].rstrip(":")
+    return ""
+
+
 def _topic(name: str, s) -> str:
     s = str(s).strip()
-    if not s or any(c.isspace() for c in s):
-        raise ParameterError(f"launch argument {name}: expected a topic name, got {s!r}")
+    why = topic_name_error(s)
+    if why:
+        raise ParameterError(f"launch argument {name}: expected a topic name, got {s!r} ({why})")
     return s
 
 
@@ -326,11 +363,13 @@ def robot_state_publisher_spec(args: LaunchArgs) -> Optional[NodeSpec]:
                     remappings=[("joint_states", f"/humans/bodies/{pid}/joint_states")])
 
 
-def load_node_parameters(spec: NodeSpec, wildcard_keys: Optional[set] = None) -> dict:
+def load_node_parameters(spec: NodeSpec, wildcard_keys: Optional[set] = None,
+                         sources: Optional[dict] = None) -> dict:
     """The merged parameter dict of ``spec``: its YAML files (``<name>.ros__parameters``,
     or the ``/**`` wildcard section) in order, then ``spec.parameters``. ``wildcard_keys``
     (a set, filled in place) receives the names that came only from ``/**`` sections (they
-    may be meant for other nodes)."""
+    may be meant for other nodes); ``sources`` (a dict, filled in place) where each value
+    came from: the file path, or "launch arguments" for ``spec.parameters``."""
     import yaml
     out: dict = {}
     named: set = set(spec.parameters)
@@ -345,10 +384,16 @@ def load_node_parameters(spec: NodeSpec, wildcard_keys: Optional[set] = None) ->
             sec = doc.get(key)
             if isinstance(sec, dict):
                 params = sec.get("ros__parameters", {}) or {}
+                if not isinstance(params, dict):
+                    raise ParameterError(f"parameter file {f}: {key}.ros__parameters must be a mapping")
                 out.update(params)
+                if sources is not None:
+                    sources.update({k: str(f) for k in params})
                 if key != "/**":
                     named.update(params)
     out.update(spec.parameters)
+    if sources is not None:
+        sources.update({k: "launch arguments" for k in spec.parameters})
     if wildcard_keys is not None:
         wildcard_keys.update(set(out) - named)
     return out

@@ -32,9 +32,71 @@ def bag(tmp_path):
 
 def test_parse_remaps():
     assert parse_remaps(["/a:=/b", "/c:=/d"]) == {"/a": "/b", "/c": "/d"}
+    assert parse_remaps(["/a:=b/c", "/d:=~/e"]) == {"/a": "b/c", "/d": "~/e"}  # relative names are names
     for bad in ("/a", ":=/b", "/a:="):
         with pytest.raises(ParameterError):
             parse_remaps([bad])
+    for bad, name in (("/mocap/keypoints:=/bad topic", "/bad topic"), ("/a:=/9x", "/9x"),
+                      ("/a:=/b-c", "/b-c"), ("/a:=/b/", "/b/"), ("/x y:=/b", "/x y")):
+        with pytest.raises(ParameterError, match=f"remap .*'{name}' is not a valid topic name"):
+            parse_remaps([bad])
+
+
+def test_bad_remaps_topics_and_bags_fail_in_the_constructor(ros_context, bag, tmp_path):
+    """Not later in the replay thread: an invalid remap target, a requested topic the bag
+    does not have, a bag that does not open. A remap of a topic the bag does not have is warned."""
+    import rclpy
+    from mocap_nodes.bag.io import BagError
+    node = rclpy.create_node("player_test_bad", context=ros_context)
+    with pytest.raises(ParameterError, match="not a valid topic name"):
+        BagPlayer(node, bag, remap={"/js": "/bad topic"})
+    with pytest.raises(ParameterError, match=r"topics \['/nope'\] are not in bag"):
+        BagPlayer(node, bag, topics=["/js", "/nope"])
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_text("garbage\n")
+    with pytest.raises(BagError, match="cannot open bag"):
+        BagPlayer(node, garbage)
+    warnings = []
+
+    class Logger:
+        def warning(self, msg):
+            warnings.append(msg)
+    node.get_logger = Logger
+    BagPlayer(node, bag, remap={"/nope": "/x", "/js": "/y"})
+    assert len(warnings) == 1 and "['/nope'] are not in bag" in warnings[0]
+    node.destroy_node()
+
+
+def test_a_failing_replay_thread_keeps_its_error(ros_context, bag, monkeypatch):
+    import rclpy
+    from mocap_nodes.bag.io import BagError, BagReader
+    node = rclpy.create_node("player_test_thread", context=ros_context)
+    player = BagPlayer(node, bag, rate=0)
+
+    def broken(self):
+        raise BagError("storage exploded")
+        yield  # noqa - a generator
+    monkeypatch.setattr(BagReader, "__iter__", broken)
+    player.start()
+    assert player.join(10.0)
+    assert isinstance(player.error, BagError) and "storage exploded" in str(player.error)
+    node.destroy_node()
+
+
+def test_play_cli_errors(bag, tmp_path, capsys):
+    """mocap-play: invalid remap targets, unknown topics and bad bags: one line, exit 2."""
+    from mocap_nodes.tools.play import main
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_text("garbage\n")
+    for argv, msg in (([str(bag), "--remap", "/js:=/bad topic"], "not a valid topic name"),
+                      ([str(bag), "--remap", "/js:=/9x"], "must not start with a number"),
+                      ([str(bag), "--topics", "/nope"], "are not in bag"),
+                      ([str(garbage)], "cannot open bag")):
+        assert main(argv + ["--delay", "0", "--rate", "0"]) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and err.startswith("mocap-play: error:"), err
+    assert main([str(bag), "--delay", "0", "--rate", "0", "--no-clock"]) == 0
+    assert "/js: 12 messages" in capsys.readouterr().out
 
 
 def test_replay_with_clock_and_remap(ros_context, bag):

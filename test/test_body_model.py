@@ -163,3 +163,18 @@ def test_cli_writes_files(tmp_path, capsys):
     assert (tmp_path / "h.urdf").read_text().startswith("<?xml")
     mujoco.MjModel.from_xml_path(str(tmp_path / "h.xml"))
     assert main(["--height", "-1"]) == 2
+
+
+def test_cli_unwritable_output_paths(tmp_path, capsys):
+    """--urdf / --mjcf to a directory or a path that cannot be created: one line, exit 2."""
+    from mocap_nodes.tools.body_cli import main
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    for opt in ("--urdf", "--mjcf"):
+        for path in (tmp_path, blocker / "h.out"):
+            assert main([opt, str(path)]) == 2, (opt, path)
+            err = capsys.readouterr().err
+            assert err.startswith(f"mocap-body: error: {opt}") and len(err.strip().splitlines()) == 1, err
+    # nothing written before the check of every output path
+    assert main(["--urdf", str(tmp_path / "ok.urdf"), "--mjcf", str(tmp_path)]) == 2
+    assert not (tmp_path / "ok.urdf").exists()

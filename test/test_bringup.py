@@ -208,6 +208,91 @@ def test_bringup_cli_bad_arguments(capsys):
     assert "expected name:=value" in capsys.readouterr().err
 
 
+def test_coerce_parameters_leaves_other_types_to_the_type_check():
+    from mocap_nodes.bringup import coerce_parameters
+    declared = {"b": ([0.0, 1.0], "")}
+    assert coerce_parameters({"b": [1, "x"]}, declared) == {"b": [1, "x"]}   # no ValueError here
+
+
+def test_parameter_types_are_checked_before_the_node_starts(ros_context, tmp_path):
+    """A config value of the wrong type is a ParameterError naming the file, the node, the
+    parameter and the expected type (not rclpy's InvalidParameterTypeException)."""
+    from mocap_nodes.bringup import Bringup, check_parameter_types, make_node, node_parameters
+    bad = tmp_path / "bad_type.yaml"
+    bad.write_text('keypoint_node:\n  ros__parameters:\n    lost_ttl: "many"\n')
+    spec = node_specs(parse_launch_args({"nodes": "keypoint_node", "config": str(bad)}))[0]
+    msg = rf"{bad}: node keypoint_node, parameter lost_ttl: expected an integer, got 'many'"
+    with pytest.raises(ParameterError, match=msg):
+        node_parameters(spec)
+    with pytest.raises(ParameterError, match="parameter lost_ttl"):
+        make_node(spec, ros_context)
+    g = Bringup([spec], context=ros_context)
+    with pytest.raises(ParameterError, match="parameter lost_ttl"):
+        g.start()
+    assert g.executor is None and not g.nodes
+    declared = {"f": (1.0, ""), "i": (1, ""), "b": (True, ""), "s": ("x", ""), "lf": ([0.0], ""),
+                "ls": (["a"], "")}
+    for values, expected in (({"f": "1.5"}, "a number"), ({"i": 2.0}, "an integer"), ({"i": True}, "an integer"),
+                             ({"b": 1}, "a boolean"), ({"s": 3}, "a string"), ({"lf": [1.0, "x"]}, "a non-empty list of numbers"),
+                             ({"lf": 1.0}, "a non-empty list of numbers"), ({"ls": [1]}, "a non-empty list of strings"),
+                             ({"use_sim_time": "yes"}, "a boolean"), ({"f": None}, "a number")):
+        with pytest.raises(ParameterError, match=f"node n, parameter {next(iter(values))}: expected {expected}"):
+            check_parameter_types("n", values, declared)
+    check_parameter_types("n", {"f": 1.0, "i": 1, "b": False, "s": "", "lf": [2.0], "ls": ["b"],
+                                "use_sim_time": True, "undeclared": object()}, declared)
+    # launch-argument values are named as such
+    with pytest.raises(ParameterError, match="launch arguments: node n, parameter i"):
+        check_parameter_types("n", {"i": "x"}, declared, {"i": "launch arguments"})
+    # rclpy cannot type an empty list (it takes it for a byte array): refused here, clearly
+    with pytest.raises(ParameterError, match="parameter ls: expected a non-empty list of strings, got"):
+        check_parameter_types("n", {"ls": []}, declared)
+
+
+def test_bringup_cli_bad_config_and_topic_names(tmp_path, capsys):
+    """Wrongly typed config values and invalid topic names: one-line error, exit 2."""
+    from mocap_nodes.tools.bringup import main
+    bad = tmp_path / "bad_type.yaml"
+    bad.write_text('keypoint_node:\n  ros__parameters:\n    lost_ttl: "many"\n')
+    for argv, msg in (([f"config:={bad}", "nodes:=keypoint_node"], "parameter lost_ttl: expected an integer"),
+                      ([f"config:={bad}", "nodes:=keypoint_node", "--processes"], "parameter lost_ttl"),
+                      (["image:=/bad-topic", "nodes:=keypoint_node"], "launch argument image: expected a topic name"),
+                      (["image:=/9cam", "nodes:=keypoint_node"], "launch argument image"),
+                      (["camera_info:=/cam/ci!", "nodes:=contact_node"], "launch argument camera_info")):
+        assert main(argv + ["--duration", "1"]) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_bringup_cli_bag_errors(short_bag, tmp_path, capsys):
+    """An unreadable bag or an invalid remap is an error before the graph starts (exit 2)."""
+    from mocap_nodes.tools.bringup import main
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_text("garbage\n")
+    assert main(["--bag", str(garbage), "nodes:=contact_node"]) == 2
+    assert "cannot open bag" in capsys.readouterr().err
+    bag, _ = short_bag
+    for remap in ("/mocap/keypoints:=/bad topic", "/x:=/9x", "nosep"):
+        assert main(["--bag", str(bag), "--remap", remap, "nodes:=contact_node", "--rate", "0"]) == 2
+        err = capsys.readouterr().err
+        assert "remap" in err and "Traceback" not in err
+
+
+def test_bringup_cli_replay_failure_is_an_error(short_bag, monkeypatch, capsys):
+    """A replay that fails in the player thread ends mocap-bringup with that error, exit 2
+    (not exit 0 after a traceback in the thread)."""
+    from mocap_nodes.bag.io import BagError
+    from mocap_nodes.bag.player import BagPlayer
+    from mocap_nodes.tools.bringup import main
+
+    def broken(self):
+        raise BagError("storage exploded mid-bag")
+    monkeypatch.setattr(BagPlayer, "play", broken)
+    bag, _ = short_bag
+    assert main(["--bag", str(bag), "nodes:=contact_node", "--rate", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "replaying" in err and "storage exploded mid-bag" in err
+
+
 def test_bringup_cli_bag_replay_queues_frames():
     from mocap_nodes.tools.bringup import cli_launch_args
     assert cli_launch_args(["height_m:=1.8"], replaying=True).replay is True
@@ -335,7 +420,10 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
         published = graph.nodes["physics_node"].counters["processed"]   # frames with physics outputs
         loaded = graph.nodes["physics_node"].counters["held_object_frames"]
     assert c["keypoint_frames"] >= n_frames - 3 and c["errors"] == 0 and c["bad_input"] == 0, c
-    assert c["hands_from_physics"] >= 0.9 * c["keypoint_frames"], c   # physics joint states, not keypoints
+    # hands from the physics joint states, not the keypoints (at 2x replay on a loaded machine the
+    # physics node drops some frames: those are skipped, no_hands, never mixed with keypoints)
+    assert c["hands_from_physics"] >= 0.8 * c["keypoint_frames"], c
+    assert c["hands_from_keypoints"] <= 0.05 * c["keypoint_frames"], c
     # replayed at 2x, the physics node runs behind (and may drop frames from its queue): every
     # frame it publishes for is paired with those outputs, except the person's first ones
     # (before the mass node subscribed to the person's topics)

@@ -50,6 +50,7 @@ def test_launch_file_declares_exactly_the_arguments():
     # names used as LaunchConfiguration must all be declared arguments (they come from the table)
     assert "LaunchConfiguration(k)" in text
     assert "additional_env=dict(s.environment)" in text  # the Fast DDS profile reaches the nodes
+    assert "ParameterValue(v, value_type=str)" in text   # strings (URDF, topics) are not YAML-parsed
 
 
 def test_fastdds_profile_environment(tmp_path):
@@ -142,6 +143,13 @@ def test_robot_state_publisher_spec():
     ({"max_people": "1.5"}, "expected an integer"),
     ({"compressed": "maybe"}, "expected true or false"),
     ({"image": ""}, "expected a topic name"),
+    ({"image": "/bad-topic"}, "image: expected a topic name, got '/bad-topic'"),
+    ({"image": "/9cam"}, "image: expected a topic name.*must not start with a number"),
+    ({"image": "/camera/"}, "image: expected a topic name"),
+    ({"image": "a//b"}, "image: expected a topic name"),
+    ({"image": "{node}/img"}, "image: expected a topic name"),
+    ({"camera_info": "/cam/ci!"}, "camera_info: expected a topic name, got '/cam/ci!'"),
+    ({"camera_info": "/bad topic"}, "camera_info: expected a topic name"),
     ({"config": "/no/such.yaml"}, "existing YAML"),
     ({"nodes": "keypoint_node,nope"}, "unknown"),
     ({"rsp_person_id": "ABC"}, "5 lowercase letters"),
@@ -208,3 +216,42 @@ def test_physics_yaml_comments_document_every_stage_parameter():
     assert len(stage) > 50
     bare = [k for k, d in stage.items() if d.startswith(("FitParams.", "PhysicsParams."))]
     assert not bare, f"stage parameters without a docstring entry: {bare}"
+
+
+@pytest.mark.parametrize("topic", ["/camera/image_raw", "camera/image", "image", "~/image", "/_a/b_2"])
+def test_valid_topic_names_are_accepted(topic):
+    """Relative and private names are legal ROS names too (the node resolves them)."""
+    assert lc.topic_name_error(topic) == ""
+    assert lc.parse_launch_args({"image": topic, "camera_info": topic}).image == topic
+
+
+def test_topic_name_rules_without_rclpy(monkeypatch):
+    """Where rclpy does not import, the same rules apply (the fallback pattern)."""
+    import builtins
+    real_import = builtins.__import__
+
+    def no_rclpy(name, *args, **kw):
+        if name.startswith("rclpy"):
+            raise ImportError(name)
+        return real_import(name, *args, **kw)
+    monkeypatch.setattr(builtins, "__import__", no_rclpy)
+    for good in ("/camera/image_raw", "camera/image", "~/image", "~"):
+        assert lc.topic_name_error(good) == "", good
+    for bad in ("/bad-topic", "/9cam", "/cam/ci!", "/a/", "a//b", "/", "/bad topic", "{node}"):
+        assert lc.topic_name_error(bad), bad
+
+
+def test_parameter_sources(tmp_path):
+    """load_node_parameters says where each value came from (for error messages)."""
+    user = tmp_path / "user.yaml"
+    user.write_text("contact_node:\n  ros__parameters:\n    max_gap_s: 0.5\n")
+    spec = lc.node_specs(lc.parse_launch_args({"nodes": "contact_node", "config": str(user)}))[0]
+    sources: dict = {}
+    lc.load_node_parameters(spec, sources=sources)
+    assert sources["max_gap_s"] == str(user)
+    assert sources["camera_info_topic"] == "launch arguments"
+    assert sources["num_threads"].endswith("contact.yaml")
+    (tmp_path / "list.yaml").write_text("contact_node:\n  ros__parameters: [1, 2]\n")
+    spec.parameter_files = [str(tmp_path / "list.yaml")]
+    with pytest.raises(ParameterError, match="must be a mapping"):
+        lc.load_node_parameters(spec)

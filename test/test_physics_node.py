@@ -463,6 +463,8 @@ def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_m
         assert h.wait_matched()
         for k, fr in enumerate(frames[:n]):
             h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            if k == 0:  # camera_info (best effort) first: a frame before it is skipped
+                assert h.spin_until(lambda: h.node.intrinsics is not None, 5.0)
             h.kp_pub.publish(keypoint_frame_to_msg(fr))
             if k == 0:  # the person's foot_contacts subscription exists after its first frame
                 assert h.spin_until(lambda: contact_pub.get_subscription_count() > 0, 5.0)

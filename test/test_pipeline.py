@@ -144,6 +144,29 @@ def test_bad_config():
         PipelineConfig(forget_after_s=0.0).validated()
 
 
+@pytest.mark.parametrize("kw, match", [
+    ({"height_m": -1.0}, "height_m"), ({"height_m": float("nan")}, "height_m"), ({"height_m": 3.5}, "height_m"),
+    ({"mass_kg": float("nan")}, "mass_kg"), ({"mass_kg": 0.0}, "mass_kg"), ({"mass_kg": 1e4}, "mass_kg"),
+    ({"camera_height_m": float("nan")}, "camera_height_m"), ({"camera_height_m": -1.0}, "camera_height_m"),
+    ({"camera_pitch_rad": 2.0}, "camera_pitch_rad"), ({"camera_roll_rad": float("inf")}, "camera_roll_rad"),
+    ({"camera_height_m": "high"}, "camera_height_m: expected a number"),
+    ({"ground_mode": "auto", "camera_height_m": 0.0}, "camera_height_m"),
+])
+def test_bad_subject_and_camera_config(kw, match):
+    """The subject and the camera pose are checked up front, with their own names (not per
+    frame, and not as the ground plane's 'height_m')."""
+    with pytest.raises(ParameterError, match=match) as exc:
+        PipelineConfig(**kw).validated()
+    if match.startswith("camera"):
+        assert str(exc.value).startswith("camera_")
+
+
+def test_transform_mode_ignores_the_height_pitch_fields():
+    T = np.eye(4)
+    T[2, 3] = 1.2
+    PipelineConfig(ground_mode="transform", T_world_cam=T, camera_height_m=float("nan")).validated()
+
+
 def test_foot_wrenches_standing():
     body = build_body()
     fw = FootWrenches(body)

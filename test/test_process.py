@@ -172,6 +172,40 @@ def test_bad_inputs(demo, tmp_path):
         main([str(good), "-o", str(tmp_path / "o6"), "--T-world-cam", "1", "2"])
     s = OfflineProcessor(_config(gt, max_frames=2)).process(good, tmp_path / "o7", progress=False)
     assert s.frames_in == s.frames_processed == 2 and s.written["/mocap/frames"] == 2
+    for mf in (-5, 1.5, "3", True):
+        with pytest.raises(ParameterError, match="max_frames"):
+            OfflineProcessor(_config(gt, max_frames=mf))
+
+
+def test_bad_arguments_fail_up_front(demo, tmp_path, capsys):
+    """Subject, camera, --max-frames and unwritable --report / --summary-json: exit 2 with
+    one line naming the problem, before the bag is processed (no output written)."""
+    from mocap_nodes.tools.process import main
+    msgs, _ = demo
+    good = _write(tmp_path / "good", msgs[:6])
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    cases = [(["--height", "-1"], "height_m"), (["--mass", "nan"], "mass_kg"),
+             (["--height", "9"], "height_m must be within"), (["--camera-height", "nan"], "camera_height_m"),
+             (["--camera-pitch", "3"], "camera_pitch_rad"),
+             (["--report", str(blocker / "r.html")], "--report"), (["--report", str(tmp_path)], "is a directory"),
+             (["--summary-json", str(blocker / "s.json")], "--summary-json"),
+             (["--summary-json", str(tmp_path)], "is a directory")]
+    for i, (extra, msg) in enumerate(cases):
+        out = tmp_path / f"out{i}"
+        assert main([str(good), "-o", str(out), "--no-progress"] + extra) == 2, extra
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (extra, err)
+        assert not out.exists(), extra
+    with pytest.raises(SystemExit) as exc:
+        main([str(good), "-o", str(tmp_path / "neg"), "--max-frames", "-5"])
+    assert exc.value.code == 2 and "--max-frames: expected an integer >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "neg").exists()
+    # writable paths in new folders work (the folders are created)
+    rc = main([str(good), "-o", str(tmp_path / "ok"), "--no-progress", "--contacts", "pipeline",
+               "--report", str(tmp_path / "new" / "r.html"), "--summary-json", str(tmp_path / "new2" / "s.json")])
+    assert rc in (0, 1)
+    assert (tmp_path / "new" / "r.html").is_file() and (tmp_path / "new2" / "s.json").is_file()
 
 
 def test_report_and_progress_units(tmp_path):

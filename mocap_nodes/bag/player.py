@@ -22,18 +22,31 @@ from rosgraph_msgs.msg import Clock
 
 from ..core.errors import ParameterError
 from ..ros_io.joint_state import ns_to_stamp
-from .io import BagError, BagReader, BagSummary, resolve_msg_class
+from .io import BagReader, BagSummary, resolve_msg_class
+
+
+def check_remaps(remaps: dict) -> dict:
+    """``remaps`` ({from: to}) unchanged, or ParameterError naming the first entry whose
+    topic names are not valid ROS topic names (what ``create_publisher`` would refuse)."""
+    from ..launch_config import topic_name_error
+    for src, dst in remaps.items():
+        for name in (src, dst):
+            why = topic_name_error(name)
+            if why:
+                raise ParameterError(f"remap {src}:={dst}: {name!r} is not a valid topic name ({why})")
+    return remaps
 
 
 def parse_remaps(remaps: Iterable[str]) -> dict[str, str]:
-    """``['/a:=/b', ...]`` -> ``{'/a': '/b'}``; a malformed entry raises ParameterError."""
+    """``['/a:=/b', ...]`` -> ``{'/a': '/b'}``; a malformed entry or an invalid topic name
+    raises ParameterError."""
     out = {}
     for r in remaps:
         src, sep, dst = str(r).partition(":=")
         if not sep or not src or not dst:
             raise ParameterError(f"remap must look like /from:=/to, got {r!r}")
         out[src] = dst
-    return out
+    return check_remaps(out)
 
 
 @dataclass
@@ -47,7 +60,12 @@ class PlayStats:
 
 class BagPlayer:
     """Publishes a bag through ``node`` (which the caller spins or not: publishing needs no
-    spinning). ``play()`` blocks; ``start()`` runs it in a thread, ``stop()`` ends it."""
+    spinning). ``play()`` blocks; ``start()`` runs it in a thread (an exception that ends it
+    is kept in ``error``), ``stop()`` ends it.
+
+    The constructor opens the bag: an unreadable bag is a BagError, an invalid remap topic
+    name or a requested topic (``topics``) that the bag does not have a ParameterError; a
+    remap of a topic the bag does not have is warned (it does nothing)."""
 
     def __init__(self, node: Node, path: str, *, rate: float = 1.0, remap: Optional[dict] = None,
                  topics: Optional[Iterable[str]] = None, publish_clock: bool = True,
@@ -55,8 +73,20 @@ class BagPlayer:
         if not (rate == rate):
             raise ParameterError(f"rate must be a number, got {rate}")
         self.node, self.path, self.rate = node, str(path), float(rate)
-        self.remap = dict(remap or {})
+        self.remap = check_remaps(dict(remap or {}))
         self.reader = BagReader(path, topics)
+        # open the bag now: an unreadable bag or a topic it does not have is an error here,
+        # not in the replay thread
+        self._types = self.reader.topic_types()
+        if topics is not None:
+            missing = sorted(set(topics) - set(self._types))
+            if missing:
+                raise ParameterError(f"topics {missing} are not in bag {self.path}; it has "
+                                     f"{sorted(self._types)}")
+        unknown = sorted(set(self.remap) - set(self._types))
+        if unknown:
+            node.get_logger().warning(f"remapped topics {unknown} are not in bag {self.path} "
+                                      f"(it has {sorted(self._types)}): those remaps do nothing")
         self.publish_clock = publish_clock
         self.start_delay_s = float(start_delay_s)
         self._qos = QoSProfile(depth=int(qos_depth), reliability=ReliabilityPolicy.RELIABLE)
@@ -65,6 +95,8 @@ class BagPlayer:
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self.stats = PlayStats()
+        #: the exception that ended a :meth:`start` replay thread (None: none)
+        self.error: Optional[BaseException] = None
 
     def _publisher(self, topic: str, msg_class):
         """(publisher, output topic) of bag ``topic`` (remapped), created on first use."""
@@ -79,11 +111,7 @@ class BagPlayer:
         """Every topic's publisher before the start delay (as ``ros2 bag play`` does), so that
         subscribers in other processes can discover them during the delay instead of missing
         the first messages; topics without a message class are left to :meth:`_publisher`."""
-        try:
-            types = self.reader.topic_types()
-        except BagError:
-            return  # iterating the reader reports it
-        for topic, msgtype in types.items():
+        for topic, msgtype in self._types.items():
             if self.reader.topics is not None and topic not in self.reader.topics:
                 continue
             cls = resolve_msg_class(msgtype)
@@ -118,8 +146,16 @@ class BagPlayer:
         self.stats.summary = self.reader.summary
         return self.stats
 
+    def _play_in_thread(self) -> None:
+        try:
+            self.play()
+        except BaseException as exc:  # noqa: BLE001 - kept for the caller (error), not lost in the thread
+            self.error = exc
+
     def start(self) -> None:
-        self._thread = threading.Thread(target=self.play, name="bag_player", daemon=True)
+        """Run :meth:`play` in a thread; an exception that ends it is kept in :attr:`error`."""
+        self.error = None
+        self._thread = threading.Thread(target=self._play_in_thread, name="bag_player", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:

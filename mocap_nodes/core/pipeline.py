@@ -29,7 +29,7 @@ from typing import Optional
 
 import numpy as np
 
-from .body_model import BodyModel, build_body
+from .body_model import BodyModel, BodyParams, build_body
 from .contacts import ContactEstimate, GeometricContactEstimator
 from .errors import InputShapeError, InputValueError, ParameterError
 from .ground_plane import GroundPlane, GroundPlaneEstimator
@@ -39,6 +39,14 @@ from .scene import ExtraContact
 from .types import CameraIntrinsics, KeypointFrame, PersonKeypoints
 
 GROUND_MODES = ("transform", "height_pitch", "auto")
+
+
+def _number(name: str, value) -> float:
+    """``float(value)``, or ParameterError naming ``name``."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name}: expected a number, got {value!r}") from None
 
 
 @dataclass
@@ -80,10 +88,23 @@ class PipelineConfig:
     contact_warmup_s: float = 0.5
 
     def validated(self) -> "PipelineConfig":
+        # the subject: the body model's accepted ranges (BodyParams.validated), checked here
+        # so a bad value is one clear error up front, not a rejected frame per person
+        BodyParams(self.height_m, self.mass_kg, "subject").validated()
         if self.ground_mode not in GROUND_MODES:
             raise ParameterError(f"ground_mode: expected one of {GROUND_MODES}, got {self.ground_mode!r}")
         if self.ground_mode == "transform" and self.T_world_cam is None:
             raise ParameterError("ground_mode 'transform' needs T_world_cam (4x4)")
+        if self.ground_mode != "transform":  # the camera pose comes from these
+            h, p, r = (_number(n, getattr(self, n)) for n in ("camera_height_m", "camera_pitch_rad",
+                                                                "camera_roll_rad"))
+            if not (math.isfinite(h) and h > 0):
+                raise ParameterError(f"camera_height_m: expected a finite value > 0, got {self.camera_height_m}")
+            if not (math.isfinite(p) and abs(p) <= math.pi / 2):
+                raise ParameterError(f"camera_pitch_rad: expected a value in [-pi/2, pi/2], "
+                                     f"got {self.camera_pitch_rad}")
+            if not (math.isfinite(r) and abs(r) <= math.pi):
+                raise ParameterError(f"camera_roll_rad: expected a value in [-pi, pi], got {self.camera_roll_rad}")
         for name in ("auto_update_period_s", "forget_after_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):

@@ -26,6 +26,7 @@ and counted; a storage error ends the loop early. Everything lands in
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -198,6 +199,13 @@ class OfflineProcessor:
         if self.config.contact_estimator not in ("learned", "pipeline"):
             raise ParameterError(f"contact_estimator: expected learned | pipeline, "
                                  f"got {self.config.contact_estimator!r}")
+        mf = self.config.max_frames
+        try:
+            ok = not isinstance(mf, bool) and operator.index(mf) >= 0
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ParameterError(f"max_frames: expected an integer >= 0 (0 = all), got {mf!r}")
         self.config.pipeline.validated()
 
     # -- stages --------------------------------------------------------------------------

@@ -21,8 +21,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mjcf", help="write the MuJoCo MJCF to this path")
     ap.add_argument("--landmarks", action="store_true", help="also print the BlazePose landmark map")
     args = ap.parse_args(argv)
+    outputs = [(opt, path) for opt, path in (("--urdf", args.urdf), ("--mjcf", args.mjcf)) if path]
     try:
         body = build_body(args.height, args.mass, args.id)
+        for opt, path in outputs:  # before writing anything
+            if os.path.isdir(path):
+                raise MocapError(f"{opt} {path}: is a directory; expected a file path")
     except MocapError as exc:
         print(f"mocap-body: error: {exc}", file=sys.stderr)
         return 2
@@ -31,12 +35,16 @@ def main(argv: list[str] | None = None) -> int:
         print("  BlazePose landmark -> model frame, offset [m]")
         for idx, name, _, link, off in body.landmark_table():
             print(f"  {idx:2d} {name:<18} {link:<22} ({off[0]:+.3f}, {off[1]:+.3f}, {off[2]:+.3f})")
-    for path, text in ((args.urdf, body.urdf), (args.mjcf, body.mjcf)):
-        if path:
+    texts = {"--urdf": body.urdf, "--mjcf": body.mjcf}
+    for opt, path in outputs:
+        try:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
             with open(path, "w", encoding="utf-8") as f:
-                f.write(text())
-            print(f"wrote {path}")
+                f.write(texts[opt]())
+        except OSError as exc:
+            print(f"mocap-body: error: {opt}: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {path}")
     return 0
 
 

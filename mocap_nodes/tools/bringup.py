@@ -19,8 +19,9 @@ import sys
 import time
 
 
-def print_rates(stats: dict, out=sys.stdout) -> None:
-    """One line per monitored topic: messages and mean rate [Hz]."""
+def print_rates(stats: dict, out=None) -> None:
+    """One line per monitored topic: messages and mean rate [Hz] (to ``out``, default stdout)."""
+    out = sys.stdout if out is None else out
     for topic, s in sorted(stats.items()):
         rate = f"{s.rate_hz:6.1f} Hz" if s.rate_hz == s.rate_hz else "     - Hz"
         print(f"  {topic:<48s} {s.count:6d} msgs {rate}  ({s.msgtype})", file=out)
@@ -58,7 +59,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         largs = cli_launch_args(a.args, bool(a.bag))
         specs = node_specs(largs)
-    except MocapError as exc:
+        # before anything starts: every node's parameters (names, types), the bag (it
+        # opens, has topics) and the remaps (valid topic names) - a clear error, exit 2
+        from ..bringup import node_parameters
+        for spec in specs:
+            node_parameters(spec)
+        from ..bag.player import parse_remaps
+        remaps = parse_remaps(a.remap)
+        if a.bag:
+            from ..bag.io import BagReader
+            BagReader(a.bag).topic_types()
+    except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2
     # this process hosts the bag player and the monitor: the same transport profile as the
@@ -67,8 +78,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
 
-    from ..bag.io import BagError
-    from ..bag.player import BagPlayer, parse_remaps
+    from ..bag.player import BagPlayer
     from ..bringup import Bringup, TopicMonitor
     mode = "one process each" if a.processes else "in this process"
     print(f"mocap-bringup: nodes {', '.join(s.name for s in specs)} ({mode})", flush=True)
@@ -79,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             player = None
             if a.bag:
                 pnode = graph.add(rclpy.create_node("mocap_bag_player", context=graph.context))
-                player = BagPlayer(pnode, a.bag, rate=a.rate, remap=parse_remaps(a.remap),
+                player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps,
                                    start_delay_s=1.0)
                 player.start()
             died: dict = {}
@@ -100,13 +110,20 @@ def main(argv: list[str] | None = None) -> int:
                 pass
             if player is not None:
                 player.stop()
+                player.join(5.0)
                 st = player.stats
-                print(f"mocap-bringup: replayed {st.bag_span_s:.2f} s of {a.bag} in {st.wall_s:.2f} s")
+                if player.error is None:
+                    print(f"mocap-bringup: replayed {st.bag_span_s:.2f} s of {a.bag} in {st.wall_s:.2f} s")
             print("mocap-bringup: topics seen")
             print_rates(mon.stats())
-    except (MocapError, BagError) as exc:
+    except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2
+    if player is not None and player.error is not None:  # the replay thread failed
+        exc = player.error
+        what = str(exc) if isinstance(exc, MocapError) else f"{type(exc).__name__}: {exc}"
+        print(f"mocap-bringup: error: replaying {a.bag} failed: {what}", file=sys.stderr)
+        return 2 if isinstance(exc, MocapError) else 1
     return 1 if died else 0
 
 

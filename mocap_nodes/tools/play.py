@@ -21,17 +21,21 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import rclpy
 
-    from ..bag.io import BagError
     from ..bag.player import BagPlayer, parse_remaps
     from ..core.errors import MocapError
-    rclpy.init()
+    try:
+        remap = parse_remaps(args.remap)  # before any ROS set-up: a clear error, exit 2
+    except MocapError as exc:
+        print(f"mocap-play: error: {exc}", file=sys.stderr)
+        return 2
+    rclpy.init(args=[])  # not sys.argv: --remap is this tool's option, not a ROS remap rule
     node = rclpy.create_node("mocap_bag_player")
     try:
-        player = BagPlayer(node, args.bag, rate=args.rate, remap=parse_remaps(args.remap),
+        player = BagPlayer(node, args.bag, rate=args.rate, remap=remap,
                            topics=args.topics, publish_clock=not args.no_clock,
                            start_delay_s=args.delay)
         stats = player.play()
-    except (BagError, MocapError) as exc:
+    except MocapError as exc:  # BagError too
         print(f"mocap-play: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -35,6 +35,40 @@ def _camera_pose(a) -> dict:
             "camera_roll_rad": a.camera_roll}
 
 
+def _non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return v
+
+
+def check_writable(option: str, path) -> None:
+    """ParameterError unless the file ``path`` (of CLI ``option``) can be written: not a
+    directory, its folder exists or can be created, and a file can be created in it (or
+    the existing file opened for writing). Checked before the processing, which takes long."""
+    import os
+    import tempfile
+
+    from ..core.errors import ParameterError
+    f = Path(path)
+    if f.is_dir():
+        raise ParameterError(f"{option} {path}: is a directory; expected a file path")
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)  # as the writers do
+        if f.exists():
+            if not os.access(f, os.W_OK):
+                raise PermissionError(13, "Permission denied")
+        else:
+            with tempfile.TemporaryFile(dir=f.parent):
+                pass
+    except OSError as exc:
+        raise ParameterError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mocap-process", description=__doc__.splitlines()[0])
     ap.add_argument("input", help="input rosbag2 folder or .mcap / .db3 file")
@@ -56,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="learned = contact_node's CNN (default); pipeline = geometric rule")
     ap.add_argument("--keypoint-model", default="full", help="BlazePose landmark model for image bags")
     ap.add_argument("--models-dir", default="", help="model cache directory")
-    ap.add_argument("--max-frames", type=int, default=0, help="stop after this many processed frames (0 = all)")
+    ap.add_argument("--max-frames", type=_non_negative_int, default=0, help="stop after this many processed frames (0 = all)")
     ap.add_argument("--no-records", action="store_true", help="do not write /mocap/frames records")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
@@ -64,7 +98,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
-    from ..bag.io import BagError
     from ..core.errors import MocapError
     from ..core.pipeline import PipelineConfig
     from ..offline.processor import OfflineProcessor, ProcessConfig
@@ -73,13 +106,26 @@ def main(argv: list[str] | None = None) -> int:
                             contact_estimator=a.contacts, keypoint_model=a.keypoint_model,
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records)
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
-        summary = OfflineProcessor(cfg).process(a.input, a.output, report, progress=not a.no_progress)
-    except (MocapError, BagError) as exc:
+        processor = OfflineProcessor(cfg)
+        if report:
+            check_writable("--report", report)
+        if a.summary_json:
+            check_writable("--summary-json", a.summary_json)
+        summary = processor.process(a.input, a.output, report, progress=not a.no_progress)
+    except MocapError as exc:  # BagError too
+        print(f"mocap-process: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. the report's folder vanished while processing
         print(f"mocap-process: error: {exc}", file=sys.stderr)
         return 2
     print(summary.text())
     if a.summary_json:
-        Path(a.summary_json).write_text(json.dumps(summary.as_dict(), indent=2, default=str))
+        try:
+            Path(a.summary_json).write_text(json.dumps(summary.as_dict(), indent=2, default=str))
+        except OSError as exc:
+            print(f"mocap-process: error: --summary-json: cannot write {a.summary_json}: "
+                  f"{exc.strerror or exc}", file=sys.stderr)
+            return 2
     return 0 if summary.frames_processed else 1
 
 
