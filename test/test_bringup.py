@@ -163,7 +163,7 @@ def test_graph_in_processes_replays_a_bag(ros_context, short_bag):
         pnode.create_subscription(
             JointState, "/humans/bodies/simsm/joint_states",
             lambda m: stamps.append(int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)), 50)
-        player = BagPlayer(pnode, str(bag), rate=1.0, start_delay_s=1.5)
+        player = BagPlayer(pnode, str(bag), rate=1.0, start_delay_s=3.0)  # DDS discovery across processes
         player.start()
         assert player.join(20.0)
         deadline = time.monotonic() + 30.0
@@ -408,9 +408,10 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
         mass = graph.nodes["mass_cue_node"]
         probe = graph.add(rclpy.create_node("test_mass_probe", context=ros_context))
         probe.create_subscription(PointCloud2, "/mocap/mass/object/estimate", got.append, 100)
-        player = BagPlayer(probe, str(bag), rate=2.0, start_delay_s=1.5)
+        # real speed: faster replays let a loaded machine's physics node fall behind the mass node
+        player = BagPlayer(probe, str(bag), rate=1.0, start_delay_s=1.5)
         player.start()
-        assert player.join(30.0)
+        assert player.join(45.0)
         deadline = time.monotonic() + 30.0
         # the first frames may go out before discovery completes; the rest are all processed
         while time.monotonic() < deadline and (mass.counters["keypoint_frames"] < n_frames - 3 or mass._pending
@@ -424,7 +425,7 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
     # physics node drops some frames: those are skipped, no_hands, never mixed with keypoints)
     assert c["hands_from_physics"] >= 0.8 * c["keypoint_frames"], c
     assert c["hands_from_keypoints"] <= 0.05 * c["keypoint_frames"], c
-    # replayed at 2x, the physics node runs behind (and may drop frames from its queue): every
+    # the physics node may run behind (and drop frames from its queue): every
     # frame it publishes for is paired with those outputs, except the person's first ones
     # (before the mass node subscribed to the person's topics)
     assert c["body_paired"] >= published - 15 and published >= 0.5 * n_frames, (c, published)
@@ -436,7 +437,7 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
     # only while carried: from the lift (after the grasp) to shortly after the put-down
     assert est_stamps.min() >= held.min() and est_stamps.max() <= held.max() + int(0.7e9)
     # ... and the physics node puts the estimated weight on the holder's hands (loop closed;
-    # how many frames get it depends on how far this 2x replay lets the physics node run
+    # how many frames get it depends on how far the replay lets the physics node run
     # ahead of the mass node: 45-100 % here, also with the machine loaded)
     assert loaded >= 0.25 * c["estimates"], (loaded, c["estimates"])
     last = estimate_from_msg(got[-1])
