@@ -49,6 +49,7 @@ from .bag.io import BagWriter, resolve_msg_class
 from .core.errors import MocapError, ParameterError
 from .launch_config import NodeSpec, load_node_parameters
 from .nodes.base import PARENT_PID_ENV
+from .nodes.params import coerce_value, has_type, type_name
 
 __all__ = ["Bringup", "NodeProcess", "TopicMonitor", "TopicStats", "make_node", "node_parameters",
            "remap_arguments", "coerce_parameters", "check_parameter_types"]
@@ -68,59 +69,12 @@ def _node_class(spec: NodeSpec):
     return cls, getattr(mod, "PARAMETERS", {})
 
 
-def _is_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
 def coerce_parameters(values: dict, declared: dict) -> dict:
     """Cast YAML values to the declared default's type where YAML is ambiguous (``1`` for a
-    float parameter, ``[1, 2]`` for a float list); rclpy refuses such overrides otherwise.
-    Names not in ``declared`` (e.g. ``use_sim_time``) and values of another type pass
-    unchanged (:func:`check_parameter_types` reports those)."""
-    out = {}
-    for k, v in values.items():
-        d = declared.get(k, (None,))[0]
-        if isinstance(d, float) and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        elif (isinstance(d, list) and d and isinstance(d[0], float) and isinstance(v, list)
-              and all(_is_number(x) for x in v)):
-            v = [float(x) for x in v]
-        out[k] = v
-    return out
-
-
-def _type_name(default) -> str:
-    """The ROS parameter type of ``default`` in words."""
-    if isinstance(default, bool):
-        return "a boolean (true / false)"
-    if isinstance(default, int):
-        return "an integer"
-    if isinstance(default, float):
-        return "a number"
-    if isinstance(default, str):
-        return "a string"
-    if isinstance(default, list):
-        inner = _type_name(default[0]) if default else "values"
-        inner = {"a boolean (true / false)": "booleans", "an integer": "integers", "a number": "numbers",
-                 "a string": "strings"}.get(inner, inner)
-        return f"a non-empty list of {inner}"
-    return type(default).__name__
-
-
-def _has_type(value, default) -> bool:
-    """True when ``value`` (after :func:`coerce_parameters`) has ``default``'s ROS type."""
-    if isinstance(default, bool):
-        return isinstance(value, bool)
-    if isinstance(default, int):
-        return isinstance(value, int) and not isinstance(value, bool)
-    if isinstance(default, float):
-        return isinstance(value, float)
-    if isinstance(default, str):
-        return isinstance(value, str)
-    if isinstance(default, list):  # rclpy cannot type an empty list (it takes it for bytes)
-        return isinstance(value, list) and bool(value) and (not default or all(_has_type(x, default[0])
-                                                                               for x in value))
-    return True
+    float parameter, ``[1, 2]`` for a float list: :func:`~mocap_nodes.nodes.params.coerce_value`);
+    rclpy refuses such overrides otherwise. Names not in ``declared`` (e.g. ``use_sim_time``)
+    and values of another type pass unchanged (:func:`check_parameter_types` reports those)."""
+    return {k: coerce_value(declared[k][0], v) if k in declared else v for k, v in values.items()}
 
 
 def check_parameter_types(node: str, values: dict, declared: dict, sources: Optional[dict] = None) -> None:
@@ -131,10 +85,10 @@ def check_parameter_types(node: str, values: dict, declared: dict, sources: Opti
     types = {k: d for k, (d, *_rest) in declared.items()}
     types.setdefault("use_sim_time", False)
     for k, v in values.items():
-        if k in types and not _has_type(v, types[k]):
+        if k in types and not has_type(v, types[k]):
             src = (sources or {}).get(k, "")
             where = "" if not src else ("launch arguments: " if src == "launch arguments" else f"{src}: ")
-            raise ParameterError(f"{where}node {node}, parameter {k}: expected {_type_name(types[k])}, "
+            raise ParameterError(f"{where}node {node}, parameter {k}: expected {type_name(types[k])}, "
                                  f"got {v!r}")
 
 

@@ -160,8 +160,8 @@ def test_integer_for_a_float_parameter_is_taken_other_types_are_clear_errors(ros
     finally:
         h.close()
     for params, text in (({"queue_size": 2.5}, "queue_size: expected an integer"),
-                         ({"subject_height_m": "tall"}, "subject_height_m: expected a float"),
-                         ({"publish_tf": 1}, "publish_tf: expected a bool")):
+                         ({"subject_height_m": "tall"}, "subject_height_m: expected a number"),
+                         ({"publish_tf": 1}, "publish_tf: expected a boolean")):
         with pytest.raises(ParameterError, match=text):
             Harness(ros_context, cam, **params)
 

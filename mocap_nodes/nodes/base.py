@@ -30,6 +30,7 @@ from ..core.errors import InputShapeError, InputValueError, MocapError, Paramete
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 from ..ros_io.keypoints import msg_to_keypoint_frame
+from .params import coerce_value, type_name
 
 
 class MocapNode(Node):
@@ -53,7 +54,7 @@ class MocapNode(Node):
                 self.declare_parameter(name, default, ParameterDescriptor(description=desc, read_only=True))
             except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
                 given = self._parameter_overrides.get(name)
-                raise ParameterError(f"parameter {name}: expected {_type_name(default)} (default {default!r}), got "
+                raise ParameterError(f"parameter {name}: expected {type_name(default)} (default {default!r}), got "
                                      f"{getattr(given, 'value', '?')!r}") from exc
         self._counter_lock = threading.Lock()
         self.counters = {k: 0 for k in counters}
@@ -69,17 +70,13 @@ class MocapNode(Node):
 
     def _coerce_override(self, name: str, default) -> None:
         """An integer given for a float parameter (``-p height:=2``, ``height: 2`` in a YAML)
-        becomes that float, as does a list of integers for a list of floats: what the user
-        meant, where rclpy would refuse the type."""
+        becomes that float, as does a list of integers for a list of floats
+        (:func:`.params.coerce_value`): what the user meant, where rclpy would refuse the type."""
         given = self._parameter_overrides.get(name)
-        if given is None:
-            return
-        v = given.value
-        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
-            self._parameter_overrides[name] = Parameter(name, value=float(v))
-        elif (isinstance(default, list) and default and all(isinstance(x, float) for x in default)
-              and isinstance(v, (list, tuple)) and v and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
-            self._parameter_overrides[name] = Parameter(name, value=[float(x) for x in v])
+        if given is not None:
+            value = coerce_value(default, given.value)
+            if value is not given.value:
+                self._parameter_overrides[name] = Parameter(name, value=value)
 
     def p(self, name: str):
         """Current value of parameter ``name``."""
@@ -280,12 +277,6 @@ def end_with_parent() -> None:
         return
     if str(os.getppid()) != want:  # died before the request
         sys.exit(0)
-
-
-def _type_name(default) -> str:
-    if isinstance(default, list):
-        return f"a list of {_type_name(default[0])}" if default else "a list"
-    return {bool: "a bool", int: "an integer", float: "a float", str: "a string"}.get(type(default), type(default).__name__)
 
 
 def run_node(node_cls, args=None) -> int:

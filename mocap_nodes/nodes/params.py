@@ -60,6 +60,56 @@ def field_summaries(cls, max_chars: int = 320) -> dict[str, str]:
     return out
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def coerce_value(default, value):
+    """``value`` cast to ``default``'s type where YAML / the command line is ambiguous (``2``
+    for a float parameter, ``[1, 2]`` for a float list), else ``value`` unchanged: rclpy
+    refuses such overrides although they mean the float."""
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if (isinstance(default, list) and default and isinstance(default[0], float) and isinstance(value, (list, tuple))
+            and value and all(_is_number(x) for x in value)):
+        return [float(x) for x in value]
+    return value
+
+
+def has_type(value, default) -> bool:
+    """True when ``value`` (after :func:`coerce_value`) has ``default``'s ROS parameter type."""
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, int):
+        return isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, float)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    if isinstance(default, list):  # rclpy cannot type an empty list (it takes it for bytes)
+        return isinstance(value, list) and bool(value) and (not default or all(has_type(x, default[0])
+                                                                               for x in value))
+    return True
+
+
+def type_name(default) -> str:
+    """``default``'s ROS parameter type in words ("an integer", "a non-empty list of numbers")."""
+    if isinstance(default, bool):
+        return "a boolean (true / false)"
+    if isinstance(default, int):
+        return "an integer"
+    if isinstance(default, float):
+        return "a number"
+    if isinstance(default, str):
+        return "a string"
+    if isinstance(default, list):
+        inner = type_name(default[0]) if default else "values"
+        inner = {"a boolean (true / false)": "booleans", "an integer": "integers", "a number": "numbers",
+                 "a string": "strings"}.get(inner, inner)
+        return f"a non-empty list of {inner}"
+    return type(default).__name__
+
+
 def render_yaml(node_name: str, parameters: dict, header: str = "") -> str:
     """``<node_name>: ros__parameters:`` YAML of ``parameters`` with one comment per key."""
     lines = [f"# {header}" if header else f"# {node_name} parameters", f"{node_name}:", "  ros__parameters:"]
