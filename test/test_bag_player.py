@@ -97,6 +97,13 @@ def test_play_cli_errors(bag, tmp_path, capsys):
         assert msg in err and "Traceback" not in err and err.startswith("mocap-play: error:"), err
     assert main([str(bag), "--delay", "0", "--rate", "0", "--no-clock"]) == 0
     assert "/js: 12 messages" in capsys.readouterr().out
+    # an interrupted recording whose first chunk never completed: nothing to play is an error
+    src = next(iter(sorted(p for p in ([bag] if str(bag).endswith(".mcap") else bag.glob("*.mcap")))))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:200])
+    rc = main([str(cut), "--delay", "0", "--rate", "0", "--no-clock"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "nothing was published" in err and "reading stopped" in err and "Traceback" not in err, err
 
 
 def test_replay_with_clock_and_remap(ros_context, bag):

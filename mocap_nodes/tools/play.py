@@ -48,6 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     s = stats.summary
     print(f"played {stats.bag_span_s:.2f} s of bag in {stats.wall_s:.2f} s; skipped "
           f"{s.total_skipped if s else 0} messages")
+    for err in (s.errors if s else []):  # e.g. an interrupted recording read up to its end
+        print(f"mocap-play: warning: {err}", file=sys.stderr)
+    if not sum(stats.published.values()):
+        print("mocap-play: error: nothing was published", file=sys.stderr)
+        return 1
     return 0
 
 
