@@ -24,7 +24,8 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
-  <!-- optional: TF of the physics root pose and the camera (logged and skipped without it) -->
+  <!-- optional (logged and skipped without it): the physics node's TF of the root pose and the
+       camera; the scene node's lookup of the scene cloud's pose -->
   <exec_depend>tf2_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

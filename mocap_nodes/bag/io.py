@@ -20,7 +20,7 @@ which decodes them with the definitions embedded in the bag.
 
 Stamps: ``stamp_ns`` is the bag's log (receive) time [ns]. ``BagWriter.write`` defaults it
 to the message's ``header.stamp``. The reader yields messages in log-time order (as the
-storage indexes them) and reports log-time and header-stamp regressions per topic in
+storage indexes them; an unindexed, interrupted MCAP recording in file order) and reports log-time and header-stamp regressions per topic in
 :class:`BagSummary`.
 """
 from __future__ import annotations

@@ -22,9 +22,11 @@ Inputs (all topics are parameters):
   centre at ``marker_to_object_m`` in the marker frame. A CameraInfo whose distortion OpenCV's
   pinhole model cannot represent (:func:`mocap_nodes.core.distortion.pinhole_dist_coeffs`: a model
   other than plumb_bob / rational_polynomial with a non-zero D, or a D length OpenCV does not
-  accept) is ignored, and an image whose size differs from the CameraInfo's is skipped (both
-  counted ``bad_camera_info``, warned); images before any CameraInfo are counted
-  ``no_camera_info``, a malformed image or one OpenCV rejects ``bad_input``.
+  accept) is refused (the previous intrinsics are dropped too, until a valid one arrives), and
+  an image whose size differs from the CameraInfo's is skipped (both counted
+  ``bad_camera_info``, warned); images without valid intrinsics are counted
+  ``no_camera_info``, a malformed image or one OpenCV rejects ``bad_input``; a person with
+  incomplete keypoints is left out (``bad_person``).
 * the body-only CoM (geometry_msgs/PointStamped, world, ``com_topic``, default ``com``) and
   base of support (geometry_msgs/PolygonStamped, world x, y, ``support_polygon_topic``,
   default ``base_of_support``) of the physics stage. A relative name is resolved per person

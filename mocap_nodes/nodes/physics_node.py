@@ -9,7 +9,7 @@ physics) on every keypoint frame. Subscribes:
 * per tracked person ``<bodies_prefix>/<id>/foot_contacts`` (the contact node's Stage II
   output), paired with the keypoints by stamp: a frame waits at most ``contact_wait_s`` for
   the matching contact message; without one (no contact node running, or late) the
-  geometric rule on the kinematic fit is used (counted as ``geometric_contacts``);
+  geometric rule on the kinematic fit is used (counted as ``pipeline_geometric_contacts``);
 * with ``scene_input`` (default on), per person the scene-contact node's
   ``<bodies_prefix>/<id>/scene_body_contacts`` (its non-foot body points in contact with a
   supporting surface, scene normal z >= ``scene_support_min_normal_z``, become extra contact
@@ -19,7 +19,8 @@ physics) on every keypoint frame. Subscribes:
   ``subject_height_m`` until, with ``scene_scale_adopt``, the scale estimates have
   been stable for ``scene_scale_frames`` messages and differ by more than
   ``scene_scale_tolerance``: then the person's body model is rebuilt at that scale (fit and
-  physics restart, ``urdf`` re-published; counted as ``pipeline_subject_changes``). The latest message of each is used while it is at most
+  physics restart, ``urdf`` re-published; counted as ``pipeline_subject_changes``; a scale
+  whose stature the body model refuses is not adopted, counted ``scene_scale_rejected``). The latest message of each is used while it is at most
   ``scene_max_age_s`` from the frame stamp (older: ``scene_stale``); nothing is waited for.
   Both nodes must share ``world_frame`` / the camera pose.
 * ``held_object_topics`` (default the mass node's ``/mocap/mass/object/estimate``): mass
@@ -51,7 +52,10 @@ same pose).
 Heavy work is off the callbacks: keypoint frames go to a small queue (older frames beyond
 ``queue_size`` are dropped and counted), a worker thread runs the pipeline. Bad input
 (malformed clouds, NaN, stamps going backwards, time jumps, QP failures) is counted and
-handled by the core's documented fallbacks; the node never raises out of a callback.
+handled by the core's documented fallbacks; the node never raises out of a callback. A
+person with incomplete keypoints is left out of its frame (``bad_person``), the others go
+on. Persons the pipeline has forgotten (unseen for ``forget_after_s``) release their topics
+and state (``persons_released``).
 """
 from __future__ import annotations
 

@@ -292,6 +292,7 @@ class OfflineProcessor:
                     try:
                         intr = intrinsics_from_camera_info(msg)
                     except MocapError:
+                        intr = None  # as the nodes: not the previous one either
                         summary.skip("bad camera_info")
                         continue
                     bag.write(topic, msg, log_ns)

@@ -7,7 +7,8 @@ camera optical frame). Fields:
 ========== ======= ======================================================================
 name       type    meaning
 ========== ======= ======================================================================
-u, v       FLOAT32 pixel coordinates [px] in the input image
+u, v       FLOAT32 pixel coordinates [px] in the input image (undistorted to K when its
+                   camera_info has a non-zero D)
 confidence FLOAT32 per-landmark confidence in [0, 1] (BlazePose: visibility x presence)
 x, y, z    FLOAT32 absolute position [m] in the camera optical frame (NaN: no intrinsics
                    or no root estimate); root translation is an approximate LS estimate

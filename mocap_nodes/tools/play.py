@@ -1,7 +1,8 @@
 """`mocap-play BAG`: replay a rosbag2 recording (MCAP / sqlite3) onto the ROS graph with /clock.
 
     mocap-play bench/data/bags/demo_stand_sway --rate 1.0 --remap /mocap/keypoints:=/other
-(On full ROS installs `ros2 bag play --clock` does the same.)
+(On full ROS installs `ros2 bag play --clock` does the same.) Exit code 0 = played, 1 = nothing
+was published, 2 = a bad argument or bag; the reader's storage errors are printed as warnings.
 """
 from __future__ import annotations
 
