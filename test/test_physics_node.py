@@ -441,6 +441,62 @@ def _contact_msgs(stamps):
                                     "mocap_world") for s in stamps]
 
 
+def test_ground_mode_tf_looks_up_the_camera_pose_per_frame(ros_context, scene, monkeypatch):
+    """ground_mode tf (a moving camera): every frame's camera pose is world_frame <- the
+    keypoints' frame_id from TF at the frame's stamp (a stand-in tf2_ros here: it is not a
+    wheel); a frame without a transform is skipped and counted; the node then does not
+    broadcast the camera pose itself. Without tf2_ros the mode is a clear start-up error."""
+    import sys
+    import types
+    from mocap_nodes.ros_io.physics import camera_transform_msg
+    from mocap_nodes.ros_io.joint_state import stamp_to_ns as to_ns
+    _, cam, frames, stamps = scene
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)
+    with pytest.raises(ParameterError, match="tf2_ros"):
+        Harness(ros_context, cam, ground_mode="tf")
+    calls, sent = [], []
+
+    class TransformException(Exception):
+        pass
+
+    class Buffer:
+        def lookup_transform(self, target, source, time, timeout=None):
+            calls.append((target, source, time.nanoseconds, timeout.nanoseconds))
+            if len(calls) == 3:
+                raise TransformException("extrapolation into the future")
+            return camera_transform_msg(time.nanoseconds, target, source, cam.T_world_cam)
+
+    class TransformListener:
+        def __init__(self, buffer, node):
+            self.buffer, self.node = buffer, node
+
+    class Broadcaster:
+        def __init__(self, node):
+            pass
+
+        def sendTransform(self, t):  # noqa: N802 - tf2_ros's name
+            sent.append(t)
+
+    monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
+        Buffer=Buffer, TransformListener=TransformListener, TransformException=TransformException,
+        TransformBroadcaster=Broadcaster))
+    h = Harness(ros_context, cam, ground_mode="tf", T_world_cam=[0.0], tf_timeout_s=0.02)
+    try:
+        h.node.intrinsics = cam.intrinsics
+        for fr in frames[:6]:
+            h.node._process(fr, {})
+        assert [c[:3] for c in calls] == [("mocap_world", fr.frame_id, fr.stamp_ns) for fr in frames[:6]]
+        assert calls[0][3] == 20_000_000
+        assert h.node.counters["camera_tf_unavailable"] == 1 and h.node.counters["processed"] == 5
+        np.testing.assert_allclose(h.node.pipeline.T_world_cam, cam.T_world_cam, atol=1e-9)
+        assert h.node.pipeline.persons[PID].fitter.calibration.frames_used >= 1
+        assert all(t.child_frame_id != frames[0].frame_id for t in sent)   # TF owns the camera pose
+        assert h.node.diagnostics_values()[2]["ground_mode"] == "tf"
+        assert {to_ns(t.header.stamp) for t in sent} <= {fr.stamp_ns for fr in frames[:6]}
+    finally:
+        h.close()
+
+
 @pytest.mark.parametrize("publish_markers", [True, False])
 def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_markers):
     """foot_contacts with the frames' stamps are paired (no warm-up passthrough, no geometric

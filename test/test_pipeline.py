@@ -352,3 +352,41 @@ def test_message_encoder_builds_the_wanted_topics_only(data):
             assert msg == full[s], s
     with_markers = enc.messages(st, "mocap_world", markers=True, wanted=set())
     assert [s for s, _ in with_markers] == [MARKERS_TOPIC]
+
+
+def test_a_moving_camera_with_its_pose_per_frame_keeps_the_world_pose():
+    """process(..., T_world_cam=...): a camera that moves (e.g. on a robot, pose from TF) -
+    the person stands still, the camera moves 0.8 m sideways after 20 frames; with each
+    frame's camera pose the fitted and simulated root stay where the person stands."""
+    import dataclasses
+    body = build_body(1.70, 70.0, PID)
+    q = np.tile(body.neutral_q(), (40, 1))
+    rec = kinematic_record(q, 30.0, body, person_id=PID)
+    rig = CameraRig.for_record(rec)
+    stamps = 10**18 + np.arange(40) * 33_333_333
+    front = rig["frontal"]
+    T_moved = front.T_world_cam.copy()
+    T_moved[:3, 3] += [0.0, 0.8, 0.2]                   # 0.8 m sideways, 0.2 m up, same heading
+    moved = dataclasses.replace(front, name="moved", T_cam_world=np.linalg.inv(T_moved))
+    views = [front] * 20 + [moved] * 20
+    frames = {c.name: MonocularErrorModel.zero().apply(rec, c, seed=0).keypoint_frames(stamps, person_id=PID)
+              for c in (front, moved)}
+    pipe = _pipe(front)
+    roots, phys = [], []
+    for k, cam in enumerate(views):
+        out = pipe.process(frames[cam.name][k], cam.intrinsics, T_world_cam=cam.T_world_cam)
+        st = out.persons[0]
+        np.testing.assert_allclose(st.T_world_cam, cam.T_world_cam)
+        roots.append(st.fit.q[:3])
+        phys.append(st.physics.q[:3])
+    roots = np.array(roots)
+    # no transient at the move: the fit keeps its world-frame state (a new floor estimate,
+    # by contrast, redefines the world and moves the state with the camera)
+    assert np.linalg.norm(roots[15:] - rec["q"][0, :3], axis=1).max() < 0.03
+    assert np.linalg.norm(np.array(phys[15:]) - rec["q"][0, :3], axis=1).max() < 0.03
+    # a per-frame pose needs ground_mode transform, and must be a rigid transform
+    with pytest.raises(ParameterError, match="ground_mode"):
+        MocapPipeline(PipelineConfig()).process(frames["frontal"][0], front.intrinsics, T_world_cam=front.T_world_cam)
+    from mocap_nodes.core.errors import InputValueError
+    with pytest.raises(InputValueError):
+        pipe.process(frames["frontal"][0], front.intrinsics, T_world_cam=np.full((4, 4), np.nan))

@@ -410,14 +410,17 @@ class KinematicFitter:
 
     # ------------------------------------------------------------------ main entry
     def fit(self, kp: PersonKeypoints, K: "CameraIntrinsics | np.ndarray", T_world_cam: np.ndarray,
-            stamp_s: float, contact_flags: Optional[np.ndarray] = None) -> FitResult:
+            stamp_s: float, contact_flags: Optional[np.ndarray] = None,
+            camera_moves: bool = False) -> FitResult:
         """Fit one frame.
 
         kp: the person's keypoints (uv_px (33, 2) [px], confidence (33,), xyz_rel_cam_m (33, 3)
         hip-centred [m] in camera axes); K: ``CameraIntrinsics`` or (3, 3) [px];
         T_world_cam (4, 4): camera pose in the world (z up, floor z = 0); stamp_s [s], strictly
-        increasing. If ``T_world_cam`` changes between calls (e.g. the ground plane estimate
-        was updated) the warm start is moved with the camera and the output filter restarts.
+        increasing. If ``T_world_cam`` changes between calls, by default the world was
+        redefined (e.g. the ground plane estimate was updated): the warm start is moved with
+        the camera and the output filter restarts; with ``camera_moves`` the camera moved in a
+        fixed world (e.g. its pose from TF on a robot): the world-frame state is kept.
         contact_flags: (4,) Stage II contact decisions of the sole points (l_heel,
         l_forefoot, r_heel, r_forefoot) for E_floor (used when ``w_floor`` > 0), or None.
 
@@ -446,7 +449,7 @@ class KinematicFitter:
         if np.any(np.isfinite(conf) & ((conf < 0) | (conf > 1))):
             raise InputValueError("confidence: expected values in [0, 1]")
         self._stamp = t
-        if (self._T_world_cam is not None and not np.array_equal(T_wc, self._T_world_cam)
+        if (not camera_moves and self._T_world_cam is not None and not np.array_equal(T_wc, self._T_world_cam)
                 and not np.allclose(T_wc, self._T_world_cam, atol=1e-9)):
             self._rebase(T_wc)
         self._T_world_cam = T_wc

@@ -30,6 +30,7 @@ from typing import Optional
 import numpy as np
 
 from .body_model import BodyModel, BodyParams, build_body
+from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
 from .errors import InputShapeError, InputValueError, ParameterError
 from .ground_plane import GroundPlane, GroundPlaneEstimator
@@ -266,7 +267,7 @@ class PersonPipeline:
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
              counters: dict, scene: Optional[SceneInput] = None,
-             hand_load_world_N: Optional[np.ndarray] = None) -> PersonState:
+             hand_load_world_N: Optional[np.ndarray] = None, camera_moves: bool = False) -> PersonState:
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
@@ -280,7 +281,7 @@ class PersonPipeline:
         # keypoints; the geometric rule reads the fit's own sole heights, so feeding its
         # flags back would hold any flagged foot on the floor for good
         flags = np.asarray(contacts.contact, bool) if valid_contacts else None
-        fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags)
+        fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags, camera_moves=camera_moves)
         t1 = time.perf_counter()
         # the contact warm-up (re)starts with the fit: its first frames float, and the contact
         # node's window restarts on the same gaps and stamp jumps
@@ -378,14 +379,23 @@ class MocapPipeline:
 
     def process(self, frame: KeypointFrame, intrinsics: Optional[CameraIntrinsics],
                 contacts: Optional[dict] = None, scene: Optional[dict] = None,
-                hand_loads: Optional[dict] = None) -> PipelineFrame:
+                hand_loads: Optional[dict] = None, T_world_cam: Optional[np.ndarray] = None) -> PipelineFrame:
         """Process one keypoint frame. ``contacts``: {person_id: ContactEstimate} from the
         contact node (None/missing ids -> geometric rule); ``scene``: {person_id:
         :class:`SceneInput`} from the scene-contact node (optional); ``hand_loads``:
         {person_id: (2, 3) forces [N, world] at the left / right palm}, e.g. a held object's
-        weight from the mass node (:func:`mocap_nodes.core.physics.held_object_load`). Without intrinsics
-        nothing can be fitted (metric world poses need the camera): the frame is counted and
-        returns empty."""
+        weight from the mass node (:func:`mocap_nodes.core.physics.held_object_load`);
+        ``T_world_cam`` (4, 4): this frame's camera pose, for a camera that moves in a fixed
+        world (e.g. from TF; ground_mode "transform" only: the world's xy-plane must be the
+        floor; the persons' world-frame state is kept across the move), kept until the next one (InputValueError / InputShapeError if not a rigid transform). Without
+        intrinsics nothing can be fitted (metric world poses need the camera): the frame is
+        counted and returns empty."""
+        if T_world_cam is not None:
+            if self.config.ground_mode != "transform":
+                raise ParameterError(f"a per-frame T_world_cam needs ground_mode 'transform', "
+                                     f"not {self.config.ground_mode!r}")
+            self.T_world_cam = check_transform("T_world_cam", T_world_cam).copy()
+            self.ground = GroundPlane.from_transform(self.T_world_cam)
         self.counters["frames"] += 1
         out = PipelineFrame(frame.stamp_ns, frame.frame_id)
         if intrinsics is None:
@@ -412,7 +422,8 @@ class MocapPipeline:
                     self.counters["bad_scene_input"] += 1  # malformed scene input: run without it
                     sc = None
             state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
-                            contacts.get(kp.person_id), self.counters, sc, (hand_loads or {}).get(kp.person_id))
+                            contacts.get(kp.person_id), self.counters, sc, (hand_loads or {}).get(kp.person_id),
+                            camera_moves=T_world_cam is not None)
             self._last_seen[kp.person_id] = frame.stamp_ns
             out.persons.append(state)
             if self.ground_estimator is not None and state.fit.valid:

@@ -89,6 +89,34 @@ class MocapNode(Node):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
                 raise ParameterError(f"parameter {name}: expected > 0, got {v!r}")
 
+    def make_tf_buffer(self):
+        """A tf2_ros Buffer with a TransformListener on this node, or None where tf2_ros does
+        not import (it is not a pip wheel: full ROS 2 installs only)."""
+        try:
+            import tf2_ros
+        except ImportError:
+            return None
+        buf = tf2_ros.Buffer()
+        self._tf_listener = tf2_ros.TransformListener(buf, self)
+        return buf
+
+    @staticmethod
+    def lookup_pose(buffer, target_frame: str, source_frame: str, stamp, timeout_s: float):
+        """(4, 4) pose [m] of ``source_frame`` in ``target_frame`` at ``stamp``
+        (builtin_interfaces/Time) from a :meth:`make_tf_buffer` buffer, waiting up to
+        ``timeout_s``; raises :class:`TransformUnavailable` when there is none."""
+        import tf2_ros
+        from rclpy.duration import Duration
+        from rclpy.time import Time
+        from ..ros_io.physics import transform_msg_to_matrix
+        try:
+            t = buffer.lookup_transform(target_frame, source_frame, Time.from_msg(stamp),
+                                        timeout=Duration(seconds=float(timeout_s)))
+            return transform_msg_to_matrix(t)
+        except (tf2_ros.TransformException, InputValueError) as exc:
+            raise TransformUnavailable(f"no transform {target_frame} <- {source_frame or '(empty frame_id)'} "
+                                       f"within {timeout_s:g} s: {exc}") from exc
+
     def check_topic_prefix(self, param: str, example_topic: str) -> None:
         """ParameterError unless ``example_topic`` (a per-person topic built from the prefix
         parameter ``param``) is a valid ROS topic name once expanded for this node: what
@@ -277,6 +305,10 @@ def end_with_parent() -> None:
         return
     if str(os.getppid()) != want:  # died before the request
         sys.exit(0)
+
+
+class TransformUnavailable(MocapError):
+    """No TF transform for a frame within the lookup timeout."""
 
 
 def run_node(node_cls, args=None) -> int:

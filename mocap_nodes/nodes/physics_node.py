@@ -75,17 +75,19 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.errors import MocapError, ParameterError
+from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
+from mocap_nodes.ros_io.joint_state import ns_to_stamp
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
 from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
                                         root_transform_msg, scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
-from .base import MocapNode, run_node
+from .base import MocapNode, TransformUnavailable, run_node
 from .params import field_summaries
 
 NODE_NAME = "physics_node"
@@ -144,7 +146,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "subject_height_m": (1.70, "stature of the tracked persons [m] (body model parameter)"),
     "subject_mass_kg": (70.0, "body mass of the tracked persons [kg] (body model parameter)"),
     "ground_mode": ("height_pitch", "camera pose in the world: height_pitch (camera_height_m/pitch/roll), "
-                                    "transform (T_world_cam) or auto (estimate the floor from stance feet)"),
+                                    "transform (T_world_cam), auto (estimate the floor from stance feet) or tf "
+                                    "(a moving camera: world_frame <- the keypoints' frame_id looked up in TF for "
+                                    "every frame; world_frame's xy-plane must be the floor; needs tf2_ros)"),
+    "tf_timeout_s": (0.05, "ground_mode tf: how long a frame waits for its camera transform; without one it is "
+                           "skipped (camera_tf_unavailable) [s]"),
     "camera_height_m": (1.3, "height of the camera above the floor [m] (height_pitch, and auto's start)"),
     "camera_pitch_rad": (0.0, "downward tilt of the optical axis [rad] (height_pitch)"),
     "camera_roll_rad": (0.0, "roll of the camera about its optical axis [rad] (height_pitch)"),
@@ -234,8 +240,10 @@ class PhysicsNode(MocapNode):
                                                  "contacts_bad", "fallback_frames", "scene_received",
                                                  "scene_bad", "scene_used", "scene_stale", "held_objects_received",
                                                  "held_objects_bad", "held_object_frames", "persons_released", "bad_person",
+                                                 "camera_tf_unavailable",
                                                  "scene_scale_rejected"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
+        self._tf_buffer = None  # ground_mode tf: the camera pose per frame from TF
         self._queue: deque = deque()
         self._contacts: dict = {}          # (pid, stamp_ns) -> ContactEstimate
         self._scene: dict = {}             # pid -> {"contacts"/"correction": (stamp_ns, value)}
@@ -258,13 +266,25 @@ class PhysicsNode(MocapNode):
             T_world_cam = np.array(T).reshape(4, 4)
         elif T != [0.0]:
             raise ParameterError(f"T_world_cam: expected 16 numbers (row-major 4x4) or [0.0], got {len(T)}")
-        self.positive("diagnostics_period", "log_throttle_sec", "queue_size")
+        self.positive("diagnostics_period", "log_throttle_sec", "queue_size", "tf_timeout_s")
+        self._tf_buffer = None
+        ground_mode = str(self.p("ground_mode"))
+        if ground_mode == "tf":
+            self._tf_buffer = self.make_tf_buffer()
+            if self._tf_buffer is None:
+                raise ParameterError("ground_mode tf needs tf2_ros (a full ROS 2 install; it is not a pip wheel): "
+                                     "use transform, height_pitch or auto here")
+            # the pipeline gets every frame's looked-up pose; the height/pitch one only until the first
+            ground_mode = "transform"
+            T_world_cam = GroundPlane.from_camera_height_pitch(float(self.p("camera_height_m")),
+                                                               float(self.p("camera_pitch_rad")),
+                                                               float(self.p("camera_roll_rad"))).T_world_cam()
         self.check_topic_prefix("bodies_prefix", f"{self.p('bodies_prefix')}/abcde/joint_states")
         self.positive("scene_max_age_s", "scene_contacts_per_link", "scene_scale_tolerance", "scene_scale_frames")
         if not float(self.p("contact_wait_s")) >= 0:
             raise ParameterError(f"contact_wait_s: expected >= 0, got {self.p('contact_wait_s')}")
         cfg = PipelineConfig(height_m=float(self.p("subject_height_m")), mass_kg=float(self.p("subject_mass_kg")),
-                             ground_mode=str(self.p("ground_mode")), T_world_cam=T_world_cam,
+                             ground_mode=ground_mode, T_world_cam=T_world_cam,
                              camera_height_m=float(self.p("camera_height_m")),
                              camera_pitch_rad=float(self.p("camera_pitch_rad")),
                              camera_roll_rad=float(self.p("camera_roll_rad")),
@@ -442,7 +462,16 @@ class PhysicsNode(MocapNode):
         self.count("contacts_paired", len(contacts))
         if loads:
             self.count("held_object_frames")
-        out = self.pipeline.process(frame, intr, contacts, scene, loads)
+        T_world_cam = None
+        if self._tf_buffer is not None:  # ground_mode tf: this frame's camera pose
+            try:
+                T_world_cam = self.lookup_pose(self._tf_buffer, str(self.p("world_frame")), frame.frame_id,
+                                               ns_to_stamp(frame.stamp_ns), float(self.p("tf_timeout_s")))
+            except TransformUnavailable as exc:
+                self.count("camera_tf_unavailable")
+                self.warn(f"frame skipped: {exc}")
+                return
+        out = self.pipeline.process(frame, intr, contacts, scene, loads, T_world_cam)
         self._release_forgotten()
         for st in out.persons:
             io = self._io.get(st.person_id)
@@ -452,7 +481,7 @@ class PhysicsNode(MocapNode):
                 with self._cv:
                     self._io[st.person_id] = io
             self._publish_person(io, st)
-        if out.persons and self.tf_broadcaster is not None and frame.frame_id:
+        if out.persons and self.tf_broadcaster is not None and frame.frame_id and self._tf_buffer is None:
             # the camera pose the frame was fitted with (fixed, or the floor estimate's)
             self.tf_broadcaster.sendTransform(camera_transform_msg(
                 int(frame.stamp_ns), str(self.p("world_frame")), frame.frame_id, out.persons[0].T_world_cam))
@@ -527,7 +556,8 @@ class PhysicsNode(MocapNode):
         if self.pipeline is not None:
             v.update({f"pipeline_{k}": n for k, n in self.pipeline.counters.items()})
             g = self.pipeline.ground_status()
-            v.update({"ground_mode": g["mode"], "ground_source": g["source"],
+            tf_mode = self._tf_buffer is not None
+            v.update({"ground_mode": "tf" if tf_mode else g["mode"], "ground_source": "tf" if tf_mode else g["source"],
                       "ground_confidence": f"{g['confidence']:.2f}",
                       "ground_latest_estimate": "n/a" if g["latest_estimate_confidence"] is None
                       else f"{g['latest_estimate_confidence']:.2f}"

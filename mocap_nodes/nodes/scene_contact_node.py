@@ -54,18 +54,17 @@ from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.body_model import build_body
-from mocap_nodes.core.errors import InputValueError, MocapError, ParameterError
+from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
 from mocap_nodes.ros_io.joint_state import JointStateCodec
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
-from mocap_nodes.ros_io.physics import transform_msg_to_matrix
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
                                       scene_markers_msg, scene_points_from_cloud, summary_msg, topic)
 
-from .base import MocapNode, run_node
+from .base import MocapNode, TransformUnavailable, run_node
 
 NODE_NAME = "scene_contact_node"
 FLOOR_JSON = json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, 0.0]}])
@@ -216,21 +215,16 @@ class SceneContactNode(MocapNode):
         self.start_worker(self._run_worker, "scene_worker")
 
     def _make_tf_buffer(self):
-        """tf2_ros.Buffer (+ TransformListener on this node) for the scene clouds' poses, or
-        None: ``T_world_cloud`` set (it wins), or no tf2_ros (clouds taken to be in
+        """tf2 buffer for the scene clouds' poses (:meth:`MocapNode.make_tf_buffer`), or None:
+        ``T_world_cloud`` set (it wins), or no tf2_ros (clouds taken to be in
         ``world_frame``: logged once, never an error)."""
         if self.T_world_cloud is not None:
             return None
-        try:
-            import tf2_ros
-        except ImportError:
+        buf = self.make_tf_buffer()
+        if buf is None:
             self.get_logger().info("tf2_ros is not importable (no full ROS 2 install) and T_world_cloud is unset: "
                                    "scene clouds are taken to be in world_frame (identity); set T_world_cloud for "
                                    "a cloud in another frame")
-            return None
-        self._tf2 = tf2_ros
-        buf = tf2_ros.Buffer()
-        self._tf_listener = tf2_ros.TransformListener(buf, self)
         return buf
 
     def _cloud_pose(self, frame_id: str, stamp) -> tuple[bool, Optional[np.ndarray]]:
@@ -240,17 +234,12 @@ class SceneContactNode(MocapNode):
         ``scene_tf_unavailable`` and warned."""
         if self.T_world_cloud is not None or self._tf_buffer is None:
             return True, self.T_world_cloud
-        from rclpy.duration import Duration
-        from rclpy.time import Time
-        world = str(self.p("world_frame"))
         try:
-            t = self._tf_buffer.lookup_transform(world, frame_id, Time.from_msg(stamp),
-                                                 timeout=Duration(seconds=float(self.p("tf_timeout_s"))))
-            return True, transform_msg_to_matrix(t)
-        except (self._tf2.TransformException, InputValueError) as exc:
+            return True, self.lookup_pose(self._tf_buffer, str(self.p("world_frame")), frame_id, stamp,
+                                          float(self.p("tf_timeout_s")))
+        except TransformUnavailable as exc:
             self.count("scene_tf_unavailable")
-            self.warn(f"no transform {world} <- {frame_id or '(empty frame_id)'} for a scene cloud within "
-                      f"tf_timeout_s: cloud skipped, previous scene kept ({exc})")
+            self.warn(f"scene cloud skipped, previous scene kept: {exc}")
             return False, None
 
     def _subscribe_cloud(self, name: str, mode: str) -> None:
