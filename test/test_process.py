@@ -259,3 +259,77 @@ def test_accuracy_joint_torque_rmse_on_hand_made_outputs():
     assert math.isclose(acc["joint_torque_rmse_Nm"], 2.0, rel_tol=1e-9)
     del gt["tau"]
     assert accuracy_against_ground_truth(po, gt)["joint_torque_rmse_Nm"] is None
+
+
+def _tf_message(stamp_ns: int, parent: str, child: str, T: np.ndarray):
+    """A tf2_msgs/TFMessage as a rosbags object (tf2_msgs has no rclpy wheel here)."""
+    from rosbags.typesys.stores.ros2_jazzy import (builtin_interfaces__msg__Time as Time,
+                                                   geometry_msgs__msg__Quaternion as Quaternion,
+                                                   geometry_msgs__msg__Transform as Transform,
+                                                   geometry_msgs__msg__TransformStamped as TransformStamped,
+                                                   geometry_msgs__msg__Vector3 as Vector3,
+                                                   std_msgs__msg__Header as Header,
+                                                   tf2_msgs__msg__TFMessage as TFMessage)
+    from transforms3d.quaternions import mat2quat
+    w, x, y, z = mat2quat(T[:3, :3])
+    tr = Transform(translation=Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
+                   rotation=Quaternion(x=float(x), y=float(y), z=float(z), w=float(w)))
+    head = Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id=parent)
+    return TFMessage(transforms=[TransformStamped(header=head, child_frame_id=child, transform=tr)])
+
+
+def test_recorded_tf_gives_a_moving_camera_its_pose_per_frame(tmp_path):
+    """camera_tf_world_frame (CLI --camera-tf): a robot whose base drives 0.8 m sideways
+    halfway through (odom -> base on /tf at 30 Hz, base -> camera on /tf_static): with the
+    recorded TF the standing person's world root stays put; without it, it moves with the
+    camera. A frame outside the recorded TF is skipped."""
+    import dataclasses
+    from bench.monocular import CameraRig, MonocularErrorModel, kinematic_record
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.core.pipeline import PipelineConfig
+    from mocap_nodes.offline.processor import OfflineProcessor, ProcessConfig
+    from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
+    from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg
+    from mocap_nodes.tools.process import main
+    n = 40
+    body = build_body(1.70, 70.0, "qwert")
+    rec = kinematic_record(np.tile(body.neutral_q(), (n, 1)), 30.0, body, person_id="qwert")
+    front = CameraRig.for_record(rec)["frontal"]
+    T_base_cam = front.T_world_cam.copy()                 # the camera on the base, base at the origin
+    stamps = 10**18 + np.arange(n) * 33_333_333
+    base_y = np.where(np.arange(n) < 20, 0.0, 0.8)
+    msgs = []
+    for k in range(n):
+        T_odom_base = np.eye(4)
+        T_odom_base[1, 3] = base_y[k]
+        cam = dataclasses.replace(front, T_cam_world=np.linalg.inv(T_odom_base @ T_base_cam))
+        fr = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps, person_id="qwert")[k]
+        st = int(stamps[k])
+        msgs += [("/camera/camera_info", st, camera_info_from_intrinsics(front.intrinsics, st, fr.frame_id)),
+                 ("/tf", st, _tf_message(st, "odom", "base_link", T_odom_base)),
+                 ("/mocap/keypoints", st, keypoint_frame_to_msg(fr))]
+    msgs.insert(0, ("/tf_static", int(stamps[0]), _tf_message(int(stamps[0]), "base_link", fr.frame_id, T_base_cam)))
+    msgs = [m for m in msgs if not (m[0] == "/tf" and m[1] == int(stamps[-1]))]   # the last frame: no TF
+    bag = _write(tmp_path / "moving", msgs)
+
+    def roots(**kw):
+        cfg = ProcessConfig(pipeline=PipelineConfig(ground_mode="transform", T_world_cam=front.T_world_cam),
+                            contact_estimator="pipeline", **kw)
+        out = []
+        s = OfflineProcessor(cfg).process(bag, tmp_path / f"out{len(kw)}", None, progress=False,
+                                          on_frame=lambda i, o: out.append(o.persons[0].fit.q[:3]))
+        return np.array(out), s
+    with_tf, s = roots(camera_tf_world_frame="odom")
+    assert s.frames_processed == n - 1 and s.skipped == {"no camera transform in the recorded TF": 1}
+    assert np.linalg.norm(with_tf[10:] - rec["q"][0, :3], axis=1).max() < 0.03
+    fixed, _ = roots()
+    assert np.linalg.norm(fixed[30:] - rec["q"][0, :3], axis=1).min() > 0.6        # moved with the camera
+    # the CLI; a world frame the TF does not have, and a bag without TF, are clear errors
+    assert main([str(bag), "-o", str(tmp_path / "cli"), "--camera-tf", "odom", "--contacts", "pipeline",
+                 "--no-progress", "--report", ""]) == 0
+    assert main([str(bag), "-o", str(tmp_path / "cli2"), "--camera-tf", "map", "--no-progress"]) == 2
+    no_tf = _write(tmp_path / "no_tf", [m for m in msgs if not m[0].startswith("/tf")])
+    with pytest.raises(ParameterError, match="no /tf"):
+        OfflineProcessor(ProcessConfig(pipeline=PipelineConfig(ground_mode="transform", T_world_cam=front.T_world_cam),
+                                       camera_tf_world_frame="odom")).process(no_tf, tmp_path / "o", None,
+                                                                              progress=False)

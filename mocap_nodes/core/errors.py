@@ -34,6 +34,11 @@ class StampError(MocapError, ValueError):
     """A time stamp jumped or went backwards."""
 
 
+class TransformUnavailable(MocapError, LookupError):
+    """No transform between two frames at the asked time (TF: unknown frame, no path, or a
+    time outside the recorded ones)."""
+
+
 def check_finite_positive(name: str, value: float) -> float:
     """Return ``float(value)`` or raise :class:`ParameterError` unless it is finite and > 0."""
     try:

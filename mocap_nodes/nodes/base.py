@@ -26,7 +26,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from ..core.errors import InputShapeError, InputValueError, MocapError, ParameterError
+from ..core.errors import InputShapeError, InputValueError, MocapError, ParameterError, TransformUnavailable  # noqa: F401 (re-exported)
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 from ..ros_io.keypoints import msg_to_keypoint_frame
@@ -305,10 +305,6 @@ def end_with_parent() -> None:
         return
     if str(os.getppid()) != want:  # died before the request
         sys.exit(0)
-
-
-class TransformUnavailable(MocapError):
-    """No TF transform for a frame within the lookup timeout."""
 
 
 def run_node(node_cls, args=None) -> int:

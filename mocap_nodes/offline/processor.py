@@ -35,7 +35,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..bag.io import BagReader, BagWriter, make_typestore
-from ..core.errors import MocapError, ParameterError
+from ..core.errors import MocapError, ParameterError, TransformUnavailable
 from ..core.pipeline import MocapPipeline, PersonState, PipelineConfig
 from ..core.types import CameraIntrinsics, KeypointFrame
 from . import records
@@ -62,6 +62,11 @@ class ProcessConfig:
     first PointCloud2 with the keypoint fields). ``keypoint_model``: BlazePose landmark
     model for image bags. ``world_frame``: frame_id of world-frame outputs.
     ``write_standard_topics`` / ``write_records`` / ``write_markers``: what to write.
+    ``camera_tf_world_frame``: a camera that moves (as the physics node's ``ground_mode:
+    tf``): every frame's camera pose is this frame <- the image / keypoint frame_id from
+    the bag's ``/tf`` and ``/tf_static`` at the frame's stamp (this frame's xy-plane must be
+    the floor; needs ``pipeline.ground_mode`` "transform"); a frame without one is skipped
+    ("no camera transform in the recorded TF"). "" = the pipeline's fixed / estimated pose.
     """
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     contact_estimator: str = "learned"
@@ -75,6 +80,7 @@ class ProcessConfig:
     write_records: bool = True
     write_markers: bool = True
     max_frames: int = 0            #: 0 = all
+    camera_tf_world_frame: str = ""
 
 
 @dataclass
@@ -264,6 +270,7 @@ class OfflineProcessor:
         if out_path.exists():
             raise ParameterError(f"output {out_path} exists: choose a new path")
         pipe = MocapPipeline(cfg.pipeline)
+        tf_tree = self._recorded_tf(input_bag, summary) if cfg.camera_tf_world_frame else None
         contacts = self._contact_stage(summary)
         kp_stage = self._keypoint_stage() if mode == "images" else None
         self._outputs = {}
@@ -320,12 +327,19 @@ class OfflineProcessor:
                             summary.skip("camera_info size differs from the image")
                             continue
                         frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
+                    T_world_cam = None
+                    if tf_tree is not None:
+                        try:
+                            T_world_cam = tf_tree.lookup(cfg.camera_tf_world_frame, frame.frame_id, stamp)
+                        except TransformUnavailable:
+                            summary.skip("no camera transform in the recorded TF")
+                            continue
                     est = {}
                     if contacts is not None and frame.persons:
                         for p in frame.persons:
                             p.validate()
                         est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
-                    out = pipe.process(frame, intr, est)
+                    out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
                 except MocapError as exc:
                     summary.skip(f"rejected frame ({type(exc).__name__})")
                     continue
@@ -367,6 +381,29 @@ class OfflineProcessor:
             write_html_report(report_path, self.series, f"mocap-process: {Path(input_bag).name}",
                               summary=report_summary(summary))
         return summary
+
+    def _recorded_tf(self, input_bag, summary: ProcessSummary):
+        """The bag's ``/tf`` and ``/tf_static`` as a :class:`TransformTree` (read once, before
+        the frames); ParameterError when it has none or the pipeline's ground mode is not
+        "transform"."""
+        from ..core.tf_tree import TransformTree
+        from ..ros_io.tf import add_tf_message
+        if self.config.pipeline.ground_mode != "transform":
+            raise ParameterError("camera_tf_world_frame needs the pipeline's ground_mode 'transform' (the initial "
+                                 f"camera pose), not {self.config.pipeline.ground_mode!r}")
+        tree = TransformTree()
+        n = 0
+        for topic, _, msg in BagReader(input_bag, ["/tf", "/tf_static"], rosbags_fallback=True):
+            try:
+                n += add_tf_message(tree, msg, static=topic == "/tf_static")
+            except MocapError:
+                summary.skip("bad TF message")
+        if not n:
+            raise ParameterError(f"{input_bag}: no /tf or /tf_static transforms for camera_tf_world_frame")
+        if self.config.camera_tf_world_frame.lstrip("/") not in tree.frames:
+            raise ParameterError(f"camera_tf_world_frame {self.config.camera_tf_world_frame!r} is not in the "
+                                 f"recorded TF (frames: {sorted(tree.frames)})")
+        return tree
 
     @staticmethod
     def _decode_image(msg, msgtype: str) -> np.ndarray:

@@ -31,6 +31,10 @@ def _camera_pose(a) -> dict:
         return {"ground_mode": "transform", "T_world_cam": np.linalg.inv(T_cam_world)}
     if a.T_world_cam:
         return {"ground_mode": "transform", "T_world_cam": np.asarray(a.T_world_cam, float).reshape(4, 4)}
+    if a.camera_tf:  # every frame's pose from the recorded TF; height/pitch/roll until the first
+        from ..core.ground_plane import GroundPlane
+        return {"ground_mode": "transform", "T_world_cam": GroundPlane.from_camera_height_pitch(
+            a.camera_height, a.camera_pitch, a.camera_roll).T_world_cam()}
     return {"ground_mode": a.ground_mode, "camera_height_m": a.camera_height, "camera_pitch_rad": a.camera_pitch,
             "camera_roll_rad": a.camera_roll}
 
@@ -84,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--camera-roll", type=float, default=0.0, help="camera roll [rad]")
     ap.add_argument("--T-world-cam", type=float, nargs=16, default=None,
                     help="camera pose in the world, 16 numbers row-major (ground mode transform)")
+    ap.add_argument("--camera-tf", default="", metavar="WORLD_FRAME",
+                    help="a moving camera: each frame's camera pose = WORLD_FRAME <- the images' frame from the "
+                         "bag's /tf and /tf_static (WORLD_FRAME's xy-plane must be the floor, e.g. odom)")
     ap.add_argument("--camera-from-gt", default=None,
                     help="take T_world_cam from a scenario ground-truth npz (bench.bags)")
     ap.add_argument("--contacts", default="learned", choices=("learned", "pipeline"),
@@ -104,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = ProcessConfig(pipeline=PipelineConfig(height_m=a.height, mass_kg=a.mass, **_camera_pose(a)),
                             contact_estimator=a.contacts, keypoint_model=a.keypoint_model,
-                            models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records)
+                            models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
+                            camera_tf_world_frame=a.camera_tf)
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
         processor = OfflineProcessor(cfg)
         if report:
