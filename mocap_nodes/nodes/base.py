@@ -36,10 +36,12 @@ from .params import coerce_value, type_name
 class MocapNode(Node):
     """Base node: declares ``parameters`` with descriptors, read-only (set them at start-up);
     ``counters`` (thread-safe :meth:`count`); :meth:`warn` (throttled by the
-    ``log_throttle_sec`` parameter when it exists, else 5 s); :meth:`on_camera_info` keeps the intrinsics of the latest
-    CameraInfo in ``self.intrinsics`` (None after a refused one); :meth:`start_diagnostics` publishes one DiagnosticStatus on
-    ``/diagnostics`` per period; :meth:`create_lossy_subscription` counts what a best-effort
-    subscription loses in transport."""
+    ``log_throttle_sec`` parameter when it exists, else 5 s); :meth:`on_camera_info` keeps
+    the intrinsics of the latest CameraInfo in ``self.intrinsics`` (None after a refused
+    one); :meth:`start_diagnostics` publishes one DiagnosticStatus on ``/diagnostics`` per
+    period; :meth:`create_lossy_subscription` counts what a best-effort subscription loses in
+    transport; shared decoding (:meth:`decode_keypoints`, :meth:`valid_persons`) and TF
+    (:meth:`make_tf_buffer`, :meth:`lookup_pose`)."""
 
     #: how long after the last transport loss :meth:`recent_transport_loss` says so [s]
     TRANSPORT_LOSS_RECENT_S = 10.0
