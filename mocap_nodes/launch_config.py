@@ -36,6 +36,10 @@ fastdds_profile  ``auto``                 Fast DDS XML profile of the node proce
                                           package's ``config/fastdds_large_data.xml`` unless
                                           the environment already names one, ``none`` =
                                           Fast DDS defaults, else a file
+ground_mode      ``""``                   physics_node ``ground_mode`` (``tf``: a moving
+                                          camera); "" = its config
+world_frame      ``""``                   ``world_frame`` of the physics, scene-contact and
+                                          mass nodes (xy-plane = the floor); "" = configs'
 ================ ======================== ==================================================
 """
 from __future__ import annotations
@@ -83,7 +87,14 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "fastdds_profile": ("auto", "Fast DDS XML profile of the node processes: auto = the package's "
                                 f"config/{FASTDDS_PROFILE_FILE} (large images between processes) unless "
                                 "the environment names one; none = Fast DDS defaults; or a file"),
+    "ground_mode": ("", "physics_node camera pose: height_pitch | transform | auto | tf (a moving camera, its pose "
+                        "from TF); empty = its config"),
+    "world_frame": ("", "frame_id of the world-frame outputs of the physics, scene-contact and mass nodes (its "
+                        "xy-plane is the floor, e.g. odom with ground_mode:=tf); empty = the configs' mocap_world"),
 }
+
+#: physics_node ``ground_mode`` values the launch argument accepts
+GROUND_MODES = ("height_pitch", "transform", "auto", "tf")
 
 
 @dataclass(frozen=True)
@@ -129,6 +140,8 @@ class LaunchArgs:
     nodes: tuple = ()
     rsp_person_id: str = ""
     fastdds_profile: str = "auto"
+    ground_mode: str = ""
+    world_frame: str = ""
 
 
 @dataclass
@@ -240,13 +253,20 @@ def parse_launch_args(values: Optional[Mapping[str, object]] = None) -> LaunchAr
     if prof not in ("auto", "none") and not Path(prof).is_file():
         raise ParameterError(f"launch argument fastdds_profile: expected auto, none or an existing XML "
                              f"file, got {prof!r}")
+    gm = str(v["ground_mode"]).strip()
+    if gm and gm not in GROUND_MODES:
+        raise ParameterError(f"launch argument ground_mode: expected one of {GROUND_MODES} or empty, got {gm!r}")
+    wf = str(v["world_frame"]).strip()
+    if wf and (wf.startswith("/") or any(c.isspace() for c in wf)):
+        raise ParameterError(f"launch argument world_frame: expected a TF frame id (no spaces, no leading '/'), "
+                             f"got {wf!r}")
     return LaunchArgs(
         image=_topic("image", v["image"]), camera_info=_topic("camera_info", v["camera_info"]),
         compressed=_bool("compressed", v["compressed"]), config=cfg,
         height_m=_float("height_m", v["height_m"], 0.5, 2.5),
         mass_kg=_float("mass_kg", v["mass_kg"], 10.0, 300.0), max_people=int(mp),
         use_sim_time=_bool("use_sim_time", v["use_sim_time"]), replay=_bool("replay", v["replay"]),
-        nodes=nodes, rsp_person_id=pid, fastdds_profile=prof)
+        nodes=nodes, rsp_person_id=pid, fastdds_profile=prof, ground_mode=gm, world_frame=wf)
 
 
 def config_dir(share_dir: Optional[str] = None) -> Path:
@@ -261,16 +281,19 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
                "camera_info_topic": args.camera_info}
     if args.replay:
         physics["queue_size"] = REPLAY_QUEUE_SIZE
+    if args.ground_mode:
+        physics["ground_mode"] = args.ground_mode
+    world = {"world_frame": args.world_frame} if args.world_frame else {}
     return {
         "keypoint_node": {"max_people": args.max_people,
                           "image_transport": "compressed" if args.compressed else "raw"},
         "contact_node": {"camera_info_topic": args.camera_info},
-        "physics_node": physics,
+        "physics_node": {**physics, **world},
         "scene_contact_node": {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
-                               "camera_info_topic": args.camera_info},
+                               "camera_info_topic": args.camera_info, **world},
         # the image / camera_info feed its ArUco object tracker (object_source aruco)
         "mass_cue_node": {"body_mass_kg": args.mass_kg, "image_topic": args.image,
-                          "camera_info_topic": args.camera_info},
+                          "camera_info_topic": args.camera_info, **world},
     }
 
 

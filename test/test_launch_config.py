@@ -154,10 +154,23 @@ def test_robot_state_publisher_spec():
     ({"nodes": "keypoint_node,nope"}, "unknown"),
     ({"rsp_person_id": "ABC"}, "5 lowercase letters"),
     ({"imagee": "/x"}, "unknown launch arguments"),
+    ({"ground_mode": "gps"}, "ground_mode: expected one of"),
+    ({"world_frame": "/odom"}, "world_frame: expected a TF frame id"),
+    ({"world_frame": "my odom"}, "world_frame: expected a TF frame id"),
 ])
 def test_bad_arguments(values, match):
     with pytest.raises(ParameterError, match=match):
         lc.parse_launch_args(values)
+
+
+def test_ground_mode_and_world_frame_reach_their_nodes():
+    # a robot's moving camera: ros2 launch ... ground_mode:=tf world_frame:=odom
+    args = lc.parse_launch_args({"ground_mode": "tf", "world_frame": "odom"})
+    ov = lc.node_overrides(args)
+    assert ov["physics_node"]["ground_mode"] == "tf"
+    assert all(ov[n]["world_frame"] == "odom" for n in ("physics_node", "scene_contact_node", "mass_cue_node"))
+    default = lc.node_overrides(lc.parse_launch_args({}))       # empty: the configs decide
+    assert all("world_frame" not in o and "ground_mode" not in o for o in default.values())
 
 
 def test_bad_parameter_file(tmp_path):
