@@ -32,6 +32,11 @@ class CameraIntrinsics:
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    def size_differs(self, width: int, height: int) -> bool:
+        """True when this camera's image size is known and is not ``width`` x ``height`` [px]:
+        intrinsics of another resolution would give wrong metric poses."""
+        return bool(self.width and self.height) and (self.width, self.height) != (int(width), int(height))
+
     def validate(self) -> None:
         vals = np.array([self.fx, self.fy, self.cx, self.cy], float)
         if not np.all(np.isfinite(vals)) or self.fx <= 0 or self.fy <= 0:

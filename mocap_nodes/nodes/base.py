@@ -7,6 +7,7 @@ implements :meth:`MocapNode.diagnostics_values`; its ``main`` is ``run_node(TheN
 """
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -85,11 +86,11 @@ class MocapNode(Node):
         return self.get_parameter(name).value
 
     def positive(self, *names: str) -> None:
-        """Raise ParameterError unless every named numeric parameter is > 0."""
+        """Raise ParameterError unless every named numeric parameter is finite and > 0."""
         for name in names:
             v = self.p(name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ParameterError(f"parameter {name}: expected > 0, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"parameter {name}: expected a finite number > 0, got {v!r}")
 
     def make_tf_buffer(self):
         """A tf2_ros Buffer with a TransformListener on this node, or None where tf2_ros does

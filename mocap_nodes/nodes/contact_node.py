@@ -111,11 +111,8 @@ class ContactNode(MocapNode):
 
     def _check_numbers(self) -> None:
         """Every numeric parameter, whichever estimator is used (ParameterError)."""
-        for name in ("diagnostics_period", "log_throttle_sec", "person_timeout_s", "max_gap_s",
-                     "velocity_threshold_mps", "height_margin_m", "root_speed_threshold_mps"):
-            v = self.p(name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
-                raise ParameterError(f"parameter {name}: expected a finite number > 0, got {v!r}")
+        self.positive("diagnostics_period", "log_throttle_sec", "person_timeout_s", "max_gap_s",
+                      "velocity_threshold_mps", "height_margin_m", "root_speed_threshold_mps")
         for name in ("contact_threshold", "stationary_threshold"):
             v = self.p(name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v < 1.0:

@@ -31,7 +31,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
 
 from mocap_nodes.core.distortion import distort_pixels
-from mocap_nodes.core.errors import MocapError, ParameterError, check_finite_positive
+from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.keypoints import models as M
 from mocap_nodes.core.keypoints.image import decode_compressed, decode_raw
 from mocap_nodes.core.landmarks import BLAZEPOSE_EDGES
@@ -109,8 +109,7 @@ class KeypointNode(MocapNode):
                               ("image_reliability", ("best_effort", "reliable"))):
             if str(self.p(name)) not in allowed:
                 raise ParameterError(f"parameter {name}: expected one of {allowed}, got {self.p(name)!r}")
-        for name in ("diagnostics_period", "log_throttle_sec"):
-            check_finite_positive(f"parameter {name}", self.p(name))
+        self.positive("diagnostics_period", "log_throttle_sec")
         seed = int(self.p("id_seed"))
         seed = None if seed < 0 else seed
         cfg = PipelineConfig(
@@ -208,7 +207,7 @@ class KeypointNode(MocapNode):
             self.warn("no camera_info received: publishing hip-centred 3D (rx, ry, rz) only; "
                        "absolute x, y, z need the intrinsics and stay NaN")
             return None
-        if intr.width and intr.height and (intr.width, intr.height) != (w, h):
+        if intr.size_differs(w, h):
             self.count("bad_camera_info")
             self.warn(f"camera_info size {intr.width}x{intr.height} differs from the image {w}x{h}: "
                        "not using it (x, y, z = NaN)")

@@ -458,7 +458,7 @@ class MassCueNode(MocapNode):
         an image of another size than ``intr`` is skipped (counted ``bad_camera_info``), a malformed
         one raises MocapError (:meth:`guarded`)."""
         rgb = decode_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, msg.is_bigendian)
-        if (intr.width, intr.height) != (msg.width, msg.height):
+        if intr.size_differs(msg.width, msg.height):
             self.count("bad_camera_info")
             self.warn(f"aruco: camera_info size {intr.width}x{intr.height} differs from the image "
                       f"{msg.width}x{msg.height}: image skipped")

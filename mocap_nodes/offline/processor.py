@@ -322,7 +322,7 @@ class OfflineProcessor:
                             msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints"))
                     else:
                         rgb = self._decode_image(msg, topics["image_type"])
-                        if intr.width and intr.height and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
+                        if intr.size_differs(rgb.shape[1], rgb.shape[0]):
                             # intrinsics of another resolution would give wrong metric poses
                             summary.skip("camera_info size differs from the image")
                             continue
