@@ -56,6 +56,7 @@ import numpy as np
 
 from mocap_nodes.core import metrics
 from mocap_nodes.core.contacts import LearnedContactEstimator
+from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.pipeline import MocapPipeline, PipelineConfig
 
 from .monocular import CameraRig, MonocularErrorModel, error_seed_for
@@ -73,21 +74,24 @@ LEG_JOINT_KEYS = ("hip", "knee", "ankle")
 
 
 def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal",
-                 hand_loads: Optional[np.ndarray] = None, on_frame=None) -> dict:
+                 hand_loads: Optional[np.ndarray] = None, on_frame=None, fit: Optional[FitParams] = None) -> dict:
     """Run the pipeline over one record seen by camera ``view`` of ``rig`` (``hand_loads``
     (T, 2, 3) [N, world]: forces on the person's palms per frame, Stage III's
     ``hand_load_world_N``; None = none; ``on_frame(i, PersonState or None)`` after each frame
-    may return the next frame's hand load instead, (2, 3) or None); returns ``physics_counters``
+    may return the next frame's hand load instead, (2, 3) or None; ``fit``: Stage I's parameters,
+    default ``FitParams()``); returns ``physics_counters``
     (the person's Stage III counters at the end) and
     per-frame arrays (configurations, forces, the physics CoM ``com_phys`` (T, 3) and base
     of support ``support_polygon`` (T lists of (K, 2) vertices), NaN / empty where no
-    person) and stage timings."""
+    person), stage timings and ``bodies``: [(first frame, BodyModel)] of the person's body
+    (more than one entry when the bone-length calibration rebuilt it)."""
     cam = rig[view]
     obs = MonocularErrorModel().apply(record, cam, seed)
     stamps = (np.asarray(record["t_s"], float) * 1e9).astype(np.int64) + 1_000_000_000
     frames = obs.keypoint_frames(stamps)
     pipe = MocapPipeline(PipelineConfig(height_m=float(record["height_m"]), mass_kg=float(record["mass_kg"]),
-                                        ground_mode="transform", T_world_cam=cam.T_world_cam))
+                                        ground_mode="transform", T_world_cam=cam.T_world_cam,
+                                        **({} if fit is None else {"fit": fit})))
     estimator = LearnedContactEstimator() if learned else None
     T = len(frames)
     nq = 42
@@ -101,6 +105,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     out["support_polygon"] = [np.zeros((0, 2))] * T
     t0 = time.perf_counter()
     next_load = None
+    bodies: list = []
     for i, fr in enumerate(frames):
         contacts = None
         if estimator is not None:
@@ -116,6 +121,9 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
         if not res.persons:
             continue
         st = res.persons[0]
+        body = pipe.persons[st.person_id].body
+        if not bodies or bodies[-1][1] is not body:
+            bodies.append((i, body))
         out["q_raw"][i] = st.fit.q_raw
         out["q_fit"][i] = st.fit.q
         out["q_phys"][i] = st.physics.q
@@ -134,6 +142,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     out["fitter"] = pp.fitter
     out["joint_names"] = list(pp.physics.joint_names)
     out["frames"] = T
+    out["bodies"] = bodies
     return out
 
 

@@ -178,3 +178,37 @@ def test_cli_unwritable_output_paths(tmp_path, capsys):
     # nothing written before the check of every output path
     assert main(["--urdf", str(tmp_path / "ok.urdf"), "--mjcf", str(tmp_path)]) == 2
     assert not (tmp_path / "ok.urdf").exists()
+
+
+LONG_LEGS = {"thigh": 1.08, "shank": 1.08, "trunk": 0.95, "upper_arm": 0.94, "shoulder_width": 1.05}
+
+
+def test_proportions_change_the_shape_but_keep_the_stature():
+    base, alt = build_body(1.75, 70.0), build_body(1.75, 70.0, "human", LONG_LEGS)
+    model, _ = alt.pinocchio
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, alt.neutral_q())
+    head_top = data.oMf[model.getFrameId(alt.name("head"))].translation[2] + alt.segment_length["head"]
+    assert head_top == pytest.approx(1.75, abs=1e-9)  # stature from the height, not the factors
+    for name in alt.contact_frame_names:  # still standing on the floor
+        assert data.oMf[model.getFrameId(name)].translation[2] == pytest.approx(0.0, abs=1e-9)
+    # ratios between segments follow the factors (one common rescale c for the stature)
+    c = alt.segment_length["head"] / base.segment_length["head"]
+    assert c < 1.0  # longer legs -> everything rescaled down to keep 1.75 m
+    for link, key in (("l_thigh", "thigh"), ("r_shank", "shank"), ("torso", "trunk"), ("l_upper_arm", "upper_arm"),
+                      ("l_forearm", None), ("l_foot", None)):
+        expected = c * LONG_LEGS.get(key, 1.0)
+        assert alt.segment_length[link] / base.segment_length[link] == pytest.approx(expected, rel=1e-12), link
+    assert alt.pelvis_height_m > base.pelvis_height_m
+    assert alt.total_mass == pytest.approx(base.total_mass)  # masses: de Leva's fractions
+    assert alt.params.proportion["thigh"] == 1.08 and alt.params.proportion["hip_width"] == 1.0
+    assert "thigh 1.080" in alt.summary()
+    # no factors (or all 1) is exactly the de Leva body
+    assert build_body(1.75, 70.0, "human", {"thigh": 1.0}).urdf() == base.urdf()
+
+
+@pytest.mark.parametrize("bad", [{"femur": 1.1}, {"thigh": 1.6}, {"thigh": 0.5}, {"thigh": float("nan")},
+                                 {"thigh": "long"}])
+def test_bad_proportions_raise_clear_error(bad):
+    with pytest.raises(ParameterError, match="proportions"):
+        build_body(1.75, 70.0, "human", bad)

@@ -409,3 +409,65 @@ def test_batched_landmark_jacobians_match_pinocchio_frames(body):
     h, JS = fitter._floor_heights(q, mask, jac=True)
     np.testing.assert_allclose(h, S_ref[mask, 2], atol=1e-12)
     np.testing.assert_allclose(JS, JS_ref[mask], atol=1e-12)
+
+
+TRUE_PROPORTIONS = {"thigh": 1.08, "shank": 1.07, "upper_arm": 0.94, "forearm": 0.95, "trunk": 0.95,
+                    "shoulder_width": 1.06, "hip_width": 0.93}
+
+
+def _altered_keypoints(n=25, pixel_sigma=1.0):
+    """Keypoints of a person with TRUE_PROPORTIONS (same stature as ``body``), 1 px noise."""
+    truth = build_body(1.75, 72.0, "abcde", TRUE_PROPORTIONS)
+    fk = KinematicFitter(truth, FitParams(filter_enabled=False))
+    rng = np.random.default_rng(3)
+    out = []
+    for t, q in _sequence(truth, fk, n=n):
+        kp, _ = _keypoints(fk, q)
+        kp.uv_px[:] += rng.normal(0.0, pixel_sigma, kp.uv_px.shape)
+        out.append((t, kp))
+    return truth, out
+
+
+def test_bone_lengths_are_calibrated_over_the_first_frames(body):
+    truth, frames = _altered_keypoints()
+    f = KinematicFitter(body, FitParams(filter_enabled=False, calibrate_bone_lengths=True,
+                                        bone_calibration_frames=20))
+    for t, kp in frames[:19]:
+        assert f.fit(kp, INTR, T_WC, t).valid
+        assert f.calibration.proportions is None  # not before bone_calibration_frames
+    for t, kp in frames[19:]:
+        f.fit(kp, INTR, T_WC, t)
+    props = f.calibration.proportions
+    assert set(props) == set(TRUE_PROPORTIONS) and min(f.calibration.bone_samples.values()) >= 8
+    rebuilt = build_body(1.75, 72.0, "abcde", props)
+    want, got = KinematicFitter(truth).proportion_lengths_m(), KinematicFitter(rebuilt).proportion_lengths_m()
+    before = KinematicFitter(body).proportion_lengths_m()
+    for seg in want:
+        assert got[seg] == pytest.approx(want[seg], rel=0.03), seg
+        assert abs(got[seg] / want[seg] - 1) < abs(before[seg] / want[seg] - 1), seg  # closer than de Leva
+    # fixed afterwards: more frames change nothing
+    f.fit(frames[-1][1], INTR, T_WC, frames[-1][0] + 1.0)
+    assert f.calibration.proportions == props
+    # the fit goes on with the rebuilt body and its state
+    f.set_body(rebuilt)
+    t, kp = frames[-1][0] + 2.0, frames[-1][1]
+    r = f.fit(kp, INTR, T_WC, t)
+    assert r.valid and not r.reinitialised and f.body is rebuilt
+
+
+def test_bone_calibration_is_off_by_default_and_set_body_checks_its_argument(body):
+    _, frames = _altered_keypoints(n=5)
+    f = KinematicFitter(body, FitParams(filter_enabled=False, bone_calibration_frames=2))
+    for t, kp in frames:
+        f.fit(kp, INTR, T_WC, t)
+    assert f.calibration.proportions is None
+    with pytest.raises(ParameterError):
+        f.set_body("not a body")
+
+
+@pytest.mark.parametrize("bad", [dict(bone_ratio_bounds=(1.05, 1.2)), dict(bone_ratio_bounds=(0.5, 1.1)),
+                                 dict(bone_calibration_frames=0), dict(bone_min_samples=0),
+                                 dict(calibrate_bone_lengths="yes")])
+def test_bad_bone_calibration_params(bad):
+    with pytest.raises(ParameterError):
+        FitParams(**bad).validated()

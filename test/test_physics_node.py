@@ -300,6 +300,35 @@ def test_stable_scene_scale_rebuilds_the_body(ros_context, scene):
         h.close()
 
 
+def test_bone_calibration_rebuilds_the_body_and_republishes_the_urdf(ros_context, scene):
+    # a person with long legs: after fit.bone_calibration_frames the body is rebuilt with the
+    # calibrated proportions (same stature), the URDF is re-published, the outputs go on
+    _, cam, _, stamps = scene
+    truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
+    q = np.tile(truth.neutral_q(), (30, 1))
+    q[:, 7:] += 0.05 * np.sin(np.linspace(0, 4, 30))[:, None]
+    q[:, 7:] = np.clip(q[:, 7:], truth.pinocchio[0].lowerPositionLimit[7:], truth.pinocchio[0].upperPositionLimit[7:])
+    rec = kinematic_record(q, 30.0, truth, person_id=PID)
+    frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps[:30], person_id=PID)
+    h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10})
+    try:
+        assert h.wait_matched()
+        for k, fr in enumerate(frames):
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+        assert h.spin_until(lambda: len(h.got["urdf"]) >= 2 and len(h.got["js"]) >= 25, 5.0)
+        assert h.node.pipeline.counters["bone_calibrations"] == 1
+        body = h.node.pipeline.body_for(PID)
+        assert body.params.proportion["thigh"] > 1.04 and body.params.height_m == pytest.approx(1.70)
+        assert h.got["urdf"][-1].data == body.urdf() != h.got["urdf"][0].data
+        _, _, diag = h.node.diagnostics_values()
+        assert diag["pipeline_bone_calibrations"] == 1
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
 def test_implausible_scene_scale_is_rejected_and_frames_go_on(ros_context, scene):
     # a stable scene scale whose stature the body model rejects (1.6 x 1.70 m = 2.72 m) is
     # counted and warned once per settled run; the person's frames keep being processed

@@ -390,3 +390,39 @@ def test_a_moving_camera_with_its_pose_per_frame_keeps_the_world_pose():
     from mocap_nodes.core.errors import InputValueError
     with pytest.raises(InputValueError):
         pipe.process(frames["frontal"][0], front.intrinsics, T_world_cam=np.full((4, 4), np.nan))
+
+
+def test_bone_calibration_rebuilds_the_body_once_and_frames_go_on():
+    truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
+    q = np.tile(truth.neutral_q(), (40, 1))
+    q[:, 7:] += 0.05 * np.sin(np.linspace(0, 4, 40))[:, None]
+    q[:, 7:] = np.clip(q[:, 7:], truth.pinocchio[0].lowerPositionLimit[7:], truth.pinocchio[0].upperPositionLimit[7:])
+    rec = kinematic_record(q, 30.0, truth, person_id=PID)
+    cam = CameraRig.for_record(rec)["frontal"]
+    frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(
+        10**18 + np.arange(40) * 33_333_333, person_id=PID)
+    from mocap_nodes.core.kinematic_fit import FitParams
+    pipe = _pipe(cam, height_m=1.70, fit=FitParams(calibrate_bone_lengths=True, bone_calibration_frames=15))
+    first = pipe.body_for(PID)
+    outs = [pipe.process(fr, cam.intrinsics) for fr in frames]
+    assert all(len(o.persons) == 1 and o.persons[0].fit.valid for o in outs)
+    assert pipe.counters["bone_calibrations"] == 1
+    body = pipe.body_for(PID)
+    assert body is not first and body is pipe.persons[PID].fitter.body
+    assert body.params.height_m == 1.70 and body.params.proportion["thigh"] > 1.04
+    assert body.params.proportion["trunk"] < 0.98
+    # physics restarted on the new body and carries the weight again (mean over the moving frames)
+    fz = np.array([o.persons[0].physics.foot_force_world_N[:, 2].sum() for o in outs[-10:]])
+    assert np.all(np.isfinite(fz)) and abs(np.mean(fz) - 70 * 9.81) < 0.15 * 70 * 9.81, fz
+    # the calibrated body fits the truth better than de Leva's (the same frames, no calibration)
+    from mocap_nodes.core.kinematic_fit import KinematicFitter
+    plain = _pipe(cam, height_m=1.70)
+    outs_plain = [plain.process(fr, cam.intrinsics) for fr in frames]
+
+    def err(b, o):
+        last = list(o)[-10:]
+        return np.mean([np.linalg.norm(KinematicFitter(b).landmarks_world(x.persons[0].fit.q_raw)
+                                       - rec["landmarks_world"][k], axis=1).mean() for k, x in last])
+
+    e_cal, e_plain = err(body, enumerate(outs)), err(first, enumerate(outs_plain))
+    assert e_cal < 0.7 * e_plain, (e_cal, e_plain)

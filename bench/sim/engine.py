@@ -21,7 +21,17 @@ from .scenes import scene_json
 
 GENERATOR_VERSION = "sim-0.3"
 SUBJECTS = {"small": (1.60, 55.0), "large": (1.85, 90.0)}
-PERSON_IDS = {"small": "simsm", "large": "simlg"}
+PERSON_IDS = {"small": "simsm", "large": "simlg", "longlegs": "simll", "shortlegs": "simsl"}
+#: Subjects with proportions other than de Leva's (``build_body(proportions=...)``), for the
+#: ``bones`` benchmark only (not in SUBJECTS: the other benchmarks keep their records): leg
+#: segments about +-7 % and the trunk, arms and widths the other way, roughly 1.5-2 standard
+#: deviations of adult segment-to-stature ratios.
+PROPORTION_SUBJECTS = {
+    "longlegs": (1.75, 70.0, {"thigh": 1.07, "shank": 1.07, "trunk": 0.94, "upper_arm": 1.04,
+                              "forearm": 1.04, "shoulder_width": 0.95, "hip_width": 0.94}),
+    "shortlegs": (1.70, 75.0, {"thigh": 0.93, "shank": 0.93, "trunk": 1.06, "upper_arm": 0.96,
+                               "forearm": 0.96, "shoulder_width": 1.06, "hip_width": 1.07}),
+}
 DEFAULT_DURATION_S = {"stand_sway": 10.0, "squat": 9.0}
 SIM_DT_TARGET = 0.002   # [s]; the actual step divides 1/fps exactly
 PREROLL_S = 0.5         # settling on the floor before t = 0 (not recorded)
@@ -322,8 +332,9 @@ def generate(scenario: str, subject: str = "small", seed: int = 0, duration_s: f
     if scenario not in SCENARIOS and _lift_mass(scenario) is None:
         raise ParameterError(f"scenario: expected one of {SCENARIOS} or lift_and_hold_<m>kg "
                              f"(0 < m <= {MAX_OBJECT_MASS_KG:g}), got {scenario!r}")
-    if subject not in SUBJECTS:
-        raise ParameterError(f"subject: expected one of {tuple(SUBJECTS)}, got {subject!r}")
+    if subject not in SUBJECTS and subject not in PROPORTION_SUBJECTS:
+        raise ParameterError(f"subject: expected one of {tuple(SUBJECTS) + tuple(PROPORTION_SUBJECTS)}, "
+                             f"got {subject!r}")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and 1.0 <= fps <= 500.0):
         raise ParameterError(f"fps: expected a number in [1, 500], got {fps!r}")
     if duration_s is None:
@@ -331,8 +342,8 @@ def generate(scenario: str, subject: str = "small", seed: int = 0, duration_s: f
     if duration_s is not None and not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s)
                                        and 0.5 <= duration_s <= 60.0):
         raise ParameterError(f"duration_s: expected a number in [0.5, 60] s or None, got {duration_s!r}")
-    h, mkg = SUBJECTS[subject]
-    body = build_body(h, mkg, PERSON_IDS[subject])
+    h, mkg, proportions = SUBJECTS[subject] + (None,) if subject in SUBJECTS else PROPORTION_SUBJECTS[subject]
+    body = build_body(h, mkg, PERSON_IDS[subject], proportions)
     rng = np.random.default_rng(_seed_of(scenario, subject, seed))
     ref = BUILDERS[_family(scenario)](body, rng, None if duration_s is None else float(duration_s),
                                       **_variant_kwargs(scenario))

@@ -89,12 +89,25 @@ def _deg(lo: float, hi: float) -> tuple[float, float]:
     return (math.radians(lo), math.radians(hi))
 
 
+#: Segments whose length :func:`build_body` can scale individually (``proportions``):
+#: ``trunk`` = the three trunk segments and the shoulder drop (mid-hip to mid-shoulder),
+#: ``shoulder_width`` / ``hip_width`` = the joint-centre separations; the others are the
+#: de Leva segments of both sides.
+PROPORTION_SEGMENTS = ("trunk", "upper_arm", "forearm", "thigh", "shank", "shoulder_width", "hip_width")
+PROPORTION_BOUNDS = (0.7, 1.4)
+"""Accepted range of a proportion factor (relative to de Leva's proportions)."""
+
+
 @dataclass(frozen=True)
 class BodyParams:
-    """Subject parameters: stature [m], body mass [kg] and the REP-155 person id."""
+    """Subject parameters: stature [m], body mass [kg], the REP-155 person id and optional
+    ``proportions``: sorted ((segment, factor), ...) over :data:`PROPORTION_SEGMENTS`,
+    each segment's length relative to de Leva's proportions (the stature stays
+    ``height_m``; empty = de Leva's proportions)."""
     height_m: float = 1.70
     mass_kg: float = 70.0
     person_id: str = "human"
+    proportions: tuple = ()
 
     def validated(self) -> "BodyParams":
         h = check_finite_positive("height_m", self.height_m)
@@ -106,7 +119,33 @@ class BodyParams:
         pid = str(self.person_id)
         if not pid or not all(c.isascii() and (c.isalnum() or c == "_") for c in pid):
             raise ParameterError(f"person_id must be a non-empty [A-Za-z0-9_] string, got {pid!r}")
-        return BodyParams(h, m, pid)
+        return BodyParams(h, m, pid, _checked_proportions(self.proportions))
+
+    @property
+    def proportion(self) -> dict:
+        """{segment: factor} of every :data:`PROPORTION_SEGMENTS` entry (1.0 if not given)."""
+        given = dict(self.proportions)
+        return {k: float(given.get(k, 1.0)) for k in PROPORTION_SEGMENTS}
+
+
+def _checked_proportions(proportions) -> tuple:
+    """``proportions`` (a mapping or (segment, factor) pairs) as a sorted tuple of pairs with
+    factors != 1; ParameterError for unknown segments or factors outside PROPORTION_BOUNDS."""
+    items = dict(proportions.items() if hasattr(proportions, "items") else (proportions or ()))
+    out = []
+    lo, hi = PROPORTION_BOUNDS
+    for key, value in items.items():
+        if key not in PROPORTION_SEGMENTS:
+            raise ParameterError(f"proportions: unknown segment {key!r} (expected one of {PROPORTION_SEGMENTS})")
+        try:
+            f = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"proportions[{key!r}]: expected a number, got {value!r}") from exc
+        if not (math.isfinite(f) and lo <= f <= hi):
+            raise ParameterError(f"proportions[{key!r}]: expected a factor within [{lo}, {hi}], got {value!r}")
+        if f != 1.0:
+            out.append((str(key), f))
+    return tuple(sorted(out))
 
 
 @dataclass
@@ -365,6 +404,7 @@ class BodyModel:
         p = self.params
         lines = [f"mocap_nodes human body model  id={p.person_id}  height={p.height_m:.3f} m  "
                  f"mass={p.mass_kg:.2f} kg",
+                 "  proportions: " + (", ".join(f"{k} {v:.3f}" for k, v in p.proportions) or "de Leva"),
                  f"  DoF: {self.nv} (floating base 6 + {len(self.hinge_names)} revolute), "
                  f"links with mass: {len(self.links)}, contact frames: {', '.join(CONTACT_POINTS)}",
                  f"  total mass {self.total_mass:.3f} kg; CoM height in neutral pose "
@@ -427,20 +467,36 @@ def _inertia(mass: float, length: float, r: tuple, long_axis: str) -> np.ndarray
     return np.array([il, iy, ix])
 
 
-def build_body(height_m: float = 1.70, mass_kg: float = 70.0, person_id: str = "human") -> BodyModel:
+def build_body(height_m: float = 1.70, mass_kg: float = 70.0, person_id: str = "human",
+               proportions=None) -> BodyModel:
     """Generate the body model for a subject of stature ``height_m`` [m] and mass ``mass_kg`` [kg].
+
+    ``proportions``: optional {segment: factor} over :data:`PROPORTION_SEGMENTS`, each
+    segment's length relative to de Leva's proportions (e.g. Stage I's calibrated bone
+    lengths). All lengths are then rescaled together so that the stature is still
+    ``height_m``: the factors set the shape, the height the size. Segment masses stay de
+    Leva's fractions of ``mass_kg``.
 
     Raises :class:`~mocap_nodes.core.errors.ParameterError` for non-finite or non-positive
     (or implausible) values.
     """
-    p = BodyParams(height_m, mass_kg, person_id).validated()
+    p = BodyParams(height_m, mass_kg, person_id, proportions or ()).validated()
     H, M = p.height_m, p.mass_kg
-    # Longitudinal lengths: de Leva lengths scaled so that vertex height == stature
-    # (the stacked segments plus the ankle height reproduce the stature exactly).
-    s = H * (1.0 - _ANKLE_HEIGHT) / _TOTAL_REF
-    L = {k: v[5] * s for k, v in _DE_LEVA.items()}
+    f = p.proportion
+    # Longitudinal lengths: de Leva lengths (times the proportion factors) scaled so that
+    # vertex height == stature (the stacked segments plus the ankle height reproduce the
+    # stature exactly).
+    seg_factor = {"upper_trunk": f["trunk"], "mid_trunk": f["trunk"], "lower_trunk": f["trunk"],
+                  "upper_arm": f["upper_arm"], "forearm": f["forearm"], "thigh": f["thigh"],
+                  "shank": f["shank"]}
+    L0 = {k: v[5] * seg_factor.get(k, 1.0) for k, v in _DE_LEVA.items()}
+    stack = sum(L0[k] for k in ("head", "upper_trunk", "mid_trunk", "lower_trunk", "thigh", "shank"))
+    s = H * (1.0 - _ANKLE_HEIGHT) / stack
+    c = s * _TOTAL_REF / (H * (1.0 - _ANKLE_HEIGHT))  # shape rescale of the widths (1 without factors)
+    L = {k: v * s for k, v in L0.items()}
     ankle_h = _ANKLE_HEIGHT * H
-    hip_w, sh_w = _HIP_HALF_WIDTH * H, _SHOULDER_HALF_WIDTH * H
+    hip_w, sh_w = _HIP_HALF_WIDTH * H * f["hip_width"] * c, _SHOULDER_HALF_WIDTH * H * f["shoulder_width"] * c
+    shoulder_drop = _SHOULDER_DROP * H * f["trunk"] * c
     foot_w = _FOOT_WIDTH * H
     r_c = _CONTACT_RADIUS * H
     pelvis_h = ankle_h + L["shank"] + L["thigh"]
@@ -492,7 +548,7 @@ def build_body(height_m: float = 1.70, mass_kg: float = 70.0, person_id: str = "
         hn.geoms = [Geom("box", (0.09 * H / 1.74, 0.03 * H / 1.74, 1.6 * L["hand"]), (0.0, 0.0, -0.8 * L["hand"]))]
         links += [ua, fa, hn]
         joints.append(Joint("torso", f"{side}_upper_arm",
-                            np.array([0.0, sy * sh_w, L["upper_trunk"] - _SHOULDER_DROP * H]), [
+                            np.array([0.0, sy * sh_w, L["upper_trunk"] - shoulder_drop]), [
                                 (f"{side}_shoulder_flexion", np.array([0.0, -1.0, 0.0]), _deg(-60, 180)),
                                 (f"{side}_shoulder_abduction", np.array([sy, 0.0, 0.0]), _deg(-30, 180)),
                                 (f"{side}_shoulder_rotation", np.array([0.0, 0.0, sy]), _deg(-90, 90))]))

@@ -92,7 +92,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv
 from transforms3d.quaternions import mat2quat
 
-from .body_model import BodyModel
+from .body_model import PROPORTION_BOUNDS, BodyModel
 from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
                      StampError)
@@ -100,7 +100,7 @@ from .filters import OneEuroFilter
 from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
 
-__all__ = ["FitParams", "FitResult", "Calibration", "KinematicFitter", "CALIBRATION_BONES"]
+__all__ = ["FitParams", "FitResult", "Calibration", "KinematicFitter", "CALIBRATION_BONES", "PROPORTION_BONES"]
 
 _L_HIP = BLAZEPOSE_NAMES.index("left_hip")
 # landmark that shows each sole contact point (l_heel, l_forefoot, r_heel, r_forefoot)
@@ -120,6 +120,24 @@ CALIBRATION_BONES: tuple[tuple[int, int], ...] = tuple(
     [_bone(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
      for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"))]
     + [_bone("left_shoulder", "right_shoulder"), _bone("left_hip", "right_hip")])
+
+
+def _ends(a: tuple, b: tuple) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    return tuple(BLAZEPOSE_NAMES.index(n) for n in a), tuple(BLAZEPOSE_NAMES.index(n) for n in b)
+
+
+#: The landmark distances that measure each body-model proportion segment
+#: (:data:`mocap_nodes.core.body_model.PROPORTION_SEGMENTS`); a bone end is the mean of its
+#: landmarks (the trunk runs from the hip midpoint to the shoulder midpoint).
+PROPORTION_BONES: dict[str, tuple] = {
+    "upper_arm": tuple(_ends((f"{s}_shoulder",), (f"{s}_elbow",)) for s in ("left", "right")),
+    "forearm": tuple(_ends((f"{s}_elbow",), (f"{s}_wrist",)) for s in ("left", "right")),
+    "thigh": tuple(_ends((f"{s}_hip",), (f"{s}_knee",)) for s in ("left", "right")),
+    "shank": tuple(_ends((f"{s}_knee",), (f"{s}_ankle",)) for s in ("left", "right")),
+    "shoulder_width": (_ends(("left_shoulder",), ("right_shoulder",)),),
+    "hip_width": (_ends(("left_hip",), ("right_hip",)),),
+    "trunk": (_ends(("left_hip", "right_hip"), ("left_shoulder", "right_shoulder")),),
+}
 
 
 @dataclass
@@ -164,9 +182,16 @@ class FitParams:
       respect_joint_limits: project every step onto the model's joint limits (projected
         Newton); False leaves the joints unbounded (for diagnostics).
     Scale calibration:
-      calibration_frames: number of valid frames the input scale is estimated over.
+      calibration_frames: number of valid frames the input scale (and the bone lengths) are
+        estimated over.
       input_scale: if set, a fixed input scale (no calibration).
       scale_bounds: accepted range of the calibrated scale (clipped).
+      calibrate_bone_lengths: also estimate the body's proportions (``Calibration.proportions``,
+        per :data:`PROPORTION_BONES` segment) over the calibration frames; the pipeline then
+        rebuilds the person's body with them (stature still the subject height).
+      bone_ratio_bounds: accepted range of a calibrated proportion factor (clipped).
+      bone_calibration_frames: number of valid frames the proportions are estimated over.
+      bone_min_samples: fewer usable samples of a segment leave its factor at 1.
     Output filter (One Euro, Casiez 2012):
       filter_enabled: One Euro filter on the fitted configuration (False = the raw fit).
       one_euro_min_cutoff_hz [Hz], one_euro_beta [s/m or s/rad], one_euro_d_cutoff_hz [Hz]:
@@ -197,6 +222,10 @@ class FitParams:
     calibration_frames: int = 30
     input_scale: Optional[float] = None
     scale_bounds: tuple = (0.5, 2.0)
+    calibrate_bone_lengths: bool = False
+    bone_ratio_bounds: tuple = (0.85, 1.18)
+    bone_min_samples: int = 8
+    bone_calibration_frames: int = 60
     filter_enabled: bool = True
     one_euro_min_cutoff_hz: float = 2.0
     one_euro_beta: float = 0.5
@@ -225,13 +254,19 @@ class FitParams:
             raise ParameterError(f"confidence_threshold: expected in [0, 1), got "
                                  f"{self.confidence_threshold}")
         for name, lo in (("iterations", 1), ("first_frame_iterations", 1),
-                         ("calibration_frames", 1), ("min_landmarks", 4)):
+                         ("calibration_frames", 1), ("min_landmarks", 4), ("bone_min_samples", 1), ("bone_calibration_frames", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ParameterError(f"{name}: expected an integer >= {lo}, got {v!r}")
         lo_s, hi_s = (float(x) for x in self.scale_bounds)
         if not (0.0 < lo_s < hi_s and math.isfinite(hi_s)):
             raise ParameterError(f"scale_bounds: expected 0 < low < high, got {self.scale_bounds}")
+        lo_b, hi_b = (float(x) for x in self.bone_ratio_bounds)
+        if not (PROPORTION_BOUNDS[0] <= lo_b <= 1.0 <= hi_b <= PROPORTION_BOUNDS[1]):
+            raise ParameterError(f"bone_ratio_bounds: expected low <= 1 <= high within {PROPORTION_BOUNDS}, "
+                                 f"got {self.bone_ratio_bounds}")
+        if not isinstance(self.calibrate_bone_lengths, (bool, np.bool_)):
+            raise ParameterError(f"calibrate_bone_lengths: expected a bool, got {self.calibrate_bone_lengths!r}")
         if self.input_scale is not None:
             s = float(self.input_scale)
             if not (math.isfinite(s) and s > 0.0):
@@ -244,11 +279,16 @@ class Calibration:
     """Input-scale calibration state: ``scale`` multiplies the 3D input [m/m] (the running
     median of the samples until ``done``);
     ``bone_ratio`` = observed / model bone length after scaling (per CALIBRATION_BONES name,
-    diagnostic only); ``frames_used``; ``done`` once fixed."""
+    of the last calibration frame, diagnostic only); ``frames_used``; ``done`` once fixed;
+    ``proportions`` (with ``FitParams.calibrate_bone_lengths``, once ``done``): {segment:
+    factor} relative to the fitted body's proportions, ``bone_samples`` {segment: samples
+    used}."""
     scale: float = 1.0
     frames_used: int = 0
     done: bool = False
     bone_ratio: dict = field(default_factory=dict)
+    proportions: Optional[dict] = None
+    bone_samples: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -343,8 +383,13 @@ class KinematicFitter:
     def __init__(self, body: BodyModel, params: Optional[FitParams] = None) -> None:
         if not isinstance(body, BodyModel):
             raise ParameterError(f"body: expected a BodyModel, got {type(body).__name__}")
-        self.body = body
         self.params = (params or FitParams()).validated()
+        self._bind(body)
+        self.reset()
+
+    def _bind(self, body: BodyModel) -> None:
+        """Everything that depends on the body model (not the temporal state)."""
+        self.body = body
         self.model, _ = body.pinocchio
         self.data = self.model.createData()
         self._fk_cache: Optional[tuple] = None
@@ -365,7 +410,22 @@ class KinematicFitter:
         self._bone_len = np.array([np.linalg.norm(P0[a] - P0[b]) for a, b in CALIBRATION_BONES])
         self._bone_names = [f"{BLAZEPOSE_NAMES[a]}-{BLAZEPOSE_NAMES[b]}"
                             for a, b in CALIBRATION_BONES]
-        self.reset()
+        self._prop_len = {seg: [float(np.linalg.norm(P0[list(a)].mean(axis=0) - P0[list(b)].mean(axis=0)))
+                                for a, b in pairs] for seg, pairs in PROPORTION_BONES.items()}
+
+    def proportion_lengths_m(self) -> dict:
+        """{segment: length [m]} of the body's :data:`PROPORTION_BONES` distances in the
+        neutral pose (mean over the sides)."""
+        return {seg: float(np.mean(v)) for seg, v in self._prop_len.items()}
+
+    def set_body(self, body: BodyModel) -> None:
+        """Continue with another body model of the same structure (e.g. rebuilt with the
+        calibrated proportions): the temporal state (warm start, filter, calibration) is kept.
+        Raises ParameterError if ``body`` is not a BodyModel with the same joints."""
+        if not isinstance(body, BodyModel) or body.hinge_names != self.body.hinge_names:
+            raise ParameterError("set_body: expected a BodyModel with the same joints")
+        self._fk_cache = None
+        self._bind(body)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -382,6 +442,8 @@ class KinematicFitter:
                                      max_gap_s=p.max_gap_s) if p.filter_enabled else None
         self._quat_sign_ref: Optional[np.ndarray] = None
         self._scale_samples: list[float] = []
+        self._bone_samples: dict[str, list[float]] = {seg: [] for seg in PROPORTION_BONES}
+        self._bone_frames = 0
         self.calibration = Calibration(scale=float(p.input_scale or 1.0),
                                        done=p.input_scale is not None)
 
@@ -583,10 +645,20 @@ class KinematicFitter:
         the noise bias of the ratio is small (a bone-length ratio is biased low by the noise
         inflating observed lengths: ~3 % at the benchmark's error levels)."""
         cal = self.calibration
+        P = self._landmarks(q)
+        if (self.params.calibrate_bone_lengths and cal.proportions is None
+                and self._bone_frames < self.params.bone_calibration_frames):
+            self._sample_bones(fr, xyz, P)
+            self._bone_frames += 1
+            if self._bone_frames >= self.params.bone_calibration_frames:
+                lo_b, hi_b = (float(x) for x in self.params.bone_ratio_bounds)
+                cal.bone_samples = {seg: len(v) for seg, v in self._bone_samples.items()}
+                cal.proportions = {seg: float(np.clip(np.median(v), lo_b, hi_b))
+                                   if len(v) >= self.params.bone_min_samples else 1.0
+                                   for seg, v in self._bone_samples.items()}
         if cal.done:
             return
         m = fr.mask
-        P = self._landmarks(q)
         w = fr.c[m][:, None] / fr.c[m].sum()
         Pm = P[m] @ fr.R_cw.T
         model_rel = (Pm - (w * Pm).sum(axis=0))[:, :2]
@@ -602,6 +674,44 @@ class KinematicFitter:
         for (a, b), L, name in zip(CALIBRATION_BONES, self._bone_len, self._bone_names):
             if m[a] and m[b]:
                 cal.bone_ratio[name] = float(cal.scale * np.linalg.norm(xyz[a] - xyz[b]) / L)
+
+    #: a bone is measured only if its input direction lies within ~30 deg of the image plane
+    _BONE_MIN_IN_PLANE = 0.85
+    _BONE_MIN_PX = 15.0  # and the model bone spans at least this many pixels
+    _BONE_MIN_CONF = 0.5  # with every end landmark at least this confident
+
+    def _sample_bones(self, fr: _Frame, xyz: np.ndarray, P_w: np.ndarray) -> None:
+        """One proportion sample per visible :data:`PROPORTION_BONES` bone: the observed
+        pixel bone vector projected onto the pixel vector of the model's bone (its current
+        length) placed at the fitted bone's midpoint along the *input's* 3D direction, over
+        the latter's squared length. The 2D keypoints carry the length, the fitted depth the
+        scale; the projection (not the ratio of lengths) keeps white pixel noise from
+        inflating short bones (hip width: +8 % measured with the ratio); the direction comes
+        from the 3D input and not from the fit, which can tilt a too-long model bone out of
+        the image plane to match the 2D length (measured on ``make bench-bones``: the fit's
+        direction recovers less of a subject's proportions). Bones far out of the image
+        plane are skipped (their foreshortening amplifies direction errors)."""
+        Pc = P_w @ fr.R_cw.T + fr.t_cw
+        ok = fr.mask & (fr.c >= self._BONE_MIN_CONF)
+        for seg, pairs in PROPORTION_BONES.items():
+            for (a, b), L in zip(pairs, self._prop_len[seg]):
+                ia, ib = list(a), list(b)
+                if not (ok[ia].all() and ok[ib].all()):
+                    continue
+                d = xyz[ib].mean(axis=0) - xyz[ia].mean(axis=0)
+                n = float(np.linalg.norm(d))
+                if n < 1e-3 or math.hypot(d[0], d[1]) / n < self._BONE_MIN_IN_PLANE:
+                    continue
+                mid = 0.5 * (Pc[ia].mean(axis=0) + Pc[ib].mean(axis=0))
+                ends = np.stack([mid - 0.5 * L * d / n, mid + 0.5 * L * d / n])
+                if np.any(ends[:, 2] < 0.1):
+                    continue
+                dm = (fr.K[:2, :2] @ (ends[1, :2] / ends[1, 2] - ends[0, :2] / ends[0, 2]))
+                l_model = float(np.linalg.norm(dm))
+                if l_model < self._BONE_MIN_PX:
+                    continue
+                do = fr.uv[ib].mean(axis=0) - fr.uv[ia].mean(axis=0)
+                self._bone_samples[seg].append(float(do @ dm) / l_model ** 2)
 
     def _frame(self, xyz, uv, conf, mask, K, T_wc) -> _Frame:
         R_wc = T_wc[:3, :3]

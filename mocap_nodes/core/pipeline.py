@@ -29,7 +29,7 @@ from typing import Optional
 
 import numpy as np
 
-from .body_model import BodyModel, BodyParams, build_body
+from .body_model import PROPORTION_BOUNDS, BodyModel, BodyParams, build_body
 from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
 from .errors import InputShapeError, InputValueError, ParameterError
@@ -257,12 +257,28 @@ class PersonPipeline:
         self.last_stamp_ns: Optional[int] = None
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
+        self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks)
         self.timing = {"fit_s": 0.0, "contacts_s": 0.0, "physics_s": 0.0, "frames": 0}
 
     def restart_physics(self) -> None:
         """Drop the physics state (it re-initialises from the next kinematic fit)."""
         self.physics = PhysicsStage(self.body, self.config.physics)
+
+    def _adopt_proportions(self, counters: dict) -> None:
+        """Rebuild the body with the fitter's calibrated proportions (``FitParams.
+        calibrate_bone_lengths``, once its calibration is done): same stature and mass; the
+        fit goes on with its state, physics restarts from the next kinematic fit."""
+        self.proportions_adopted = True
+        current = self.body.params.proportion
+        lo, hi = PROPORTION_BOUNDS
+        new = {k: float(np.clip(current[k] * f, lo, hi)) for k, f in self.fitter.calibration.proportions.items()}
+        p = self.body.params
+        self.body = build_body(p.height_m, p.mass_kg, p.person_id, new)
+        self.fitter.set_body(self.body)
+        self.restart_physics()
+        self._scene_data = self.body.pinocchio[0].createData()
+        counters["bone_calibrations"] += 1
 
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
@@ -282,6 +298,8 @@ class PersonPipeline:
         # flags back would hold any flagged foot on the floor for good
         flags = np.asarray(contacts.contact, bool) if valid_contacts else None
         fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags, camera_moves=camera_moves)
+        if self.fitter.calibration.proportions is not None and not self.proportions_adopted:
+            self._adopt_proportions(counters)
         t1 = time.perf_counter()
         # the contact warm-up (re)starts with the fit: its first frames float, and the contact
         # node's window restarts on the same gaps and stamp jumps
@@ -347,7 +365,7 @@ class MocapPipeline:
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
                          "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0,
-                         "subject_changes": 0, "contact_warmup_frames": 0}
+                         "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP
@@ -372,7 +390,11 @@ class MocapPipeline:
         return body
 
     def body_for(self, person_id: str) -> BodyModel:
-        """The body model of a person (built once, named with the person id)."""
+        """The body model of a person (built once, named with the person id; rebuilt by
+        :meth:`set_subject` and by the bone-length calibration)."""
+        pp = self.persons.get(person_id)
+        if pp is not None:
+            return pp.body
         if person_id not in self._bodies:
             self._bodies[person_id] = build_body(self.config.height_m, self.config.mass_kg, person_id)
         return self._bodies[person_id]

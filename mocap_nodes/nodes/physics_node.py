@@ -213,7 +213,7 @@ class _PersonIO:
         self.contacts_seen = False
         self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
         self.balanced: Optional[bool] = None  # its CoM over the base of support (PhysicsResult.balanced)
-        self.pending_body = None  # a rebuilt body (scene scale) whose encoder / URDF are due
+        self.body = body  # the body the encoder and the published URDF belong to
         if bool(node.p("scene_input")):
             self.scene_subs = (
                 node.create_subscription(PointCloud2, f"{ns}/scene_body_contacts",
@@ -528,13 +528,14 @@ class PhysicsNode(MocapNode):
             self._scale_used[pid] = s
             self.get_logger().info(f"{pid}: body model rebuilt at the scene scale {s:.3f} "
                                    f"(stature {height:.3f} m)")
-            io = self._io.get(pid)
-            if io is not None:  # the next frame creates the person's stages; encoder + URDF follow
-                io.pending_body = body
 
     def _publish_person(self, io: _PersonIO, st: PersonState) -> None:
-        if io.pending_body is not None:
-            body, io.pending_body = io.pending_body, None
+        body = self.pipeline.body_for(st.person_id)
+        if body is not io.body:  # rebuilt (scene scale, bone-length calibration): new encoder + URDF
+            if body.params.proportions != io.body.params.proportions:
+                self.get_logger().info(f"{st.person_id}: body model rebuilt with the calibrated proportions "
+                                       + ", ".join(f"{k} {v:.3f}" for k, v in body.params.proportions))
+            io.body = body
             io.encoder = PersonMessageEncoder(body, self.pipeline.persons[st.person_id].fitter)
             io.urdf.publish(String(data=body.urdf()))
         if st.physics.fallback is not None:
