@@ -101,3 +101,29 @@ def test_runner_prints_means_and_scalars_as_tables():
     assert lines[0].split() == ["mean", "a", "b"]
     assert lines[1].split() == ["n", "3", "-"] and lines[2].split() == ["x_mm", "1.235", "-"]
     assert lines[-2].split() == ["fps", "30.5"] and lines[-1].split() == ["note", "ok"] and "scenarios" not in text
+
+
+def test_run_pipeline_reports_the_body_each_frame_was_fitted_with_and_bone_errors():
+    """bench.bones: with the bone calibration the run lists the rebuilt body from its frame
+    on; bone_errors scores a body against the simulated one."""
+    from bench.bones import bone_errors
+    from bench.monocular import CameraRig, kinematic_record
+    from mocap_nodes.core.body_model import build_body
+    from mocap_nodes.core.kinematic_fit import FitParams
+    truth = build_body(1.70, 70.0, "zxcvb", {"thigh": 1.08, "shank": 1.08})
+    q = np.tile(truth.neutral_q(), (30, 1))
+    q[:, 7:] += 0.05 * np.sin(np.linspace(0, 4, 30))[:, None]
+    q[:, 7:] = np.clip(q[:, 7:], truth.pinocchio[0].lowerPositionLimit[7:], truth.pinocchio[0].upperPositionLimit[7:])
+    rec = kinematic_record(q, 30.0, truth, person_id="zxcvb")
+    rig = CameraRig.for_record(rec)
+    plain = bp.run_pipeline(rec, rig, 0, learned=False)
+    cal = bp.run_pipeline(rec, rig, 0, learned=False, fit=FitParams(calibrate_bone_lengths=True,
+                                                                    bone_calibration_frames=10))
+    assert len(plain["bodies"]) == 1 and plain["bodies"][0][0] == 0
+    assert len(cal["bodies"]) == 2 and cal["bodies"][1][0] == 9  # rebuilt in the 10th fitted frame
+    e_plain, e_cal = bone_errors(plain["bodies"][-1][1], truth), bone_errors(cal["bodies"][-1][1], truth)
+    assert e_plain["bone_err_by_segment_pct"]["thigh"] < -2.0          # de Leva's thighs are too short
+    # (this run's keypoints carry the benchmark's noise over only 10 frames: no accuracy claim here,
+    # the core tests and the study measure that)
+    assert math.isfinite(e_cal["bone_err_pct"]) and cal["bodies"][1][1].params.proportions
+    assert bone_errors(truth, truth)["bone_err_pct"] == 0.0

@@ -228,3 +228,18 @@ def test_lift_and_hold_any_object_mass():
     for bad in ("lift_and_hold_0kg", "lift_and_hold_xkg", "lift_and_hold_500kg"):
         with pytest.raises(ParameterError, match="scenario"):
             generate(bad, "small", duration_s=0.6)
+
+
+def test_proportion_subject_is_simulated_with_its_own_body():
+    """The bones study's subjects: MuJoCo runs the body with their proportions (landmarks =
+    pinocchio FK of that body), not de Leva's."""
+    from bench.sim.engine import PROPORTION_SUBJECTS
+    rec = generate("stand_sway", "longlegs", seed=0, duration_s=0.5)
+    h, m, props = PROPORTION_SUBJECTS["longlegs"]
+    body = build_body(h, m, rec["person_id"], props)
+    model, _ = body.pinocchio
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, rec["q"][-1])
+    lm = np.array([data.oMf[model.getFrameId(n)].translation for n in body.landmark_frame_names])
+    np.testing.assert_allclose(rec["landmarks_world"][-1], lm, atol=2e-3)
+    assert rec["height_m"] == h and "longlegs" not in SUBJECTS  # the other benchmarks keep their subjects

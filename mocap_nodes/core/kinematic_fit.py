@@ -70,8 +70,11 @@ centroid-centred landmarks in their image-plane (camera x, y) components (pinned
 term and the metric model, and the least noisy 3D components); ``s`` = the median of the
 samples. On the benchmark data the calibrated scale ends 0-4 % below the true one (the
 bone-length ratio alone: 2-8 % below, as noise inflates observed lengths).
-Per-bone ratios are reported (``Calibration.bone_ratio``) but the model's segment
-proportions are not changed (the physics stage uses the same body model).
+Per-bone ratios of the 3D input are reported (``Calibration.bone_ratio``). With
+``calibrate_bone_lengths`` the body's proportions are measured in the image over the first
+``bone_calibration_frames`` (:meth:`KinematicFitter._sample_bones`) and reported as
+``Calibration.proportions``; the pipeline then rebuilds the body with them
+(docs/kinematic_fit.md, "Bone lengths").
 
 Output filtering: One Euro filter (:class:`mocap_nodes.core.filters.OneEuroFilter`) on
 [root position, root quaternion (sign-continuous, renormalised), 35 joint angles], the
