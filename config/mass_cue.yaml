@@ -25,6 +25,8 @@ mass_cue_node:
     cop_topic: ""  # optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none
     body_mass_kg: 70.0  # person's body mass [kg] (the body model's)
     world_frame: "mocap_world"  # frame of the outputs and of CoM / polygon / forces (physics node's world_frame)
+    camera_pose_source: "parameters"  # camera pose in the world: parameters (camera_position_world_m, camera_quaternion_world_xyzw) | tf (world_frame <- each message's frame_id at its stamp: a moving camera; needs tf2_ros)
+    tf_timeout_s: 0.05  # camera_pose_source tf: how long an input waits for its transform [s]
     camera_position_world_m: [0.0, 0.0, 1.3]  # camera optical centre in the world [m]
     camera_quaternion_world_xyzw: [-0.5, 0.5, -0.5, 0.5]  # camera optical frame orientation in the world (x, y, z, w); default = level camera looking along world +x
     output_prefix: "/mocap/mass"  # outputs: <prefix>/<object_name>/inertia and .../estimate

@@ -8,12 +8,14 @@ scene_contact_node:
     camera_roll_rad: 0.0  # camera roll about its optical axis [rad] (used when T_world_cam is unset)
     T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major; [0.0] = from height/pitch/roll
     world_frame: "mocap_world"  # frame_id of the outputs (z up, floor z = 0)
+    camera_pose_source: "parameters"  # camera pose in the world: parameters (T_world_cam, else camera height / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
+    camera_still_tolerance_m: 0.01  # camera_pose_source tf: a camera move beyond this between frames (translation [m], or rotation [rad] x 1 m) restarts the scene localisation windows, which assume one camera pose
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic
     scene_cloud_topic: ""  # scene PointCloud2 topic (depth camera / map); empty = primitives only
     scene_cloud_qos: "sensor"  # QoS of the scene cloud subscription: sensor = best effort, volatile (matches every publisher: depth cameras, live clouds) | map = reliable, transient local (also receives a latched map published before this node started; needs a reliable, transient-local publisher)
     T_world_cloud: [0.0]  # pose of the scene cloud's frame in the world, 16 numbers row-major; when set it wins over tf2; [0.0] = from tf2 (world_frame <- the cloud's frame_id at its stamp) when tf2_ros imports, else identity (the cloud is in world_frame)
-    tf_timeout_s: 0.1  # timeout of the tf2 lookup of a scene cloud's pose (tf2_ros and T_world_cloud unset) [s]
+    tf_timeout_s: 0.1  # timeout of the tf2 lookups: a scene cloud's pose (tf2_ros and T_world_cloud unset), the camera pose (camera_pose_source tf) [s]
     cloud_viewpoint: [0.0, 0.0, 0.0]  # sensor origin in the cloud frame (orients the normals) [m]
     scene_primitives_json: "[{\"name\": \"floor\", \"type\": \"plane\", \"pos\": [0.0, 0.0, 0.0]}]"  # static primitives: JSON list of {name, type: plane|box|mesh, pos, quat_wxyz, size (box half extents [m]), file (mesh: OBJ/STL/PLY/DAE/... path), scale (mesh: 3 numbers or one, file units -> m)}
     voxel_size_m: 0.02  # voxel size of the scene cloud down-sampling [m]

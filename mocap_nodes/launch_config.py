@@ -37,9 +37,12 @@ fastdds_profile  ``auto``                 Fast DDS XML profile of the node proce
                                           the environment already names one, ``none`` =
                                           Fast DDS defaults, else a file
 ground_mode      ``""``                   physics_node ``ground_mode`` (``tf``: a moving
-                                          camera); "" = its config
-world_frame      ``""``                   ``world_frame`` of the physics, scene-contact and
-                                          mass nodes (xy-plane = the floor); "" = configs'
+                                          camera; the contact, scene-contact and
+                                          mass nodes then get ``camera_pose_source``
+                                          tf); "" = its config
+world_frame      ``""``                   ``world_frame`` of the contact, physics,
+                                          scene-contact and mass nodes (xy-plane =
+                                          the floor); "" = configs'
 ================ ======================== ==================================================
 """
 from __future__ import annotations
@@ -89,7 +92,8 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
                                 "the environment names one; none = Fast DDS defaults; or a file"),
     "ground_mode": ("", "physics_node camera pose: height_pitch | transform | auto | tf (a moving camera, its pose "
                         "from TF); empty = its config"),
-    "world_frame": ("", "frame_id of the world-frame outputs of the physics, scene-contact and mass nodes (its "
+    "world_frame": ("", "frame_id of the world-frame outputs of the physics, scene-contact and mass nodes and "
+                        "of the contact node's geometric fallback (its "
                         "xy-plane is the floor, e.g. odom with ground_mode:=tf); empty = the configs' mocap_world"),
 }
 
@@ -284,16 +288,19 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
     if args.ground_mode:
         physics["ground_mode"] = args.ground_mode
     world = {"world_frame": args.world_frame} if args.world_frame else {}
+    # a moving camera: the contact (its geometric fallback), scene-contact and mass nodes take
+    # the camera pose from TF as well
+    camera = {"camera_pose_source": "tf"} if args.ground_mode == "tf" else {}
     return {
         "keypoint_node": {"max_people": args.max_people,
                           "image_transport": "compressed" if args.compressed else "raw"},
-        "contact_node": {"camera_info_topic": args.camera_info},
+        "contact_node": {"camera_info_topic": args.camera_info, **world, **camera},
         "physics_node": {**physics, **world},
         "scene_contact_node": {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
-                               "camera_info_topic": args.camera_info, **world},
+                               "camera_info_topic": args.camera_info, **world, **camera},
         # the image / camera_info feed its ArUco object tracker (object_source aruco)
         "mass_cue_node": {"body_mass_kg": args.mass_kg, "image_topic": args.image,
-                          "camera_info_topic": args.camera_info, **world},
+                          "camera_info_topic": args.camera_info, **world, **camera},
     }
 
 

@@ -268,3 +268,53 @@ def test_node_executable_reports_a_wrongly_typed_parameter_without_a_traceback()
                          capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 2, out.stderr
     assert "num_threads: expected an integer" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_node_geometric_camera_pose_from_tf(ros_context, tmp_path, monkeypatch):
+    """estimator geometric with camera_pose_source tf: each frame's keypoints are placed with
+    world_frame <- their frame_id from TF at the stamp (a stand-in tf2_ros: it is not a
+    wheel); a frame without a transform is skipped and counted. The learned estimator needs
+    no camera pose: it starts without tf2_ros; the geometric one refuses to."""
+    import sys
+    import types
+    from mocap_nodes.ros_io.physics import camera_transform_msg
+    tf = [Parameter("camera_pose_source", value="tf"), Parameter("estimator", value="geometric")]
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)
+    with pytest.raises(ParameterError, match="tf2_ros"):
+        ContactNode(context=ros_context, parameter_overrides=tf)
+    with pytest.raises(ParameterError, match="camera_pose_source"):
+        ContactNode(context=ros_context, parameter_overrides=[Parameter("camera_pose_source", value="gps")])
+    calls, poses = [], []
+
+    class TransformException(Exception):
+        pass
+
+    class Buffer:
+        def lookup_transform(self, target, source, time, timeout=None):
+            calls.append((target, source, time.nanoseconds))
+            if len(calls) == 2:
+                raise TransformException("no transform yet")
+            T = np.eye(4)
+            T[:3, 3] = [0.1 * len(calls), 0.0, 1.2]
+            poses.append(T)
+            return camera_transform_msg(time.nanoseconds, target, source, T)
+
+    monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
+        Buffer=Buffer, TransformListener=lambda buffer, node: None, TransformException=TransformException))
+    node = ContactNode(context=ros_context, parameter_overrides=tf + [Parameter("world_frame", value="odom")])
+    try:
+        from mocap_nodes.core.types import CameraIntrinsics
+        node.intrinsics = CameraIntrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+        seen = []
+        real = node.estimator.update_from_keypoints
+        node.estimator.update_from_keypoints = lambda s, p, intr, T: (seen.append(T), real(s, p, intr, T))[1]
+        rng = np.random.default_rng(3)
+        for k in range(4):
+            node._process(keypoint_frame_to_msg(KeypointFrame(T0 + k * DT, "head_camera", [_person(rng, k, xyz=True)])))
+        assert [c[:2] for c in calls] == [("odom", "head_camera")] * 4 and [c[2] for c in calls] == [T0 + k * DT
+                                                                                                  for k in range(4)]
+        assert node.counters["camera_tf_unavailable"] == 1 and len(seen) == 3
+        for T_used, T_tf in zip(seen, poses):
+            np.testing.assert_allclose(T_used, T_tf, atol=1e-9)
+    finally:
+        node.destroy_node()

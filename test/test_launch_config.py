@@ -168,9 +168,14 @@ def test_ground_mode_and_world_frame_reach_their_nodes():
     args = lc.parse_launch_args({"ground_mode": "tf", "world_frame": "odom"})
     ov = lc.node_overrides(args)
     assert ov["physics_node"]["ground_mode"] == "tf"
-    assert all(ov[n]["world_frame"] == "odom" for n in ("physics_node", "scene_contact_node", "mass_cue_node"))
+    assert all(ov[n]["world_frame"] == "odom" for n in ("contact_node", "physics_node", "scene_contact_node", "mass_cue_node"))
+    # the scene-contact and mass nodes follow the moving camera from TF too
+    assert all(ov[n]["camera_pose_source"] == "tf" for n in ("contact_node", "scene_contact_node", "mass_cue_node"))
+    fixed = lc.node_overrides(lc.parse_launch_args({"ground_mode": "auto"}))
+    assert all("camera_pose_source" not in o for o in fixed.values())
     default = lc.node_overrides(lc.parse_launch_args({}))       # empty: the configs decide
-    assert all("world_frame" not in o and "ground_mode" not in o for o in default.values())
+    assert all("world_frame" not in o and "ground_mode" not in o and "camera_pose_source" not in o
+               for o in default.values())
 
 
 def test_bad_parameter_file(tmp_path):

@@ -479,3 +479,62 @@ def test_keypoint_frames_wait_for_the_physics_outputs_of_their_stamp(ros_context
             assert c["errors"] == 0
         finally:
             h.close()
+
+
+def test_camera_pose_from_tf_for_a_moving_camera(ros_context, monkeypatch):
+    """camera_pose_source tf: object poses in a camera frame and keypoint hands are mapped
+    with world_frame <- the message's frame_id from TF at its stamp (a stand-in tf2_ros:
+    it is not a wheel); an input without a transform is skipped and counted. Without
+    tf2_ros the mode is a clear start-up error."""
+    import sys
+    import types
+    from mocap_nodes.ros_io.physics import camera_transform_msg
+    tf_param = Parameter("camera_pose_source", value="tf")
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)
+    with pytest.raises(ParameterError, match="tf2_ros"):
+        MassCueNode(context=ros_context, parameter_overrides=[tf_param])
+    with pytest.raises(ParameterError, match="camera_pose_source"):
+        MassCueNode(context=ros_context, parameter_overrides=[Parameter("camera_pose_source", value="odom")])
+    T_world_cam = np.eye(4)
+    T_world_cam[:3, 3] = [1.0, 2.0, 0.5]   # the camera (optical axes = world axes here) moved
+    calls = []
+
+    class TransformException(Exception):
+        pass
+
+    class Buffer:
+        def lookup_transform(self, target, source, time, timeout=None):
+            calls.append((target, source, time.nanoseconds))
+            if source != "head_camera":
+                raise TransformException(f"no frame {source}")
+            return camera_transform_msg(time.nanoseconds, target, source, T_world_cam)
+
+    monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
+        Buffer=Buffer, TransformListener=lambda buffer, node: None, TransformException=TransformException))
+    node = MassCueNode(context=ros_context, parameter_overrides=[tf_param, Parameter("person_id", value="abcde"),
+                                                                 Parameter("tf_timeout_s", value=0.01)])
+    try:
+        pose = PoseStamped(header=Header(stamp=ns_to_stamp(T0), frame_id="head_camera"))
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = 0.1, 0.2, 0.3
+        node._on_object_pose(pose)
+        np.testing.assert_allclose(node._latest["object"][1], [1.1, 2.2, 0.8])
+        assert calls[-1] == ("mocap_world", "head_camera", T0)
+        pose.header.frame_id, pose.header.stamp = "lost_camera", ns_to_stamp(T0 + DT)
+        node._on_object_pose(pose)
+        assert node.counters["camera_tf_unavailable"] == 1 and node._latest["object"][0] == T0
+        pose.header.frame_id = "mocap_world"       # already in the world: no lookup
+        n_calls = len(calls)
+        node._on_object_pose(pose)
+        assert len(calls) == n_calls and node._latest["object"][0] == T0 + DT
+        seen = []
+        real_update = node.tracker.update
+        node.tracker.update = lambda t, palms, obj: (seen.append(np.array(palms)), real_update(t, palms, obj))[1]
+        palm_cam = np.array([0.3, -0.2, 1.0])
+        node._process(keypoint_frame_to_msg(KeypointFrame(T0 + 2 * DT, "head_camera", [_person(palm_cam)])))
+        assert node.counters["hands_from_keypoints"] == 1
+        np.testing.assert_allclose(seen[-1][1], palm_cam + [1.0, 2.0, 0.5], atol=1e-9)   # right palm in the world
+        node._process(keypoint_frame_to_msg(KeypointFrame(T0 + 3 * DT, "lost_camera", [_person(palm_cam)])))
+        assert node.counters["camera_tf_unavailable"] == 2 and node.counters["hands_from_keypoints"] == 1
+        assert len(seen) == 1
+    finally:
+        node.destroy_node()

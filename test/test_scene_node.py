@@ -371,3 +371,42 @@ def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, seque
         assert _scene_z(h) == pytest.approx(-1.0, abs=1e-6) and h.node.counters["scene_tf_unavailable"] == 0
     finally:
         h.close()
+
+
+def test_node_camera_pose_from_tf_restarts_the_windows_when_the_camera_moves(ros_context, sequence, monkeypatch):
+    """camera_pose_source tf: every frame's camera pose is world_frame <- the keypoints'
+    frame_id from TF at its stamp (stand-in tf2_ros); a frame without one is skipped and
+    counted; a camera move restarts the localisation windows (counted camera_moved) and the
+    outputs follow the new camera pose. Without tf2_ros the mode is a start-up error."""
+    from mocap_nodes.ros_io.physics import camera_transform_msg
+    rec, cam, frames, stamps = sequence
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)
+    with pytest.raises(ParameterError, match="tf2_ros"):
+        Harness(ros_context, cam, camera_pose_source="tf")
+    shift = np.array([0.0, 0.5, 0.0])
+    moved = np.array(cam.T_world_cam, float)
+    moved[:3, 3] += shift            # the robot's camera moved 0.5 m along world y at frame 12
+
+    def lookup(target, source, time, exc):
+        k = int(round((time.nanoseconds - T0) / 33_333_333))
+        if k == 8:
+            raise exc("extrapolation into the future")
+        return camera_transform_msg(time.nanoseconds, target, source, cam.T_world_cam if k < 12 else moved)
+    calls = _fake_tf2_ros(monkeypatch, lookup)
+    h = Harness(ros_context, cam, camera_pose_source="tf", tf_timeout_s=0.02, scene_cloud_topic="",
+                scene_primitives_json=json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, 0.0]}]))
+    try:
+        h.node.intrinsics = cam.intrinsics
+        for fr in frames:
+            h.node._process(fr)
+        assert [(c[0], c[1], c[2].nanoseconds) for c in calls] == [("mocap_world", fr.frame_id, fr.stamp_ns)
+                                                                  for fr in frames]
+        assert h.node.counters["camera_tf_unavailable"] == 1 and h.node.counters["processed"] == len(frames) - 1
+        assert h.node.counters["camera_moved"] == 1
+        last = h.node._persons[PID].last
+        # the same images seen from a camera 0.5 m to the side: the person is 0.5 m further along y
+        assert np.linalg.norm(last.q[:2] - (rec["q"][-1, :2] + shift[:2])) < 0.1
+        assert h.node.counters["localized_windows"] >= 2   # localised before and after the move
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()

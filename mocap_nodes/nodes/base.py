@@ -15,6 +15,7 @@ import threading
 import time
 from typing import Iterable, Optional
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
@@ -119,6 +120,56 @@ class MocapNode(Node):
         except (tf2_ros.TransformException, InputValueError) as exc:
             raise TransformUnavailable(f"no transform {target_frame} <- {source_frame or '(empty frame_id)'} "
                                        f"within {timeout_s:g} s: {exc}") from exc
+
+    def camera_pose_parameters(self, position: str = "camera_position_world_m",
+                               quaternion: str = "camera_quaternion_world_xyzw") -> np.ndarray:
+        """(4, 4) camera pose in the world from a position [m] and an (x, y, z, w) quaternion
+        parameter (normalised); ParameterError naming them for bad values."""
+        import transforms3d
+        p = np.asarray(self.p(position), float)
+        q = np.asarray(self.p(quaternion), float)
+        if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            raise ParameterError(f"parameters {position} / {quaternion}: expected 3 + 4 finite numbers, "
+                                 f"got {p.tolist()} / {q.tolist()}")
+        n = float(np.linalg.norm(q))
+        if n < 1e-9:
+            raise ParameterError(f"parameter {quaternion}: expected a non-zero quaternion")
+        T = np.eye(4)
+        T[:3, :3] = transforms3d.quaternions.quat2mat(np.r_[q[3], q[:3]] / n)
+        T[:3, 3] = p
+        return T
+
+    def camera_tf_buffer(self, param: str = "camera_pose_source"):
+        """The camera-pose source of a node whose camera pose comes from parameters or TF
+        (parameter ``param`` = ``parameters`` | ``tf``, timeout ``tf_timeout_s``): None for
+        parameters, a tf2 buffer (:meth:`make_tf_buffer`) for tf. ParameterError for another
+        value, a non-positive timeout, or tf without tf2_ros."""
+        src = str(self.p(param))
+        if src not in ("parameters", "tf"):
+            raise ParameterError(f"parameter {param}: expected parameters | tf, got {src!r}")
+        if src == "parameters":
+            return None
+        self.positive("tf_timeout_s")
+        buf = self.make_tf_buffer()
+        if buf is None:
+            raise ParameterError(f"{param} tf needs tf2_ros (a full ROS 2 install; it is not a pip wheel): "
+                                 "set the camera pose by parameters instead")
+        return buf
+
+    def camera_pose(self, buffer, fixed_T_world_cam: np.ndarray, frame_id: str, stamp) -> Optional[np.ndarray]:
+        """(4, 4) pose [m] of the camera frame ``frame_id`` in ``world_frame`` at ``stamp``
+        (builtin_interfaces/Time): ``fixed_T_world_cam`` without a ``buffer``
+        (:meth:`camera_tf_buffer`), else the TF lookup (waiting up to ``tf_timeout_s``);
+        None without a transform: counted ``camera_tf_unavailable`` and warned (the caller
+        skips the input)."""
+        if buffer is None:
+            return fixed_T_world_cam
+        try:
+            return self.lookup_pose(buffer, str(self.p("world_frame")), frame_id, stamp, float(self.p("tf_timeout_s")))
+        except TransformUnavailable as exc:
+            self.count("camera_tf_unavailable")
+            self.warn(f"input skipped: {exc}")
+            return None
 
     def check_topic_prefix(self, param: str, example_topic: str) -> None:
         """ParameterError unless ``example_topic`` (a per-person topic built from the prefix

@@ -13,7 +13,9 @@ intrinsics). Publishes per person and keypoint frame, stamped with the keypoint 
 
 Estimators (:mod:`mocap_nodes.core.contacts`): ``learned`` (the packaged ONNX CNN, or
 ``model_path``), ``geometric`` (the Sec. 3.4.2 rule with hysteresis on the keypoints' 3D placed
-in the world with the camera pose parameters - crude, see the core docs), ``auto`` = learned if
+in the world with the camera pose parameters, or with ``camera_pose_source`` tf the pose of the
+keypoints' frame_id in ``world_frame`` from TF at each frame's stamp (a moving camera; a frame
+without one is skipped, counted ``camera_tf_unavailable``) - crude, see the core docs), ``auto`` = learned if
 the model loads, else geometric (with a warning). A stamp gap > ``max_gap_s`` resets that
 person's window (not the node). The per-frame work is < 1 ms, so it runs in the callback.
 Lifecycle-style: parameters in ``__init__``, estimator built in :meth:`configure` (clear error
@@ -56,6 +58,13 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "reference_frames": (10, "rule: frames averaged for the reference foot heights after a reset"),
     "root_speed_threshold_mps": (0.2, "rule: stationary when the root speed is below this [m/s]"),
     "velocity_window": (3, "geometric: frames of the causal finite difference of speeds"),
+    "camera_pose_source": ("parameters", "geometric: camera pose in the world from parameters "
+                                         "(camera_position_world_m, camera_quaternion_world_xyzw) | tf (world_frame "
+                                         "<- the keypoints' frame_id at each frame's stamp: a moving camera; needs "
+                                         "tf2_ros)"),
+    "world_frame": ("mocap_world", "geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the "
+                                   "camera pose is looked up in"),
+    "tf_timeout_s": (0.05, "geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]"),
     "camera_position_world_m": ([0.0, 0.0, 1.3], "geometric: camera optical centre in the world [m]"),
     "camera_quaternion_world_xyzw": ([-0.5, 0.5, -0.5, 0.5],
                                      "geometric: camera optical frame orientation in the world (x, y, z, w); "
@@ -71,8 +80,9 @@ class ContactNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "persons_out", "bad_input", "errors",
                                                  "no_camera_info", "bad_camera_info", "unplaceable",
-                                                 "bad_person"), **kwargs)
+                                                 "bad_person", "camera_tf_unavailable"), **kwargs)
         self.estimator = None
+        self._camera_tf = None  # geometric with camera_pose_source tf: the tf2 buffer of the camera pose
         self.mode = ""
         self.active = False
         self._pubs: dict[str, object] = {}
@@ -89,7 +99,10 @@ class ContactNode(MocapNode):
         if est not in ("auto", "learned", "geometric"):
             raise ParameterError(f"parameter estimator: expected auto | learned | geometric, got {est!r}")
         self._check_numbers()
-        self.T_world_cam = self._camera_pose()
+        self.T_world_cam = self.camera_pose_parameters()
+        if str(self.p("camera_pose_source")) not in ("parameters", "tf"):
+            raise ParameterError(f"parameter camera_pose_source: expected parameters | tf, "
+                                 f"got {self.p('camera_pose_source')!r}")
         self.check_topic_prefix("output_prefix", contact_topic(str(self.p("output_prefix")), "abcde"))
         if est in ("auto", "learned"):
             try:
@@ -107,6 +120,7 @@ class ContactNode(MocapNode):
                                int(self.p("velocity_window")))
             self.estimator = GeometricContactEstimator(rule, max_gap_s=float(self.p("max_gap_s")))
             self.mode = "geometric"
+            self._camera_tf = self.camera_tf_buffer()  # the rule places the keypoints in the world
         self.get_logger().info(f"configured: {self.mode} contact estimator")
 
     def _check_numbers(self) -> None:
@@ -121,21 +135,6 @@ class ContactNode(MocapNode):
             v = self.p(name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ParameterError(f"parameter {name}: expected an integer >= 1, got {v!r}")
-
-    def _camera_pose(self) -> np.ndarray:
-        import transforms3d
-        p = np.asarray(self.p("camera_position_world_m"), float)
-        qxyzw = np.asarray(self.p("camera_quaternion_world_xyzw"), float)
-        if p.shape != (3,) or qxyzw.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(qxyzw))):
-            raise ParameterError(f"parameters camera_position_world_m / camera_quaternion_world_xyzw: expected "
-                                 f"3 + 4 finite numbers, got {p.tolist()} / {qxyzw.tolist()}")
-        n = np.linalg.norm(qxyzw)
-        if n < 1e-9:
-            raise ParameterError("parameter camera_quaternion_world_xyzw: expected a non-zero quaternion")
-        T = np.eye(4)
-        T[:3, :3] = transforms3d.quaternions.quat2mat(np.r_[qxyzw[3], qxyzw[:3]] / n)
-        T[:3, 3] = p
-        return T
 
     def activate(self) -> None:
         if self.estimator is None:
@@ -168,10 +167,10 @@ class ContactNode(MocapNode):
             estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
         else:
             estimates = []
-            for p in persons:
+            T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, msg.header.stamp)
+            for p in (persons if T_wc is not None else ()):  # no camera pose: counted camera_tf_unavailable
                 try:
-                    estimates.append(self.estimator.update_from_keypoints(frame.stamp_ns, p, intr,
-                                                                          self.T_world_cam))
+                    estimates.append(self.estimator.update_from_keypoints(frame.stamp_ns, p, intr, T_wc))
                 except MocapError as exc:
                     self.count("unplaceable")
                     self.warn(f"person {p.person_id}: cannot place the keypoints in 3D ({exc})")

@@ -54,8 +54,13 @@ node may run behind); then it is processed with the inputs of its stamp where th
 the latest ones within ``max_input_age_s`` otherwise (counters ``body_paired`` /
 ``body_unpaired``; frames beyond ``max_pending_frames`` waiting are dropped, counted).
 
-The camera pose in the world is ``camera_position_world_m`` / ``camera_quaternion_world_xyzw``
-(TF is not available everywhere, see DESIGN.md §4).
+The camera pose in the world (object poses in a camera frame, keypoint hands):
+``camera_pose_source`` = ``parameters`` (default): ``camera_position_world_m`` /
+``camera_quaternion_world_xyzw`` (TF is not available everywhere, see DESIGN.md §4);
+``tf`` (a moving camera, e.g. on a robot, with the physics node's ``ground_mode`` tf): per
+message ``world_frame <- header.frame_id`` from TF at its stamp (waiting up to
+``tf_timeout_s``; needs tf2_ros, a start-up error without it); an input without a transform
+is skipped, counted ``camera_tf_unavailable``.
 
 Outputs while the object is carried (nothing otherwise), stamped with the keypoint stamp,
 frame ``world_frame``: ``<output_prefix>/<object_name>/inertia`` (InertiaStamped) and
@@ -125,6 +130,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "cop_topic": ("", "optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none"),
     "body_mass_kg": (70.0, "person's body mass [kg] (the body model's)"),
     "world_frame": ("mocap_world", "frame of the outputs and of CoM / polygon / forces (physics node's world_frame)"),
+    "camera_pose_source": ("parameters", "camera pose in the world: parameters (camera_position_world_m, "
+                                         "camera_quaternion_world_xyzw) | tf (world_frame <- each message's frame_id "
+                                         "at its stamp: a moving camera; needs tf2_ros)"),
+    "tf_timeout_s": (0.05, "camera_pose_source tf: how long an input waits for its transform [s]"),
     "camera_position_world_m": ([0.0, 0.0, 1.3], "camera optical centre in the world [m]"),
     "camera_quaternion_world_xyzw": ([-0.5, 0.5, -0.5, 0.5],
                                      "camera optical frame orientation in the world (x, y, z, w); "
@@ -166,21 +175,6 @@ PARAMETERS: dict[str, tuple[object, str]] = {
 }
 
 
-def _pose_matrix(p, qxyzw) -> np.ndarray:
-    import transforms3d
-    p = np.asarray(p, float)
-    q = np.asarray(qxyzw, float)
-    if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-        raise ParameterError(f"pose: expected 3 + 4 finite numbers, got {p.tolist()} / {q.tolist()}")
-    n = float(np.linalg.norm(q))
-    if n < 1e-9:
-        raise ParameterError("quaternion: expected a non-zero quaternion, got zeros")
-    T = np.eye(4)
-    T[:3, :3] = transforms3d.quaternions.quat2mat(np.r_[q[3], q[:3]] / n)
-    T[:3, 3] = p
-    return T
-
-
 class MassCueNode(MocapNode):
     """See the module docstring."""
 
@@ -189,7 +183,7 @@ class MassCueNode(MocapNode):
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
                                                  "grasps", "releases", "hands_from_physics",
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
-                                                 "dropped_wait", "no_camera_info", "bad_person"), **kwargs)
+                                                 "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -244,7 +238,8 @@ class MassCueNode(MocapNode):
         self.tracker = HandObjectTracker(HandParams(float(self.p("grasp_distance_m")), float(self.p("grasp_onset_s")),
                                                     float(self.p("grasp_release_s")),
                                                     float(self.p("lift_threshold_m"))), half)
-        self.T_world_cam = _pose_matrix(self.p("camera_position_world_m"), self.p("camera_quaternion_world_xyzw"))
+        self.T_world_cam = self.camera_pose_parameters()
+        self._tf_buffer = self.camera_tf_buffer()
         self.aruco = None
         if src == "aruco":
             from mocap_nodes.core.aruco import ArucoPoseEstimator
@@ -432,18 +427,23 @@ class MassCueNode(MocapNode):
             return None
         return item[1]
 
-    def _object_world(self, p_frame: np.ndarray, frame_id: str) -> np.ndarray:
-        """World position of a point given in ``frame_id`` (world frame, else the camera optical frame)."""
+    def _object_world(self, p_frame: np.ndarray, frame_id: str, stamp) -> Optional[np.ndarray]:
+        """World position of a point given in ``frame_id`` (world frame, else the camera's
+        frame: :meth:`camera_pose`); None without the camera pose."""
         p = np.asarray(p_frame, float)
         if frame_id != str(self.p("world_frame")):
-            p = self.T_world_cam[:3, :3] @ p + self.T_world_cam[:3, 3]
+            T = self.camera_pose(self._tf_buffer, self.T_world_cam, frame_id, stamp)
+            if T is None:
+                return None
+            p = T[:3, :3] @ p + T[:3, 3]
         return p
 
     def _on_object_pose(self, msg: PoseStamped) -> None:
         p = msg.pose.position
         self.count("object_poses")
-        self._keep("object", stamp_to_ns(msg.header.stamp),
-                   self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id))
+        p_w = self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id, msg.header.stamp)
+        if p_w is not None:
+            self._keep("object", stamp_to_ns(msg.header.stamp), p_w)
 
     def _on_image(self, msg: Image) -> None:
         intr = self.intrinsics
@@ -468,7 +468,9 @@ class MassCueNode(MocapNode):
             self.count("aruco_misses")
             return
         self.count("object_poses")
-        self._keep("object", stamp_to_ns(msg.header.stamp), self._object_world(T[:3, 3], "camera"))
+        p_w = self._object_world(T[:3, 3], msg.header.frame_id if self._tf_buffer is not None else "", msg.header.stamp)
+        if p_w is not None:
+            self._keep("object", stamp_to_ns(msg.header.stamp), p_w)
 
     def _process(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()
@@ -506,9 +508,13 @@ class MassCueNode(MocapNode):
                 self.warn("no hands: no fresh physics state and the keypoints carry no absolute x, y, z "
                           "(no intrinsics at the keypoint node); frame skipped")
                 return
+            T_wc = self.camera_pose(self._tf_buffer, self.T_world_cam, frame.frame_id, msg.header.stamp)
+            if T_wc is None:
+                self.estimator.update(None)
+                return
             if physics_hands:
                 self.count("hands_from_keypoints")
-            X_w = kp.xyz_cam_m @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+            X_w = kp.xyz_cam_m @ T_wc[:3, :3].T + T_wc[:3, 3]
             palms = palm_points(X_w, kp.confidence)
         obj = self._fresh("object", stamp)
         if obj is None:

@@ -87,7 +87,7 @@ from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, cam
                                         root_transform_msg, scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
-from .base import MocapNode, TransformUnavailable, run_node
+from .base import MocapNode, run_node
 from .params import field_summaries
 
 NODE_NAME = "physics_node"
@@ -464,13 +464,9 @@ class PhysicsNode(MocapNode):
             self.count("held_object_frames")
         T_world_cam = None
         if self._tf_buffer is not None:  # ground_mode tf: this frame's camera pose
-            try:
-                T_world_cam = self.lookup_pose(self._tf_buffer, str(self.p("world_frame")), frame.frame_id,
-                                               ns_to_stamp(frame.stamp_ns), float(self.p("tf_timeout_s")))
-            except TransformUnavailable as exc:
-                self.count("camera_tf_unavailable")
-                self.warn(f"frame skipped: {exc}")
-                return
+            T_world_cam = self.camera_pose(self._tf_buffer, None, frame.frame_id, ns_to_stamp(frame.stamp_ns))
+            if T_world_cam is None:
+                return  # counted camera_tf_unavailable
         out = self.pipeline.process(frame, intr, contacts, scene, loads, T_world_cam)
         self._release_forgotten()
         for st in out.persons:

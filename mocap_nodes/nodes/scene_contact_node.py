@@ -22,6 +22,15 @@ planes, boxes and triangle-mesh files).
 Voxel down-sampling, normals and the KD-tree are computed once per scene update (at most
 every ``scene_update_period_s``), never per frame.
 
+Camera pose: ``camera_pose_source`` = ``parameters`` (default: ``T_world_cam``, else camera
+height / pitch / roll) or ``tf`` (a moving camera, with the physics node's ``ground_mode``
+tf): per frame ``world_frame <- <keypoints frame_id>`` from TF at the frame's stamp (needs
+tf2_ros: a start-up error without it; a frame without a transform is skipped, counted
+``camera_tf_unavailable``). The localisation windows assume one camera pose: when the camera
+moved more than ``camera_still_tolerance_m`` since the previous frame they restart (counted
+``camera_moved``), so scene contacts resume ``window`` frames after the camera stops; the
+kinematic fits keep their world state across moves.
+
 Publishes (stamp = the image stamp, frame = ``world_frame``; formats in
 :mod:`mocap_nodes.ros_io.scene`): ``/mocap/scene_contacts`` (scene contact map, all persons;
 only while subscribed), per person ``<bodies_prefix>/<id>/``: ``scene_body_contacts``
@@ -60,7 +69,7 @@ from mocap_nodes.core.kinematic_fit import KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
 from mocap_nodes.ros_io.joint_state import JointStateCodec
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, ns_to_stamp
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
                                       scene_markers_msg, scene_points_from_cloud, summary_msg, topic)
 
@@ -78,6 +87,12 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "camera_roll_rad": (0.0, "camera roll about its optical axis [rad] (used when T_world_cam is unset)"),
     "T_world_cam": ([0.0], "camera pose in the world, 16 numbers row-major; [0.0] = from height/pitch/roll"),
     "world_frame": ("mocap_world", "frame_id of the outputs (z up, floor z = 0)"),
+    "camera_pose_source": ("parameters", "camera pose in the world: parameters (T_world_cam, else camera height / "
+                                         "pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's "
+                                         "stamp: a moving camera; needs tf2_ros)"),
+    "camera_still_tolerance_m": (0.01, "camera_pose_source tf: a camera move beyond this between frames (translation "
+                                       "[m], or rotation [rad] x 1 m) restarts the scene localisation windows, "
+                                       "which assume one camera pose"),
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
     "scene_cloud_topic": ("", "scene PointCloud2 topic (depth camera / map); empty = primitives only"),
@@ -88,7 +103,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "T_world_cloud": ([0.0], "pose of the scene cloud's frame in the world, 16 numbers row-major; when set it "
                              "wins over tf2; [0.0] = from tf2 (world_frame <- the cloud's frame_id at its stamp) "
                              "when tf2_ros imports, else identity (the cloud is in world_frame)"),
-    "tf_timeout_s": (0.1, "timeout of the tf2 lookup of a scene cloud's pose (tf2_ros and T_world_cloud unset) [s]"),
+    "tf_timeout_s": (0.1, "timeout of the tf2 lookups: a scene cloud's pose (tf2_ros and T_world_cloud unset), "
+                          "the camera pose (camera_pose_source tf) [s]"),
     "cloud_viewpoint": ([0.0, 0.0, 0.0], "sensor origin in the cloud frame (orients the normals) [m]"),
     "scene_primitives_json": (FLOOR_JSON, "static primitives: JSON list of {name, type: plane|box|mesh, pos, "
                                           "quat_wxyz, size (box half extents [m]), file (mesh: OBJ/STL/PLY/DAE/... "
@@ -156,8 +172,10 @@ class SceneContactNode(MocapNode):
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "fit_invalid", "scene_updates",
                                                  "scene_bad", "scene_tf_unavailable", "localized_windows",
-                                                 "bad_person"), **kwargs)
+                                                 "bad_person", "camera_tf_unavailable", "camera_moved"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
+        self._camera_tf = None  # camera_pose_source tf: the tf2 buffer of the camera pose
+        self._T_last_cam: Optional[np.ndarray] = None  # the previous frame's camera pose
         self._persons: dict[str, _Person] = {}
         self._slot = None
         self._cloud_slot = None  # (points (N, 3) in the cloud frame, header.frame_id, header.stamp)
@@ -178,6 +196,8 @@ class SceneContactNode(MocapNode):
         self.T_world_cam = (T if T is not None else GroundPlane.from_camera_height_pitch(
             float(self.p("camera_height_m")), float(self.p("camera_pitch_rad")),
             float(self.p("camera_roll_rad"))).T_world_cam())
+        self.positive("camera_still_tolerance_m")
+        self._camera_tf = self.camera_tf_buffer()
         self.T_world_cloud = _transform_param("T_world_cloud", self.p("T_world_cloud"))
         vp = [float(x) for x in self.p("cloud_viewpoint")]
         if len(vp) != 3:
@@ -220,7 +240,7 @@ class SceneContactNode(MocapNode):
         ``world_frame``: logged once, never an error)."""
         if self.T_world_cloud is not None:
             return None
-        buf = self.make_tf_buffer()
+        buf = self._camera_tf if self._camera_tf is not None else self.make_tf_buffer()
         if buf is None:
             self.get_logger().info("tf2_ros is not importable (no full ROS 2 install) and T_world_cloud is unset: "
                                    "scene clouds are taken to be in world_frame (identity); set T_world_cloud for "
@@ -332,6 +352,15 @@ class SceneContactNode(MocapNode):
             self.warn("no camera_info received yet: cannot fit metric poses, frame skipped")
             return
         t0 = time.perf_counter()
+        T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, ns_to_stamp(frame.stamp_ns))
+        if T_wc is None:
+            return  # counted camera_tf_unavailable
+        if self._camera_moved(T_wc):
+            # the localisation windows assume one camera pose: start them anew (the persons'
+            # kinematic fits keep their world state)
+            self.count("camera_moved")
+            for p in self._persons.values():
+                p.tracker.reset()
         now = time.monotonic()
         maps = []
         world = str(self.p("world_frame"))
@@ -345,11 +374,11 @@ class SceneContactNode(MocapNode):
                 p.tracker.reset()
             p.last_stamp_ns = frame.stamp_ns
             stamp_s = frame.stamp_ns * 1e-9
-            fit = p.fitter.fit(kp, intr, self.T_world_cam, stamp_s)
+            fit = p.fitter.fit(kp, intr, T_wc, stamp_s, camera_moves=self._camera_tf is not None)
             if not (fit.valid and np.all(np.isfinite(fit.q))):
                 self.count("fit_invalid")
                 continue
-            r = p.tracker.step(fit.q, kp.uv_px, kp.confidence, intr.K, self.T_world_cam,
+            r = p.tracker.step(fit.q, kp.uv_px, kp.confidence, intr.K, T_wc,
                                (intr.width, intr.height), stamp_s)
             p.last = r
             if r.localized:
@@ -373,6 +402,16 @@ class SceneContactNode(MocapNode):
             self._drop(pid)
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _camera_moved(self, T_wc: np.ndarray) -> bool:
+        """True if the camera moved more than ``camera_still_tolerance_m`` since the previous
+        frame (translation [m], or the rotation angle [rad] x 1 m); always False with a fixed pose."""
+        prev, self._T_last_cam = self._T_last_cam, T_wc
+        if prev is None or self._camera_tf is None:
+            return False
+        dR = prev[:3, :3].T @ T_wc[:3, :3]
+        angle = float(np.arccos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
+        return max(float(np.linalg.norm(T_wc[:3, 3] - prev[:3, 3])), angle) > float(self.p("camera_still_tolerance_m"))
 
     def _drop(self, pid: str) -> None:
         p = self._persons.pop(pid)
