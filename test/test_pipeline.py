@@ -426,3 +426,17 @@ def test_bone_calibration_rebuilds_the_body_once_and_frames_go_on():
 
     e_cal, e_plain = err(body, enumerate(outs)), err(first, enumerate(outs_plain))
     assert e_cal < 0.7 * e_plain, (e_cal, e_plain)
+
+
+def test_bone_calibration_without_enough_samples_keeps_the_body(data):
+    from mocap_nodes.core.kinematic_fit import FitParams
+    body, rec, cam, frames = data
+    pipe = _pipe(cam, fit=FitParams(calibrate_bone_lengths=True, bone_calibration_frames=5, bone_min_samples=10**6))
+    first = None
+    for fr in frames[:12]:
+        out = pipe.process(fr, cam.intrinsics)
+        first = first or pipe.body_for(PID)
+        assert out.persons[0].fit.valid
+    assert pipe.persons[PID].fitter.calibration.proportions == {k: 1.0 for k in
+                                                                pipe.persons[PID].fitter.calibration.proportions}
+    assert pipe.counters["bone_calibrations"] == 0 and pipe.body_for(PID) is first

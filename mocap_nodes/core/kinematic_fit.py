@@ -185,13 +185,14 @@ class FitParams:
       respect_joint_limits: project every step onto the model's joint limits (projected
         Newton); False leaves the joints unbounded (for diagnostics).
     Scale calibration:
-      calibration_frames: number of valid frames the input scale (and the bone lengths) are
-        estimated over.
+      calibration_frames: number of valid frames the input scale is estimated over.
       input_scale: if set, a fixed input scale (no calibration).
       scale_bounds: accepted range of the calibrated scale (clipped).
       calibrate_bone_lengths: also estimate the body's proportions (``Calibration.proportions``,
-        per :data:`PROPORTION_BONES` segment) over the calibration frames; the pipeline then
-        rebuilds the person's body with them (stature still the subject height).
+        per :data:`PROPORTION_BONES` segment) over the first ``bone_calibration_frames``; the
+        pipeline then rebuilds the person's body with them (stature still the subject height).
+        Off by default: the benchmark cannot measure a real network's landmark placement
+        (docs/kinematic_fit.md, "Bone lengths", ``make bench-bones``).
       bone_ratio_bounds: accepted range of a calibrated proportion factor (clipped).
       bone_calibration_frames: number of valid frames the proportions are estimated over.
       bone_min_samples: fewer usable samples of a segment leave its factor at 1.
@@ -257,7 +258,8 @@ class FitParams:
             raise ParameterError(f"confidence_threshold: expected in [0, 1), got "
                                  f"{self.confidence_threshold}")
         for name, lo in (("iterations", 1), ("first_frame_iterations", 1),
-                         ("calibration_frames", 1), ("min_landmarks", 4), ("bone_min_samples", 1), ("bone_calibration_frames", 1)):
+                         ("calibration_frames", 1), ("min_landmarks", 4), ("bone_min_samples", 1),
+                         ("bone_calibration_frames", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ParameterError(f"{name}: expected an integer >= {lo}, got {v!r}")
@@ -283,9 +285,9 @@ class Calibration:
     median of the samples until ``done``);
     ``bone_ratio`` = observed / model bone length after scaling (per CALIBRATION_BONES name,
     of the last calibration frame, diagnostic only); ``frames_used``; ``done`` once fixed;
-    ``proportions`` (with ``FitParams.calibrate_bone_lengths``, once ``done``): {segment:
-    factor} relative to the fitted body's proportions, ``bone_samples`` {segment: samples
-    used}."""
+    ``proportions`` (with ``FitParams.calibrate_bone_lengths``, after
+    ``bone_calibration_frames`` fitted frames; fixed then): {segment: factor} relative to the
+    fitted body's proportions, ``bone_samples`` {segment: samples used}."""
     scale: float = 1.0
     frames_used: int = 0
     done: bool = False

@@ -270,6 +270,8 @@ class PersonPipeline:
         calibrate_bone_lengths``, once its calibration is done): same stature and mass; the
         fit goes on with its state, physics restarts from the next kinematic fit."""
         self.proportions_adopted = True
+        if all(f == 1.0 for f in self.fitter.calibration.proportions.values()):
+            return  # nothing measured (too few samples): keep the body, no physics restart
         current = self.body.params.proportion
         lo, hi = PROPORTION_BOUNDS
         new = {k: float(np.clip(current[k] * f, lo, hi)) for k, f in self.fitter.calibration.proportions.items()}
