@@ -333,3 +333,19 @@ def test_recorded_tf_gives_a_moving_camera_its_pose_per_frame(tmp_path):
         OfflineProcessor(ProcessConfig(pipeline=PipelineConfig(ground_mode="transform", T_world_cam=front.T_world_cam),
                                        camera_tf_world_frame="odom")).process(no_tf, tmp_path / "o", None,
                                                                               progress=False)
+
+
+def test_bone_calibration_writes_the_rebuilt_urdf(demo, tmp_path):
+    """--calibrate-bone-lengths (fit.calibrate_bone_lengths): the person's body is rebuilt after
+    bone_calibration_frames and its URDF written again; the frames go on."""
+    from mocap_nodes.bag.io import read_bag
+    from mocap_nodes.core.kinematic_fit import FitParams
+    from mocap_nodes.offline.processor import OfflineProcessor
+    msgs, gt = demo
+    bag = _write(tmp_path / "in", msgs)
+    cfg = _config(gt)
+    cfg.pipeline.fit = FitParams(calibrate_bone_lengths=True, bone_calibration_frames=10)
+    s = OfflineProcessor(cfg).process(bag, tmp_path / "out", None, progress=False)
+    assert s.frames_processed == N_SHORT and s.written["/humans/bodies/simsm/urdf"] == 2
+    urdfs = [m.data for _, _, m in read_bag(tmp_path / "out", ["/humans/bodies/simsm/urdf"])]
+    assert len(urdfs) == 2 and urdfs[0] != urdfs[1] and "<robot" in urdfs[1]

@@ -14,7 +14,8 @@ images; topics are found by type when not given. Output (MCAP, definitions embed
 * the input ``camera_info`` and the keypoint clouds (input or computed);
 * per person ``/humans/bodies/<id>/``: ``joint_states``, ``joint_states_kinematic``,
   ``left_foot_wrench``, ``right_foot_wrench``, ``root_residual``, ``contacts``, ``com``,
-  ``cop``, ``base_of_support``, ``foot_contacts``, ``urdf`` (once), and ``/mocap/markers``
+  ``cop``, ``base_of_support``, ``foot_contacts``, ``urdf`` (once, and again when the bone-length
+  calibration rebuilt the body), and ``/mocap/markers``
   (:mod:`mocap_nodes.ros_io.physics`, the physics node's topics and encoders);
 * ``/mocap/frames`` (``mocap_nodes/msg/MocapFrame``: per frame all ``PersonFrame`` records).
 
@@ -244,11 +245,12 @@ class OfflineProcessor:
         from ..ros_io.physics import PersonMessageEncoder
         pid, t = st.person_id, st.stamp_ns
         ns = f"{BODY_PREFIX}/{pid}"
-        enc = self._outputs.get(pid)
-        if enc is None:
-            body = pipe.body_for(pid)
-            enc = self._outputs[pid] = PersonMessageEncoder(body, pipe.persons[pid].fitter)
+        body = pipe.body_for(pid)
+        body_enc = self._outputs.get(pid)
+        if body_enc is None or body_enc[0] is not body:  # new person, or its body rebuilt (bone lengths)
+            body_enc = self._outputs[pid] = (body, PersonMessageEncoder(body, pipe.persons[pid].fitter))
             bag.write(f"{ns}/urdf", String(data=body.urdf()), t)
+        enc = body_enc[1]
         # Stage II output, as contact_node publishes it (keypoint frame)
         bag.write(f"{ns}/foot_contacts", contact_estimate_to_msg(st.contacts, header_frame), t)
         for suffix, msg in enc.messages(st, self.config.world_frame, self.config.write_markers):

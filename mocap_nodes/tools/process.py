@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="take T_world_cam from a scenario ground-truth npz (bench.bags)")
     ap.add_argument("--contacts", default="learned", choices=("learned", "pipeline"),
                     help="learned = contact_node's CNN (default); pipeline = geometric rule")
+    ap.add_argument("--calibrate-bone-lengths", action="store_true",
+                    help="calibrate the body's proportions over the first 60 frames (the physics node's "
+                         "fit.calibrate_bone_lengths; off by default, docs/kinematic_fit.md)")
     ap.add_argument("--keypoint-model", default="full", help="BlazePose landmark model for image bags")
     ap.add_argument("--models-dir", default="", help="model cache directory")
     ap.add_argument("--max-frames", type=_non_negative_int, default=0, help="stop after this many processed frames (0 = all)")
@@ -106,10 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     from ..core.errors import MocapError
+    from ..core.kinematic_fit import FitParams
     from ..core.pipeline import PipelineConfig
     from ..offline.processor import OfflineProcessor, ProcessConfig
     try:
-        cfg = ProcessConfig(pipeline=PipelineConfig(height_m=a.height, mass_kg=a.mass, **_camera_pose(a)),
+        fit = FitParams(calibrate_bone_lengths=a.calibrate_bone_lengths)
+        cfg = ProcessConfig(pipeline=PipelineConfig(height_m=a.height, mass_kg=a.mass, fit=fit, **_camera_pose(a)),
                             contact_estimator=a.contacts, keypoint_model=a.keypoint_model,
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
                             camera_tf_world_frame=a.camera_tf)
