@@ -440,3 +440,14 @@ def test_bone_calibration_without_enough_samples_keeps_the_body(data):
     assert pipe.persons[PID].fitter.calibration.proportions == {k: 1.0 for k in
                                                                 pipe.persons[PID].fitter.calibration.proportions}
     assert pipe.counters["bone_calibrations"] == 0 and pipe.body_for(PID) is first
+
+
+def test_set_subject_keeps_calibrated_proportions(data):
+    body, rec, cam, frames = data
+    pipe = _pipe(cam)
+    pipe.process(frames[0], cam.intrinsics)
+    pp = pipe.persons[PID]
+    pp.body = build_body(1.70, 70.0, PID, {"thigh": 1.05})   # as _adopt_proportions leaves it
+    b = pipe.set_subject(PID, 1.80)
+    assert b.params.height_m == 1.80 and b.params.proportion["thigh"] == 1.05
+    assert pipe.persons[PID].body is b and not pipe.persons[PID].proportions_adopted

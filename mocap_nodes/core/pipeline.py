@@ -378,13 +378,16 @@ class MocapPipeline:
 
     def set_subject(self, person_id: str, height_m: float, mass_kg: Optional[float] = None) -> BodyModel:
         """Give one person its own body model (stature [m], mass [kg], default the config's
-        mass), e.g. from the scene stage's scale estimate. The person's fit and physics
-        restart (state belongs to the old body). Raises ParameterError on bad values."""
+        mass), e.g. from the scene stage's scale estimate; calibrated proportions the person's
+        body has are kept (the new fit calibrates them again, relative to these). The person's
+        fit and physics restart (state belongs to the old body). Raises ParameterError on bad
+        values."""
         h = float(height_m)
         m = float(self.config.mass_kg if mass_kg is None else mass_kg)
         if not (math.isfinite(h) and h > 0 and math.isfinite(m) and m > 0):
             raise ParameterError(f"set_subject: expected height and mass > 0, got {height_m!r}, {mass_kg!r}")
-        body = build_body(h, m, person_id)
+        old = self.persons.get(person_id)
+        body = build_body(h, m, person_id, old.body.params.proportions if old is not None else None)
         self._bodies[person_id] = body
         if person_id in self.persons:
             self.persons[person_id] = PersonPipeline(person_id, body, self.config)
