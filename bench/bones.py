@@ -1,7 +1,7 @@
 """Study ``bones`` (issue 4): Stage I's per-bone length calibration against de Leva's fixed
 proportions.
 
-``python -m bench.run bones`` (``make bench-bones``, about 3 min; not in ``all``). Records:
+``python -m bench.run bones`` (``make bench-bones``, about 1 min; not in ``all``). Records:
 ``stand_sway``, ``squat`` and ``walk`` (``bench.sim``, seed 0) for the two de Leva subjects
 (``small``, ``large``: the body model's own proportions) and the two subjects of
 ``bench.sim.engine.PROPORTION_SUBJECTS`` (``longlegs``, ``shortlegs``: legs +-7 %, trunk, arms
@@ -11,7 +11,7 @@ and widths the other way). Each record is seen by the frontal camera through the
 
   ``de_leva``: ``FitParams()`` (the default: de Leva proportions scaled to the height);
   ``calibrated``: ``FitParams(calibrate_bone_lengths=True)`` (the body is rebuilt with the
-  proportions measured over the first ``calibration_frames``).
+  proportions measured over the first ``bone_calibration_frames``).
 
 Per record and variant, for Stage I's output (``one_euro``) and Stage III (``physics``):
 ``mpjpe_mm``, ``mpjpe_pa_mm``, ``root_err_mm``, ``foot_slide_mm``, ``pnp_pct``, ``mpe_mm``,

@@ -9,7 +9,7 @@ scene_contact_node:
     T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major; [0.0] = from height/pitch/roll
     world_frame: "mocap_world"  # frame_id of the outputs (z up, floor z = 0)
     camera_pose_source: "parameters"  # camera pose in the world: parameters (T_world_cam, else camera height / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
-    camera_still_tolerance_m: 0.01  # camera_pose_source tf: a camera move beyond this between frames (translation [m], or rotation [rad] x 1 m) restarts the scene localisation windows, which assume one camera pose
+    camera_still_tolerance_m: 0.01  # camera_pose_source tf: a camera move beyond this (translation [m], or rotation [rad] x 1 m) from its pose at a localisation window's first frame restarts the window, which is solved with one camera pose
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic
     scene_cloud_topic: ""  # scene PointCloud2 topic (depth camera / map); empty = primitives only

@@ -466,8 +466,24 @@ def test_bone_calibration_is_off_by_default_and_set_body_checks_its_argument(bod
 
 
 @pytest.mark.parametrize("bad", [dict(bone_ratio_bounds=(1.05, 1.2)), dict(bone_ratio_bounds=(0.5, 1.1)),
+                                 dict(bone_ratio_bounds=(0.9,)), dict(bone_ratio_bounds=(0.9, 1.1, 1.2)),
+                                 dict(scale_bounds=[0.9]), dict(scale_bounds="ab"), dict(bone_ratio_bounds=None),
                                  dict(bone_calibration_frames=0), dict(bone_min_samples=0),
                                  dict(calibrate_bone_lengths="yes")])
 def test_bad_bone_calibration_params(bad):
     with pytest.raises(ParameterError):
         FitParams(**bad).validated()
+
+
+def test_bone_calibration_of_the_true_body_with_a_bent_spine(body, helper):
+    """Noise-free keypoints of the fitted body itself, spine and limbs bent (``_sequence``):
+    every rigid bone's factor is 1; the trunk, compared with the upright model, reads up to
+    a few per cent short (the documented bias of a person bending during the calibration)."""
+    f = KinematicFitter(body, FitParams(filter_enabled=False, calibrate_bone_lengths=True,
+                                        bone_calibration_frames=20))
+    for t, q in _sequence(body, helper, n=22):
+        f.fit(_keypoints(helper, q)[0], INTR, T_WC, t)
+    props = dict(f.calibration.proportions)
+    trunk = props.pop("trunk")
+    assert all(abs(v - 1.0) < 0.005 for v in props.values()), props
+    assert 0.96 < trunk < 1.0

@@ -295,9 +295,20 @@ def _fake_tf2_ros(monkeypatch, lookup):
             calls.append((target, source, time, timeout))
             return lookup(target, source, time, TransformException)
 
+    class _Stoppable:
+        stopped = False
+
+        def shutdown(self):
+            self.stopped = True
+
+        def join(self, timeout=None):
+            self.stopped = True
+
     class TransformListener:
-        def __init__(self, buffer, node):
-            self.buffer, self.node = buffer, node
+        def __init__(self, buffer, node, spin_thread=False):
+            self.buffer, self.node, self.spin_thread = buffer, node, spin_thread
+            if spin_thread:  # what tf2_ros's listener owns with spin_thread
+                self.executor, self.dedicated_listener_thread = _Stoppable(), _Stoppable()
 
     monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
         Buffer=Buffer, TransformListener=TransformListener, TransformException=TransformException))
@@ -333,7 +344,9 @@ def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, seque
     calls = _fake_tf2_ros(monkeypatch, lookup)
     h = Harness(ros_context, cam, scene_update_period_s=0.01, tf_timeout_s=0.25)
     try:
-        assert h.node._tf_buffer is not None and h.node._tf_listener.node is h.node
+        # the listener runs on the node's private TF node, spun by its own thread
+        assert h.node._tf_buffer is not None and h.node._tf_listener.node is h.node._tf_node
+        assert h.node._tf_listener.spin_thread and h.node._tf_node.get_name() == "scene_contact_node_tf_listener"
         assert h.spin_until(lambda: h.matched(h.cloud_pub), 10)
         h.cloud_pub.publish(_cloud_msg(-1.0, T0, "depth_optical"))
         assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10)
@@ -347,8 +360,12 @@ def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, seque
         assert h.spin_until(lambda: h.node.counters["scene_tf_unavailable"] >= 1, 10)
         assert h.node.scene is scene and h.node.counters["scene_updates"] == 1 and h.node.counters["errors"] == 0
         assert "depth_optical" in h.node.last_error
+        listener = h.node._tf_listener
     finally:
         h.close()
+    # destroying the node stops the listener's executor and thread and its private node
+    assert listener.executor.stopped and listener.dedicated_listener_thread.stopped
+    assert h.node._tf_node is None and h.node._tf_listener is None
     calls.clear()
     T = np.eye(4)
     T[2, 3] = 2.0
@@ -376,37 +393,54 @@ def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, seque
 def test_node_camera_pose_from_tf_restarts_the_windows_when_the_camera_moves(ros_context, sequence, monkeypatch):
     """camera_pose_source tf: every frame's camera pose is world_frame <- the keypoints'
     frame_id from TF at its stamp (stand-in tf2_ros); a frame without one is skipped and
-    counted; a camera move restarts the localisation windows (counted camera_moved) and the
-    outputs follow the new camera pose. Without tf2_ros the mode is a start-up error."""
+    counted. A camera moving steadily (8 mm per frame, under the 1 cm tolerance per frame)
+    keeps restarting the localisation windows (each is solved with one camera pose), while
+    the person's scale and correction are kept; the person seen by the moving camera stays
+    where it stands in the world.
+    Without tf2_ros the mode is a start-up error."""
     from mocap_nodes.ros_io.physics import camera_transform_msg
     rec, cam, frames, stamps = sequence
     monkeypatch.setitem(sys.modules, "tf2_ros", None)
     with pytest.raises(ParameterError, match="tf2_ros"):
         Harness(ros_context, cam, camera_pose_source="tf")
-    shift = np.array([0.0, 0.5, 0.0])
-    moved = np.array(cam.T_world_cam, float)
-    moved[:3, 3] += shift            # the robot's camera moved 0.5 m along world y at frame 12
+    step = np.array([0.0, 0.008, 0.0])   # the robot's camera moves along world y from frame 12 on
+
+    def pose(k):
+        T = np.array(cam.T_world_cam, float)
+        T[:3, 3] += step * max(0, k - 11)
+        return T
 
     def lookup(target, source, time, exc):
         k = int(round((time.nanoseconds - T0) / 33_333_333))
         if k == 8:
             raise exc("extrapolation into the future")
-        return camera_transform_msg(time.nanoseconds, target, source, cam.T_world_cam if k < 12 else moved)
+        return camera_transform_msg(time.nanoseconds, target, source, pose(k))
     calls = _fake_tf2_ros(monkeypatch, lookup)
+    from bench.monocular import Camera
+    from mocap_nodes.core.camera import invert_transform
+    # what the moving camera sees of the person standing where it stands
+    frames = [MonocularErrorModel.zero().apply(rec, Camera("moving", cam.intrinsics, invert_transform(pose(k))),
+                                              seed=0).keypoint_frames(stamps, person_id=PID)[k]
+              for k in range(len(stamps))]
     h = Harness(ros_context, cam, camera_pose_source="tf", tf_timeout_s=0.02, scene_cloud_topic="",
                 scene_primitives_json=json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, 0.0]}]))
     try:
         h.node.intrinsics = cam.intrinsics
-        for fr in frames:
+        for fr in frames[:12]:
+            h.node._process(fr)
+        p = h.node._persons[PID]
+        localized, scale = h.node.counters["localized_windows"], p.tracker.scale
+        assert localized >= 1 and h.node.counters["camera_moved"] == 0
+        for fr in frames[12:]:
             h.node._process(fr)
         assert [(c[0], c[1], c[2].nanoseconds) for c in calls] == [("mocap_world", fr.frame_id, fr.stamp_ns)
                                                                   for fr in frames]
         assert h.node.counters["camera_tf_unavailable"] == 1 and h.node.counters["processed"] == len(frames) - 1
-        assert h.node.counters["camera_moved"] == 1
-        last = h.node._persons[PID].last
-        # the same images seen from a camera 0.5 m to the side: the person is 0.5 m further along y
-        assert np.linalg.norm(last.q[:2] - (rec["q"][-1, :2] + shift[:2])) < 0.1
-        assert h.node.counters["localized_windows"] >= 2   # localised before and after the move
+        assert h.node.counters["camera_moved"] >= 4                 # every ~2 frames while it moves
+        assert h.node.counters["localized_windows"] == localized    # no window spans a move
+        assert p.tracker.scale == scale                             # the person's scale is kept
+        # the person stays where it stands in the world while the camera moved 9.6 cm
+        assert np.linalg.norm(p.last.q[:2] - rec["q"][-1, :2]) < 0.03
         assert h.node.counters["errors"] == 0
     finally:
         h.close()

@@ -263,10 +263,10 @@ class FitParams:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ParameterError(f"{name}: expected an integer >= {lo}, got {v!r}")
-        lo_s, hi_s = (float(x) for x in self.scale_bounds)
+        lo_s, hi_s = _pair("scale_bounds", self.scale_bounds)
         if not (0.0 < lo_s < hi_s and math.isfinite(hi_s)):
             raise ParameterError(f"scale_bounds: expected 0 < low < high, got {self.scale_bounds}")
-        lo_b, hi_b = (float(x) for x in self.bone_ratio_bounds)
+        lo_b, hi_b = _pair("bone_ratio_bounds", self.bone_ratio_bounds)
         if not (PROPORTION_BOUNDS[0] <= lo_b <= 1.0 <= hi_b <= PROPORTION_BOUNDS[1]):
             raise ParameterError(f"bone_ratio_bounds: expected low <= 1 <= high within {PROPORTION_BOUNDS}, "
                                  f"got {self.bone_ratio_bounds}")
@@ -277,6 +277,15 @@ class FitParams:
             if not (math.isfinite(s) and s > 0.0):
                 raise ParameterError(f"input_scale: expected None or > 0, got {self.input_scale}")
         return self
+
+
+def _pair(name: str, value) -> tuple[float, float]:
+    """``value`` as two finite-or-not floats (low, high); ParameterError otherwise."""
+    try:
+        lo, hi = (float(x) for x in value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name}: expected two numbers (low, high), got {value!r}") from exc
+    return lo, hi
 
 
 @dataclass
@@ -695,7 +704,12 @@ class KinematicFitter:
         from the 3D input and not from the fit, which can tilt a too-long model bone out of
         the image plane to match the 2D length (measured on ``make bench-bones``: the fit's
         direction recovers less of a subject's proportions). Bones far out of the image
-        plane are skipped (their foreshortening amplifies direction errors)."""
+        plane are skipped (their foreshortening amplifies direction errors). The model length
+        is the neutral pose's: exact for the rigid bones; the trunk (hip to shoulder
+        midpoint) of a person who bends during the calibration reads shorter (noise-free,
+        lumbar and thoracic flexion 0.05-0.35 rad: factor 0.974). Its length in the fitted
+        pose instead was measured worse (``make bench-bones``, legs +-7 %: MPJPE 35.6 against
+        34.3 mm): the fit bends a too-long model trunk to match."""
         Pc = P_w @ fr.R_cw.T + fr.t_cw
         ok = fr.mask & (fr.c >= self._BONE_MIN_CONF)
         for seg, pairs in PROPORTION_BONES.items():

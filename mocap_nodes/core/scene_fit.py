@@ -865,6 +865,17 @@ class SceneContactTracker:
         self._pin = np.zeros(3)                  # current pin offset of the root [m]
         self._stamp_prev: Optional[float] = None
 
+    def restart_window(self) -> None:
+        """Drop the frames collected for the next localisation window (e.g. the camera moved:
+        a window is solved with one camera pose). The person's scale, root correction and
+        contact anchors (all in the world frame) are kept."""
+        self._buf = []
+
+    @property
+    def window_frames(self) -> int:
+        """Frames collected for the next localisation window."""
+        return len(self._buf)
+
     @property
     def scale(self) -> float:
         return float(np.median(self._scales)) if self._scales else 1.0

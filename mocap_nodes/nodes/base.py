@@ -71,6 +71,8 @@ class MocapNode(Node):
         self._cv = threading.Condition()
         self._stop = False
         self._worker: Optional[threading.Thread] = None
+        self._tf_node = None  # private node of the TF listener (make_tf_buffer)
+        self._tf_listener = None
 
     def _coerce_override(self, name: str, default) -> None:
         """An integer given for a float parameter (``-p height:=2``, ``height: 2`` in a YAML)
@@ -94,14 +96,22 @@ class MocapNode(Node):
                 raise ParameterError(f"parameter {name}: expected a finite number > 0, got {v!r}")
 
     def make_tf_buffer(self):
-        """A tf2_ros Buffer with a TransformListener on this node, or None where tf2_ros does
-        not import (it is not a pip wheel: full ROS 2 installs only)."""
+        """A tf2_ros Buffer, or None where tf2_ros does not import (it is not a pip wheel: full
+        ROS 2 installs only). Its TransformListener runs on a private node
+        ``<name>_tf_listener`` spun by the listener's own thread (``spin_thread``), so /tf
+        keeps arriving while a callback of this node waits in a lookup (on this node a
+        single-threaded executor could not deliver it during the wait; and ``spin_thread``
+        on this node itself would move it to the listener's executor)."""
         try:
             import tf2_ros
         except ImportError:
             return None
+        if self._tf_node is None:
+            self._tf_node = rclpy.create_node(f"{self.get_name()}_tf_listener", context=self.context,
+                                              namespace=self.get_namespace(),
+                                              start_parameter_services=False)
         buf = tf2_ros.Buffer()
-        self._tf_listener = tf2_ros.TransformListener(buf, self)
+        self._tf_listener = tf2_ros.TransformListener(buf, self._tf_node, spin_thread=True)
         return buf
 
     @staticmethod
@@ -311,7 +321,21 @@ class MocapNode(Node):
             self._cv.notify_all()
         if self._worker is not None:
             self._worker.join(timeout=5.0)
+        self._stop_tf_listener()
         return super().destroy_node()
+
+    def _stop_tf_listener(self) -> None:
+        """Stop the TF listener's thread and destroy its private node (:meth:`make_tf_buffer`)."""
+        listener, self._tf_listener = self._tf_listener, None
+        executor = getattr(listener, "executor", None)
+        if executor is not None:
+            executor.shutdown()
+            thread = getattr(listener, "dedicated_listener_thread", None)
+            if thread is not None:
+                thread.join(timeout=5.0)
+        if self._tf_node is not None:
+            self._tf_node.destroy_node()
+            self._tf_node = None
 
     # -- diagnostics ---------------------------------------------------------------------------
     def start_diagnostics(self, period_s: float) -> None:

@@ -39,7 +39,8 @@ Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the i
 (PointCloud2 of the scene contact points with forces), ``com`` and ``cop``
 (PointStamped, world), ``base_of_support`` (PolygonStamped), ``root_residual``
 (WrenchStamped, the root's virtual force in ``body_<id>``), ``urdf`` (std_msgs/String,
-transient local, once per person); ``/mocap/markers`` (MarkerArray, only when subscribed);
+transient local, once per person and again whenever its body is rebuilt: scene scale,
+``fit.calibrate_bone_lengths``); ``/mocap/markers`` (MarkerArray, only when subscribed);
 ``/diagnostics``. A frame's messages are built only for the topics that have subscribers
 (a message published to none would be lost anyway; ``root_pose`` always when TF is on).
 Frames: ``world_frame`` (z up, floor z = 0) with the camera at ``T_world_cam``. With ``publish_tf`` and an importable ``tf2_ros`` (full ROS 2 installs) the

@@ -26,10 +26,11 @@ Camera pose: ``camera_pose_source`` = ``parameters`` (default: ``T_world_cam``, 
 height / pitch / roll) or ``tf`` (a moving camera, with the physics node's ``ground_mode``
 tf): per frame ``world_frame <- <keypoints frame_id>`` from TF at the frame's stamp (needs
 tf2_ros: a start-up error without it; a frame without a transform is skipped, counted
-``camera_tf_unavailable``). The localisation windows assume one camera pose: when the camera
-moved more than ``camera_still_tolerance_m`` since the previous frame they restart (counted
-``camera_moved``), so scene contacts resume ``window`` frames after the camera stops; the
-kinematic fits keep their world state across moves.
+``camera_tf_unavailable``). A localisation window is solved with one camera pose: when the
+camera has moved more than ``camera_still_tolerance_m`` from where it was at the window's
+first frame, the window restarts (counted ``camera_moved``; the person's scale, root
+correction and contact anchors are world-frame and kept), so new localisations need the
+camera still for ``window`` frames; the kinematic fits keep their world state across moves.
 
 Publishes (stamp = the image stamp, frame = ``world_frame``; formats in
 :mod:`mocap_nodes.ros_io.scene`): ``/mocap/scene_contacts`` (scene contact map, all persons;
@@ -90,9 +91,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "camera_pose_source": ("parameters", "camera pose in the world: parameters (T_world_cam, else camera height / "
                                          "pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's "
                                          "stamp: a moving camera; needs tf2_ros)"),
-    "camera_still_tolerance_m": (0.01, "camera_pose_source tf: a camera move beyond this between frames (translation "
-                                       "[m], or rotation [rad] x 1 m) restarts the scene localisation windows, "
-                                       "which assume one camera pose"),
+    "camera_still_tolerance_m": (0.01, "camera_pose_source tf: a camera move beyond this (translation [m], or "
+                                       "rotation [rad] x 1 m) from its pose at a localisation window's first frame "
+                                       "restarts the window, which is solved with one camera pose"),
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
     "scene_cloud_topic": ("", "scene PointCloud2 topic (depth camera / map); empty = primitives only"),
@@ -163,6 +164,15 @@ class _Person:
         self.last_seen = time.monotonic()
         self.last_stamp_ns: Optional[int] = None
         self.last = None  # last SceneFrameResult
+        self.window_camera: Optional[np.ndarray] = None  # camera pose at the current window's first frame
+
+
+def _camera_motion(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """How far a camera moved between poses ``T_a`` and ``T_b`` (4, 4): the larger of the
+    translation [m] and the rotation angle [rad] (x 1 m)."""
+    dR = T_a[:3, :3].T @ T_b[:3, :3]
+    angle = float(np.arccos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
+    return max(float(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3])), angle)
 
 
 class SceneContactNode(MocapNode):
@@ -175,7 +185,6 @@ class SceneContactNode(MocapNode):
                                                  "bad_person", "camera_tf_unavailable", "camera_moved"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
         self._camera_tf = None  # camera_pose_source tf: the tf2 buffer of the camera pose
-        self._T_last_cam: Optional[np.ndarray] = None  # the previous frame's camera pose
         self._persons: dict[str, _Person] = {}
         self._slot = None
         self._cloud_slot = None  # (points (N, 3) in the cloud frame, header.frame_id, header.stamp)
@@ -355,12 +364,6 @@ class SceneContactNode(MocapNode):
         T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, ns_to_stamp(frame.stamp_ns))
         if T_wc is None:
             return  # counted camera_tf_unavailable
-        if self._camera_moved(T_wc):
-            # the localisation windows assume one camera pose: start them anew (the persons'
-            # kinematic fits keep their world state)
-            self.count("camera_moved")
-            for p in self._persons.values():
-                p.tracker.reset()
         now = time.monotonic()
         maps = []
         world = str(self.p("world_frame"))
@@ -374,6 +377,16 @@ class SceneContactNode(MocapNode):
                 p.tracker.reset()
             p.last_stamp_ns = frame.stamp_ns
             stamp_s = frame.stamp_ns * 1e-9
+            if self._camera_tf is not None:
+                # a localisation window is solved with one camera pose: it restarts when the
+                # camera moved away from where it was at the window's first frame (the person's
+                # scale, correction and anchors are world-frame and stay; so does the fit's state)
+                if p.tracker.window_frames == 0:
+                    p.window_camera = T_wc
+                elif _camera_motion(p.window_camera, T_wc) > float(self.p("camera_still_tolerance_m")):
+                    self.count("camera_moved")
+                    p.tracker.restart_window()
+                    p.window_camera = T_wc
             fit = p.fitter.fit(kp, intr, T_wc, stamp_s, camera_moves=self._camera_tf is not None)
             if not (fit.valid and np.all(np.isfinite(fit.q))):
                 self.count("fit_invalid")
@@ -402,16 +415,6 @@ class SceneContactNode(MocapNode):
             self._drop(pid)
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
-
-    def _camera_moved(self, T_wc: np.ndarray) -> bool:
-        """True if the camera moved more than ``camera_still_tolerance_m`` since the previous
-        frame (translation [m], or the rotation angle [rad] x 1 m); always False with a fixed pose."""
-        prev, self._T_last_cam = self._T_last_cam, T_wc
-        if prev is None or self._camera_tf is None:
-            return False
-        dR = prev[:3, :3].T @ T_wc[:3, :3]
-        angle = float(np.arccos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
-        return max(float(np.linalg.norm(T_wc[:3, 3] - prev[:3, 3])), angle) > float(self.p("camera_still_tolerance_m"))
 
     def _drop(self, pid: str) -> None:
         p = self._persons.pop(pid)

@@ -211,7 +211,7 @@ class PersonMessageEncoder:
 
     ``messages(state, world_frame, markers, wanted=None)`` -> ``[(suffix, msg), ...]`` with
     suffixes relative to ``<bodies_prefix>/<id>/`` except :data:`MARKERS_TOPIC` (absolute);
-    ``urdf`` is not included (published once per person); ``wanted``: the suffixes to build
+    ``urdf`` is not included (published once per person and per rebuilt body); ``wanted``: the suffixes to build
     (None = all; the node passes the topics that have subscribers). Rules: physics joint
     states only with a finite physics state (effort/velocity dropped when not finite);
     kinematic joint states only for valid fits; wrenches, contacts and root residual only
