@@ -300,7 +300,7 @@ def test_node_geometric_camera_pose_from_tf(ros_context, tmp_path, monkeypatch):
             return camera_transform_msg(time.nanoseconds, target, source, T)
 
     monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
-        Buffer=Buffer, TransformListener=lambda buffer, node, **kw: None, TransformException=TransformException))
+        Buffer=Buffer, TransformListener=lambda buffer, node: None, TransformException=TransformException))
     node = ContactNode(context=ros_context, parameter_overrides=tf + [Parameter("world_frame", value="odom")])
     try:
         from mocap_nodes.core.types import CameraIntrinsics

@@ -510,7 +510,7 @@ def test_camera_pose_from_tf_for_a_moving_camera(ros_context, monkeypatch):
             return camera_transform_msg(time.nanoseconds, target, source, T_world_cam)
 
     monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
-        Buffer=Buffer, TransformListener=lambda buffer, node, **kw: None, TransformException=TransformException))
+        Buffer=Buffer, TransformListener=lambda buffer, node: None, TransformException=TransformException))
     node = MassCueNode(context=ros_context, parameter_overrides=[tf_param, Parameter("person_id", value="abcde"),
                                                                  Parameter("tf_timeout_s", value=0.01)])
     try:

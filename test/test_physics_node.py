@@ -496,8 +496,8 @@ def test_ground_mode_tf_looks_up_the_camera_pose_per_frame(ros_context, scene, m
             return camera_transform_msg(time.nanoseconds, target, source, cam.T_world_cam)
 
     class TransformListener:
-        def __init__(self, buffer, node, spin_thread=False):
-            self.buffer, self.node, self.spin_thread = buffer, node, spin_thread
+        def __init__(self, buffer, node):
+            self.buffer, self.node = buffer, node
 
     class Broadcaster:
         def __init__(self, node):

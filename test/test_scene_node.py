@@ -295,20 +295,9 @@ def _fake_tf2_ros(monkeypatch, lookup):
             calls.append((target, source, time, timeout))
             return lookup(target, source, time, TransformException)
 
-    class _Stoppable:
-        stopped = False
-
-        def shutdown(self):
-            self.stopped = True
-
-        def join(self, timeout=None):
-            self.stopped = True
-
     class TransformListener:
-        def __init__(self, buffer, node, spin_thread=False):
-            self.buffer, self.node, self.spin_thread = buffer, node, spin_thread
-            if spin_thread:  # what tf2_ros's listener owns with spin_thread
-                self.executor, self.dedicated_listener_thread = _Stoppable(), _Stoppable()
+        def __init__(self, buffer, node):
+            self.buffer, self.node = buffer, node
 
     monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
         Buffer=Buffer, TransformListener=TransformListener, TransformException=TransformException))
@@ -344,9 +333,10 @@ def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, seque
     calls = _fake_tf2_ros(monkeypatch, lookup)
     h = Harness(ros_context, cam, scene_update_period_s=0.01, tf_timeout_s=0.25)
     try:
-        # the listener runs on the node's private TF node, spun by its own thread
+        # the listener runs on the node's private TF node, spun by its own executor thread
         assert h.node._tf_buffer is not None and h.node._tf_listener.node is h.node._tf_node
-        assert h.node._tf_listener.spin_thread and h.node._tf_node.get_name() == "scene_contact_node_tf_listener"
+        assert h.node._tf_node.get_name() == "scene_contact_node_tf_listener" and h.node._tf_thread.is_alive()
+        assert h.node._tf_node.context is h.node.context
         assert h.spin_until(lambda: h.matched(h.cloud_pub), 10)
         h.cloud_pub.publish(_cloud_msg(-1.0, T0, "depth_optical"))
         assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10)
@@ -360,12 +350,11 @@ def test_node_scene_cloud_pose_from_tf2_parameter_or_identity(ros_context, seque
         assert h.spin_until(lambda: h.node.counters["scene_tf_unavailable"] >= 1, 10)
         assert h.node.scene is scene and h.node.counters["scene_updates"] == 1 and h.node.counters["errors"] == 0
         assert "depth_optical" in h.node.last_error
-        listener = h.node._tf_listener
+        thread = h.node._tf_thread
     finally:
         h.close()
-    # destroying the node stops the listener's executor and thread and its private node
-    assert listener.executor.stopped and listener.dedicated_listener_thread.stopped
-    assert h.node._tf_node is None and h.node._tf_listener is None
+    # destroying the node stops the listener's executor thread and destroys its private node
+    assert not thread.is_alive() and h.node._tf_node is None and h.node._tf_listener is None
     calls.clear()
     T = np.eye(4)
     T[2, 3] = 2.0

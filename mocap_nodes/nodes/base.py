@@ -71,7 +71,9 @@ class MocapNode(Node):
         self._cv = threading.Condition()
         self._stop = False
         self._worker: Optional[threading.Thread] = None
-        self._tf_node = None  # private node of the TF listener (make_tf_buffer)
+        self._tf_node = None  # private node of the TF listener (make_tf_buffer), its executor and thread
+        self._tf_executor = None
+        self._tf_thread: Optional[threading.Thread] = None
         self._tf_listener = None
 
     def _coerce_override(self, name: str, default) -> None:
@@ -98,21 +100,33 @@ class MocapNode(Node):
     def make_tf_buffer(self):
         """A tf2_ros Buffer, or None where tf2_ros does not import (it is not a pip wheel: full
         ROS 2 installs only). Its TransformListener runs on a private node
-        ``<name>_tf_listener`` spun by the listener's own thread (``spin_thread``), so /tf
-        keeps arriving while a callback of this node waits in a lookup (on this node a
-        single-threaded executor could not deliver it during the wait; and ``spin_thread``
-        on this node itself would move it to the listener's executor)."""
+        ``<name>_tf_listener`` spun by its own executor thread (this node's context), so /tf
+        keeps arriving while a callback of this node waits in a lookup: with the listener on
+        this node, a single-threaded executor could not deliver /tf during the wait.
+        (tf2_ros's own ``spin_thread`` would take the default context, which the in-process
+        bring-up does not use.)"""
         try:
             import tf2_ros
         except ImportError:
             return None
+        from rclpy.executors import SingleThreadedExecutor
         if self._tf_node is None:
             self._tf_node = rclpy.create_node(f"{self.get_name()}_tf_listener", context=self.context,
                                               namespace=self.get_namespace(),
                                               start_parameter_services=False)
+            self._tf_executor = SingleThreadedExecutor(context=self.context)
+            self._tf_executor.add_node(self._tf_node)
+            self._tf_thread = threading.Thread(target=self._spin_tf, name=f"{self.get_name()}_tf", daemon=True)
+            self._tf_thread.start()
         buf = tf2_ros.Buffer()
-        self._tf_listener = tf2_ros.TransformListener(buf, self._tf_node, spin_thread=True)
+        self._tf_listener = tf2_ros.TransformListener(buf, self._tf_node)
         return buf
+
+    def _spin_tf(self) -> None:
+        try:
+            self._tf_executor.spin()
+        except Exception:  # noqa: BLE001 - shutdown races (context shut down first) end the thread quietly
+            pass
 
     @staticmethod
     def lookup_pose(buffer, target_frame: str, source_frame: str, stamp, timeout_s: float):
@@ -325,14 +339,12 @@ class MocapNode(Node):
         return super().destroy_node()
 
     def _stop_tf_listener(self) -> None:
-        """Stop the TF listener's thread and destroy its private node (:meth:`make_tf_buffer`)."""
-        listener, self._tf_listener = self._tf_listener, None
-        executor = getattr(listener, "executor", None)
-        if executor is not None:
-            executor.shutdown()
-            thread = getattr(listener, "dedicated_listener_thread", None)
-            if thread is not None:
-                thread.join(timeout=5.0)
+        """Stop the TF listener's executor thread and destroy its private node (:meth:`make_tf_buffer`)."""
+        self._tf_listener = None
+        if self._tf_executor is not None:
+            self._tf_executor.shutdown(timeout_sec=1.0)
+            self._tf_thread.join(timeout=5.0)
+            self._tf_executor, self._tf_thread = None, None
         if self._tf_node is not None:
             self._tf_node.destroy_node()
             self._tf_node = None
