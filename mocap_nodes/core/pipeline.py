@@ -268,7 +268,9 @@ class PersonPipeline:
     def _adopt_proportions(self, counters: dict) -> None:
         """Rebuild the body with the fitter's calibrated proportions (``FitParams.
         calibrate_bone_lengths``, once its calibration is done): same stature and mass; the
-        fit goes on with its state, physics restarts from the next kinematic fit."""
+        fit goes on with its state, physics restarts from the next kinematic fit. Once per
+        person: a later fitter reset (stamp going backwards) calibrates again, for the
+        diagnostics only; the adopted body stays ("then fixed")."""
         self.proportions_adopted = True
         if all(f == 1.0 for f in self.fitter.calibration.proportions.values()):
             return  # nothing measured (too few samples): keep the body, no physics restart
