@@ -1,7 +1,7 @@
 """Study ``bones`` (issue 4): Stage I's per-bone length calibration against de Leva's fixed
 proportions.
 
-``python -m bench.run bones`` (``make bench-bones``, about 1 min; not in ``all``). Records:
+``python -m bench.run bones`` (``make bench-bones``, about 1.5 min; not in ``all``). Records:
 ``stand_sway``, ``squat`` and ``walk`` (``bench.sim``, seed 0) for the two de Leva subjects
 (``small``, ``large``: the body model's own proportions) and the two subjects of
 ``bench.sim.engine.PROPORTION_SUBJECTS`` (``longlegs``, ``shortlegs``: legs +-7 %, trunk, arms
@@ -11,7 +11,9 @@ and widths the other way). Each record is seen by the frontal camera through the
 
   ``de_leva``: ``FitParams()`` (the default: de Leva proportions scaled to the height);
   ``calibrated``: ``FitParams(calibrate_bone_lengths=True)`` (the body is rebuilt with the
-  proportions measured over the first ``bone_calibration_frames``).
+  proportions measured over the first ``bone_calibration_frames``);
+  ``calibrated_no_hips``: the same for :data:`NO_HIP_SEGMENTS` only (``bone_segments``: what a
+  user whose keypoint model places the hips away from the joint centres would calibrate).
 
 Per record and variant, for Stage I's output (``one_euro``) and Stage III (``physics``):
 ``mpjpe_mm``, ``mpjpe_pa_mm``, ``root_err_mm``, ``foot_slide_mm``, ``pnp_pct``, ``mpe_mm``,
@@ -39,7 +41,10 @@ from .scenarios import SIM_CACHE_DIR
 
 SCENARIOS = ("stand_sway", "squat", "walk")
 DE_LEVA_SUBJECTS = ("small", "large")
-VARIANTS = {"de_leva": FitParams(calibrate_bone_lengths=False), "calibrated": FitParams(calibrate_bone_lengths=True)}
+#: segments a keypoint model's hip landmarks do not enter (the ``calibrated_no_hips`` variant)
+NO_HIP_SEGMENTS = ("upper_arm", "forearm", "shank", "shoulder_width")
+VARIANTS = {"de_leva": FitParams(calibrate_bone_lengths=False), "calibrated": FitParams(calibrate_bone_lengths=True),
+            "calibrated_no_hips": FitParams(calibrate_bone_lengths=True, bone_segments=NO_HIP_SEGMENTS)}
 POSE_KEYS = ("mpjpe_mm", "mpjpe_pa_mm", "root_err_mm", "foot_slide_mm", "pnp_pct", "mpe_mm", "e2d_side_px")
 FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_pct")
 

@@ -59,6 +59,7 @@ physics_node:
     fit.bone_ratio_bounds: [0.85, 1.18]  # bone_ratio_bounds: accepted range of a calibrated proportion factor (clipped) (more: FitParams docstring)
     fit.bone_min_samples: 8  # bone_min_samples: fewer usable samples of a segment leave its factor at 1 (more: FitParams docstring)
     fit.bone_calibration_frames: 60  # bone_calibration_frames: number of valid frames the proportions are estimated over (more: FitParams docstring)
+    fit.bone_segments: ["trunk", "upper_arm", "forearm", "thigh", "shank", "shoulder_width", "hip_width"]  # bone_segments: the segments calibrated (default all of :data:`~mocap_nodes.core.body_model.PROPORTION_SEGMENTS`); the others keep factor 1, e.g. leave out thigh, hip_width and trunk where the keypoint model's hip landmarks sit away from the hip joint centres (more: FitParams docstring)
     fit.filter_enabled: true  # filter_enabled: One Euro filter on the fitted configuration (False = the raw fit) (more: FitParams docstring)
     fit.one_euro_min_cutoff_hz: 2.0  # one_euro_min_cutoff_hz [Hz], one_euro_beta [s/m or s/rad], one_euro_d_cutoff_hz [Hz]: the filter's minimum cut-off, speed coefficient and cut-off of its derivative (more: FitParams docstring)
     fit.one_euro_beta: 0.5  # one_euro_min_cutoff_hz [Hz], one_euro_beta [s/m or s/rad], one_euro_d_cutoff_hz [Hz]: the filter's minimum cut-off, speed coefficient and cut-off of its derivative (more: FitParams docstring)

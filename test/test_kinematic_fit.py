@@ -468,6 +468,7 @@ def test_bone_calibration_is_off_by_default_and_set_body_checks_its_argument(bod
 @pytest.mark.parametrize("bad", [dict(bone_ratio_bounds=(1.05, 1.2)), dict(bone_ratio_bounds=(0.5, 1.1)),
                                  dict(bone_ratio_bounds=(0.9,)), dict(bone_ratio_bounds=(0.9, 1.1, 1.2)),
                                  dict(scale_bounds=[0.9]), dict(scale_bounds="ab"), dict(bone_ratio_bounds=None),
+                                 dict(bone_segments=("femur",)), dict(bone_segments="thigh"),
                                  dict(bone_calibration_frames=0), dict(bone_min_samples=0),
                                  dict(calibrate_bone_lengths="yes")])
 def test_bad_bone_calibration_params(bad):
@@ -487,3 +488,16 @@ def test_bone_calibration_of_the_true_body_with_a_bent_spine(body, helper):
     trunk = props.pop("trunk")
     assert all(abs(v - 1.0) < 0.005 for v in props.values()), props
     assert 0.96 < trunk < 1.0
+
+
+def test_bone_calibration_of_chosen_segments_only(body):
+    """bone_segments: only those are measured; the others keep factor 1 (e.g. the segments a
+    keypoint model's hip landmarks would bias)."""
+    _, frames = _altered_keypoints()
+    f = KinematicFitter(body, FitParams(filter_enabled=False, calibrate_bone_lengths=True, bone_calibration_frames=20,
+                                        bone_segments=("upper_arm", "forearm", "shank")))
+    for t, kp in frames[:21]:
+        f.fit(kp, INTR, T_WC, t)
+    props, n = f.calibration.proportions, f.calibration.bone_samples
+    assert props["thigh"] == props["trunk"] == props["hip_width"] == 1.0 and n["thigh"] == 0
+    assert props["shank"] > 1.03 and props["upper_arm"] < 0.97 and n["shank"] >= 8

@@ -95,7 +95,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv
 from transforms3d.quaternions import mat2quat
 
-from .body_model import PROPORTION_BOUNDS, BodyModel
+from .body_model import PROPORTION_BOUNDS, PROPORTION_SEGMENTS, BodyModel
 from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
                      StampError)
@@ -196,6 +196,10 @@ class FitParams:
       bone_ratio_bounds: accepted range of a calibrated proportion factor (clipped).
       bone_calibration_frames: number of valid frames the proportions are estimated over.
       bone_min_samples: fewer usable samples of a segment leave its factor at 1.
+      bone_segments: the segments calibrated (default all of
+        :data:`~mocap_nodes.core.body_model.PROPORTION_SEGMENTS`); the others keep factor 1,
+        e.g. leave out thigh, hip_width and trunk where the keypoint model's hip landmarks
+        sit away from the hip joint centres.
     Output filter (One Euro, Casiez 2012):
       filter_enabled: One Euro filter on the fitted configuration (False = the raw fit).
       one_euro_min_cutoff_hz [Hz], one_euro_beta [s/m or s/rad], one_euro_d_cutoff_hz [Hz]:
@@ -230,6 +234,7 @@ class FitParams:
     bone_ratio_bounds: tuple = (0.85, 1.18)
     bone_min_samples: int = 8
     bone_calibration_frames: int = 60
+    bone_segments: tuple = PROPORTION_SEGMENTS
     filter_enabled: bool = True
     one_euro_min_cutoff_hz: float = 2.0
     one_euro_beta: float = 0.5
@@ -270,6 +275,10 @@ class FitParams:
         if not (PROPORTION_BOUNDS[0] <= lo_b <= 1.0 <= hi_b <= PROPORTION_BOUNDS[1]):
             raise ParameterError(f"bone_ratio_bounds: expected low <= 1 <= high within {PROPORTION_BOUNDS}, "
                                  f"got {self.bone_ratio_bounds}")
+        segs = self.bone_segments
+        if (isinstance(segs, str) or not all(isinstance(x, str) for x in segs)
+                or not set(segs) <= set(PROPORTION_SEGMENTS)):
+            raise ParameterError(f"bone_segments: expected names among {PROPORTION_SEGMENTS}, got {segs!r}")
         if not isinstance(self.calibrate_bone_lengths, (bool, np.bool_)):
             raise ParameterError(f"calibrate_bone_lengths: expected a bool, got {self.calibrate_bone_lengths!r}")
         if self.input_scale is not None:
@@ -712,7 +721,8 @@ class KinematicFitter:
         34.3 mm): the fit bends a too-long model trunk to match."""
         Pc = P_w @ fr.R_cw.T + fr.t_cw
         ok = fr.mask & (fr.c >= self._BONE_MIN_CONF)
-        for seg, pairs in PROPORTION_BONES.items():
+        for seg in self.params.bone_segments:
+            pairs = PROPORTION_BONES[seg]
             for (a, b), L in zip(pairs, self._prop_len[seg]):
                 ia, ib = list(a), list(b)
                 if not (ok[ia].all() and ok[ib].all()):

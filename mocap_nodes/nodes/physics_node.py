@@ -120,7 +120,7 @@ def _stage_parameters(prefix: str, cls, doc: str) -> dict:
         if default is None:
             default = UNSET
         elif isinstance(default, tuple):
-            default = [float(x) for x in default]
+            default = [x if isinstance(x, str) else float(x) for x in default]
         elif not isinstance(default, (bool, int, float, str)):
             raise TypeError(f"{doc}.{f.name}: no ROS parameter type for default {default!r}")
         out[f"{prefix}.{f.name}"] = (default, f"{text} ({more})")
