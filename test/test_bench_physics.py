@@ -110,11 +110,9 @@ def test_run_pipeline_reports_the_body_each_frame_was_fitted_with_and_bone_error
     from bench.monocular import CameraRig, kinematic_record
     from mocap_nodes.core.body_model import build_body
     from mocap_nodes.core.kinematic_fit import FitParams
+    from synthetic import swaying_q
     truth = build_body(1.70, 70.0, "zxcvb", {"thigh": 1.08, "shank": 1.08})
-    q = np.tile(truth.neutral_q(), (30, 1))
-    q[:, 7:] += 0.05 * np.sin(np.linspace(0, 4, 30))[:, None]
-    q[:, 7:] = np.clip(q[:, 7:], truth.pinocchio[0].lowerPositionLimit[7:], truth.pinocchio[0].upperPositionLimit[7:])
-    rec = kinematic_record(q, 30.0, truth, person_id="zxcvb")
+    rec = kinematic_record(swaying_q(truth, 30), 30.0, truth, person_id="zxcvb")
     rig = CameraRig.for_record(rec)
     plain = bp.run_pipeline(rec, rig, 0, learned=False)
     cal = bp.run_pipeline(rec, rig, 0, learned=False, fit=FitParams(calibrate_bone_lengths=True,

@@ -17,6 +17,7 @@ from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
 from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg
 from node_harness import REPO, NodeHarness, assert_config_yaml_matches
+from synthetic import swaying_q
 
 PID = "abcde"
 T0 = 1_800_000_000_000_000_000
@@ -32,10 +33,7 @@ def test_yaml_equals_declared_parameters():
 @pytest.fixture(scope="module")
 def scene():
     body = build_body(1.70, 70.0, PID)
-    q = np.tile(body.neutral_q(), (45, 1))
-    q[:, 7:] += 0.02 * np.sin(np.linspace(0, 3, 45))[:, None]  # small in-limit motion
-    q[:, 7:] = np.clip(q[:, 7:], body.pinocchio[0].lowerPositionLimit[7:], body.pinocchio[0].upperPositionLimit[7:])
-    rec = kinematic_record(q, 30.0, body, person_id=PID)
+    rec = kinematic_record(swaying_q(body, 45, 0.02, 3.0), 30.0, body, person_id=PID)  # small in-limit motion
     cam = CameraRig.for_record(rec)["frontal"]
     obs = MonocularErrorModel.zero().apply(rec, cam, seed=0)
     stamps = T0 + np.arange(45) * 33_333_333
@@ -64,16 +62,20 @@ class Harness(NodeHarness):
     def wait_matched(self):
         return self.spin_until(lambda: self.matched(self.kp_pub, self.ci_pub), 10.0)
 
+    def feed(self, cam, frames, stamps):
+        """Publish each frame's camera_info and keypoints, waiting until the node took it."""
+        for k, fr in enumerate(frames):
+            self.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
+            self.kp_pub.publish(keypoint_frame_to_msg(fr))
+            self.spin_until(lambda: self.node.counters["processed"] + self.node.counters["dropped"] > k, 2.0)
+
 
 def test_outputs_carry_input_stamps(ros_context, scene):
     body, cam, frames, stamps = scene
     h = Harness(ros_context, cam)
     try:
         assert h.wait_matched()
-        for k, fr in enumerate(frames):
-            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
-            h.kp_pub.publish(keypoint_frame_to_msg(fr))
-            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+        h.feed(cam, frames, stamps)
         # no contact node here: for contact_warmup_s (0.5 s = 16 frames) the fit is passed
         # through (joint_states, no forces), then the geometric rule carries the physics
         assert h.spin_until(lambda: len(h.got["js"]) >= 40 and len(h.got["lw"]) >= 25 and h.got["urdf"], 20.0)
@@ -305,18 +307,12 @@ def test_bone_calibration_rebuilds_the_body_and_republishes_the_urdf(ros_context
     # calibrated proportions (same stature), the URDF is re-published, the outputs go on
     _, cam, _, stamps = scene
     truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
-    q = np.tile(truth.neutral_q(), (30, 1))
-    q[:, 7:] += 0.05 * np.sin(np.linspace(0, 4, 30))[:, None]
-    q[:, 7:] = np.clip(q[:, 7:], truth.pinocchio[0].lowerPositionLimit[7:], truth.pinocchio[0].upperPositionLimit[7:])
-    rec = kinematic_record(q, 30.0, truth, person_id=PID)
+    rec = kinematic_record(swaying_q(truth, 30), 30.0, truth, person_id=PID)
     frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps[:30], person_id=PID)
     h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10})
     try:
         assert h.wait_matched()
-        for k, fr in enumerate(frames):
-            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
-            h.kp_pub.publish(keypoint_frame_to_msg(fr))
-            h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 2.0)
+        h.feed(cam, frames, stamps)
         assert h.spin_until(lambda: len(h.got["urdf"]) >= 2 and len(h.got["js"]) >= 25, 5.0)
         assert h.node.pipeline.counters["bone_calibrations"] == 1
         body = h.node.pipeline.body_for(PID)

@@ -9,6 +9,7 @@ from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.errors import ParameterError
 from mocap_nodes.core.pipeline import FootWrenches, MocapPipeline, PipelineConfig
 from mocap_nodes.core.types import KeypointFrame
+from synthetic import swaying_q
 
 PID = "qwert"
 
@@ -394,10 +395,7 @@ def test_a_moving_camera_with_its_pose_per_frame_keeps_the_world_pose():
 
 def test_bone_calibration_rebuilds_the_body_once_and_frames_go_on():
     truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
-    q = np.tile(truth.neutral_q(), (40, 1))
-    q[:, 7:] += 0.05 * np.sin(np.linspace(0, 4, 40))[:, None]
-    q[:, 7:] = np.clip(q[:, 7:], truth.pinocchio[0].lowerPositionLimit[7:], truth.pinocchio[0].upperPositionLimit[7:])
-    rec = kinematic_record(q, 30.0, truth, person_id=PID)
+    rec = kinematic_record(swaying_q(truth, 40), 30.0, truth, person_id=PID)
     cam = CameraRig.for_record(rec)["frontal"]
     frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(
         10**18 + np.arange(40) * 33_333_333, person_id=PID)

@@ -31,6 +31,7 @@ from mocap_nodes.ros_io.scene import (LINK_NAMES, REGION_NAMES, SCENE_MAP_DTYPE,
                                       msg_to_scene_map, msg_to_summary, scene_map_msg,
                                       scene_points_from_cloud, summary_msg)
 from node_harness import NodeHarness, assert_config_yaml_matches
+from synthetic import swaying_q
 from test_scene import CUBE_F, CUBE_V, write_mesh
 
 PID = "scnab"
@@ -88,11 +89,7 @@ def sequence():
     """A 1.60 m person standing (slight motion), seen by the frontal camera without noise."""
     body = build_body(1.60, 55.0, PID)
     n = 24
-    q = np.tile(body.neutral_q(), (n, 1))
-    q[:, 7:] += 0.02 * np.sin(np.linspace(0, 3, n))[:, None]
-    model = body.pinocchio[0]
-    q[:, 7:] = np.clip(q[:, 7:], model.lowerPositionLimit[7:], model.upperPositionLimit[7:])
-    rec = kinematic_record(q, 30.0, body, person_id=PID)
+    rec = kinematic_record(swaying_q(body, n, 0.02, 3.0), 30.0, body, person_id=PID)
     cam = CameraRig.for_record(rec)["frontal"]
     obs = MonocularErrorModel.zero().apply(rec, cam, seed=0)
     stamps = T0 + np.arange(n) * 33_333_333
