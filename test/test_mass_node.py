@@ -538,3 +538,24 @@ def test_camera_pose_from_tf_for_a_moving_camera(ros_context, monkeypatch):
         assert len(seen) == 1
     finally:
         node.destroy_node()
+
+
+def test_a_republished_urdf_replaces_the_hand_kinematics(ros_context):
+    """The physics node re-publishes <id>/urdf when it rebuilds the body (scene scale, bone
+    calibration): the palms then come from the new body's arms."""
+    from std_msgs.msg import String
+    from mocap_nodes.core.body_model import build_body
+    node = MassCueNode(context=ros_context, parameter_overrides=[Parameter("person_id", value="abcde")])
+    try:
+        old, new = build_body(1.70, 70.0, "abcde"), build_body(1.70, 70.0, "abcde", {"upper_arm": 1.1, "forearm": 1.1})
+        names, pos = _js_names_positions(old, old.neutral_q())
+        node._on_urdf(String(data=old.urdf()))
+        p_old = node._hand_kin.palms(names, pos, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0])
+        node._on_urdf(String(data=new.urdf()))
+        p_new = node._hand_kin.palms(names, pos, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0])
+        assert np.all(p_new[:, 2] < p_old[:, 2] - 0.02)   # longer arms: the hanging palms are lower
+        node._on_urdf(String(data="<robot"))               # a malformed one is counted, the model kept
+        assert node.counters["bad_input"] == 1 and node._hand_kin.palms(names, pos, [0.0, 0.0, 1.0],
+                                                                        [0.0, 0.0, 0.0, 1.0])[0, 2] == p_new[0, 2]
+    finally:
+        node.destroy_node()
