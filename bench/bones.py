@@ -36,7 +36,7 @@ from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.kinematic_fit import FitParams, KinematicFitter
 
 from .monocular import CameraRig, error_seed_for
-from .physics import _evaluate, force_metrics, run_pipeline
+from .physics import _evaluate, _per_frame, force_metrics, run_pipeline
 from .scenarios import SIM_CACHE_DIR
 
 SCENARIOS = ("stand_sway", "squat", "walk")
@@ -72,10 +72,7 @@ def _per_body(run, key: str, fk: str, shape: tuple) -> np.ndarray:
     out = np.full((Q.shape[0],) + shape, np.nan)
     starts = run["bodies"] + [(Q.shape[0], None)]
     for (i0, body), (i1, _) in zip(starts[:-1], starts[1:]):
-        f = getattr(KinematicFitter(body), fk)
-        for i in range(i0, i1):
-            if np.all(np.isfinite(Q[i])):
-                out[i] = f(Q[i])
+        out[i0:i1] = _per_frame(getattr(KinematicFitter(body), fk), Q[i0:i1], shape)
     return out
 
 

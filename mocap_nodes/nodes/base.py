@@ -174,10 +174,14 @@ class MocapNode(Node):
         if src == "parameters":
             return None
         self.positive("tf_timeout_s")
+        return self.require_tf_buffer(f"{param} tf", "set the camera pose by parameters instead")
+
+    def require_tf_buffer(self, what: str, instead: str):
+        """:meth:`make_tf_buffer`, or ParameterError "``what`` needs tf2_ros ...: ``instead``"
+        where tf2_ros does not import."""
         buf = self.make_tf_buffer()
         if buf is None:
-            raise ParameterError(f"{param} tf needs tf2_ros (a full ROS 2 install; it is not a pip wheel): "
-                                 "set the camera pose by parameters instead")
+            raise ParameterError(f"{what} needs tf2_ros (a full ROS 2 install; it is not a pip wheel): {instead}")
         return buf
 
     def camera_pose(self, buffer, fixed_T_world_cam: np.ndarray, frame_id: str, stamp) -> Optional[np.ndarray]:

@@ -271,10 +271,7 @@ class PhysicsNode(MocapNode):
         self._tf_buffer = None
         ground_mode = str(self.p("ground_mode"))
         if ground_mode == "tf":
-            self._tf_buffer = self.make_tf_buffer()
-            if self._tf_buffer is None:
-                raise ParameterError("ground_mode tf needs tf2_ros (a full ROS 2 install; it is not a pip wheel): "
-                                     "use transform, height_pitch or auto here")
+            self._tf_buffer = self.require_tf_buffer("ground_mode tf", "use transform, height_pitch or auto here")
             # the pipeline gets every frame's looked-up pose; the height/pitch one only until the first
             ground_mode = "transform"
             T_world_cam = GroundPlane.from_camera_height_pitch(float(self.p("camera_height_m")),
