@@ -28,6 +28,7 @@ physics_node:
     held_object_topics: ["/mocap/mass/object/estimate"]  # mass estimate clouds of held objects (mass_cue_node's <output_prefix>/<object>/estimate); [''] = none
     held_object_load: true  # put a held object's estimated weight on its holder's hands in Stage III
     held_object_max_age_s: 0.2  # a held-object estimate is used while it is at most this far from the frame stamp or this long since it arrived (wall time) [s]: the load ends this long after the mass node stops publishing (put down)
+    robot_state_publisher_node: ""  # when a person's body is rebuilt (scene scale, fit.calibrate_bone_lengths), set the new URDF as robot_description of this node ({id} = the person id; e.g. robot_state_publisher_{id}, what the launch file's rsp_person_id starts) through its set_parameters service, so that its TF follows the new body; '' = off
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]
     fit.w_ik: 1.0  # w_ik: 3D landmark term, per landmark and confidence (more: FitParams docstring)

@@ -30,7 +30,9 @@ replay           ``false``                replaying a recording: the physics nod
 nodes            ``""``                   comma-separated subset of nodes; "" = all
                                           available
 rsp_person_id    ``""``                   start robot_state_publisher with this person's
-                                          URDF (5-letter id; "" = none)
+                                          URDF (5-letter id; "" = none); the physics node
+                                          sends it the URDF of a rebuilt body
+                                          (``robot_state_publisher_node``)
 fastdds_profile  ``auto``                 Fast DDS XML profile of the node processes
                                           (:func:`node_environment`): ``auto`` = the
                                           package's ``config/fastdds_large_data.xml`` unless
@@ -287,6 +289,9 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
         physics["queue_size"] = REPLAY_QUEUE_SIZE
     if args.ground_mode:
         physics["ground_mode"] = args.ground_mode
+    if args.rsp_person_id:
+        # the robot_state_publisher started below follows that person's rebuilt bodies
+        physics["robot_state_publisher_node"] = rsp_node_name("{id}")
     world = {"world_frame": args.world_frame} if args.world_frame else {}
     # a moving camera: the contact (its geometric fallback), scene-contact and mass nodes take
     # the camera pose from TF as well
@@ -378,6 +383,11 @@ def node_specs(args: LaunchArgs, share_dir: Optional[str] = None,
     return specs
 
 
+def rsp_node_name(person_id: str) -> str:
+    """Name of the robot_state_publisher node the launch file starts for ``person_id``."""
+    return f"robot_state_publisher_{person_id}"
+
+
 def robot_state_publisher_spec(args: LaunchArgs) -> Optional[NodeSpec]:
     """robot_state_publisher for ``args.rsp_person_id`` (None when not requested): the
     person's URDF (same generator as the physics node's ``urdf`` topic) as
@@ -387,7 +397,7 @@ def robot_state_publisher_spec(args: LaunchArgs) -> Optional[NodeSpec]:
         return None
     from .core.body_model import build_body
     urdf = build_body(args.height_m, args.mass_kg, pid).urdf()
-    return NodeSpec(name=f"robot_state_publisher_{pid}", executable="robot_state_publisher",
+    return NodeSpec(name=rsp_node_name(pid), executable="robot_state_publisher",
                     package="robot_state_publisher",
                     parameters={"robot_description": urdf, "use_sim_time": args.use_sim_time},
                     remappings=[("joint_states", f"/humans/bodies/{pid}/joint_states")])

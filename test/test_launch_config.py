@@ -133,6 +133,11 @@ def test_robot_state_publisher_spec():
     assert spec.package == "robot_state_publisher"
     assert ("joint_states", "/humans/bodies/abcde/joint_states") in spec.remappings
     assert "l_knee_flexion_abcde" in spec.parameters["robot_description"]
+    # the physics node sends that node the URDF of the person's rebuilt bodies; not without it
+    args = lc.parse_launch_args({"rsp_person_id": "abcde"})
+    template = lc.node_overrides(args)["physics_node"]["robot_state_publisher_node"]
+    assert template.replace("{id}", "abcde") == spec.name
+    assert "robot_state_publisher_node" not in lc.node_overrides(lc.parse_launch_args({}))["physics_node"]
 
 
 @pytest.mark.parametrize("values, match", [

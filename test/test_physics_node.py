@@ -3,6 +3,7 @@ CoM out with the input stamps; YAML == declared parameters; bad input counted, n
 from __future__ import annotations
 
 import numpy as np
+import rclpy
 import pytest
 from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -64,10 +65,11 @@ class Harness(NodeHarness):
 
     def feed(self, cam, frames, stamps):
         """Publish each frame's camera_info and keypoints, waiting until the node took it."""
+        taken = self.node.counters["processed"] + self.node.counters["dropped"]
         for k, fr in enumerate(frames):
             self.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[k]), "camera_optical"))
             self.kp_pub.publish(keypoint_frame_to_msg(fr))
-            self.spin_until(lambda: self.node.counters["processed"] + self.node.counters["dropped"] > k, 2.0)
+            self.spin_until(lambda: self.node.counters["processed"] + self.node.counters["dropped"] > taken + k, 2.0)
 
 
 def test_outputs_carry_input_stamps(ros_context, scene):
@@ -309,7 +311,14 @@ def test_bone_calibration_rebuilds_the_body_and_republishes_the_urdf(ros_context
     truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
     rec = kinematic_record(swaying_q(truth, 30), 30.0, truth, person_id=PID)
     frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps[:30], person_id=PID)
-    h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10})
+    h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10,
+                                     "robot_state_publisher_node": "robot_state_publisher_{id}"})
+    # a stand-in robot_state_publisher of this person (its robot_description parameter, over
+    # the real parameter service); the launch file starts the real one with the same name
+    rsp = rclpy.create_node(f"robot_state_publisher_{PID}", context=ros_context)
+    initial = build_body(1.70, 70.0, PID).urdf()
+    rsp.declare_parameter("robot_description", initial)
+    h.ex.add_node(rsp)
     try:
         assert h.wait_matched()
         h.feed(cam, frames, stamps)
@@ -317,11 +326,50 @@ def test_bone_calibration_rebuilds_the_body_and_republishes_the_urdf(ros_context
         assert h.node.pipeline.counters["bone_calibrations"] == 1
         body = h.node.pipeline.body_for(PID)
         assert body.params.proportion["thigh"] > 1.04 and body.params.height_m == pytest.approx(1.70)
-        assert h.got["urdf"][-1].data == body.urdf() != h.got["urdf"][0].data
+        assert h.got["urdf"][-1].data == body.urdf() != h.got["urdf"][0].data == initial
+        # robot_state_publisher got the rebuilt body's URDF, once
+        assert h.spin_until(lambda: h.node.counters["robot_description_updates"] == 1, 5.0)
+        assert rsp.get_parameter("robot_description").value == body.urdf()
         _, _, diag = h.node.diagnostics_values()
         assert diag["pipeline_bone_calibrations"] == 1
+        assert h.node.counters["errors"] == 0 and h.node.counters["robot_description_update_failed"] == 0
+    finally:
+        h.ex.remove_node(rsp)
+        rsp.destroy_node()
+        h.close()
+
+
+def test_a_refused_robot_description_update_is_counted_and_frames_go_on(ros_context, scene):
+    # the robot_state_publisher refuses the new URDF: counted and warned once, that body is
+    # not re-sent, the outputs go on
+    from rcl_interfaces.msg import SetParametersResult
+    from mocap_nodes.nodes.physics_node import RSP_RETRY_S
+    _, cam, _, _ = scene
+    truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
+    stamps = T0 + np.arange(50) * 33_333_333
+    rec = kinematic_record(swaying_q(truth, 50), 30.0, truth, person_id=PID)
+    frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps, person_id=PID)
+    h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10,
+                                     "robot_state_publisher_node": "refusing_rsp_{id}"})
+    rsp = rclpy.create_node(f"refusing_rsp_{PID}", context=ros_context)
+    rsp.declare_parameter("robot_description", "<robot name='x'/>")
+    rsp.add_on_set_parameters_callback(lambda params: SetParametersResult(successful=False, reason="read-only here"))
+    h.ex.add_node(rsp)
+    try:
+        assert h.wait_matched()
+        h.feed(cam, frames[:25], stamps[:25])
+        assert h.spin_until(lambda: h.node.counters["robot_description_update_failed"] == 1, 5.0)
+        assert "read-only here" in h.node.last_error
+        h.spin_until(lambda: False, RSP_RETRY_S + 0.2)
+        h.feed(cam, frames[25:], stamps[25:])  # more frames after the retry interval: no re-send
+        assert h.spin_until(lambda: h.node.counters["processed"] >= 45 and len(h.got["js"]) >= 40, 5.0)
+        assert h.node.counters["robot_description_update_failed"] == 1
+        assert h.node.counters["robot_description_updates"] == 0
+        assert rsp.get_parameter("robot_description").value == "<robot name='x'/>"
         assert h.node.counters["errors"] == 0
     finally:
+        h.ex.remove_node(rsp)
+        rsp.destroy_node()
         h.close()
 
 

@@ -40,7 +40,9 @@ Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the i
 (PointStamped, world), ``base_of_support`` (PolygonStamped), ``root_residual``
 (WrenchStamped, the root's virtual force in ``body_<id>``), ``urdf`` (std_msgs/String,
 transient local, once per person and again whenever its body is rebuilt: scene scale,
-``fit.calibrate_bone_lengths``); ``/mocap/markers`` (MarkerArray, only when subscribed);
+``fit.calibrate_bone_lengths``; with ``robot_state_publisher_node`` the rebuilt URDF is also
+set as that node's ``robot_description`` through its parameter service, without waiting:
+``robot_description_updates`` / ``robot_description_update_failed``); ``/mocap/markers`` (MarkerArray, only when subscribed);
 ``/diagnostics``. A frame's messages are built only for the topics that have subscribers
 (a message published to none would be lost anyway; ``root_pose`` always when TF is on).
 Frames: ``world_frame`` (z up, floor z = 0) with the camera at ``T_world_cam``. With ``publish_tf`` and an importable ``tf2_ros`` (full ROS 2 installs) the
@@ -70,6 +72,8 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchStamped
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from std_msgs.msg import String
@@ -184,6 +188,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "held_object_max_age_s": (0.2, "a held-object estimate is used while it is at most this far from the frame "
                                    "stamp or this long since it arrived (wall time) [s]: the load ends this long "
                                    "after the mass node stops publishing (put down)"),
+    "robot_state_publisher_node": ("", "when a person's body is rebuilt (scene scale, fit.calibrate_bone_lengths), "
+                                       "set the new URDF as robot_description of this node ({id} = the person id; "
+                                       "e.g. robot_state_publisher_{id}, what the launch file's rsp_person_id starts) "
+                                       "through its set_parameters service, so that its TF follows the new body; "
+                                       "'' = off"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }
@@ -192,6 +201,8 @@ PARAMETERS.update(_stage_parameters("physics", PhysicsParams, "PhysicsParams"))
 
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 _RESULTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+RSP_RETRY_S = 1.0     # [s] between attempts to reach a robot_state_publisher that is not (yet) there
+RSP_TIMEOUT_S = 5.0   # [s] a set_parameters call without an answer by then counts as failed
 
 
 class _PersonIO:
@@ -215,6 +226,14 @@ class _PersonIO:
         self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
         self.balanced: Optional[bool] = None  # its CoM over the base of support (PhysicsResult.balanced)
         self.body = body  # the body the encoder and the published URDF belong to
+        # robot_state_publisher_node: the body whose URDF that node has (at start the launch
+        # file's, built from the same subject parameters) and the call that updates it
+        rsp = str(node.p("robot_state_publisher_node")).replace("{id}", pid)
+        self.rsp_name = rsp
+        self.rsp_client = node.create_client(SetParameters, f"{rsp}/set_parameters") if rsp else None
+        self.rsp_body = body
+        self.rsp_call = None       # (future, body it sends, monotonic send time) while waiting
+        self.rsp_last_try = -math.inf
         if bool(node.p("scene_input")):
             self.scene_subs = (
                 node.create_subscription(PointCloud2, f"{ns}/scene_body_contacts",
@@ -230,6 +249,8 @@ class _PersonIO:
             node.destroy_publisher(pub)
         for sub in (self.contact_sub, *self.scene_subs):
             node.destroy_subscription(sub)
+        if self.rsp_client is not None:
+            node.destroy_client(self.rsp_client)
 
 
 class PhysicsNode(MocapNode):
@@ -242,7 +263,8 @@ class PhysicsNode(MocapNode):
                                                  "scene_bad", "scene_used", "scene_stale", "held_objects_received",
                                                  "held_objects_bad", "held_object_frames", "persons_released", "bad_person",
                                                  "camera_tf_unavailable",
-                                                 "scene_scale_rejected"), **kwargs)
+                                                 "scene_scale_rejected", "robot_description_updates",
+                                                 "robot_description_update_failed"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._tf_buffer = None  # ground_mode tf: the camera pose per frame from TF
         self._queue: deque = deque()
@@ -532,6 +554,7 @@ class PhysicsNode(MocapNode):
             io.body = body
             io.encoder = PersonMessageEncoder(body, self.pipeline.persons[st.person_id].fitter)
             io.urdf.publish(String(data=body.urdf()))
+        self._sync_robot_state_publisher(io)
         if st.physics.fallback is not None:
             self.count("fallback_frames")
         io.last_frame = f"{st.physics.fallback or 'physics'}: {st.physics.solver_status}"
@@ -545,6 +568,49 @@ class PhysicsNode(MocapNode):
             (self.markers_pub if suffix == MARKERS_TOPIC else io.pubs[suffix]).publish(msg)
             if suffix == "root_pose" and self.tf_broadcaster is not None:
                 self.tf_broadcaster.sendTransform(root_transform_msg(msg, f"body_{st.person_id}"))
+
+    def _sync_robot_state_publisher(self, io: _PersonIO) -> None:
+        """Send a rebuilt body's URDF to the person's robot_state_publisher_node (its
+        ``robot_description`` parameter; robot_state_publisher rebuilds its tree from it). No
+        wait: while that node's service is not there it is retried every RSP_RETRY_S; a
+        refusal, an error or no answer within RSP_TIMEOUT_S is counted
+        (``robot_description_update_failed``) and warned, and that body is not sent again."""
+        if io.rsp_client is None:
+            return
+        now = time.monotonic()
+        if io.rsp_call is not None:
+            future, body, sent = io.rsp_call
+            if not future.done():
+                if now - sent <= RSP_TIMEOUT_S:
+                    return
+                future.cancel()
+                self._rsp_failed(io, body, f"no answer within {RSP_TIMEOUT_S:g} s")
+            else:
+                try:
+                    results = future.result().results
+                    ok, why = (bool(results[0].successful), results[0].reason) if results else (False, "empty reply")
+                except Exception as exc:  # noqa: BLE001 - any service failure is reported, not raised
+                    ok, why = False, str(exc)
+                if ok:
+                    io.rsp_body = body
+                    self.count("robot_description_updates")
+                    self.get_logger().info(f"{io.rsp_name}: robot_description set to the rebuilt body")
+                else:
+                    self._rsp_failed(io, body, why or "refused")
+            io.rsp_call = None
+        if io.rsp_body is io.body or now - io.rsp_last_try < RSP_RETRY_S:
+            return
+        io.rsp_last_try = now
+        if not io.rsp_client.service_is_ready():
+            return  # not running (yet): try again later
+        value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=io.body.urdf())
+        request = SetParameters.Request(parameters=[Parameter(name="robot_description", value=value)])
+        io.rsp_call = (io.rsp_client.call_async(request), io.body, now)
+
+    def _rsp_failed(self, io: _PersonIO, body, why: str) -> None:
+        io.rsp_body = body  # not sent again; a later rebuild is
+        self.count("robot_description_update_failed")
+        self.warn(f"{io.rsp_name}: robot_description not updated ({why}); its TF keeps the previous body")
 
     def diagnostics_values(self):
         v = {}
