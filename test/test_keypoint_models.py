@@ -404,6 +404,34 @@ def test_degenerate_tracked_roi_is_dropped_not_fatal(astronaut):
     assert len(frame.persons) == 1 and pipe.stats["detector_runs"] == 2
 
 
+def test_non_finite_model_outputs_drop_the_track_not_the_node(astronaut):
+    # a detector keypoint or a confident landmark output that is NaN: no exception, no NaN
+    # person published, the track is dropped and counted; the next good frame is tracked again
+    from mocap_nodes.core.keypoints.blazepose import Detection
+    from mocap_nodes.core.keypoints.geometry import normalize_angle, rect_from_alignment
+    assert np.isnan(normalize_angle(float("nan"))) and np.isnan(normalize_angle(float("inf")))
+    assert np.isnan(rect_from_alignment([320.0, 300.0], [np.nan, np.nan]).rotation)
+    pipe = BlazePosePipeline(PipelineConfig(landmark_model="lite", id_seed=9))
+    real_detect = pipe.detector.detect
+    pipe.detector.detect = lambda rgb: [Detection(0.9, np.array([300.0, 200, 340, 240]),
+                                                  np.array([[320.0, 300], [np.nan, np.nan], [0, 0], [0, 0]]))]
+    assert pipe.process(astronaut).persons == []
+    pipe.detector.detect = real_detect
+    assert len(pipe.process(astronaut).persons) == 1
+    real_run = pipe.landmarks.session.run
+
+    def nan_outputs(names, feeds):
+        outs = real_run(names, feeds)
+        return [np.full_like(o, np.nan) if i != 1 else o for i, o in enumerate(outs)]  # output 1: the pose flag
+
+    pipe.landmarks.session.run = nan_outputs
+    assert pipe.process(astronaut).persons == [] and pipe.tracks == []
+    assert pipe.stats["nonfinite_landmarks"] >= 1
+    pipe.landmarks.session.run = real_run
+    frame = pipe.process(astronaut)
+    assert len(frame.persons) == 1 and np.all(np.isfinite(frame.persons[0].uv_px))
+
+
 def test_flip_average_of_mirrored_image_gives_mirrored_landmarks(astronaut):
     """Flip averaging on the mirrored photo with the mirrored ROI gives the mirror image of
     the result on the photo (left/right swapped): the two passes see the same two crops."""

@@ -274,7 +274,7 @@ class KeypointNode(MocapNode):
                   "dropped_frames": str(c["dropped"]),
                   "camera_info": "yes" if self.intrinsics is not None else "no"}
         stats = getattr(self.pipeline, "stats", {})
-        for k in ("detector_runs", "landmark_runs"):
+        for k in ("detector_runs", "landmark_runs", "nonfinite_landmarks"):
             if k in stats:
                 values[k] = str(stats[k])
         level, message = DiagnosticStatus.OK, "ok"

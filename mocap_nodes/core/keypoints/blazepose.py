@@ -500,7 +500,7 @@ class BlazePosePipeline:
         self._lost: list[tuple[str, np.ndarray, int]] = []   # (id, aabb, frame index lost)
         self._frame = 0
         self._since_detect = 10 ** 9
-        self.stats = {"detector_runs": 0, "landmark_runs": 0, "last_inference_ms": 0.0}
+        self.stats = {"detector_runs": 0, "landmark_runs": 0, "nonfinite_landmarks": 0, "last_inference_ms": 0.0}
 
     def reset(self) -> None:
         self.tracks.clear()
@@ -530,6 +530,17 @@ class BlazePosePipeline:
             return self._lost.pop(best)[0]
         return self.ids.new(taken=[t.person_id for t in self.tracks])
 
+    def _usable(self, res: LandmarkResult) -> bool:
+        """A person is present (pose score >= min_presence) and the model's outputs are
+        finite; non-finite outputs of a confident model are counted (``nonfinite_landmarks``)
+        and the track is dropped like a lost one."""
+        if not res.pose_score >= self.cfg.min_presence:  # also NaN
+            return False
+        if all(np.all(np.isfinite(a)) for a in (res.uv, res.world, res.visibility, res.presence)):
+            return True
+        self.stats["nonfinite_landmarks"] += 1
+        return False
+
     def _lose(self, t: Track) -> None:
         if t.result is not None:
             self._lost.append((t.person_id, self._aabb(t.result), self._frame))
@@ -555,7 +566,7 @@ class BlazePosePipeline:
                 continue
             res = self.landmarks.run(rgb, t.roi)
             self.stats["landmark_runs"] += 1
-            if res.pose_score >= self.cfg.min_presence:
+            if self._usable(res):
                 t.result, t.age = res, t.age + 1
                 kept.append(t)
             else:
@@ -582,12 +593,12 @@ class BlazePosePipeline:
                 res = self.landmarks.run(rgb, roi)
                 self.stats["landmark_runs"] += 1
                 for _ in range(int(self.cfg.roi_refine_passes)):
-                    if res.pose_score < self.cfg.min_presence or not _roi_ok(roi_from_landmarks(res)):
+                    if not self._usable(res) or not _roi_ok(roi_from_landmarks(res)):
                         break
                     roi = roi_from_landmarks(res)
                     res = self.landmarks.run(rgb, roi)
                     self.stats["landmark_runs"] += 1
-                if res.pose_score < self.cfg.min_presence:
+                if not self._usable(res):
                     continue
                 box = self._aabb(res)
                 if any(float(box_iou(box, self._aabb(t.result)[None])[0]) > 0.5 for t in self.tracks):

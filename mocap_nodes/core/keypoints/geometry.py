@@ -24,7 +24,10 @@ POSE_DETECTOR_ANCHORS = dict(num_layers=5, min_scale=0.1484375, max_scale=0.75,
 
 
 def normalize_angle(a: float) -> float:
-    """Wrap an angle [rad] into [-pi, pi)."""
+    """Wrap an angle [rad] into [-pi, pi); NaN for a non-finite angle (a ROI built from
+    non-finite points is then rejected as unusable instead of raising here)."""
+    if not math.isfinite(a):
+        return math.nan
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
