@@ -715,6 +715,47 @@ def test_dense_qp_solution_and_infeasibility(solver):
 
 
 @pytest.mark.parametrize("solver", QP_SOLVERS)
+def test_dense_qp_first_solve_with_bad_bounds_fails_cleanly(solver):
+    # NaN / crossed bounds on the very first solve fail casadi's input checks (there are no
+    # solver statistics yet): a failed QPResult, not an exception; the next good solve works
+    qp = DenseQP(3, 1, solver)
+    qp.H[:] = 2.0 * np.eye(3)
+    qp.A[:] = [[1.0, 1.0, 0.0]]
+    qp.lba[:], qp.uba[:] = np.nan, 1.0
+    assert not qp.solve().success
+    qp.lba[:], qp.uba[:] = 2.0, 1.0
+    assert not qp.solve().success
+    qp.lba[:] = -np.inf
+    assert qp.solve().success
+
+
+def test_absurd_frames_do_not_poison_the_following_ones(body):
+    # one frame with an overflowing quaternion or a root 1e12 m away: held or reset, and
+    # the good frames after it are simulated again at once (no velocity history kept)
+    q0 = body.neutral_q()
+    for k, v in ((slice(3, 7), 1e200), (0, 1e12)):
+        stage = PhysicsStage(body)
+        for _ in range(3):
+            stage.step(q0, None, ContactState.all_contacts(), 1 / 30, True)
+        qb = q0.copy()
+        qb[k] = v
+        with np.errstate(all="ignore"):
+            stage.step(qb, None, ContactState.all_contacts(), 1 / 30, True)
+        status = [stage.step(q0, None, ContactState.all_contacts(), 1 / 30, True).solver_status for _ in range(10)]
+        assert status[2:] == ["ok"] * 8, status
+        r = stage.step(q0, None, ContactState.all_contacts(), 1 / 30, True)
+        assert np.linalg.norm(r.q[3:7]) == pytest.approx(1.0)
+    assert stage.counters["target_velocity_reset"] >= 1
+
+
+def test_reset_refuses_a_zero_quaternion(body):
+    q = body.neutral_q()
+    q[3:7] = 0.0
+    with pytest.raises(ParameterError, match="quaternion"):
+        PhysicsStage(body).reset(q)
+
+
+@pytest.mark.parametrize("solver", QP_SOLVERS)
 def test_dense_qp_warm_start(solver):
     """A solved QP's primal and dual solution become the next solve's start, reset clears
     them, and a warm-started re-solve of a changed problem gives the cold solution; qpOASES

@@ -645,7 +645,7 @@ COUNTER_KEYS = ("frames", "init", "reinit_stamp_backwards", "reinit_time_jump",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
                 "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates",
-                "bad_camera_position", "bad_hand_load", "hand_load_frames")
+                "bad_camera_position", "bad_hand_load", "hand_load_frames", "target_velocity_reset")
 
 
 class PhysicsStage:
@@ -832,6 +832,8 @@ class PhysicsStage:
         check_shape("v0", v0, (self.nv,))
         if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0))):
             raise ParameterError("reset: expected finite q0 and v0")
+        if not 1e-6 <= math.hypot(*q0[3:7]) < math.inf:
+            raise ParameterError(f"reset: expected a non-zero root quaternion q0[3:7], got {q0[3:7]}")
         self._clear_state()
         self._q = self._normalised(q0)
         self._v = v0.copy()
@@ -910,8 +912,8 @@ class PhysicsStage:
         except (TypeError, ValueError):
             conf = float("nan")
 
-        quat_norm = math.sqrt(float(q_kin[3:7] @ q_kin[3:7])) if np.isfinite(q_kin).all() else 0.0
-        if quat_norm < 1e-6 or (qd_kin is not None and not np.isfinite(qd_kin).all()):
+        quat_norm = math.hypot(*q_kin[3:7]) if np.isfinite(q_kin).all() else 0.0
+        if not 1e-6 <= quat_norm < math.inf or (qd_kin is not None and not np.isfinite(qd_kin).all()):
             c["hold_nonfinite_input"] += 1
             return self._hold(dt, "nonfinite input")
         if not conf >= self.params.min_confidence:  # also catches NaN
@@ -947,6 +949,12 @@ class PhysicsStage:
                 qd_kin = finite_difference_velocity(self.model, self._prev_q_kin, q_kin, dt)
             else:
                 qd_kin = np.zeros(self.nv)
+        if not self._plausible_speed(qd_kin):
+            # a jump of the target beyond max_speed (one absurd frame): no velocity target
+            # from it, and the velocity low-pass restarts (it would keep it for many frames)
+            c["target_velocity_reset"] += 1
+            qd_kin = np.zeros(self.nv)
+            self._prev_v_kin = None
         fc = self.params.target_velocity_cutoff_hz
         if fc is not None and self._prev_v_kin is not None:
             a = float(smoothing_factor(fc, dt))
@@ -1557,10 +1565,14 @@ class PhysicsStage:
         placed on the floor (:meth:`_placed_on_floor`)."""
         hist = (self._prev_q_kin, self._prev_v_kin)
         self._clear_state()
-        if keep_history:
+        if keep_history and hist[1] is not None and self._plausible_speed(hist[1]):
             self._prev_q_kin, self._prev_v_kin = hist
         self._q = self._placed_on_floor(q_kin, flags)
-        self._v = np.zeros(self.nv) if qd_kin is None else qd_kin.copy()
+        self._v = qd_kin.copy() if qd_kin is not None and self._plausible_speed(qd_kin) else np.zeros(self.nv)
+
+    def _plausible_speed(self, v: np.ndarray) -> bool:
+        """``v`` (nv,) finite and no component above PhysicsParams.max_speed."""
+        return bool(np.all(np.isfinite(v))) and float(np.abs(v).max()) <= self.params.max_speed
 
     def _placed_on_floor(self, q: np.ndarray, flags=None) -> np.ndarray:
         """``q`` shifted along the floor normal: raised so that no contact point is below

@@ -146,7 +146,10 @@ class DenseQP:
             else:
                 self._eval()
         except RuntimeError as exc:  # failed solves, ill-posed bounds (lb > ub), plugin errors
-            stats = self._buf.stats()
+            try:
+                stats = self._buf.stats()
+            except RuntimeError:  # a first evaluation that failed casadi's input checks has none
+                stats = {}
             if "process failed" in str(exc) and not stats.get("success", True):
                 return QPResult(False, self._status(stats) or "failed")  # the solver's verdict
             return QPResult(False, f"exception: {(str(exc).splitlines() or [''])[-1][:200]}")
