@@ -296,6 +296,58 @@ def test_random_bad_input_never_raises_and_good_frames_recover(data):
     assert st.fit.valid and st.physics.fallback is None and st.physics.solver_status == "ok"
 
 
+def test_one_bad_person_or_contact_costs_only_itself(data):
+    """A person id the body model refuses, a duplicated id, a malformed contact estimate or a
+    list where an array belongs: counted, the others of the frame are processed."""
+    import copy
+    from mocap_nodes.core.contacts import ContactEstimate
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:5]:
+        pipe.process(fr, cam.intrinsics)
+    fr = copy.deepcopy(frames[5])
+    bad_id, twin, listy = (copy.deepcopy(fr.persons[0]) for _ in range(3))
+    bad_id.person_id = "p-1"
+    listy.person_id, listy.xyz_cam_m = "other", np.zeros((33, 3)).tolist()
+    fr.persons += [bad_id, twin, listy]
+    out = pipe.process(fr, cam.intrinsics)
+    assert [st.person_id for st in out.persons] == [PID]
+    assert pipe.counters["bad_person"] == 2 and pipe.counters["duplicate_person"] == 1
+    malformed = (ContactEstimate(0, PID, np.ones(4), np.ones(3, bool), 1.0, True, True),     # wrong size
+                 ContactEstimate(0, PID, [1.0, 1.0, 1.0, 1.0], [True] * 4, 1.0, True, True),  # lists: fine
+                 ContactEstimate(0, PID, np.full(4, np.nan), np.ones(4, bool), 1.0, True, True))
+    for k, ce in enumerate(malformed):
+        fr = frames[6 + k]
+        out = pipe.process(fr, cam.intrinsics, contacts={PID: ce})
+        assert len(out.persons) == 1
+    assert pipe.counters["bad_contact_input"] == 2
+    assert out.persons[0].contacts_source == "geometric"
+
+
+def test_a_refused_camera_pose_changes_nothing(data):
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:3]:
+        pipe.process(fr, cam.intrinsics)
+    below = cam.T_world_cam.copy()
+    below[2, 3] = -1.0                                   # rigid, but under the floor
+    with pytest.raises(ParameterError, match="above the floor"):
+        pipe.process(frames[3], cam.intrinsics, T_world_cam=below)
+    np.testing.assert_array_equal(pipe.T_world_cam, cam.T_world_cam)
+    st = pipe.process(frames[4], cam.intrinsics).persons[0]
+    assert st.T_world_cam[2, 3] == pytest.approx(cam.T_world_cam[2, 3]) and st.physics.solver_status == "ok"
+
+
+def test_stamps_a_float_cannot_tell_apart_count_as_repeated(data):
+    # 1 ns apart near 1e18 ns: the same float seconds; a restart, not a StampError
+    _, _, cam, frames = data
+    pipe = _pipe(cam)
+    pipe.process(frames[0], cam.intrinsics)
+    again = KeypointFrame(frames[0].stamp_ns + 1, frames[0].frame_id, frames[0].persons)
+    assert len(pipe.process(again, cam.intrinsics).persons) == 1
+    assert pipe.counters["stamp_backwards"] == 1
+
+
 def test_two_people_are_tracked_independently(data):
     """Two persons in one camera: each keeps its own fit, contacts and physics (no cross-talk:
     each root where that person stands, each carrying its own weight); one walking out of the

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -290,7 +290,9 @@ class PersonPipeline:
              hand_load_world_N: Optional[np.ndarray] = None, camera_moves: bool = False) -> PersonState:
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
-        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
+        if self.last_stamp_ns is not None and (stamp_ns <= self.last_stamp_ns
+                                               or stamp_s <= self.last_stamp_ns * 1e-9):
+            # (the second: stamps closer than a float's resolution of seconds since 1970, ~240 ns)
             # the fitter needs strictly increasing stamps: restart it (physics re-inits itself)
             counters["stamp_backwards"] += 1
             self.fitter.reset()
@@ -369,7 +371,8 @@ class MocapPipeline:
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
                          "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0,
-                         "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0}
+                         "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
+                         "bad_contact_input": 0, "duplicate_person": 0}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP
@@ -423,8 +426,9 @@ class MocapPipeline:
             if self.config.ground_mode != "transform":
                 raise ParameterError(f"a per-frame T_world_cam needs ground_mode 'transform', "
                                      f"not {self.config.ground_mode!r}")
-            self.T_world_cam = check_transform("T_world_cam", T_world_cam).copy()
-            self.ground = GroundPlane.from_transform(self.T_world_cam)
+            T = check_transform("T_world_cam", T_world_cam).copy()
+            ground = GroundPlane.from_transform(T)  # may refuse it: then nothing changes
+            self.T_world_cam, self.ground = T, ground
         self.counters["frames"] += 1
         out = PipelineFrame(frame.stamp_ns, frame.frame_id)
         if intrinsics is None:
@@ -432,15 +436,24 @@ class MocapPipeline:
             return out
         contacts = contacts or {}
         scene = scene or {}
+        seen: set = set()
         for kp in frame.persons:
             try:
                 kp.validate()
             except (InputShapeError, InputValueError):
                 self.counters["bad_person"] += 1  # wrong sizes or confidences: skip this person
                 continue
+            if kp.person_id in seen:
+                self.counters["duplicate_person"] += 1  # one id twice in a frame: the first counts
+                continue
+            seen.add(kp.person_id)
             pp = self.persons.get(kp.person_id)
             if pp is None:
-                pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
+                try:
+                    pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
+                except ParameterError:
+                    self.counters["bad_person"] += 1  # an id the body model refuses (e.g. "p-1")
+                    continue
                 self.persons[kp.person_id] = pp
                 self.counters["persons"] += 1
             sc = scene.get(kp.person_id)
@@ -451,7 +464,7 @@ class MocapPipeline:
                     self.counters["bad_scene_input"] += 1  # malformed scene input: run without it
                     sc = None
             state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
-                            contacts.get(kp.person_id), self.counters, sc, (hand_loads or {}).get(kp.person_id),
+                            self._checked_contacts(contacts.get(kp.person_id)), self.counters, sc, (hand_loads or {}).get(kp.person_id),
                             camera_moves=T_world_cam is not None)
             self._last_seen[kp.person_id] = frame.stamp_ns
             out.persons.append(state)
@@ -460,6 +473,22 @@ class MocapPipeline:
         self._maybe_update_ground(frame.stamp_ns)
         self._forget(frame.stamp_ns)
         return out
+
+    def _checked_contacts(self, ce: Optional[ContactEstimate]) -> Optional[ContactEstimate]:
+        """``ce`` with ``prob`` (4,) float in [0, 1] and ``contact`` (4,) bool arrays, or None (the
+        geometric rule) for a malformed one, counted in ``bad_contact_input``."""
+        if ce is None:
+            return None
+        try:
+            prob = np.asarray(ce.prob, float).reshape(-1)
+            flags = np.asarray(ce.contact, bool).reshape(-1)
+            ok = prob.shape == flags.shape == (4,) and bool(np.all((prob >= 0.0) & (prob <= 1.0)))
+        except (TypeError, ValueError, AttributeError):
+            ok = False
+        if not ok:
+            self.counters["bad_contact_input"] += 1
+            return None
+        return replace(ce, prob=prob, contact=flags)
 
     # ------------------------------------------------------------------ ground plane
     def _feed_ground(self, pp: PersonPipeline, state: PersonState) -> None:

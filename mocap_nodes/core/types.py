@@ -71,8 +71,9 @@ class PersonKeypoints:
                                  ("xyz_rel_cam_m", self.xyz_rel_cam_m, (NUM_LANDMARKS, 3))):
             if getattr(arr, "shape", None) != shape:
                 raise InputShapeError(f"{name}: expected shape {shape}, got {getattr(arr, 'shape', None)}")
-        if self.xyz_cam_m is not None and self.xyz_cam_m.shape != (NUM_LANDMARKS, 3):
-            raise InputShapeError(f"xyz_cam_m: expected shape {(NUM_LANDMARKS, 3)}, got {self.xyz_cam_m.shape}")
+        if self.xyz_cam_m is not None and getattr(self.xyz_cam_m, "shape", None) != (NUM_LANDMARKS, 3):
+            raise InputShapeError(f"xyz_cam_m: expected shape {(NUM_LANDMARKS, 3)}, "
+                                  f"got {getattr(self.xyz_cam_m, 'shape', type(self.xyz_cam_m).__name__)}")
         c = self.confidence
         if np.any(~np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
             raise InputValueError("confidence must be finite and in [0, 1]")
