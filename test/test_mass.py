@@ -528,3 +528,40 @@ def test_palms_from_the_physics_joint_state():
         kin.palms(names, bad, q[:3], q[3:7])
     with pytest.raises(InputValueError):
         kin.palms(names, pos, q[:3], np.zeros(4))
+
+
+def test_degenerate_measurements_give_no_confident_answer():
+    # no support force (0 or negative): no Newton cue, not "0.06 kg +- 0"; a cue without a
+    # usable spread is left out of the fusion; a one-point BoS still gives a finite balance
+    # cue; a non-finite BoS counts as none
+    for fz in (0.0, -1e4):
+        fr = hold_frames(2.0)
+        for f in fr:
+            f.grf_vertical_N = fz
+        e = MassEstimator(MB).estimate(fr)
+        assert math.isnan(e.cues["grf_load"].mass_kg) and e.sigma_kg > 0.1
+    post = MassPosterior(MassParams())
+    base = post.fuse([CueEstimate("a", 3.0, 0.5)])
+    for bad in (CueEstimate("x", 2.0, 0.0), CueEstimate("x", 2.0, math.nan), CueEstimate("x", -1.0, kind="lognormal",
+                                                                                          sigma_log=0.3)):
+        got = post.fuse([CueEstimate("a", 3.0, 0.5), bad])
+        assert got[0] == pytest.approx(base[0]) and np.all(np.isfinite(got[3])), bad
+    point = [MassFrame(f.stamp_s, f.body_com_world_m, f.object_pos_world_m, FOOT[:1], f.hands_holding)
+             for f in hold_frames(5.0, with_cop=False)]
+    cue = static_balance_cue(point, MB, MassParams())
+    assert math.isfinite(cue.mass_kg) and cue.sigma_kg > 0
+    f = hold_frames(2.0, n=1)[0]
+    assert MassFrame(0.0, f.body_com_world_m, f.object_pos_world_m, np.full((4, 2), np.nan),
+                     f.hands_holding).support_polygon_world_m.shape == (0, 2)
+
+
+def test_hand_tracker_refuses_a_non_finite_stamp():
+    from mocap_nodes.core.errors import StampError
+    tr = HandObjectTracker()
+    palm = np.array([[0.3, 0.0, 1.0], [0.3, 0.2, 1.0]])
+    tr.update(0.0, palm, np.array([0.3, 0.05, 1.0]))
+    with pytest.raises(StampError):
+        tr.update(float("nan"), palm, np.array([0.3, 0.05, 1.0]))
+    for k in range(1, 60):  # the tracker is unharmed: the near hand grasps as usual
+        st = tr.update(k / 30, palm, np.array([0.3, 0.05, 1.0]))
+    assert st.holding[0]

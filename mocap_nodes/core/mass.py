@@ -160,7 +160,7 @@ class MassFrame:
     ``body_com_world_m`` (3,) body-only CoM (physics / kinematic model); ``object_pos_world_m``
     (3,) object CoM (tracked pose; None / NaN allowed in frames that are not carried: those
     only calibrate :func:`cop_reference`); ``support_polygon_world_m`` (K, 2) world x, y of the BoS
-    vertices (K >= 1; empty -> no balance cue this frame); ``hands_holding`` (2,) bool
+    vertices (K >= 1; empty or non-finite -> no balance cue this frame); ``hands_holding`` (2,) bool
     [left, right]; optional measurements: ``cop_world_m`` (3,) centre of pressure,
     ``grf_vertical_N`` total vertical ground reaction force [N]; optional ``feet_world_m``
     (K, 2|3) the sole points of both feet whether in contact or not (world x, y used): their
@@ -188,6 +188,8 @@ class MassFrame:
             bos = np.zeros((0, 2))
         if bos.ndim != 2 or bos.shape[1] != 2:
             raise InputShapeError(f"support_polygon_world_m: expected shape (K, 2), got {bos.shape}")
+        if not np.all(np.isfinite(bos)):
+            bos = np.zeros((0, 2))  # unknown: no balance cue this frame
         self.support_polygon_world_m = bos
         if self.cop_world_m is not None:
             self.cop_world_m = _vec3("cop_world_m", self.cop_world_m, allow_nan=True)
@@ -207,7 +209,8 @@ class MassFrame:
 class CueEstimate:
     """One cue's mass likelihood: Gaussian ``mass_kg`` +- ``sigma_kg`` (``kind`` "gauss") or
     log-normal with median ``mass_kg`` and log-sigma ``sigma_log`` (``kind`` "lognormal");
-    ``frames`` used; ``note`` why it is missing or weak."""
+    ``frames`` used; ``note`` why it is missing or weak. :attr:`usable`: a finite mass
+    (positive for "lognormal") with a finite, positive spread; fusion skips the others."""
     name: str
     mass_kg: float
     sigma_kg: float = math.nan
@@ -215,6 +218,12 @@ class CueEstimate:
     sigma_log: float = math.nan
     frames: int = 0
     note: str = ""
+
+    @property
+    def usable(self) -> bool:
+        spread = self.sigma_log if self.kind == "lognormal" else self.sigma_kg
+        positive = self.mass_kg > 0.0 if self.kind == "lognormal" else True
+        return bool(math.isfinite(self.mass_kg) and positive and math.isfinite(spread) and spread > 0.0)
 
     def log_likelihood(self, m_grid: np.ndarray) -> np.ndarray:
         if self.kind == "lognormal":
@@ -435,7 +444,9 @@ def _balance_cue(name: str, frames: Sequence[MassFrame], body_mass_kg: float, pa
             d_dir = x - p
             u = d_dir / np.maximum(np.linalg.norm(d_dir, axis=1, keepdims=True), 1e-9)
             ext = np.array([float(np.ptp(f.support_polygon_world_m @ ui)) for f, ui in zip(sel, u)])
-            sp = float(np.mean(params.cop_prior_sigma_fraction * ext))
+            # a BoS without extent along the lever (one point, or a line across it) still
+            # does not place the CoP better than a measurement would
+            sp = max(float(np.mean(params.cop_prior_sigma_fraction * ext)), params.cop_sigma_m)
     # moment balance about p (horizontal), each point mass i contributing
     # (x_i - p)(g + a_i,z) - z_i a_i,xy  [m^2/s^2]; static: g (x_i - p). With the CoP
     # reference, p = fc + offset is right for the body term (the estimate's constant CoM
@@ -488,7 +499,7 @@ def grf_load_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassP
     ``hold`` (N,) bool overrides :func:`hold_mask`."""
     mb = check_finite_positive("body_mass_kg", body_mass_kg)
     fz = np.array([math.nan if f.grf_vertical_N is None else f.grf_vertical_N for f in frames])
-    ok = np.isfinite(fz)
+    ok = np.isfinite(fz) & (fz > 0.0)  # no support force (in the air, or a bad reading): no Newton balance
     if ok.sum() < params.min_grf_frames:
         return CueEstimate("grf_load", math.nan, note="no measured vertical GRF")
     st = (hold_mask(frames, params) if hold is None else np.asarray(hold, bool)) & ok
@@ -630,7 +641,7 @@ class MassPosterior:
         g = self.grid_kg
         logp = self._log_prior.copy()
         for c in cues:
-            if math.isfinite(c.mass_kg):
+            if c.usable:
                 logp += c.log_likelihood(g)
         p = np.exp(logp - logp.max())
         p /= p.sum()

@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
+from .errors import InputShapeError, InputValueError, ParameterError, StampError, check_finite_positive
 from .landmarks import BLAZEPOSE_NAMES, HAND_LANDMARKS  # noqa: F401 - HAND_LANDMARKS re-exported
 
 
@@ -156,11 +156,14 @@ class HandObjectTracker:
 
     def update(self, stamp_s: float, palm_world_m: np.ndarray, object_pos_world_m: Optional[np.ndarray]) -> HandState:
         """Advance to ``stamp_s`` [s] with palm points (2, 3) [m] and the object position (3,)
-        [m] (None / NaN when the object is not tracked this frame: no hand counts as near)."""
+        [m] (None / NaN when the object is not tracked this frame: no hand counts as near); a
+        non-finite stamp raises StampError."""
         P = np.asarray(palm_world_m, float)
         if P.shape != (2, 3):
             raise InputShapeError(f"palm_world_m: expected shape (2, 3), got {P.shape}")
         t = float(stamp_s)
+        if not math.isfinite(t):
+            raise StampError(f"stamp_s: expected a finite stamp, got {stamp_s!r}")
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
         x = None if object_pos_world_m is None else np.asarray(object_pos_world_m, float).reshape(3)
