@@ -319,6 +319,29 @@ def test_learned_estimator_window_padding_and_reset(tmp_path):
     np.testing.assert_allclose(both[1].prob, m.predict(sequence_features(uv[1:2], c[1:2], K))[0, :4], atol=1e-5)
 
 
+def test_learned_estimator_without_evidence_is_not_valid(tmp_path):
+    # a person with no usable landmark (all NaN, or all below min_confidence), or pixels that
+    # overflow the features: valid False (the pipeline then uses the geometric rule), and
+    # for the overflow probabilities of 0.5, not NaN
+    _, path = _export(tmp_path)
+    est = LearnedContactEstimator(str(path))
+    rng = np.random.default_rng(9)
+    uv, c = np.array([320.0, 240.0]) + rng.normal(0, 50, (33, 2)), np.full(33, 0.9)
+    st = _stamps(3 * WINDOW)
+    for k in range(WINDOW):
+        assert est.update(int(st[k]), _person(uv, c), K).valid == (k == WINDOW - 1)
+    e = est.update(int(st[WINDOW]), _person(np.full((33, 2), np.nan), np.zeros(33)), K)
+    assert not e.valid
+    e = est.update(int(st[WINDOW + 1]), _person(uv, np.full(33, 0.05)), K)   # below min_confidence
+    assert not e.valid
+    with np.errstate(all="ignore"):
+        e = est.update(int(st[WINDOW + 2]), _person(uv * 1e300, c), K)
+    assert not e.valid and np.all(e.prob == 0.5) and e.stationary_prob == 0.5
+    # valid again once the overflowing frame has left the window
+    valid = [est.update(int(st[WINDOW + 3 + k]), _person(uv, c), K).valid for k in range(WINDOW)]
+    assert valid == [False] * (WINDOW - 1) + [True]
+
+
 def test_learned_estimator_bad_configuration(tmp_path):
     with pytest.raises(ModelNotFoundError):
         LearnedContactEstimator(str(tmp_path / "missing.onnx"))

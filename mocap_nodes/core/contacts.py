@@ -46,6 +46,9 @@ CONTACT_LANDMARKS = (LANDMARK_INDEX["left_heel"], LANDMARK_INDEX["left_foot_inde
 HIPS = (LANDMARK_INDEX["left_hip"], LANDMARK_INDEX["right_hip"])
 SHOULDERS = (LANDMARK_INDEX["left_shoulder"], LANDMARK_INDEX["right_shoulder"])
 WINDOW = 7
+#: Usable landmarks (finite, confidence >= min_confidence) the latest frame needs for a
+#: learned estimate to count as valid (fewer: the person is not seen; a best effort only).
+MIN_EVIDENCE = 4
 #: Channels of the learned model's input: 33 x-coordinates, 33 y, 33 confidences, the hip
 #: midpoint track (x, y) and the log apparent-size ratio (see :func:`keypoint_window_features`).
 FEATURE_CHANNELS = 3 * NUM_LANDMARKS + 3
@@ -380,7 +383,9 @@ class LearnedContactEstimator:
 
     ``model_path`` ("" / None = the packaged ``mocap_nodes/data/contact_cnn.onnx``; a bad
     path raises :class:`ModelNotFoundError`). Per person a causal window of the last
-    ``WINDOW`` frames; until it is full the oldest frame is repeated (``valid`` False). A stamp
+    ``WINDOW`` frames; until it is full the oldest frame is repeated (``valid`` False; also
+    False while the latest frame has fewer than :data:`MIN_EVIDENCE` usable landmarks, and
+    for inputs whose features overflow, whose probabilities are then 0.5). A stamp
     gap > ``max_gap_s`` or a stamp not after the previous one resets that person's window.
     Contacts / stationary = probability > the thresholds. :meth:`update_frame` batches all
     persons of a frame into one inference.
@@ -445,15 +450,25 @@ class LearnedContactEstimator:
         K = check_K(intrinsics.K if isinstance(intrinsics, CameraIntrinsics) else intrinsics)
         if not persons:
             return []
-        feats, full = [], []
+        feats, full, finite = [], [], []
         for p in persons:
             tr = self._push(int(stamp_ns), p)
             pad = WINDOW - len(tr.stamps)
             uv = np.stack([tr.uv[0]] * pad + list(tr.uv))
             cf = np.stack([tr.conf[0]] * pad + list(tr.conf))
-            feats.append(_window_features(uv, cf, K, self.min_confidence))
-            full.append(pad == 0)
+            f = _window_features(uv, cf, K, self.min_confidence)
+            with np.errstate(invalid="ignore"):
+                usable = int(np.count_nonzero(np.isfinite(uv[-1]).all(-1) & (cf[-1] >= self.min_confidence)))
+            finite.append(bool(np.all(np.isfinite(f))))
+            feats.append(f if finite[-1] else np.zeros_like(f))
+            # valid: a full window, and the latest frame shows the person (>= MIN_EVIDENCE
+            # usable landmarks); otherwise the estimate is a best effort (the pipeline then
+            # uses the geometric rule)
+            full.append(pad == 0 and usable >= MIN_EVIDENCE and finite[-1])
         prob = self.session.run(None, {self.input_name: np.stack(feats).astype(np.float32)})[0].astype(float)
+        for pr, ok in zip(prob, finite):
+            if not ok:  # overflowing inputs: nothing known
+                pr[:] = 0.5
         return [ContactEstimate(int(stamp_ns), p.person_id, pr[:4].copy(), pr[:4] > self.contact_threshold,
                                 float(pr[4]), bool(pr[4] > self.stationary_threshold), ok)
                 for p, pr, ok in zip(persons, prob, full)]
