@@ -407,6 +407,16 @@ def test_localizer_breaks_scale_depth_ambiguity(surface, floor_scene):
         ContactLocalizer(surface).solve([], floor_scene, K, T_wc, (640, 480))
     with pytest.raises(ParameterError):
         ContactLocalizer(surface).solve(frames, floor_scene, K, T_wc, (0, 480))
+    # no usable 2D keypoint in the window: the input unchanged, not a success at a bound
+    blind = ContactLocalizer(surface).solve([LocalizationFrame(q_est, uv, np.zeros(33))] * 5, floor_scene, K, T_wc,
+                                            (640, 480))
+    assert not blind.success and "2D" in blind.message and blind.scale == 1.0
+    np.testing.assert_array_equal(blind.root_world, np.tile(q_est[:3], (5, 1)))
+    zero_quat = q_est.copy()
+    zero_quat[3:7] = 0.0
+    with pytest.raises(InputValueError, match="quaternion"):
+        ContactLocalizer(surface).solve([LocalizationFrame(zero_quat, uv, np.full(33, 0.9))] * 5, floor_scene, K,
+                                        T_wc, (640, 480))
 
 
 def test_collision_resolver_removes_penetration(body, surface, floor_scene):
@@ -438,5 +448,10 @@ def test_tracker_streams_and_converges_scale(surface, floor_scene):
     assert out[-1].contacts.region_contact["feet"] and not out[-1].contacts.region_contact["hands"]
     with pytest.raises(InputValueError):
         tr.step(np.full(42, np.nan), uv, np.full(33, 0.9), K, T_wc, (640, 480), 1.0)
+    # a scaled (even huge) root quaternion is normalised, not turned into NaN contacts
+    huge = q_est.copy()
+    huge[3:7] *= 1e200
+    r = tr.step(huge, uv, np.full(33, 0.9), K, T_wc, (640, 480), 16 / 30.0)
+    assert np.all(np.isfinite(r.contacts.probability)) and np.linalg.norm(r.q[3:7]) == pytest.approx(1.0)
     with pytest.raises(ParameterError):
         TrackerParams(window=0).validated()

@@ -44,6 +44,10 @@ __all__ = ["BatchedKinematics", "LocalizationParams", "LocalizationFrame", "Loca
            "ContactLocalizer", "ResolveParams", "ResolveResult", "CollisionResolver", "hinge_confidence",
            "TrackerParams", "SceneFrameResult", "SceneContactTracker"]
 
+#: Usable 2D keypoints (finite, confidence >= the threshold) a localisation window needs in
+#: all; with fewer the input is returned unchanged (``success`` False).
+MIN_2D_POINTS = 6
+
 
 def _quat_xyzw_to_R(qs: np.ndarray) -> np.ndarray:
     x, y, z, w = (qs / np.linalg.norm(qs, axis=-1, keepdims=True)).T
@@ -226,6 +230,8 @@ class LocalizationFrame:
         check_shape("confidence", np.asarray(self.confidence), (NUM_LANDMARKS,))
         if not np.all(np.isfinite(self.q)):
             raise InputValueError("LocalizationFrame.q must be finite")
+        if not 1e-6 <= math.hypot(*np.asarray(self.q, float)[3:7]) < math.inf:
+            raise InputValueError("LocalizationFrame.q: expected a non-zero root quaternion q[3:7]")
 
 
 @dataclass
@@ -344,6 +350,14 @@ class ContactLocalizer:
         w = np.stack([np.asarray(f.confidence, float) for f in frames])
         w = np.where((w >= P.confidence_threshold) & np.all(np.isfinite(uv), axis=-1), w, 0.0)
         uv = np.nan_to_num(uv)
+        if np.count_nonzero(w) < MIN_2D_POINTS:
+            # nothing to place the person by (the scale and depth come from the 2D term):
+            # the input is returned unchanged, not a "solution" pinned to a bound
+            cnt = np.zeros(T, int)
+            res = LocalizationResult(Q[:, :3].copy(), float(scale0), Q.copy(), math.nan, math.nan, cnt, False,
+                                     f"fewer than {MIN_2D_POINTS} usable 2D keypoints in the window")
+            res.q_input_root = Q[:, :3].copy()
+            return res
         sw2d = np.sqrt(P.lambda_2d * w / NUM_LANDMARKS)[..., None]
         size = np.array([W, H])
         tau0, h0 = (self._initial_placement(Q[:, :3], float(scale0), Vrel, T_world_cam, scene) if multistart
@@ -890,6 +904,11 @@ class SceneContactTracker:
         check_shape("q", q, (self.surface.model.nq,))
         if not np.all(np.isfinite(q)):
             raise InputValueError("q must be finite")
+        norm = math.hypot(*q[3:7])  # no overflow for huge components
+        if not norm >= 1e-6:
+            raise InputValueError(f"q: expected a non-zero root quaternion q[3:7], got {q[3:7]}")
+        q = q.copy()
+        q[3:7] /= norm
         uv = np.asarray(uv_px, float)
         conf = np.asarray(confidence, float)
         frame = LocalizationFrame(q, uv, conf)
