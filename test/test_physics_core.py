@@ -671,7 +671,9 @@ def test_wrong_shapes_raise(body, stage):
                                           ("friction_mu", float("nan")), ("qp_solver", "gurobi"),
                                           ("contact_threshold", 1.5), ("max_step_s", 0.0),
                                           ("pose_correction", "yes"), ("step_s", -0.01),
-                                          ("output_force_cutoff_hz", -1.0)])
+                                          ("output_force_cutoff_hz", -1.0),
+                                          # a frame's cost stays bounded
+                                          ("iterations", 10 ** 6), ("max_step_s", 1e-7), ("step_s", 1e-9)])
 def test_bad_parameters_raise(body, field, value):
     with pytest.raises(ParameterError, match=field):
         PhysicsStage(body, PhysicsParams(**{field: value}))

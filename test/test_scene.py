@@ -101,6 +101,14 @@ def test_parse_scene_json_and_bad_inputs():
         ScenePrimitive("b", "box", (0, 0, 0), (0.1, -0.1, 0.1))
     with pytest.raises(ParameterError):
         parse_scene({"type": "box"})
+    for bad in ({"pos": "abc"}, {"pos": 5}, {"pos": [0, 0, 0], "size": None}, {"pos": [0, 0, "x"]}):
+        with pytest.raises(ParameterError, match="expected 3 finite numbers"):
+            parse_scene([{"name": "b", "type": "box", "size": [0.1, 0.1, 0.1], **bad}])
+    with pytest.raises(ParameterError, match="plane_half_extent_m"):
+        SceneGeometry.from_primitives(prims, plane_half_extent_m=-1.0)
+    # a huge box is sampled more coarsely (bounded memory and time), not refused
+    big = SceneGeometry.from_primitives([ScenePrimitive("hall", "box", (0, 0, 0), (50.0, 50.0, 50.0))])
+    assert len(big.points_world) <= 6 * 500_000
 
 
 def test_bad_mesh_specs_raise_parameter_error(tmp_path):

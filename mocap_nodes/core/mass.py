@@ -89,6 +89,10 @@ def mass_class(mass_kg: float) -> str:
     return "light" if m < LIGHT_MAX_KG else ("heavy" if m > HEAVY_MIN_KG else "medium")
 
 
+#: Largest posterior grid (MassParams: (max_mass_kg - min_mass_kg) / grid_step_kg cells).
+MAX_GRID_CELLS = 1_000_000
+
+
 @dataclass
 class MassParams:
     """Estimator parameters (units in the names)."""
@@ -150,6 +154,10 @@ class MassParams:
         if self.grid_step_kg >= self.max_mass_kg - self.min_mass_kg:
             raise ParameterError(f"MassParams: expected grid_step_kg < max_mass_kg - min_mass_kg "
                                  f"({self.max_mass_kg - self.min_mass_kg}), got {self.grid_step_kg}")
+        cells = (self.max_mass_kg - self.min_mass_kg) / self.grid_step_kg
+        if cells > MAX_GRID_CELLS:
+            raise ParameterError(f"MassParams: the posterior grid would have {cells:.3g} cells (more than "
+                                 f"{MAX_GRID_CELLS}); raise grid_step_kg")
         return self
 
 

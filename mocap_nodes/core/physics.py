@@ -71,6 +71,8 @@ N_CONTACTS = 4           # contact links (heel, forefoot per foot)
 N_POINTS = 2 * N_CONTACTS  # force points: two edges of each contact link
 N_ROWS = 4 * N_CONTACTS  # pose-QP velocity rows: t, b of the link centre, n of both edges
 CONTACT_ORDER = ("l_heel", "l_forefoot", "r_heel", "r_forefoot")
+MAX_ITERATIONS = 100   # sub-step repetitions per frame (PhysicsParams.iterations)
+MIN_STEP_S = 1e-3      # [s] smallest sub-step (PhysicsParams.max_step_s, step_s)
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,8 @@ class PhysicsParams:
         25 fps (n phi = one frame). A number fixes phi (the frame then covers n phi s).
       max_step_s = 0.0125 [s]: upper bound on phi; more sub-steps are taken when dt / n is
         larger (explicit PD with kp = 1000 is unstable for phi >~ 0.03 s). Not in the thesis.
+        ``iterations`` <= MAX_ITERATIONS (100) and ``max_step_s``, ``step_s`` >= MIN_STEP_S
+        (1 ms) keep a frame's cost bounded.
     Contacts (3.4.3.3-5):
       contact_height_psi_m = 0.1 [m]: psi of eq. 3.5.
       contact_threshold = 0.5: a contact probability >= this is the flag b_j = 1.
@@ -460,13 +464,17 @@ class PhysicsParams:
             num("lean_prior_max_hand_reach_m", 0.0, lo_open=True)
         num("min_confidence", 0.0, hi=1.0)
         num("penetration_recovery", 0.0, hi=1.0)
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 1:
-            raise ParameterError(f"iterations: expected an integer >= 1, got {self.iterations!r}")
+        if (isinstance(self.iterations, bool) or not isinstance(self.iterations, int)
+                or not 1 <= self.iterations <= MAX_ITERATIONS):
+            raise ParameterError(f"iterations: expected an integer in [1, {MAX_ITERATIONS}], got {self.iterations!r}")
+        # a frame's sub-steps are bounded (ceil(max_gap_s / max_step_s)): a tiny step would
+        # take minutes per frame; a tiny fixed step would advance the body by nothing
+        num("max_step_s", MIN_STEP_S)
         if (isinstance(self.max_extra_contacts, bool) or not isinstance(self.max_extra_contacts, int)
                 or self.max_extra_contacts < 0):
             raise ParameterError(f"max_extra_contacts: expected an integer >= 0, got {self.max_extra_contacts!r}")
         if self.step_s is not None:
-            num("step_s", 0.0, lo_open=True)
+            num("step_s", MIN_STEP_S)
         if self.contact_target_speed_mps is not None:
             num("contact_target_speed_mps", 0.0, lo_open=True)
         if self.liftoff_sigma_mps is not None:

@@ -297,7 +297,10 @@ class ScenePrimitive:
         if self.type == "mesh" and self.mesh is None:
             object.__setattr__(self, "mesh", TriangleMesh.load(self.file, self.scale, name=self.name))
         for fname, n in (("pos_world", 3), ("size", 3), ("quat_wxyz", 4)):
-            v = np.asarray(getattr(self, fname), dtype=float)
+            try:
+                v = np.asarray(getattr(self, fname), dtype=float)
+            except (TypeError, ValueError):
+                v = np.zeros(0)
             if v.shape != (n,) or not np.all(np.isfinite(v)):
                 raise ParameterError(f"scene primitive {self.name!r}: {fname} expected {n} finite numbers, got {getattr(self, fname)!r}")
         if self.type == "box" and np.any(np.asarray(self.size, float) <= 0):
@@ -361,15 +364,22 @@ def parse_scene(scene) -> list[ScenePrimitive]:
             raise ParameterError(f"scene[{i}]: expected a dict with 'type' and 'pos', got {p!r}")
         if p["type"] == "mesh" and not isinstance(p.get("file"), str):
             raise ParameterError(f"scene[{i}]: a mesh needs 'file' (a path string), got {p.get('file')!r}")
-        out.append(ScenePrimitive(str(p.get("name", f"prim{i}")), str(p["type"]), tuple(p["pos"]),
-                                  tuple(p.get("size", (0.0, 0.0, 0.0))),
-                                  tuple(p.get("quat_wxyz", (1.0, 0.0, 0.0, 0.0))), p.get("file", ""),
-                                  p.get("scale", 1.0)))
+        def seq(key, default):  # a list of numbers stays one; anything else is refused below
+            v = p.get(key, default)
+            return tuple(v) if isinstance(v, (list, tuple)) else v
+        out.append(ScenePrimitive(str(p.get("name", f"prim{i}")), str(p["type"]), seq("pos", None),
+                                  seq("size", (0.0, 0.0, 0.0)), seq("quat_wxyz", (1.0, 0.0, 0.0, 0.0)),
+                                  p.get("file", ""), p.get("scale", 1.0)))
     return out
 
 
-def _grid_face(c, u, v, hu, hv, spacing):
+def _grid_face(c, u, v, hu, hv, spacing, max_samples: int = 500_000):
+    """Cell-centre samples of the rectangle c +- hu u +- hv v every ~``spacing`` [m]; the
+    spacing grows if more than ``max_samples`` would result (as for meshes)."""
     nu, nv = max(1, int(math.ceil(2 * hu / spacing))), max(1, int(math.ceil(2 * hv / spacing)))
+    if nu * nv > max_samples:
+        f = math.sqrt(max_samples / (nu * nv))
+        nu, nv = max(1, int(nu * f)), max(1, int(nv * f))
     a = (np.arange(nu) + 0.5) / nu * 2 * hu - hu
     b = (np.arange(nv) + 0.5) / nv * 2 * hv - hv
     A, B = np.meshgrid(a, b, indexing="ij")
@@ -381,8 +391,11 @@ def sample_primitive_surface(prim: ScenePrimitive, spacing_m: float, plane_half_
     """Regular surface samples (points, outward normals; world, (M, 3) each) of a primitive at
     ``spacing_m`` [m] (meshes: triangle centroids of a regular subdivision, normals from the
     winding). Planes are sampled on a square of half size ``plane_half_extent_m``
-    around ``plane_center_world`` projected on the plane (default: the plane origin)."""
+    around ``plane_center_world`` projected on the plane (default: the plane origin). At most
+    500 000 samples per box face or plane (21 m x 21 m at 3 cm) and 2 million per mesh:
+    larger ones are sampled more coarsely."""
     spacing_m = check_finite_positive("spacing_m", spacing_m)
+    plane_half_extent_m = check_finite_positive("plane_half_extent_m", plane_half_extent_m)
     R, c = prim.R_world_local, np.asarray(prim.pos_world, float)
     if prim.type == "plane":
         n = R[:, 2]
