@@ -121,6 +121,18 @@ def test_estimator_recovers_plane_with_noise_and_outliers():
     assert r.inlier_ratio == pytest.approx(len(pts) / (len(pts) + 60), abs=0.05)
 
 
+def test_a_plane_through_the_camera_is_not_a_floor():
+    # support points spread over a plane that contains the camera centre (offset 0): no
+    # plane, with the reason, instead of a confident floor at the camera
+    rng = np.random.default_rng(2)
+    uv = rng.uniform(-2.0, 2.0, (300, 2))
+    pts = np.stack([uv[:, 0], np.zeros(300), 2.0 + uv[:, 1]], axis=1)     # the plane y = 0
+    est = GroundPlaneEstimator()
+    est.add_support_points(pts)
+    r = est.estimate(up_hint_cam=np.array([0.0, -1.0, 0.0]))
+    assert r.plane is None and r.confidence == 0.0 and "from the camera" in r.reason
+
+
 def test_estimator_is_deterministic():
     rng = np.random.default_rng(4)
     pts = np.vstack([_walk_points(rng), rng.uniform(-2, 6, (40, 3))])

@@ -750,6 +750,14 @@ def test_absurd_frames_do_not_poison_the_following_ones(body):
     assert stage.counters["target_velocity_reset"] >= 1
 
 
+def test_a_denormal_frame_interval_is_a_repeated_stamp(body):
+    stage = PhysicsStage(body)
+    q0 = body.neutral_q()
+    stage.step(q0, None, ContactState.all_contacts(), 1 / 30, True)
+    r = stage.step(q0, None, ContactState.all_contacts(), 5e-324, True)
+    assert r.fallback == "reinit" and stage.counters["reinit_stamp_backwards"] == 1
+
+
 def test_reset_refuses_a_zero_quaternion(body):
     q = body.neutral_q()
     q[3:7] = 0.0

@@ -33,6 +33,9 @@ from .errors import InputShapeError, InputValueError, ParameterError, check_fini
 __all__ = ["GroundPlane", "GroundPlaneEstimate", "GroundPlaneEstimator",
            "GroundPlaneEstimatorParams"]
 
+#: Smallest camera height above an estimated floor [m]: a fitted plane closer to the camera
+#: (e.g. through it, from degenerate support points) is not taken as the floor.
+MIN_CAMERA_HEIGHT_M = 0.05
 # world axes of a level camera (pitch = roll = 0) in camera-optical coordinates:
 # cam x (right) = -world y, cam y (down) = -world z, cam z (forward) = world x
 _R_WORLD_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -373,6 +376,9 @@ class GroundPlaneEstimator:
             return GroundPlaneEstimate(None, 0.0, n, n_in, n_in / n, reason="too few inliers")
         if d < 0:  # orient the normal towards the camera (camera above the floor)
             nrm, d = -nrm, -d
+        if not d > MIN_CAMERA_HEIGHT_M:  # a plane through the camera: not a floor it looks at
+            return GroundPlaneEstimate(None, 0.0, n, n_in, n_in / n,
+                                       reason=f"plane {d:.3f} m from the camera (needs > {MIN_CAMERA_HEIGHT_M} m)")
         res = X[inl] @ nrm + d
         rms = float(np.sqrt(np.mean(res ** 2)))
         # distinct floor positions: inliers projected onto the plane, quantised into cells

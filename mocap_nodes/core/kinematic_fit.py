@@ -580,7 +580,7 @@ class KinematicFitter:
                 if c_new < c_old:
                     q, cost, reinit = qb, c_new, True
                     reproj, ik_err = self._errors(fr, q)
-        if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px):
+        if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px and math.isfinite(ik_err)):
             return self._invalid(t, its, int(mask.sum()))
         self._q = q
         self._update_calibration(fr, xyz, q)

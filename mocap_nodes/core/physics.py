@@ -73,6 +73,7 @@ N_ROWS = 4 * N_CONTACTS  # pose-QP velocity rows: t, b of the link centre, n of 
 CONTACT_ORDER = ("l_heel", "l_forefoot", "r_heel", "r_forefoot")
 MAX_ITERATIONS = 100   # sub-step repetitions per frame (PhysicsParams.iterations)
 MIN_STEP_S = 1e-3      # [s] smallest sub-step (PhysicsParams.max_step_s, step_s)
+MIN_DT_S = 1e-6        # [s] frames closer than this count as a repeated stamp
 
 
 @dataclass(frozen=True)
@@ -930,12 +931,12 @@ class PhysicsStage:
         q_kin = self._normalised(q_kin)
 
         fallback = None
-        dt_ok = math.isfinite(dt) and 0.0 < dt <= self.params.max_gap_s
+        dt_ok = math.isfinite(dt) and MIN_DT_S <= dt <= self.params.max_gap_s
         if self._q is None:
             c["init"] += 1
             fallback = "reinit"
             self._reinit(q_kin, qd_kin, flags=flags)
-        elif not (math.isfinite(dt) and dt > 0.0):
+        elif not (math.isfinite(dt) and dt >= MIN_DT_S):
             c["reinit_stamp_backwards"] += 1
             self._reinit(q_kin, qd_kin, flags=flags)
             return self._passthrough(q_kin, qd_kin, flags, "reinit", "stamp not increasing")
