@@ -152,6 +152,9 @@ def test_bad_config():
     ({"camera_pitch_rad": 2.0}, "camera_pitch_rad"), ({"camera_roll_rad": float("inf")}, "camera_roll_rad"),
     ({"camera_height_m": "high"}, "camera_height_m: expected a number"),
     ({"ground_mode": "auto", "camera_height_m": 0.0}, "camera_height_m"),
+    ({"forget_after_s": "x"}, "forget_after_s: expected a number"),
+    ({"auto_min_confidence": "x"}, "auto_min_confidence: expected a number"),
+    ({"contact_warmup_s": None}, "contact_warmup_s: expected a number"),
 ])
 def test_bad_subject_and_camera_config(kw, match):
     """The subject and the camera pose are checked up front, with their own names (not per
@@ -196,6 +199,11 @@ def test_scene_root_correction_accounts_for_an_adopted_scale():
         SceneInput(scale_ratio=0.0).check()
     with _pt.raises(InputValueError):
         SceneInput(points_world_m=np.zeros((2, 3)), link_frames=("a",)).check()
+    with _pt.raises(InputValueError, match="frame names"):
+        SceneInput(points_world_m=np.zeros((1, 3)), body_normals_world=np.zeros((1, 3)), signed_distance_m=[0.0],
+                   probability=[1.0], link_frames=(5,)).check()
+    with _pt.raises(InputValueError, match="scale_ratio"):
+        SceneInput(scale_ratio="x").check()
 
 
 def test_set_subject_rebuilds_the_person():

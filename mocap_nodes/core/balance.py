@@ -16,7 +16,7 @@ from typing import Callable, Optional
 import cv2
 import numpy as np
 
-from .errors import InputShapeError, ParameterError
+from .errors import InputShapeError, InputValueError, ParameterError
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,8 @@ class FloorPlane:
             if T.shape != (4, 4):
                 raise InputShapeError(f"T_world_plane: expected shape (4, 4), got {T.shape}")
             n = T[:3, 2]
+            if not (np.all(np.isfinite(T)) and float(n @ n) > 1e-12):
+                raise InputValueError(f"T_world_plane: expected a finite transform with a non-zero z axis, got {T}")
             return cls(n, float(n @ T[:3, 3]) / float(n @ n))
         raise ParameterError(f"ground plane: expected None, FloorPlane, an object with normal/offset "
                              f"or T_world_plane, got {type(plane).__name__}")

@@ -107,13 +107,13 @@ class PipelineConfig:
             if not (math.isfinite(r) and abs(r) <= math.pi):
                 raise ParameterError(f"camera_roll_rad: expected a value in [-pi, pi], got {self.camera_roll_rad}")
         for name in ("auto_update_period_s", "forget_after_s"):
-            v = float(getattr(self, name))
+            v = _number(name, getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name}: expected > 0, got {v}")
-        w = float(self.contact_warmup_s)
+        w = _number("contact_warmup_s", self.contact_warmup_s)
         if not (math.isfinite(w) and w >= 0):
             raise ParameterError(f"contact_warmup_s: expected >= 0, got {self.contact_warmup_s}")
-        if not 0.0 <= float(self.auto_min_confidence) <= 1.0:
+        if not 0.0 <= _number("auto_min_confidence", self.auto_min_confidence) <= 1.0:
             raise ParameterError(f"auto_min_confidence: expected in [0, 1], got {self.auto_min_confidence}")
         self.fit.validated()
         self.physics.validated()
@@ -191,8 +191,14 @@ class SceneInput:
                                   f"probabilities/links {sizes}")
         if self.root_correction_world_m is not None and np.size(self.root_correction_world_m) != 3:
             raise InputValueError(f"scene root correction: expected 3 values, got {np.size(self.root_correction_world_m)}")
-        if not (math.isfinite(float(self.scale_ratio)) and float(self.scale_ratio) > 0):
+        try:
+            ratio = float(self.scale_ratio)
+        except (TypeError, ValueError):
+            ratio = math.nan
+        if not (math.isfinite(ratio) and ratio > 0):
             raise InputValueError(f"scene scale_ratio: expected > 0, got {self.scale_ratio!r}")
+        if not all(isinstance(f, str) for f in self.link_frames):
+            raise InputValueError(f"scene contacts: link_frames must be frame names, got {self.link_frames!r}")
         if isinstance(self.max_per_link, bool) or not isinstance(self.max_per_link, int) or self.max_per_link < 1:
             raise InputValueError(f"scene contacts: max_per_link must be an integer >= 1, got {self.max_per_link!r}")
 
