@@ -456,8 +456,8 @@ class LearnedContactEstimator:
             pad = WINDOW - len(tr.stamps)
             uv = np.stack([tr.uv[0]] * pad + list(tr.uv))
             cf = np.stack([tr.conf[0]] * pad + list(tr.conf))
-            f = _window_features(uv, cf, K, self.min_confidence)
-            with np.errstate(invalid="ignore"):
+            with np.errstate(over="ignore", invalid="ignore"):  # overflow: handled below
+                f = _window_features(uv, cf, K, self.min_confidence)
                 usable = int(np.count_nonzero(np.isfinite(uv[-1]).all(-1) & (cf[-1] >= self.min_confidence)))
             finite.append(bool(np.all(np.isfinite(f))))
             feats.append(f if finite[-1] else np.zeros_like(f))
