@@ -565,3 +565,22 @@ def test_hand_tracker_refuses_a_non_finite_stamp():
     for k in range(1, 60):  # the tracker is unharmed: the near hand grasps as usual
         st = tr.update(k / 30, palm, np.array([0.3, 0.05, 1.0]))
     assert st.holding[0]
+
+
+def test_streaming_hold_survives_a_gap_and_an_outlier():
+    # a frame without data inside a hold keeps the episode (episode_gap_s); one CoP 100 m
+    # away and one GRF of 1e9 N are left out (counted), the measured-CoP estimate stays exact
+    fr = hold_frames(3.0)
+    fr[30].cop_world_m = np.array([100.0, 0.0, 0.0])
+    fr[31].grf_vertical_N = 1e9
+    est = MassEstimator(MB)
+    for k, f in enumerate(fr):
+        out = est.update(f)
+        if k == 20:
+            assert est.update(None) is None            # no data this frame: the hold goes on
+    assert est.episodes == 1 and est.implausible_inputs == 2
+    assert out.mass_kg == pytest.approx(3.0, abs=0.05) and out.cues["static_balance"].note == "measured CoP"
+    late = hold_frames(3.0, n=2)[1]
+    late.stamp_s = fr[-1].stamp_s + 1.0                # 1 s without data (> episode_gap_s 0.5): a new episode
+    est.update(late)
+    assert est.episodes == 2

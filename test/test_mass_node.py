@@ -229,6 +229,46 @@ def test_node_grasp_lift_hold_release(ros_context, forces):
         h.close()
 
 
+def _stand_lift_hold(h, ks):
+    """Frames ``ks`` of a 45-frame stand, a 10-frame grasp and a hold (lifted from the 56th)."""
+    for i, k in enumerate(ks):
+        z, palm = ((1.0, [0.0, -0.4, 0.8]) if i < 45 else (1.0, [0.45, -0.18, 1.0]) if i < 55
+                   else (1.1, [0.45, -0.18, 1.1]))
+        h.frame(k, z, palm)
+
+
+def test_a_bag_loop_restarts_the_estimate_and_an_absurd_grf_is_left_out(ros_context):
+    # stamps jump back (bag play --loop): counted, warned, the hand state and estimate restart
+    # and the next lift is estimated again; a GRF reading of 1e9 N inside the hold is left
+    # out (implausible_inputs), the estimate stays right
+    h = Harness(ros_context)
+    try:
+        _stand_lift_hold(h, range(75))
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= 15)
+        first = h.node.counters["estimates"]
+        assert h.node.last_estimate.mass_kg == pytest.approx(MO, abs=0.3)
+        orig = h.node._keep
+
+        def keep(key, stamp, value):     # the measured GRF of one held frame is garbage
+            if key == "grf" and stamp == T0 + 1065 * DT:
+                value.wrench.force.z = 1e9
+            orig(key, stamp, value)
+
+        h.node._keep = keep
+        _stand_lift_hold(h, range(1000, 1075))  # 30 s later (a gap): restarts as well
+        assert h.node.counters["stamp_jumps"] == 1 and h.node.counters["implausible_inputs"] == 1
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= first + 15)
+        assert h.node.last_estimate.mass_kg == pytest.approx(MO, abs=0.3)
+        h.node._keep = orig
+        _stand_lift_hold(h, range(75))           # back to the first stamps: the loop
+        assert h.node.counters["stamp_jumps"] == 2
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= first + 30)
+        assert h.node.last_estimate.mass_kg == pytest.approx(MO, abs=0.3)
+        assert h.node.counters["errors"] == 0 and h.node.counters["bad_input"] == 0
+    finally:
+        h.close()
+
+
 def test_node_bad_input_and_configuration_errors(ros_context):
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="magic")])

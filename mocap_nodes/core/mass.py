@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Optional, Sequence
 
 import numpy as np
@@ -91,6 +91,12 @@ def mass_class(mass_kg: float) -> str:
 
 #: Largest posterior grid (MassParams: (max_mass_kg - min_mass_kg) / grid_step_kg cells).
 MAX_GRID_CELLS = 1_000_000
+#: A vertical GRF above this many times the weight of person + heaviest object is no reading.
+MAX_GRF_BODY_WEIGHTS = 5.0
+#: A CoP farther than this from the body CoM (horizontally) [m] is no reading.
+MAX_COP_OFFSET_M = 1.0
+#: The balance cue uses the measured CoP when at least this fraction of its frames have one.
+MEASURED_COP_FRACTION = 0.8
 
 
 @dataclass
@@ -127,6 +133,8 @@ class MassParams:
     min_lift_s: float = 0.2              #: lift frames needed before the dynamic cue counts [s]
     use_grf: bool = True
     max_episode_s: float = 30.0          #: frames older than this in a hold are dropped (bounded cost)
+    episode_gap_s: float = 0.5           #: frames without data (update(None): no person, no body
+                                         #: input) inside a hold up to this long keep the episode
     use_cop_reference: bool = True       #: no measured CoP: the CoP calibrated before the lift
                                          #: (:func:`cop_reference`) instead of the BoS centroid
     calib_window_s: float = 1.0          #: the last this many seconds of static unloaded frames
@@ -403,9 +411,13 @@ def _balance_cue(name: str, frames: Sequence[MassFrame], body_mass_kg: float, pa
     terms; at least ``min_s`` [s] of frames, else a cue without an estimate, note
     ``too_short``; ``residual_sigma``: the fit's residual spread enters the sigma."""
     mb = check_finite_positive("body_mass_kg", body_mass_kg)
-    measured = all(f.cop_world_m is not None and np.all(np.isfinite(f.cop_world_m))
-                   for f, s in zip(frames, st) if s)
-    if not measured:
+    has_cop = np.array([f.cop_world_m is not None and bool(np.all(np.isfinite(f.cop_world_m))) for f in frames])
+    # measured CoP when (nearly) every frame has one; a few without (left out as implausible,
+    # or not arrived) are dropped rather than switching the whole window to the BoS prior
+    measured = bool(st.any()) and float(has_cop[st].mean()) >= MEASURED_COP_FRACTION
+    if measured:
+        st = st & has_cop
+    else:
         st = st & np.array([len(f.support_polygon_world_m) > 0 for f in frames], bool)
     if st.sum() * _dt(frames) < min_s or st.sum() < 2:
         return CueEstimate(name, math.nan, note=too_short)
@@ -673,8 +685,11 @@ class MassEstimator:
 
     Call :meth:`update` once per frame with a :class:`MassFrame` whenever the body CoM and
     BoS are known, with ``carried`` saying whether the object is carried (lifted off its
-    support; default: a hand holds it), and with ``None`` when there is no body data.
-    Frames that are not carried (object position may be NaN) are kept for
+    support; default: a hand holds it), and with ``None`` when there is no body data (a
+    gap: the episode goes on if its next carried frame comes within ``episode_gap_s``).
+    Implausible measurements (a GRF <= 0 or above :data:`MAX_GRF_BODY_WEIGHTS` body weights,
+    a CoP farther than :data:`MAX_COP_OFFSET_M` from the CoM) are left out of the frame and
+    counted in :attr:`implausible_inputs`. Frames that are not carried (object position may be NaN) are kept for
     ``calib_max_age_s``: at the lift, those ending ``calib_guard_s`` before it calibrate the
     CoP reference (:func:`cop_reference`). Returns a :class:`MassEstimate` for carried
     frames, None otherwise (nothing to publish). Putting the object down ends the episode;
@@ -690,10 +705,26 @@ class MassEstimator:
         self._unloaded: list = []   # recent frames without the object (CoP reference)
         self.last_estimate: Optional[MassEstimate] = None
         self.episodes = 0
+        #: measurements left out as implausible (a GRF <= 0 or above MAX_GRF_BODY_WEIGHTS x the
+        #: weight of person + heaviest object; a CoP farther than MAX_COP_OFFSET_M from the CoM)
+        self.implausible_inputs = 0
 
     @property
     def holding(self) -> bool:
         return self._ep is not None
+
+    def _plausible(self, frame: MassFrame) -> MassFrame:
+        """``frame`` with implausible measurements (GRF, CoP) removed, counted."""
+        grf, cop = frame.grf_vertical_N, frame.cop_world_m
+        w_max = MAX_GRF_BODY_WEIGHTS * (self.body_mass_kg + self.params.max_mass_kg) * G
+        # (NaN is "not measured this frame", not implausible)
+        bad_grf = grf is not None and math.isfinite(grf) and not 0.0 < grf <= w_max
+        bad_cop = cop is not None and bool(np.all(np.isfinite(cop))) and float(
+            np.linalg.norm(cop[:2] - frame.body_com_world_m[:2])) > MAX_COP_OFFSET_M
+        if not (bad_grf or bad_cop):
+            return frame
+        self.implausible_inputs += int(bad_grf) + int(bad_cop)
+        return replace(frame, grf_vertical_N=None if bad_grf else grf, cop_world_m=None if bad_cop else cop)
 
     def reset(self) -> None:
         """Forget the episode and the unloaded frames (e.g. another person)."""
@@ -707,16 +738,21 @@ class MassEstimator:
         if frame is not None and carried and not np.all(np.isfinite(frame.object_pos_world_m)):
             raise InputValueError(f"object_pos_world_m: expected a finite position [m] in a carried frame, "
                                   f"got {frame.object_pos_world_m}")
-        if frame is None or not carried:
+        if frame is None:
+            return None  # no data this frame: a gap inside a hold keeps it (episode_gap_s)
+        frame = self._plausible(frame)
+        if not carried:
             self._ep = None
-            if frame is not None:
-                u = self._unloaded
-                if u and frame.stamp_s <= u[-1].stamp_s:
-                    raise InputValueError(f"stamp_s: expected > {u[-1].stamp_s} s (increasing), got {frame.stamp_s}")
-                u.append(frame)
-                while u[-1].stamp_s - u[0].stamp_s > self.params.calib_max_age_s:
-                    u.pop(0)
+            u = self._unloaded
+            if u and frame.stamp_s <= u[-1].stamp_s:
+                raise InputValueError(f"stamp_s: expected > {u[-1].stamp_s} s (increasing), got {frame.stamp_s}")
+            u.append(frame)
+            while u[-1].stamp_s - u[0].stamp_s > self.params.calib_max_age_s:
+                u.pop(0)
             return None
+        if self._ep is not None and self._ep.frames and \
+                frame.stamp_s - self._ep.frames[-1].stamp_s > self.params.episode_gap_s:
+            self._ep = None  # the hold's data broke off for longer than episode_gap_s: a new episode
         if self._ep is None:
             p = self.params
             recent = [f for f in self._unloaded

@@ -65,6 +65,7 @@ class MocapNode(Node):
         self.counters.setdefault("bad_camera_info", 0)
         self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
+        self._warned: dict = {}  # warn(): kind -> (monotonic time of its last log line, held back since)
         self.intrinsics: Optional[CameraIntrinsics] = None
         self._diag_pub = None
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
@@ -238,10 +239,34 @@ class MocapNode(Node):
         with self._counter_lock:
             self.counters[name] = self.counters.get(name, 0) + n
 
-    def warn(self, text: str) -> None:
+    def warn(self, text: str, key=None) -> None:
+        """Log a warning, at most once per ``log_throttle_sec`` for each kind: ``key``, by
+        default the calling line (so one kind of bad input does not hide another); the next
+        line of a kind says how many were held back meanwhile (they are all counted)."""
         self.last_error = text
         throttle = float(self.p("log_throttle_sec")) if self.has_parameter("log_throttle_sec") else 5.0
-        self.get_logger().warning(text, throttle_duration_sec=throttle)
+        if key is None:
+            caller = sys._getframe(1)
+            key = (caller.f_code.co_filename, caller.f_lineno)
+        now = time.monotonic()
+        with self._counter_lock:
+            last, held = self._warned.get(key, (-math.inf, 0))
+            if now - last < throttle:
+                self._warned[key] = (last, held + 1)
+                return
+            self._warned[key] = (now, 0)
+        self.get_logger().warning(text + (f" ({held} more like this since the last such warning)" if held else ""))
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        """``Node.create_subscription`` with ``callback`` run through :meth:`guarded`: an
+        exception a message causes is counted (``bad_input`` / ``errors``) and warned, and
+        never reaches the executor (which would end the node's spin)."""
+        what = f"message on {topic}"
+
+        def safe(msg):
+            self.guarded(what, callback, msg)
+
+        return super().create_subscription(msg_type, topic, safe, qos_profile, **kwargs)
 
     def create_publisher(self, msg_type, topic, qos_profile, *, event_callbacks=None, **kwargs):
         """``Node.create_publisher`` without rclpy's default publisher event handlers unless
@@ -303,19 +328,25 @@ class MocapNode(Node):
             fn(*args)
         except MocapError as exc:
             self.count("bad_input")
-            self.warn(f"dropped {what}: {exc}")
+            self.warn(f"dropped {what}: {exc}", key=("guarded", what, type(exc)))
         except Exception as exc:  # noqa: BLE001 - never let a callback or worker die
             self.count("errors")
-            self.warn(f"internal error on {what} ({type(exc).__name__}): {exc}")
+            self.warn(f"internal error on {what} ({type(exc).__name__}): {exc}", key=("error", what, type(exc)))
 
     def decode(self, decoder, msg, what: str, counter: str = "bad_input"):
         """``decoder(msg)``, or None after counting ``counter`` and warning when the message is
-        malformed (MocapError): the one decode step of every subscription callback."""
+        malformed (MocapError, or a value error inside the decoder): the one decode step of
+        every subscription callback."""
         try:
             return decoder(msg)
         except MocapError as exc:
             self.count(counter)
-            self.warn(f"dropped a malformed {what}: {exc}")
+            self.warn(f"dropped a malformed {what}: {exc}", key=("decode", what))
+            return None
+        except (ValueError, TypeError, OverflowError, IndexError, KeyError) as exc:
+            # a decoder tripping over a value it did not expect: still a malformed message
+            self.count(counter)
+            self.warn(f"dropped a malformed {what} ({type(exc).__name__}: {exc})", key=("decode", what))
             return None
 
     def on_camera_info(self, msg: CameraInfo) -> None:

@@ -52,7 +52,14 @@ until the physics node has moved past that stamp (it dropped the frame), or unti
 physics output came for ``body_wait_s`` (while they keep coming the frame waits: the physics
 node may run behind); then it is processed with the inputs of its stamp where they exist and
 the latest ones within ``max_input_age_s`` otherwise (counters ``body_paired`` /
-``body_unpaired``; frames beyond ``max_pending_frames`` waiting are dropped, counted).
+``body_unpaired``; frames beyond ``max_pending_frames`` waiting are dropped, counted). A
+frame more than ``max_stamp_gap_s`` ahead of every physics output is not waited for.
+
+Stamps: a keypoint frame with the previous frame's stamp is skipped (``duplicate_frames``);
+one before it (a bag loop, a clock reset) or more than ``max_stamp_gap_s`` after it restarts
+the hand state and the estimate (``stamp_jumps``, warned). Frames without data inside a hold
+(no person, no body input) keep the hold for up to ``episode_gap_s``. A CoP or vertical GRF
+reading far outside the plausible range is left out of its frame (``implausible_inputs``).
 
 The camera pose in the world (object poses in a camera frame, keypoint hands):
 ``camera_pose_source`` = ``parameters`` (default): ``camera_position_world_m`` /
@@ -162,6 +169,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "com_bias_sigma_m": (0.05, "CoP reference: 1-sigma constant error of the body estimate's CoM relative to its "
                                "feet [m] (monocular fit: several cm; ~0 for marker-based mocap)"),
     "hold_gap_s": (0.3, "hold: non-static gaps up to this long (tracking noise) are bridged [s]"),
+    "episode_gap_s": (0.5, "a hold goes on across frames without data (no person, no body input) up to this long; "
+                           "longer: a new estimate starts [s]"),
+    "max_stamp_gap_s": (2.0, "a keypoint stamp more than this after the previous one, or before it (a bag loop), "
+                             "restarts the hand state and the estimate (counted stamp_jumps); a frame this far ahead "
+                             "of the physics outputs is not waited for [s]"),
     "balance_accelerations": (False, "ZMP acceleration terms in the balance cue (true only for smooth inputs)"),
     "use_dynamic_balance": (False, "also the lift's ZMP balance as a cue (accelerations: true only for smooth "
                                    "inputs, see docs/mass.md)"),
@@ -183,7 +195,8 @@ class MassCueNode(MocapNode):
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
                                                  "grasps", "releases", "hands_from_physics",
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
-                                                 "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable"), **kwargs)
+                                                 "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
+                                                 "stamp_jumps", "duplicate_frames", "implausible_inputs"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -194,6 +207,8 @@ class MassCueNode(MocapNode):
         self.last_estimate: Optional[MassEstimate] = None
         self.last_hands = np.zeros(2, bool)
         self._followed = ""                      # person whose hands / body the estimator follows
+        self._last_stamp_ns: Optional[int] = None  # of the last processed keypoint frame
+        self._implausible_seen = 0               # estimator.implausible_inputs already counted
         self._body_subs: list = []
         self._body_topic_names: Optional[dict] = None
         self._hand_kin: Optional[UrdfHandKinematics] = None   # from the followed person's urdf
@@ -209,7 +224,8 @@ class MassCueNode(MocapNode):
             raise ParameterError(f"parameter object_source: expected pose | aruco, got {src!r}")
         if str(self.p("hand_source")) not in ("physics", "keypoints"):
             raise ParameterError(f"parameter hand_source: expected physics | keypoints, got {self.p('hand_source')!r}")
-        self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames")
+        self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames",
+                      "max_stamp_gap_s")
         if not float(self.p("body_wait_s")) >= 0.0:
             raise ParameterError(f"parameter body_wait_s: expected >= 0, got {self.p('body_wait_s')}")
         if not 0.0 < float(self.p("max_mass_kg")) <= MAX_MASS_KG:
@@ -229,7 +245,7 @@ class MassCueNode(MocapNode):
                             cop_shift_sigma_m=float(self.p("cop_shift_sigma_m")),
                             stance_offset_sigma_m=float(self.p("stance_offset_sigma_m")),
                             com_bias_sigma_m=float(self.p("com_bias_sigma_m")),
-                            hold_gap_s=float(self.p("hold_gap_s")),
+                            hold_gap_s=float(self.p("hold_gap_s")), episode_gap_s=float(self.p("episode_gap_s")),
                             use_kinematic=bool(self.p("use_kinematic")),
                             kin_unimanual_median_kg=float(self.p("kin_unimanual_median_kg")),
                             kin_bimanual_median_kg=float(self.p("kin_bimanual_median_kg")),
@@ -405,12 +421,20 @@ class MassCueNode(MocapNode):
         while self._pending:
             t_arr, stamp, msg = self._pending[0]
             ready = self._body_ready(stamp) if (self._body_subs and wait > 0.0) else False
+            if ready is None and self._body_far_behind(stamp):
+                ready = False  # e.g. a stamp from the future: its physics outputs are not on the way
             # wait while the physics outputs keep coming (it may run behind), at most body_wait_s
             # after the frame's arrival or the last physics output, whichever is later
             if ready is None and time.monotonic() - max(t_arr, self._last_body_arrival) < wait:
                 return
             self._pending.popleft()
             self._run_frame(msg, ready)
+
+    def _body_far_behind(self, stamp_ns: int) -> bool:
+        """Every awaited body input's latest stamp more than ``max_stamp_gap_s`` before ``stamp_ns``."""
+        gap = float(self.p("max_stamp_gap_s")) * 1e9
+        latest = [self._latest[k][0] for k in self._required_body_keys() if k in self._latest]
+        return bool(latest) and max(latest) < stamp_ns - gap
 
     def _run_frame(self, msg: PointCloud2, paired: Optional[bool]) -> None:
         if self._body_subs:
@@ -476,9 +500,19 @@ class MassCueNode(MocapNode):
         t0 = time.perf_counter()
         frame = self.decode_keypoints(msg)
         stamp = frame.stamp_ns
+        last, self._last_stamp_ns = self._last_stamp_ns, stamp
+        if last is not None and stamp == last:
+            self.count("duplicate_frames")
+            return
+        if last is not None and not 0 < stamp - last <= float(self.p("max_stamp_gap_s")) * 1e9:
+            self.count("stamp_jumps")
+            self.warn(f"keypoint stamps {'went back' if stamp < last else 'jumped'} by {(stamp - last) * 1e-9:.3f} s: "
+                      "hand state and mass estimate restart")
+            self.estimator.reset()
+            self.tracker.reset()
         pid = str(self.p("person_id"))
-        persons = [p for p in frame.persons if p.person_id == (pid or self._followed)] or \
-            ([] if pid else list(frame.persons))
+        valid = self.valid_persons(frame.persons)  # malformed persons: counted bad_person, skipped
+        persons = [p for p in valid if p.person_id == (pid or self._followed)] or ([] if pid else valid)
         if not persons:
             self.count("no_person")
             self.estimator.update(None)
@@ -535,6 +569,10 @@ class MassCueNode(MocapNode):
         est = self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding, self._fresh("cop", stamp),
                                                      self._fresh("grf", stamp), self._fresh("feet", stamp)),
                                     hs.carried)
+        if self.estimator.implausible_inputs > self._implausible_seen:
+            self.count("implausible_inputs", self.estimator.implausible_inputs - self._implausible_seen)
+            self._implausible_seen = self.estimator.implausible_inputs
+            self.warn("a CoP or vertical GRF reading far outside the plausible range was left out")
         if est is None:
             return
         inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")), kp.person_id)

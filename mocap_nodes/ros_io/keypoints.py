@@ -33,6 +33,9 @@ from .joint_state import ns_to_stamp, stamp_to_ns  # also imported from here (te
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 DEFAULT_TOPIC = "/mocap/keypoints"
+#: Most persons a keypoint cloud may carry (more is refused as malformed: every person costs
+#: each subscriber a fit, a physics stage and its topics).
+MAX_PERSONS = 32
 KEYPOINT_FIELDS = ("u", "v", "confidence", "x", "y", "z", "rx", "ry", "rz", "landmark", "person")
 KEYPOINT_DTYPE = np.dtype({
     "names": list(KEYPOINT_FIELDS),
@@ -74,6 +77,11 @@ def msg_to_keypoint_frame(msg: PointCloud2, on_bad_person=None) -> KeypointFrame
     arr = pointcloud2_to_array(msg, required=KEYPOINT_FIELDS)
     if arr.ndim != 1:
         raise InputShapeError(f"keypoint cloud: expected height 1, got {msg.height}")
+    for name in ("landmark", "person"):
+        if arr.dtype[name].kind not in "iu":
+            raise InputValueError(f"keypoint cloud: field {name!r} must be an integer type, got {arr.dtype[name]}")
+    if len(arr) > MAX_PERSONS * NUM_LANDMARKS:
+        raise InputShapeError(f"keypoint cloud: {len(arr)} points, more than {MAX_PERSONS} persons x {NUM_LANDMARKS}")
     persons = []
     codes, first = np.unique(arr["person"], return_index=True)
     for code in codes[np.argsort(first)]:

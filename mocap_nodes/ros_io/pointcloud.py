@@ -28,6 +28,10 @@ DATATYPE_TO_NUMPY = {
 _KIND_SIZE_TO_DATATYPE = {(v.kind, v.itemsize): k for k, v in DATATYPE_TO_NUMPY.items()}
 
 
+#: Largest point_step accepted [bytes] (a point of 65536 B is no point cloud of ours).
+MAX_POINT_STEP = 65536
+
+
 def dtype_to_fields(dtype: np.dtype) -> list[PointField]:
     """PointFields (name, offset, datatype, count=1) of a structured dtype."""
     dtype = np.dtype(dtype)
@@ -46,6 +50,8 @@ def dtype_to_fields(dtype: np.dtype) -> list[PointField]:
 
 def fields_to_dtype(fields: Sequence[PointField], point_step: int, big_endian: bool = False) -> np.dtype:
     """Structured dtype (itemsize = point_step) for a message's fields, validated."""
+    if not 0 < point_step <= MAX_POINT_STEP:
+        raise InputShapeError(f"PointCloud2 point_step: expected 1..{MAX_POINT_STEP} bytes, got {point_step}")
     names, formats, offsets = [], [], []
     for f in fields:
         if f.datatype not in DATATYPE_TO_NUMPY:
