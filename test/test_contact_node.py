@@ -240,7 +240,7 @@ def test_node_one_bad_person_is_skipped_others_published(ros_context, tmp_path, 
     {"reference_frames": 0}, {"velocity_window": -1},
     {"camera_position_world_m": [0.0, 1.0]}, {"camera_quaternion_world_xyzw": [0.0, 0.0, 0.0, 0.0]},
     {"output_prefix": "/bad prefix!"}, {"output_prefix": "/humans//bodies"}, {"output_prefix": "1abc"},
-    {"output_prefix": "/x/{nope}"},
+    {"output_prefix": "/x/{nope}"}, {"num_threads": 100000}, {"keypoints_topic": "/bad topic"},
 ])
 def test_node_rejects_every_bad_numeric_parameter_and_output_prefix(ros_context, tmp_path, estimator, bad):
     """Every numeric parameter is checked at configure time whichever estimator is used, and

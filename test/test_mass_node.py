@@ -279,6 +279,11 @@ def test_node_bad_input_and_configuration_errors(ros_context):
                                                               Parameter("aruco_dictionary", value="DICT_NOPE")])
     with pytest.raises(ParameterError, match="wire format"):   # its estimates would be refused downstream
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("max_mass_kg", value=MAX_MASS_KG + 1)])
+    # start-up checks every node shares (base.MocapNode) and this node's own id check
+    for name, value, match in (("person_id", "ABCDE", "5 lowercase"), ("com_topic", "/bad topic!", "com_topic"),
+                               ("world_frame", "", "world_frame"), ("diagnostics_period", 1e-9, "diagnostics_period")):
+        with pytest.raises(ParameterError, match=match):
+            MassCueNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
     h = Harness(ros_context, person_id="abcde")   # subscribed to the person's topics from the start
     try:
         assert h.node._body_topic_names["com"] == "/humans/bodies/abcde/com"

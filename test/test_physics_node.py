@@ -116,8 +116,20 @@ def test_bad_input_is_counted_not_fatal(ros_context, scene):
         bad.width, bad.height, bad.point_step, bad.row_step = 3, 1, 4, 12
         bad.data = b"\x00" * 5
         h.kp_pub.publish(bad)
+        # clouds the decoder used to trip over with a plain ValueError (which ended the node):
+        # a float 'person' field holding NaN, and a point_step beyond a C int
+        from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2, pointcloud2_to_array
+        arr = pointcloud2_to_array(keypoint_frame_to_msg(frames[0]))
+        floaty = np.zeros(arr.shape, [(n, "<f4") for n in arr.dtype.names])
+        for n in arr.dtype.names:
+            floaty[n] = arr[n]
+        floaty["person"] = np.nan
+        h.kp_pub.publish(array_to_pointcloud2(floaty))
+        huge = keypoint_frame_to_msg(frames[0])
+        huge.point_step = 2 ** 31
+        h.kp_pub.publish(huge)
         h.kp_pub.publish(keypoint_frame_to_msg(frames[0]))  # before any camera_info
-        assert h.spin_until(lambda: h.node.counters["bad_input"] >= 1 and h.node.counters["no_camera_info"] >= 1)
+        assert h.spin_until(lambda: h.node.counters["bad_input"] >= 3 and h.node.counters["no_camera_info"] >= 1)
         # NaN keypoints, then good frames with a stamp going backwards: no exception escapes
         h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
         h.spin_until(lambda: h.node.intrinsics is not None, 5.0)

@@ -131,6 +131,24 @@ def test_incomplete_person_rejected():
         msg_to_keypoint_frame(bad)
 
 
+def test_keypoint_cloud_field_types_size_and_point_step_are_checked():
+    from mocap_nodes.ros_io.keypoints import MAX_PERSONS
+    arr = pointcloud2_to_array(keypoint_frame_to_msg(KeypointFrame(0, "c", [_person("abcde", 2)])))
+    floaty = np.zeros(arr.shape, [(n, "<f4") for n in arr.dtype.names])   # person as float32
+    for n in arr.dtype.names:
+        floaty[n] = arr[n]
+    with pytest.raises(InputValueError, match="integer type"):
+        msg_to_keypoint_frame(array_to_pointcloud2(floaty))
+    crowd = np.concatenate([arr] * (MAX_PERSONS + 1))
+    crowd["person"] = np.repeat(np.arange(MAX_PERSONS + 1), len(arr))
+    with pytest.raises(InputShapeError, match="persons"):
+        msg_to_keypoint_frame(array_to_pointcloud2(crowd))
+    msg = keypoint_frame_to_msg(KeypointFrame(0, "c", [_person("abcde", 2)]))
+    msg.point_step = 2 ** 31
+    with pytest.raises(InputShapeError, match="point_step"):
+        pointcloud2_to_array(msg)
+
+
 def test_incomplete_person_left_out_when_asked():
     # with on_bad_person, a person with a missing / duplicated landmark or an invalid id code
     # is reported and left out; the other persons of the message are kept
@@ -173,3 +191,10 @@ def test_camera_info_round_trip_with_distortion_and_bad_ones():
     msg.k[2] = -5000.0                                # principal point far outside the image
     with pytest.raises(InputValueError, match="principal point"):
         intrinsics_from_camera_info(msg)
+    msg.k[2] = 320.0
+    for f in (1e300, 1e-300, 1.0):                    # no lens: a wrong K
+        msg.k[0] = f
+        with pytest.raises(InputValueError, match="implausible"):
+            intrinsics_from_camera_info(msg)
+    msg.k[0] = 130.0                                  # a 135 deg wide angle is fine
+    assert intrinsics_from_camera_info(msg).fx == 130.0

@@ -170,7 +170,8 @@ def test_node_rejects_bad_parameters(ros_context, sequence):
                 {"map_min_probability": 1.5}, {"scene_cloud_qos": "reliable"}, {"scene_cloud_qos": ""},
                 {"bodies_prefix": "/bad prefix!"}, {"bodies_prefix": "/a//b"}, {"tf_timeout_s": 0.0},
                 {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": "/no/such.obj"}])},
-                {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": __file__}])}):
+                {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": __file__}])},
+                {"subject_height_m": 50.0}, {"scene_cloud_topic": "/bad topic"}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **bad)
 

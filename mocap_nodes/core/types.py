@@ -15,6 +15,11 @@ from .errors import InputShapeError, InputValueError
 from .landmarks import NUM_LANDMARKS
 
 
+#: fx / width and fy / height of a usable pinhole camera: a horizontal field of view from
+#: about 0.3 to 175 degrees.
+FOCAL_PER_SIZE_BOUNDS = (0.02, 200.0)
+
+
 @dataclass
 class CameraIntrinsics:
     """Pinhole intrinsics of the image [px]; ``dist_coeffs``: the raw image's lens distortion
@@ -43,6 +48,11 @@ class CameraIntrinsics:
             raise InputValueError(f"camera intrinsics must be finite with fx, fy > 0, got {vals}")
         if self.width <= 0 or self.height <= 0:
             raise InputValueError(f"image size must be > 0, got {self.width}x{self.height}")
+        # a focal length far outside any lens's (1e300 px, 1e-300 px): a wrong K
+        lo, hi = FOCAL_PER_SIZE_BOUNDS
+        if not (lo <= self.fx / self.width <= hi and lo <= self.fy / self.height <= hi):
+            raise InputValueError(f"focal lengths fx {self.fx:g}, fy {self.fy:g} px are implausible for a "
+                                  f"{self.width}x{self.height} image (expected {lo:g}..{hi:g} x its width / height)")
         # a principal point well outside the image is a wrong K (e.g. of another resolution)
         if not (-0.5 * self.width <= self.cx <= 1.5 * self.width and -0.5 * self.height <= self.cy <= 1.5 * self.height):
             raise InputValueError(f"principal point ({self.cx}, {self.cy}) px lies far outside the "

@@ -19,7 +19,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, NameValidationException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.validate_full_topic_name import validate_full_topic_name
@@ -33,6 +33,10 @@ from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 from ..ros_io.keypoints import msg_to_keypoint_frame
 from .params import coerce_value, type_name
+
+
+MIN_DIAGNOSTICS_PERIOD_S = 0.01  # [s] /diagnostics at most 100 Hz
+MAX_NUM_THREADS = 64             # onnxruntime intra-op threads a node may ask for
 
 
 class MocapNode(Node):
@@ -66,6 +70,7 @@ class MocapNode(Node):
         self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
         self._warned: dict = {}  # warn(): kind -> (monotonic time of its last log line, held back since)
+        self._check_common_parameters(parameters)
         self.intrinsics: Optional[CameraIntrinsics] = None
         self._diag_pub = None
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
@@ -199,6 +204,28 @@ class MocapNode(Node):
             self.count("camera_tf_unavailable")
             self.warn(f"input skipped: {exc}")
             return None
+
+    def _check_common_parameters(self, parameters: dict) -> None:
+        """Start-up checks of the parameters most nodes share (ParameterError, exit code 2):
+        every ``*_topic`` / ``*_topics`` a valid topic name, ``world_frame`` not empty,
+        ``diagnostics_period`` >= MIN_DIAGNOSTICS_PERIOD_S, ``num_threads`` in
+        1..MAX_NUM_THREADS."""
+        for name in parameters:
+            if name.endswith("_topic") or name.endswith("_topics"):
+                value = self.p(name)
+                for t in ([value] if isinstance(value, str) else list(value)):
+                    if str(t):
+                        self.check_topic_prefix(name, str(t))
+        if "world_frame" in parameters and not str(self.p("world_frame")).strip():
+            raise ParameterError("parameter world_frame: expected a frame id, got ''")
+        if "diagnostics_period" in parameters:
+            v = self.p("diagnostics_period")
+            if not (isinstance(v, (int, float)) and MIN_DIAGNOSTICS_PERIOD_S <= v < math.inf):
+                raise ParameterError(f"parameter diagnostics_period: expected >= {MIN_DIAGNOSTICS_PERIOD_S} s, got {v!r}")
+        if "num_threads" in parameters:
+            n = self.p("num_threads")
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_NUM_THREADS:
+                raise ParameterError(f"parameter num_threads: expected an integer in 1..{MAX_NUM_THREADS}, got {n!r}")
 
     def check_topic_prefix(self, param: str, example_topic: str) -> None:
         """ParameterError unless ``example_topic`` (a per-person topic built from the prefix
@@ -441,8 +468,11 @@ def run_node(node_cls, args=None) -> int:
     rclpy.init(args=args)
     try:
         node = node_cls()
-    except MocapError as exc:
-        print(f"{getattr(node_cls, '__name__', 'node')}: configuration error: {exc}", file=sys.stderr)
+    except (MocapError, ValueError, TypeError, OverflowError, NameValidationException) as exc:
+        # MocapError: our own checks; the others: a parameter value rclpy or a conversion
+        # refused (e.g. an invalid topic name, a number too large for an integer)
+        what = "" if isinstance(exc, MocapError) else f" ({type(exc).__name__})"
+        print(f"{getattr(node_cls, '__name__', 'node')}: configuration error{what}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     try:

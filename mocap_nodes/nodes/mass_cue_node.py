@@ -91,6 +91,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import String
 
 from mocap_nodes.core.errors import MocapError, ParameterError
+from mocap_nodes.core.ids import is_valid_id
 from mocap_nodes.core.keypoints.image import SUPPORTED_ENCODINGS, decode_raw
 from mocap_nodes.core.mass import MassEstimate, MassEstimator, MassFrame, MassParams
 from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, UrdfHandKinematics, palm_points
@@ -222,6 +223,10 @@ class MassCueNode(MocapNode):
         src = str(self.p("object_source"))
         if src not in ("pose", "aruco"):
             raise ParameterError(f"parameter object_source: expected pose | aruco, got {src!r}")
+        pid = str(self.p("person_id"))
+        if pid and not is_valid_id(pid):
+            raise ParameterError(f"parameter person_id: expected a person id as the keypoint node makes them "
+                                 f"(5 lowercase letters) or '', got {pid!r}")
         if str(self.p("hand_source")) not in ("physics", "keypoints"):
             raise ParameterError(f"parameter hand_source: expected physics | keypoints, got {self.p('hand_source')!r}")
         self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames",

@@ -63,7 +63,7 @@ from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_poli
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from mocap_nodes.core.body_model import build_body
+from mocap_nodes.core.body_model import BodyParams, build_body
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import KinematicFitter
@@ -201,6 +201,8 @@ class SceneContactNode(MocapNode):
         self.positive("subject_height_m", "subject_mass_kg", "voxel_size_m", "primitive_spacing_m",
                       "plane_half_extent_m", "scene_update_period_s", "tf_timeout_s", "window", "person_timeout_s",
                       "diagnostics_period", "log_throttle_sec")
+        # the body model's accepted subject (else every person would fail, frame after frame)
+        BodyParams(float(self.p("subject_height_m")), float(self.p("subject_mass_kg")), "subject").validated()
         T = _transform_param("T_world_cam", self.p("T_world_cam"))
         self.T_world_cam = (T if T is not None else GroundPlane.from_camera_height_pitch(
             float(self.p("camera_height_m")), float(self.p("camera_pitch_rad")),
