@@ -198,3 +198,23 @@ def test_camera_info_round_trip_with_distortion_and_bad_ones():
             intrinsics_from_camera_info(msg)
     msg.k[0] = 130.0                                  # a 135 deg wide angle is fine
     assert intrinsics_from_camera_info(msg).fx == 130.0
+
+
+def test_scene_inputs_of_the_physics_node_are_range_checked():
+    # a root correction of 1e6 m, a contact point at 1e30 m, a probability of 7: refused
+    # (the physics node counts scene_bad) instead of moving the published body
+    from mocap_nodes.ros_io.physics import scene_contacts_from_cloud
+    from mocap_nodes.ros_io.scene import BODY_CONTACT_DTYPE, correction_msg, msg_to_correction
+    corr, scale = msg_to_correction(correction_msg(0, "w", np.array([0.1, 0.0, -0.2]), 1.05))
+    assert corr.tolist() == pytest.approx([0.1, 0.0, -0.2]) and scale == pytest.approx(1.05)
+    for bad in (np.array([1e6, 0.0, 0.0]), np.array([np.nan, 0.0, 0.0])):
+        with pytest.raises(InputValueError, match="root correction"):
+            msg_to_correction(correction_msg(0, "w", bad, 1.0))
+    a = np.zeros(3, BODY_CONTACT_DTYPE)
+    a["nz"], a["probability"], a["contact"] = -1.0, 0.9, True
+    assert len(scene_contacts_from_cloud(a, "abcde")["probability"]) == 3
+    for field, value in (("x", 1e30), ("probability", 7.0), ("nz", 0.0), ("signed_distance", np.nan)):
+        b = a.copy()
+        b[field][1] = value
+        with pytest.raises(InputValueError, match="implausible"):
+            scene_contacts_from_cloud(b, "abcde")

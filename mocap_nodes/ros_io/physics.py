@@ -284,6 +284,10 @@ class PersonMessageEncoder:
         return array_to_pointcloud2(arr, _header(stamp, world_frame))
 
 
+#: Scene contact coordinates beyond this [m] (from the world origin) are no reading.
+MAX_SCENE_COORD_M = 1000.0
+
+
 def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l_foot", "r_foot"),
                               min_support_normal_z: float = -1.0) -> dict:
     """The contact points of a scene node ``scene_body_contacts`` cloud (structured array of
@@ -292,12 +296,24 @@ def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l
     its own sole points) whose scene normal (taken as minus the outward body normal) has a
     world z component of at least ``min_support_normal_z`` (e.g. 0.7: seats and table tops,
     not walls), link indices -> pinocchio frame names ``<link>_<person_id>``.
-    Raises :class:`InputShapeError` on an unknown link index."""
+    Raises :class:`InputShapeError` on an unknown link index, :class:`InputValueError` on
+    non-finite or implausible values (the whole message is refused: counted ``scene_bad``)."""
     from .scene import LINK_NAMES
     arr = np.asarray(arr)
     link = np.asarray(arr["link"], int)
     if link.size and (link.min() < 0 or link.max() >= len(LINK_NAMES)):
         raise InputShapeError(f"scene_body_contacts: link index outside 0..{len(LINK_NAMES) - 1}")
+    P = np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).astype(float).reshape(-1, 3)
+    N = np.stack([arr["nx"], arr["ny"], arr["nz"]], axis=-1).astype(float).reshape(-1, 3)
+    prob, dist = np.asarray(arr["probability"], float), np.asarray(arr["signed_distance"], float)
+    with np.errstate(invalid="ignore"):
+        sane = (np.all(np.isfinite(P), axis=1) & (np.abs(P).max(axis=1, initial=0.0) <= MAX_SCENE_COORD_M)
+                & np.all(np.isfinite(N), axis=1) & (np.abs(np.linalg.norm(N, axis=1) - 1.0) <= 0.1)
+                & (prob >= 0.0) & (prob <= 1.0) & np.isfinite(dist) & (np.abs(dist) <= MAX_SCENE_COORD_M))
+    if not np.all(sane):
+        raise InputValueError(f"scene_body_contacts: {int(np.count_nonzero(~sane))} points with non-finite or "
+                              f"implausible values (|x| > {MAX_SCENE_COORD_M:g} m, non-unit normal, probability "
+                              "outside [0, 1])")
     keep = np.asarray(arr["contact"], bool) & ~np.isin(link, [LINK_NAMES.index(n) for n in exclude_links])
     keep &= -np.asarray(arr["nz"], float) >= float(min_support_normal_z)
     a = arr[keep]

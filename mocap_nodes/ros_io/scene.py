@@ -25,7 +25,7 @@ import numpy as np
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Header
 
-from ..core.errors import InputShapeError
+from ..core.errors import InputShapeError, InputValueError
 from ..core.ids import decode_id, encode_id
 from ..core.scene import REGIONS, BodySurface, DenseContacts, SceneGeometry
 from .joint_state import ns_to_stamp
@@ -145,15 +145,25 @@ def correction_msg(stamp_ns: int, frame_id: str, root_correction_world: np.ndarr
                       position=[float(d[0]), float(d[1]), float(d[2]), float(scale)])
 
 
+#: A scene root correction longer than this [m] is no reading (the localisation corrects the
+#: monocular depth of a person: decimetres, at most a metre or two).
+MAX_ROOT_CORRECTION_M = 5.0
+
+
 def msg_to_correction(msg: JointState) -> tuple[np.ndarray, float]:
-    """Inverse of :func:`correction_msg`: (root correction (3,) [m], scale)."""
+    """Inverse of :func:`correction_msg`: (root correction (3,) [m], scale); InputValueError
+    for a non-finite correction or one longer than :data:`MAX_ROOT_CORRECTION_M`."""
     idx = {n: i for i, n in enumerate(msg.name)}
     missing = [n for n in CORRECTION_NAMES if n not in idx]
     if missing or len(msg.position) != len(msg.name):
         raise InputShapeError(f"scene_correction: expected names {list(CORRECTION_NAMES)} with positions, "
                               f"got {list(msg.name)} / {len(msg.position)} positions")
     v = [float(msg.position[idx[n]]) for n in CORRECTION_NAMES]
-    return np.array(v[:3]), v[3]
+    corr, scale = np.array(v[:3]), v[3]
+    if not (np.all(np.isfinite(corr)) and float(np.linalg.norm(corr)) <= MAX_ROOT_CORRECTION_M):
+        raise InputValueError(f"scene_correction: expected a finite root correction of at most "
+                              f"{MAX_ROOT_CORRECTION_M:g} m, got {corr.tolist()}")
+    return corr, scale
 
 
 def scene_points_from_cloud(msg: PointCloud2) -> np.ndarray:
