@@ -389,3 +389,20 @@ def test_decode_raw_encodings_and_step_padding():
 def test_decode_raw_rejects(enc, w, h, step, n, exc):
     with pytest.raises(exc):
         decode_raw(enc, w, h, step, b"\0" * n)
+
+
+def test_compressed_images_are_sized_before_decoding():
+    # the PNG / JPEG header gives the size; one declaring more than MAX_IMAGE_PIXELS (a
+    # "decompression bomb": 94 kB of PNG for 81 MP) is refused without decoding it
+    from mocap_nodes.core.keypoints.image import MAX_IMAGE_PIXELS, compressed_image_size, decode_compressed
+    img = np.zeros((37, 53, 3), np.uint8)
+    for ext in (".png", ".jpg"):
+        data = cv2.imencode(ext, img)[1].tobytes()
+        assert compressed_image_size(data) == (53, 37) and decode_compressed(ext, data).shape == (37, 53, 3)
+        assert compressed_image_size(data[:10]) is None            # truncated: left to the decoder
+    bomb = cv2.imencode(".png", np.zeros((9000, 9000), np.uint8))[1].tobytes()
+    assert len(bomb) < 200_000 and 9000 * 9000 > MAX_IMAGE_PIXELS
+    with pytest.raises(InputShapeError, match="pixels"):
+        decode_compressed("png", bomb)
+    with pytest.raises(InputValueError, match="cannot decode"):
+        decode_compressed("jpeg", b"\xff\xd8\xff\xe0 not a jpeg")

@@ -7,9 +7,18 @@ Compressed: whatever ``cv2.imdecode`` reads (jpeg, png, ...).
 """
 from __future__ import annotations
 
+import os
+import struct
+
 import numpy as np
 
 from ..errors import InputShapeError, InputValueError
+
+#: Largest decoded image accepted [pixels] (8K UHD is 33 MP): a compressed image declaring
+#: more (e.g. a 250 kB PNG of 16000 x 16000) is refused before it is decoded.
+MAX_IMAGE_PIXELS = 50_000_000
+# OpenCV's own limit for the formats whose header is not read here (its default is 2^30)
+os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(MAX_IMAGE_PIXELS))
 
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1,
              "yuv422": 2, "uyvy": 2, "yuv422_yuy2": 2, "yuyv": 2}
@@ -51,12 +60,37 @@ def decode_raw(encoding: str, width: int, height: int, step: int, data, is_bigen
     return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_YUV2RGB_YUYV)
 
 
+def compressed_image_size(raw: bytes):
+    """(width, height) [px] from a PNG or JPEG header, None for other or truncated data."""
+    if raw[:8] == b"\x89PNG\r\n\x1a\n" and len(raw) >= 24 and raw[12:16] == b"IHDR":
+        return struct.unpack(">II", raw[16:24])
+    if raw[:2] == b"\xff\xd8":  # JPEG: walk the marker segments to the frame header (SOFn)
+        i = 2
+        while i + 9 <= len(raw):
+            if raw[i] != 0xFF:
+                return None
+            marker = raw[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+                i += 2
+                continue
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                h, w = struct.unpack(">HH", raw[i + 5:i + 9])
+                return w, h
+            i += 2 + struct.unpack(">H", raw[i + 2:i + 4])[0]
+    return None
+
+
 def decode_compressed(fmt: str, data) -> np.ndarray:
     """Decode a CompressedImage payload to RGB uint8; raises :class:`InputValueError`."""
     import cv2
-    buf = np.frombuffer(bytes(data), dtype=np.uint8)
+    raw = bytes(data)
+    buf = np.frombuffer(raw, dtype=np.uint8)
     if buf.size == 0:
         raise InputValueError(f"compressed image ({fmt!r}): expected data, got 0 bytes")
+    size = compressed_image_size(raw)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise InputShapeError(f"compressed image ({fmt!r}): {size[0]}x{size[1]} px is more than "
+                              f"{MAX_IMAGE_PIXELS} pixels")
     img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
     if img is None:
         raise InputValueError(f"compressed image ({fmt!r}): cannot decode {buf.size} bytes")
