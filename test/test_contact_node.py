@@ -318,3 +318,20 @@ def test_node_geometric_camera_pose_from_tf(ros_context, tmp_path, monkeypatch):
             np.testing.assert_allclose(T_used, T_tf, atol=1e-9)
     finally:
         node.destroy_node()
+
+
+def test_warnings_are_throttled_per_kind(ros_context):
+    # one kind of warning (here: its key) does not hide another within log_throttle_sec; the
+    # held-back ones are counted for the next line of their kind
+    n = ContactNode(context=ros_context, parameter_overrides=[Parameter("estimator", value="geometric")])
+    try:
+        for _ in range(3):
+            n.warn("a bad cloud", key="cloud")
+        n.warn("a bad camera_info", key="camera_info")
+        assert n._warned["cloud"][1] == 2 and n._warned["camera_info"][1] == 0
+        for _ in range(2):
+            n.warn("from one line")                     # default kind: the calling line
+        assert sum(held for _, held in n._warned.values()) == 3
+        assert n.last_error == "from one line"
+    finally:
+        n.destroy_node()

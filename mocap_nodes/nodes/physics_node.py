@@ -201,6 +201,13 @@ PARAMETERS.update(_stage_parameters("physics", PhysicsParams, "PhysicsParams"))
 
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 _RESULTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: pipeline counters whose increase is also warned (they are all in the diagnostics)
+_WARNED_PIPELINE_COUNTERS = {
+    "stamp_backwards": "stamp not after the person's previous one (a bag loop, a repeated stamp): fit restarted",
+    "bad_person": "a person with malformed keypoints or an invalid id was skipped",
+    "duplicate_person": "a person id appeared twice; the second was skipped",
+    "bad_contact_input": "a malformed foot contact estimate; the geometric rule was used",
+}
 RSP_RETRY_S = 1.0     # [s] between attempts to reach a robot_state_publisher that is not (yet) there
 RSP_TIMEOUT_S = 5.0   # [s] a set_parameters call without an answer by then counts as failed
 
@@ -487,7 +494,11 @@ class PhysicsNode(MocapNode):
             T_world_cam = self.camera_pose(self._tf_buffer, None, frame.frame_id, ns_to_stamp(frame.stamp_ns))
             if T_world_cam is None:
                 return  # counted camera_tf_unavailable
+        before = {k: self.pipeline.counters[k] for k in _WARNED_PIPELINE_COUNTERS}
         out = self.pipeline.process(frame, intr, contacts, scene, loads, T_world_cam)
+        for k, what in _WARNED_PIPELINE_COUNTERS.items():
+            if self.pipeline.counters[k] > before[k]:
+                self.warn(f"keypoint frame {frame.stamp_ns}: {what} (pipeline_{k})", key=k)
         self._release_forgotten()
         for st in out.persons:
             io = self._io.get(st.person_id)

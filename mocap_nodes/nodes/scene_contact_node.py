@@ -180,7 +180,7 @@ class SceneContactNode(MocapNode):
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
-                                                 "no_camera_info", "fit_invalid", "scene_updates",
+                                                 "no_camera_info", "fit_invalid", "stamp_backwards", "scene_updates",
                                                  "scene_bad", "scene_tf_unavailable", "localized_windows",
                                                  "bad_person", "camera_tf_unavailable", "camera_moved"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
@@ -375,6 +375,9 @@ class SceneContactNode(MocapNode):
                 p = self._persons[kp.person_id] = _Person(self, kp.person_id)
             p.last_seen = now
             if p.last_stamp_ns is not None and frame.stamp_ns <= p.last_stamp_ns:
+                self.count("stamp_backwards")
+                self.warn(f"{kp.person_id}: keypoint stamp not after the previous one (a bag loop?): fit and scene "
+                          "localisation restart")
                 p.fitter.reset()
                 p.tracker.reset()
             p.last_stamp_ns = frame.stamp_ns
@@ -392,6 +395,7 @@ class SceneContactNode(MocapNode):
             fit = p.fitter.fit(kp, intr, T_wc, stamp_s, camera_moves=self._camera_tf is not None)
             if not (fit.valid and np.all(np.isfinite(fit.q))):
                 self.count("fit_invalid")
+                self.warn(f"{kp.person_id}: no valid kinematic fit in this frame (too few usable keypoints); skipped")
                 continue
             r = p.tracker.step(fit.q, kp.uv_px, kp.confidence, intr.K, T_wc,
                                (intr.width, intr.height), stamp_s)
