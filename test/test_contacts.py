@@ -320,9 +320,8 @@ def test_learned_estimator_window_padding_and_reset(tmp_path):
 
 
 def test_learned_estimator_without_evidence_is_not_valid(tmp_path):
-    # a person with no usable landmark (all NaN, or all below min_confidence), or pixels that
-    # overflow the features: valid False (the pipeline then uses the geometric rule), and
-    # for the overflow probabilities of 0.5, not NaN
+    # a person with no usable landmark (all NaN, or all below min_confidence): valid False
+    # (the pipeline then uses the geometric rule); absurd pixels are refused by validation
     _, path = _export(tmp_path)
     est = LearnedContactEstimator(str(path))
     rng = np.random.default_rng(9)
@@ -334,12 +333,9 @@ def test_learned_estimator_without_evidence_is_not_valid(tmp_path):
     assert not e.valid
     e = est.update(int(st[WINDOW + 1]), _person(uv, np.full(33, 0.05)), K)   # below min_confidence
     assert not e.valid
-    with np.errstate(all="ignore"):
-        e = est.update(int(st[WINDOW + 2]), _person(uv * 1e300, c), K)
-    assert not e.valid and np.all(e.prob == 0.5) and e.stationary_prob == 0.5
-    # valid again once the overflowing frame has left the window
-    valid = [est.update(int(st[WINDOW + 3 + k]), _person(uv, c), K).valid for k in range(WINDOW)]
-    assert valid == [False] * (WINDOW - 1) + [True]
+    with pytest.raises(InputValueError, match="uv_px"):    # absurd pixels: refused, not in the window
+        est.update(int(st[WINDOW + 2]), _person(uv * 1e300, c), K)
+    assert est.update(int(st[WINDOW + 3]), _person(uv, c), K).valid
 
 
 def test_learned_estimator_bad_configuration(tmp_path):

@@ -293,7 +293,9 @@ def test_random_bad_input_never_raises_and_good_frames_recover(data):
         out = pipe.process(KeypointFrame(stamp, fr.frame_id, [kp]), cam.intrinsics)
         for st in out.persons:
             ph = st.physics
-            assert np.all(np.isfinite(ph.q)) and (not st.fit.valid or np.all(np.isfinite(st.fit.q)))
+            # finite, or the documented NaN of a hold before the physics ever started
+            assert np.all(np.isfinite(ph.q)) or (ph.fallback == "hold" and np.all(np.isnan(ph.q)))
+            assert not st.fit.valid or np.all(np.isfinite(st.fit.q))
             forces = (ph.tau_joint_Nm, ph.foot_force_world_N, ph.root_residual_wrench)
             assert ph.fallback is not None or all(np.all(np.isfinite(f)) for f in forces)
     assert n_bad_shape_or_value > 0 and pipe.counters["bad_person"] == n_bad_shape_or_value
@@ -509,3 +511,18 @@ def test_set_subject_keeps_calibrated_proportions(data):
     b = pipe.set_subject(PID, 1.80)
     assert b.params.height_m == 1.80 and b.params.proportion["thigh"] == 1.05
     assert pipe.persons[PID].body is b and not pipe.persons[PID].proportions_adopted
+
+
+def test_keypoint_values_beyond_any_reading_are_refused(data):
+    # NaN marks a missing landmark and is fine; +-inf and absurd magnitudes are no reading
+    from dataclasses import replace
+    from mocap_nodes.core.errors import InputValueError
+    kp = data[3][0].persons[0]
+    uv = kp.uv_px.copy()
+    uv[3] = np.nan
+    replace(kp, uv_px=uv).validate()
+    for field, value in (("uv_px", 1e9), ("uv_px", -np.inf), ("xyz_rel_cam_m", np.inf), ("xyz_rel_cam_m", 1e6)):
+        arr = getattr(kp, field).copy()
+        arr[5] = value
+        with pytest.raises(InputValueError, match=field):
+            replace(kp, **{field: arr}).validate()

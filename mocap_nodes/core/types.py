@@ -15,6 +15,9 @@ from .errors import InputShapeError, InputValueError
 from .landmarks import NUM_LANDMARKS
 
 
+#: Keypoint coordinates beyond these magnitudes are no reading (pixels; metres).
+MAX_PIXEL_COORD = 1e6
+MAX_METRIC_COORD_M = 1e4
 #: fx / width and fy / height of a usable pinhole camera: a horizontal field of view from
 #: about 0.3 to 175 degrees.
 FOCAL_PER_SIZE_BOUNDS = (0.02, 200.0)
@@ -87,6 +90,15 @@ class PersonKeypoints:
         c = self.confidence
         if np.any(~np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
             raise InputValueError("confidence must be finite and in [0, 1]")
+        # NaN marks a landmark that is not there; +-inf or an absurd magnitude is no reading
+        for name, arr, bound in (("uv_px", self.uv_px, MAX_PIXEL_COORD), ("xyz_rel_cam_m", self.xyz_rel_cam_m,
+                                                                         MAX_METRIC_COORD_M),
+                                 ("xyz_cam_m", self.xyz_cam_m, MAX_METRIC_COORD_M)):
+            if arr is not None:
+                with np.errstate(invalid="ignore"):
+                    if np.any(np.abs(np.asarray(arr, float)) > bound):
+                        raise InputValueError(f"{name}: values beyond +-{bound:g} (or infinite); NaN marks a "
+                                              "missing landmark")
 
 
 @dataclass
