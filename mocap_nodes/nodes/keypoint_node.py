@@ -33,6 +33,7 @@ from std_msgs.msg import String
 from mocap_nodes.core.distortion import distort_pixels
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.keypoints import models as M
+from mocap_nodes.core.keypoints.blazepose import check_image
 from mocap_nodes.core.keypoints.image import decode_compressed, decode_raw
 from mocap_nodes.core.landmarks import BLAZEPOSE_EDGES
 from mocap_nodes.core.types import CameraIntrinsics, KeypointFrame
@@ -219,6 +220,7 @@ class KeypointNode(MocapNode):
             rgb = decode_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, msg.is_bigendian)
         else:
             rgb = decode_compressed(msg.format, msg.data)
+        rgb = check_image(rgb)  # an unusable image (e.g. 1 x 1) is one bad input, before its camera_info
         h, w = rgb.shape[:2]
         intr = self._intrinsics_for(w, h)
         header = msg.header
