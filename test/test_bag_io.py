@@ -286,3 +286,54 @@ def test_interrupted_mcap_recording_is_read_up_to_its_last_complete_chunk(tmp_pa
     (tmp_path / "full" / "metadata.yaml").unlink()
     r = BagReader(tmp_path / "full")
     assert len(list(r)) == len(_messages()) and "metadata" in r.summary.errors[0]
+
+
+def _message_record_offsets(data: bytes) -> list:
+    """Offsets of the Message records inside the (uncompressed) chunks of an MCAP file."""
+    import struct
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op, ln = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        if op == 0x06:  # Chunk: start, end, uncompressed size, crc, compression, records
+            q = pos + 9 + 8 + 8 + 8 + 4
+            q += 4 + struct.unpack_from("<I", data, q)[0]
+            end = q + 8 + struct.unpack_from("<Q", data, q)[0]
+            q += 8
+            while q < end:
+                if data[q] == 0x05:
+                    out.append(q)
+                q += 9 + struct.unpack_from("<Q", data, q + 1)[0]
+        pos += 9 + ln
+    return out
+
+
+def test_damaged_records_are_reported_and_the_rest_recovered(tmp_path):
+    # a bit flip in a record length in the middle of the only chunk (no chunk CRCs): the
+    # indexed reader stops with a struct error; the records before the damage are still
+    # read in file order, and the shortfall against the index is a storage error
+    import struct
+    _write(tmp_path / "bag", "mcap")
+    f = next((tmp_path / "bag").glob("*.mcap"))
+    data = bytearray(f.read_bytes())
+    offs = _message_record_offsets(bytes(data))
+    total = len(_messages())
+    assert len(offs) == total
+    struct.pack_into("<Q", data, offs[total // 2] + 1, 5)   # a 5-byte message record
+    f.write_bytes(bytes(data))
+    r = BagReader(tmp_path / "bag")
+    got = list(r)
+    assert total // 2 - 1 <= len(got) < total and not r.summary.ok
+    assert any("indexed reading stopped" in e for e in r.summary.errors)
+    assert any("of the" in e and "messages the bag's index lists" in e for e in r.summary.errors)
+    # an index that lists more than the storage holds (a lost sqlite row, a cut chunk)
+    _write(tmp_path / "sq", "sqlite3")
+    meta = tmp_path / "sq" / "metadata.yaml"
+    topic = "/humans/bodies/abcde/joint_states"
+    n = sum(1 for t, _, _ in _messages() if t == topic)
+    entry = f"- message_count: {n}\n    topic_metadata:\n      name: {topic}\n"
+    assert entry in meta.read_text()
+    meta.write_text(meta.read_text().replace(entry, entry.replace(f"count: {n}", f"count: {n + 3}")))
+    r = BagReader(tmp_path / "sq")
+    assert len(list(r)) == total
+    assert r.summary.errors == [f"{topic}: {n} of the {n + 3} messages the bag's index lists were read "
+                                "(damaged storage?)"]

@@ -64,6 +64,12 @@ def test_bad_remaps_topics_and_bags_fail_in_the_constructor(ros_context, bag, tm
     node.get_logger = Logger
     BagPlayer(node, bag, remap={"/nope": "/x", "/js": "/y"})
     assert len(warnings) == 1 and "['/nope'] are not in bag" in warnings[0]
+    # one output topic, one type; /clock is the player's own
+    with pytest.raises(ParameterError, match="would carry"):
+        BagPlayer(node, bag, remap={"/note": "/js"})
+    with pytest.raises(ParameterError, match="/clock"):
+        BagPlayer(node, bag, remap={"/note": "/clock"})
+    BagPlayer(node, bag, remap={"/note": "/clock"}, publish_clock=False)
     node.destroy_node()
 
 

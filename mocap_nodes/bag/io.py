@@ -28,6 +28,7 @@ from __future__ import annotations
 import importlib
 import logging
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, NamedTuple, Optional, Union
@@ -443,12 +444,17 @@ class BagReader:
             return None, f
 
     def topic_types(self) -> dict[str, str]:
-        """``{topic: msgtype}`` of the bag's connections."""
+        """``{topic: msgtype}`` of the bag's connections (see :meth:`connection_types` for a
+        topic recorded with more than one type)."""
+        return dict(self.connection_types())
+
+    def connection_types(self) -> list[tuple[str, str]]:
+        """``(topic, msgtype)`` of every connection of the bag, in its order."""
         reader, mcap_file = self._open_or_recover()
         if reader is None:
-            return {c.topic: c.msgtype for c in _unindexed_connections(mcap_file)}
+            return [(c.topic, c.msgtype) for c in _unindexed_connections(mcap_file)]
         try:
-            return {c.topic: c.msgtype for c in reader.connections}
+            return [(c.topic, c.msgtype) for c in reader.connections]
         finally:
             reader.close()
 
@@ -463,16 +469,31 @@ class BagReader:
         conns = [c for c in reader.connections if self.topics is None or c.topic in self.topics]
         if not conns:
             return
+        mcap_file = self._mcap_file()
+        seen: set = set()  # (topic, log time) yielded, for the recovery below
         it = reader.messages(connections=conns)
         while True:
             try:
-                yield next(it)
+                conn, stamp, raw = next(it)
             except StopIteration:
-                return
-            except (ReaderError, OSError, ValueError, KeyError) as exc:
-                s.errors.append(f"storage error, reading stopped: {exc}")
+                break
+            except (ReaderError, OSError, ValueError, KeyError, IndexError, EOFError, struct.error) as exc:
+                s.errors.append(f"storage error, indexed reading stopped: {exc or type(exc).__name__}")
                 _LOG.warning("bag %s: %s", self.path, s.errors[-1])
-                return
+                if mcap_file is not None:
+                    # one MCAP file: read on in file order up to the damage, for what the index
+                    # reader did not reach (the records before a broken one are intact)
+                    for conn, stamp, raw in _unindexed_messages(mcap_file, s.errors):
+                        if (self.topics is None or conn.topic in self.topics) and (conn.topic, stamp) not in seen:
+                            seen.add((conn.topic, stamp))
+                            yield conn, stamp, raw
+                break
+            if mcap_file is not None:
+                seen.add((conn.topic, stamp))
+            yield conn, stamp, raw
+        self._expected = {}
+        for c in conns:
+            self._expected[c.topic] = self._expected.get(c.topic, 0) + int(getattr(c, "msgcount", 0) or 0)
 
     def _unindexed(self, mcap_file: Path) -> Iterator[tuple]:
         """The same from an MCAP file without summary, in file order, up to where it ends
@@ -490,6 +511,7 @@ class BagReader:
         s = self.summary
         s.__dict__.update(BagSummary(path=str(self.path)).__dict__)  # reset in place
         reader, mcap_file = self._open_or_recover()
+        self._expected = {}
         records = self._indexed(reader) if reader is not None else self._unindexed(mcap_file)
         try:
             fallback_ts = None
@@ -535,10 +557,23 @@ class BagReader:
                     s.first_stamp_ns = stamp
                 s.last_stamp_ns = stamp
                 yield BagMessage(topic, int(stamp), msg)
+            self._check_counts()
         finally:
             records.close()
             if reader is not None:
                 reader.close()
+
+    def _check_counts(self) -> None:
+        """After a complete pass: every topic must have given as many records (read or
+        skipped) as the bag's index lists; a shortfall is a storage error (rosbags stops
+        without one at some damaged records)."""
+        s = self.summary
+        for topic, n in sorted(getattr(self, "_expected", {}).items()):
+            got = s.read.get(topic, 0) + s.skipped_corrupt.get(topic, 0) + s.skipped_unknown_type.get(topic, 0)
+            if got < n:
+                s.errors.append(f"{topic}: {got} of the {n} messages the bag's index lists were read "
+                                "(damaged storage?)")
+                _LOG.warning("bag %s: %s", self.path, s.errors[-1])
 
     @staticmethod
     def _register_embedded(typestore, conn) -> bool:

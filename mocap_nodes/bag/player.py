@@ -87,6 +87,19 @@ class BagPlayer:
         if unknown:
             node.get_logger().warning(f"remapped topics {unknown} are not in bag {self.path} "
                                       f"(it has {sorted(self._types)}): those remaps do nothing")
+        # one output topic, one type (a ROS topic has one): two bag topics remapped onto one
+        # name, a topic recorded with two types, or a topic onto /clock is refused here
+        outputs: dict[str, set] = {}
+        for topic, msgtype in self.reader.connection_types():
+            if topics is None or topic in topics:
+                outputs.setdefault(self.remap.get(topic, topic), set()).add(msgtype)
+        for out_topic, types in sorted(outputs.items()):
+            if len(types) > 1:
+                raise ParameterError(f"bag {self.path}: output topic {out_topic} would carry {sorted(types)}; "
+                                     "a topic has one type (check the remaps, or select topics)")
+            if publish_clock and out_topic == "/clock":
+                raise ParameterError(f"bag {self.path}: a bag topic would be published on /clock, which the "
+                                     "player publishes itself (remap it, or use --no-clock)")
         self.publish_clock = publish_clock
         self.start_delay_s = float(start_delay_s)
         self._qos = QoSProfile(depth=int(qos_depth), reliability=ReliabilityPolicy.RELIABLE)

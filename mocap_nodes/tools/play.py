@@ -2,7 +2,8 @@
 
     mocap-play bench/data/bags/demo_stand_sway --rate 1.0 --remap /mocap/keypoints:=/other
 (On full ROS installs `ros2 bag play --clock` does the same.) Exit code 0 = played, 1 = nothing
-was published, 2 = a bad argument or bag; the reader's storage errors are printed as warnings.
+was published, 2 = a bad argument or bag, 3 = played, but the bag is damaged (the reader's
+storage errors, printed as warnings: messages were lost).
 """
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     if not sum(stats.published.values()):
         print("mocap-play: error: nothing was published", file=sys.stderr)
         return 1
-    return 0
+    return 3 if (s and s.errors) else 0
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ stage runs only for images). Output: an MCAP rosbag2 folder with every output to
 ``msg/`` records (``/mocap/frames``), plus an HTML report (``--report``, default
 ``<OUTPUT>.report.html``). Runs as fast as the CPU allows; prints a summary of what was
 processed and skipped (``--summary-json`` writes it as JSON). Exit status 0 when at least one
-frame was processed, 1 when none, 2 on errors.
+frame was processed, 1 when none, 2 on errors, 3 when frames were processed but the input
+bag is damaged (storage errors, or fewer messages than its index lists: some were lost).
 """
 from __future__ import annotations
 
@@ -139,7 +140,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"mocap-process: error: --summary-json: cannot write {a.summary_json}: "
                   f"{exc.strerror or exc}", file=sys.stderr)
             return 2
-    return 0 if summary.frames_processed else 1
+    if not summary.frames_processed:
+        return 1
+    if summary.bag.get("errors"):
+        # the frames that could be read were processed, but the recording is damaged: say so
+        # in the exit code too (a script must not take this for a complete run)
+        print(f"mocap-process: warning: the input bag is damaged, messages were lost: "
+              f"{'; '.join(summary.bag['errors'])}", file=sys.stderr)
+        return 3
+    return 0
 
 
 if __name__ == "__main__":
