@@ -190,13 +190,26 @@ def test_bad_arguments_fail_up_front(demo, tmp_path, capsys):
              (["--camera-pitch", "3"], "camera_pitch_rad"),
              (["--report", str(blocker / "r.html")], "--report"), (["--report", str(tmp_path)], "is a directory"),
              (["--summary-json", str(blocker / "s.json")], "--summary-json"),
-             (["--summary-json", str(tmp_path)], "is a directory")]
+             (["--summary-json", str(tmp_path)], "is a directory"),
+             # never over the input recording, into the output bag, or over the report
+             (["--report", str(good / "metadata.yaml")], "input bag"),
+             (["--summary-json", str(next(good.glob("*.mcap")))], "input bag"),
+             (["--summary-json", str(tmp_path / "outX" / "s.json")], "output bag"),
+             (["--summary-json", str(tmp_path / "r.html"), "--report", str(tmp_path / "r.html")], "the report")]
+    meta = (good / "metadata.yaml").read_text()
     for i, (extra, msg) in enumerate(cases):
-        out = tmp_path / f"out{i}"
+        out = tmp_path / ("outX" if "outX" in " ".join(extra) else f"out{i}")
         assert main([str(good), "-o", str(out), "--no-progress"] + extra) == 2, extra
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (extra, err)
         assert not out.exists(), extra
+    assert (good / "metadata.yaml").read_text() == meta                     # the input untouched
+    for i, T in enumerate((np.zeros((4, 4)), np.zeros(16))):                # singular, not 4x4
+        gt = tmp_path / f"gt{i}.npz"
+        np.savez(gt, camera_T_cam_world=T)
+        assert main([str(good), "-o", str(tmp_path / f"gto{i}"), "--camera-from-gt", str(gt)]) == 2
+        err = capsys.readouterr().err
+        assert "not a usable transform" in err and "Traceback" not in err
     with pytest.raises(SystemExit) as exc:
         main([str(good), "-o", str(tmp_path / "neg"), "--max-frames", "-5"])
     assert exc.value.code == 2 and "--max-frames: expected an integer >= 0" in capsys.readouterr().err

@@ -29,7 +29,14 @@ def _camera_pose(a) -> dict:
                 T_cam_world = np.asarray(z["camera_T_cam_world"], float)
         except (OSError, KeyError, ValueError) as exc:
             raise ParameterError(f"--camera-from-gt: expected an npz with camera_T_cam_world, got {a.camera_from_gt}: {exc}") from exc
-        return {"ground_mode": "transform", "T_world_cam": np.linalg.inv(T_cam_world)}
+        try:
+            if T_cam_world.shape != (4, 4) or not np.all(np.isfinite(T_cam_world)):
+                raise ValueError(f"expected a finite 4x4 matrix, got shape {T_cam_world.shape}")
+            T_world_cam = np.linalg.inv(T_cam_world)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ParameterError(f"--camera-from-gt {a.camera_from_gt}: camera_T_cam_world is not a "
+                                 f"usable transform ({exc})") from exc
+        return {"ground_mode": "transform", "T_world_cam": T_world_cam}
     if a.T_world_cam:
         return {"ground_mode": "transform", "T_world_cam": np.asarray(a.T_world_cam, float).reshape(4, 4)}
     if a.camera_tf:  # every frame's pose from the recorded TF; height/pitch/roll until the first
@@ -51,10 +58,12 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
-def check_writable(option: str, path) -> None:
+def check_writable(option: str, path, protected=()) -> None:
     """ParameterError unless the file ``path`` (of CLI ``option``) can be written: not a
-    directory, its folder exists or can be created, and a file can be created in it (or
-    the existing file opened for writing). Checked before the processing, which takes long."""
+    directory, not the input bag or inside it, not the output bag folder or inside it, not
+    another output file (``protected``: ``(what, path)`` pairs), its folder exists or can be
+    created, and a file can be created in it (or the existing file opened for writing).
+    Checked before the processing, which takes long; no folder is created here."""
     import os
     import tempfile
 
@@ -62,14 +71,24 @@ def check_writable(option: str, path) -> None:
     f = Path(path)
     if f.is_dir():
         raise ParameterError(f"{option} {path}: is a directory; expected a file path")
+    target = f.resolve()
+    for what, other in protected:
+        o = Path(other).resolve()
+        if target == o or o in target.parents:
+            raise ParameterError(f"{option} {path}: would overwrite or write into the {what} ({other})")
+    folder = next((p for p in (target.parent, *target.parent.parents) if p.exists()), None)
     try:
-        f.parent.mkdir(parents=True, exist_ok=True)  # as the writers do
-        if f.exists():
-            if not os.access(f, os.W_OK):
-                raise PermissionError(13, "Permission denied")
-        else:
-            with tempfile.TemporaryFile(dir=f.parent):
-                pass
+        if folder is None or not folder.is_dir():
+            raise NotADirectoryError(20, "Not a directory")
+        if target.parent.exists():
+            if f.exists():
+                if not os.access(f, os.W_OK):
+                    raise PermissionError(13, "Permission denied")
+            else:
+                with tempfile.TemporaryFile(dir=target.parent):
+                    pass
+        elif not os.access(folder, os.W_OK):  # the writer creates the missing folders there
+            raise PermissionError(13, "Permission denied")
     except OSError as exc:
         raise ParameterError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
 
@@ -121,10 +140,11 @@ def main(argv: list[str] | None = None) -> int:
                             camera_tf_world_frame=a.camera_tf)
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
         processor = OfflineProcessor(cfg)
+        inputs = [("input bag", a.input), ("output bag", a.output)]
         if report:
-            check_writable("--report", report)
+            check_writable("--report", report, inputs)
         if a.summary_json:
-            check_writable("--summary-json", a.summary_json)
+            check_writable("--summary-json", a.summary_json, inputs + ([("report", report)] if report else []))
         summary = processor.process(a.input, a.output, report, progress=not a.no_progress)
     except MocapError as exc:  # BagError too
         print(f"mocap-process: error: {exc}", file=sys.stderr)
@@ -135,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     print(summary.text())
     if a.summary_json:
         try:
+            Path(a.summary_json).parent.mkdir(parents=True, exist_ok=True)
             Path(a.summary_json).write_text(json.dumps(summary.as_dict(), indent=2, default=str))
         except OSError as exc:
             print(f"mocap-process: error: --summary-json: cannot write {a.summary_json}: "
