@@ -80,7 +80,20 @@ def test_demo_runs_the_graph_end_to_end(tmp_path, capsys):
     assert html.count("<svg") == 5 and "Accuracy against ground truth" in html
 
 
-def test_demo_bad_bag(tmp_path):
-    from mocap_nodes.tools.demo import ensure_demo_bag
+def test_demo_bad_bag(tmp_path, capsys):
+    from mocap_nodes.tools.demo import ensure_demo_bag, main
     with pytest.raises(FileNotFoundError):
         ensure_demo_bag(tmp_path / "nope")
+    # the command line: one line and exit 2, nothing deleted
+    (tmp_path / "plain").mkdir()
+    inside = tmp_path / "o" / "graph_output"
+    inside.mkdir(parents=True)
+    (inside / "metadata.yaml").write_text("x")
+    for args, msg in ((["--bag", str(tmp_path / "nope")], "does not exist"),
+                      (["--bag", str(tmp_path / "plain")], "no metadata.yaml"),
+                      (["--rate", "nan"], "--rate"),
+                      (["--bag", str(inside), "--out", str(tmp_path / "o")], "inside the output")):
+        assert main(args + ([] if "--out" in args else ["--out", str(tmp_path / "x")])) == 2, args
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (args, err)
+    assert (inside / "metadata.yaml").is_file()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import sys
@@ -39,6 +40,8 @@ def ensure_demo_bag(bag: Path) -> float:
     if (bag / "metadata.yaml").is_file():
         return 0.0
     if bag.resolve() != DEFAULT_BAG.resolve():
+        if bag.exists():
+            raise FileNotFoundError(f"bag {bag}: no metadata.yaml there (not a rosbag2 folder)")
         raise FileNotFoundError(f"bag {bag} does not exist")
     t0 = time.perf_counter()
     try:
@@ -110,10 +113,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     ap.add_argument("--rate", type=float, default=1.0, help="replay speed (default 1.0 = real time)")
     args = ap.parse_args(argv)
+    from ..core.errors import MocapError
+    try:
+        return _run(args)
+    except (MocapError, OSError, ValueError, KeyError) as exc:  # a bad bag, ground truth or output folder
+        print(f"mocap-demo: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
     t0 = time.perf_counter()
+    from ..core.errors import ParameterError
+    if not math.isfinite(args.rate):
+        raise ParameterError(f"--rate: expected a number (<= 0: as fast as possible), got {args.rate}")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     bag = Path(args.bag)
+    graph_out = (out / "graph_output").resolve()
+    if bag.resolve() == graph_out or graph_out in bag.resolve().parents:
+        raise ParameterError(f"--bag {bag} is inside the output {graph_out}, which the demo replaces; "
+                             "choose another --out")
     gen_s = ensure_demo_bag(bag)
     try:
         from bench.bags import load_ground_truth
@@ -121,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         print("mocap-demo: error: the ground-truth loader (bench/) is not importable", file=sys.stderr)
         return 2
     gt = load_ground_truth(bag)
+    out.mkdir(parents=True, exist_ok=True)
     from ..core.body_model import build_body
     body = build_body(float(gt["height_m"]), float(gt["mass_kg"]), str(gt["person_id"]))
     print(f"input: {bag} ({gt['scenario']}, subject {gt['subject']}: {gt['height_m']:.2f} m, "
