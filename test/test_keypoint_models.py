@@ -155,6 +155,12 @@ def test_missing_or_corrupt_model_is_a_clear_error(tmp_path):
         BlazePosePipeline(PipelineConfig(models_dir=str(tmp_path), landmark_model="lite"))
     with pytest.raises(ParameterError):
         BlazePosePipeline(PipelineConfig(landmark_model="medium"))
+    # valid JSON of the wrong shape: the same clear error, and an invalid cache
+    for text in ("[]", '{"source": "x", "files": {}}', '{"files": null}', '{"files": {"a.onnx": "x"}}'):
+        (tmp_path / M.MANIFEST_NAME).write_text(text)
+        with pytest.raises(ModelNotFoundError, match="not a manifest.*make models"):
+            M.verified_model_path("pose_landmark_lite.onnx", tmp_path)
+        assert not fetch_models.cache_is_valid(tmp_path)
 
 
 # ---------------------------------------------------------------------------------------

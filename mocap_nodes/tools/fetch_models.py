@@ -43,8 +43,8 @@ def _log(msg: str) -> None:
 
 def cache_is_valid(directory: Path) -> bool:
     try:
-        man = json.loads((directory / M.MANIFEST_NAME).read_text())
-    except (OSError, ValueError):
+        man = M.read_manifest(directory)
+    except M.ModelNotFoundError:  # missing, unreadable or not a manifest
         return False
     if man.get("format") != MANIFEST_FORMAT or man.get("source", {}).get("version") != M.NPM_VERSION:
         return False

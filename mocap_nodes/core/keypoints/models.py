@@ -67,10 +67,16 @@ def read_manifest(directory: Path | None = None) -> dict:
     if not p.is_file():
         raise ModelNotFoundError(f"no model manifest at {p}; fetch the models with: {FETCH_COMMAND}")
     try:
-        return json.loads(p.read_text())
+        man = json.loads(p.read_text())
     except (OSError, ValueError) as exc:
         raise ModelNotFoundError(f"model manifest {p} is unreadable ({exc}); "
                                  f"re-fetch with: {FETCH_COMMAND}") from exc
+    files = man.get("files") if isinstance(man, dict) else None
+    if not (isinstance(files, dict) and all(isinstance(e, dict) for e in files.values())
+            and isinstance(man.get("source", {}), dict)):
+        raise ModelNotFoundError(f"model manifest {p} is not a manifest of this package (expected an object "
+                                 f"with a 'files' object of entries); re-fetch with: {FETCH_COMMAND}")
+    return man
 
 
 def verified_model_path(name: str, directory: Path | None = None) -> Path:
