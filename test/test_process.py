@@ -362,3 +362,35 @@ def test_bone_calibration_writes_the_rebuilt_urdf(demo, tmp_path):
     assert s.frames_processed == N_SHORT and s.written["/humans/bodies/simsm/urdf"] == 2
     urdfs = [m.data for _, _, m in read_bag(tmp_path / "out", ["/humans/bodies/simsm/urdf"])]
     assert len(urdfs) == 2 and urdfs[0] != urdfs[1] and "<robot" in urdfs[1]
+
+
+def test_negative_stamps_are_skipped_and_ctrl_c_keeps_the_output(demo, tmp_path, monkeypatch):
+    # a frame stamped before 1970 is skipped (counted), the run goes on; Ctrl-C during the run
+    # ends it with the frames processed so far written, the summary marked interrupted
+    from mocap_nodes.offline.processor import OfflineProcessor
+    from mocap_nodes.tools import process as cli
+    import copy
+    msgs, gt = demo
+    msgs = copy.deepcopy(msgs[:16])                     # the fixture's messages stay as they are
+    bad = [m for t, _, m in msgs if t == "/mocap/keypoints"][1]
+    bad.header.stamp.sec = -1
+    bag = _write(tmp_path / "neg", msgs)
+    s = OfflineProcessor(_config(gt)).process(bag, tmp_path / "out", None, progress=False)
+    assert s.skipped.get("negative stamp") == 1 and s.frames_processed >= 5
+    calls = {"n": 0}
+    real = OfflineProcessor._write_person
+
+    def interrupt_third(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(OfflineProcessor, "_write_person", interrupt_third)
+    assert cli.main([str(bag), "-o", str(tmp_path / "cut"), "--no-progress", "--report", "",
+                     "--summary-json", str(tmp_path / "cut.json")]) == 130
+    import json
+    summary = json.loads((tmp_path / "cut.json").read_text())
+    assert summary["interrupted"] and 2 <= summary["frames_processed"] <= 3
+    from mocap_nodes.bag.io import BagReader
+    assert sum(1 for t, _, _ in BagReader(tmp_path / "cut") if t == "/mocap/keypoints") == summary["frames_processed"]

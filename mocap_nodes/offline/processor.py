@@ -103,6 +103,7 @@ class ProcessSummary:
     written: dict = field(default_factory=dict)
     bag: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    interrupted: bool = False         #: stopped by Ctrl-C: the output holds the frames up to then
     frames_per_s: float = float("nan")
     processing_ms_mean: float = float("nan")
 
@@ -126,6 +127,8 @@ class ProcessSummary:
         for e in b.get("errors", []):
             skipped[f"storage error: {e}"] = 1
         lines.append("skipped: " + (", ".join(f"{k}: {v}" for k, v in skipped.items()) if skipped else "nothing"))
+        if self.interrupted:
+            lines.append(f"INTERRUPTED (Ctrl-C) after {self.frames_in} input frames: the output holds only those")
         return "\n".join(lines)
 
 
@@ -296,79 +299,85 @@ class OfflineProcessor:
         proc_ms: list = []
         t0 = time.perf_counter()
         with BagWriter(out_path, typestore=ts) as bag:
-            for topic, log_ns, msg in reader:
-                if topic == topics["camera_info"]:
-                    try:
-                        intr = intrinsics_from_camera_info(msg)
-                    except MocapError:
-                        intr = None  # as the nodes: not the previous one either
-                        summary.skip("bad camera_info")
-                        continue
-                    bag.write(topic, msg, log_ns)
-                    continue
-                if cfg.max_frames and summary.frames_processed >= cfg.max_frames:
-                    break
-                summary.frames_in += 1
-                bar.update(summary.frames_in)
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                if intr is None:
-                    summary.skip("no camera_info yet")
-                    continue
-                if last_stamp is not None and stamp <= last_stamp:
-                    summary.skip("stamp not increasing")
-                    continue
-                tf = time.perf_counter()
-                try:
-                    if mode == "keypoints":
-                        frame: KeypointFrame = msg_to_keypoint_frame(
-                            msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints"))
-                    else:
-                        rgb = self._decode_image(msg, topics["image_type"])
-                        if intr.size_differs(rgb.shape[1], rgb.shape[0]):
-                            # intrinsics of another resolution would give wrong metric poses
-                            summary.skip("camera_info size differs from the image")
-                            continue
-                        frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
-                    T_world_cam = None
-                    if tf_tree is not None:
+            try:
+                for topic, log_ns, msg in reader:
+                    if topic == topics["camera_info"]:
                         try:
-                            T_world_cam = tf_tree.lookup(cfg.camera_tf_world_frame, frame.frame_id, stamp)
-                        except TransformUnavailable:
-                            summary.skip("no camera transform in the recorded TF")
+                            intr = intrinsics_from_camera_info(msg)
+                        except MocapError:
+                            intr = None  # as the nodes: not the previous one either
+                            summary.skip("bad camera_info")
                             continue
-                    est = {}
-                    if contacts is not None and frame.persons:
-                        for p in frame.persons:
-                            p.validate()
-                        est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
-                    out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
-                except MocapError as exc:
-                    summary.skip(f"rejected frame ({type(exc).__name__})")
-                    continue
-                proc_ms.append((time.perf_counter() - tf) * 1e3)
-                last_stamp = stamp
-                summary.frames_processed += 1
-                bag.write(topics.get("keypoints", "/mocap/keypoints"),
-                          msg if mode == "keypoints" else keypoint_frame_to_msg(frame, msg.header), log_ns)
-                person_records = []
-                for st in out.persons:
-                    summary.person_frames += 1
-                    body = pipe.body_for(st.person_id)
-                    names = pipe.persons[st.person_id].physics.joint_names
-                    if st.person_id not in builders:
-                        builders[st.person_id] = _SeriesBuilder(st.person_id, names, body.total_mass * 9.81)
-                    builders[st.person_id].add(st)
-                    if cfg.write_standard_topics:
-                        self._write_person(bag, st, pipe, frame.frame_id)
+                        bag.write(topic, msg, log_ns)
+                        continue
+                    if cfg.max_frames and summary.frames_processed >= cfg.max_frames:
+                        break
+                    summary.frames_in += 1
+                    bar.update(summary.frames_in)
+                    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    if intr is None:
+                        summary.skip("no camera_info yet")
+                        continue
+                    if stamp < 0:  # before 1970: no valid stamp (and no valid output message)
+                        summary.skip("negative stamp")
+                        continue
+                    if last_stamp is not None and stamp <= last_stamp:
+                        summary.skip("stamp not increasing")
+                        continue
+                    tf = time.perf_counter()
+                    try:
+                        if mode == "keypoints":
+                            frame: KeypointFrame = msg_to_keypoint_frame(
+                                msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints"))
+                        else:
+                            rgb = self._decode_image(msg, topics["image_type"])
+                            if intr.size_differs(rgb.shape[1], rgb.shape[0]):
+                                # intrinsics of another resolution would give wrong metric poses
+                                summary.skip("camera_info size differs from the image")
+                                continue
+                            frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
+                        T_world_cam = None
+                        if tf_tree is not None:
+                            try:
+                                T_world_cam = tf_tree.lookup(cfg.camera_tf_world_frame, frame.frame_id, stamp)
+                            except TransformUnavailable:
+                                summary.skip("no camera transform in the recorded TF")
+                                continue
+                        est = {}
+                        if contacts is not None and frame.persons:
+                            for p in frame.persons:
+                                p.validate()
+                            est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
+                        out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
+                    except MocapError as exc:
+                        summary.skip(f"rejected frame ({type(exc).__name__})")
+                        continue
+                    proc_ms.append((time.perf_counter() - tf) * 1e3)
+                    last_stamp = stamp
+                    summary.frames_processed += 1
+                    bag.write(topics.get("keypoints", "/mocap/keypoints"),
+                              msg if mode == "keypoints" else keypoint_frame_to_msg(frame, msg.header), log_ns)
+                    person_records = []
+                    for st in out.persons:
+                        summary.person_frames += 1
+                        body = pipe.body_for(st.person_id)
+                        names = pipe.persons[st.person_id].physics.joint_names
+                        if st.person_id not in builders:
+                            builders[st.person_id] = _SeriesBuilder(st.person_id, names, body.total_mass * 9.81)
+                        builders[st.person_id].add(st)
+                        if cfg.write_standard_topics:
+                            self._write_person(bag, st, pipe, frame.frame_id)
+                        if cfg.write_records:
+                            person_records.append(records.person_frame(ts, st, names, body.total_mass,
+                                                                       cfg.world_frame))
                     if cfg.write_records:
-                        person_records.append(records.person_frame(ts, st, names, body.total_mass,
-                                                                   cfg.world_frame))
-                if cfg.write_records:
-                    bag.write(FRAMES_TOPIC, records.mocap_frame(ts, stamp, frame.frame_id,
-                                                                summary.frames_in - 1, proc_ms[-1],
-                                                                person_records), log_ns)
-                if on_frame is not None:
-                    on_frame(summary.frames_in - 1, out)
+                        bag.write(FRAMES_TOPIC, records.mocap_frame(ts, stamp, frame.frame_id,
+                                                                    summary.frames_in - 1, proc_ms[-1],
+                                                                    person_records), log_ns)
+                    if on_frame is not None:
+                        on_frame(summary.frames_in - 1, out)
+            except KeyboardInterrupt:  # Ctrl-C: keep what was processed, say so
+                summary.interrupted = True
             summary.written = dict(bag.counts)
         bar.close()
         summary.wall_s = time.perf_counter() - t0
@@ -430,4 +439,6 @@ def report_summary(s: ProcessSummary) -> dict:
             rows[f"bag: {k}"] = b[k]
     if b.get("errors"):
         rows["bag: storage errors"] = "; ".join(b["errors"])
+    if s.interrupted:
+        rows["INTERRUPTED"] = "stopped by Ctrl-C: only the frames up to then are in the output"
     return rows

@@ -9,7 +9,8 @@ stage runs only for images). Output: an MCAP rosbag2 folder with every output to
 ``<OUTPUT>.report.html``). Runs as fast as the CPU allows; prints a summary of what was
 processed and skipped (``--summary-json`` writes it as JSON). Exit status 0 when at least one
 frame was processed, 1 when none, 2 on errors, 3 when frames were processed but the input
-bag is damaged (storage errors, or fewer messages than its index lists: some were lost).
+bag is damaged (storage errors, or fewer messages than its index lists: some were lost), 130
+after Ctrl-C (the output then holds the frames processed until then, and the summary says so).
 """
 from __future__ import annotations
 
@@ -161,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"mocap-process: error: --summary-json: cannot write {a.summary_json}: "
                   f"{exc.strerror or exc}", file=sys.stderr)
             return 2
+    if summary.interrupted:
+        print("mocap-process: interrupted: the output bag and report hold the frames processed until then",
+              file=sys.stderr)
+        return 130
     if not summary.frames_processed:
         return 1
     if summary.bag.get("errors"):
