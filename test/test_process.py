@@ -195,7 +195,9 @@ def test_bad_arguments_fail_up_front(demo, tmp_path, capsys):
              (["--report", str(good / "metadata.yaml")], "input bag"),
              (["--summary-json", str(next(good.glob("*.mcap")))], "input bag"),
              (["--summary-json", str(tmp_path / "outX" / "s.json")], "output bag"),
-             (["--summary-json", str(tmp_path / "r.html"), "--report", str(tmp_path / "r.html")], "the report")]
+             (["--summary-json", str(tmp_path / "r.html"), "--report", str(tmp_path / "r.html")], "the report"),
+             (["--camera-tf", "odom", "--ground-mode", "auto"], "alternatives"),
+             (["--camera-tf", "odom", "--T-world-cam"] + ["1"] * 16, "alternatives")]
     meta = (good / "metadata.yaml").read_text()
     for i, (extra, msg) in enumerate(cases):
         out = tmp_path / ("outX" if "outX" in " ".join(extra) else f"out{i}")

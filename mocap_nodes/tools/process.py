@@ -21,10 +21,15 @@ from pathlib import Path
 
 
 def _camera_pose(a) -> dict:
-    """PipelineConfig camera fields from the CLI options."""
+    """PipelineConfig camera fields from the CLI options (one way of giving the camera pose:
+    two of --camera-from-gt, --T-world-cam, --camera-tf, --ground-mode auto are an error)."""
     import numpy as np
+    from ..core.errors import ParameterError
+    given = [opt for opt, v in (("--camera-from-gt", a.camera_from_gt), ("--T-world-cam", a.T_world_cam),
+                                ("--camera-tf", a.camera_tf), ("--ground-mode auto", a.ground_mode == "auto")) if v]
+    if len(given) > 1:
+        raise ParameterError(f"camera pose: {' and '.join(given)} are alternatives; give one")
     if a.camera_from_gt:
-        from ..core.errors import ParameterError
         try:
             with np.load(a.camera_from_gt, allow_pickle=False) as z:
                 T_cam_world = np.asarray(z["camera_T_cam_world"], float)
