@@ -22,7 +22,8 @@ def _nodes(context, *_, **__):
     share = get_package_share_directory(lc.PACKAGE)
     specs = lc.node_specs(args, share_dir=share)
     rsp = lc.robot_state_publisher_spec(args)
-    actions = [LogInfo(msg="mocap_nodes: starting " + ", ".join(s.name for s in specs))]
+    actions = [LogInfo(msg=f"mocap_nodes: warning: {w}") for w in lc.config_warnings(args)]
+    actions.append(LogInfo(msg="mocap_nodes: starting " + ", ".join(s.name for s in specs)))
     for s in specs + ([rsp] if rsp else []):
         # strings stay strings (launch_ros would read e.g. a topic "yes" or a URDF as YAML)
         params = {k: ParameterValue(v, value_type=str) if isinstance(v, str) else v for k, v in s.parameters.items()}

@@ -383,6 +383,43 @@ def node_specs(args: LaunchArgs, share_dir: Optional[str] = None,
     return specs
 
 
+def config_warnings(args: LaunchArgs) -> list[str]:
+    """What the user's ``config:=`` YAML would silently not do: sections for no node of this
+    package (a typo such as ``phyiscs_node``), a section without ``ros__parameters``, and
+    parameters that a launch argument sets anyway (launch arguments win: use the argument)."""
+    if not args.config:
+        return []
+    import yaml
+    try:
+        doc = yaml.safe_load(Path(args.config).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f"launch argument config: cannot read {args.config}: {exc}") from exc
+    if not isinstance(doc, dict):
+        return [f"config {args.config}: expected a mapping of node names to ros__parameters; nothing in it is used"]
+    out = []
+    overrides = node_overrides(args)
+    launch_arg_of = {"subject_height_m": "height_m", "subject_mass_kg": "mass_kg", "body_mass_kg": "mass_kg",
+                     "camera_info_topic": "camera_info", "image_topic": "image", "max_people": "max_people",
+                     "world_frame": "world_frame", "ground_mode": "ground_mode", "camera_pose_source": "ground_mode",
+                     "queue_size": "replay", "image_transport": "compressed"}
+    for key, sec in doc.items():
+        name = str(key).lstrip("/")
+        if key != "/**" and name not in NODES:
+            out.append(f"config {args.config}: section {key!r} is not one of this package's nodes "
+                       f"{sorted(NODES)} (a typo?); it is not used")
+            continue
+        params = sec.get("ros__parameters") if isinstance(sec, dict) else None
+        if not isinstance(params, dict):
+            out.append(f"config {args.config}: section {key!r} has no ros__parameters mapping; it is not used")
+            continue
+        for node in ([name] if key != "/**" else list(NODES)):
+            for p in sorted(set(params) & set(overrides.get(node, {}))):
+                arg = launch_arg_of.get(p, "a launch argument")
+                out.append(f"config {args.config}: {node}.{p} is set by the launch argument {arg} "
+                           f"({overrides[node][p]!r}), which wins; pass {arg}:=... instead")
+    return out
+
+
 def rsp_node_name(person_id: str) -> str:
     """Name of the robot_state_publisher node the launch file starts for ``person_id``."""
     return f"robot_state_publisher_{person_id}"

@@ -278,3 +278,18 @@ def test_parameter_sources(tmp_path):
     spec.parameter_files = [str(tmp_path / "list.yaml")]
     with pytest.raises(ParameterError, match="must be a mapping"):
         lc.load_node_parameters(spec)
+
+
+def test_config_file_problems_are_warned(tmp_path):
+    # a section for no node of the package, one without ros__parameters, and a parameter a
+    # launch argument sets anyway: each named, with what to do instead
+    cfg = tmp_path / "user.yaml"
+    cfg.write_text("phyiscs_node:\n  ros__parameters:\n    queue_size: 5\n"
+                   "contact_node:\n  threshold: 0.4\n"
+                   "physics_node:\n  ros__parameters:\n    subject_height_m: 1.55\n    physics.kp_joint: 900.0\n")
+    warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
+    assert len(warnings) == 3, warnings
+    assert "'phyiscs_node' is not one of this package's nodes" in warnings[0]
+    assert "'contact_node' has no ros__parameters" in warnings[1]
+    assert "physics_node.subject_height_m is set by the launch argument height_m" in warnings[2]
+    assert lc.config_warnings(lc.parse_launch_args({})) == []

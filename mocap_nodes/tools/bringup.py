@@ -55,10 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     from ..core.errors import MocapError
-    from ..launch_config import node_specs, use_node_environment
+    from ..launch_config import config_warnings, node_specs, use_node_environment
     try:
         largs = cli_launch_args(a.args, bool(a.bag))
         specs = node_specs(largs)
+        for w in config_warnings(largs):
+            print(f"mocap-bringup: warning: {w}", file=sys.stderr)
         # before anything starts: every node's parameters (names, types), the bag (it
         # opens, has topics) and the remaps (valid topic names) - a clear error, exit 2
         from ..bringup import node_parameters
