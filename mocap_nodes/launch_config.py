@@ -58,6 +58,7 @@ from pathlib import Path
 from typing import Mapping, Optional
 
 from .core.errors import ParameterError
+from .core.body_model import HEIGHT_RANGE_M, MASS_RANGE_KG
 from .core.ids import is_valid_id
 
 PACKAGE = "mocap_nodes"
@@ -269,8 +270,8 @@ def parse_launch_args(values: Optional[Mapping[str, object]] = None) -> LaunchAr
     return LaunchArgs(
         image=_topic("image", v["image"]), camera_info=_topic("camera_info", v["camera_info"]),
         compressed=_bool("compressed", v["compressed"]), config=cfg,
-        height_m=_float("height_m", v["height_m"], 0.5, 2.5),
-        mass_kg=_float("mass_kg", v["mass_kg"], 10.0, 300.0), max_people=int(mp),
+        height_m=_float("height_m", v["height_m"], *HEIGHT_RANGE_M),
+        mass_kg=_float("mass_kg", v["mass_kg"], *MASS_RANGE_KG), max_people=int(mp),
         use_sim_time=_bool("use_sim_time", v["use_sim_time"]), replay=_bool("replay", v["replay"]),
         nodes=nodes, rsp_person_id=pid, fastdds_profile=prof, ground_mode=gm, world_frame=wf)
 

@@ -178,6 +178,8 @@ def test_cli_unwritable_output_paths(tmp_path, capsys):
     # nothing written before the check of every output path
     assert main(["--urdf", str(tmp_path / "ok.urdf"), "--mjcf", str(tmp_path)]) == 2
     assert not (tmp_path / "ok.urdf").exists()
+    assert main(["--urdf", str(tmp_path / "same"), "--mjcf", str(tmp_path / "same")]) == 2
+    assert "same file" in capsys.readouterr().err and not (tmp_path / "same").exists()
 
 
 LONG_LEGS = {"thigh": 1.08, "shank": 1.08, "trunk": 0.95, "upper_arm": 0.94, "shoulder_width": 1.05}

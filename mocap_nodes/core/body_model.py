@@ -98,6 +98,11 @@ PROPORTION_BOUNDS = (0.7, 1.4)
 """Accepted range of a proportion factor (relative to de Leva's proportions)."""
 
 
+#: The subjects the body model accepts (every tool and node checks against these).
+HEIGHT_RANGE_M = (0.5, 2.6)
+MASS_RANGE_KG = (5.0, 400.0)
+
+
 @dataclass(frozen=True)
 class BodyParams:
     """Subject parameters: stature [m], body mass [kg], the REP-155 person id and optional
@@ -112,10 +117,10 @@ class BodyParams:
     def validated(self) -> "BodyParams":
         h = check_finite_positive("height_m", self.height_m)
         m = check_finite_positive("mass_kg", self.mass_kg)
-        if not (0.5 <= h <= 2.6):
-            raise ParameterError(f"height_m must be within [0.5, 2.6] m, got {h}")
-        if not (5.0 <= m <= 400.0):
-            raise ParameterError(f"mass_kg must be within [5, 400] kg, got {m}")
+        if not (HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1]):
+            raise ParameterError(f"height_m must be within [{HEIGHT_RANGE_M[0]:g}, {HEIGHT_RANGE_M[1]:g}] m, got {h}")
+        if not (MASS_RANGE_KG[0] <= m <= MASS_RANGE_KG[1]):
+            raise ParameterError(f"mass_kg must be within [{MASS_RANGE_KG[0]:g}, {MASS_RANGE_KG[1]:g}] kg, got {m}")
         pid = str(self.person_id)
         if not pid or not all(c.isascii() and (c.isalnum() or c == "_") for c in pid):
             raise ParameterError(f"person_id must be a non-empty [A-Za-z0-9_] string, got {pid!r}")

@@ -27,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
         for opt, path in outputs:  # before writing anything
             if os.path.isdir(path):
                 raise MocapError(f"{opt} {path}: is a directory; expected a file path")
+        if len(outputs) == 2 and os.path.abspath(args.urdf) == os.path.abspath(args.mjcf):
+            raise MocapError(f"--urdf and --mjcf name the same file {args.urdf}; the second would replace the first")
     except MocapError as exc:
         print(f"mocap-body: error: {exc}", file=sys.stderr)
         return 2

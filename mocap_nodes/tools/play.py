@@ -16,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("bag", help="rosbag2 folder or .mcap/.db3 file")
     ap.add_argument("--rate", type=float, default=1.0, help="speed factor; <= 0 = as fast as possible")
     ap.add_argument("--remap", action="append", default=[], help="/from:=/to (repeatable)")
-    ap.add_argument("--topics", nargs="*", help="only these topics")
+    ap.add_argument("--topics", nargs="+", help="only these topics")
     ap.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     ap.add_argument("--delay", type=float, default=1.0, help="wait [s] before the first message "
                     "so subscribers can match (default 1.0)")

@@ -159,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mocap-process: error: {exc}", file=sys.stderr)
         return 2
     print(summary.text())
+    if a.calibrate_bone_lengths and not summary.pipeline_counters.get("bone_calibrations", 0):
+        print(f"mocap-process: note: --calibrate-bone-lengths did not calibrate (a person needs "
+              f"{fit.bone_calibration_frames} frames with valid fits first); the bodies keep de Leva's proportions",
+              file=sys.stderr)
     if a.summary_json:
         try:
             Path(a.summary_json).parent.mkdir(parents=True, exist_ok=True)
