@@ -448,6 +448,11 @@ class BagReader:
         topic recorded with more than one type)."""
         return dict(self.connection_types())
 
+    @property
+    def open_errors(self) -> list[str]:
+        """Why the indexed reader could not open the bag (then read in file order), if so."""
+        return [self._open_error] if self._open_error else []
+
     def connection_types(self) -> list[tuple[str, str]]:
         """``(topic, msgtype)`` of every connection of the bag, in its order."""
         reader, mcap_file = self._open_or_recover()

@@ -162,7 +162,8 @@ def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
     kp = pick("keypoints", config.keypoints_topic, clouds)
     img = pick("image", config.image_topic, of_type(TYPE_IMAGE) + of_type(TYPE_COMPRESSED))
     if info is None:
-        raise ParameterError(f"{path}: no sensor_msgs/CameraInfo topic: the pipeline needs the intrinsics")
+        why = f" (the bag opened with storage errors: {'; '.join(reader.open_errors)})" if reader.open_errors else ""
+        raise ParameterError(f"{path}: no sensor_msgs/CameraInfo topic: the pipeline needs the intrinsics{why}")
     if kp is not None and not config.image_topic:
         return "keypoints", {"camera_info": info, "keypoints": kp}
     if img is not None:

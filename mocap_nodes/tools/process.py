@@ -155,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     except MocapError as exc:  # BagError too
         print(f"mocap-process: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # e.g. the report's folder vanished while processing
-        print(f"mocap-process: error: {exc}", file=sys.stderr)
+    except OSError as exc:  # e.g. the disk is full, the report's folder vanished while processing
+        where = exc.filename or a.output
+        print(f"mocap-process: error: writing {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print(summary.text())
     if a.calibrate_bone_lengths and not summary.pipeline_counters.get("bone_calibrations", 0):
