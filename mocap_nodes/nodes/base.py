@@ -479,6 +479,11 @@ def run_node(node_cls, args=None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - re-raised unless the context was shut down
+        if rclpy.ok():
+            raise
+        # SIGTERM shut the context down while a callback published or the executor waited
+        # ("publisher's context is invalid"): the end of the run, not an error
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         node.destroy_node()
