@@ -17,7 +17,8 @@ from ..errors import InputShapeError, InputValueError
 #: Largest decoded image accepted [pixels] (8K UHD is 33 MP): a compressed image declaring
 #: more (e.g. a 250 kB PNG of 16000 x 16000) is refused before it is decoded.
 MAX_IMAGE_PIXELS = 50_000_000
-# OpenCV's own limit for the formats whose header is not read here (its default is 2^30)
+# OpenCV's own limit for the formats whose header is not read here (its default is 2^30);
+# mocap_nodes/__init__.py sets it before cv2 loads (OpenCV reads it once, at load)
 os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(MAX_IMAGE_PIXELS))
 
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1,
