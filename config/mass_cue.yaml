@@ -49,7 +49,7 @@ mass_cue_node:
     com_bias_sigma_m: 0.05  # CoP reference: 1-sigma constant error of the body estimate's CoM relative to its feet [m] (monocular fit: several cm; ~0 for marker-based mocap)
     hold_gap_s: 0.3  # hold: non-static gaps up to this long (tracking noise) are bridged [s]
     episode_gap_s: 0.5  # a hold goes on across frames without data (no person, no body input) up to this long; longer: a new estimate starts [s]
-    max_stamp_gap_s: 2.0  # a keypoint stamp more than this after the previous one, or before it (a bag loop), restarts the hand state and the estimate (counted stamp_jumps); a frame this far ahead of the physics outputs is not waited for [s]
+    max_stamp_gap_s: 2.0  # a keypoint stamp more than this after the previous one, or before it, is skipped (stamp_jumps) unless the next frame confirms it: back in time (a bag loop) then restarts the hand state and the estimate; a frame this far ahead of the physics outputs is not waited for [s]
     balance_accelerations: false  # ZMP acceleration terms in the balance cue (true only for smooth inputs)
     use_dynamic_balance: false  # also the lift's ZMP balance as a cue (accelerations: true only for smooth inputs, see docs/mass.md)
     use_kinematic: true  # use the MACS kinematic prior (uncalibrated, see docs/mass.md)

@@ -584,3 +584,10 @@ def test_streaming_hold_survives_a_gap_and_an_outlier():
     late.stamp_s = fr[-1].stamp_s + 1.0                # 1 s without data (> episode_gap_s 0.5): a new episode
     est.update(late)
     assert est.episodes == 2
+
+
+def test_one_wrong_grf_inside_the_plausible_range_does_not_carry_the_fit():
+    fr = hold_frames(3.0)
+    fr[30].grf_vertical_N = 100.0                     # among ~716 N
+    cue = grf_load_cue(fr, MB, MassParams())
+    assert cue.mass_kg == pytest.approx(3.0, abs=0.05)

@@ -238,15 +238,25 @@ def _stand_lift_hold(h, ks):
 
 
 def test_a_bag_loop_restarts_the_estimate_and_an_absurd_grf_is_left_out(ros_context):
-    # stamps jump back (bag play --loop): counted, warned, the hand state and estimate restart
-    # and the next lift is estimated again; a GRF reading of 1e9 N inside the hold is left
-    # out (implausible_inputs), the estimate stays right
+    # a stray stamp costs one frame; stamps jump back (bag play --loop): counted, warned, the
+    # hand state and estimate restart and the next lift is estimated again; a GRF reading of
+    # 1e9 N inside the hold is left out (implausible_inputs), the estimate stays right
     h = Harness(ros_context)
     try:
         _stand_lift_hold(h, range(75))
         assert h.spin_until(lambda: h.node.counters["estimates"] >= 15)
-        first = h.node.counters["estimates"]
         assert h.node.last_estimate.mass_kg == pytest.approx(MO, abs=0.3)
+        # one stray stamp (+1 h) in the hold: that frame is skipped, the hold goes on
+        n = h.node.counters["keypoint_frames"]
+        h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 + 3600 * 10 ** 9, "cam",
+                                                                 [_person([0.45, -0.18, 1.1])])))
+        assert h.spin_until(lambda: h.node.counters["keypoint_frames"] == n + 1)
+        before = h.node.counters["estimates"]
+        for k in range(75, 85):
+            h.frame(k, 1.1, [0.45, -0.18, 1.1])
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= before + 9)
+        assert h.node.counters["stamp_jumps"] == 1
+        first = h.node.counters["estimates"]
         orig = h.node._keep
 
         def keep(key, stamp, value):     # the measured GRF of one held frame is garbage
@@ -255,13 +265,13 @@ def test_a_bag_loop_restarts_the_estimate_and_an_absurd_grf_is_left_out(ros_cont
             orig(key, stamp, value)
 
         h.node._keep = keep
-        _stand_lift_hold(h, range(1000, 1075))  # 30 s later (a gap): restarts as well
-        assert h.node.counters["stamp_jumps"] == 1 and h.node.counters["implausible_inputs"] == 1
+        _stand_lift_hold(h, range(1000, 1075))  # 30 s later (a pause): a new episode
+        assert h.node.counters["stamp_jumps"] == 2 and h.node.counters["implausible_inputs"] == 1
         assert h.spin_until(lambda: h.node.counters["estimates"] >= first + 15)
         assert h.node.last_estimate.mass_kg == pytest.approx(MO, abs=0.3)
         h.node._keep = orig
         _stand_lift_hold(h, range(75))           # back to the first stamps: the loop
-        assert h.node.counters["stamp_jumps"] == 2
+        assert h.node.counters["stamp_jumps"] == 3
         assert h.spin_until(lambda: h.node.counters["estimates"] >= first + 30)
         assert h.node.last_estimate.mass_kg == pytest.approx(MO, abs=0.3)
         assert h.node.counters["errors"] == 0 and h.node.counters["bad_input"] == 0

@@ -532,7 +532,16 @@ def grf_load_cue(frames: Sequence[MassFrame], body_mass_kg: float, params: MassP
     xg = G + a_o[ok]
     m = float(y @ xg / (xg @ xg))
     res = y - m * xg
-    n = int(ok.sum())
+    # one wrong reading inside the plausible range (e.g. 100 N among 700 N) must not carry
+    # the fit: residuals beyond 6 robust sigmas (MAD; at least the measurement noise) are
+    # left out and the fit repeated
+    dev = np.abs(res - np.median(res))
+    inl = dev <= 6.0 * max(1.4826 * float(np.median(dev)), params.grf_sigma_N)
+    if 2 <= inl.sum() < len(res):
+        y, xg = y[inl], xg[inl]
+        m = float(y @ xg / (xg @ xg))
+        res = y - m * xg
+    n = int(len(y))
     s_res = float(np.sqrt(res @ res / max(n - 1, 1)))
     # measurement noise averages over frames; the residual spread measures model error
     sigma = math.sqrt((params.grf_sigma_N / G) ** 2 / n + (s_res / G) ** 2 / max(n / 10.0, 1.0))

@@ -56,8 +56,9 @@ the latest ones within ``max_input_age_s`` otherwise (counters ``body_paired`` /
 frame more than ``max_stamp_gap_s`` ahead of every physics output is not waited for.
 
 Stamps: a keypoint frame with the previous frame's stamp is skipped (``duplicate_frames``);
-one before it (a bag loop, a clock reset) or more than ``max_stamp_gap_s`` after it restarts
-the hand state and the estimate (``stamp_jumps``, warned). Frames without data inside a hold
+one before it or more than ``max_stamp_gap_s`` after it is skipped (``stamp_jumps``, warned)
+unless the next frame confirms the new timeline: then, back in time (a bag loop, a clock
+reset), the hand state and the estimate restart; forward (a pause), they go on. Frames without data inside a hold
 (no person, no body input) keep the hold for up to ``episode_gap_s``. A CoP or vertical GRF
 reading far outside the plausible range is left out of its frame (``implausible_inputs``).
 
@@ -172,9 +173,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "hold_gap_s": (0.3, "hold: non-static gaps up to this long (tracking noise) are bridged [s]"),
     "episode_gap_s": (0.5, "a hold goes on across frames without data (no person, no body input) up to this long; "
                            "longer: a new estimate starts [s]"),
-    "max_stamp_gap_s": (2.0, "a keypoint stamp more than this after the previous one, or before it (a bag loop), "
-                             "restarts the hand state and the estimate (counted stamp_jumps); a frame this far ahead "
-                             "of the physics outputs is not waited for [s]"),
+    "max_stamp_gap_s": (2.0, "a keypoint stamp more than this after the previous one, or before it, is skipped "
+                             "(stamp_jumps) unless the next frame confirms it: back in time (a bag loop) then restarts "
+                             "the hand state and the estimate; a frame this far ahead of the physics outputs is not "
+                             "waited for [s]"),
     "balance_accelerations": (False, "ZMP acceleration terms in the balance cue (true only for smooth inputs)"),
     "use_dynamic_balance": (False, "also the lift's ZMP balance as a cue (accelerations: true only for smooth "
                                    "inputs, see docs/mass.md)"),
@@ -209,6 +211,7 @@ class MassCueNode(MocapNode):
         self.last_hands = np.zeros(2, bool)
         self._followed = ""                      # person whose hands / body the estimator follows
         self._last_stamp_ns: Optional[int] = None  # of the last processed keypoint frame
+        self._stamp_candidate: Optional[int] = None  # a skipped frame's stamp off the timeline
         self._implausible_seen = 0               # estimator.implausible_inputs already counted
         self._body_subs: list = []
         self._body_topic_names: Optional[dict] = None
@@ -505,16 +508,29 @@ class MassCueNode(MocapNode):
         t0 = time.perf_counter()
         frame = self.decode_keypoints(msg)
         stamp = frame.stamp_ns
-        last, self._last_stamp_ns = self._last_stamp_ns, stamp
+        last = self._last_stamp_ns
         if last is not None and stamp == last:
             self.count("duplicate_frames")
+            self.warn("a keypoint frame with the previous frame's stamp was skipped")
             return
-        if last is not None and not 0 < stamp - last <= float(self.p("max_stamp_gap_s")) * 1e9:
-            self.count("stamp_jumps")
-            self.warn(f"keypoint stamps {'went back' if stamp < last else 'jumped'} by {(stamp - last) * 1e-9:.3f} s: "
-                      "hand state and mass estimate restart")
-            self.estimator.reset()
-            self.tracker.reset()
+        gap = float(self.p("max_stamp_gap_s")) * 1e9
+        if last is not None and not 0 < stamp - last <= gap:
+            # one frame off the timeline (a stray stamp) is skipped; a second one that follows
+            # it confirms the new timeline: back in time (a bag loop, a clock reset) restarts
+            # the hand state and the estimate, forward (a pause) goes on (the core starts a
+            # new episode after episode_gap_s)
+            cand, self._stamp_candidate = self._stamp_candidate, stamp
+            if cand is None or not 0 < stamp - cand <= gap:
+                self.count("stamp_jumps")
+                self.warn(f"keypoint stamp {'went back' if stamp < last else 'jumped'} by {(stamp - last) * 1e-9:.3f} s: "
+                          "frame skipped until the next one confirms the new timeline")
+                return
+            if stamp < last:
+                self.estimator.reset()
+                self.tracker.reset()
+                self.get_logger().info("keypoint stamps went back (a bag loop?): hand state and estimate restart")
+        self._stamp_candidate = None
+        self._last_stamp_ns = stamp
         pid = str(self.p("person_id"))
         valid = self.valid_persons(frame.persons)  # malformed persons: counted bad_person, skipped
         persons = [p for p in valid if p.person_id == (pid or self._followed)] or ([] if pid else valid)

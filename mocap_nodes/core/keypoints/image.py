@@ -92,7 +92,11 @@ def decode_compressed(fmt: str, data) -> np.ndarray:
     if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
         raise InputShapeError(f"compressed image ({fmt!r}): {size[0]}x{size[1]} px is more than "
                               f"{MAX_IMAGE_PIXELS} pixels")
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    try:
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    except cv2.error as exc:  # e.g. OpenCV's own size limit (OPENCV_IO_MAX_IMAGE_PIXELS)
+        raise InputShapeError(f"compressed image ({fmt!r}): refused by the decoder "
+                              f"({str(exc).strip().splitlines()[-1][:160]})") from None
     if img is None:
         raise InputValueError(f"compressed image ({fmt!r}): cannot decode {buf.size} bytes")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
