@@ -121,6 +121,7 @@ def test_node_learned_stamps_window_and_gap_reset(ros_context, tmp_path):
         assert [g.stamp_ns for g in got] == stamps
         assert [g.valid for g in got] == [False] * 6 + [True] * 3 + [False]     # window of 7; reset
         assert h.node.estimator.resets == 1 and h.node.counters["bad_input"] == 0
+        assert "contact window restarts" in h.node.last_error                # warned, not only counted
         assert all(m.header.frame_id == "cam_optical" for m in h.out)
         assert all(g.position_world_m is None for g in got)          # no absolute 3D in the input
         for g in got:

@@ -163,6 +163,7 @@ class ContactNode(MocapNode):
             return
         t0 = time.perf_counter()
         persons = self.valid_persons(frame.persons)
+        resets = getattr(self.estimator, "resets", 0)
         if self.mode == "learned":
             estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
         else:
@@ -174,6 +175,9 @@ class ContactNode(MocapNode):
                 except MocapError as exc:
                     self.count("unplaceable")
                     self.warn(f"person {p.person_id}: cannot place the keypoints in 3D ({exc})")
+        if getattr(self.estimator, "resets", 0) > resets:
+            self.warn(f"keypoint stamp {frame.stamp_ns} not after the previous one or a gap > max_gap_s: a person's "
+                      "contact window restarts (window_resets)")
         self._lat_ms.append((time.perf_counter() - t0) * 1e3 / max(1, len(persons)))
         now = time.monotonic()
         by_id = {p.person_id: p for p in persons}
