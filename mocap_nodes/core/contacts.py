@@ -313,10 +313,15 @@ def keypoint_window_features(uv_px, confidence, K, min_confidence: float = 0.1) 
     return _window_features(uv, c, check_K(K), float(min_confidence))
 
 
+def _usable(uv: np.ndarray, c: np.ndarray, min_confidence: float) -> np.ndarray:
+    """Landmarks the features use: finite pixels and confidence >= ``min_confidence``."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(uv).all(-1) & (c >= min_confidence)     # NaN confidence compares False
+
+
 def _window_features(uv: np.ndarray, c: np.ndarray, K: np.ndarray, min_confidence: float) -> np.ndarray:
     """:func:`keypoint_window_features` on validated inputs (the per-frame hot path)."""
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(uv).all(-1) & (c >= min_confidence)     # NaN confidence compares False
+    ok = _usable(uv, c, min_confidence)
     okf = ok.astype(float)
     xy = (uv - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]]
     xy[~ok] = 0.0
@@ -458,7 +463,7 @@ class LearnedContactEstimator:
             cf = np.stack([tr.conf[0]] * pad + list(tr.conf))
             with np.errstate(over="ignore", invalid="ignore"):  # overflow: handled below
                 f = _window_features(uv, cf, K, self.min_confidence)
-                usable = int(np.count_nonzero(np.isfinite(uv[-1]).all(-1) & (cf[-1] >= self.min_confidence)))
+                usable = int(np.count_nonzero(_usable(uv[-1], cf[-1], self.min_confidence)))
             finite.append(bool(np.all(np.isfinite(f))))
             feats.append(f if finite[-1] else np.zeros_like(f))
             # valid: a full window, and the latest frame shows the person (>= MIN_EVIDENCE
