@@ -2,6 +2,8 @@
 CoM out with the input stamps; YAML == declared parameters; bad input counted, not fatal."""
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import rclpy
 import pytest
@@ -316,38 +318,57 @@ def test_stable_scene_scale_rebuilds_the_body(ros_context, scene):
         h.close()
 
 
-def test_bone_calibration_rebuilds_the_body_and_republishes_the_urdf(ros_context, scene):
-    # a person with long legs: after fit.bone_calibration_frames the body is rebuilt with the
-    # calibrated proportions (same stature), the URDF is re-published, the outputs go on
-    _, cam, _, stamps = scene
+def _long_legged_frames(cam, n):
+    """(keypoint frames, stamps) of ``n`` frames of a swaying person with long legs, whose
+    bone-length calibration rebuilds the body."""
     truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
-    rec = kinematic_record(swaying_q(truth, 30), 30.0, truth, person_id=PID)
-    frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps[:30], person_id=PID)
-    h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10,
-                                     "robot_state_publisher_node": "robot_state_publisher_{id}"})
-    # a stand-in robot_state_publisher of this person (its robot_description parameter, over
-    # the real parameter service); the launch file starts the real one with the same name
-    rsp = rclpy.create_node(f"robot_state_publisher_{PID}", context=ros_context)
-    initial = build_body(1.70, 70.0, PID).urdf()
-    rsp.declare_parameter("robot_description", initial)
+    stamps = T0 + np.arange(n) * 33_333_333
+    rec = kinematic_record(swaying_q(truth, n), 30.0, truth, person_id=PID)
+    return MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps, person_id=PID), stamps
+
+
+@contextlib.contextmanager
+def _stand_in_rsp(h, ctx, name, description, on_set=None):
+    """A node ``name`` with a ``robot_description`` parameter (its real parameter service),
+    spun by the harness: what the physics node sees of a robot_state_publisher."""
+    rsp = rclpy.create_node(name, context=ctx)
+    rsp.declare_parameter("robot_description", description)
+    if on_set is not None:
+        rsp.add_on_set_parameters_callback(on_set)
     h.ex.add_node(rsp)
     try:
-        assert h.wait_matched()
-        h.feed(cam, frames, stamps)
-        assert h.spin_until(lambda: len(h.got["urdf"]) >= 2 and len(h.got["js"]) >= 25, 5.0)
-        assert h.node.pipeline.counters["bone_calibrations"] == 1
-        body = h.node.pipeline.body_for(PID)
-        assert body.params.proportion["thigh"] > 1.04 and body.params.height_m == pytest.approx(1.70)
-        assert h.got["urdf"][-1].data == body.urdf() != h.got["urdf"][0].data == initial
-        # robot_state_publisher got the rebuilt body's URDF, once
-        assert h.spin_until(lambda: h.node.counters["robot_description_updates"] == 1, 5.0)
-        assert rsp.get_parameter("robot_description").value == body.urdf()
-        _, _, diag = h.node.diagnostics_values()
-        assert diag["pipeline_bone_calibrations"] == 1
-        assert h.node.counters["errors"] == 0 and h.node.counters["robot_description_update_failed"] == 0
+        yield rsp
     finally:
         h.ex.remove_node(rsp)
         rsp.destroy_node()
+
+
+def test_bone_calibration_rebuilds_the_body_and_republishes_the_urdf(ros_context, scene):
+    # a person with long legs: after fit.bone_calibration_frames the body is rebuilt with the
+    # calibrated proportions (same stature), the URDF is re-published, the outputs go on
+    _, cam, _, _ = scene
+    frames, stamps = _long_legged_frames(cam, 30)
+    h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10,
+                                     "robot_state_publisher_node": "robot_state_publisher_{id}"})
+    # a stand-in robot_state_publisher of this person; the launch file starts the real one
+    # with the same name
+    initial = build_body(1.70, 70.0, PID).urdf()
+    try:
+        with _stand_in_rsp(h, ros_context, f"robot_state_publisher_{PID}", initial) as rsp:
+            assert h.wait_matched()
+            h.feed(cam, frames, stamps)
+            assert h.spin_until(lambda: len(h.got["urdf"]) >= 2 and len(h.got["js"]) >= 25, 5.0)
+            assert h.node.pipeline.counters["bone_calibrations"] == 1
+            body = h.node.pipeline.body_for(PID)
+            assert body.params.proportion["thigh"] > 1.04 and body.params.height_m == pytest.approx(1.70)
+            assert h.got["urdf"][-1].data == body.urdf() != h.got["urdf"][0].data == initial
+            # robot_state_publisher got the rebuilt body's URDF, once
+            assert h.spin_until(lambda: h.node.counters["robot_description_updates"] == 1, 5.0)
+            assert rsp.get_parameter("robot_description").value == body.urdf()
+            _, _, diag = h.node.diagnostics_values()
+            assert diag["pipeline_bone_calibrations"] == 1
+            assert h.node.counters["errors"] == 0 and h.node.counters["robot_description_update_failed"] == 0
+    finally:
         h.close()
 
 
@@ -357,31 +378,26 @@ def test_a_refused_robot_description_update_is_counted_and_frames_go_on(ros_cont
     from rcl_interfaces.msg import SetParametersResult
     from mocap_nodes.nodes.physics_node import RSP_RETRY_S
     _, cam, _, _ = scene
-    truth = build_body(1.70, 70.0, PID, {"thigh": 1.08, "shank": 1.08, "trunk": 0.94})
-    stamps = T0 + np.arange(50) * 33_333_333
-    rec = kinematic_record(swaying_q(truth, 50), 30.0, truth, person_id=PID)
-    frames = MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps, person_id=PID)
+    frames, stamps = _long_legged_frames(cam, 50)
     h = Harness(ros_context, cam, **{"fit.calibrate_bone_lengths": True, "fit.bone_calibration_frames": 10,
                                      "robot_state_publisher_node": "refusing_rsp_{id}"})
-    rsp = rclpy.create_node(f"refusing_rsp_{PID}", context=ros_context)
-    rsp.declare_parameter("robot_description", "<robot name='x'/>")
-    rsp.add_on_set_parameters_callback(lambda params: SetParametersResult(successful=False, reason="read-only here"))
-    h.ex.add_node(rsp)
+    def refuse(params):
+        return SetParametersResult(successful=False, reason="read-only here")
+
     try:
-        assert h.wait_matched()
-        h.feed(cam, frames[:25], stamps[:25])
-        assert h.spin_until(lambda: h.node.counters["robot_description_update_failed"] == 1, 5.0)
-        assert "read-only here" in h.node.last_error
-        h.spin_until(lambda: False, RSP_RETRY_S + 0.2)
-        h.feed(cam, frames[25:], stamps[25:])  # more frames after the retry interval: no re-send
-        assert h.spin_until(lambda: h.node.counters["processed"] >= 45 and len(h.got["js"]) >= 40, 5.0)
-        assert h.node.counters["robot_description_update_failed"] == 1
-        assert h.node.counters["robot_description_updates"] == 0
-        assert rsp.get_parameter("robot_description").value == "<robot name='x'/>"
-        assert h.node.counters["errors"] == 0
+        with _stand_in_rsp(h, ros_context, f"refusing_rsp_{PID}", "<robot name='x'/>", refuse) as rsp:
+            assert h.wait_matched()
+            h.feed(cam, frames[:25], stamps[:25])
+            assert h.spin_until(lambda: h.node.counters["robot_description_update_failed"] == 1, 5.0)
+            assert "read-only here" in h.node.last_error
+            h.spin_until(lambda: False, RSP_RETRY_S + 0.2)
+            h.feed(cam, frames[25:], stamps[25:])  # more frames after the retry interval: no re-send
+            assert h.spin_until(lambda: h.node.counters["processed"] >= 45 and len(h.got["js"]) >= 40, 5.0)
+            assert h.node.counters["robot_description_update_failed"] == 1
+            assert h.node.counters["robot_description_updates"] == 0
+            assert rsp.get_parameter("robot_description").value == "<robot name='x'/>"
+            assert h.node.counters["errors"] == 0
     finally:
-        h.ex.remove_node(rsp)
-        rsp.destroy_node()
         h.close()
 
 
