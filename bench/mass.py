@@ -228,7 +228,8 @@ class _OnlineMass:
     def update(self, t: float, palm, obj, com, bos, feet=None, cop=None, grf=None):
         from mocap_nodes.core.mass import MassFrame
         hs = self.tracker.update(t, palm, obj)
-        body = bool(np.all(np.isfinite(com)))
+        # a carried frame without the object position is a gap, as in the node
+        body = bool(np.all(np.isfinite(com))) and not (hs.carried and (obj is None or not np.all(np.isfinite(obj))))
         fr = MassFrame(t, com, obj, bos, hs.holding, cop, grf, feet) if body else None  # not carried: calibrates
         t0 = time.perf_counter()
         e = self.est.update(fr, hs.carried)

@@ -27,6 +27,7 @@ scene_contact_node:
     map_min_probability: 0.05  # scene map points with a lower contact probability are not published
     bodies_prefix: "/humans/bodies"  # REP-155 namespace of the per-person topics
     person_timeout_s: 5.0  # drop a person's state after this long unseen [s]
+    max_persons: 16  # persons tracked at once (1..64); a new one beyond takes the place of the one seen longest ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)
     publish_markers: true  # publish /mocap/scene_markers (only while somebody subscribes)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]

@@ -63,6 +63,11 @@ def test_contact_cloud_round_trip_and_bad_clouds():
         arr[field][1] = value
         with pytest.raises(InputValueError, match=field):
             msg_to_contact_estimate(array_to_pointcloud2(arr, msg.header))
+    for value in (np.inf, 1e30):                     # a position: NaN = unknown, not inf / absurd
+        arr = good.copy()
+        arr["x"][2] = value
+        with pytest.raises(InputValueError, match="positions"):
+            msg_to_contact_estimate(array_to_pointcloud2(arr, msg.header))
     arr = good.copy()
     arr["valid"], arr["probability"] = 0, np.nan
     assert not msg_to_contact_estimate(array_to_pointcloud2(arr, msg.header)).valid
@@ -171,6 +176,27 @@ def test_node_forgets_persons_after_timeout(ros_context, tmp_path):
         h.close()
 
 
+def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
+    # max_persons 2: a third id takes the place of the one seen longest ago (publisher and
+    # window freed); a frame with more new ids than places skips the rest (counted, warned)
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), max_persons=2)
+    try:
+        h.camera_info()
+        rng = np.random.default_rng(6)
+        h.send(T0, [_person(rng, 0), _person(rng, 0, "bbbbb")])
+        assert h.spin_until(lambda: h.node.counters["persons_out"] == 2)
+        h.send(T0 + DT, [_person(rng, 1, "bbbbb"), _person(rng, 1, "ccccc")])
+        assert h.spin_until(lambda: h.node.counters["persons_out"] == 4)
+        assert set(h.node._pubs) == {"bbbbb", "ccccc"} and PID not in h.node.estimator._tracks
+        assert h.node.counters["evicted"] == 1
+        h.send(T0 + 2 * DT, [_person(rng, 2, "ddddd"), _person(rng, 2, "eeeee"), _person(rng, 2, "fffff")])
+        assert h.spin_until(lambda: h.node.counters["persons_out"] == 6)
+        assert set(h.node._pubs) == {"ddddd", "eeeee"} and h.node.counters["too_many_persons"] == 1
+        assert "max_persons" in h.node.last_error and h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
 def test_node_geometric_mode_and_configuration_errors(ros_context, tmp_path):
     with pytest.raises(ModelNotFoundError):
         ContactNode(context=ros_context, parameter_overrides=[
@@ -242,6 +268,7 @@ def test_node_one_bad_person_is_skipped_others_published(ros_context, tmp_path, 
     {"camera_position_world_m": [0.0, 1.0]}, {"camera_quaternion_world_xyzw": [0.0, 0.0, 0.0, 0.0]},
     {"output_prefix": "/bad prefix!"}, {"output_prefix": "/humans//bodies"}, {"output_prefix": "1abc"},
     {"output_prefix": "/x/{nope}"}, {"num_threads": 100000}, {"keypoints_topic": "/bad topic"},
+    {"max_persons": 0}, {"max_persons": 65}, {"max_gap_s": 1e300}, {"camera_info_topic": ""},
 ])
 def test_node_rejects_every_bad_numeric_parameter_and_output_prefix(ros_context, tmp_path, estimator, bad):
     """Every numeric parameter is checked at configure time whichever estimator is used, and

@@ -240,7 +240,7 @@ def test_node_with_user_heatmap_model(ros_context, tmp_path):
     dict(min_presence=0.0), dict(detect_interval=0), dict(lost_ttl=-1), dict(roi_refine_passes=6),
     dict(num_threads=0), dict(max_people=17), dict(diagnostics_period=float("inf")),
     dict(heatmap_std=[float("nan"), 1.0, 1.0]), dict(heatmap_std=[0.0, 1.0, 1.0]),
-    dict(heatmap_mean=[float("nan"), 0.0, 0.0])])
+    dict(heatmap_mean=[float("nan"), 0.0, 0.0]), dict(tracked_topic="")])
 def test_heatmap_family_validates_every_parameter(ros_context, tmp_path, params):
     """heatmap_coco17 checks the same ranges as blazepose (and a finite heatmap_mean/std > 0)
     at start-up, whether or not its pipeline uses the parameter."""

@@ -586,6 +586,28 @@ def test_streaming_hold_survives_a_gap_and_an_outlier():
     assert est.episodes == 2
 
 
+def test_absurd_positions_in_a_hold_are_left_out_not_used():
+    # no force plate: the estimate rests on the BoS and the object position, so one absurd
+    # object / BoS / sole / CoM reading would carry it; each is left out (counted, named)
+    fr = hold_frames(3.0, with_cop=False, with_grf=False)
+    for f in fr:
+        f.feet_world_m = FOOT.copy()
+    fr[30].object_pos_world_m = np.array([1e6, 0.0, 1.2])
+    fr[31].support_polygon_world_m = FOOT + np.array([1e3, 0.0])
+    fr[32].feet_world_m = FOOT + np.array([0.0, 1e30])
+    fr[33].body_com_world_m = np.array([1e30, 0.0, 1.0])   # everything is then far from it
+    est = MassEstimator(MB)
+    outs = [est.update(f) for f in fr]
+    assert outs[30] is None and outs[33] is None          # no usable object position: a gap
+    assert est.episodes == 1 and est.implausible_inputs == 1 + 1 + 1 + 3
+    assert "object position" in est.last_implausible
+    ref_feet = MassEstimator(MB)
+    for f in hold_frames(3.0, with_cop=False, with_grf=False):
+        f.feet_world_m = FOOT.copy()
+        want = ref_feet.update(f)
+    assert outs[-1].mass_kg == pytest.approx(want.mass_kg, rel=0.05)
+
+
 def test_one_wrong_grf_inside_the_plausible_range_does_not_carry_the_fit():
     fr = hold_frames(3.0)
     fr[30].grf_vertical_N = 100.0                     # among ~716 N

@@ -135,7 +135,8 @@ class Harness(NodeHarness):
         assert self.spin_until(lambda: self.matched(*[v for k, v in self.pubs.items()
                                                       if params.get("grf_topic", "x") or k not in ("grf", "cop")]))
 
-    def frame(self, k, obj_z, palm):
+    def frame(self, k, obj_z, palm, bad_object=None):
+        """One frame ``k``; ``bad_object`` (x, y, z, stamp offset [ns]) replaces the object pose."""
         stamp = T0 + k * DT
         hdr = Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world")
         x_obj = np.array([0.45, -0.1, obj_z])
@@ -143,7 +144,10 @@ class Harness(NodeHarness):
         carried = obj_z > 1.0
         c = p - MO / MB * (x_obj[:2] - p) if carried else p   # balanced hold / standing
         pose = PoseStamped(header=hdr)
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x_obj
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x_obj if bad_object is None else bad_object[:3]
+        if bad_object is not None:
+            pose.header = Header(stamp=ns_to_stamp(stamp + bad_object[3]), frame_id="mocap_world")
+        n_obj = self.node.counters["object_poses"]
         self.pubs["obj"].publish(pose)
         self.pubs["com"].publish(PointStamped(header=hdr, point=_pt(c[0], c[1], 1.0)))
         poly = PolygonStamped(header=hdr)
@@ -156,8 +160,10 @@ class Harness(NodeHarness):
         w.wrench.force.z = (MB + (MO if carried else 0.0)) * G
         self.pubs["grf"].publish(w)
         self.pubs["cop"].publish(PointStamped(header=hdr, point=_pt(p[0], p[1], 0.0)))
-        keys = ("object", "com", "bos", "feet") + (("grf", "cop") if self.node.p("grf_topic") else ())
-        assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp for k in keys))
+        keys = ("object",) * (bad_object is None) + ("com", "bos", "feet") + (("grf", "cop") if self.node.p("grf_topic")
+                                                                             else ())
+        assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp for k in keys)
+                               and self.node.counters["object_poses"] == n_obj + 1)
         n = self.node.counters["keypoint_frames"]
         self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person(palm)])))
         assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == n + 1)
@@ -279,6 +285,27 @@ def test_a_bag_loop_restarts_the_estimate_and_an_absurd_grf_is_left_out(ros_cont
         h.close()
 
 
+def test_a_bad_object_pose_costs_one_frame_not_the_hold(ros_context):
+    # without a force plate the estimate rests on the object position: one NaN pose, one
+    # 1e6 m away and one stamped an hour late are each a miss, the hold and its estimate go on
+    h = Harness(ros_context, grf_topic="", cop_topic="")
+    try:
+        _stand_lift_hold(h, range(75))
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= 15)
+        want = h.node.last_estimate.mass_kg   # ~0.9 kg here (BoS prior, no measured CoP)
+        assert 0.5 < want < 2 * MO
+        for k, bad in zip(range(75, 78), ([np.nan, 0.0, 1.1, 0], [1e6, -0.1, 1.1, 0], [0.45, -0.1, 1.1, 3600 * 10 ** 9])):
+            h.frame(k, 1.1, [0.45, -0.18, 1.1], bad_object=bad)
+        for k in range(78, 90):
+            h.frame(k, 1.1, [0.45, -0.18, 1.1])
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= 15 + 12)
+        assert h.node.counters["bad_object_pose"] == 2 and h.node.estimator.episodes == 1
+        assert h.node.last_estimate.mass_kg == pytest.approx(want, rel=0.05)
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
 def test_node_bad_input_and_configuration_errors(ros_context):
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="magic")])
@@ -291,7 +318,11 @@ def test_node_bad_input_and_configuration_errors(ros_context):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("max_mass_kg", value=MAX_MASS_KG + 1)])
     # start-up checks every node shares (base.MocapNode) and this node's own id check
     for name, value, match in (("person_id", "ABCDE", "5 lowercase"), ("com_topic", "/bad topic!", "com_topic"),
-                               ("world_frame", "", "world_frame"), ("diagnostics_period", 1e-9, "diagnostics_period")):
+                               ("world_frame", "", "world_frame"), ("diagnostics_period", 1e-9, "diagnostics_period"),
+                               # per-person topics, checked at start-up (not at the first person)
+                               ("bodies_prefix", "bad prefix!", "bodies_prefix"),
+                               ("support_polygon_topic", "", "support_polygon_topic"), ("com_topic", "", "com_topic"),
+                               ("object_name", "a+b", "object_name"), ("output_prefix", "/a//b", "output_prefix")):
         with pytest.raises(ParameterError, match=match):
             MassCueNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
     h = Harness(ros_context, person_id="abcde")   # subscribed to the person's topics from the start

@@ -150,7 +150,8 @@ def test_bad_input_is_counted_not_fatal(ros_context, scene):
 def test_bad_parameters_are_clear_errors(ros_context, scene):
     _, cam, _, _ = scene
     for params in ({"T_world_cam": [1.0, 2.0]}, {"physics.qp_solver": "nope"}, {"queue_size": 0},
-                   {"ground_mode": "sideways"}, {"bodies_prefix": "/bad prefix!"}):
+                   {"ground_mode": "sideways"}, {"bodies_prefix": "/bad prefix!"}, {"max_persons": 0},
+                   {"max_persons": 65}, {"forget_after_s": 0.0}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **params)
 

@@ -206,6 +206,32 @@ def test_scene_root_correction_accounts_for_an_adopted_scale():
         SceneInput(scale_ratio="x").check()
 
 
+def test_implausible_scene_root_corrections_are_refused(data):
+    """A correction that moves the root further than the monocular depth error can be, or
+    puts it under the floor, is not applied (counted); a plausible one is."""
+    from mocap_nodes.core.balance import FloorPlane
+    from mocap_nodes.core.pipeline import SceneInput, plausible_root_correction
+    cam, floor = np.array([0.0, -3.0, 1.3]), FloorPlane()
+    root = np.array([0.0, 0.0, 0.9])                        # 3.2 m from the camera: limit 1 m
+    assert plausible_root_correction(root, root + [0.0, 0.9, 0.0], cam, floor)
+    assert not plausible_root_correction(root, root + [0.0, 1.1, 0.0], cam, floor)
+    far = np.array([0.0, 7.0, 0.9])                         # 10 m away: limit 3 m
+    assert plausible_root_correction(far, far + [0.0, 2.5, 0.0], cam, floor)
+    assert not plausible_root_correction(root, root + [0.0, 0.0, -0.95], cam, floor)  # under the floor
+    assert not plausible_root_correction(root, root + [np.nan, 0.0, 0.0], cam, floor)
+    _, _, cam_rig, frames = data
+    for corr, applied in (((0.0, 0.0, -2.0), False), ((4.5, 0.0, 0.0), False), ((0.05, 0.0, 0.0), True)):
+        pipe = _pipe(cam_rig)
+        outs = [pipe.process(fr, cam_rig.intrinsics, scene={PID: SceneInput(root_correction_world_m=np.array(corr))})
+                for fr in frames[:5]]
+        ref = _pipe(cam_rig)
+        plain = [ref.process(fr, cam_rig.intrinsics) for fr in frames[:5]]
+        moved = outs[-1].persons[0].physics.q[:3] - plain[-1].persons[0].physics.q[:3]
+        assert pipe.counters["scene_correction_refused"] == (0 if applied else 5)
+        assert pipe.counters["scene_corrections"] == (5 if applied else 0)
+        assert np.linalg.norm(moved) < (0.1 if applied else 1e-9)
+
+
 def test_set_subject_rebuilds_the_person():
     from mocap_nodes.core.errors import ParameterError
     pipe = MocapPipeline(PipelineConfig(height_m=1.7, mass_kg=70.0))
@@ -304,6 +330,35 @@ def test_random_bad_input_never_raises_and_good_frames_recover(data):
         out = pipe.process(KeypointFrame(stamp, fr.frame_id, fr.persons), cam.intrinsics)
     st = out.persons[0]
     assert st.fit.valid and st.physics.fallback is None and st.physics.solver_status == "ok"
+
+
+def test_tracked_persons_are_bounded(data):
+    """A stream of new ids (ids are never reused) keeps at most max_persons tracked: a new one
+    takes the place of the one seen longest ago; more new ones in one frame than there is
+    room for are skipped, the tracked ones keep their state."""
+    import copy
+    from mocap_nodes.core.errors import ParameterError
+    _, _, cam, frames = data
+    pipe = _pipe(cam, max_persons=3)
+
+    def frame(k, ids):
+        fr = copy.deepcopy(frames[k])
+        fr.persons = [copy.deepcopy(fr.persons[0]) for _ in ids]
+        for p, pid in zip(fr.persons, ids):
+            p.person_id = pid
+        return fr
+
+    pipe.process(frame(0, ["aaaaa", "bbbbb"]), cam.intrinsics)
+    pipe.process(frame(1, ["ccccc"]), cam.intrinsics)
+    out = pipe.process(frame(2, ["ddddd", "eeeee"]), cam.intrinsics)   # evicts aaaaa and bbbbb
+    assert sorted(pipe.persons) == ["ccccc", "ddddd", "eeeee"] and pipe.counters["evicted"] == 2
+    assert [st.person_id for st in out.persons] == ["ddddd", "eeeee"]
+    out = pipe.process(frame(3, ["fffff", "ggggg", "hhhhh", "iiiii"]), cam.intrinsics)
+    assert [st.person_id for st in out.persons] == ["fffff", "ggggg", "hhhhh"]
+    assert pipe.counters["too_many_persons"] == 1 and len(pipe.persons) == 3
+    for bad in (0, 65, 2.5, True):
+        with pytest.raises(ParameterError, match="max_persons"):
+            PipelineConfig(max_persons=bad).validated()
 
 
 def test_one_bad_person_or_contact_costs_only_itself(data):

@@ -213,7 +213,12 @@ def test_scene_inputs_of_the_physics_node_are_range_checked():
     a = np.zeros(3, BODY_CONTACT_DTYPE)
     a["nz"], a["probability"], a["contact"] = -1.0, 0.9, True
     assert len(scene_contacts_from_cloud(a, "abcde")["probability"]) == 3
-    for field, value in (("x", 1e30), ("probability", 7.0), ("nz", 0.0), ("signed_distance", np.nan)):
+    for bad_scale in (np.nan, -1.0, 0.0):
+        with pytest.raises(InputValueError, match="scale"):
+            msg_to_correction(correction_msg(0, "w", np.zeros(3), bad_scale))
+    # a contact flag other than 0 / 1, a contact 100 m from the scene surface: refused
+    for field, value in (("x", 1e30), ("probability", 7.0), ("nz", 0.0), ("signed_distance", np.nan),
+                         ("contact", 9), ("signed_distance", -100.0)):
         b = a.copy()
         b[field][1] = value
         with pytest.raises(InputValueError, match="implausible"):

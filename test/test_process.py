@@ -103,6 +103,10 @@ def test_damaged_sqlite_bag_is_processed_as_far_as_possible(demo, tmp_path):
                     int(kp[5][1]) + 1))            # an undecodable record
     back = kp[4]                                    # a frame whose header stamp goes back
     bad.insert(20, (back[0], int(kp[9][1]) + 2, back[2]))
+    import copy
+    neg = copy.deepcopy(info[-1][2])                # a negative focal length, last: no frame after it
+    neg.k[0] = -500.0
+    bad.append((info[-1][0], int(kp[-1][1]) + 3, neg))
     bag = _write(tmp_path / "damaged", bad, storage="sqlite3")
     js = tmp_path / "summary.json"
     rc = main([str(bag), "-o", str(tmp_path / "out"), "--height", "1.6", "--mass", "55",
@@ -110,7 +114,8 @@ def test_damaged_sqlite_bag_is_processed_as_far_as_possible(demo, tmp_path):
                "--no-records"])
     assert rc == 0
     s = json.loads(js.read_text())
-    assert s["skipped"] == {"no camera_info yet": 3, "stamp not increasing": 1}
+    assert s["skipped"] == {"no camera_info yet": 3, "stamp not increasing": 1, "bad camera_info": 1}
+    assert "fx, fy > 0" in s["skip_examples"]["bad camera_info"]   # what was wrong, not only how often
     assert s["bag"]["skipped_corrupt"] == {"/mocap/keypoints": 1}
     assert s["bag"]["storage"] == "sqlite3"
     assert s["frames_processed"] == N_SHORT - 3 and "/mocap/frames" not in s["written"]

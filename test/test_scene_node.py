@@ -7,6 +7,7 @@ import copy
 import json
 import sys
 import types
+import warnings
 
 import numpy as np
 import pytest
@@ -131,6 +132,9 @@ def test_node_outputs_with_cloud_scene(ros_context, sequence):
     T_wc[2, 3] = 1.0
     h = Harness(ros_context, cam, T_world_cloud=[float(x) for x in T_wc.ravel()])
     try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")        # diagnostics before any frame: no numpy warning
+            assert {kv.key: kv.value for kv in h.node.diagnostics_status().values}["processing_ms_p50"] == "nan"
         assert h.spin_until(lambda: h.matched(h.kp_pub, h.cloud_pub), 10)
         h.cloud_pub.publish(array_to_pointcloud2(_floor_cloud()))
         assert h.spin_until(lambda: h.node.counters["scene_updates"] >= 1, 10)
@@ -171,7 +175,7 @@ def test_node_rejects_bad_parameters(ros_context, sequence):
                 {"bodies_prefix": "/bad prefix!"}, {"bodies_prefix": "/a//b"}, {"tf_timeout_s": 0.0},
                 {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": "/no/such.obj"}])},
                 {"scene_primitives_json": json.dumps([{"type": "mesh", "pos": [0, 0, 0], "file": __file__}])},
-                {"subject_height_m": 50.0}, {"scene_cloud_topic": "/bad topic"}):
+                {"subject_height_m": 50.0}, {"scene_cloud_topic": "/bad topic"}, {"max_persons": 0}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **bad)
 

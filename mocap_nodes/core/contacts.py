@@ -193,6 +193,18 @@ def keypoints_to_world(person: PersonKeypoints, intrinsics, T_world_cam) -> np.n
 
 
 # ----------------------------------------------------------------------------- geometric
+#: Largest ``max_gap_s`` [s] (a window that survives any gap is meaningless beyond it).
+MAX_GAP_S = 1.0e6
+
+
+def _gap_ns(max_gap_s: float) -> int:
+    """``max_gap_s`` [s] as integer ns; ParameterError unless finite, > 0 and <= MAX_GAP_S."""
+    v = check_finite_positive("max_gap_s", max_gap_s)
+    if v > MAX_GAP_S:
+        raise ParameterError(f"max_gap_s must be <= {MAX_GAP_S:g} s, got {v}")
+    return int(v * 1e9)
+
+
 class GeometricContactEstimator:
     """The Sec. 3.4.2 rule on 3D foot points, online, with hysteresis; no model needed.
 
@@ -220,7 +232,7 @@ class GeometricContactEstimator:
             raise ParameterError(f"hysteresis_height_m: expected >= 0, got {hysteresis_height_m}")
         self.speed_factor = float(hysteresis_speed_factor)
         self.height_hyst = float(hysteresis_height_m)
-        self.max_gap_ns = int(check_finite_positive("max_gap_s", max_gap_s) * 1e9)
+        self.max_gap_ns = _gap_ns(max_gap_s)
         self.up = _unit("up", up)
         self._state: dict[str, dict] = {}
         self.resets = 0
@@ -425,7 +437,7 @@ class LearnedContactEstimator:
         self.path = path
         self.contact_threshold = float(contact_threshold)
         self.stationary_threshold = float(stationary_threshold)
-        self.max_gap_ns = int(check_finite_positive("max_gap_s", max_gap_s) * 1e9)
+        self.max_gap_ns = _gap_ns(max_gap_s)
         self.min_confidence = float(min_confidence)
         self._tracks: dict[str, _Track] = {}
         self.resets = 0

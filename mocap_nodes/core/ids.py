@@ -7,7 +7,7 @@ of the string (``'a'`` = 0 ... ``'z'`` = 25, most significant letter first), so
 from __future__ import annotations
 
 import random
-from typing import Iterable, Optional
+from typing import Iterable, Mapping, Optional
 
 from .errors import InputValueError
 
@@ -62,3 +62,17 @@ class IdGenerator:
             if s not in avoid:
                 self._issued.add(s)
                 return s
+
+
+#: Upper bound of the nodes' and the pipeline's ``max_persons`` (persons tracked at once).
+MAX_TRACKED_PERSONS = 64
+
+
+def person_to_evict(last_seen: Mapping[str, float], keep: Iterable[str]) -> Optional[str]:
+    """The tracked id seen longest ago (smallest ``last_seen`` value) that is not in ``keep``
+    (the ids of the frame at hand), or None if every tracked id is in ``keep``: whom a new
+    person replaces when ``max_persons`` are tracked (ids are never reused, so without a
+    bound a stream of new ids grows the per-person state until it times out)."""
+    keep = set(keep)
+    old = [p for p in last_seen if p not in keep]
+    return min(old, key=lambda p: last_seen[p]) if old else None

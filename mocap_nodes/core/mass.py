@@ -95,6 +95,10 @@ MAX_GRID_CELLS = 1_000_000
 MAX_GRF_BODY_WEIGHTS = 5.0
 #: A CoP farther than this from the body CoM (horizontally) [m] is no reading.
 MAX_COP_OFFSET_M = 1.0
+#: A held object farther than this from the body CoM [m] is no reading (arm's reach ~1.2 m).
+MAX_OBJECT_OFFSET_M = 2.0
+#: BoS vertices or sole points farther than this from the body CoM (horizontally) [m] are no reading.
+MAX_SUPPORT_OFFSET_M = 1.5
 #: The balance cue uses the measured CoP when at least this fraction of its frames have one.
 MEASURED_COP_FRACTION = 0.8
 
@@ -696,9 +700,10 @@ class MassEstimator:
     BoS are known, with ``carried`` saying whether the object is carried (lifted off its
     support; default: a hand holds it), and with ``None`` when there is no body data (a
     gap: the episode goes on if its next carried frame comes within ``episode_gap_s``).
-    Implausible measurements (a GRF <= 0 or above :data:`MAX_GRF_BODY_WEIGHTS` body weights,
-    a CoP farther than :data:`MAX_COP_OFFSET_M` from the CoM) are left out of the frame and
-    counted in :attr:`implausible_inputs`. Frames that are not carried (object position may be NaN) are kept for
+    Implausible measurements (:meth:`_plausible`: a GRF <= 0 or above
+    :data:`MAX_GRF_BODY_WEIGHTS` body weights, a CoP, BoS or object too far from the CoM) are
+    left out of the frame and counted in :attr:`implausible_inputs`; a carried frame whose
+    object position is left out counts as a gap. Frames that are not carried (object position may be NaN) are kept for
     ``calib_max_age_s``: at the lift, those ending ``calib_guard_s`` before it calibrate the
     CoP reference (:func:`cop_reference`). Returns a :class:`MassEstimate` for carried
     frames, None otherwise (nothing to publish). Putting the object down ends the episode;
@@ -715,25 +720,46 @@ class MassEstimator:
         self.last_estimate: Optional[MassEstimate] = None
         self.episodes = 0
         #: measurements left out as implausible (a GRF <= 0 or above MAX_GRF_BODY_WEIGHTS x the
-        #: weight of person + heaviest object; a CoP farther than MAX_COP_OFFSET_M from the CoM)
+        #: weight of person + heaviest object; a CoP, BoS, sole point or object too far from the
+        #: CoM: :meth:`_plausible`); what the last ones were
         self.implausible_inputs = 0
+        self.last_implausible = ""
 
     @property
     def holding(self) -> bool:
         return self._ep is not None
 
     def _plausible(self, frame: MassFrame) -> MassFrame:
-        """``frame`` with implausible measurements (GRF, CoP) removed, counted."""
-        grf, cop = frame.grf_vertical_N, frame.cop_world_m
+        """``frame`` with implausible measurements removed, counted (:attr:`implausible_inputs`,
+        what in :attr:`last_implausible`): a GRF <= 0 or above :data:`MAX_GRF_BODY_WEIGHTS`
+        body weights, a CoP farther than :data:`MAX_COP_OFFSET_M` from the CoM, BoS vertices or
+        sole points farther than :data:`MAX_SUPPORT_OFFSET_M` (the BoS then counts as unknown),
+        an object farther than :data:`MAX_OBJECT_OFFSET_M` (NaN: :meth:`update` skips a carried
+        frame with it). Distances are measured from the body CoM, so an absurd CoM fails them too."""
+        grf, cop, com = frame.grf_vertical_N, frame.cop_world_m, frame.body_com_world_m
         w_max = MAX_GRF_BODY_WEIGHTS * (self.body_mass_kg + self.params.max_mass_kg) * G
+
+        def far(points, limit: float, dims: int = 2) -> bool:
+            d = np.linalg.norm(np.asarray(points, float).reshape(-1, 3 if dims == 3 else 2)[:, :dims] - com[:dims], axis=1)
+            return bool(d.size) and not bool(np.all(d <= limit))  # NaN distances count as far
+
         # (NaN is "not measured this frame", not implausible)
-        bad_grf = grf is not None and math.isfinite(grf) and not 0.0 < grf <= w_max
-        bad_cop = cop is not None and bool(np.all(np.isfinite(cop))) and float(
-            np.linalg.norm(cop[:2] - frame.body_com_world_m[:2])) > MAX_COP_OFFSET_M
-        if not (bad_grf or bad_cop):
+        bad = {"GRF": grf is not None and math.isfinite(grf) and not 0.0 < grf <= w_max,
+               "CoP": cop is not None and bool(np.all(np.isfinite(cop))) and far(cop[:2], MAX_COP_OFFSET_M),
+               "base of support": far(frame.support_polygon_world_m, MAX_SUPPORT_OFFSET_M),
+               "sole points": frame.feet_world_m is not None and far(frame.feet_world_m, MAX_SUPPORT_OFFSET_M),
+               "object position": bool(np.all(np.isfinite(frame.object_pos_world_m))) and
+               far(frame.object_pos_world_m, MAX_OBJECT_OFFSET_M, dims=3)}
+        what = [k for k, v in bad.items() if v]
+        if not what:
             return frame
-        self.implausible_inputs += int(bad_grf) + int(bad_cop)
-        return replace(frame, grf_vertical_N=None if bad_grf else grf, cop_world_m=None if bad_cop else cop)
+        self.implausible_inputs += len(what)
+        self.last_implausible = ", ".join(what)
+        return replace(frame, grf_vertical_N=None if bad["GRF"] else grf, cop_world_m=None if bad["CoP"] else cop,
+                       support_polygon_world_m=np.zeros((0, 2)) if bad["base of support"]
+                       else frame.support_polygon_world_m,
+                       feet_world_m=None if bad["sole points"] else frame.feet_world_m,
+                       object_pos_world_m=np.full(3, np.nan) if bad["object position"] else frame.object_pos_world_m)
 
     def reset(self) -> None:
         """Forget the episode and the unloaded frames (e.g. another person)."""
@@ -750,6 +776,8 @@ class MassEstimator:
         if frame is None:
             return None  # no data this frame: a gap inside a hold keeps it (episode_gap_s)
         frame = self._plausible(frame)
+        if carried and not np.all(np.isfinite(frame.object_pos_world_m)):
+            return None  # an implausible object position: a gap, like a frame without data
         if not carried:
             self._ep = None
             u = self._unloaded

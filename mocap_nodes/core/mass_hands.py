@@ -196,5 +196,10 @@ class HandObjectTracker:
             self._rest_z = self._last_obj_z
         lift = (self._last_obj_z - self._rest_z) if (self._rest_z is not None and x is not None) else math.nan
         thr = self.params.lift_threshold_m * (0.5 if self._carried else 1.0)
-        self._carried = bool(self.holding.any() and math.isfinite(lift) and lift > thr)
+        if x is None:
+            # the object not seen this frame (a tracker miss): a hold keeps its carried state
+            # until the hands let go (release_s without the object near)
+            self._carried = bool(self.holding.any() and self._carried)
+        else:
+            self._carried = bool(self.holding.any() and math.isfinite(lift) and lift > thr)
         return HandState(t, P, dist, self.holding.copy(), self._carried, float(lift), tuple(events))

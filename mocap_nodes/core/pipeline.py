@@ -34,6 +34,7 @@ from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
 from .errors import InputShapeError, InputValueError, ParameterError
 from .ground_plane import GroundPlane, GroundPlaneEstimator
+from .ids import MAX_TRACKED_PERSONS, person_to_evict
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
 from .scene import ExtraContact
@@ -65,6 +66,11 @@ class PipelineConfig:
     auto_update_period_s [s]: how often the automatic estimate is recomputed.
     fit, physics: the stage parameters (dissertation defaults, see their docstrings).
     forget_after_s [s]: a person unseen for longer is dropped (state freed).
+    max_persons: persons tracked at once (1..MAX_TRACKED_PERSONS). A new person beyond it
+      takes the place of the one seen longest ago (counted ``evicted``); one that finds every
+      place taken by a person of the same frame is skipped (counted ``too_many_persons``).
+      Ids are not reused, so without a bound a stream of new ids would grow the state (and a
+      node's topics) until ``forget_after_s``.
     contact_warmup_s [s]: for this long after a person's first frame (and after every
       (re-)initialisation of the fit on a frame without a valid Stage II estimate: a stamp
       jump, a gap), until the first valid Stage II estimate arrives (the contact node fills
@@ -87,6 +93,7 @@ class PipelineConfig:
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     forget_after_s: float = 5.0
     contact_warmup_s: float = 0.5
+    max_persons: int = 16
 
     def validated(self) -> "PipelineConfig":
         # the subject: the body model's accepted ranges (BodyParams.validated), checked here
@@ -110,6 +117,9 @@ class PipelineConfig:
             v = _number(name, getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name}: expected > 0, got {v}")
+        n = self.max_persons
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_TRACKED_PERSONS:
+            raise ParameterError(f"max_persons: expected an integer in 1..{MAX_TRACKED_PERSONS}, got {n!r}")
         w = _number("contact_warmup_s", self.contact_warmup_s)
         if not (math.isfinite(w) and w >= 0):
             raise ParameterError(f"contact_warmup_s: expected >= 0, got {self.contact_warmup_s}")
@@ -213,6 +223,24 @@ def corrected_root(root_kin_world: np.ndarray, correction_world: np.ndarray, cam
     r = np.asarray(root_kin_world, float)
     s = float(scale_ratio)
     return r + np.asarray(correction_world, float) - (1.0 - 1.0 / s) * (r - np.asarray(camera_world, float))
+
+
+#: A scene root correction may move the root by at most max(MIN, FRACTION x its distance to
+#: the camera) [m]: what the monocular depth error can be (it grows with the distance).
+MAX_ROOT_CORRECTION_MIN_M = 1.0
+MAX_ROOT_CORRECTION_DEPTH_FRACTION = 0.3
+
+
+def plausible_root_correction(root_kin_world: np.ndarray, root_world: np.ndarray, camera_world: np.ndarray,
+                              plane) -> bool:
+    """Whether the scene-corrected root ``root_world`` [m] may replace the kinematic root: all
+    finite, moved by at most ``max(MAX_ROOT_CORRECTION_MIN_M, MAX_ROOT_CORRECTION_DEPTH_FRACTION
+    x |root - camera|)`` and not below the floor ``plane`` (a :class:`.balance.FloorPlane`)."""
+    r0, r1, cam = (np.asarray(v, float).reshape(3) for v in (root_kin_world, root_world, camera_world))
+    if not (np.all(np.isfinite(r0)) and np.all(np.isfinite(r1))):
+        return False
+    limit = max(MAX_ROOT_CORRECTION_MIN_M, MAX_ROOT_CORRECTION_DEPTH_FRACTION * float(np.linalg.norm(r0 - cam)))
+    return float(np.linalg.norm(r1 - r0)) <= limit and float(plane.height(r1)) >= 0.0
 
 
 def scene_contact_points(model, data, q: np.ndarray, scene: SceneInput) -> list:
@@ -336,10 +364,13 @@ class PersonPipeline:
             corr = scene.root_correction_world_m
             if corr is not None:
                 corr = np.asarray(corr, float).reshape(3)
-                if np.all(np.isfinite(corr)):
+                root = corrected_root(q_kin[:3], corr, T_world_cam[:3, 3], scene.scale_ratio)
+                if plausible_root_correction(q_kin[:3], root, T_world_cam[:3, 3], self.physics.plane):
                     q_kin = q_kin.copy()
-                    q_kin[:3] = corrected_root(q_kin[:3], corr, T_world_cam[:3, 3], scene.scale_ratio)
+                    q_kin[:3] = root
                     counters["scene_corrections"] += 1
+                else:
+                    counters["scene_correction_refused"] += 1
             extra = scene_contact_points(self.body.pinocchio[0], self._scene_data, q_kin, scene) or None
             if extra:
                 counters["scene_contact_frames"] += 1
@@ -376,7 +407,8 @@ class MocapPipeline:
         self._bodies: dict[str, BodyModel] = {}
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
-                         "scene_corrections": 0, "scene_contact_frames": 0, "bad_scene_input": 0,
+                         "scene_corrections": 0, "scene_correction_refused": 0, "scene_contact_frames": 0,
+                         "bad_scene_input": 0, "evicted": 0, "too_many_persons": 0,
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0}
 
@@ -455,6 +487,9 @@ class MocapPipeline:
             seen.add(kp.person_id)
             pp = self.persons.get(kp.person_id)
             if pp is None:
+                if len(self.persons) >= self.config.max_persons and not self._evict(seen):
+                    self.counters["too_many_persons"] += 1
+                    continue
                 try:
                     pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
                 except ParameterError:
@@ -540,13 +575,26 @@ class MocapPipeline:
                 "camera_height_m": float(self.ground.camera_height_m),
                 "camera_pitch_rad": float(self.ground.pitch_rad)}
 
+    def _drop(self, pid: str) -> None:
+        self._last_seen.pop(pid, None)
+        self.persons.pop(pid, None)
+        self._bodies.pop(pid, None)
+
     def _forget(self, stamp_ns: int) -> None:
         limit = int(self.config.forget_after_s * 1e9)
         for pid in [p for p, t in self._last_seen.items() if stamp_ns - t > limit]:
-            self._last_seen.pop(pid)
-            self.persons.pop(pid, None)
-            self._bodies.pop(pid, None)
+            self._drop(pid)
             self.counters["forgotten"] += 1
+
+    def _evict(self, keep: set) -> bool:
+        """Drop the tracked person seen longest ago that is not in ``keep`` (counted
+        ``evicted``); False if every tracked person is in ``keep``."""
+        pid = person_to_evict({p: self._last_seen.get(p, -1) for p in self.persons}, keep)
+        if pid is None:
+            return False
+        self._drop(pid)
+        self.counters["evicted"] += 1
+        return True
 
 
 class FootWrenches:

@@ -13,7 +13,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Iterable, Optional
+from typing import Callable, Iterable, Mapping, Optional
 
 import numpy as np
 import rclpy
@@ -29,6 +29,7 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
 from ..core.errors import InputShapeError, InputValueError, MocapError, ParameterError, TransformUnavailable  # noqa: F401 (re-exported)
+from ..core.ids import MAX_TRACKED_PERSONS, person_to_evict
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 from ..ros_io.keypoints import msg_to_keypoint_frame
@@ -207,21 +208,31 @@ class MocapNode(Node):
 
     def _check_common_parameters(self, parameters: dict) -> None:
         """Start-up checks of the parameters most nodes share (ParameterError, exit code 2):
-        every ``*_topic`` / ``*_topics`` a valid topic name, ``world_frame`` not empty,
+        every ``*_topic`` / ``*_topics`` a valid topic name (empty only where its description
+        documents what empty means), ``world_frame`` not empty,
         ``diagnostics_period`` >= MIN_DIAGNOSTICS_PERIOD_S, ``num_threads`` in
         1..MAX_NUM_THREADS."""
-        for name in parameters:
+        for name, spec in parameters.items():
             if name.endswith("_topic") or name.endswith("_topics"):
                 value = self.p(name)
+                # empty = off only where the parameter's description documents it
+                optional = "empty" in str(spec[1]) or "['']" in str(spec[1])
                 for t in ([value] if isinstance(value, str) else list(value)):
                     if str(t):
                         self.check_topic_prefix(name, str(t))
+                    elif not optional:
+                        raise ParameterError(f"parameter {name}: expected a topic name, got ''")
         if "world_frame" in parameters and not str(self.p("world_frame")).strip():
             raise ParameterError("parameter world_frame: expected a frame id, got ''")
         if "diagnostics_period" in parameters:
             v = self.p("diagnostics_period")
             if not (isinstance(v, (int, float)) and MIN_DIAGNOSTICS_PERIOD_S <= v < math.inf):
                 raise ParameterError(f"parameter diagnostics_period: expected >= {MIN_DIAGNOSTICS_PERIOD_S} s, got {v!r}")
+        if "max_persons" in parameters:
+            n = self.p("max_persons")
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_TRACKED_PERSONS:
+                raise ParameterError(f"parameter max_persons: expected an integer in 1..{MAX_TRACKED_PERSONS}, "
+                                     f"got {n!r}")
         if "num_threads" in parameters:
             n = self.p("num_threads")
             if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_NUM_THREADS:
@@ -261,6 +272,29 @@ class MocapNode(Node):
                 continue
             good.append(p)
         return good
+
+    def admit_persons(self, persons: list, last_seen: Mapping[str, float], drop: Callable[[str], None]) -> list:
+        """The persons of a frame that may be processed with at most ``max_persons`` tracked
+        (``last_seen``: tracked id -> when last seen). A new one takes the place of the tracked
+        person seen longest ago (``drop(pid)`` frees it; counted ``evicted``); one that finds
+        every place taken by a person of this frame is skipped (``too_many_persons``, warned)."""
+        limit = int(self.p("max_persons"))
+        tracked, ids = dict(last_seen), {p.person_id for p in persons}
+        out, new = [], 0
+        for p in persons:
+            if p.person_id not in tracked:
+                if len(tracked) + new >= limit:
+                    victim = person_to_evict(tracked, ids)
+                    if victim is None:
+                        self.count("too_many_persons")
+                        self.warn(f"person {p.person_id}: more persons in this frame than max_persons {limit}; skipped")
+                        continue
+                    drop(victim)
+                    tracked.pop(victim)
+                    self.count("evicted")
+                new += 1
+            out.append(p)
+        return out
 
     def count(self, name: str, n: int = 1) -> None:
         with self._counter_lock:

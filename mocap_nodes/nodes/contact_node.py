@@ -52,6 +52,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "stationary_threshold": (0.5, "learned: stationary when the probability exceeds this (0..1)"),
     "max_gap_s": (0.25, "a keypoint stamp gap longer than this [s] resets the person's window"),
     "person_timeout_s": (5.0, "drop a person's publisher and state after this long unseen [s]"),
+    "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
+                        "ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)"),
     "num_threads": (1, "onnxruntime intra-op threads"),
     "velocity_threshold_mps": (0.05, "rule: contact needs a foot point speed below this [m/s]"),
     "height_margin_m": (0.05, "rule: contact needs a height below the reference + this [m]"),
@@ -80,7 +82,8 @@ class ContactNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "persons_out", "bad_input", "errors",
                                                  "no_camera_info", "bad_camera_info", "unplaceable",
-                                                 "bad_person", "camera_tf_unavailable"), **kwargs)
+                                                 "bad_person", "camera_tf_unavailable", "evicted",
+                                                 "too_many_persons"), **kwargs)
         self.estimator = None
         self._camera_tf = None  # geometric with camera_pose_source tf: the tf2 buffer of the camera pose
         self.mode = ""
@@ -162,7 +165,7 @@ class ContactNode(MocapNode):
             self.warn("no camera_info received yet: contacts need the intrinsics; frame skipped")
             return
         t0 = time.perf_counter()
-        persons = self.valid_persons(frame.persons)
+        persons = self.admit_persons(self.valid_persons(frame.persons), self._last_seen, self._drop)
         resets = getattr(self.estimator, "resets", 0)
         if self.mode == "learned":
             estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
@@ -198,9 +201,13 @@ class ContactNode(MocapNode):
     def _forget_unseen_persons(self) -> None:
         now = time.monotonic()
         for pid in [k for k, t in self._last_seen.items() if now - t > float(self.p("person_timeout_s"))]:
-            self.destroy_publisher(self._pubs.pop(pid))
-            self._last_seen.pop(pid)
-            self.estimator.reset(pid)
+            self._drop(pid)
+
+    def _drop(self, pid: str) -> None:
+        """Free a person's publisher and contact window."""
+        self.destroy_publisher(self._pubs.pop(pid))
+        self._last_seen.pop(pid)
+        self.estimator.reset(pid)
 
     # -- diagnostics ---------------------------------------------------------------------------
     def diagnostics_values(self):

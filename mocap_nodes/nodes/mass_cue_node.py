@@ -59,8 +59,11 @@ Stamps: a keypoint frame with the previous frame's stamp is skipped (``duplicate
 one before it or more than ``max_stamp_gap_s`` after it is skipped (``stamp_jumps``, warned)
 unless the next frame confirms the new timeline: then, back in time (a bag loop, a clock
 reset), the hand state and the estimate restart; forward (a pause), they go on. Frames without data inside a hold
-(no person, no body input) keep the hold for up to ``episode_gap_s``. A CoP or vertical GRF
-reading far outside the plausible range is left out of its frame (``implausible_inputs``).
+(no person, no body input, the object missed) keep the hold for up to ``episode_gap_s``.
+A vertical GRF outside the plausible range, or a CoP, base of support, sole point or object
+too far from the body CoM, is left out of its frame (``implausible_inputs``, warned; core
+``MassEstimator._plausible``); an object pose that is not finite or farther than
+``MAX_OBJECT_RANGE_M`` from the world origin is skipped (``bad_object_pose``, warned).
 
 The camera pose in the world (object poses in a camera frame, keypoint hands):
 ``camera_pose_source`` = ``parameters`` (default): ``camera_position_world_m`` /
@@ -102,6 +105,9 @@ from mocap_nodes.ros_io.mass import MAX_MASS_KG, estimate_to_msgs, mass_topics
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 
 from .base import MocapNode, run_node
+
+#: An object pose farther than this from the world origin [m] is no reading.
+MAX_OBJECT_RANGE_M = 1000.0
 
 NODE_NAME = "mass_cue_node"
 
@@ -199,7 +205,8 @@ class MassCueNode(MocapNode):
                                                  "grasps", "releases", "hands_from_physics",
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
                                                  "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
-                                                 "stamp_jumps", "duplicate_frames", "implausible_inputs"), **kwargs)
+                                                 "stamp_jumps", "duplicate_frames", "implausible_inputs",
+                                                 "bad_object_pose"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -232,6 +239,9 @@ class MassCueNode(MocapNode):
                                  f"(5 lowercase letters) or '', got {pid!r}")
         if str(self.p("hand_source")) not in ("physics", "keypoints"):
             raise ParameterError(f"parameter hand_source: expected physics | keypoints, got {self.p('hand_source')!r}")
+        self._check_body_topics()
+        self.check_topic_prefix("output_prefix", mass_topics(str(self.p("output_prefix")), "object")[0])
+        self.check_topic_prefix("object_name", mass_topics(str(self.p("output_prefix")), str(self.p("object_name")))[0])
         self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames",
                       "max_stamp_gap_s")
         if not float(self.p("body_wait_s")) >= 0.0:
@@ -329,6 +339,18 @@ class MassCueNode(MocapNode):
                 name = f"{str(self.p('bodies_prefix')).rstrip('/')}/{pid}/{name}"
             out[key] = name
         return out
+
+    _EXAMPLE_ID = "abcde"  #: a valid person id, to check the per-person topic names at start-up
+
+    def _check_body_topics(self) -> None:
+        """ParameterError unless the body input topics give valid names for every person
+        (``bodies_prefix`` and the relative names): checked at start-up, where the first
+        person would otherwise fail for good."""
+        names = {"com": "com_topic", "bos": "support_polygon_topic", "feet": "feet_topic",
+                 "js": "joint_states_topic", "root": "root_pose_topic", "urdf": "urdf_topic"}
+        for key, topic in self._body_topics(str(self.p("person_id")) or self._EXAMPLE_ID).items():
+            par = names[key] if str(self.p(names[key])).startswith("/") else "bodies_prefix"
+            self.check_topic_prefix(par, topic)
 
     def _follow_body(self, pid: str) -> None:
         """Subscribe the body inputs of person ``pid`` (re-subscribe only when the topics change)."""
@@ -473,9 +495,21 @@ class MassCueNode(MocapNode):
     def _on_object_pose(self, msg: PoseStamped) -> None:
         p = msg.pose.position
         self.count("object_poses")
-        p_w = self._object_world(np.array([p.x, p.y, p.z]), msg.header.frame_id, msg.header.stamp)
-        if p_w is not None:
-            self._keep("object", stamp_to_ns(msg.header.stamp), p_w)
+        self._keep_object(np.array([p.x, p.y, p.z]), msg.header.frame_id, msg.header.stamp)
+
+    def _keep_object(self, p_frame: np.ndarray, frame_id: str, stamp) -> None:
+        """Keep an object position (in ``frame_id``) in world coordinates; a non-finite or
+        absurd one (farther than MAX_OBJECT_RANGE_M from the world origin) is skipped,
+        counted ``bad_object_pose`` and warned (a frame without it is a tracker miss)."""
+        p_w = self._object_world(p_frame, frame_id, stamp)
+        if p_w is None:
+            return
+        if not (np.all(np.isfinite(p_w)) and float(np.linalg.norm(p_w)) <= MAX_OBJECT_RANGE_M):
+            self.count("bad_object_pose")
+            self.warn(f"object position {np.round(p_w, 3).tolist()} m (world) is not finite or farther than "
+                      f"{MAX_OBJECT_RANGE_M:g} m: skipped")
+            return
+        self._keep("object", stamp_to_ns(stamp), p_w)
 
     def _on_image(self, msg: Image) -> None:
         intr = self.intrinsics
@@ -500,9 +534,7 @@ class MassCueNode(MocapNode):
             self.count("aruco_misses")
             return
         self.count("object_poses")
-        p_w = self._object_world(T[:3, 3], msg.header.frame_id if self._tf_buffer is not None else "", msg.header.stamp)
-        if p_w is not None:
-            self._keep("object", stamp_to_ns(msg.header.stamp), p_w)
+        self._keep_object(T[:3, 3], msg.header.frame_id if self._tf_buffer is not None else "", msg.header.stamp)
 
     def _process(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()
@@ -586,6 +618,9 @@ class MassCueNode(MocapNode):
                 self.count("no_body")
                 self.warn("carried object but no fresh CoM / support polygon from the physics stage; no estimate")
             return
+        if hs.carried and obj is None:
+            self.estimator.update(None)  # the object missed this frame: a gap in the hold (episode_gap_s)
+            return
         # every frame with body data: not carried ones calibrate the CoP reference
         est = self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding, self._fresh("cop", stamp),
                                                      self._fresh("grf", stamp), self._fresh("feet", stamp)),
@@ -593,7 +628,8 @@ class MassCueNode(MocapNode):
         if self.estimator.implausible_inputs > self._implausible_seen:
             self.count("implausible_inputs", self.estimator.implausible_inputs - self._implausible_seen)
             self._implausible_seen = self.estimator.implausible_inputs
-            self.warn("a CoP or vertical GRF reading far outside the plausible range was left out")
+            self.warn(f"implausible input left out of a frame ({self.estimator.last_implausible}: too far from "
+                      "the body CoM, or a GRF outside the plausible range)")
         if est is None:
             return
         inertia, cloud = estimate_to_msgs(est, stamp, str(self.p("world_frame")), kp.person_id)

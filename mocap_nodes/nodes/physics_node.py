@@ -58,7 +58,8 @@ Heavy work is off the callbacks: keypoint frames go to a small queue (older fram
 handled by the core's documented fallbacks; the node never raises out of a callback. A
 person with incomplete keypoints is left out of its frame (``bad_person``), the others go
 on. Persons the pipeline has forgotten (unseen for ``forget_after_s``) release their topics
-and state (``persons_released``).
+and state (``persons_released``); at most ``max_persons`` are tracked at once (a new one
+takes the place of the one seen longest ago).
 """
 from __future__ import annotations
 
@@ -168,6 +169,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "contact_warmup_s": (0.5, "after a person appears (or its fit restarts), until its first valid foot_contacts "
                               "(the contact node fills its window), pass the kinematic fit through for at most "
                               "this long instead of simulating with the geometric rule [s]; 0 = off"),
+    "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen "
+                        "longest ago (pipeline_evicted), or is skipped when all are in its frame "
+                        "(pipeline_too_many_persons, warned)"),
+    "forget_after_s": (5.0, "a person unseen for this long (stamp time) is forgotten: state and topics released [s]"),
     "scene_input": (True, "use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node"),
     "scene_max_age_s": (0.2, "scene messages further than this from the frame stamp are not used [s]"),
     "scene_contacts_per_link": (4, "at most this many scene contact points per body link (highest probability)"),
@@ -207,6 +212,9 @@ _WARNED_PIPELINE_COUNTERS = {
     "bad_person": "a person with malformed keypoints or an invalid id was skipped",
     "duplicate_person": "a person id appeared twice; the second was skipped",
     "bad_contact_input": "a malformed foot contact estimate; the geometric rule was used",
+    "too_many_persons": "more new persons in a frame than max_persons leaves room for; the rest were skipped",
+    "scene_correction_refused": "a scene root correction moving the root implausibly far or under the floor "
+                                "was not applied",
 }
 RSP_RETRY_S = 1.0     # [s] between attempts to reach a robot_state_publisher that is not (yet) there
 RSP_TIMEOUT_S = 5.0   # [s] a set_parameters call without an answer by then counts as failed
@@ -315,7 +323,8 @@ class PhysicsNode(MocapNode):
                              camera_height_m=float(self.p("camera_height_m")),
                              camera_pitch_rad=float(self.p("camera_pitch_rad")),
                              camera_roll_rad=float(self.p("camera_roll_rad")),
-                             contact_warmup_s=float(self.p("contact_warmup_s")), fit=fit, physics=phys)
+                             contact_warmup_s=float(self.p("contact_warmup_s")), fit=fit, physics=phys,
+                             max_persons=int(self.p("max_persons")), forget_after_s=float(self.p("forget_after_s")))
         self.pipeline = MocapPipeline(cfg)
         self.pipeline.warm_up()
 
@@ -387,11 +396,10 @@ class PhysicsNode(MocapNode):
         if out is not None:
             corr, scale = out
             self._store_scene(pid, "correction", msg, corr)
-            if math.isfinite(scale) and scale > 0:
-                with self._cv:
-                    if pid not in self._io:
-                        return
-                    self._scales.setdefault(pid, deque(maxlen=int(self.p("scene_scale_frames")))).append(float(scale))
+            with self._cv:  # (msg_to_correction: a finite scale > 0)
+                if pid not in self._io:
+                    return
+                self._scales.setdefault(pid, deque(maxlen=int(self.p("scene_scale_frames")))).append(float(scale))
 
     def _store_scene(self, pid: str, kind: str, msg, value) -> None:
         stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)

@@ -119,6 +119,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "map_min_probability": (0.05, "scene map points with a lower contact probability are not published"),
     "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics"),
     "person_timeout_s": (5.0, "drop a person's state after this long unseen [s]"),
+    "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
+                        "ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)"),
     "publish_markers": (True, "publish /mocap/scene_markers (only while somebody subscribes)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
@@ -182,7 +184,8 @@ class SceneContactNode(MocapNode):
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "fit_invalid", "stamp_backwards", "scene_updates",
                                                  "scene_bad", "scene_tf_unavailable", "localized_windows",
-                                                 "bad_person", "camera_tf_unavailable", "camera_moved"), **kwargs)
+                                                 "bad_person", "camera_tf_unavailable", "camera_moved",
+                                                 "evicted", "too_many_persons"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
         self._camera_tf = None  # camera_pose_source tf: the tf2 buffer of the camera pose
         self._persons: dict[str, _Person] = {}
@@ -369,7 +372,9 @@ class SceneContactNode(MocapNode):
         now = time.monotonic()
         maps = []
         world = str(self.p("world_frame"))
-        for kp in self.valid_persons(frame.persons):
+        persons = self.admit_persons(self.valid_persons(frame.persons),
+                                     {pid: q.last_seen for pid, q in self._persons.items()}, self._drop)
+        for kp in persons:
             p = self._persons.get(kp.person_id)
             if p is None:
                 p = self._persons[kp.person_id] = _Person(self, kp.person_id)
@@ -436,8 +441,7 @@ class SceneContactNode(MocapNode):
                 v[f"{pid}_penetration_max_m"] = f"{p.last.contacts.max_penetration_m:.4f}"
                 v[f"{pid}_scale"] = f"{p.last.scale:.4f}"
                 v[f"{pid}_contact_regions"] = " ".join(k for k, b in p.last.contacts.region_contact.items() if b)
-        ms = np.array(self._proc_ms) if self._proc_ms else np.array([np.nan])
-        v["processing_ms_p50"] = f"{np.nanmedian(ms):.2f}"
+        v["processing_ms_p50"] = f"{float(np.median(self._proc_ms)):.2f}" if self._proc_ms else "nan"
         if self.intrinsics is None:
             return DiagnosticStatus.WARN, "no camera_info", v
         if self.counters["errors"] or self.counters["bad_input"] or self.counters["bad_person"]:

@@ -98,6 +98,7 @@ class ProcessSummary:
     person_frames: int = 0
     persons: list = field(default_factory=list)
     skipped: dict = field(default_factory=dict)
+    skip_examples: dict = field(default_factory=dict)  #: reason -> the first occurrence's message
     contact_estimator: str = ""
     pipeline_counters: dict = field(default_factory=dict)
     written: dict = field(default_factory=dict)
@@ -107,8 +108,13 @@ class ProcessSummary:
     frames_per_s: float = float("nan")
     processing_ms_mean: float = float("nan")
 
-    def skip(self, reason: str) -> None:
+    def skip(self, reason: str, detail: object = None) -> None:
+        """Count a skipped frame under ``reason``; ``detail`` (e.g. the exception): the first
+        one per reason is kept (one line, at most 160 characters) to say what went wrong."""
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
+        if detail is not None and reason not in self.skip_examples:
+            text = " ".join(str(detail).split())
+            self.skip_examples[reason] = text if len(text) <= 160 else text[:157] + "..."
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -126,7 +132,9 @@ class ProcessSummary:
                 skipped[f"{k} {topic}"] = n
         for e in b.get("errors", []):
             skipped[f"storage error: {e}"] = 1
-        lines.append("skipped: " + (", ".join(f"{k}: {v}" for k, v in skipped.items()) if skipped else "nothing"))
+        lines.append("skipped: " + (", ".join(f"{k}: {v}" + (f" (first: {self.skip_examples[k]})"
+                                                              if k in self.skip_examples else "")
+                                              for k, v in skipped.items()) if skipped else "nothing"))
         if self.interrupted:
             lines.append(f"INTERRUPTED (Ctrl-C) after {self.frames_in} input frames: the output holds only those")
         return "\n".join(lines)
@@ -305,9 +313,9 @@ class OfflineProcessor:
                     if topic == topics["camera_info"]:
                         try:
                             intr = intrinsics_from_camera_info(msg)
-                        except MocapError:
+                        except MocapError as exc:
                             intr = None  # as the nodes: not the previous one either
-                            summary.skip("bad camera_info")
+                            summary.skip("bad camera_info", exc)
                             continue
                         bag.write(topic, msg, log_ns)
                         continue
@@ -329,7 +337,7 @@ class OfflineProcessor:
                     try:
                         if mode == "keypoints":
                             frame: KeypointFrame = msg_to_keypoint_frame(
-                                msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints"))
+                                msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints", exc))
                         else:
                             rgb = self._decode_image(msg, topics["image_type"])
                             if intr.size_differs(rgb.shape[1], rgb.shape[0]):
@@ -351,7 +359,7 @@ class OfflineProcessor:
                             est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
                         out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
                     except MocapError as exc:
-                        summary.skip(f"rejected frame ({type(exc).__name__})")
+                        summary.skip(f"rejected frame ({type(exc).__name__})", exc)
                         continue
                     proc_ms.append((time.perf_counter() - tf) * 1e3)
                     last_stamp = stamp

@@ -76,10 +76,15 @@ def contact_estimate_to_msg(est: ContactEstimate, frame_id: str = "",
     return array_to_pointcloud2(arr, header, is_dense=False)
 
 
+#: Contact point coordinates beyond this [m] are no reading.
+MAX_CONTACT_COORD_M = 1.0e4
+
+
 def msg_to_contact_estimate(msg: PointCloud2, person_id: str = "") -> ContactEstimate:
     """Parse a foot-contact cloud (points in any order, each index 0..3 once). Raises
-    InputShapeError / InputValueError for another shape, flags other than 0 / 1, or (when
-    ``valid``) probabilities outside [0, 1] or NaN."""
+    InputShapeError / InputValueError for another shape, flags other than 0 / 1, positions
+    that are infinite or beyond :data:`MAX_CONTACT_COORD_M`, or (when ``valid``)
+    probabilities outside [0, 1] or NaN."""
     arr = pointcloud2_to_array(msg, required=CONTACT_FIELDS)
     if arr.ndim != 1 or len(arr) != 4:
         raise InputShapeError(f"foot-contact cloud: expected 1x4 points, got {msg.height}x{msg.width}")
@@ -96,6 +101,9 @@ def msg_to_contact_estimate(msg: PointCloud2, person_id: str = "") -> ContactEst
             if not np.all((p >= 0.0) & (p <= 1.0)):  # NaN fails too
                 raise InputValueError(f"foot-contact cloud: {name} must be within [0, 1], got {p.tolist()}")
     pos = np.stack([arr["x"], arr["y"], arr["z"]], 1).astype(float)
+    if not np.all(np.isnan(pos) | (np.abs(pos) <= MAX_CONTACT_COORD_M)):  # NaN: unknown; inf / absurd: no reading
+        raise InputValueError(f"foot-contact cloud: positions must be NaN (unknown) or within "
+                              f"{MAX_CONTACT_COORD_M:g} m, got {pos.tolist()}")
     return ContactEstimate(
         stamp_ns=stamp_to_ns(msg.header.stamp), person_id=person_id,
         prob=arr["probability"].astype(float), contact=arr["contact"].astype(bool),

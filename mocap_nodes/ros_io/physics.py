@@ -286,6 +286,9 @@ class PersonMessageEncoder:
 
 #: Scene contact coordinates beyond this [m] (from the world origin) are no reading.
 MAX_SCENE_COORD_M = 1000.0
+#: A body point flagged in contact farther than this from the scene surface [m] is no reading
+#: (the scene stage's contacts lie within 0.25 m, penetrations within 0.3 m).
+MAX_CONTACT_SIGNED_DISTANCE_M = 1.0
 
 
 def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l_foot", "r_foot"),
@@ -306,15 +309,18 @@ def scene_contacts_from_cloud(arr: np.ndarray, person_id: str, exclude_links=("l
     P = np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).astype(float).reshape(-1, 3)
     N = np.stack([arr["nx"], arr["ny"], arr["nz"]], axis=-1).astype(float).reshape(-1, 3)
     prob, dist = np.asarray(arr["probability"], float), np.asarray(arr["signed_distance"], float)
+    flag = np.asarray(arr["contact"]).astype(float)
     with np.errstate(invalid="ignore"):
         sane = (np.all(np.isfinite(P), axis=1) & (np.abs(P).max(axis=1, initial=0.0) <= MAX_SCENE_COORD_M)
                 & np.all(np.isfinite(N), axis=1) & (np.abs(np.linalg.norm(N, axis=1) - 1.0) <= 0.1)
-                & (prob >= 0.0) & (prob <= 1.0) & np.isfinite(dist) & (np.abs(dist) <= MAX_SCENE_COORD_M))
+                & (prob >= 0.0) & (prob <= 1.0) & np.isfinite(dist) & (np.abs(dist) <= MAX_SCENE_COORD_M)
+                & ((flag == 0) | ((flag == 1) & (np.abs(dist) <= MAX_CONTACT_SIGNED_DISTANCE_M))))
     if not np.all(sane):
         raise InputValueError(f"scene_body_contacts: {int(np.count_nonzero(~sane))} points with non-finite or "
                               f"implausible values (|x| > {MAX_SCENE_COORD_M:g} m, non-unit normal, probability "
-                              "outside [0, 1])")
-    keep = np.asarray(arr["contact"], bool) & ~np.isin(link, [LINK_NAMES.index(n) for n in exclude_links])
+                              f"outside [0, 1], contact flag not 0 / 1, a contact more than "
+                              f"{MAX_CONTACT_SIGNED_DISTANCE_M:g} m from the scene)")
+    keep = (flag == 1) & ~np.isin(link, [LINK_NAMES.index(n) for n in exclude_links])
     keep &= -np.asarray(arr["nz"], float) >= float(min_support_normal_z)
     a = arr[keep]
     return {"points_world_m": np.stack([a["x"], a["y"], a["z"]], axis=1).astype(float),

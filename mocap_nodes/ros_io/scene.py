@@ -21,6 +21,8 @@ world frame (``frame_id`` = the node's ``world_frame``: z up, floor z = 0) [m].
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Header
@@ -152,7 +154,8 @@ MAX_ROOT_CORRECTION_M = 5.0
 
 def msg_to_correction(msg: JointState) -> tuple[np.ndarray, float]:
     """Inverse of :func:`correction_msg`: (root correction (3,) [m], scale); InputValueError
-    for a non-finite correction or one longer than :data:`MAX_ROOT_CORRECTION_M`."""
+    for a non-finite correction, one longer than :data:`MAX_ROOT_CORRECTION_M`, or a scale
+    that is not a finite number > 0."""
     idx = {n: i for i, n in enumerate(msg.name)}
     missing = [n for n in CORRECTION_NAMES if n not in idx]
     if missing or len(msg.position) != len(msg.name):
@@ -163,6 +166,8 @@ def msg_to_correction(msg: JointState) -> tuple[np.ndarray, float]:
     if not (np.all(np.isfinite(corr)) and float(np.linalg.norm(corr)) <= MAX_ROOT_CORRECTION_M):
         raise InputValueError(f"scene_correction: expected a finite root correction of at most "
                               f"{MAX_ROOT_CORRECTION_M:g} m, got {corr.tolist()}")
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputValueError(f"scene_correction: expected a finite scale > 0, got {scale!r}")
     return corr, scale
 
 
