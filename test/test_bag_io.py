@@ -288,6 +288,27 @@ def test_interrupted_mcap_recording_is_read_up_to_its_last_complete_chunk(tmp_pa
     assert len(list(r)) == len(_messages()) and "metadata" in r.summary.errors[0]
 
 
+def test_a_writer_that_dies_leaves_what_it_flushed_readable(tmp_path):
+    # a run killed (or out of disk space) after writing: its MCAP has no summary, no footer
+    # and no metadata.yaml; what the periodic flush put on disk is read back. Small messages
+    # (one 1 MiB chunk would hold the whole run) with flush_period_s 0 (every write).
+    import subprocess
+    import sys
+    script = ("import os, sys\nfrom std_msgs.msg import String\nfrom mocap_nodes.bag import BagWriter\n"
+              "w = BagWriter(sys.argv[1], flush_period_s=float(sys.argv[2])).open()\n"
+              "for k in range(50):\n    w.write('/t', String(data=f'm{k}'), stamp_ns=1000 + k)\n"
+              "os._exit(0)\n")
+    for period in (0.0, 1e9):
+        bag = tmp_path / f"bag_{period:g}"
+        subprocess.run([sys.executable, "-c", script, str(bag), str(period)], check=True, timeout=120)
+        assert not (bag / "metadata.yaml").exists()
+        if period:
+            with pytest.raises(BagError):                          # never flushed: nothing readable
+                list(BagReader(bag))
+        else:
+            assert [m.msg.data for m in BagReader(bag)] == [f"m{k}" for k in range(50)]
+
+
 def _message_record_offsets(data: bytes) -> list:
     """Offsets of the Message records inside the (uncompressed) chunks of an MCAP file."""
     import struct

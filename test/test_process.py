@@ -401,3 +401,24 @@ def test_negative_stamps_are_skipped_and_ctrl_c_keeps_the_output(demo, tmp_path,
     assert summary["interrupted"] and 2 <= summary["frames_processed"] <= 3
     from mocap_nodes.bag.io import BagReader
     assert sum(1 for t, _, _ in BagReader(tmp_path / "cut") if t == "/mocap/keypoints") == summary["frames_processed"]
+
+
+def test_a_write_error_mid_run_keeps_the_frames_flushed_before(tmp_path):
+    # the output's file may not grow beyond 400 kB (a full disk): the run ends with exit 2
+    # and one line, and the output bag holds the frames written before (periodic flush)
+    import resource
+    import subprocess
+    import sys
+    from mocap_nodes.bag import BagReader
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (400 * 1024, 400 * 1024))
+
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "mocap_nodes.tools.process", str(DEMO_BAG), "-o", str(out),
+                        "--camera-from-gt", str(DEMO_BAG) + ".gt.npz", "--no-progress", "--report", ""],
+                       preexec_fn=limit, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "File too large" in r.stderr and "readable up to its last flush" in r.stderr
+    reader = BagReader(out)
+    got = [m for m in reader if m.topic == "/mocap/keypoints"]
+    assert len(got) >= 5 and reader.summary.read.get("/camera/camera_info", 0) >= len(got)

@@ -30,6 +30,7 @@ import logging
 import re
 import struct
 from dataclasses import dataclass, field
+import time
 from pathlib import Path
 from typing import Any, Iterable, Iterator, NamedTuple, Optional, Union
 
@@ -158,6 +159,11 @@ def resolve_msg_class(msgtype: str):
 _STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 
 
+#: [s] wall time / [bytes] written between the writer's flushes to disk (:meth:`BagWriter.flush`).
+FLUSH_PERIOD_S = 1.0
+FLUSH_BYTES = 256 * 1024
+
+
 class BagWriter:
     """Write rclpy messages to a new rosbag2 folder (context manager).
 
@@ -173,7 +179,8 @@ class BagWriter:
     """
 
     def __init__(self, path: PathLike, storage: str = "mcap", *, typestore=None,
-                 msg_files: Iterable[PathLike] = (), version: int = 9) -> None:
+                 msg_files: Iterable[PathLike] = (), version: int = 9,
+                 flush_period_s: float = FLUSH_PERIOD_S) -> None:
         if storage not in _STORAGES:
             raise ParameterError(f"storage must be one of {sorted(_STORAGES)}, got {storage!r}")
         self.path = Path(path)
@@ -188,6 +195,9 @@ class BagWriter:
         self._connections: dict[str, Any] = {}
         self._open = False
         self.counts: dict[str, int] = {}
+        self.flush_period_s = float(flush_period_s)
+        self._last_flush = time.monotonic()
+        self._unflushed_bytes = 0
 
     def register_msg_files(self, msg_files: Iterable[PathLike],
                            package: Optional[str] = "mocap_nodes") -> list[str]:
@@ -246,6 +256,26 @@ class BagWriter:
         conn = self._connection(topic, msgtype)
         self._writer.write(conn, stamp, bytes(data))
         self.counts[topic] += 1
+        self._unflushed_bytes += len(data)
+        if self._unflushed_bytes >= FLUSH_BYTES or time.monotonic() - self._last_flush >= self.flush_period_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Put what was written so far on disk (MCAP: close the pending chunk; sqlite3:
+        commit), so that a run that dies later (full disk, a kill) leaves it readable. Done
+        by the writes themselves every ``flush_period_s`` of wall time or FLUSH_BYTES."""
+        self._last_flush = time.monotonic()
+        self._unflushed_bytes = 0
+        st = getattr(self._writer, "storage", None)
+        try:
+            if hasattr(st, "close_chunk"):               # rosbags McapWriter
+                if st.chunk.bio.tell():
+                    st.close_chunk()
+                st.bio.flush()
+            elif hasattr(st, "conn"):                    # rosbags Sqlite3Writer
+                st.conn.commit()
+        except OSError as exc:
+            raise BagError(f"cannot write bag {self.path}: {exc}") from exc
 
     def write(self, topic: str, msg: Any, stamp_ns: Optional[int] = None) -> None:
         """Serialise and write ``msg`` on ``topic`` at log time ``stamp_ns`` [ns].
