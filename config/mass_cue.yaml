@@ -11,7 +11,7 @@ mass_cue_node:
     object_pose_topic: "/mocap/object_pose"  # pose: geometry_msgs/PoseStamped of the object
     image_topic: "image_raw"  # aruco: sensor_msgs/Image (bgr8, bgra8, mono8, rgb8, rgba8, uyvy, yuv422, yuv422_yuy2, yuyv)
     camera_info_topic: "camera_info"  # aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / rational_polynomial, or D all zeros; the image size)
-    aruco_dictionary: "DICT_4X4_50"  # aruco: cv2.aruco predefined dictionary name
+    aruco_dictionary: "DICT_4X4_50"  # aruco: cv2.aruco predefined dictionary name (ArUco, or AprilTag: DICT_APRILTAG_36h11, ...)
     aruco_marker_id: -1  # aruco: marker id on the object; -1 = any
     aruco_marker_length_m: 0.08  # aruco: marker side length [m]
     marker_to_object_m: [0.0, 0.0, 0.0]  # aruco: object centre in the marker frame [m]

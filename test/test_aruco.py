@@ -38,9 +38,10 @@ def pose(rx, ry, rz, t):
     pose(np.pi + 0.5, 0.3, 0.2, [0.1, -0.05, 1.0]),    # tilted, off-centre
     pose(np.pi - 0.4, -0.5, 1.0, [-0.12, 0.08, 0.7]),
 ])
-def test_pose_recovered(T_true):
-    est = ArucoPoseEstimator(LENGTH, "DICT_4X4_50", marker_id=7)
-    poses = est.detect(render(T_true), K)
+@pytest.mark.parametrize("dictionary", ["DICT_4X4_50", "DICT_APRILTAG_36h11"])   # ArUco and AprilTag markers
+def test_pose_recovered(T_true, dictionary):
+    est = ArucoPoseEstimator(LENGTH, dictionary, marker_id=7)
+    poses = est.detect(render(T_true, dictionary=getattr(cv2.aruco, dictionary)), K)
     assert len(poses) == 1 and poses[0].marker_id == 7
     T = poses[0].T_cam_marker
     assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.01            # [m]
