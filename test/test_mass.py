@@ -454,8 +454,28 @@ def test_palm_points_and_tracker_events():
         carried.append(s.carried)
     assert events == ["grasp_onset_r", "release_r"]
     assert not any(carried[:15]) and all(carried[18:22]) and not carried[-1]  # low-pass lag < 0.1 s
-    s = tr.update(2.0, P, None)                  # object lost: nobody near
+    s = tr.update(2.0, P, None)                  # object lost: no distance
     assert np.all(np.isnan(s.distance_m))
+
+
+def test_an_occluded_object_stays_held_and_carried():
+    # the object unseen for 1.3 s (> release_s) inside a hold: no release, still carried when
+    # it is seen again (the rest height is kept); a real release after it is still detected
+    tr = HandObjectTracker(HandParams(onset_s=0.2, release_s=0.2, lift_threshold_m=0.02),
+                           object_half_extents_m=[0.05, 0.05, 0.05])
+    palm = np.array([[0.0, 0.3, 0.8], [0.45, -0.1, 1.0]])
+    obj = np.array([0.45, -0.1, 1.0])
+    states = []
+    for k in range(120):
+        t, lifted = k / 30, 0.1 if k >= 15 else 0.0
+        p = palm + [0.0, 0.0, lifted]
+        seen = obj + [0.0, 0.0, lifted] if not 40 <= k < 80 else None
+        if k >= 100:
+            p[1] = [0.0, -0.3, 0.5]              # the hand leaves: released after 0.2 s
+        states.append(tr.update(t, p, seen))
+    events = [e for s in states for e in s.events]
+    assert events == ["grasp_onset_r", "release_r"]
+    assert all(s.carried for s in states[25:100]) and not states[-1].carried
 
 
 def test_bad_inputs():

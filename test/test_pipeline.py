@@ -212,11 +212,14 @@ def test_implausible_scene_root_corrections_are_refused(data):
     from mocap_nodes.core.balance import FloorPlane
     from mocap_nodes.core.pipeline import SceneInput, plausible_root_correction
     cam, floor = np.array([0.0, -3.0, 1.3]), FloorPlane()
-    root = np.array([0.0, 0.0, 0.9])                        # 3.2 m from the camera: limit 1 m
-    assert plausible_root_correction(root, root + [0.0, 0.9, 0.0], cam, floor)
-    assert not plausible_root_correction(root, root + [0.0, 1.1, 0.0], cam, floor)
-    far = np.array([0.0, 7.0, 0.9])                         # 10 m away: limit 3 m
-    assert plausible_root_correction(far, far + [0.0, 2.5, 0.0], cam, floor)
+    root = np.array([0.0, 0.0, 0.9])                        # 3.02 m from the camera: limit 1.51 m
+    assert plausible_root_correction(root, root + [0.0, 1.45, 0.0], cam, floor)
+    assert not plausible_root_correction(root, root + [0.0, 1.6, 0.0], cam, floor)
+    near = np.array([0.0, -2.0, 0.9])                       # 1.08 m away: at least 1 m
+    assert plausible_root_correction(near, near + [0.0, 0.95, 0.0], cam, floor)
+    far = np.array([0.0, 7.0, 0.9])                         # 10 m away: limit 5 m (a scale 1.3 x the model)
+    assert plausible_root_correction(far, far + [0.0, 4.5, 0.0], cam, floor)
+    assert not plausible_root_correction(far, far + [0.0, 5.5, 0.0], cam, floor)
     assert not plausible_root_correction(root, root + [0.0, 0.0, -0.95], cam, floor)  # under the floor
     assert not plausible_root_correction(root, root + [np.nan, 0.0, 0.0], cam, floor)
     _, _, cam_rig, frames = data
@@ -356,6 +359,11 @@ def test_tracked_persons_are_bounded(data):
     out = pipe.process(frame(3, ["fffff", "ggggg", "hhhhh", "iiiii"]), cam.intrinsics)
     assert [st.person_id for st in out.persons] == ["fffff", "ggggg", "hhhhh"]
     assert pipe.counters["too_many_persons"] == 1 and len(pipe.persons) == 3
+    # new ids listed before the tracked ones: no tracked person of the frame makes room
+    kept = {pid: pipe.persons[pid] for pid in pipe.persons}
+    out = pipe.process(frame(4, ["jjjjj", "fffff", "ggggg", "hhhhh"]), cam.intrinsics)
+    assert [st.person_id for st in out.persons] == ["fffff", "ggggg", "hhhhh"]
+    assert all(pipe.persons[pid] is kept[pid] for pid in kept) and pipe.counters["too_many_persons"] == 2
     for bad in (0, 65, 2.5, True):
         with pytest.raises(ParameterError, match="max_persons"):
             PipelineConfig(max_persons=bad).validated()

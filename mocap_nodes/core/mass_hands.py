@@ -156,7 +156,8 @@ class HandObjectTracker:
 
     def update(self, stamp_s: float, palm_world_m: np.ndarray, object_pos_world_m: Optional[np.ndarray]) -> HandState:
         """Advance to ``stamp_s`` [s] with palm points (2, 3) [m] and the object position (3,)
-        [m] (None / NaN when the object is not tracked this frame: no hand counts as near); a
+        [m] (None / NaN when the object is not tracked this frame: the holding and carried state
+        is kept, no grasp or release is timed); a
         non-finite stamp raises StampError."""
         P = np.asarray(palm_world_m, float)
         if P.shape != (2, 3):
@@ -174,7 +175,9 @@ class HandObjectTracker:
             dist = np.linalg.norm(P - x, axis=1) - self.radius_m
         near = np.nan_to_num(dist, nan=np.inf) < self.params.grasp_distance_m
         events = []
-        for k, side in enumerate("lr"):
+        # the object not seen this frame (occluded, a tracker miss): no evidence about the
+        # grasp, so the holding state and its onset / release timers stay as they are
+        for k, side in enumerate("lr" if x is not None else ""):
             if near[k] != self.holding[k]:
                 self._since[k] += dt
                 limit = self.params.onset_s if near[k] else self.params.release_s
@@ -197,8 +200,7 @@ class HandObjectTracker:
         lift = (self._last_obj_z - self._rest_z) if (self._rest_z is not None and x is not None) else math.nan
         thr = self.params.lift_threshold_m * (0.5 if self._carried else 1.0)
         if x is None:
-            # the object not seen this frame (a tracker miss): a hold keeps its carried state
-            # until the hands let go (release_s without the object near)
+            # not seen: a hold keeps its carried state until the object is seen again
             self._carried = bool(self.holding.any() and self._carried)
         else:
             self._carried = bool(self.holding.any() and math.isfinite(lift) and lift > thr)

@@ -226,9 +226,11 @@ def corrected_root(root_kin_world: np.ndarray, correction_world: np.ndarray, cam
 
 
 #: A scene root correction may move the root by at most max(MIN, FRACTION x its distance to
-#: the camera) [m]: what the monocular depth error can be (it grows with the distance).
+#: the camera) [m]: what the monocular depth error can be (it grows with the distance; the
+#: scene stage's scale bounds 0.75..1.3 alone move the root by up to 33 % of it before the
+#: physics node adopts the scale).
 MAX_ROOT_CORRECTION_MIN_M = 1.0
-MAX_ROOT_CORRECTION_DEPTH_FRACTION = 0.3
+MAX_ROOT_CORRECTION_DEPTH_FRACTION = 0.5
 
 
 def plausible_root_correction(root_kin_world: np.ndarray, root_world: np.ndarray, camera_world: np.ndarray,
@@ -475,6 +477,7 @@ class MocapPipeline:
         contacts = contacts or {}
         scene = scene or {}
         seen: set = set()
+        in_frame = {kp.person_id for kp in frame.persons}  # none of them makes room for a new one
         for kp in frame.persons:
             try:
                 kp.validate()
@@ -487,7 +490,7 @@ class MocapPipeline:
             seen.add(kp.person_id)
             pp = self.persons.get(kp.person_id)
             if pp is None:
-                if len(self.persons) >= self.config.max_persons and not self._evict(seen):
+                if len(self.persons) >= self.config.max_persons and not self._evict(in_frame):
                     self.counters["too_many_persons"] += 1
                     continue
                 try:

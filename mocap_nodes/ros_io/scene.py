@@ -147,9 +147,9 @@ def correction_msg(stamp_ns: int, frame_id: str, root_correction_world: np.ndarr
                       position=[float(d[0]), float(d[1]), float(d[2]), float(scale)])
 
 
-#: A scene root correction longer than this [m] is no reading (the localisation corrects the
-#: monocular depth of a person: decimetres, at most a metre or two).
-MAX_ROOT_CORRECTION_M = 5.0
+#: A scene root correction longer than this [m] is no reading (the physics pipeline also
+#: bounds the move relative to the person's distance: core.pipeline.plausible_root_correction).
+MAX_ROOT_CORRECTION_M = 50.0
 
 
 def msg_to_correction(msg: JointState) -> tuple[np.ndarray, float]:
