@@ -295,18 +295,20 @@ def test_a_writer_that_dies_leaves_what_it_flushed_readable(tmp_path):
     import subprocess
     import sys
     script = ("import os, sys\nfrom std_msgs.msg import String\nfrom mocap_nodes.bag import BagWriter\n"
-              "w = BagWriter(sys.argv[1], flush_period_s=float(sys.argv[2])).open()\n"
+              "w = BagWriter(sys.argv[1], sys.argv[3], flush_period_s=float(sys.argv[2])).open()\n"
               "for k in range(50):\n    w.write('/t', String(data=f'm{k}'), stamp_ns=1000 + k)\n"
               "os._exit(0)\n")
-    for period in (0.0, 1e9):
-        bag = tmp_path / f"bag_{period:g}"
-        subprocess.run([sys.executable, "-c", script, str(bag), str(period)], check=True, timeout=120)
+    for period, storage in ((0.0, "mcap"), (1e9, "mcap"), (0.0, "sqlite3")):
+        bag = tmp_path / f"bag_{period:g}_{storage}"
+        subprocess.run([sys.executable, "-c", script, str(bag), str(period), storage], check=True, timeout=120)
         assert not (bag / "metadata.yaml").exists()
         if period:
             with pytest.raises(BagError):                          # never flushed: nothing readable
                 list(BagReader(bag))
-        else:
-            assert [m.msg.data for m in BagReader(bag)] == [f"m{k}" for k in range(50)]
+        else:                                                      # the folder, as written
+            reader = BagReader(bag)
+            assert [m.msg.data for m in reader] == [f"m{k}" for k in range(50)]
+            assert "metadata" in reader.summary.errors[0]
 
 
 def _message_record_offsets(data: bytes) -> list:

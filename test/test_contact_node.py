@@ -188,7 +188,7 @@ def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
         h.send(T0 + DT, [_person(rng, 1, "bbbbb"), _person(rng, 1, "ccccc")])
         assert h.spin_until(lambda: h.node.counters["persons_out"] == 4)
         assert set(h.node._pubs) == {"bbbbb", "ccccc"} and PID not in h.node.estimator._tracks
-        assert h.node.counters["evicted"] == 1
+        assert h.node.counters["evicted"] == 1 and "dropped for ccccc" in h.node.last_error
         h.send(T0 + 2 * DT, [_person(rng, 2, "ddddd"), _person(rng, 2, "eeeee"), _person(rng, 2, "fffff")])
         assert h.spin_until(lambda: h.node.counters["persons_out"] == 6)
         assert set(h.node._pubs) == {"ddddd", "eeeee"} and h.node.counters["too_many_persons"] == 1

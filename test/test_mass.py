@@ -146,6 +146,13 @@ def test_cop_reference_on_sole_points_ignores_contact_changes():
     assert ref.feet and ref.offset_m == pytest.approx([0.045, 0.0])
     cue = static_balance_cue(hold, MB, p, reference=ref)
     assert "sole points" in cue.note and cue.mass_kg == pytest.approx(2.0, abs=1e-6)
+    # a few frames without sole points (one left out as implausible, one not arrived) in the
+    # reference window and in the hold: those frames are dropped, the reference stays
+    before[40].feet_world_m = hold[30].feet_world_m = hold[31].feet_world_m = None
+    ref_few = cop_reference(before, p)
+    assert ref_few.feet and ref_few.offset_m == pytest.approx([0.045, 0.0])
+    cue = static_balance_cue(hold, MB, p, reference=ref_few)
+    assert "sole points" in cue.note and cue.mass_kg == pytest.approx(2.0, abs=1e-6)
     for f in before + hold:
         f.feet_world_m = None
     bos_cue = static_balance_cue(hold, MB, p, reference=cop_reference(before, p))
@@ -615,12 +622,17 @@ def test_absurd_positions_in_a_hold_are_left_out_not_used():
     fr[30].object_pos_world_m = np.array([1e6, 0.0, 1.2])
     fr[31].support_polygon_world_m = FOOT + np.array([1e3, 0.0])
     fr[32].feet_world_m = FOOT + np.array([0.0, 1e30])
-    fr[33].body_com_world_m = np.array([1e30, 0.0, 1.0])   # everything is then far from it
+    fr[33].body_com_world_m = np.array([1e30, 0.0, 1.0])   # no reading: the whole frame
     est = MassEstimator(MB)
     outs = [est.update(f) for f in fr]
     assert outs[30] is None and outs[33] is None          # no usable object position: a gap
-    assert est.episodes == 1 and est.implausible_inputs == 1 + 1 + 1 + 3
-    assert "object position" in est.last_implausible
+    assert est.episodes == 1 and est.implausible_inputs == 1 + 1 + 1 + 1 and est.last_implausible == "body CoM"
+    # an object far away while not carried (resting across the room) is no implausible input
+    idle = hold_frames(3.0, with_cop=False, with_grf=False, n=5, x_obj=(3.3, 0.0, 0.8))
+    e2 = MassEstimator(MB)
+    for f in idle:
+        e2.update(f, carried=False)
+    assert e2.implausible_inputs == 0
     ref_feet = MassEstimator(MB)
     for f in hold_frames(3.0, with_cop=False, with_grf=False):
         f.feet_world_m = FOOT.copy()

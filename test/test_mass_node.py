@@ -322,7 +322,8 @@ def test_node_bad_input_and_configuration_errors(ros_context):
                                # per-person topics, checked at start-up (not at the first person)
                                ("bodies_prefix", "bad prefix!", "bodies_prefix"),
                                ("support_polygon_topic", "", "support_polygon_topic"), ("com_topic", "", "com_topic"),
-                               ("object_name", "a+b", "object_name"), ("output_prefix", "/a//b", "output_prefix")):
+                               ("object_name", "a+b", "object_name"), ("output_prefix", "/a//b", "output_prefix"),
+                               ("urdf_topic", "~/x", "urdf_topic")):
         with pytest.raises(ParameterError, match=match):
             MassCueNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
     h = Harness(ros_context, person_id="abcde")   # subscribed to the person's topics from the start

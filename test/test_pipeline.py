@@ -364,6 +364,18 @@ def test_tracked_persons_are_bounded(data):
     out = pipe.process(frame(4, ["jjjjj", "fffff", "ggggg", "hhhhh"]), cam.intrinsics)
     assert [st.person_id for st in out.persons] == ["fffff", "ggggg", "hhhhh"]
     assert all(pipe.persons[pid] is kept[pid] for pid in kept) and pipe.counters["too_many_persons"] == 2
+    # stamps go back by a minute (a bag loop): the persons of the later timeline are forgotten
+    # at once, and the eviction order is the order of the frames, not of the stamps
+    back = frame(5, ["kkkkk"])
+    back.stamp_ns = frames[0].stamp_ns - 60 * 10 ** 9
+    pipe.process(back, cam.intrinsics)
+    assert sorted(pipe.persons) == ["kkkkk"]
+    two = _pipe(cam, max_persons=2)
+    for ids, dt_s in ((["aaaaa"], 2.0), (["bbbbb"], 0.0), (["ccccc"], 0.033)):   # stamps back by 2 s
+        fr = frame(0, ids)
+        fr.stamp_ns = frames[0].stamp_ns + int(dt_s * 1e9)
+        two.process(fr, cam.intrinsics)
+    assert sorted(two.persons) == ["bbbbb", "ccccc"]     # aaaaa was seen in an earlier frame
     for bad in (0, 65, 2.5, True):
         with pytest.raises(ParameterError, match="max_persons"):
             PipelineConfig(max_persons=bad).validated()

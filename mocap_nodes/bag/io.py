@@ -445,6 +445,18 @@ class BagReader:
             reader = Reader(self.path)
             reader.open()
         except (ReaderError, OSError, KeyError, ValueError) as exc:
+            db3 = sorted(self.path.glob("*.db3")) if self.path.is_dir() else []
+            if len(db3) == 1 and not (self.path / "metadata.yaml").exists():
+                # a sqlite3 bag folder without metadata.yaml (a recording that died): its
+                # one database file alone holds what was committed
+                try:
+                    reader = Reader(db3[0])
+                    reader.open()
+                except (ReaderError, OSError, KeyError, ValueError):
+                    pass
+                else:
+                    self._open_error = f"cannot open bag {self.path}: {exc} -> read {db3[0].name} alone"
+                    return reader
             raise BagError(f"cannot open bag {self.path}: {exc}") from exc
         return reader
 
@@ -546,6 +558,8 @@ class BagReader:
         s = self.summary
         s.__dict__.update(BagSummary(path=str(self.path)).__dict__)  # reset in place
         reader, mcap_file = self._open_or_recover()
+        if reader is not None and self._open_error:
+            s.errors.append(self._open_error)  # opened another way (a sqlite3 file without metadata.yaml)
         self._expected = {}
         records = self._indexed(reader) if reader is not None else self._unindexed(mcap_file)
         try:

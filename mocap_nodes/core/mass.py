@@ -97,6 +97,8 @@ MAX_GRF_BODY_WEIGHTS = 5.0
 MAX_COP_OFFSET_M = 1.0
 #: A held object farther than this from the body CoM [m] is no reading (arm's reach ~1.2 m).
 MAX_OBJECT_OFFSET_M = 2.0
+#: A body CoM farther than this from the world origin [m] is no reading.
+MAX_COM_RANGE_M = 1000.0
 #: BoS vertices or sole points farther than this from the body CoM (horizontally) [m] are no reading.
 MAX_SUPPORT_OFFSET_M = 1.5
 #: The balance cue uses the measured CoP when at least this fraction of its frames have one.
@@ -335,6 +337,9 @@ def cop_reference(frames: Sequence[MassFrame], params: MassParams) -> Optional[C
     constant errors of the monocular body fit (CoM vs feet: posture/lean, body model),
     which then cancel in :func:`static_balance_cue`."""
     fr = [f for f in frames if len(f.support_polygon_world_m) > 0 or f.feet_world_m is not None]
+    with_feet = [f for f in fr if f.feet_world_m is not None]
+    if fr and len(with_feet) >= MEASURED_COP_FRACTION * len(fr):
+        fr = with_feet  # one kind of foot point: a few frames without sole points are left out
     if len(fr) < 3:
         return None
     st = static_mask(fr, params, keys=("body_com_world_m",))
@@ -423,6 +428,12 @@ def _balance_cue(name: str, frames: Sequence[MassFrame], body_mass_kg: float, pa
         st = st & has_cop
     else:
         st = st & np.array([len(f.support_polygon_world_m) > 0 for f in frames], bool)
+        if params.use_cop_reference and reference is not None and reference.feet and st.any():
+            # the reference's kind of foot point: a few frames without sole points (left out
+            # as implausible, not arrived) are dropped rather than losing the reference
+            has_feet = np.array([f.feet_world_m is not None for f in frames], bool)
+            if float(has_feet[st].mean()) >= MEASURED_COP_FRACTION:
+                st = st & has_feet
     if st.sum() * _dt(frames) < min_s or st.sum() < 2:
         return CueEstimate(name, math.nan, note=too_short)
     idx = np.nonzero(st)[0]
@@ -729,14 +740,20 @@ class MassEstimator:
     def holding(self) -> bool:
         return self._ep is not None
 
-    def _plausible(self, frame: MassFrame) -> MassFrame:
+    def _plausible(self, frame: MassFrame, carried: bool = True) -> Optional[MassFrame]:
         """``frame`` with implausible measurements removed, counted (:attr:`implausible_inputs`,
         what in :attr:`last_implausible`): a GRF <= 0 or above :data:`MAX_GRF_BODY_WEIGHTS`
         body weights, a CoP farther than :data:`MAX_COP_OFFSET_M` from the CoM, BoS vertices or
         sole points farther than :data:`MAX_SUPPORT_OFFSET_M` (the BoS then counts as unknown),
-        an object farther than :data:`MAX_OBJECT_OFFSET_M` (NaN: :meth:`update` skips a carried
-        frame with it). Distances are measured from the body CoM, so an absurd CoM fails them too."""
+        an object farther than :data:`MAX_OBJECT_OFFSET_M` in a ``carried`` frame (NaN:
+        :meth:`update` skips a carried frame with it). Distances are measured from the body
+        CoM; a CoM farther than :data:`MAX_COM_RANGE_M` from the world origin makes the whole
+        frame None (no reading)."""
         grf, cop, com = frame.grf_vertical_N, frame.cop_world_m, frame.body_com_world_m
+        if float(np.linalg.norm(com)) > MAX_COM_RANGE_M:
+            self.implausible_inputs += 1
+            self.last_implausible = "body CoM"
+            return None
         w_max = MAX_GRF_BODY_WEIGHTS * (self.body_mass_kg + self.params.max_mass_kg) * G
 
         def far(points, limit: float, dims: int = 2) -> bool:
@@ -748,7 +765,7 @@ class MassEstimator:
                "CoP": cop is not None and bool(np.all(np.isfinite(cop))) and far(cop[:2], MAX_COP_OFFSET_M),
                "base of support": far(frame.support_polygon_world_m, MAX_SUPPORT_OFFSET_M),
                "sole points": frame.feet_world_m is not None and far(frame.feet_world_m, MAX_SUPPORT_OFFSET_M),
-               "object position": bool(np.all(np.isfinite(frame.object_pos_world_m))) and
+               "object position": carried and bool(np.all(np.isfinite(frame.object_pos_world_m))) and
                far(frame.object_pos_world_m, MAX_OBJECT_OFFSET_M, dims=3)}
         what = [k for k, v in bad.items() if v]
         if not what:
@@ -775,7 +792,9 @@ class MassEstimator:
                                   f"got {frame.object_pos_world_m}")
         if frame is None:
             return None  # no data this frame: a gap inside a hold keeps it (episode_gap_s)
-        frame = self._plausible(frame)
+        frame = self._plausible(frame, bool(carried))
+        if frame is None:
+            return None  # an absurd body CoM: no reading this frame
         if carried and not np.all(np.isfinite(frame.object_pos_world_m)):
             return None  # an implausible object position: a gap, like a frame without data
         if not carried:

@@ -65,7 +65,8 @@ class PipelineConfig:
       error, which is not adopted — set the camera pose by parameters in such scenes).
     auto_update_period_s [s]: how often the automatic estimate is recomputed.
     fit, physics: the stage parameters (dissertation defaults, see their docstrings).
-    forget_after_s [s]: a person unseen for longer is dropped (state freed).
+    forget_after_s [s]: a person unseen for longer is dropped (state freed); also one last
+      seen more than this *after* the current stamp (stamps went back: a bag loop).
     max_persons: persons tracked at once (1..MAX_TRACKED_PERSONS). A new person beyond it
       takes the place of the one seen longest ago (counted ``evicted``); one that finds every
       place taken by a person of the same frame is skipped (counted ``too_many_persons``).
@@ -405,7 +406,8 @@ class MocapPipeline:
         self._last_ground_update_ns: Optional[int] = None
         self._last_ground_estimate = None  # the latest auto GroundPlaneEstimate (accepted or not)
         self.persons: dict[str, PersonPipeline] = {}
-        self._last_seen: dict[str, int] = {}
+        self._last_seen: dict[str, int] = {}       # person -> stamp [ns] of its last frame
+        self._last_frame: dict[str, int] = {}      # person -> index of its last frame (eviction order)
         self._bodies: dict[str, BodyModel] = {}
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
@@ -511,6 +513,7 @@ class MocapPipeline:
                             self._checked_contacts(contacts.get(kp.person_id)), self.counters, sc, (hand_loads or {}).get(kp.person_id),
                             camera_moves=T_world_cam is not None)
             self._last_seen[kp.person_id] = frame.stamp_ns
+            self._last_frame[kp.person_id] = self.counters["frames"]
             out.persons.append(state)
             if self.ground_estimator is not None and state.fit.valid:
                 self._feed_ground(pp, state)
@@ -580,19 +583,21 @@ class MocapPipeline:
 
     def _drop(self, pid: str) -> None:
         self._last_seen.pop(pid, None)
+        self._last_frame.pop(pid, None)
         self.persons.pop(pid, None)
         self._bodies.pop(pid, None)
 
     def _forget(self, stamp_ns: int) -> None:
         limit = int(self.config.forget_after_s * 1e9)
-        for pid in [p for p, t in self._last_seen.items() if stamp_ns - t > limit]:
+        # |difference|: after stamps jump back (a bag loop) persons of the later timeline go too
+        for pid in [p for p, t in self._last_seen.items() if abs(stamp_ns - t) > limit]:
             self._drop(pid)
             self.counters["forgotten"] += 1
 
     def _evict(self, keep: set) -> bool:
         """Drop the tracked person seen longest ago that is not in ``keep`` (counted
         ``evicted``); False if every tracked person is in ``keep``."""
-        pid = person_to_evict({p: self._last_seen.get(p, -1) for p in self.persons}, keep)
+        pid = person_to_evict({p: self._last_frame.get(p, -1) for p in self.persons}, keep)
         if pid is None:
             return False
         self._drop(pid)

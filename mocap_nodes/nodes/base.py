@@ -276,7 +276,7 @@ class MocapNode(Node):
     def admit_persons(self, persons: list, last_seen: Mapping[str, float], drop: Callable[[str], None]) -> list:
         """The persons of a frame that may be processed with at most ``max_persons`` tracked
         (``last_seen``: tracked id -> when last seen). A new one takes the place of the tracked
-        person seen longest ago (``drop(pid)`` frees it; counted ``evicted``); one that finds
+        person seen longest ago (``drop(pid)`` frees it; counted ``evicted``, warned); one that finds
         every place taken by a person of this frame is skipped (``too_many_persons``, warned)."""
         limit = int(self.p("max_persons"))
         tracked, ids = dict(last_seen), {p.person_id for p in persons}
@@ -292,6 +292,8 @@ class MocapNode(Node):
                     drop(victim)
                     tracked.pop(victim)
                     self.count("evicted")
+                    self.warn(f"max_persons {limit} persons tracked: {victim} (seen longest ago) dropped for "
+                              f"{p.person_id}", key="evicted")
                 new += 1
             out.append(p)
         return out

@@ -349,9 +349,10 @@ class MassCueNode(MocapNode):
         person would otherwise fail for good."""
         names = {"com": "com_topic", "bos": "support_polygon_topic", "feet": "feet_topic",
                  "js": "joint_states_topic", "root": "root_pose_topic", "urdf": "urdf_topic"}
-        for key, topic in self._body_topics(str(self.p("person_id")) or self._EXAMPLE_ID).items():
-            par = names[key] if str(self.p(names[key])).startswith("/") else "bodies_prefix"
-            self.check_topic_prefix(par, topic)
+        pid = str(self.p("person_id")) or self._EXAMPLE_ID
+        self.check_topic_prefix("bodies_prefix", f"{str(self.p('bodies_prefix')).rstrip('/')}/{pid}/com")
+        for key, topic in self._body_topics(pid).items():
+            self.check_topic_prefix(names[key], topic)  # the prefix is fine: the name is not
 
     def _follow_body(self, pid: str) -> None:
         """Subscribe the body inputs of person ``pid`` (re-subscribe only when the topics change)."""

@@ -213,6 +213,7 @@ _WARNED_PIPELINE_COUNTERS = {
     "duplicate_person": "a person id appeared twice; the second was skipped",
     "bad_contact_input": "a malformed foot contact estimate; the geometric rule was used",
     "too_many_persons": "more new persons in a frame than max_persons leaves room for; the rest were skipped",
+    "evicted": "max_persons persons tracked: the one seen longest ago was dropped for a new one",
     "scene_correction_refused": "a scene root correction moving the root implausibly far or under the floor "
                                 "was not applied",
 }

@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # e.g. the disk is full, the report's folder vanished while processing
         where = exc.filename or a.output
-        print(f"mocap-process: error: writing {where}: {exc.strerror or exc} (an output bag is readable up to "
+        print(f"mocap-process: error: writing {where}: {exc.strerror or exc} (the output bag is readable up to "
               f"its last flush, about every second or 256 kB; it has no metadata.yaml)", file=sys.stderr)
         return 2
     print(summary.text())
