@@ -197,6 +197,16 @@ def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
         h.close()
 
 
+def test_a_misspelled_parameter_is_warned_with_the_closest_name(ros_context, tmp_path):
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), num_thread=4)
+    try:
+        assert "'num_thread' is not a parameter" in h.node.last_error and "num_threads" in h.node.last_error
+        from mocap_nodes.nodes.contact_node import PARAMETERS
+        assert h.node._warn_unknown_parameters(PARAMETERS) == ["num_thread"]   # the known ones are not
+    finally:
+        h.close()
+
+
 def test_node_geometric_mode_and_configuration_errors(ros_context, tmp_path):
     with pytest.raises(ModelNotFoundError):
         ContactNode(context=ros_context, parameter_overrides=[
@@ -296,6 +306,11 @@ def test_node_executable_reports_a_wrongly_typed_parameter_without_a_traceback()
                          capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 2, out.stderr
     assert "num_threads: expected an integer" in out.stderr and "Traceback" not in out.stderr
+    # arguments rclpy cannot parse: one line too, exit 2
+    for args, want in ((["--params-file", "/nonexistent.yaml"], "params file"), (["-p", "world_frame:="], "quotes")):
+        out = subprocess.run([sys.executable, "-m", "mocap_nodes.nodes.contact_node", "--ros-args", *args],
+                             capture_output=True, text=True, timeout=120, env=env)
+        assert out.returncode == 2 and want in out.stderr and "Traceback" not in out.stderr, out.stderr
 
 
 def test_node_geometric_camera_pose_from_tf(ros_context, tmp_path, monkeypatch):

@@ -80,6 +80,17 @@ def test_demo_runs_the_graph_end_to_end(tmp_path, capsys):
     assert html.count("<svg") == 5 and "Accuracy against ground truth" in html
 
 
+def test_demo_finds_the_bench_package_from_any_directory(tmp_path):
+    # the mocap-demo executable runs from anywhere: its generator / ground truth (bench/) is
+    # found in the source checkout, not only when the current directory is the repository
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", "from mocap_nodes.tools.demo import _bench; "
+                        "print(callable(_bench('bags').load_ground_truth))"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr
+
+
 def test_demo_bad_bag(tmp_path, capsys):
     from mocap_nodes.tools.demo import ensure_demo_bag, main
     with pytest.raises(FileNotFoundError):
@@ -91,7 +102,7 @@ def test_demo_bad_bag(tmp_path, capsys):
     (inside / "metadata.yaml").write_text("x")
     for args, msg in ((["--bag", str(tmp_path / "nope")], "does not exist"),
                       (["--bag", str(tmp_path / "plain")], "no metadata.yaml"),
-                      (["--rate", "nan"], "--rate"),
+                      (["--rate", "nan"], "--rate"), (["--rate", "0"], "--rate"),
                       (["--bag", str(inside), "--out", str(tmp_path / "o")], "inside the output")):
         assert main(args + ([] if "--out" in args else ["--out", str(tmp_path / "x")])) == 2, args
         err = capsys.readouterr().err

@@ -272,7 +272,23 @@ def test_transport_losses_are_counted_and_warned(ros_context):
         assert h.node.recent_transport_loss()
         st = h.node.diagnostics_status()
         assert st.level == DiagnosticStatus.WARN and "9 images lost in transport" in st.message
-        assert "fastdds_large_data.xml" in h.node.last_error
+        assert "config/fastdds_large_data.xml" in h.node.last_error and "<mocap_nodes share>" not in h.node.last_error
+        assert "on /image " in h.node.last_error       # the resolved topic
+    finally:
+        h.close()
+
+
+def test_no_images_on_the_topic_is_warned_with_its_name(ros_context, monkeypatch):
+    # a wrong image topic (or remapping): after NO_IMAGES_WARN_S without an image the
+    # diagnostics are WARN and the log says which topic is silent, camera_info or not
+    import mocap_nodes.nodes.keypoint_node as kn
+    h = Harness(ros_context, id_seed=5)
+    try:
+        assert not h.node.diagnostics_status().message.startswith("no images")   # just started
+        monkeypatch.setattr(kn, "NO_IMAGES_WARN_S", 0.0)
+        st = h.node.diagnostics_status()
+        assert st.level == DiagnosticStatus.WARN and st.message.startswith("no images on /image for")
+        assert "no images on /image" in h.node.last_error
     finally:
         h.close()
 

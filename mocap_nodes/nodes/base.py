@@ -40,6 +40,18 @@ MIN_DIAGNOSTICS_PERIOD_S = 0.01  # [s] /diagnostics at most 100 Hz
 MAX_NUM_THREADS = 64             # onnxruntime intra-op threads a node may ask for
 
 
+def fastdds_profile_path() -> str:
+    """Where the package's Fast DDS large-data profile is: the installed share folder (a ROS 2
+    install), else this source checkout's ``config/`` (the pip set-up)."""
+    from ..launch_config import FASTDDS_PROFILE_FILE, config_dir
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = get_package_share_directory("mocap_nodes")
+    except Exception:  # noqa: BLE001 - not installed as a ROS package / no ament_index
+        share = None
+    return str(config_dir(share) / FASTDDS_PROFILE_FILE)
+
+
 class MocapNode(Node):
     """Base node: declares ``parameters`` with descriptors, read-only (set them at start-up);
     ``counters`` (thread-safe :meth:`count`); :meth:`warn` (throttled by the
@@ -72,6 +84,7 @@ class MocapNode(Node):
         self.last_error = ""
         self._warned: dict = {}  # warn(): kind -> (monotonic time of its last log line, held back since)
         self._check_common_parameters(parameters)
+        self._warn_unknown_parameters(parameters)
         self.intrinsics: Optional[CameraIntrinsics] = None
         self._diag_pub = None
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
@@ -238,6 +251,23 @@ class MocapNode(Node):
             if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_NUM_THREADS:
                 raise ParameterError(f"parameter num_threads: expected an integer in 1..{MAX_NUM_THREADS}, got {n!r}")
 
+    #: parameters rclpy itself declares or reads, never unknown
+    _RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+    def _warn_unknown_parameters(self, parameters: dict) -> list:
+        """Warn (once, at start-up) about overrides (``-p``, ``--params-file``) that name no
+        parameter of this node, with the closest names: a misspelled one would otherwise be
+        ignored without a word. Not an error: one parameters file may serve several nodes
+        (``/**``). Returns the unknown names."""
+        import difflib
+        unknown = sorted(n for n in self._parameter_overrides
+                         if n not in parameters and n not in self._RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
+        for name in unknown:
+            close = difflib.get_close_matches(name, list(parameters), n=2)
+            self.warn(f"parameter {name!r} is not a parameter of this node and is ignored"
+                      + (f" (did you mean {' or '.join(close)}?)" if close else ""), key=("unknown_parameter", name))
+        return unknown
+
     def check_topic_prefix(self, param: str, example_topic: str) -> None:
         """ParameterError unless ``example_topic`` (a per-person topic built from the prefix
         parameter ``param``) is a valid ROS topic name once expanded for this node: what
@@ -353,6 +383,7 @@ class MocapNode(Node):
         gets a plain subscription (logged once; losses are then invisible)."""
         counter = f"{what}_lost_in_transport"
         self.count(counter, 0)
+        topic = self.resolve_topic_name(topic)  # the warnings name it as remapped
 
         def on_lost(info) -> None:
             self.count(counter, int(info.total_count_change))
@@ -360,7 +391,7 @@ class MocapNode(Node):
             self.warn(f"{info.total_count} {what} messages lost in transport on {topic} so far (best-effort "
                       f"samples that did not arrive whole; with Fast DDS: messages above 512 KiB between "
                       f"processes): start the publisher (camera driver, bag player) with "
-                      f"FASTRTPS_DEFAULT_PROFILES_FILE=<mocap_nodes share>/config/fastdds_large_data.xml, or "
+                      f"FASTRTPS_DEFAULT_PROFILES_FILE={fastdds_profile_path()}, or "
                       f"publish reliably and set image_reliability: reliable (docs/bringup.md)")
         incompatible = f"{what}_incompatible_publishers"
         self.count(incompatible, 0)
@@ -501,7 +532,13 @@ def run_node(node_cls, args=None) -> int:
     SIGINT during the clean-up, e.g. Ctrl-C reaching a launcher's whole process group and
     then the launcher's own stop signal, is ignored rather than a traceback)."""
     end_with_parent()
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - rclpy's RCLError: unparsable --ros-args (-p x:=, a missing params file)
+        detail = " ".join(str(exc).split())
+        hint = " (an empty value needs quotes: -p 'name:=\"\"')" if "override rule" in detail else ""
+        print(f"{getattr(node_cls, '__name__', 'node')}: command-line error: {detail}{hint}", file=sys.stderr)
+        return 2
     try:
         node = node_cls()
     except (MocapError, ValueError, TypeError, OverflowError, NameValidationException) as exc:

@@ -42,6 +42,8 @@ from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, keypoint_frame_to_msg
 from .base import MocapNode, run_node
 
 NODE_NAME = "keypoint_node"
+#: [s] without any image (since start-up or the last one): warned, WARN diagnostics naming the topic
+NO_IMAGES_WARN_S = 5.0
 
 # name -> (default, description). Must equal config/keypoint.yaml (a test checks).
 PARAMETERS: dict[str, tuple[object, str]] = {
@@ -94,6 +96,8 @@ class KeypointNode(MocapNode):
         self._stop = False
         self._worker: Optional[threading.Thread] = None
         self._rx_times: deque = deque(maxlen=120)
+        self._t_activated = time.monotonic()
+        self._image_topic = "image"
         self._proc_times: deque = deque(maxlen=120)
         self._infer_ms: deque = deque(maxlen=120)
         if autostart:
@@ -148,8 +152,11 @@ class KeypointNode(MocapNode):
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         if self.p("image_transport") == "compressed":
             self.create_lossy_subscription(CompressedImage, "image/compressed", self._on_compressed, img_qos, "image")
+            self._image_topic = self.resolve_topic_name("image/compressed")
         else:
             self.create_lossy_subscription(Image, "image", self._on_image, img_qos, "image")
+            self._image_topic = self.resolve_topic_name("image")
+        self._t_activated = time.monotonic()
         self.create_subscription(CameraInfo, "camera_info", self.on_camera_info, img_qos)
         self.pub_kp = self.create_publisher(PointCloud2, str(self.p("keypoints_topic")), out_qos)
         self.pub_ids = self.create_publisher(String, str(self.p("tracked_topic")), out_qos)
@@ -282,6 +289,12 @@ class KeypointNode(MocapNode):
         level, message = DiagnosticStatus.OK, "ok"
         if self.intrinsics is None:
             level, message = DiagnosticStatus.WARN, "no camera_info: absolute 3D unavailable"
+        since = time.monotonic() - (self._rx_times[-1] if self._rx_times else self._t_activated)
+        if since >= NO_IMAGES_WARN_S:
+            # a wrong topic (or remapping), a stopped camera: say which topic is silent
+            message = f"no images on {self._image_topic} for {since:.0f} s"
+            level = DiagnosticStatus.WARN
+            self.warn(f"{message} (check the image topic / remapping and image_transport)", key="no_images")
         if c["image_incompatible_publishers"] and in_fps == 0.0:
             level, message = DiagnosticStatus.WARN, ("no images: an image publisher offers incompatible QoS "
                                                      "(see image_reliability)")

@@ -74,7 +74,7 @@ from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, ns_to_stamp
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
                                       scene_markers_msg, scene_points_from_cloud, summary_msg, topic)
 
-from .base import MocapNode, TransformUnavailable, run_node
+from .base import MocapNode, TransformUnavailable, fastdds_profile_path, run_node
 
 NODE_NAME = "scene_contact_node"
 FLOOR_JSON = json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, 0.0]}])
@@ -287,7 +287,7 @@ class SceneContactNode(MocapNode):
             self.count("scene_cloud_lost_in_transport", int(info.total_count_change))
             self.warn(f"{info.total_count} scene clouds lost in transport on {name} so far (best effort; with "
                       f"Fast DDS: clouds above 512 KiB between processes): give the publisher "
-                      f"FASTRTPS_DEFAULT_PROFILES_FILE=<mocap_nodes share>/config/fastdds_large_data.xml "
+                      f"FASTRTPS_DEFAULT_PROFILES_FILE={fastdds_profile_path()} "
                       f"(docs/bringup.md), or publish reliably + transient local and set scene_cloud_qos: map")
 
         def on_incompatible(info) -> None:

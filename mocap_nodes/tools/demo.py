@@ -34,6 +34,16 @@ NOT_IN_DEMO = ("keypoints from images (default bag holds keypoints; see `make be
                "scene contacts", "mass cues")
 
 
+def _bench(module: str):
+    """``bench.<module>`` of the source checkout: the demo's generator and ground truth live in
+    the repository's ``bench/`` (not an installed package), so its root goes on ``sys.path``
+    when the tool runs as the ``mocap-demo`` executable from anywhere."""
+    import importlib
+    if (REPO / "bench" / "__init__.py").is_file() and str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    return importlib.import_module(f"bench.{module}")
+
+
 def ensure_demo_bag(bag: Path) -> float:
     """Generate the default demo bag with ``bench.bags`` if it is missing; returns the seconds
     spent (0 when it existed). Other bags must exist."""
@@ -45,7 +55,7 @@ def ensure_demo_bag(bag: Path) -> float:
         raise FileNotFoundError(f"bag {bag} does not exist")
     t0 = time.perf_counter()
     try:
-        from bench import bags as bench_bags
+        bench_bags = _bench("bags")
     except ImportError as exc:
         raise FileNotFoundError(f"{bag} is missing and the generator (bench/, a source checkout) is not "
                                 f"importable: {exc}") from exc
@@ -108,7 +118,9 @@ def run_graph(bag: Path, gt: dict, out_bag: Path, rate: float = 1.0, drain_s: fl
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="mocap-demo", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="mocap-demo", description=(
+        "The demo: a scenario bag (keypoints + camera_info, with its ground truth) replayed through "
+        "contact_node and physics_node over real DDS; outputs recorded, rates, a report and the accuracy printed."))
     ap.add_argument("--bag", default=str(DEFAULT_BAG), help="scenario bag with <bag>.gt.npz (default: the demo bag)")
     ap.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     ap.add_argument("--rate", type=float, default=1.0, help="replay speed (default 1.0 = real time)")
@@ -124,8 +136,9 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     t0 = time.perf_counter()
     from ..core.errors import ParameterError
-    if not math.isfinite(args.rate):
-        raise ParameterError(f"--rate: expected a number (<= 0: as fast as possible), got {args.rate}")
+    if not (math.isfinite(args.rate) and 0 < args.rate <= 10):
+        raise ParameterError(f"--rate: expected a replay speed in (0, 10] (as fast as possible, the nodes' input "
+                             f"queues would overflow and lose frames), got {args.rate}")
     out = Path(args.out)
     bag = Path(args.bag)
     graph_out = (out / "graph_output").resolve()
@@ -134,7 +147,7 @@ def _run(args) -> int:
                              "choose another --out")
     gen_s = ensure_demo_bag(bag)
     try:
-        from bench.bags import load_ground_truth
+        load_ground_truth = _bench("bags").load_ground_truth
     except ImportError:
         print("mocap-demo: error: the ground-truth loader (bench/) is not importable", file=sys.stderr)
         return 2
