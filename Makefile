@@ -7,7 +7,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.mocap-installed
 # unique DDS domain per run so parallel runs on one machine never cross-talk
-ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c "import os,random; random.seed(os.getpid()); print(random.randint(1,200))")
+ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c "import os,random; random.seed(os.getpid()); print(random.randint(1,101))")
 export ROS_DOMAIN_ID
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 

@@ -145,7 +145,7 @@ def _ready(probe: Node, name: str, namespace: str) -> bool:
 
 class NodeProcess:
     """One node of a spec in its own Python process (what ``ros2 launch`` does): the node's
-    module run as ``python -m <module> --ros-args -r __node:=<name> --params-file <yaml>
+    module run as ``python -m mocap_nodes.nodes.child <module> --ros-args -r __node:=<name> --params-file <yaml>
     -r from:=to ...`` with the parameters of :func:`node_parameters` written to
     ``params_dir``, on ROS domain ``domain_id``, with ``spec.environment`` added to this
     process's environment (e.g. the Fast DDS profile); its output goes to this process's
@@ -160,7 +160,8 @@ class NodeProcess:
         self.params_file = os.path.join(params_dir, f"{spec.name}.yaml")
         with open(self.params_file, "w") as fh:
             yaml.safe_dump({spec.name: {"ros__parameters": node_parameters(spec)}}, fh)
-        self.argv = [sys.executable, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
+        # (through nodes.child: a stop signal during the node module's imports ends it quietly)
+        self.argv = [sys.executable, "-m", "mocap_nodes.nodes.child", spec.module, "--ros-args", "-r", f"__node:={spec.name}",
                      "--params-file", self.params_file] + remap_arguments(spec)
         env = dict(os.environ, **spec.environment)
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
@@ -427,6 +428,20 @@ class TopicMonitor(Node):
         with self._lock:
             s = self._stats.get(topic)
             return s.count if s else 0
+
+    def wait_quiet(self, quiet_s: float = 1.0, timeout_s: float = 60.0) -> bool:
+        """Block until no monitored message has arrived for ``quiet_s`` [s] (the graph has
+        processed what it was given, e.g. after a replay), at most ``timeout_s``; True when
+        it went quiet. (The executor spinning this node keeps running meanwhile.)"""
+        t_end, start = time.monotonic() + float(timeout_s), time.time()
+        while True:
+            with self._lock:
+                last = max([start] + [v.last_wall_s for v in self._stats.values() if v.count])
+            if time.time() - last >= quiet_s:
+                return True
+            if time.monotonic() >= t_end:
+                return False
+            time.sleep(0.05)
 
     def detach_writer(self) -> None:
         """Stop recording (call before closing the writer)."""

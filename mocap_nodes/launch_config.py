@@ -402,7 +402,7 @@ def config_warnings(args: LaunchArgs) -> list[str]:
     launch_arg_of = {"subject_height_m": "height_m", "subject_mass_kg": "mass_kg", "body_mass_kg": "mass_kg",
                      "camera_info_topic": "camera_info", "image_topic": "image", "max_people": "max_people",
                      "world_frame": "world_frame", "ground_mode": "ground_mode", "camera_pose_source": "ground_mode",
-                     "queue_size": "replay", "image_transport": "compressed"}
+                     "queue_size": "replay", "image_transport": "compressed", "use_sim_time": "use_sim_time"}
     for key, sec in doc.items():
         name = str(key).lstrip("/")
         if key != "/**" and name not in NODES:
@@ -414,10 +414,11 @@ def config_warnings(args: LaunchArgs) -> list[str]:
             out.append(f"config {args.config}: section {key!r} has no ros__parameters mapping; it is not used")
             continue
         for node in ([name] if key != "/**" else list(NODES)):
-            for p in sorted(set(params) & set(overrides.get(node, {}))):
+            ov = {**overrides.get(node, {}), "use_sim_time": args.use_sim_time}  # every node gets use_sim_time
+            for p in sorted(set(params) & set(ov)):
                 arg = launch_arg_of.get(p, "a launch argument")
                 out.append(f"config {args.config}: {node}.{p} is set by the launch argument {arg} "
-                           f"({overrides[node][p]!r}), which wins; pass {arg}:=... instead")
+                           f"({ov[p]!r}), which wins; pass {arg}:=... instead")
     return out
 
 

@@ -275,6 +275,9 @@ def test_bringup_cli_bag_errors(short_bag, tmp_path, capsys):
         assert main(["--bag", str(bag), "--remap", remap, "nodes:=contact_node", "--rate", "0"]) == 2
         err = capsys.readouterr().err
         assert "remap" in err and "Traceback" not in err
+    # rsp_person_id without launch_ros: said, not silently ignored
+    assert main(["--bag", str(bag), "--remap", "nosep", "nodes:=physics_node", "rsp_person_id:=abcde"]) == 2
+    assert "no robot_state_publisher is started here" in capsys.readouterr().err
 
 
 def test_bringup_cli_replay_failure_is_an_error(short_bag, monkeypatch, capsys):

@@ -293,3 +293,8 @@ def test_config_file_problems_are_warned(tmp_path):
     assert "'contact_node' has no ros__parameters" in warnings[1]
     assert "physics_node.subject_height_m is set by the launch argument height_m" in warnings[2]
     assert lc.config_warnings(lc.parse_launch_args({})) == []
+    # use_sim_time in the file: the launch argument (default false) sets it on every node
+    cfg.write_text("/**:\n  ros__parameters:\n    use_sim_time: true\n")
+    warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
+    assert len(warnings) == len(lc.NODES) and all("use_sim_time is set by the launch argument use_sim_time"
+                                                   in w for w in warnings), warnings

@@ -422,3 +422,24 @@ def test_a_write_error_mid_run_keeps_the_frames_flushed_before(tmp_path):
     reader = BagReader(out)
     got = [m for m in reader if m.topic == "/mocap/keypoints"]
     assert len(got) >= 5 and reader.summary.read.get("/camera/camera_info", 0) >= len(got)
+
+
+def test_the_summary_says_which_camera_pose_and_counts_physics_fallbacks(tmp_path, capsys):
+    # no camera pose given: the summary says the default was assumed, and Stage III's
+    # fallbacks are counted per reason (a wrong camera pose makes them frequent);
+    # height / pitch with a full camera pose would be ignored: refused
+    from mocap_nodes.tools.process import main
+    js = tmp_path / "s.json"
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "a"), "--summary-json", str(js), "--no-progress",
+                 "--no-records", "--report", "", "--max-frames", "40"]) == 0
+    s = json.loads(js.read_text())
+    assert s["camera_pose"].startswith("ASSUMED height 1.3 m") and "camera pose: ASSUMED" in capsys.readouterr().out
+    assert sum(s["physics_fallbacks"].values()) >= 1 and all(":" in k for k in s["physics_fallbacks"])
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "b"), "--summary-json", str(js), "--no-progress",
+                 "--no-records", "--report", "", "--max-frames", "5", "--camera-height", "1.2"]) == 0
+    assert json.loads(js.read_text())["camera_pose"].startswith("height 1.2 m")
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "c"), "--camera-height", "1.2",
+                 "--camera-from-gt", str(DEMO_BAG) + ".gt.npz"]) == 2
+    assert "would be ignored" in capsys.readouterr().err
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "d.mcap")]) == 2      # a file name for the bag folder
+    assert "bag *folder*" in capsys.readouterr().err and not (tmp_path / "d.mcap").exists()

@@ -51,6 +51,10 @@ def _number(name: str, value) -> float:
         raise ParameterError(f"{name}: expected a number, got {value!r}") from None
 
 
+#: [m] the camera height assumed when none is given (height_pitch ground mode)
+DEFAULT_CAMERA_HEIGHT_M = 1.3
+
+
 @dataclass
 class PipelineConfig:
     """Configuration of :class:`MocapPipeline`.
@@ -85,7 +89,7 @@ class PipelineConfig:
     mass_kg: float = 70.0
     ground_mode: str = "height_pitch"
     T_world_cam: Optional[np.ndarray] = None
-    camera_height_m: float = 1.3
+    camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M
     camera_pitch_rad: float = 0.0
     camera_roll_rad: float = 0.0
     auto_min_confidence: float = 0.6

@@ -541,6 +541,9 @@ def run_node(node_cls, args=None) -> int:
         return 2
     try:
         node = node_cls()
+    except KeyboardInterrupt:  # stopped while it configured (e.g. loading a model): no traceback
+        rclpy.try_shutdown()
+        return 130
     except (MocapError, ValueError, TypeError, OverflowError, NameValidationException) as exc:
         # MocapError: our own checks; the others: a parameter value rclpy or a conversion
         # refused (e.g. an invalid topic name, a number too large for an integer)

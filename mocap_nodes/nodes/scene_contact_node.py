@@ -225,6 +225,9 @@ class SceneContactNode(MocapNode):
         if not 0.0 <= mp < 1.0:
             raise ParameterError(f"map_min_probability: expected in [0, 1), got {mp}")
         self.scene = self._build_scene(None)
+        cloud = str(self.p("scene_cloud_topic"))
+        self.get_logger().info(f"configured: {len(self.primitives)} scene primitives"
+                               + (f", scene cloud from {cloud}" if cloud else ", no scene cloud topic"))
 
     def _build_scene(self, cloud: Optional[np.ndarray], T_world_cloud: Optional[np.ndarray] = None) -> SceneGeometry:
         kw = dict(sample_spacing_m=float(self.p("primitive_spacing_m")),

@@ -82,6 +82,7 @@ class ProcessConfig:
     write_markers: bool = True
     max_frames: int = 0            #: 0 = all
     camera_tf_world_frame: str = ""
+    camera_pose_text: str = ""     #: where the camera pose came from (summary / report), e.g. "ASSUMED ..."
 
 
 @dataclass
@@ -99,6 +100,10 @@ class ProcessSummary:
     persons: list = field(default_factory=list)
     skipped: dict = field(default_factory=dict)
     skip_examples: dict = field(default_factory=dict)  #: reason -> the first occurrence's message
+    #: person-frames where Stage III did not simulate ("<fallback>: <status>" -> count; its
+    #: outputs there are the kinematic pose without forces, or the held state)
+    physics_fallbacks: dict = field(default_factory=dict)
+    camera_pose: str = ""             #: where the camera pose came from (the default is said so)
     contact_estimator: str = ""
     pipeline_counters: dict = field(default_factory=dict)
     written: dict = field(default_factory=dict)
@@ -132,6 +137,12 @@ class ProcessSummary:
                 skipped[f"{k} {topic}"] = n
         for e in b.get("errors", []):
             skipped[f"storage error: {e}"] = 1
+        if self.camera_pose:
+            lines.append(f"camera pose: {self.camera_pose}")
+        if self.physics_fallbacks:
+            n = sum(self.physics_fallbacks.values())
+            lines.append(f"physics fallbacks: {n} of {self.person_frames} person-frames without simulation ("
+                         + ", ".join(f"{k}: {v}" for k, v in self.physics_fallbacks.items()) + ")")
         lines.append("skipped: " + (", ".join(f"{k}: {v}" + (f" (first: {self.skip_examples[k]})"
                                                               if k in self.skip_examples else "")
                                               for k, v in skipped.items()) if skipped else "nothing"))
@@ -369,6 +380,9 @@ class OfflineProcessor:
                     person_records = []
                     for st in out.persons:
                         summary.person_frames += 1
+                        if st.physics.fallback is not None:
+                            key = f"{st.physics.fallback}: {st.physics.solver_status}"
+                            summary.physics_fallbacks[key] = summary.physics_fallbacks.get(key, 0) + 1
                         body = pipe.body_for(st.person_id)
                         names = pipe.persons[st.person_id].physics.joint_names
                         if st.person_id not in builders:
@@ -394,6 +408,7 @@ class OfflineProcessor:
         summary.processing_ms_mean = float(np.mean(proc_ms)) if proc_ms else math.nan
         summary.persons = sorted(builders)
         summary.pipeline_counters = dict(pipe.counters)
+        summary.camera_pose = self.config.camera_pose_text
         summary.bag = reader.summary.as_dict()
         self.series = [b.series() for b in builders.values()]
         if report_path:
@@ -419,7 +434,8 @@ class OfflineProcessor:
             except MocapError:
                 summary.skip("bad TF message")
         if not n:
-            raise ParameterError(f"{input_bag}: no /tf or /tf_static transforms for camera_tf_world_frame")
+            raise ParameterError(f"{input_bag}: no /tf or /tf_static transforms: the camera pose from TF "
+                                 f"({self.config.camera_tf_world_frame} <- camera) needs them")
         if self.config.camera_tf_world_frame.lstrip("/") not in tree.frames:
             raise ParameterError(f"camera_tf_world_frame {self.config.camera_tf_world_frame!r} is not in the "
                                  f"recorded TF (frames: {sorted(tree.frames)})")
@@ -440,7 +456,9 @@ def report_summary(s: ProcessSummary) -> dict:
             "frames processed": s.frames_processed, "person-frames": s.person_frames,
             "frames/s (whole loop incl. I/O)": s.frames_per_s,
             "pipeline ms per frame (mean)": s.processing_ms_mean,
-            "contact estimator": s.contact_estimator, "skipped frames": s.skipped or "none",
+            "contact estimator": s.contact_estimator, "camera pose": s.camera_pose or "-",
+            "skipped frames": s.skipped or "none",
+            "physics fallbacks (person-frames without simulation)": s.physics_fallbacks or "none",
             "pipeline counters": s.pipeline_counters}
     b = s.bag
     for k in ("skipped_corrupt", "skipped_unknown_type", "nonmonotonic_log", "nonmonotonic_header"):

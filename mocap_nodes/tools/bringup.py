@@ -18,6 +18,10 @@ import argparse
 import sys
 import time
 
+#: after a replay: the outputs have stopped once none arrived for QUIET_S [s]; wait at most DRAIN_TIMEOUT_S
+QUIET_S = 1.5
+DRAIN_TIMEOUT_S = 60.0
+
 
 def print_rates(stats: dict, out=None) -> None:
     """One line per monitored topic: messages and mean rate [Hz] (to ``out``, default stdout)."""
@@ -61,6 +65,12 @@ def main(argv: list[str] | None = None) -> int:
         specs = node_specs(largs)
         for w in config_warnings(largs):
             print(f"mocap-bringup: warning: {w}", file=sys.stderr)
+        if largs.rsp_person_id:
+            from ..launch_config import rsp_node_name
+            print(f"mocap-bringup: warning: rsp_person_id: no robot_state_publisher is started here (the launch file "
+                  f"starts it on a ROS 2 install); the physics node will try to update "
+                  f"{rsp_node_name(largs.rsp_person_id)} and count robot_description_update_failed",
+                  file=sys.stderr)
         # before anything starts: every node's parameters (names, types), the bag (it
         # opens, has topics) and the remaps (valid topic names) - a clear error, exit 2
         from ..bringup import node_parameters
@@ -104,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
                             print(f"mocap-bringup: error: node {name} exited with code {rc}",
                                   file=sys.stderr, flush=True)
                     if player is not None and player.join(0):
-                        time.sleep(1.0)  # let the last outputs arrive
+                        # the nodes may still work through queued frames (replay queues):
+                        # wait until the outputs stop, then say what each node did
+                        if not mon.wait_quiet(QUIET_S, DRAIN_TIMEOUT_S):
+                            print(f"mocap-bringup: outputs still arriving {DRAIN_TIMEOUT_S:g} s after the bag "
+                                  "ended; stopping", file=sys.stderr, flush=True)
                         break
                     if a.duration > 0 and time.monotonic() - t0 > a.duration:
                         break
@@ -118,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"mocap-bringup: replayed {st.bag_span_s:.2f} s of {a.bag} in {st.wall_s:.2f} s")
             print("mocap-bringup: topics seen")
             print_rates(mon.stats())
+            for name, node in graph.nodes.items():  # in-process nodes: their counters
+                counters = {k: v for k, v in dict(getattr(node, "counters", {})).items() if v}
+                if counters:
+                    print(f"  {name} counters: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2

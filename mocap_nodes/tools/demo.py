@@ -84,7 +84,7 @@ def graph_specs(gt: dict):
     return specs
 
 
-def run_graph(bag: Path, gt: dict, out_bag: Path, rate: float = 1.0, drain_s: float = 2.0) -> dict:
+def run_graph(bag: Path, gt: dict, out_bag: Path, rate: float = 1.0, drain_s: float = 1.5) -> dict:
     """Replay ``bag`` through the in-process graph, recording every output into ``out_bag``."""
     import rclpy
 
@@ -103,7 +103,7 @@ def run_graph(bag: Path, gt: dict, out_bag: Path, rate: float = 1.0, drain_s: fl
         player.start()
         while not player.join(0.1):
             pass
-        time.sleep(drain_s)  # the last frames are still in the nodes
+        mon.wait_quiet(drain_s, 30.0)  # the last frames are still in the nodes: until the outputs stop
         mon.detach_writer()
         stats = mon.stats()
         diag = {name: dict(getattr(node, "counters", {})) for name, node in graph.nodes.items()

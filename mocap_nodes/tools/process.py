@@ -29,6 +29,16 @@ def _camera_pose(a) -> dict:
                                 ("--camera-tf", a.camera_tf), ("--ground-mode auto", a.ground_mode == "auto")) if v]
     if len(given) > 1:
         raise ParameterError(f"camera pose: {' and '.join(given)} are alternatives; give one")
+    hpr = [opt for opt, v in (("--camera-height", a.camera_height), ("--camera-pitch", a.camera_pitch),
+                              ("--camera-roll", a.camera_roll)) if v is not None]
+    if hpr and (a.camera_from_gt or a.T_world_cam):
+        raise ParameterError(f"camera pose: {' / '.join(hpr)} would be ignored with "
+                             f"{'--camera-from-gt' if a.camera_from_gt else '--T-world-cam'}; give one way")
+    a.camera_pose_given = bool(given or hpr)
+    from ..core.pipeline import DEFAULT_CAMERA_HEIGHT_M
+    a.camera_height = DEFAULT_CAMERA_HEIGHT_M if a.camera_height is None else a.camera_height
+    a.camera_pitch = 0.0 if a.camera_pitch is None else a.camera_pitch
+    a.camera_roll = 0.0 if a.camera_roll is None else a.camera_roll
     if a.camera_from_gt:
         try:
             with np.load(a.camera_from_gt, allow_pickle=False) as z:
@@ -99,7 +109,25 @@ def check_writable(option: str, path, protected=()) -> None:
         raise ParameterError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
 
 
+def _camera_pose_text(a) -> str:
+    """Where the run's camera pose came from (for the summary and the report)."""
+    if a.camera_from_gt:
+        return f"from the ground truth {a.camera_from_gt}"
+    if a.T_world_cam:
+        return "--T-world-cam"
+    hpr = f"height {a.camera_height:g} m, pitch {a.camera_pitch:g} rad, roll {a.camera_roll:g} rad"
+    if a.camera_tf:
+        return f"per frame from the bag's TF ({a.camera_tf} <- camera), {hpr} until the first transform"
+    if a.ground_mode == "auto":
+        return f"automatic floor estimate (initial guess {hpr})"
+    if a.camera_pose_given:
+        return hpr
+    return (f"ASSUMED {hpr} (the default; a wrong camera pose makes Stage III fall back: give --camera-height / "
+            "--camera-pitch, --T-world-cam, --camera-tf or --camera-from-gt)")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from ..core.pipeline import DEFAULT_CAMERA_HEIGHT_M
     ap = argparse.ArgumentParser(prog="mocap-process", description=__doc__.splitlines()[0])
     ap.add_argument("input", help="input rosbag2 folder or .mcap / .db3 file")
     ap.add_argument("-o", "--output", required=True, help="output MCAP rosbag2 folder (must not exist)")
@@ -109,9 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mass", type=float, default=70.0, help="subject mass [kg] (default 70)")
     ap.add_argument("--ground-mode", default="height_pitch", choices=("height_pitch", "auto"),
                     help="camera pose from --camera-height/pitch/roll, or auto floor estimate")
-    ap.add_argument("--camera-height", type=float, default=1.3, help="camera height above the floor [m]")
-    ap.add_argument("--camera-pitch", type=float, default=0.0, help="camera downward pitch [rad]")
-    ap.add_argument("--camera-roll", type=float, default=0.0, help="camera roll [rad]")
+    ap.add_argument("--camera-height", type=float, default=None,
+                    help=f"camera height above the floor [m] (default {DEFAULT_CAMERA_HEIGHT_M}; with --camera-tf or "
+                         "--ground-mode auto: until the first transform / estimate)")
+    ap.add_argument("--camera-pitch", type=float, default=None, help="camera downward pitch [rad] (default 0)")
+    ap.add_argument("--camera-roll", type=float, default=None, help="camera roll [rad] (default 0)")
     ap.add_argument("--T-world-cam", type=float, nargs=16, default=None,
                     help="camera pose in the world, 16 numbers row-major (ground mode transform)")
     ap.add_argument("--camera-tf", default="", metavar="WORLD_FRAME",
@@ -134,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
-    from ..core.errors import MocapError
+    from ..core.errors import MocapError, ParameterError
     from ..core.kinematic_fit import FitParams
     from ..core.pipeline import PipelineConfig
     from ..offline.processor import OfflineProcessor, ProcessConfig
@@ -143,7 +173,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = ProcessConfig(pipeline=PipelineConfig(height_m=a.height, mass_kg=a.mass, fit=fit, **_camera_pose(a)),
                             contact_estimator=a.contacts, keypoint_model=a.keypoint_model,
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
-                            camera_tf_world_frame=a.camera_tf)
+                            camera_tf_world_frame=a.camera_tf, camera_pose_text=_camera_pose_text(a))
+        if Path(a.output).suffix in (".mcap", ".db3"):
+            raise ParameterError(f"-o {a.output}: names the output bag *folder* (rosbag2), e.g. "
+                                 f"{Path(a.output).with_suffix('')}; the .mcap file is made inside it")
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
         processor = OfflineProcessor(cfg)
         inputs = [("input bag", a.input), ("output bag", a.output)]

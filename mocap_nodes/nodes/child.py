@@ -1,0 +1,32 @@
+"""Entry of a node process that :class:`mocap_nodes.bringup.NodeProcess` starts:
+``python -m mocap_nodes.nodes.child <node module> --ros-args ...``.
+
+The graph stops its processes with SIGINT. One that arrives while the node module is still
+importing (numpy, scipy, onnxruntime: a second or two) ends the process quietly with exit
+code 130, instead of a ``KeyboardInterrupt`` traceback in the middle of the import; once the
+module is imported the usual handling applies (:func:`mocap_nodes.nodes.base.run_node`).
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+
+def _quiet_exit(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    raise SystemExit(130)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv:
+        print("usage: python -m mocap_nodes.nodes.child <node module> [--ros-args ...]", file=sys.stderr)
+        return 2
+    previous = signal.signal(signal.SIGINT, _quiet_exit)
+    module = importlib.import_module(argv[0])
+    signal.signal(signal.SIGINT, previous)
+    return int(module.main(argv[1:]) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
