@@ -443,3 +443,35 @@ def test_the_summary_says_which_camera_pose_and_counts_physics_fallbacks(tmp_pat
     assert "would be ignored" in capsys.readouterr().err
     assert main([str(DEMO_BAG), "-o", str(tmp_path / "d.mcap")]) == 2      # a file name for the bag folder
     assert "bag *folder*" in capsys.readouterr().err and not (tmp_path / "d.mcap").exists()
+
+
+def test_a_bag_without_camera_info_takes_a_calibration_yaml(demo, tmp_path, capsys):
+    # no camera_info in the bag: the error names the remedy; --camera-info with a
+    # camera_calibration YAML gives the intrinsics for every frame (and the output has them)
+    from mocap_nodes.bag import BagReader
+    from mocap_nodes.core.errors import ParameterError
+    from mocap_nodes.ros_io.camera_info import camera_info_from_yaml
+    from mocap_nodes.tools.process import main
+    msgs, _ = demo
+    info = next(m for t, _, m in msgs if t == "/camera/camera_info")
+    bag = _write(tmp_path / "kp_only", [x for x in msgs if x[0] == "/mocap/keypoints"])
+    assert main([str(bag), "-o", str(tmp_path / "a"), "--no-progress"]) == 2
+    assert "--camera-info" in capsys.readouterr().err
+    calib = tmp_path / "calib.yaml"
+    k = [float(x) for x in info.k]
+    calib.write_text(f"image_width: {info.width}\nimage_height: {info.height}\ncamera_name: cam\n"
+                     f"camera_matrix: {{rows: 3, cols: 3, data: {k}}}\ndistortion_model: plumb_bob\n"
+                     "distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}\n")
+    js = tmp_path / "s.json"
+    assert main([str(bag), "-o", str(tmp_path / "b"), "--camera-info", str(calib), "--summary-json", str(js),
+                 "--no-progress", "--report", ""]) == 0
+    s = json.loads(js.read_text())
+    assert s["frames_processed"] == N_SHORT and not s["skipped"]
+    out = [m for m in BagReader(tmp_path / "b") if m.topic == "/camera/camera_info"]
+    assert len(out) == N_SHORT and list(out[0].msg.k) == pytest.approx(k)
+    for text, field in (("image_width: 640\n", "image_height"), ("image_width: 640\nimage_height: 480\n", "camera_matrix"),
+                        ("image_width: 640\nimage_height: 480\ncamera_matrix: {data: [0, 0, 320, 0, 0, 240, 0, 0, 1]}\n",
+                         "fx"), ("[1, 2]", "mapping")):
+        calib.write_text(text)
+        with pytest.raises(ParameterError, match=field):
+            camera_info_from_yaml(calib)

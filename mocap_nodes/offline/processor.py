@@ -83,6 +83,9 @@ class ProcessConfig:
     max_frames: int = 0            #: 0 = all
     camera_tf_world_frame: str = ""
     camera_pose_text: str = ""     #: where the camera pose came from (summary / report), e.g. "ASSUMED ..."
+    #: a fixed sensor_msgs/CameraInfo for every frame (e.g. from a calibration YAML,
+    #: ros_io.camera_info.camera_info_from_yaml) instead of the bag's camera_info topic
+    camera_info: Optional[object] = None
 
 
 @dataclass
@@ -180,9 +183,12 @@ def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
         clouds = [DEFAULT_TOPIC] if DEFAULT_TOPIC in clouds else [c for c in clouds if _is_keypoint_cloud_topic(reader, c)]
     kp = pick("keypoints", config.keypoints_topic, clouds)
     img = pick("image", config.image_topic, of_type(TYPE_IMAGE) + of_type(TYPE_COMPRESSED))
+    if config.camera_info is not None:
+        info = ""  # given: the bag's camera_info (if any) is not read
     if info is None:
         why = f" (the bag opened with storage errors: {'; '.join(reader.open_errors)})" if reader.open_errors else ""
-        raise ParameterError(f"{path}: no sensor_msgs/CameraInfo topic: the pipeline needs the intrinsics{why}")
+        raise ParameterError(f"{path}: no sensor_msgs/CameraInfo topic: the pipeline needs the intrinsics{why} "
+                             "(mocap-process --camera-info CALIBRATION.yaml gives them)")
     if kp is not None and not config.image_topic:
         return "keypoints", {"camera_info": info, "keypoints": kp}
     if img is not None:
@@ -301,7 +307,8 @@ class OfflineProcessor:
         self._outputs = {}
         builders: dict[str, _SeriesBuilder] = {}
         wanted = [topics["camera_info"], topics.get("keypoints") or topics.get("image")]
-        reader = BagReader(input_bag, wanted)
+        reader = BagReader(input_bag, [t for t in wanted if t])
+        fixed_info = cfg.camera_info
         total = None
         try:
             import yaml
@@ -314,7 +321,7 @@ class OfflineProcessor:
             total = None
         bar = ProgressBar(total, "mocap-process", enabled=progress)
         ts = make_typestore(msg_files=records.msg_files())
-        intr: Optional[CameraIntrinsics] = None
+        intr: Optional[CameraIntrinsics] = None if fixed_info is None else intrinsics_from_camera_info(fixed_info)
         last_stamp: Optional[int] = None
         proc_ms: list = []
         t0 = time.perf_counter()
@@ -344,6 +351,9 @@ class OfflineProcessor:
                     if last_stamp is not None and stamp <= last_stamp:
                         summary.skip("stamp not increasing")
                         continue
+                    if fixed_info is not None:  # the given calibration, stamped like the frame
+                        fixed_info.header = msg.header
+                        bag.write("/camera/camera_info", fixed_info, log_ns)
                     tf = time.perf_counter()
                     try:
                         if mode == "keypoints":

@@ -35,3 +35,54 @@ def camera_info_from_intrinsics(intr: CameraIntrinsics, stamp_ns: int, frame_id:
     return CameraInfo(header=Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id),
                       height=int(intr.height), width=int(intr.width), distortion_model=model,
                       d=d, k=K.ravel().tolist(), r=np.eye(3).ravel().tolist(), p=P.ravel().tolist())
+
+
+def camera_info_from_yaml(path) -> CameraInfo:
+    """A CameraInfo from a camera calibration YAML file as ``camera_calibration`` /
+    ``camera_info_manager`` write it (``image_width``, ``image_height``, ``camera_matrix``
+    ``{rows, cols, data}``, ``distortion_model``, ``distortion_coefficients {data}``; optional
+    ``rectification_matrix``, ``projection_matrix``, ``camera_name`` as frame_id). Raises
+    ParameterError naming the file and the field on a missing or malformed one; the
+    intrinsics themselves are checked as any CameraInfo's (:func:`intrinsics_from_camera_info`)."""
+    from pathlib import Path
+
+    import yaml
+
+    from ..core.errors import MocapError, ParameterError
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f"camera calibration {path}: cannot read it: {exc}") from exc
+
+    def matrix(name: str, n: int, required: bool = True):
+        m = doc.get(name) if isinstance(doc, dict) else None
+        if m is None and not required:
+            return None
+        data = m.get("data") if isinstance(m, dict) else None
+        try:
+            v = [float(x) for x in data]
+        except (TypeError, ValueError):
+            v = []
+        if (n and len(v) != n) or not v and required:
+            raise ParameterError(f"camera calibration {path}: {name}: expected {{data: [{n or 'k'} numbers]}}, got {m!r}")
+        return v
+
+    if not isinstance(doc, dict):
+        raise ParameterError(f"camera calibration {path}: expected a mapping (image_width, camera_matrix, ...)")
+    try:
+        width, height = int(doc["image_width"]), int(doc["image_height"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ParameterError(f"camera calibration {path}: image_width / image_height: expected integers") from exc
+    K = matrix("camera_matrix", 9)
+    D = matrix("distortion_coefficients", 0, required=False) or []
+    R = matrix("rectification_matrix", 9, required=False) or np.eye(3).ravel().tolist()
+    P = matrix("projection_matrix", 12, required=False) or np.c_[np.reshape(K, (3, 3)), np.zeros(3)].ravel().tolist()
+    msg = CameraInfo(header=Header(frame_id=str(doc.get("camera_name", "") or "")), width=width, height=height,
+                     distortion_model=str(doc.get("distortion_model", "plumb_bob") or "plumb_bob"),
+                     d=D, k=K, r=R, p=P)
+    try:
+        intrinsics_from_camera_info(msg)
+    except MocapError as exc:
+        raise ParameterError(f"camera calibration {path}: {exc}") from exc
+    return msg
+

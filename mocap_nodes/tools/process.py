@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "bag's /tf and /tf_static (WORLD_FRAME's xy-plane must be the floor, e.g. odom)")
     ap.add_argument("--camera-from-gt", default=None,
                     help="take T_world_cam from a scenario ground-truth npz (bench.bags)")
+    ap.add_argument("--camera-info", default=None, metavar="CALIBRATION_YAML",
+                    help="intrinsics from a camera calibration YAML (camera_calibration / camera_info_manager "
+                         "format) for every frame, instead of the bag's camera_info topic")
     ap.add_argument("--contacts", default="learned", choices=("learned", "pipeline"),
                     help="learned = contact_node's CNN (default); pipeline = geometric rule")
     ap.add_argument("--calibrate-bone-lengths", action="store_true",
@@ -168,12 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     from ..core.kinematic_fit import FitParams
     from ..core.pipeline import PipelineConfig
     from ..offline.processor import OfflineProcessor, ProcessConfig
+    from ..ros_io.camera_info import camera_info_from_yaml
     try:
         fit = FitParams(calibrate_bone_lengths=a.calibrate_bone_lengths)
         cfg = ProcessConfig(pipeline=PipelineConfig(height_m=a.height, mass_kg=a.mass, fit=fit, **_camera_pose(a)),
                             contact_estimator=a.contacts, keypoint_model=a.keypoint_model,
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
-                            camera_tf_world_frame=a.camera_tf, camera_pose_text=_camera_pose_text(a))
+                            camera_tf_world_frame=a.camera_tf, camera_pose_text=_camera_pose_text(a),
+                            camera_info=camera_info_from_yaml(a.camera_info) if a.camera_info else None)
         if Path(a.output).suffix in (".mcap", ".db3"):
             raise ParameterError(f"-o {a.output}: names the output bag *folder* (rosbag2), e.g. "
                                  f"{Path(a.output).with_suffix('')}; the .mcap file is made inside it")
