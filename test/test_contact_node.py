@@ -198,9 +198,11 @@ def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
 
 
 def test_a_misspelled_parameter_is_warned_with_the_closest_name(ros_context, tmp_path):
-    h = Harness(ros_context, model_path=str(_model(tmp_path)), num_thread=4)
+    # (another node's parameter, e.g. from a shared /** file, is not warned)
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), num_thread=4, subject_height_m=1.8)
     try:
         assert "'num_thread' is not a parameter" in h.node.last_error and "num_threads" in h.node.last_error
+        assert "subject_height_m" not in h.node.last_error
         from mocap_nodes.nodes.contact_node import PARAMETERS
         assert h.node._warn_unknown_parameters(PARAMETERS) == ["num_thread"]   # the known ones are not
     finally:

@@ -40,16 +40,41 @@ MIN_DIAGNOSTICS_PERIOD_S = 0.01  # [s] /diagnostics at most 100 Hz
 MAX_NUM_THREADS = 64             # onnxruntime intra-op threads a node may ask for
 
 
+_PACKAGE_PARAMETERS: Optional[frozenset] = None
+
+
+def _other_nodes_parameters() -> frozenset:
+    """The parameter names of every node of the package (from their config/*.yaml files,
+    which a test keeps equal to the declared ones); empty if they cannot be read."""
+    global _PACKAGE_PARAMETERS
+    if _PACKAGE_PARAMETERS is None:
+        import yaml
+        from ..launch_config import NODES, config_dir
+        names: set = set()
+        for info in NODES.values():
+            try:
+                doc = yaml.safe_load((config_dir(_share_dir()) / info.config_file).read_text()) or {}
+                names |= set(doc.get(info.name, {}).get("ros__parameters", {}))
+            except (OSError, yaml.YAMLError, AttributeError):
+                continue
+        _PACKAGE_PARAMETERS = frozenset(names)
+    return _PACKAGE_PARAMETERS
+
+
 def fastdds_profile_path() -> str:
     """Where the package's Fast DDS large-data profile is: the installed share folder (a ROS 2
     install), else this source checkout's ``config/`` (the pip set-up)."""
     from ..launch_config import FASTDDS_PROFILE_FILE, config_dir
+    return str(config_dir(_share_dir()) / FASTDDS_PROFILE_FILE)
+
+
+def _share_dir() -> Optional[str]:
+    """The package's installed share folder (a ROS 2 install), None in the pip set-up."""
     try:
         from ament_index_python.packages import get_package_share_directory
-        share = get_package_share_directory("mocap_nodes")
+        return get_package_share_directory("mocap_nodes")
     except Exception:  # noqa: BLE001 - not installed as a ROS package / no ament_index
-        share = None
-    return str(config_dir(share) / FASTDDS_PROFILE_FILE)
+        return None
 
 
 class MocapNode(Node):
@@ -261,7 +286,8 @@ class MocapNode(Node):
         (``/**``). Returns the unknown names."""
         import difflib
         unknown = sorted(n for n in self._parameter_overrides
-                         if n not in parameters and n not in self._RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
+                         if n not in parameters and n not in self._RCLPY_PARAMETERS and not n.startswith("qos_overrides.")
+                         and n not in _other_nodes_parameters())  # a shared file (/**) for several nodes
         for name in unknown:
             close = difflib.get_close_matches(name, list(parameters), n=2)
             self.warn(f"parameter {name!r} is not a parameter of this node and is ignored"
