@@ -27,6 +27,7 @@ log time = header stamp, or the node clock without header) into a
 from __future__ import annotations
 
 import importlib
+import math
 import os
 import signal
 import subprocess
@@ -253,6 +254,9 @@ class Bringup:
             while waiting:
                 for name in sorted(waiting):
                     rc = self.processes[name].returncode
+                    if rc in (0, 130, -signal.SIGINT):
+                        # stopped, not failed: Ctrl-C reached the node's process group too
+                        raise KeyboardInterrupt
                     if rc is not None:
                         raise MocapError(f"node {name} exited with code {rc} during start-up "
                                          f"(its log is above; command: {' '.join(self.processes[name].argv)})")
@@ -429,14 +433,31 @@ class TopicMonitor(Node):
             s = self._stats.get(topic)
             return s.count if s else 0
 
-    def wait_quiet(self, quiet_s: float = 1.0, timeout_s: float = 60.0) -> bool:
+    def wait_quiet(self, quiet_s: float = 1.0, timeout_s: float = 60.0,
+                   publishers: Optional[Iterable[str]] = None) -> bool:
         """Block until no monitored message has arrived for ``quiet_s`` [s] (the graph has
         processed what it was given, e.g. after a replay), at most ``timeout_s``; True when
-        it went quiet. (The executor spinning this node keeps running meanwhile.)"""
+        it went quiet. ``publishers``: node names; only topics one of them publishes count
+        (another publisher of a monitored topic on the domain does not keep it waiting).
+        (The executor spinning this node keeps running meanwhile.)"""
+        names = None if publishers is None else set(publishers)
         t_end, start = time.monotonic() + float(timeout_s), time.time()
+        counted, t_refresh = None, -math.inf
         while True:
+            if names is not None and time.monotonic() - t_refresh > 0.5:
+                t_refresh = time.monotonic()
+                with self._lock:
+                    topics = list(self._stats)
+                counted = set()
+                for t in topics:
+                    try:
+                        if any(i.node_name in names for i in self.get_publishers_info_by_topic(t)):
+                            counted.add(t)
+                    except Exception:  # noqa: BLE001 - the graph changed during the query
+                        continue
             with self._lock:
-                last = max([start] + [v.last_wall_s for v in self._stats.values() if v.count])
+                last = max([start] + [v.last_wall_s for k, v in self._stats.items()
+                                      if v.count and (counted is None or k in counted)])
             if time.time() - last >= quiet_s:
                 return True
             if time.monotonic() >= t_end:

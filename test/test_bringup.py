@@ -446,3 +446,17 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
     last = estimate_from_msg(got[-1])
     assert 0.05 <= last["lo_kg"] <= last["mass_kg"] <= last["hi_kg"] <= 40.0, last
     assert last["hands"] != (False, False)
+
+
+def test_lost_frames_are_warned(capsys):
+    # fewer joint_states than keypoint frames (a replay faster than the graph): warned
+    from mocap_nodes.bringup import TopicStats
+    from mocap_nodes.tools.bringup import warn_lost_frames
+    stats = {"/mocap/keypoints": TopicStats("/mocap/keypoints", "x", 111),
+             "/humans/bodies/abcde/joint_states": TopicStats("/humans/bodies/abcde/joint_states", "x", 14)}
+    warn_lost_frames(stats, {"/mocap/keypoints": 151})
+    err = capsys.readouterr().err
+    assert "14 messages for 151 keypoint frames" in err and "frames were lost" in err
+    stats["/humans/bodies/abcde/joint_states"].count = 150
+    warn_lost_frames(stats, {"/mocap/keypoints": 151})
+    assert capsys.readouterr().err == ""

@@ -198,13 +198,15 @@ def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
 
 
 def test_a_misspelled_parameter_is_warned_with_the_closest_name(ros_context, tmp_path):
-    # (another node's parameter, e.g. from a shared /** file, is not warned)
-    h = Harness(ros_context, model_path=str(_model(tmp_path)), num_thread=4, subject_height_m=1.8)
+    # (another node's parameters, e.g. from a shared /** file: one line naming them)
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), subject_height_m=1.8, num_thread=4)
     try:
         assert "'num_thread' is not a parameter" in h.node.last_error and "num_threads" in h.node.last_error
-        assert "subject_height_m" not in h.node.last_error
         from mocap_nodes.nodes.contact_node import PARAMETERS
-        assert h.node._warn_unknown_parameters(PARAMETERS) == ["num_thread"]   # the known ones are not
+        assert h.node._warn_unknown_parameters(PARAMETERS) == ["num_thread", "subject_height_m"]
+        h.node._warned.clear()
+        h.node._warn_unknown_parameters({k: v for k, v in PARAMETERS.items()} | {"num_thread": (1, "")})
+        assert "other mocap nodes" in h.node.last_error and "subject_height_m" in h.node.last_error
     finally:
         h.close()
 

@@ -483,6 +483,15 @@ def test_an_occluded_object_stays_held_and_carried():
     events = [e for s in states for e in s.events]
     assert events == ["grasp_onset_r", "release_r"]
     assert all(s.carried for s in states[25:100]) and not states[-1].carried
+    # unseen for 1.3 s, then seen away from the hand (put on a shelf meanwhile): released
+    # at once, not carried for another release_s with a far object
+    tr.reset()
+    states = []
+    for k in range(90):
+        t, lifted = k / 30, 0.1 if k >= 15 else 0.0
+        seen = None if 40 <= k < 80 else (obj + [0.0, 0.0, lifted] if k < 40 else obj + [0.0, 1.0, lifted])
+        states.append(tr.update(t, palm + [0.0, 0.0, lifted], seen))
+    assert states[79].carried and not states[80].carried and "release_r" in states[80].events
 
 
 def test_bad_inputs():

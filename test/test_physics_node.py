@@ -457,6 +457,11 @@ def test_forgotten_persons_release_their_topics(ros_context, scene):
             f.persons[0].person_id = decode_id(1000 + i)
             f.stamp_ns = int(stamps[0]) + (i + 1) * 10_000_000_000  # each 10 s after the previous
             h.node._process(f, {})
+        for i in range(12, 14):   # forgotten once missing from 3 frames too: the last id goes on
+            f = copy.deepcopy(frames[0])
+            f.persons[0].person_id = decode_id(1011)
+            f.stamp_ns = int(stamps[0]) + (i + 1) * 10_000_000_000
+            h.node._process(f, {})
         assert set(h.node._io) == {decode_id(1011)} == set(h.node.pipeline.persons)
         assert len(h.node.pipeline._bodies) == 1
         assert h.node.counters["persons_released"] == 12

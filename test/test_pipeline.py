@@ -79,7 +79,13 @@ def test_unseen_person_is_forgotten(data):
     pipe = _pipe(cam, forget_after_s=0.5)
     pipe.process(frames[0], cam.intrinsics)
     assert PID in pipe.persons
-    pipe.process(KeypointFrame(frames[0].stamp_ns + 10**9, frames[0].frame_id, []), cam.intrinsics)
+    # one stray frame stamped an hour ahead, without the person: nobody is forgotten
+    pipe.process(KeypointFrame(frames[0].stamp_ns + 3600 * 10**9, frames[0].frame_id, []), cam.intrinsics)
+    assert PID in pipe.persons
+    pipe.process(frames[1], cam.intrinsics)                    # back on the timeline
+    for k in range(3):                                         # then unseen for 1 s and 3 frames
+        assert PID in pipe.persons
+        pipe.process(KeypointFrame(frames[1].stamp_ns + 10**9 + k, frames[0].frame_id, []), cam.intrinsics)
     assert PID not in pipe.persons and pipe.counters["forgotten"] == 1
 
 
@@ -366,9 +372,10 @@ def test_tracked_persons_are_bounded(data):
     assert all(pipe.persons[pid] is kept[pid] for pid in kept) and pipe.counters["too_many_persons"] == 2
     # stamps go back by a minute (a bag loop): the persons of the later timeline are forgotten
     # at once, and the eviction order is the order of the frames, not of the stamps
-    back = frame(5, ["kkkkk"])
-    back.stamp_ns = frames[0].stamp_ns - 60 * 10 ** 9
-    pipe.process(back, cam.intrinsics)
+    for k in range(3):                                     # (forgotten after 3 frames without them)
+        back = frame(5 + k, ["kkkkk"])
+        back.stamp_ns = frames[0].stamp_ns - 60 * 10 ** 9 + k * 33_333_333
+        pipe.process(back, cam.intrinsics)
     assert sorted(pipe.persons) == ["kkkkk"]
     two = _pipe(cam, max_persons=2)
     for ids, dt_s in ((["aaaaa"], 2.0), (["bbbbb"], 0.0), (["ccccc"], 0.033)):   # stamps back by 2 s

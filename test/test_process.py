@@ -469,9 +469,19 @@ def test_a_bag_without_camera_info_takes_a_calibration_yaml(demo, tmp_path, caps
     assert s["frames_processed"] == N_SHORT and not s["skipped"]
     out = [m for m in BagReader(tmp_path / "b") if m.topic == "/camera/camera_info"]
     assert len(out) == N_SHORT and list(out[0].msg.k) == pytest.approx(k)
+    # a calibration of another resolution than the bag's own camera_info: refused
+    calib.write_text(calib.read_text().replace(f"image_width: {info.width}", f"image_width: {2 * info.width}"))
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "c"), "--camera-info", str(calib), "--no-progress"]) == 2
+    assert "another resolution" in capsys.readouterr().err
     for text, field in (("image_width: 640\n", "image_height"), ("image_width: 640\nimage_height: 480\n", "camera_matrix"),
                         ("image_width: 640\nimage_height: 480\ncamera_matrix: {data: [0, 0, 320, 0, 0, 240, 0, 0, 1]}\n",
-                         "fx"), ("[1, 2]", "mapping")):
+                         "fx"), ("[1, 2]", "mapping"),
+                        (f"image_width: 640\nimage_height: 480\ncamera_matrix: {{data: {k}}}\n"
+                         "distortion_coefficients: '0 0 0 0 0'\n", "distortion_coefficients"),
+                        (f"image_width: 640\nimage_height: 480\ncamera_matrix: {{rows: 2, cols: 3, data: {k}}}\n",
+                         "camera_matrix"),
+                        ("image_width: 640\nimage_height: 480\ncamera_matrix: [500, 0, 0, 0, 500, 0, 320, 240, 1]\n",
+                         "pinhole")):
         calib.write_text(text)
         with pytest.raises(ParameterError, match=field):
             camera_info_from_yaml(calib)

@@ -153,6 +153,7 @@ class HandObjectTracker:
         self._rest_z: Optional[float] = None
         self._last_obj_z = math.nan   # low-passed object height [m]
         self._carried = False
+        self._unseen_s = 0.0               # how long the object has been unseen [s]
 
     def update(self, stamp_s: float, palm_world_m: np.ndarray, object_pos_world_m: Optional[np.ndarray]) -> HandState:
         """Advance to ``stamp_s`` [s] with palm points (2, 3) [m] and the object position (3,)
@@ -176,8 +177,17 @@ class HandObjectTracker:
         near = np.nan_to_num(dist, nan=np.inf) < self.params.grasp_distance_m
         events = []
         # the object not seen this frame (occluded, a tracker miss): no evidence about the
-        # grasp, so the holding state and its onset / release timers stay as they are
+        # grasp, so the holding state and its onset / release timers stay as they are; seen
+        # again after longer than release_s away from a holding hand, that hand has let go
+        # meanwhile (no new release delay: its frames would pair a hold with a far object)
+        after_gap = x is not None and self._unseen_s > self.params.release_s
+        self._unseen_s = self._unseen_s + dt if x is None else 0.0
         for k, side in enumerate("lr" if x is not None else ""):
+            if after_gap and self.holding[k] and not near[k]:
+                self.holding[k] = False
+                self._since[k] = 0.0
+                events.append("release_" + side)
+                continue
             if near[k] != self.holding[k]:
                 self._since[k] += dt
                 limit = self.params.onset_s if near[k] else self.params.release_s

@@ -51,6 +51,9 @@ def _number(name: str, value) -> float:
         raise ParameterError(f"{name}: expected a number, got {value!r}") from None
 
 
+#: a person is forgotten only when missing from at least this many frames (and forget_after_s)
+FORGET_MIN_FRAMES = 3
+
 #: [m] the camera height assumed when none is given (height_pitch ground mode)
 DEFAULT_CAMERA_HEIGHT_M = 1.3
 
@@ -70,7 +73,9 @@ class PipelineConfig:
     auto_update_period_s [s]: how often the automatic estimate is recomputed.
     fit, physics: the stage parameters (dissertation defaults, see their docstrings).
     forget_after_s [s]: a person unseen for longer is dropped (state freed); also one last
-      seen more than this *after* the current stamp (stamps went back: a bag loop).
+      seen more than this *after* the current stamp (stamps went back: a bag loop); either
+      only once it has been missing from FORGET_MIN_FRAMES frames (one stray stamp forgets
+      nobody).
     max_persons: persons tracked at once (1..MAX_TRACKED_PERSONS). A new person beyond it
       takes the place of the one seen longest ago (counted ``evicted``); one that finds every
       place taken by a person of the same frame is skipped (counted ``too_many_persons``).
@@ -593,8 +598,12 @@ class MocapPipeline:
 
     def _forget(self, stamp_ns: int) -> None:
         limit = int(self.config.forget_after_s * 1e9)
-        # |difference|: after stamps jump back (a bag loop) persons of the later timeline go too
-        for pid in [p for p, t in self._last_seen.items() if abs(stamp_ns - t) > limit]:
+        # |difference|: after stamps jump back (a bag loop) persons of the later timeline go
+        # too; and only persons missing from the last FORGET_MIN_FRAMES frames, so that one
+        # stray stamp (far ahead or back) does not forget everyone else
+        frame = self.counters["frames"]
+        for pid in [p for p, t in self._last_seen.items() if abs(stamp_ns - t) > limit
+                    and frame - self._last_frame.get(p, frame) >= FORGET_MIN_FRAMES]:
             self._drop(pid)
             self.counters["forgotten"] += 1
 

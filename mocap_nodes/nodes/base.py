@@ -283,12 +283,15 @@ class MocapNode(Node):
         """Warn (once, at start-up) about overrides (``-p``, ``--params-file``) that name no
         parameter of this node, with the closest names: a misspelled one would otherwise be
         ignored without a word. Not an error: one parameters file may serve several nodes
-        (``/**``). Returns the unknown names."""
+        (``/**``): another node's parameters are named in one line. Returns the unknown names."""
         import difflib
         unknown = sorted(n for n in self._parameter_overrides
-                         if n not in parameters and n not in self._RCLPY_PARAMETERS and not n.startswith("qos_overrides.")
-                         and n not in _other_nodes_parameters())  # a shared file (/**) for several nodes
-        for name in unknown:
+                         if n not in parameters and n not in self._RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
+        others = [n for n in unknown if n in _other_nodes_parameters()]
+        if others:  # one line: a shared file (/**) for several nodes gives many
+            self.warn(f"parameters of other mocap nodes, not of this one, are ignored here: {', '.join(others)}",
+                      key="other_nodes_parameters")
+        for name in (n for n in unknown if n not in others):
             close = difflib.get_close_matches(name, list(parameters), n=2)
             self.warn(f"parameter {name!r} is not a parameter of this node and is ignored"
                       + (f" (did you mean {' or '.join(close)}?)" if close else ""), key=("unknown_parameter", name))
@@ -570,7 +573,11 @@ def run_node(node_cls, args=None) -> int:
     except KeyboardInterrupt:  # stopped while it configured (e.g. loading a model): no traceback
         rclpy.try_shutdown()
         return 130
-    except (MocapError, ValueError, TypeError, OverflowError, NameValidationException) as exc:
+    except Exception as exc:  # noqa: BLE001 - sorted below
+        if not rclpy.ok():  # SIGINT / SIGTERM shut the context down while it configured
+            return 130
+        if not isinstance(exc, (MocapError, ValueError, TypeError, OverflowError, NameValidationException)):
+            raise
         # MocapError: our own checks; the others: a parameter value rclpy or a conversion
         # refused (e.g. an invalid topic name, a number too large for an integer)
         what = "" if isinstance(exc, MocapError) else f" ({type(exc).__name__})"

@@ -13,7 +13,12 @@ import signal
 import sys
 
 
+_interrupted = False
+
+
 def _quiet_exit(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    global _interrupted
+    _interrupted = True
     raise SystemExit(130)
 
 
@@ -23,7 +28,12 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m mocap_nodes.nodes.child <node module> [--ros-args ...]", file=sys.stderr)
         return 2
     previous = signal.signal(signal.SIGINT, _quiet_exit)
-    module = importlib.import_module(argv[0])
+    try:
+        module = importlib.import_module(argv[0])
+    except BaseException:
+        if _interrupted:  # the SystemExit may surface as an ImportError of a C extension
+            return 130
+        raise
     signal.signal(signal.SIGINT, previous)
     return int(module.main(argv[1:]) or 0)
 

@@ -183,16 +183,18 @@ def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
         clouds = [DEFAULT_TOPIC] if DEFAULT_TOPIC in clouds else [c for c in clouds if _is_keypoint_cloud_topic(reader, c)]
     kp = pick("keypoints", config.keypoints_topic, clouds)
     img = pick("image", config.image_topic, of_type(TYPE_IMAGE) + of_type(TYPE_COMPRESSED))
+    bag_info = info
     if config.camera_info is not None:
-        info = ""  # given: the bag's camera_info (if any) is not read
+        info = ""  # given: the bag's camera_info (if any) is not used, only checked for its size
     if info is None:
         why = f" (the bag opened with storage errors: {'; '.join(reader.open_errors)})" if reader.open_errors else ""
         raise ParameterError(f"{path}: no sensor_msgs/CameraInfo topic: the pipeline needs the intrinsics{why} "
                              "(mocap-process --camera-info CALIBRATION.yaml gives them)")
+    extra = {"bag_camera_info": bag_info} if config.camera_info is not None and bag_info else {}
     if kp is not None and not config.image_topic:
-        return "keypoints", {"camera_info": info, "keypoints": kp}
+        return "keypoints", {"camera_info": info, "keypoints": kp, **extra}
     if img is not None:
-        return "images", {"camera_info": info, "image": img, "image_type": types[img]}
+        return "images", {"camera_info": info, "image": img, "image_type": types[img], **extra}
     raise ParameterError(f"{path}: neither a keypoint PointCloud2 nor an image topic; topics {types}")
 
 
@@ -296,7 +298,7 @@ class OfflineProcessor:
         cfg = self.config
         summary = ProcessSummary(input=str(input_bag), output=str(output_bag))
         mode, topics = discover_topics(input_bag, cfg)
-        summary.mode, summary.topics = mode, {k: v for k, v in topics.items() if not k.endswith("_type")}
+        summary.mode, summary.topics = mode, {k: v for k, v in topics.items() if not k.endswith("_type") and v}
         out_path = Path(output_bag)
         if out_path.exists():
             raise ParameterError(f"output {out_path} exists: choose a new path")
@@ -309,6 +311,14 @@ class OfflineProcessor:
         wanted = [topics["camera_info"], topics.get("keypoints") or topics.get("image")]
         reader = BagReader(input_bag, [t for t in wanted if t])
         fixed_info = cfg.camera_info
+        if fixed_info is not None and topics.get("bag_camera_info"):
+            # the calibration must be of the camera the bag's pixels come from
+            first = next(iter(BagReader(input_bag, [topics["bag_camera_info"]])), None)
+            if first is not None and (int(first.msg.width), int(first.msg.height)) != (
+                    int(fixed_info.width), int(fixed_info.height)):
+                raise ParameterError(f"--camera-info is {fixed_info.width}x{fixed_info.height}, the bag's "
+                                     f"{topics['bag_camera_info']} {first.msg.width}x{first.msg.height}: another "
+                                     "resolution (the keypoints' pixels would be misread)")
         total = None
         try:
             import yaml

@@ -55,16 +55,24 @@ def camera_info_from_yaml(path) -> CameraInfo:
         raise ParameterError(f"camera calibration {path}: cannot read it: {exc}") from exc
 
     def matrix(name: str, n: int, required: bool = True):
+        """``name``'s numbers: ``{rows, cols, data}`` (rows x cols must match) or a plain list;
+        ``n`` of them (0: any number); None when absent and not ``required``."""
         m = doc.get(name) if isinstance(doc, dict) else None
         if m is None and not required:
             return None
-        data = m.get("data") if isinstance(m, dict) else None
+        data = m.get("data") if isinstance(m, dict) else m
+        bad = ParameterError(f"camera calibration {path}: {name}: expected {{rows, cols, data: [{n or 'k'} numbers]}} "
+                             f"or a list of {n or 'k'} numbers, got {m!r}")
+        if not isinstance(data, (list, tuple)):
+            raise bad
         try:
             v = [float(x) for x in data]
-        except (TypeError, ValueError):
-            v = []
-        if (n and len(v) != n) or not v and required:
-            raise ParameterError(f"camera calibration {path}: {name}: expected {{data: [{n or 'k'} numbers]}}, got {m!r}")
+        except (TypeError, ValueError) as exc:
+            raise bad from exc
+        shape = (m.get("rows"), m.get("cols")) if isinstance(m, dict) else (None, None)
+        if (n and len(v) != n) or (not v and required) or (
+                None not in shape and int(shape[0]) * int(shape[1]) != len(v)):
+            raise bad
         return v
 
     if not isinstance(doc, dict):
@@ -74,6 +82,9 @@ def camera_info_from_yaml(path) -> CameraInfo:
     except (KeyError, TypeError, ValueError) as exc:
         raise ParameterError(f"camera calibration {path}: image_width / image_height: expected integers") from exc
     K = matrix("camera_matrix", 9)
+    if K[1] != 0.0 or K[3] != 0.0 or K[6] != 0.0 or K[7] != 0.0 or K[8] != 1.0:
+        raise ParameterError(f"camera calibration {path}: camera_matrix: expected a pinhole K "
+                             f"[fx, 0, cx, 0, fy, cy, 0, 0, 1] (row-major), got {K}")
     D = matrix("distortion_coefficients", 0, required=False) or []
     R = matrix("rectification_matrix", 9, required=False) or np.eye(3).ravel().tolist()
     P = matrix("projection_matrix", 12, required=False) or np.c_[np.reshape(K, (3, 3)), np.zeros(3)].ravel().tolist()

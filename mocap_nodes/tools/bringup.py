@@ -47,11 +47,34 @@ def cli_launch_args(items: list[str], replaying: bool):
     return parse_launch_args(values)
 
 
+def warn_lost_frames(stats: dict, published: dict | None = None) -> None:
+    """Warn when a person's physics outputs are fewer than the keypoint frames seen (a replay
+    faster than the graph processes, or frames sent before the nodes had discovered the
+    player): nothing else would say that frames were lost."""
+    kp = stats.get("/mocap/keypoints")
+    frames = max(kp.count if kp is not None else 0, (published or {}).get("/mocap/keypoints", 0))
+    for topic, st in sorted(stats.items()):
+        if frames and topic.startswith("/humans/bodies/") and topic.endswith("/joint_states") \
+                and st.count < 0.95 * frames:
+            print(f"warning: {topic}: {st.count} messages for {frames} keypoint frames: if that "
+                  "person is in every frame, frames were lost (the graph could not keep up with the replay, e.g. "
+                  "--rate above 1, or it started late); see the node counters, replay slower", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C while the graph was starting (or stopping): no traceback
+        print("mocap-bringup: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mocap-bringup", description=__doc__.splitlines()[0])
     ap.add_argument("args", nargs="*", help="launch arguments name:=value")
     ap.add_argument("--bag", help="replay this rosbag2 folder / .mcap / .db3 onto the graph")
-    ap.add_argument("--rate", type=float, default=1.0, help="bag replay speed (<= 0: as fast as possible)")
+    ap.add_argument("--rate", type=float, default=1.0, help="bag replay speed (default 1 = real time; <= 0: as fast as possible, which the nodes' "
+                         "queues cannot take: frames are lost, and warned)")
     ap.add_argument("--remap", action="append", default=[], help="bag topic remap /from:=/to")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)")
     ap.add_argument("--processes", action="store_true",
@@ -102,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             if a.bag:
                 pnode = graph.add(rclpy.create_node("mocap_bag_player", context=graph.context))
                 player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps,
-                                   start_delay_s=1.0)
+                                   start_delay_s=3.0 if a.processes else 1.0)  # DDS discovery across processes
                 player.start()
             died: dict = {}
             try:
@@ -116,9 +139,9 @@ def main(argv: list[str] | None = None) -> int:
                     if player is not None and player.join(0):
                         # the nodes may still work through queued frames (replay queues):
                         # wait until the outputs stop, then say what each node did
-                        if not mon.wait_quiet(QUIET_S, DRAIN_TIMEOUT_S):
-                            print(f"mocap-bringup: outputs still arriving {DRAIN_TIMEOUT_S:g} s after the bag "
-                                  "ended; stopping", file=sys.stderr, flush=True)
+                        if not mon.wait_quiet(QUIET_S, DRAIN_TIMEOUT_S, publishers=[s.name for s in specs]):
+                            print(f"mocap-bringup: the nodes' outputs still arriving {DRAIN_TIMEOUT_S:g} s after "
+                                  "the bag ended; stopping", file=sys.stderr, flush=True)
                         break
                     if a.duration > 0 and time.monotonic() - t0 > a.duration:
                         break
@@ -131,7 +154,9 @@ def main(argv: list[str] | None = None) -> int:
                 if player.error is None:
                     print(f"mocap-bringup: replayed {st.bag_span_s:.2f} s of {a.bag} in {st.wall_s:.2f} s")
             print("mocap-bringup: topics seen")
-            print_rates(mon.stats())
+            stats = mon.stats()
+            print_rates(stats)
+            warn_lost_frames(stats, player.stats.published if player is not None else None)
             for name, node in graph.nodes.items():  # in-process nodes: their counters
                 counters = {k: v for k, v in dict(getattr(node, "counters", {})).items() if v}
                 if counters:

@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
                             camera_tf_world_frame=a.camera_tf, camera_pose_text=_camera_pose_text(a),
                             camera_info=camera_info_from_yaml(a.camera_info) if a.camera_info else None)
-        if Path(a.output).suffix in (".mcap", ".db3"):
+        if Path(a.output).suffix.lower() in (".mcap", ".db3"):
             raise ParameterError(f"-o {a.output}: names the output bag *folder* (rosbag2), e.g. "
                                  f"{Path(a.output).with_suffix('')}; the .mcap file is made inside it")
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
