@@ -52,6 +52,15 @@ def check_finite_positive(name: str, value: float) -> float:
     return v
 
 
+def check_int_range(name: str, value, low: int, high: int) -> int:
+    """Return ``value`` or raise :class:`ParameterError` ("{name}: expected an integer in
+    low..high") unless it is an integer (not a bool) with ``low <= value <= high``."""
+    import numbers
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
+        raise ParameterError(f"{name}: expected an integer in {low}..{high}, got {value!r}")
+    return int(value)
+
+
 def check_shape(name: str, array, expected: tuple) -> None:
     """Raise :class:`InputShapeError` unless ``array.shape`` matches ``expected``.
 

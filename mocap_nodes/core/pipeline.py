@@ -32,7 +32,7 @@ import numpy as np
 from .body_model import PROPORTION_BOUNDS, BodyModel, BodyParams, build_body
 from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
-from .errors import InputShapeError, InputValueError, ParameterError
+from .errors import InputShapeError, InputValueError, ParameterError, check_int_range
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .ids import MAX_TRACKED_PERSONS, person_to_evict
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
@@ -127,9 +127,7 @@ class PipelineConfig:
             v = _number(name, getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name}: expected > 0, got {v}")
-        n = self.max_persons
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_TRACKED_PERSONS:
-            raise ParameterError(f"max_persons: expected an integer in 1..{MAX_TRACKED_PERSONS}, got {n!r}")
+        check_int_range("max_persons", self.max_persons, 1, MAX_TRACKED_PERSONS)
         w = _number("contact_warmup_s", self.contact_warmup_s)
         if not (math.isfinite(w) and w >= 0):
             raise ParameterError(f"contact_warmup_s: expected >= 0, got {self.contact_warmup_s}")

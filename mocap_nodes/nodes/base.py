@@ -28,7 +28,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from ..core.errors import InputShapeError, InputValueError, MocapError, ParameterError, TransformUnavailable  # noqa: F401 (re-exported)
+from ..core.errors import (InputShapeError, InputValueError, MocapError, ParameterError,  # noqa: F401 (re-exported)
+                           TransformUnavailable, check_int_range)
 from ..core.ids import MAX_TRACKED_PERSONS, person_to_evict
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
@@ -266,15 +267,9 @@ class MocapNode(Node):
             v = self.p("diagnostics_period")
             if not (isinstance(v, (int, float)) and MIN_DIAGNOSTICS_PERIOD_S <= v < math.inf):
                 raise ParameterError(f"parameter diagnostics_period: expected >= {MIN_DIAGNOSTICS_PERIOD_S} s, got {v!r}")
-        if "max_persons" in parameters:
-            n = self.p("max_persons")
-            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_TRACKED_PERSONS:
-                raise ParameterError(f"parameter max_persons: expected an integer in 1..{MAX_TRACKED_PERSONS}, "
-                                     f"got {n!r}")
-        if "num_threads" in parameters:
-            n = self.p("num_threads")
-            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_NUM_THREADS:
-                raise ParameterError(f"parameter num_threads: expected an integer in 1..{MAX_NUM_THREADS}, got {n!r}")
+        for name, high in (("max_persons", MAX_TRACKED_PERSONS), ("num_threads", MAX_NUM_THREADS)):
+            if name in parameters:
+                check_int_range(f"parameter {name}", self.p(name), 1, high)
 
     #: parameters rclpy itself declares or reads, never unknown
     _RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")

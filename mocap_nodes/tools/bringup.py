@@ -73,7 +73,8 @@ def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mocap-bringup", description=__doc__.splitlines()[0])
     ap.add_argument("args", nargs="*", help="launch arguments name:=value")
     ap.add_argument("--bag", help="replay this rosbag2 folder / .mcap / .db3 onto the graph")
-    ap.add_argument("--rate", type=float, default=1.0, help="bag replay speed (default 1 = real time; <= 0: as fast as possible, which the nodes' "
+    ap.add_argument("--rate", type=float, default=1.0,
+                    help="bag replay speed (default 1 = real time; <= 0: as fast as possible, which the nodes' "
                          "queues cannot take: frames are lost, and warned)")
     ap.add_argument("--remap", action="append", default=[], help="bag topic remap /from:=/to")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)")
