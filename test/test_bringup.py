@@ -457,6 +457,10 @@ def test_lost_frames_are_warned(capsys):
     warn_lost_frames(stats, {"/mocap/keypoints": 151})
     err = capsys.readouterr().err
     assert "14 messages for 151 keypoint frames" in err and "frames were lost" in err
-    stats["/humans/bodies/abcde/joint_states"].count = 150
+    stats["/humans/bodies/abcde/joint_states"].count = 140     # the monitor's discovery lag: no warning
     warn_lost_frames(stats, {"/mocap/keypoints": 151})
+    assert capsys.readouterr().err == ""
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, processed=38)   # the node's own count decides
+    assert "processed 38 of 151" in capsys.readouterr().err
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, processed=151)
     assert capsys.readouterr().err == ""

@@ -143,9 +143,14 @@ def test_node_bad_input_is_counted_not_fatal(ros_context, tmp_path):
     try:
         rng = np.random.default_rng(2)
         assert h.spin_until(lambda: h.pub_kp.get_subscription_count() > 0)
-        h.send(T0, [_person(rng, 0)])                               # before camera_info: skipped
+        h.send(T0, [_person(rng, 0)])                               # before the first camera_info: kept
+        h.send(T0 + DT // 2, [_person(rng, 0)])                     # a second one: skipped, counted
         assert h.spin_until(lambda: h.node.counters["no_camera_info"] == 1)
+        assert h.node._early_frame is not None and not h.out
         h.camera_info()
+        assert h.spin_until(lambda: len(h.out) == 1)                # ... and processed with it
+        assert stamp_to_ns(h.out[0].header.stamp) == T0 and h.node._early_frame is None
+        h.out.clear()
         bad = PointCloud2(header=Header(stamp=ns_to_stamp(T0 + DT), frame_id="cam_optical"), height=1, width=2,
                           fields=[PointField(name="u", offset=0, datatype=PointField.FLOAT32, count=1)],
                           point_step=4, row_step=8, data=bytes(8))
@@ -157,7 +162,7 @@ def test_node_bad_input_is_counted_not_fatal(ros_context, tmp_path):
         h.send(T0 + 2 * DT, [_person(rng, 2), _person(rng, 2, "fghij")])   # still alive, two persons
         assert h.spin_until(lambda: len(h.out) == 1)
         assert stamp_to_ns(h.out[0].header.stamp) == T0 + 2 * DT
-        assert h.spin_until(lambda: h.node.counters["persons_out"] == 2)
+        assert h.spin_until(lambda: h.node.counters["persons_out"] == 1 + 2)
         assert set(h.node._pubs) == {PID, "fghij"}
     finally:
         h.close()

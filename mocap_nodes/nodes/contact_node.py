@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -85,6 +86,8 @@ class ContactNode(MocapNode):
                                                  "bad_person", "camera_tf_unavailable", "evicted",
                                                  "too_many_persons"), **kwargs)
         self.estimator = None
+        self._camera_info_seen = False
+        self._early_frame: Optional[PointCloud2] = None  # one keypoint frame before the first camera_info
         self._camera_tf = None  # geometric with camera_pose_source tf: the tf2 buffer of the camera pose
         self.mode = ""
         self.active = False
@@ -157,10 +160,22 @@ class ContactNode(MocapNode):
         self.count("received")
         self.guarded("a keypoint frame", self._process, msg)
 
+    def on_camera_info(self, msg: CameraInfo) -> None:
+        super().on_camera_info(msg)
+        self._camera_info_seen = True
+        early, self._early_frame = self._early_frame, None
+        if early is not None and self.intrinsics is not None:
+            # the first keypoint frame arrived just before the first camera_info (two topics,
+            # no order between them): processed now, not lost
+            self.guarded("a keypoint frame", self._process, early)
+
     def _process(self, msg: PointCloud2) -> None:
         frame = self.decode_keypoints(msg)
         intr = self.intrinsics
         if intr is None:
+            if not self._camera_info_seen and self._early_frame is None:
+                self._early_frame = msg  # kept for the first camera_info (on_camera_info)
+                return
             self.count("no_camera_info")
             self.warn("no camera_info received yet: contacts need the intrinsics; frame skipped")
             return

@@ -21,6 +21,8 @@ import time
 #: after a replay: the outputs have stopped once none arrived for QUIET_S [s]; wait at most DRAIN_TIMEOUT_S
 QUIET_S = 1.5
 DRAIN_TIMEOUT_S = 60.0
+#: joint_states a topic monitor misses at a person's start (its topics are new, discovered every 0.25 s)
+DISCOVERY_LAG_FRAMES = 15
 
 
 def print_rates(stats: dict, out=None) -> None:
@@ -47,18 +49,27 @@ def cli_launch_args(items: list[str], replaying: bool):
     return parse_launch_args(values)
 
 
-def warn_lost_frames(stats: dict, published: dict | None = None) -> None:
-    """Warn when a person's physics outputs are fewer than the keypoint frames seen (a replay
-    faster than the graph processes, or frames sent before the nodes had discovered the
-    player): nothing else would say that frames were lost."""
+def warn_lost_frames(stats: dict, published: dict | None = None, processed: int | None = None) -> None:
+    """Warn when the physics stage handled fewer frames than the keypoint frames seen (a replay
+    faster than the graph, frames sent before the nodes had discovered the player): nothing
+    else would say that frames were lost. ``processed``: the physics node's own count (in
+    one process); else each person's joint_states seen, less the first ones a monitor misses
+    while it discovers the person's new topics (``DISCOVERY_LAG_FRAMES``)."""
     kp = stats.get("/mocap/keypoints")
     frames = max(kp.count if kp is not None else 0, (published or {}).get("/mocap/keypoints", 0))
+    if not frames:
+        return
+    why = ("frames were lost (the graph could not keep up with the replay, e.g. --rate above 1, or it started "
+           "late); replay slower")
+    if processed is not None:
+        if processed < 0.95 * frames:
+            print(f"warning: physics_node processed {processed} of {frames} keypoint frames: {why}", file=sys.stderr)
+        return
     for topic, st in sorted(stats.items()):
-        if frames and topic.startswith("/humans/bodies/") and topic.endswith("/joint_states") \
-                and st.count < 0.95 * frames:
-            print(f"warning: {topic}: {st.count} messages for {frames} keypoint frames: if that "
-                  "person is in every frame, frames were lost (the graph could not keep up with the replay, e.g. "
-                  "--rate above 1, or it started late); see the node counters, replay slower", file=sys.stderr)
+        if topic.startswith("/humans/bodies/") and topic.endswith("/joint_states") \
+                and st.count < 0.95 * frames - DISCOVERY_LAG_FRAMES:
+            print(f"warning: {topic}: {st.count} messages for {frames} keypoint frames: if that person is in every "
+                  f"frame, {why}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -157,7 +168,9 @@ def _main(argv: list[str] | None = None) -> int:
             print("mocap-bringup: topics seen")
             stats = mon.stats()
             print_rates(stats)
-            warn_lost_frames(stats, player.stats.published if player is not None else None)
+            physics = graph.nodes.get("physics_node")  # in this process: its own count
+            warn_lost_frames(stats, player.stats.published if player is not None else None,
+                             getattr(physics, "counters", {}).get("processed"))
             for name, node in graph.nodes.items():  # in-process nodes: their counters
                 counters = {k: v for k, v in dict(getattr(node, "counters", {})).items() if v}
                 if counters:

@@ -170,7 +170,8 @@ def _run(args) -> int:
     for name, c in res["node_counters"].items():
         print(f"  {name} counters: " + ", ".join(f"{k} {v}" for k, v in c.items() if v))
     from .bringup import warn_lost_frames
-    warn_lost_frames(res["topics"], res["played"])  # e.g. a --rate faster than the graph
+    warn_lost_frames(res["topics"], res["played"],  # e.g. a --rate faster than the graph
+                     res["node_counters"].get("physics_node", {}).get("processed"))
 
     from ..offline.readback import accuracy_against_ground_truth, load_person_outputs, persons_in_bag, report_series
     from ..offline.report import write_html_report
