@@ -464,3 +464,14 @@ def test_lost_frames_are_warned(capsys):
     assert "processed 38 of 151" in capsys.readouterr().err
     warn_lost_frames(stats, {"/mocap/keypoints": 151}, processed=151)
     assert capsys.readouterr().err == ""
+
+
+def test_bringup_cli_replay_in_processes_reports_the_node_counters(short_bag, capsys):
+    # node processes: their counters come over /diagnostics; every frame of the bag is
+    # processed (the replay starts once they are discovered, the tool waits for the outputs)
+    from mocap_nodes.tools.bringup import main
+    bag, _ = short_bag
+    assert main(["--bag", str(bag), "nodes:=contact_node", "--processes"]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if "contact_node counters (last /diagnostics)" in ln)
+    assert "received 45" in line and "processed 45" in line, line

@@ -49,6 +49,32 @@ def cli_launch_args(items: list[str], replaying: bool):
     return parse_launch_args(values)
 
 
+class _DiagnosticsCounters:
+    """The integer values (the counters) of the latest /diagnostics status of each node in
+    ``names``, received by ``node``: what the node processes report of themselves."""
+
+    def __init__(self, node, names: set) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._names, self._latest = set(names), {}
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_array, 50)
+
+    def _on_array(self, msg) -> None:
+        for st in msg.status:
+            if st.name in self._names:
+                vals = {}
+                for kv in st.values:
+                    try:
+                        v = int(kv.value)
+                    except ValueError:
+                        continue
+                    if v:
+                        vals[kv.key] = v
+                self._latest[st.name] = vals
+
+    def latest(self) -> dict:
+        return dict(self._latest)
+
+
 def warn_lost_frames(stats: dict, published: dict | None = None, processed: int | None = None) -> None:
     """Warn when the physics stage handled fewer frames than the keypoint frames seen (a replay
     faster than the graph, frames sent before the nodes had discovered the player): nothing
@@ -133,6 +159,8 @@ def _main(argv: list[str] | None = None) -> int:
     try:
         with Bringup(specs, processes=a.processes) as graph:
             mon = graph.add(TopicMonitor(context=graph.context, prefixes=("/humans/", "/mocap/")))
+            # node processes: their counters come over /diagnostics (the latest status of each)
+            diag = _DiagnosticsCounters(mon, {s.name for s in specs}) if a.processes else None
             player = None
             if a.bag:
                 pnode = graph.add(rclpy.create_node("mocap_bag_player", context=graph.context))
@@ -168,13 +196,15 @@ def _main(argv: list[str] | None = None) -> int:
             print("mocap-bringup: topics seen")
             stats = mon.stats()
             print_rates(stats)
-            physics = graph.nodes.get("physics_node")  # in this process: its own count
+            counters = diag.latest() if diag is not None else {  # in this process: the nodes' own
+                name: {k: v for k, v in dict(getattr(node, "counters", {})).items() if v}
+                for name, node in graph.nodes.items()}
             warn_lost_frames(stats, player.stats.published if player is not None else None,
-                             getattr(physics, "counters", {}).get("processed"))
-            for name, node in graph.nodes.items():  # in-process nodes: their counters
-                counters = {k: v for k, v in dict(getattr(node, "counters", {})).items() if v}
-                if counters:
-                    print(f"  {name} counters: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
+                             counters.get("physics_node", {}).get("processed"))
+            for name, c in counters.items():
+                if c:
+                    print(f"  {name} counters{' (last /diagnostics)' if diag is not None else ''}: "
+                          + ", ".join(f"{k} {v}" for k, v in c.items()))
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2
