@@ -26,6 +26,7 @@ and counted; a storage error ends the loop early. Everything lands in
 """
 from __future__ import annotations
 
+import copy
 import math
 import operator
 import time
@@ -310,7 +311,8 @@ class OfflineProcessor:
         builders: dict[str, _SeriesBuilder] = {}
         wanted = [topics["camera_info"], topics.get("keypoints") or topics.get("image")]
         reader = BagReader(input_bag, [t for t in wanted if t])
-        fixed_info = cfg.camera_info
+        # a copy: each frame's header goes on it, the caller's message stays as given
+        fixed_info = None if cfg.camera_info is None else copy.deepcopy(cfg.camera_info)
         if fixed_info is not None and topics.get("bag_camera_info"):
             # the calibration must be of the camera the bag's pixels come from
             first = next(iter(BagReader(input_bag, [topics["bag_camera_info"]])), None)

@@ -75,6 +75,14 @@ class _DiagnosticsCounters:
         return dict(self._latest)
 
 
+def print_counters(counters: dict, source: str = "") -> None:
+    """One line per node: its non-zero counters (``counters``: node -> {name: value})."""
+    for name, c in counters.items():
+        nonzero = {k: v for k, v in c.items() if v}
+        if nonzero:
+            print(f"  {name} counters{source}: " + ", ".join(f"{k} {v}" for k, v in nonzero.items()))
+
+
 def warn_lost_frames(stats: dict, published: dict | None = None, processed: int | None = None) -> None:
     """Warn when the physics stage handled fewer frames than the keypoint frames seen (a replay
     faster than the graph, frames sent before the nodes had discovered the player): nothing
@@ -197,14 +205,10 @@ def _main(argv: list[str] | None = None) -> int:
             stats = mon.stats()
             print_rates(stats)
             counters = diag.latest() if diag is not None else {  # in this process: the nodes' own
-                name: {k: v for k, v in dict(getattr(node, "counters", {})).items() if v}
-                for name, node in graph.nodes.items()}
+                name: dict(getattr(node, "counters", {})) for name, node in graph.nodes.items()}
             warn_lost_frames(stats, player.stats.published if player is not None else None,
                              counters.get("physics_node", {}).get("processed"))
-            for name, c in counters.items():
-                if c:
-                    print(f"  {name} counters{' (last /diagnostics)' if diag is not None else ''}: "
-                          + ", ".join(f"{k} {v}" for k, v in c.items()))
+            print_counters(counters, " (last /diagnostics)" if diag is not None else "")
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2

@@ -167,9 +167,8 @@ def _run(args) -> int:
     for topic, s in sorted(res["topics"].items()):
         print(f"  {topic:<52s} {s.count:5d} msgs  {s.count / span if span == span else float('nan'):5.1f} /s of bag time"
               f"  ({s.msgtype.split('/')[-1]})")
-    for name, c in res["node_counters"].items():
-        print(f"  {name} counters: " + ", ".join(f"{k} {v}" for k, v in c.items() if v))
-    from .bringup import warn_lost_frames
+    from .bringup import print_counters, warn_lost_frames
+    print_counters(res["node_counters"])
     warn_lost_frames(res["topics"], res["played"],  # e.g. a --rate faster than the graph
                      res["node_counters"].get("physics_node", {}).get("processed"))
 
