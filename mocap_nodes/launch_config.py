@@ -22,11 +22,11 @@ height_m         ``1.70``                 subject height [m]
 mass_kg          ``70.0``                 subject mass [kg]
 max_people       ``1``                    persons tracked at once (1..16)
 use_sim_time     ``false``                follow ``/clock`` (bag replay)
-replay           ``false``                replaying a recording: the physics node queues up
-                                          to :data:`REPLAY_QUEUE_SIZE` keypoint frames
-                                          instead of the newest 3 (a live camera's default),
-                                          so a busy moment delays frames instead of dropping
-                                          them
+replay           ``false``                replaying a recording: the physics and scene-contact
+                                          nodes queue up to :data:`REPLAY_QUEUE_SIZE` keypoint
+                                          frames instead of the newest 3 / 1 (a live camera's
+                                          defaults), so a busy moment delays frames instead of
+                                          dropping them
 nodes            ``""``                   comma-separated subset of nodes; "" = all
                                           available
 rsp_person_id    ``""``                   start robot_state_publisher with this person's
@@ -64,9 +64,11 @@ from .core.ids import is_valid_id
 PACKAGE = "mocap_nodes"
 REPO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
-#: physics_node ``queue_size`` with ``replay:=true``: ~4 s of keypoint frames at 30 fps. The
-#: default (3, config/physics.yaml) keeps a live camera's latency bounded; a replayed bag
-#: should lose no frame while the machine is briefly busier than real time.
+#: physics_node and scene_contact_node ``queue_size`` with ``replay:=true``: ~4 s of keypoint
+#: frames at 30 fps. The defaults (3 and 1, config/physics.yaml, config/scene_contact.yaml) keep
+#: a live camera's latency bounded; a replayed bag should lose no frame while the machine is
+#: busier than real time (the scene-contact node's localisation runs below 30 fps: it falls
+#: behind and catches up after the bag).
 REPLAY_QUEUE_SIZE = 128
 
 #: The package's Fast DDS profile for images between processes (shared-memory segment of
@@ -86,8 +88,8 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "mass_kg": ("70.0", "subject mass [kg]"),
     "max_people": ("1", "number of persons tracked at once (1..16)"),
     "use_sim_time": ("false", "use /clock (bag replay)"),
-    "replay": ("false", "replaying a recording: the physics node queues frames instead of dropping them "
-                        f"(queue_size {REPLAY_QUEUE_SIZE} instead of 3)"),
+    "replay": ("false", "replaying a recording: the physics and scene-contact nodes queue frames instead of "
+                        f"dropping them (queue_size {REPLAY_QUEUE_SIZE} instead of 3 / 1)"),
     "nodes": ("", "comma-separated subset of nodes to start; empty = every available node"),
     "rsp_person_id": ("", "start robot_state_publisher with this person's URDF (5-letter id; empty = none)"),
     "fastdds_profile": ("auto", "Fast DDS XML profile of the node processes: auto = the package's "
@@ -286,8 +288,8 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
     """Per-node parameter overrides implied by the launch arguments."""
     physics = {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
                "camera_info_topic": args.camera_info}
-    if args.replay:
-        physics["queue_size"] = REPLAY_QUEUE_SIZE
+    queue = {"queue_size": REPLAY_QUEUE_SIZE} if args.replay else {}
+    physics.update(queue)
     if args.ground_mode:
         physics["ground_mode"] = args.ground_mode
     if args.rsp_person_id:
@@ -303,7 +305,7 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
         "contact_node": {"camera_info_topic": args.camera_info, **world, **camera},
         "physics_node": {**physics, **world},
         "scene_contact_node": {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,
-                               "camera_info_topic": args.camera_info, **world, **camera},
+                               "camera_info_topic": args.camera_info, **queue, **world, **camera},
         # the image / camera_info feed its ArUco object tracker (object_source aruco)
         "mass_cue_node": {"body_mass_kg": args.mass_kg, "image_topic": args.image,
                           "camera_info_topic": args.camera_info, **world, **camera},

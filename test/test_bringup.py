@@ -460,9 +460,19 @@ def test_lost_frames_are_warned(capsys):
     stats["/humans/bodies/abcde/joint_states"].count = 140     # the monitor's discovery lag: no warning
     warn_lost_frames(stats, {"/mocap/keypoints": 151})
     assert capsys.readouterr().err == ""
-    warn_lost_frames(stats, {"/mocap/keypoints": 151}, processed=38)   # the node's own count decides
-    assert "processed 38 of 151" in capsys.readouterr().err
-    warn_lost_frames(stats, {"/mocap/keypoints": 151}, processed=151)
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 38}})  # its own count decides
+    assert "physics_node processed 38 of 151" in capsys.readouterr().err
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 151}})
+    assert capsys.readouterr().err == ""
+    # the scene-contact node's own count, and its feedback going stale while it runs behind
+    warn_lost_frames(stats, {"/mocap/keypoints": 151},
+                     {"physics_node": {"processed": 151, "scene_used": 16, "scene_stale": 228},
+                      "scene_contact_node": {"processed": 38, "dropped": 113}})
+    err = capsys.readouterr().err
+    assert "scene_contact_node processed 38 of 151" in err and "feedback on 16 of 151 frames" in err, err
+    warn_lost_frames(stats, {"/mocap/keypoints": 151},
+                     {"physics_node": {"processed": 151, "scene_used": 149, "scene_stale": 2},
+                      "scene_contact_node": {"processed": 151}})
     assert capsys.readouterr().err == ""
 
 

@@ -22,7 +22,7 @@ from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.scene import BodySurface, DenseContactEstimator, SceneGeometry, ScenePrimitive
 from mocap_nodes.core.types import KeypointFrame
-from mocap_nodes.nodes.scene_contact_node import NODE_NAME, PARAMETERS, SceneContactNode
+from mocap_nodes.nodes.scene_contact_node import FLOOR_JSON, NODE_NAME, PARAMETERS, SceneContactNode
 from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
 from mocap_nodes.ros_io.joint_state import stamp_to_ns
 from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg, ns_to_stamp
@@ -166,6 +166,33 @@ def test_node_outputs_with_cloud_scene(ros_context, sequence):
         assert h.spin_until(lambda: h.node.counters["bad_input"] >= 1 and h.node.counters["scene_bad"] >= 1, 5)
     finally:
         h.close()
+
+
+def test_node_queue_size_keeps_a_burst_or_only_the_newest_frame(ros_context, sequence):
+    # a burst faster than the worker (a replay): queue_size 1 (live default) keeps the newest
+    # frame and counts the rest dropped; a deep queue (replay:=true) processes every frame in order
+    rec, cam, frames, stamps = sequence
+    for depth in (1, 64):
+        h = Harness(ros_context, cam, queue_size=depth, scene_cloud_topic="", scene_primitives_json=FLOOR_JSON)
+        try:
+            assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
+            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
+            assert h.spin_until(lambda: h.node.intrinsics is not None, 5)
+            with h.node._cv:                     # the worker is held: every frame arrives before it runs
+                for fr in frames[:12]:
+                    h.node._on_keypoints(keypoint_frame_to_msg(fr))
+            c = h.node.counters
+            assert h.spin_until(lambda: c["processed"] + c["fit_invalid"] + c["dropped"] >= 12
+                                and c["processed"] >= 1, 30)
+            if depth == 1:
+                assert c["dropped"] == 11 and c["processed"] == 1
+            else:
+                assert c["dropped"] == 0 and c["processed"] == 12
+                assert h.spin_until(lambda: len(h.got["js"]) == 12, 10)
+                got = [stamp_to_ns(m.header.stamp) for m in h.got["js"]]
+                assert got == [int(s) for s in stamps[:12]]
+        finally:
+            h.close()
 
 
 def test_node_rejects_bad_parameters(ros_context, sequence):

@@ -42,8 +42,10 @@ and body scale, the documented feedback for the physics stage), ``/mocap/scene_m
 (MarkerArray, only while subscribed), ``/diagnostics`` (penetration ratio / depth, scale,
 counters, timings).
 
-Worker thread with a latest-frame slot (older frames are dropped and counted); callbacks only
-decode. Bad input is counted and never fatal; a person with bad keypoints (confidence outside
+Worker thread with a frame queue of ``queue_size`` frames (default 1: only the newest frame, a
+live camera's latency stays bounded; older frames are dropped and counted ``dropped``;
+``replay:=true`` in the launch sets it deeper so that a replayed recording loses no frame while
+the node runs behind); callbacks only decode. Bad input is counted and never fatal; a person with bad keypoints (confidence outside
 [0, 1] or non-finite, wrong sizes) is skipped and counted (``bad_person``) while the other
 persons of the frame are processed.
 """
@@ -121,6 +123,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "person_timeout_s": (5.0, "drop a person's state after this long unseen [s]"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
                         "ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)"),
+    "queue_size": (1, "keypoint frames waiting for processing (1 = only the newest); older ones are dropped "
+                      "(counted dropped); the launch's replay:=true sets it deeper so that a replay loses no frame"),
     "publish_markers": (True, "publish /mocap/scene_markers (only while somebody subscribes)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
@@ -189,7 +193,7 @@ class SceneContactNode(MocapNode):
         self.scene: Optional[SceneGeometry] = None
         self._camera_tf = None  # camera_pose_source tf: the tf2 buffer of the camera pose
         self._persons: dict[str, _Person] = {}
-        self._slot = None
+        self._frames: deque = deque()  # decoded keypoint frames waiting for the worker, oldest first
         self._cloud_slot = None  # (points (N, 3) in the cloud frame, header.frame_id, header.stamp)
         self._tf_buffer = None
         self._proc_ms: deque = deque(maxlen=200)
@@ -203,7 +207,7 @@ class SceneContactNode(MocapNode):
         """Validate the parameters, build the static scene; raises ParameterError."""
         self.positive("subject_height_m", "subject_mass_kg", "voxel_size_m", "primitive_spacing_m",
                       "plane_half_extent_m", "scene_update_period_s", "tf_timeout_s", "window", "person_timeout_s",
-                      "diagnostics_period", "log_throttle_sec")
+                      "queue_size", "diagnostics_period", "log_throttle_sec")
         # the body model's accepted subject (else every person would fail, frame after frame)
         BodyParams(float(self.p("subject_height_m")), float(self.p("subject_mass_kg")), "subject").validated()
         T = _transform_param("T_world_cam", self.p("T_world_cam"))
@@ -314,9 +318,10 @@ class SceneContactNode(MocapNode):
         if frame is None:
             return
         with self._cv:
-            if self._slot is not None:
+            self._frames.append(frame)
+            while len(self._frames) > int(self.p("queue_size")):
+                self._frames.popleft()
                 self.count("dropped")
-            self._slot = frame
             self._cv.notify_all()
 
     def _on_cloud(self, msg: PointCloud2) -> None:
@@ -331,11 +336,11 @@ class SceneContactNode(MocapNode):
     def _run_worker(self) -> None:
         while True:
             with self._cv:
-                while self._slot is None and self._cloud_slot is None and not self._stop:
+                while not self._frames and self._cloud_slot is None and not self._stop:
                     self._cv.wait(timeout=0.5)
                 if self._stop:
                     return
-                frame, self._slot = self._slot, None
+                frame = self._frames.popleft() if self._frames else None
                 cloud = None
                 if (self._cloud_slot is not None
                         and time.monotonic() - self._last_scene_update >= float(self.p("scene_update_period_s"))):

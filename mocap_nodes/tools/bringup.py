@@ -9,7 +9,7 @@ mocap.launch.py`` gives them; all of them in this one process (they share its GI
 ``--processes`` each in its own, as ``ros2 launch`` starts them (a node that dies is
 reported, the others go on, exit code 1). ``--bag`` replays a rosbag2 recording onto the
 graph (with /clock) and stops once it is played (with ``--bag`` the default is
-``replay:=true``: the physics node queues frames instead of dropping all but the newest);
+``replay:=true``: the physics and scene-contact nodes queue frames instead of dropping all but the newest);
 otherwise runs until Ctrl-C or ``--duration``. Prints per-topic rates at the end.
 """
 from __future__ import annotations
@@ -83,21 +83,37 @@ def print_counters(counters: dict, source: str = "") -> None:
             print(f"  {name} counters{source}: " + ", ".join(f"{k} {v}" for k, v in nonzero.items()))
 
 
-def warn_lost_frames(stats: dict, published: dict | None = None, processed: int | None = None) -> None:
-    """Warn when the physics stage handled fewer frames than the keypoint frames seen (a replay
-    faster than the graph, frames sent before the nodes had discovered the player): nothing
-    else would say that frames were lost. ``processed``: the physics node's own count (in
-    one process); else each person's joint_states seen, less the first ones a monitor misses
-    while it discovers the person's new topics (``DISCOVERY_LAG_FRAMES``)."""
+#: nodes whose own ``processed`` counter says how many keypoint frames they handled
+FRAME_NODES = ("physics_node", "scene_contact_node")
+
+
+def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict | None = None) -> None:
+    """Warn when a node handled fewer frames than the keypoint frames seen (a replay faster
+    than the graph, frames sent before the nodes had discovered the player), and when the
+    physics node found the scene-contact node's feedback stale on most frames (that node
+    running behind the replay): nothing else would say so. ``counters``: node -> counters
+    (the nodes' own in one process, else their last /diagnostics); the ``processed`` count
+    of the nodes in :data:`FRAME_NODES` decides; without the physics node's, each person's
+    joint_states seen, less the first ones a monitor misses while it discovers the person's
+    new topics (``DISCOVERY_LAG_FRAMES``)."""
+    counters = counters or {}
     kp = stats.get("/mocap/keypoints")
     frames = max(kp.count if kp is not None else 0, (published or {}).get("/mocap/keypoints", 0))
     if not frames:
         return
     why = ("frames were lost (the graph could not keep up with the replay, e.g. --rate above 1, or it started "
            "late); replay slower")
-    if processed is not None:
-        if processed < 0.95 * frames:
-            print(f"warning: physics_node processed {processed} of {frames} keypoint frames: {why}", file=sys.stderr)
+    for name in FRAME_NODES:
+        processed = counters.get(name, {}).get("processed")
+        if processed is not None and processed < 0.95 * frames:
+            print(f"warning: {name} processed {processed} of {frames} keypoint frames: {why}", file=sys.stderr)
+    phys = counters.get("physics_node", {})
+    used, stale = phys.get("scene_used", 0), phys.get("scene_stale", 0)
+    if "scene_contact_node" in counters and stale and used < 0.5 * phys.get("processed", frames):
+        print(f"note: physics_node used the scene-contact feedback on {used} of {phys.get('processed', frames)} "
+              f"frames ({stale} scene messages stale, older than its scene_max_age_s: scene_contact_node ran "
+              "behind the replay); replay slower (e.g. --rate 0.3) for the feedback", file=sys.stderr)
+    if "processed" in phys:
         return
     for topic, st in sorted(stats.items()):
         if topic.startswith("/humans/bodies/") and topic.endswith("/joint_states") \
@@ -206,8 +222,7 @@ def _main(argv: list[str] | None = None) -> int:
             print_rates(stats)
             counters = diag.latest() if diag is not None else {  # in this process: the nodes' own
                 name: dict(getattr(node, "counters", {})) for name, node in graph.nodes.items()}
-            warn_lost_frames(stats, player.stats.published if player is not None else None,
-                             counters.get("physics_node", {}).get("processed"))
+            warn_lost_frames(stats, player.stats.published if player is not None else None, counters)
             print_counters(counters, " (last /diagnostics)" if diag is not None else "")
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)

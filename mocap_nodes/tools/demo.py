@@ -169,8 +169,7 @@ def _run(args) -> int:
               f"  ({s.msgtype.split('/')[-1]})")
     from .bringup import print_counters, warn_lost_frames
     print_counters(res["node_counters"])
-    warn_lost_frames(res["topics"], res["played"],  # e.g. a --rate faster than the graph
-                     res["node_counters"].get("physics_node", {}).get("processed"))
+    warn_lost_frames(res["topics"], res["played"], res["node_counters"])  # e.g. a --rate faster than the graph
 
     from ..offline.readback import accuracy_against_ground_truth, load_person_outputs, persons_in_bag, report_series
     from ..offline.report import write_html_report
