@@ -386,10 +386,21 @@ def node_specs(args: LaunchArgs, share_dir: Optional[str] = None,
     return specs
 
 
+def _same_value(a, b) -> bool:
+    """Whether a YAML parameter value and a launch argument's value are the same setting
+    (numbers compared as numbers: 70 and 70.0 agree)."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b or str(a).lower() == str(b).lower()
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return float(a) == float(b)
+    return a == b
+
+
 def config_warnings(args: LaunchArgs) -> list[str]:
     """What the user's ``config:=`` YAML would silently not do: sections for no node of this
     package (a typo such as ``phyiscs_node``), a section without ``ros__parameters``, and
-    parameters that a launch argument sets anyway (launch arguments win: use the argument)."""
+    parameters that a launch argument sets anyway to another value (launch arguments win:
+    use the argument)."""
     if not args.config:
         return []
     import yaml
@@ -418,6 +429,8 @@ def config_warnings(args: LaunchArgs) -> list[str]:
         for node in ([name] if key != "/**" else list(NODES)):
             ov = {**overrides.get(node, {}), "use_sim_time": args.use_sim_time}  # every node gets use_sim_time
             for p in sorted(set(params) & set(ov)):
+                if _same_value(params[p], ov[p]):  # the file agrees with the argument: nothing lost
+                    continue
                 arg = launch_arg_of.get(p, "a launch argument")
                 out.append(f"config {args.config}: {node}.{p} is set by the launch argument {arg} "
                            f"({ov[p]!r}), which wins; pass {arg}:=... instead")

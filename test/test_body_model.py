@@ -163,6 +163,14 @@ def test_cli_writes_files(tmp_path, capsys):
     assert (tmp_path / "h.urdf").read_text().startswith("<?xml")
     mujoco.MjModel.from_xml_path(str(tmp_path / "h.xml"))
     assert main(["--height", "-1"]) == 2
+    capsys.readouterr()
+    # --id: a REP-155 person id as the nodes publish it (or the generic default), nothing else
+    assert main(["--id", "abcde", "--urdf", str(tmp_path / "p.urdf")]) == 0
+    assert "_abcde\"" in (tmp_path / "p.urdf").read_text()
+    capsys.readouterr()
+    for bad in ("ABCDE", "ab", "abcdef", "abc_1"):
+        assert main(["--id", bad]) == 2, bad
+        assert "expected a person id of 5 lowercase letters" in capsys.readouterr().err
 
 
 def test_cli_unwritable_output_paths(tmp_path, capsys):

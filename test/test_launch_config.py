@@ -301,3 +301,8 @@ def test_config_file_problems_are_warned(tmp_path):
     warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
     assert len(warnings) == len(lc.NODES) and all("use_sim_time is set by the launch argument use_sim_time"
                                                    in w for w in warnings), warnings
+    # ... the same value as the argument's: nothing is lost, nothing to warn
+    cfg.write_text("/**:\n  ros__parameters:\n    use_sim_time: false\n"
+                   "physics_node:\n  ros__parameters:\n    subject_mass_kg: 70\n")
+    assert lc.config_warnings(lc.parse_launch_args({"config": str(cfg)})) == []
+    assert len(lc.config_warnings(lc.parse_launch_args({"config": str(cfg), "use_sim_time": "true"}))) == len(lc.NODES)

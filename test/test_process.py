@@ -154,6 +154,7 @@ def test_image_bag_runs_the_keypoint_stage(tmp_path):
                   for t, st, m in msgs])
     s = OfflineProcessor(ProcessConfig(keypoint_model="lite")).process(bad, tmp_path / "out2", None, progress=False)
     assert s.frames_processed == 0 and s.skipped == {"camera_info size differs from the image": 4}
+    assert s.skip_examples["camera_info size differs from the image"].startswith("camera_info 1280 x 960 px, image ")
 
 
 def test_bad_inputs(demo, tmp_path):

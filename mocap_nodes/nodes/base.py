@@ -19,6 +19,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.utilities import remove_ros_args
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, NameValidationException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.qos import qos_policy_name_from_kind
@@ -550,19 +551,31 @@ def end_with_parent() -> None:
         sys.exit(0)
 
 
+#: how a node's command line looks (the end of its command-line errors)
+ROS_ARGS_USAGE = ("usage: --ros-args [-p name:=value] [-r from:=to] [--params-file FILE] [--log-level LEVEL] "
+                  "(docs/bringup.md)")
+
+
 def run_node(node_cls, args=None) -> int:
     """``main()`` of a node: init, build (a configuration error is a clear message and exit
     code 2, not a traceback), spin until Ctrl-C / SIGTERM / shutdown, clean up (a second
     SIGINT during the clean-up, e.g. Ctrl-C reaching a launcher's whole process group and
     then the launcher's own stop signal, is ignored rather than a traceback)."""
     end_with_parent()
+    label = getattr(node_cls, "__name__", "node")
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 - rclpy's RCLError: unparsable --ros-args (-p x:=, a missing params file)
         detail = " ".join(str(exc).split())
+        if type(exc).__name__ == "UnknownROSArgsError":  # its text is only the list of arguments
+            detail = f"unknown ROS arguments {detail} after --ros-args"
         hint = " (an empty value needs quotes: -p 'name:=\"\"')" if "override rule" in detail else ""
-        print(f"{getattr(node_cls, '__name__', 'node')}: command-line error: {detail}{hint}", file=sys.stderr)
+        print(f"{label}: command-line error: {detail}{hint}; {ROS_ARGS_USAGE}", file=sys.stderr)
         return 2
+    ignored = remove_ros_args(args=sys.argv if args is None else args)[1 if args is None else 0:]
+    if ignored:  # ros2 run passes them through; a node parameter given without --ros-args is the usual cause
+        print(f"{label}: warning: ignoring the command-line arguments {' '.join(ignored)}: this node takes only "
+              f"ROS arguments; {ROS_ARGS_USAGE}", file=sys.stderr)
     try:
         node = node_cls()
     except KeyboardInterrupt:  # stopped while it configured (e.g. loading a model): no traceback

@@ -375,7 +375,10 @@ class OfflineProcessor:
                             rgb = self._decode_image(msg, topics["image_type"])
                             if intr.size_differs(rgb.shape[1], rgb.shape[0]):
                                 # intrinsics of another resolution would give wrong metric poses
-                                summary.skip("camera_info size differs from the image")
+                                summary.skip("camera_info size differs from the image",
+                                             f"camera_info {intr.width} x {intr.height} px"
+                                             + (" (--camera-info file)" if fixed_info is not None else "")
+                                             + f", image {rgb.shape[1]} x {rgb.shape[0]} px")
                                 continue
                             frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
                         T_world_cam = None

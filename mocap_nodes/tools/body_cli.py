@@ -10,19 +10,25 @@ import sys
 
 from ..core.body_model import build_body
 from ..core.errors import MocapError
+from ..core.ids import ID_LENGTH, is_valid_id
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mocap-body", description=__doc__.splitlines()[0])
     ap.add_argument("--height", type=float, default=1.70, help="stature [m] (default 1.70)")
     ap.add_argument("--mass", type=float, default=70.0, help="body mass [kg] (default 70)")
-    ap.add_argument("--id", default="human", help="person id used as name suffix (default human)")
+    ap.add_argument("--id", default="human",
+                    help="person id whose name suffix the links / joints get: 5 lowercase letters, as the nodes' "
+                         "/humans/bodies/<id>/ (default human: a generic model)")
     ap.add_argument("--urdf", help="write the URDF to this path")
     ap.add_argument("--mjcf", help="write the MuJoCo MJCF to this path")
     ap.add_argument("--landmarks", action="store_true", help="also print the BlazePose landmark map")
     args = ap.parse_args(argv)
     outputs = [(opt, path) for opt, path in (("--urdf", args.urdf), ("--mjcf", args.mjcf)) if path]
     try:
+        if args.id != "human" and not is_valid_id(args.id):
+            raise MocapError(f"--id {args.id!r}: expected a person id of {ID_LENGTH} lowercase letters a-z, as the "
+                             "nodes publish under /humans/bodies/<id>/ (or the default human)")
         body = build_body(args.height, args.mass, args.id)
         for opt, path in outputs:  # before writing anything
             if os.path.isdir(path):

@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                             camera_info=camera_info_from_yaml(a.camera_info) if a.camera_info else None)
         if Path(a.output).suffix.lower() in (".mcap", ".db3"):
             raise ParameterError(f"-o {a.output}: names the output bag *folder* (rosbag2), e.g. "
-                                 f"{Path(a.output).with_suffix('')}; the .mcap file is made inside it")
+                                 f"{Path(a.output).with_suffix('')}; the output is always MCAP, its .mcap file is made inside it")
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
         processor = OfflineProcessor(cfg)
         inputs = [("input bag", a.input), ("output bag", a.output)]
