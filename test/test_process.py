@@ -114,12 +114,24 @@ def test_damaged_sqlite_bag_is_processed_as_far_as_possible(demo, tmp_path):
                "--no-records"])
     assert rc == 0
     s = json.loads(js.read_text())
-    assert s["skipped"] == {"no camera_info yet": 3, "stamp not increasing": 1, "bad camera_info": 1}
+    # the 3 frames before the first camera_info wait for it (they are not lost)
+    assert s["skipped"] == {"stamp not increasing": 1, "bad camera_info": 1}
     assert "fx, fy > 0" in s["skip_examples"]["bad camera_info"]   # what was wrong, not only how often
     assert s["bag"]["skipped_corrupt"] == {"/mocap/keypoints": 1}
     assert s["bag"]["storage"] == "sqlite3"
-    assert s["frames_processed"] == N_SHORT - 3 and "/mocap/frames" not in s["written"]
+    assert s["frames_processed"] == N_SHORT and "/mocap/frames" not in s["written"]
     assert Path(str(tmp_path / "out") + ".report.html").is_file()
+
+
+def test_frames_before_the_first_camera_info_wait_for_it():
+    from mocap_nodes.offline.processor import camera_info_first
+    seq = [("kp", 1, "a"), ("kp", 2, "b"), ("ci", 3, "i"), ("kp", 4, "c"), ("ci", 5, "j")]
+    assert [m for _, _, m in camera_info_first(iter(seq), "ci")] == ["i", "a", "b", "c", "j"]
+    # no camera_info soon enough: everything as read (the frames are then skipped, counted)
+    late = [("kp", k, k) for k in range(5)] + [("ci", 9, "i"), ("kp", 10, 10)]
+    assert [m for _, _, m in camera_info_first(iter(late), "ci", max_held=3)] == [0, 1, 2, 3, 4, "i", 10]
+    assert [m for _, _, m in camera_info_first(iter(late[:2]), "ci")] == [0, 1]   # none at all: as read
+    assert [m for _, _, m in camera_info_first(iter(seq), None)] == ["a", "b", "i", "c", "j"]
 
 
 def test_image_bag_runs_the_keypoint_stage(tmp_path):

@@ -19,7 +19,8 @@ images; topics are found by type when not given. Output (MCAP, definitions embed
   (:mod:`mocap_nodes.ros_io.physics`, the physics node's topics and encoders);
 * ``/mocap/frames`` (``mocap_nodes/msg/MocapFrame``: per frame all ``PersonFrame`` records).
 
-Robustness: undecodable records and unknown types are skipped by the reader; frames without
+Robustness: undecodable records and unknown types are skipped by the reader; frames read
+just before the first camera_info wait for it (:func:`camera_info_first`); frames without
 camera_info, frames whose stamp does not increase, and frames the stages reject are skipped
 and counted; a storage error ends the loop early. Everything lands in
 :class:`ProcessSummary`.
@@ -153,6 +154,36 @@ class ProcessSummary:
         if self.interrupted:
             lines.append(f"INTERRUPTED (Ctrl-C) after {self.frames_in} input frames: the output holds only those")
         return "\n".join(lines)
+
+
+#: frames read before a bag's first camera_info that are held for it (~1 s at 30 fps)
+EARLY_FRAMES_HELD = 30
+
+
+def camera_info_first(messages, info_topic: Optional[str], max_held: int = EARLY_FRAMES_HELD):
+    """``(topic, log_ns, msg)`` as read, except that the frames read before the first message
+    on ``info_topic`` (at most ``max_held``) come right after it: a recording's first image
+    and its camera_info have no order (two topics), and without intrinsics the image would be
+    skipped. With no camera_info among the first ``max_held + 1`` messages, everything passes
+    as read (and the frames are skipped for want of intrinsics, counted)."""
+    held: list = []
+    holding = info_topic is not None
+    for item in messages:
+        if holding and item[0] == info_topic:
+            holding = False
+            yield item
+            yield from held
+            held = []
+            continue
+        if not holding:
+            yield item
+            continue
+        held.append(item)
+        if len(held) > max_held:
+            holding = False
+            yield from held
+            held = []
+    yield from held
 
 
 def _is_keypoint_cloud_topic(reader: BagReader, topic: str) -> bool:
@@ -339,7 +370,8 @@ class OfflineProcessor:
         t0 = time.perf_counter()
         with BagWriter(out_path, typestore=ts) as bag:
             try:
-                for topic, log_ns, msg in reader:
+                for topic, log_ns, msg in (reader if fixed_info is not None
+                                           else camera_info_first(reader, topics["camera_info"])):
                     if topic == topics["camera_info"]:
                         try:
                             intr = intrinsics_from_camera_info(msg)
