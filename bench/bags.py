@@ -51,7 +51,8 @@ from std_msgs.msg import Header, String
 from mocap_nodes.bag.io import BagWriter
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.ids import is_valid_id
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, keypoint_frame_to_msg, ns_to_stamp
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, keypoint_frame_to_msg
+from mocap_nodes.ros_io.stamps import ns_to_stamp
 
 from .monocular import (Camera, CameraRig, MonocularErrorModel, MonocularObservation, check_record,
                         error_seed_for)

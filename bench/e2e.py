@@ -99,7 +99,7 @@ class ImageSource:
         self._thread: Optional[threading.Thread] = None
 
     def _run(self) -> None:
-        from mocap_nodes.ros_io.joint_state import ns_to_stamp
+        from mocap_nodes.ros_io.stamps import ns_to_stamp
         t_next = time.perf_counter()
         k = 0
         while not self._stop.is_set():
@@ -144,6 +144,7 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
     import rclpy
 
     from mocap_nodes.bringup import Bringup, TopicMonitor
+    from mocap_nodes.core.types import stamp_to_ns
     specs = node_specs(parse_launch_args({"nodes": "keypoint_node,contact_node,physics_node"}))
     for s in specs:
         if s.name == "keypoint_node":
@@ -159,7 +160,7 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
             for st in msg.status:
                 diag[st.name] = {kv.key: kv.value for kv in st.values}
         elif topic.endswith("/joint_states"):
-            out_stamps.add(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+            out_stamps.add(stamp_to_ns(msg.header.stamp))
 
     with Bringup(specs, processes=processes) as graph:
         mon = graph.add(TopicMonitor(context=graph.context, prefixes=("/humans/bodies/",),

@@ -48,6 +48,7 @@ from rclpy.serialization import deserialize_message
 
 from .bag.io import BagWriter, resolve_msg_class
 from .core.errors import MocapError, ParameterError
+from .core.types import stamp_to_ns
 from .launch_config import NodeSpec, load_node_parameters
 from .nodes.base import PARENT_PID_ENV
 from .nodes.params import coerce_value, has_type, type_name
@@ -404,7 +405,7 @@ class TopicMonitor(Node):
         now = time.time()
         msg = deserialize_message(raw, cls)
         st = getattr(getattr(msg, "header", None), "stamp", None)
-        stamp_ns = int(st.sec) * 1_000_000_000 + int(st.nanosec) if st is not None else None
+        stamp_ns = stamp_to_ns(st) if st is not None else None
         with self._lock:
             s = self._stats[topic]
             s.count += 1

@@ -11,7 +11,7 @@ from std_msgs.msg import String
 from mocap_nodes.bag.io import BagWriter
 from mocap_nodes.bag.player import BagPlayer, parse_remaps
 from mocap_nodes.core.errors import ParameterError
-from mocap_nodes.ros_io.joint_state import ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 
 T0 = 1_700_000_000_000_000_000
 N = 12

@@ -11,7 +11,8 @@ from bench.monocular import CameraRig, MonocularErrorModel, kinematic_record
 from mocap_nodes.bag.io import BagSummary, read_bag
 from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.errors import ParameterError
-from mocap_nodes.ros_io.keypoints import msg_to_keypoint_frame, stamp_to_ns
+from mocap_nodes.ros_io.keypoints import msg_to_keypoint_frame
+from mocap_nodes.ros_io.stamps import stamp_to_ns
 
 T = 24
 

@@ -396,7 +396,7 @@ def test_graph_estimates_a_held_mass_from_a_bag(ros_context, lift_bag):
 
     from mocap_nodes.bag.player import BagPlayer
     from mocap_nodes.bringup import Bringup
-    from mocap_nodes.ros_io.joint_state import stamp_to_ns
+    from mocap_nodes.ros_io.stamps import stamp_to_ns
     from mocap_nodes.ros_io.mass import estimate_from_msg
     bag, gt, rec = lift_bag
     specs = node_specs(parse_launch_args({"use_sim_time": "true", "replay": "true",

@@ -17,7 +17,8 @@ from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
 from mocap_nodes.nodes.contact_node import PARAMETERS, ContactNode
 from mocap_nodes.ros_io.contacts import (CONTACT_DTYPE, contact_estimate_to_msg, contact_topic,
                                          msg_to_contact_estimate)
-from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg, ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2, pointcloud2_to_array
 from node_harness import NodeHarness, assert_config_yaml_matches
 

@@ -7,7 +7,8 @@ from sensor_msgs.msg import JointState
 
 from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.errors import InputShapeError
-from mocap_nodes.ros_io.joint_state import JointStateCodec, ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.joint_state import JointStateCodec
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 
 
 @pytest.fixture(scope="module")

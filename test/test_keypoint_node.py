@@ -13,7 +13,8 @@ from skimage import data
 from mocap_nodes.core.errors import ModelNotFoundError, ParameterError
 from mocap_nodes.core.ids import decode_id
 from mocap_nodes.nodes.keypoint_node import PARAMETERS, KeypointNode
-from mocap_nodes.ros_io.keypoints import msg_to_keypoint_frame, ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.keypoints import msg_to_keypoint_frame
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 from node_harness import NodeHarness, assert_config_yaml_matches
 from test_keypoint_models import dot_heatmap_model

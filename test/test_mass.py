@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mocap_nodes.core.body_model import G
-from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
+from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError, StampError
 from mocap_nodes.core.mass import (MassEstimator, MassFrame, MassParams, MassPosterior, CueEstimate,
                                    cop_reference, dynamic_balance_cue, grf_load_cue, hold_mask, kinematic_cue,
                                    kinematic_features, lift_mask, mass_class, static_balance_cue, static_mask)
@@ -382,7 +382,7 @@ def test_estimator_stream_episodes():
     assert est.last_estimate is final and est.episodes == 1
     again = [est.update(f) for f in hold_frames(0.5)]
     assert est.episodes == 2 and again[-1].mass_kg == pytest.approx(0.5, abs=0.1)
-    with pytest.raises(InputValueError):   # stamps must increase within an episode
+    with pytest.raises(StampError):   # stamps must increase within an episode
         est.update(hold_frames(0.5)[0])
 
 

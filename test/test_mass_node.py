@@ -17,7 +17,8 @@ from mocap_nodes.core.mass import CueEstimate, MassEstimate
 from mocap_nodes.core.mass_hands import HAND_LANDMARKS
 from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
 from mocap_nodes.nodes.mass_cue_node import PARAMETERS, MassCueNode
-from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg, ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.mass import (ESTIMATE_DTYPE, ESTIMATE_FIELDS, MAX_MASS_KG, NO_PERSON, estimate_from_msg,
                                      estimate_to_msgs, mass_topics)
 from mocap_nodes.ros_io.physics import contact_cloud_msg

@@ -17,7 +17,7 @@ from mocap_nodes.core.body_model import build_body
 from mocap_nodes.core.errors import ParameterError
 from mocap_nodes.nodes.physics_node import NODE_NAME, PARAMETERS, PhysicsNode
 from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
-from mocap_nodes.ros_io.joint_state import stamp_to_ns
+from mocap_nodes.ros_io.stamps import stamp_to_ns
 from mocap_nodes.ros_io.keypoints import keypoint_frame_to_msg
 from node_harness import REPO, NodeHarness, assert_config_yaml_matches
 from synthetic import swaying_q
@@ -156,6 +156,18 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
             Harness(ros_context, cam, **params)
 
 
+def test_bodies_prefix_with_a_trailing_slash_is_the_same_prefix(ros_context, scene):
+    # "/humans/bodies/" names the same topics as "/humans/bodies" (as in the other nodes)
+    _, cam, frames, stamps = scene
+    h = Harness(ros_context, cam, bodies_prefix="/humans/bodies/")
+    try:
+        assert h.wait_matched()
+        h.feed(cam, frames[:10], stamps[:10])
+        assert h.spin_until(lambda: len(h.got["js"]) >= 5 and h.got["urdf"], 10.0)
+    finally:
+        h.close()
+
+
 def test_parameters_are_read_only_after_start_up(ros_context, scene):
     # the node reads them when it configures: a later set is refused with a reason, not ignored
     from rclpy.parameter import Parameter
@@ -239,7 +251,7 @@ def _seat_cloud(body, stamp_ns: int):
     from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2
     from mocap_nodes.ros_io.scene import BODY_CONTACT_DTYPE, LINK_NAMES
     from std_msgs.msg import Header
-    from mocap_nodes.ros_io.joint_state import ns_to_stamp
+    from mocap_nodes.ros_io.stamps import ns_to_stamp
     model, _ = body.pinocchio
     data = model.createData()
     pin.framesForwardKinematics(model, data, body.neutral_q())
@@ -556,7 +568,7 @@ def test_ground_mode_tf_looks_up_the_camera_pose_per_frame(ros_context, scene, m
     import sys
     import types
     from mocap_nodes.ros_io.physics import camera_transform_msg
-    from mocap_nodes.ros_io.joint_state import stamp_to_ns as to_ns
+    from mocap_nodes.ros_io.stamps import stamp_to_ns as to_ns
     _, cam, frames, stamps = scene
     monkeypatch.setitem(sys.modules, "tf2_ros", None)
     with pytest.raises(ParameterError, match="tf2_ros"):

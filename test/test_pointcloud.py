@@ -7,9 +7,9 @@ from std_msgs.msg import Header
 from mocap_nodes.core.errors import InputShapeError, InputValueError
 from mocap_nodes.core.ids import encode_id
 from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
-from mocap_nodes.ros_io.keypoints import (KEYPOINT_FIELDS, keypoint_frame_to_msg, msg_to_keypoint_frame,
-                                          ns_to_stamp, stamp_to_ns)
+from mocap_nodes.ros_io.keypoints import KEYPOINT_FIELDS, keypoint_frame_to_msg, msg_to_keypoint_frame
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2, pointcloud2_to_array
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 
 ALL = np.dtype({"names": ["a", "b", "c", "d", "e", "f", "g", "h"],
                 "formats": ["i1", "u1", "<i2", "<u2", "<i4", "<u4", "<f4", "<f8"],

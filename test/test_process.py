@@ -142,7 +142,7 @@ def test_image_bag_runs_the_keypoint_stage(tmp_path):
     from mocap_nodes.core.types import CameraIntrinsics
     from mocap_nodes.offline.processor import OfflineProcessor, ProcessConfig
     from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
-    from mocap_nodes.ros_io.joint_state import ns_to_stamp
+    from mocap_nodes.ros_io.stamps import ns_to_stamp
     img = cv2.resize(np.ascontiguousarray(data.astronaut()), (480, 480))
     canvas = np.full((480, 640, 3), 100, np.uint8)
     canvas[:, 80:560] = img

@@ -24,8 +24,9 @@ from mocap_nodes.core.scene import BodySurface, DenseContactEstimator, SceneGeom
 from mocap_nodes.core.types import KeypointFrame
 from mocap_nodes.nodes.scene_contact_node import FLOOR_JSON, NODE_NAME, PARAMETERS, SceneContactNode
 from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics
-from mocap_nodes.ros_io.joint_state import stamp_to_ns
-from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg, ns_to_stamp
+from mocap_nodes.ros_io.stamps import stamp_to_ns
+from mocap_nodes.ros_io.keypoints import keypoint_frame_to_array, keypoint_frame_to_msg
+from mocap_nodes.ros_io.stamps import ns_to_stamp
 from mocap_nodes.ros_io.pointcloud import array_to_pointcloud2
 from mocap_nodes.ros_io.scene import (LINK_NAMES, REGION_NAMES, SCENE_MAP_DTYPE, body_contacts_msg,
                                       correction_msg, msg_to_body_contacts, msg_to_correction,

@@ -39,6 +39,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
+from mocap_nodes.core.types import stamp_to_ns
 from mocap_nodes.core.errors import (InputValueError, MocapError, ParameterError,
                                      StampError)
 
@@ -289,7 +290,7 @@ class BagWriter:
             st = getattr(header, "stamp", None)
             if st is None:
                 raise StampError(f"{type(msg).__name__} has no header: pass stamp_ns")
-            stamp_ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+            stamp_ns = stamp_to_ns(st)
         msgtype = msgtype_of(msg)
         if hasattr(msg, "__msgtype__"):
             data = self.typestore.serialize_cdr(msg, msgtype)
@@ -349,7 +350,7 @@ def _header_ns(msg) -> Optional[int]:
     if st is None:
         return None
     try:
-        return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+        return stamp_to_ns(st)
     except (AttributeError, TypeError, ValueError):
         return None
 

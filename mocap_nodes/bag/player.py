@@ -21,7 +21,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from ..core.errors import ParameterError
-from ..ros_io.joint_state import ns_to_stamp
+from ..ros_io.stamps import ns_to_stamp
 from .io import BagReader, BagSummary, resolve_msg_class
 
 

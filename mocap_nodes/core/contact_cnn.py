@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
+from scipy.special import expit
 
 from .errors import InputShapeError, ParameterError
 
@@ -98,7 +99,7 @@ class ContactCNN:
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Probabilities (N, O) in [0, 1]."""
-        return _sigmoid(self.forward(x))
+        return expit(self.forward(x))
 
     def loss_and_grads(self, x: np.ndarray, y: np.ndarray, weight: Optional[np.ndarray] = None,
                        l2: float = 0.0):
@@ -112,7 +113,7 @@ class ContactCNN:
         per = np.maximum(logits, 0) - logits * y + np.log1p(np.exp(-np.abs(logits)))
         norm = float(w.size)
         loss = float(np.sum(w * per) / norm)
-        g_logits = w * (_sigmoid(logits) - y) / norm        # (N, O)
+        g_logits = w * (expit(logits) - y) / norm        # (N, O)
         g = {"w3": g_logits.T @ f, "b3": g_logits.sum(0)}
         N, H, L2 = len(x), len(self.b2), h2.shape[1]
         g_h2 = (g_logits @ self.w3).reshape(N, H, L2).transpose(0, 2, 1) * (h2 > 0)  # (N, L2, H)
@@ -181,10 +182,6 @@ class ContactCNN:
         path.parent.mkdir(parents=True, exist_ok=True)
         onnx.save(model, str(path))
         return path
-
-
-def _sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * z))
 
 
 def _patches(x: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+from scipy.special import expit
 
 from .camera import check_K, check_transform, solve_root_translation, transform_points
 from .errors import (InputShapeError, InputValueError, ModelNotFoundError, ParameterError,
@@ -167,10 +168,6 @@ def _vec4(name: str, v) -> np.ndarray:
     return v
 
 
-def _sigmoid(z):
-    return 0.5 * (1.0 + np.tanh(0.5 * np.asarray(z, float)))
-
-
 # ----------------------------------------------------------------------------- keypoints -> world
 def keypoints_to_world(person: PersonKeypoints, intrinsics, T_world_cam) -> np.ndarray:
     """Absolute world landmarks (33, 3) [m] of one person from its keypoints (crude path).
@@ -287,9 +284,9 @@ class GeometricContactEstimator:
         stay_still = v_root < rule.root_speed_threshold_mps * self.speed_factor
         st["stationary"] = bool(stay_still if st["stationary"] else rule.stationary(v_root))
         v_scale, h_scale = 0.25 * rule.velocity_threshold_mps, 0.25 * rule.height_margin_m
-        prob = (_sigmoid((rule.velocity_threshold_mps - v_feet) / v_scale)
-                * _sigmoid((ref + rule.height_margin_m - h) / h_scale))
-        s_prob = float(_sigmoid((rule.root_speed_threshold_mps - v_root) / (0.25 * rule.root_speed_threshold_mps)))
+        prob = (expit((rule.velocity_threshold_mps - v_feet) / v_scale)
+                * expit((ref + rule.height_margin_m - h) / h_scale))
+        s_prob = float(expit((rule.root_speed_threshold_mps - v_root) / (0.25 * rule.root_speed_threshold_mps)))
         return ContactEstimate(int(stamp_ns), person_id, prob, st["contact"].copy(), s_prob,
                                st["stationary"], bool(valid), f.copy())
 

@@ -73,7 +73,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .body_model import G
-from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
+from .errors import InputShapeError, InputValueError, ParameterError, StampError, check_finite_positive
 
 MASS_CLASSES = ("light", "medium", "heavy")
 LIGHT_MAX_KG = 1.0   #: light < 1 kg
@@ -801,7 +801,7 @@ class MassEstimator:
             self._ep = None
             u = self._unloaded
             if u and frame.stamp_s <= u[-1].stamp_s:
-                raise InputValueError(f"stamp_s: expected > {u[-1].stamp_s} s (increasing), got {frame.stamp_s}")
+                raise StampError(f"stamp_s: expected > {u[-1].stamp_s} s (increasing), got {frame.stamp_s}")
             u.append(frame)
             while u[-1].stamp_s - u[0].stamp_s > self.params.calib_max_age_s:
                 u.pop(0)
@@ -817,7 +817,7 @@ class MassEstimator:
             self.episodes += 1
         fr = self._ep.frames
         if fr and frame.stamp_s <= fr[-1].stamp_s:
-            raise InputValueError(f"stamp_s: expected > {fr[-1].stamp_s} s (increasing), got {frame.stamp_s}")
+            raise StampError(f"stamp_s: expected > {fr[-1].stamp_s} s (increasing), got {frame.stamp_s}")
         fr.append(frame)
         while fr[-1].stamp_s - fr[0].stamp_s > self.params.max_episode_s:
             fr.pop(0)

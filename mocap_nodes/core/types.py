@@ -15,6 +15,22 @@ from .errors import InputShapeError, InputValueError
 from .landmarks import NUM_LANDMARKS
 
 
+NS_PER_S = 1_000_000_000
+
+
+def stamp_to_ns(stamp) -> int:
+    """A ROS time (anything with integer ``sec`` and ``nanosec``: builtin_interfaces/Time, a
+    rosbags typestore Time) -> integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def ns_to_sec_nanosec(ns: int) -> tuple[int, int]:
+    """Integer nanoseconds -> (sec, nanosec) of a ROS time (nanosec in [0, 1e9), also for
+    negative ``ns``)."""
+    ns = int(ns)
+    return ns // NS_PER_S, ns % NS_PER_S
+
+
 #: Keypoint coordinates beyond these magnitudes are no reading (pixels; metres).
 MAX_PIXEL_COORD = 1e6
 MAX_METRIC_COORD_M = 1e4

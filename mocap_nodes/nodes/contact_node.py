@@ -36,6 +36,7 @@ from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, ContactRule, Geometric
                                        LearnedContactEstimator)
 from mocap_nodes.core.errors import MocapError, ModelNotFoundError, ParameterError
 from mocap_nodes.ros_io.contacts import contact_estimate_to_msg, contact_topic
+from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 
 from .base import MocapNode, run_node
@@ -48,7 +49,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "model_path": ("", "contact CNN .onnx path; empty = the packaged mocap_nodes/data/contact_cnn.onnx"),
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
     "camera_info_topic": ("camera_info", "input sensor_msgs/CameraInfo topic (intrinsics)"),
-    "output_prefix": ("/humans/bodies", "per-person output namespace: <prefix>/<id>/foot_contacts"),
+    "output_prefix": (BODIES_PREFIX, "per-person output namespace: <prefix>/<id>/foot_contacts"),
     "contact_threshold": (0.5, "learned: contact when the probability exceeds this (0..1)"),
     "stationary_threshold": (0.5, "learned: stationary when the probability exceeds this (0..1)"),
     "max_gap_s": (0.25, "a keypoint stamp gap longer than this [s] resets the person's window"),
@@ -109,7 +110,7 @@ class ContactNode(MocapNode):
         if str(self.p("camera_pose_source")) not in ("parameters", "tf"):
             raise ParameterError(f"parameter camera_pose_source: expected parameters | tf, "
                                  f"got {self.p('camera_pose_source')!r}")
-        self.check_topic_prefix("output_prefix", contact_topic(str(self.p("output_prefix")), "abcde"))
+        self.check_topic_prefix("output_prefix", contact_topic(str(self.p("output_prefix")), EXAMPLE_PERSON_ID))
         if est in ("auto", "learned"):
             try:
                 self.estimator = LearnedContactEstimator(

@@ -99,7 +99,8 @@ from mocap_nodes.core.ids import is_valid_id
 from mocap_nodes.core.keypoints.image import SUPPORTED_ENCODINGS, decode_raw
 from mocap_nodes.core.mass import MassEstimate, MassEstimator, MassFrame, MassParams
 from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, UrdfHandKinematics, palm_points
-from mocap_nodes.ros_io.joint_state import stamp_to_ns
+from mocap_nodes.ros_io.stamps import stamp_to_ns
+from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import MAX_MASS_KG, estimate_to_msgs, mass_topics
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
@@ -136,7 +137,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "marker_to_object_m": ([0.0, 0.0, 0.0], "aruco: object centre in the marker frame [m]"),
     "object_name": ("object", "name of the object in the output topics"),
     "object_half_extents_m": ([0.1, 0.1, 0.1], "object box half extents [m] (hand-object distance)"),
-    "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics (physics node's bodies_prefix)"),
+    "bodies_prefix": (BODIES_PREFIX, "REP-155 namespace of the per-person topics (physics node's bodies_prefix)"),
     "com_topic": ("com", "geometry_msgs/PointStamped body-only CoM, world; relative = <bodies_prefix>/<id>/<name>"),
     "support_polygon_topic": ("base_of_support", "geometry_msgs/PolygonStamped base of support, world; "
                                                  "relative = <bodies_prefix>/<id>/<name>"),
@@ -337,11 +338,9 @@ class MassCueNode(MocapNode):
             if not name.startswith("/"):
                 if not pid:
                     return None
-                name = f"{str(self.p('bodies_prefix')).rstrip('/')}/{pid}/{name}"
+                name = person_topic(str(self.p("bodies_prefix")), pid, name)
             out[key] = name
         return out
-
-    _EXAMPLE_ID = "abcde"  #: a valid person id, to check the per-person topic names at start-up
 
     def _check_body_topics(self) -> None:
         """ParameterError unless the body input topics give valid names for every person
@@ -349,8 +348,8 @@ class MassCueNode(MocapNode):
         person would otherwise fail for good."""
         names = {"com": "com_topic", "bos": "support_polygon_topic", "feet": "feet_topic",
                  "js": "joint_states_topic", "root": "root_pose_topic", "urdf": "urdf_topic"}
-        pid = str(self.p("person_id")) or self._EXAMPLE_ID
-        self.check_topic_prefix("bodies_prefix", f"{str(self.p('bodies_prefix')).rstrip('/')}/{pid}/com")
+        pid = str(self.p("person_id")) or EXAMPLE_PERSON_ID
+        self.check_topic_prefix("bodies_prefix", person_topic(str(self.p("bodies_prefix")), pid, "com"))
         for key, topic in self._body_topics(pid).items():
             self.check_topic_prefix(names[key], topic)  # the prefix is fine: the name is not
 

@@ -86,7 +86,8 @@ from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
-from mocap_nodes.ros_io.joint_state import ns_to_stamp
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
 from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
@@ -164,7 +165,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "world_frame": ("mocap_world", "frame_id of world-frame outputs (z up, floor at z = 0)"),
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
-    "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics"),
+    "bodies_prefix": (BODIES_PREFIX, "REP-155 namespace of the per-person topics"),
     "contact_wait_s": (0.05, "how long a frame waits for its matching foot_contacts message [s]"),
     "contact_warmup_s": (0.5, "after a person appears (or its fit restarts), until its first valid foot_contacts "
                               "(the contact node fills its window), pass the kinematic fit through for at most "
@@ -231,13 +232,14 @@ class _PersonIO:
                     "cop": PointStamped, "base_of_support": PolygonStamped}
 
     def __init__(self, node: "PhysicsNode", pid: str, body, fitter):
-        ns = f"{node.p('bodies_prefix')}/{pid}"
+        def topic(name: str) -> str:
+            return person_topic(str(node.p("bodies_prefix")), pid, name)
         self.encoder = PersonMessageEncoder(body, fitter)
-        self.pubs = {sfx: node.create_publisher(typ, f"{ns}/{sfx}", _RESULTS) for sfx, typ in self.SUFFIX_TYPES.items()}
-        self.urdf = node.create_publisher(String, f"{ns}/urdf", _LATCHED)
+        self.pubs = {sfx: node.create_publisher(typ, topic(sfx), _RESULTS) for sfx, typ in self.SUFFIX_TYPES.items()}
+        self.urdf = node.create_publisher(String, topic("urdf"), _LATCHED)
         self.urdf.publish(String(data=body.urdf()))
         self.contact_sub = node.create_subscription(
-            PointCloud2, f"{ns}/foot_contacts", lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
+            PointCloud2, topic("foot_contacts"), lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
         self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
         self.balanced: Optional[bool] = None  # its CoM over the base of support (PhysicsResult.balanced)
@@ -252,9 +254,9 @@ class _PersonIO:
         self.rsp_last_try = -math.inf
         if bool(node.p("scene_input")):
             self.scene_subs = (
-                node.create_subscription(PointCloud2, f"{ns}/scene_body_contacts",
+                node.create_subscription(PointCloud2, topic("scene_body_contacts"),
                                          lambda m, pid=pid: node._on_scene_contacts(pid, m), _RESULTS),
-                node.create_subscription(JointState, f"{ns}/scene_correction",
+                node.create_subscription(JointState, topic("scene_correction"),
                                          lambda m, pid=pid: node._on_scene_correction(pid, m), _RESULTS))
         else:
             self.scene_subs = ()
@@ -315,7 +317,8 @@ class PhysicsNode(MocapNode):
             T_world_cam = GroundPlane.from_camera_height_pitch(float(self.p("camera_height_m")),
                                                                float(self.p("camera_pitch_rad")),
                                                                float(self.p("camera_roll_rad"))).T_world_cam()
-        self.check_topic_prefix("bodies_prefix", f"{self.p('bodies_prefix')}/abcde/joint_states")
+        self.check_topic_prefix("bodies_prefix", person_topic(str(self.p("bodies_prefix")), EXAMPLE_PERSON_ID,
+                                                             "joint_states"))
         self.positive("scene_max_age_s", "scene_contacts_per_link", "scene_scale_tolerance", "scene_scale_frames")
         if not float(self.p("contact_wait_s")) >= 0:
             raise ParameterError(f"contact_wait_s: expected >= 0, got {self.p('contact_wait_s')}")
@@ -403,7 +406,7 @@ class PhysicsNode(MocapNode):
                 self._scales.setdefault(pid, deque(maxlen=int(self.p("scene_scale_frames")))).append(float(scale))
 
     def _store_scene(self, pid: str, kind: str, msg, value) -> None:
-        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
         with self._cv:
             if pid not in self._io:  # a late message of a forgotten person
                 return

@@ -72,9 +72,11 @@ from mocap_nodes.core.kinematic_fit import KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
 from mocap_nodes.ros_io.joint_state import JointStateCodec
-from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, ns_to_stamp
+from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
+from mocap_nodes.ros_io.stamps import ns_to_stamp
+from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
-                                      scene_markers_msg, scene_points_from_cloud, summary_msg, topic)
+                                      scene_markers_msg, scene_points_from_cloud, summary_msg)
 
 from .base import MocapNode, TransformUnavailable, fastdds_profile_path, run_node
 
@@ -119,7 +121,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "window": (5, "frames per contact-guided localisation solve (HULC T = 5)"),
     "resolve_collisions": (True, "run the sampling-based collision resolution on every frame"),
     "map_min_probability": (0.05, "scene map points with a lower contact probability are not published"),
-    "bodies_prefix": ("/humans/bodies", "REP-155 namespace of the per-person topics"),
+    "bodies_prefix": (BODIES_PREFIX, "REP-155 namespace of the per-person topics"),
     "person_timeout_s": (5.0, "drop a person's state after this long unseen [s]"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
                         "ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)"),
@@ -162,11 +164,11 @@ class _Person:
                                                                 resolve=bool(node.p("resolve_collisions"))))
         self.codec = JointStateCodec(self.body)
         pre = str(node.p("bodies_prefix"))
-        self.pub_body = node.create_publisher(PointCloud2, topic(pre, pid, "scene_body_contacts"), _RESULTS)
-        self.pub_summary = node.create_publisher(PointCloud2, topic(pre, pid, "scene_contact_summary"), _RESULTS)
-        self.pub_js = node.create_publisher(JointState, topic(pre, pid, "joint_states_scene"), _RESULTS)
-        self.pub_root = node.create_publisher(PoseStamped, topic(pre, pid, "scene_root_pose"), _RESULTS)
-        self.pub_corr = node.create_publisher(JointState, topic(pre, pid, "scene_correction"), _RESULTS)
+        self.pub_body = node.create_publisher(PointCloud2, person_topic(pre, pid, "scene_body_contacts"), _RESULTS)
+        self.pub_summary = node.create_publisher(PointCloud2, person_topic(pre, pid, "scene_contact_summary"), _RESULTS)
+        self.pub_js = node.create_publisher(JointState, person_topic(pre, pid, "joint_states_scene"), _RESULTS)
+        self.pub_root = node.create_publisher(PoseStamped, person_topic(pre, pid, "scene_root_pose"), _RESULTS)
+        self.pub_corr = node.create_publisher(JointState, person_topic(pre, pid, "scene_correction"), _RESULTS)
         self.last_seen = time.monotonic()
         self.last_stamp_ns: Optional[int] = None
         self.last = None  # last SceneFrameResult
@@ -224,7 +226,8 @@ class SceneContactNode(MocapNode):
         qos = str(self.p("scene_cloud_qos"))
         if qos not in SCENE_CLOUD_QOS:
             raise ParameterError(f"parameter scene_cloud_qos: expected sensor | map, got {qos!r}")
-        self.check_topic_prefix("bodies_prefix", topic(str(self.p("bodies_prefix")), "abcde", "scene_correction"))
+        self.check_topic_prefix("bodies_prefix", person_topic(str(self.p("bodies_prefix")), EXAMPLE_PERSON_ID,
+                                                             "scene_correction"))
         mp = float(self.p("map_min_probability"))
         if not 0.0 <= mp < 1.0:
             raise ParameterError(f"map_min_probability: expected in [0, 1), got {mp}")

@@ -40,10 +40,11 @@ import numpy as np
 from ..bag.io import BagReader, BagWriter, make_typestore
 from ..core.errors import MocapError, ParameterError, TransformUnavailable
 from ..core.pipeline import MocapPipeline, PersonState, PipelineConfig
-from ..core.types import CameraIntrinsics, KeypointFrame
+from ..core.types import CameraIntrinsics, KeypointFrame, stamp_to_ns
 from . import records
 from .progress import ProgressBar
 from ..ros_io.physics import MARKERS_TOPIC
+from ..ros_io.topics import BODIES_PREFIX, person_topic
 from .report import TORQUE_JOINTS, ReportSeries, write_html_report
 
 TYPE_CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -51,7 +52,6 @@ TYPE_IMAGE = "sensor_msgs/msg/Image"
 TYPE_COMPRESSED = "sensor_msgs/msg/CompressedImage"
 TYPE_CLOUD = "sensor_msgs/msg/PointCloud2"
 FRAMES_TOPIC = "/mocap/frames"
-BODY_PREFIX = "/humans/bodies"
 
 
 @dataclass
@@ -307,17 +307,16 @@ class OfflineProcessor:
         from ..ros_io.contacts import contact_estimate_to_msg
         from ..ros_io.physics import PersonMessageEncoder
         pid, t = st.person_id, st.stamp_ns
-        ns = f"{BODY_PREFIX}/{pid}"
         body = pipe.body_for(pid)
         body_enc = self._outputs.get(pid)
         if body_enc is None or body_enc[0] is not body:  # new person, or its body rebuilt (bone lengths)
             body_enc = self._outputs[pid] = (body, PersonMessageEncoder(body, pipe.persons[pid].fitter))
-            bag.write(f"{ns}/urdf", String(data=body.urdf()), t)
+            bag.write(person_topic(BODIES_PREFIX, pid, "urdf"), String(data=body.urdf()), t)
         enc = body_enc[1]
         # Stage II output, as contact_node publishes it (keypoint frame)
-        bag.write(f"{ns}/foot_contacts", contact_estimate_to_msg(st.contacts, header_frame), t)
+        bag.write(person_topic(BODIES_PREFIX, pid, "foot_contacts"), contact_estimate_to_msg(st.contacts, header_frame), t)
         for suffix, msg in enc.messages(st, self.config.world_frame, self.config.write_markers):
-            bag.write(suffix if suffix == MARKERS_TOPIC else f"{ns}/{suffix}", msg, t)
+            bag.write(suffix if suffix == MARKERS_TOPIC else person_topic(BODIES_PREFIX, pid, suffix), msg, t)
 
     # -- the loop ------------------------------------------------------------------------
     def process(self, input_bag, output_bag, report_path=None, progress: bool = True,
@@ -385,7 +384,7 @@ class OfflineProcessor:
                         break
                     summary.frames_in += 1
                     bar.update(summary.frames_in)
-                    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    stamp = stamp_to_ns(msg.header.stamp)
                     if intr is None:
                         summary.skip("no camera_info yet")
                         continue

@@ -18,9 +18,10 @@ import numpy as np
 
 from ..bag.io import read_bag
 from ..core.errors import InputValueError
+from ..core.types import stamp_to_ns
+from ..ros_io.topics import BODIES_PREFIX, person_topic
 from .report import TORQUE_JOINTS, ReportSeries
 
-BODY_PREFIX = "/humans/bodies"
 GRAVITY = 9.81
 
 
@@ -50,7 +51,7 @@ def persons_in_bag(path) -> list[str]:
     out = []
     for topic in BagReader(path).topic_types():
         parts = topic.split("/")
-        if topic.startswith(BODY_PREFIX + "/") and len(parts) == 5 and parts[4] == "joint_states":
+        if topic.startswith(BODIES_PREFIX + "/") and len(parts) == 5 and parts[4] == "joint_states":
             out.append(parts[3])
     return sorted(out)
 
@@ -58,15 +59,14 @@ def persons_in_bag(path) -> list[str]:
 def load_person_outputs(path, person_id: str) -> PersonOutputs:
     """Decode the person's standard topics from the bag at ``path``."""
     from ..ros_io.pointcloud import pointcloud2_to_array
-    ns = f"{BODY_PREFIX}/{person_id}"
-    names = {f"{ns}/{k}": k for k in ("joint_states", "contacts", "com", "base_of_support", "root_residual")}
+    names = {person_topic(BODIES_PREFIX, person_id, k): k for k in ("joint_states", "contacts", "com", "base_of_support", "root_residual")}
     rows: dict[int, dict] = {}
     counts = {k: 0 for k in names.values()}
     joint_names: list = []
     for topic, _, msg in read_bag(path, list(names)):
         kind = names[topic]
         st = msg.header.stamp
-        r = rows.setdefault(int(st.sec) * 1_000_000_000 + int(st.nanosec), {})
+        r = rows.setdefault(stamp_to_ns(st), {})
         counts[kind] += 1
         if kind == "joint_states":
             if not joint_names:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ParameterError
+from ..core.types import ns_to_sec_nanosec
 
 MSG_DIR = Path(__file__).resolve().parents[2] / "msg"
 PERSON_FRAME = "mocap_nodes/msg/PersonFrame"
@@ -42,10 +43,9 @@ def _f64(a, n=None) -> np.ndarray:
 
 def _header(ts, stamp_ns: int, frame_id: str):
     T = ts.types
-    return T["std_msgs/msg/Header"](
-        stamp=T["builtin_interfaces/msg/Time"](sec=int(stamp_ns) // 1_000_000_000,
-                                               nanosec=int(stamp_ns) % 1_000_000_000),
-        frame_id=frame_id)
+    sec, nanosec = ns_to_sec_nanosec(stamp_ns)
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
+                                    frame_id=frame_id)
 
 
 def person_frame(ts, state, joint_names: list, total_mass_kg: float, world_frame: str = "world"):

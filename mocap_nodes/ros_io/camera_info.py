@@ -7,7 +7,7 @@ from std_msgs.msg import Header
 
 from ..core.distortion import pinhole_dist_coeffs
 from ..core.types import CameraIntrinsics
-from .joint_state import ns_to_stamp
+from .stamps import stamped_header
 
 
 def intrinsics_from_camera_info(msg: CameraInfo) -> CameraIntrinsics:
@@ -32,7 +32,7 @@ def camera_info_from_intrinsics(intr: CameraIntrinsics, stamp_ns: int, frame_id:
     d = [float(x) for x in intr.dist_coeffs]
     model = "plumb_bob" if len(d) <= 5 else "rational_polynomial"
     d = d + [0.0] * (5 - len(d)) if len(d) <= 5 else d
-    return CameraInfo(header=Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id),
+    return CameraInfo(header=stamped_header(stamp_ns, frame_id),
                       height=int(intr.height), width=int(intr.width), distortion_model=model,
                       d=d, k=K.ravel().tolist(), r=np.eye(3).ravel().tolist(), p=P.ravel().tolist())
 

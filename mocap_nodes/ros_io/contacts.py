@@ -28,11 +28,11 @@ from typing import Optional
 
 import numpy as np
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Header
 
 from ..core.contacts import CONTACT_POINTS, ContactEstimate
 from ..core.errors import InputShapeError, InputValueError
-from .joint_state import ns_to_stamp, stamp_to_ns
+from .stamps import stamp_to_ns, stamped_header
+from .topics import person_topic
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 TOPIC_NAME = "foot_contacts"
@@ -48,7 +48,7 @@ CONTACT_DTYPE = np.dtype({
 
 def contact_topic(prefix: str, person_id: str) -> str:
     """``<prefix>/<id>/foot_contacts``, e.g. ``/humans/bodies/abcde/foot_contacts``."""
-    return f"{prefix.rstrip('/')}/{person_id}/{TOPIC_NAME}"
+    return person_topic(prefix, person_id, TOPIC_NAME)
 
 
 def contact_estimate_to_msg(est: ContactEstimate, frame_id: str = "",
@@ -72,7 +72,7 @@ def contact_estimate_to_msg(est: ContactEstimate, frame_id: str = "",
     arr["point"] = np.arange(4)
     arr["stationary"] = bool(est.stationary)
     arr["valid"] = bool(est.valid)
-    header = Header(stamp=ns_to_stamp(est.stamp_ns), frame_id=frame_id)
+    header = stamped_header(est.stamp_ns, frame_id)
     return array_to_pointcloud2(arr, header, is_dense=False)
 
 

@@ -29,7 +29,7 @@ from ..core.errors import InputShapeError, InputValueError, MocapError
 from ..core.ids import decode_id, encode_id
 from ..core.landmarks import NUM_LANDMARKS
 from ..core.types import KeypointFrame, PersonKeypoints
-from .joint_state import ns_to_stamp, stamp_to_ns  # also imported from here (tests, bench)
+from .stamps import stamp_to_ns, stamped_header
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 DEFAULT_TOPIC = "/mocap/keypoints"
@@ -66,7 +66,7 @@ def keypoint_frame_to_msg(frame: KeypointFrame, header: Header | None = None) ->
     """Build the keypoint cloud; ``header`` (the image header) wins over the frame's own
     stamp/frame_id when given."""
     if header is None:
-        header = Header(stamp=ns_to_stamp(frame.stamp_ns), frame_id=frame.frame_id)
+        header = stamped_header(frame.stamp_ns, frame.frame_id)
     return array_to_pointcloud2(keypoint_frame_to_array(frame), header, is_dense=False)
 
 

@@ -39,12 +39,11 @@ import math
 import numpy as np
 from geometry_msgs.msg import InertiaStamped
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Header
 
 from ..core.errors import InputShapeError, InputValueError
 from ..core.ids import decode_id, encode_id
 from ..core.mass import MASS_CLASSES, MassEstimate
-from .joint_state import ns_to_stamp, stamp_to_ns
+from .stamps import stamp_to_ns, stamped_header
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 ESTIMATE_FIELDS = ("x", "y", "z", "mass_kg", "sigma_kg", "lo_kg", "hi_kg", "p_light", "p_medium",
@@ -72,7 +71,7 @@ def estimate_to_msgs(est: MassEstimate, stamp_ns: int, frame_id: str,
                      person_id: str = "") -> tuple[InertiaStamped, PointCloud2]:
     """The InertiaStamped and the 1-point estimate cloud of one estimate (held by
     ``person_id``, "" = unknown)."""
-    header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
+    header = stamped_header(stamp_ns, frame_id)
     pos = np.asarray(est.object_pos_world_m, float)
     if pos.shape != (3,):
         raise InputShapeError(f"object_pos_world_m: expected shape (3,), got {pos.shape}")

@@ -34,7 +34,7 @@ import numpy as np
 from geometry_msgs.msg import (Point, Point32, PointStamped, PolygonStamped, PoseStamped, Quaternion,
                                TransformStamped, Vector3, WrenchStamped)
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import ColorRGBA, Header
+from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from typing import Collection, Optional
@@ -42,7 +42,8 @@ from typing import Collection, Optional
 from ..core.errors import InputShapeError, InputValueError
 from ..core.landmarks import BLAZEPOSE_EDGES
 from ..core.pipeline import FootWrenches, PersonState
-from .joint_state import JointStateCodec, ns_to_stamp
+from .joint_state import JointStateCodec
+from .stamps import stamped_header
 from .pointcloud import array_to_pointcloud2
 
 CONTACT_CLOUD_DTYPE = np.dtype({
@@ -62,16 +63,13 @@ GRF_ARROW_SCALE_M_PER_N = 0.001  # marker arrow length per newton
 MARKERS_TOPIC = "/mocap/markers"  #: absolute topic of the display markers
 
 
-def _header(stamp_ns: int, frame_id: str) -> Header:
-    return Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
-
 
 def wrench_msg(stamp_ns: int, frame_id: str, wrench: np.ndarray) -> WrenchStamped:
     """(6,) [force N, moment N m] -> WrenchStamped."""
     w = np.asarray(wrench, float)
     if w.shape != (6,):
         raise InputShapeError(f"wrench: expected shape (6,), got {w.shape}")
-    msg = WrenchStamped(header=_header(stamp_ns, frame_id))
+    msg = WrenchStamped(header=stamped_header(stamp_ns, frame_id))
     msg.wrench.force = Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2]))
     msg.wrench.torque = Vector3(x=float(w[3]), y=float(w[4]), z=float(w[5]))
     return msg
@@ -90,19 +88,19 @@ def contact_cloud_msg(stamp_ns: int, frame_id: str, positions_m: np.ndarray, for
     arr["point"] = np.arange(4)
     from .scene import LINK_NAMES
     arr["link"] = [LINK_NAMES.index(n) for n in CONTACT_POINT_LINKS]
-    return array_to_pointcloud2(arr, _header(stamp_ns, frame_id), is_dense=bool(np.all(np.isfinite(f))))
+    return array_to_pointcloud2(arr, stamped_header(stamp_ns, frame_id), is_dense=bool(np.all(np.isfinite(f))))
 
 
 def point_msg(stamp_ns: int, frame_id: str, p: np.ndarray) -> PointStamped:
     p = np.asarray(p, float)
-    return PointStamped(header=_header(stamp_ns, frame_id), point=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
+    return PointStamped(header=stamped_header(stamp_ns, frame_id), point=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
 
 
 def root_pose_msg(stamp_ns: int, frame_id: str, q: np.ndarray) -> PoseStamped:
     """Pose of ``body_<id>`` (hip midpoint) in the world from a pinocchio configuration
     (position [m], quaternion x, y, z, w): with ``joint_states`` the full body state."""
     q = np.asarray(q, float)
-    msg = PoseStamped(header=_header(stamp_ns, frame_id))
+    msg = PoseStamped(header=stamped_header(stamp_ns, frame_id))
     msg.pose.position = Point(x=float(q[0]), y=float(q[1]), z=float(q[2]))
     msg.pose.orientation = Quaternion(x=float(q[3]), y=float(q[4]), z=float(q[5]), w=float(q[6]))
     return msg
@@ -125,7 +123,7 @@ def camera_transform_msg(stamp_ns: int, world_frame: str, camera_frame: str,
     from transforms3d.quaternions import mat2quat
     T = np.asarray(T_world_cam, float)
     w, x, y, z = mat2quat(T[:3, :3])
-    t = TransformStamped(header=_header(stamp_ns, world_frame), child_frame_id=camera_frame)
+    t = TransformStamped(header=stamped_header(stamp_ns, world_frame), child_frame_id=camera_frame)
     t.transform.translation = Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3]))
     t.transform.rotation = Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
     return t
@@ -151,7 +149,7 @@ def transform_msg_to_matrix(t) -> np.ndarray:
 
 def polygon_msg(stamp_ns: int, frame_id: str, xy: np.ndarray) -> PolygonStamped:
     """Base of support: (K, 2) world x, y [m] -> PolygonStamped at z = 0."""
-    msg = PolygonStamped(header=_header(stamp_ns, frame_id))
+    msg = PolygonStamped(header=stamped_header(stamp_ns, frame_id))
     msg.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in np.asarray(xy, float).reshape(-1, 2)]
     return msg
 
@@ -161,7 +159,7 @@ def markers_msg(stamp_ns: int, frame_id: str, person_id: str, landmarks_world: n
                 support_xy: np.ndarray, balanced: bool) -> MarkerArray:
     """Display markers of one person (namespace ``mocap/<id>``): skeleton lines, GRF arrows
     (1 mm per N), CoM sphere (green when balanced, red otherwise), base-of-support outline."""
-    h = _header(stamp_ns, frame_id)
+    h = stamped_header(stamp_ns, frame_id)
     ns = f"mocap/{person_id}"
     out = MarkerArray()
     L = np.asarray(landmarks_world, float)
@@ -281,7 +279,7 @@ class PersonMessageEncoder:
             arr["x"], arr["y"], arr["z"] = np.asarray(ph.extra_contact_points_world_m, float).T
             arr["fx"], arr["fy"], arr["fz"] = np.asarray(ph.extra_contact_force_world_N, float).T
             arr["link"] = [LINK_NAMES.index(n) if n in LINK_NAMES else 0xFFFF for n in links]
-        return array_to_pointcloud2(arr, _header(stamp, world_frame))
+        return array_to_pointcloud2(arr, stamped_header(stamp, world_frame))
 
 
 #: Scene contact coordinates beyond this [m] (from the world origin) are no reading.

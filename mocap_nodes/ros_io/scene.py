@@ -25,12 +25,11 @@ import math
 
 import numpy as np
 from sensor_msgs.msg import JointState, PointCloud2
-from std_msgs.msg import Header
 
 from ..core.errors import InputShapeError, InputValueError
 from ..core.ids import decode_id, encode_id
 from ..core.scene import REGIONS, BodySurface, DenseContacts, SceneGeometry
-from .joint_state import ns_to_stamp
+from .stamps import stamped_header
 from .physics import root_pose_msg  # noqa: F401 - re-exported: the scene node publishes it too
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
@@ -51,9 +50,6 @@ LINK_NAMES = ("abdomen", "body", "head", "l_foot", "l_forearm", "l_hand", "l_sha
 CORRECTION_NAMES = ("root_correction_x", "root_correction_y", "root_correction_z", "body_scale")
 
 
-def _header(stamp_ns: int, frame_id: str) -> Header:
-    return Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
-
 
 def scene_map_msg(stamp_ns: int, frame_id: str, maps: list[tuple[str, np.ndarray, np.ndarray]],
                   scene: SceneGeometry, min_probability: float = 0.05) -> PointCloud2:
@@ -69,7 +65,7 @@ def scene_map_msg(stamp_ns: int, frame_id: str, maps: list[tuple[str, np.ndarray
         a["person"] = encode_id(pid)
         rows.append(a)
     arr = np.concatenate(rows) if rows else np.zeros(0, SCENE_MAP_DTYPE)
-    return array_to_pointcloud2(arr, _header(stamp_ns, frame_id), is_dense=True)
+    return array_to_pointcloud2(arr, stamped_header(stamp_ns, frame_id), is_dense=True)
 
 
 def msg_to_scene_map(msg: PointCloud2) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -95,7 +91,7 @@ def body_contacts_msg(stamp_ns: int, frame_id: str, surface: BodySurface, c: Den
     a["signed_distance"] = np.where(np.isfinite(c.signed_distance_m), c.signed_distance_m, np.nan)
     a["contact"] = c.contact
     a["link"] = surface.point_link
-    return array_to_pointcloud2(a, _header(stamp_ns, frame_id))
+    return array_to_pointcloud2(a, stamped_header(stamp_ns, frame_id))
 
 
 def msg_to_body_contacts(msg: PointCloud2) -> np.ndarray:
@@ -121,7 +117,7 @@ def summary_msg(stamp_ns: int, frame_id: str, surface: BodySurface, c: DenseCont
         for i, k in enumerate("xyz"):
             a[k][r] = ctr[i]
             a["n" + k][r] = nrm[i]
-    return array_to_pointcloud2(a, _header(stamp_ns, frame_id))
+    return array_to_pointcloud2(a, stamped_header(stamp_ns, frame_id))
 
 
 def msg_to_summary(msg: PointCloud2) -> dict[str, dict]:
@@ -143,7 +139,7 @@ def correction_msg(stamp_ns: int, frame_id: str, root_correction_world: np.ndarr
     d = np.asarray(root_correction_world, float)
     if d.shape != (3,):
         raise InputShapeError(f"root_correction_world: expected shape (3,), got {d.shape}")
-    return JointState(header=_header(stamp_ns, frame_id), name=list(CORRECTION_NAMES),
+    return JointState(header=stamped_header(stamp_ns, frame_id), name=list(CORRECTION_NAMES),
                       position=[float(d[0]), float(d[1]), float(d[2]), float(scale)])
 
 
@@ -178,10 +174,6 @@ def scene_points_from_cloud(msg: PointCloud2) -> np.ndarray:
     return P[np.all(np.isfinite(P), axis=1)]
 
 
-def topic(prefix: str, person_id: str, name: str) -> str:
-    """``<prefix>/<id>/<name>`` (REP-155 per-body namespace)."""
-    return f"{prefix.rstrip('/')}/{person_id}/{name}"
-
 
 def scene_markers_msg(stamp_ns: int, frame_id: str, person_id: str, c: DenseContacts,
                       scene_points_world: np.ndarray):
@@ -190,7 +182,7 @@ def scene_markers_msg(stamp_ns: int, frame_id: str, person_id: str, c: DenseCont
     from geometry_msgs.msg import Point, Vector3
     from std_msgs.msg import ColorRGBA
     from visualization_msgs.msg import Marker, MarkerArray
-    h = _header(stamp_ns, frame_id)
+    h = stamped_header(stamp_ns, frame_id)
     ns = f"mocap_scene/{person_id}"
     body = Marker(header=h, ns=ns, id=0, type=Marker.SPHERE_LIST, action=Marker.ADD)
     body.scale = Vector3(x=0.02, y=0.02, z=0.02)

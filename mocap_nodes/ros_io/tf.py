@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..core.tf_tree import TransformTree
+from ..core.types import stamp_to_ns
 from .physics import transform_msg_to_matrix
 
 __all__ = ["add_tf_message"]
@@ -13,7 +14,7 @@ def add_tf_message(tree: TransformTree, msg, static: bool = False) -> int:
     ``tree``; returns how many. InputValueError for a non-finite or non-rigid transform."""
     n = 0
     for t in msg.transforms:
-        stamp_ns = int(t.header.stamp.sec) * 1_000_000_000 + int(t.header.stamp.nanosec)
+        stamp_ns = stamp_to_ns(t.header.stamp)
         tree.add(t.header.frame_id, t.child_frame_id, stamp_ns, transform_msg_to_matrix(t), static)
         n += 1
     return n

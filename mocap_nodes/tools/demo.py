@@ -62,7 +62,8 @@ def ensure_demo_bag(bag: Path) -> float:
     print(f"generating the demo bag {bag} (MuJoCo scenario + monocular error model) ...", flush=True)
     rc = bench_bags.main(["--demo-only", "--out", str(bag.parent)])
     if rc != 0 or not (bag / "metadata.yaml").is_file():
-        raise RuntimeError(f"bench.bags could not write {bag} (exit {rc})")
+        from ..bag.io import BagError
+        raise BagError(f"bench.bags could not write {bag} (exit {rc})")
     return time.perf_counter() - t0
 
 

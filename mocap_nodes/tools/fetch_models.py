@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.special import expit
 
 from mocap_nodes.core.keypoints import models as M
 
@@ -109,10 +110,6 @@ def _onnx_run(onnx_bytes: bytes, x: np.ndarray) -> dict:
     return dict(zip(names, sess.run(None, {sess.get_inputs()[0].name: x})))
 
 
-def _sigmoid(x):
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -80, 80)))
-
-
 def verify(name: str, tfl: bytes, onnx_bytes: bytes) -> dict:
     """Compare ONNX against LiteRT on the astronaut photo; raise unless within tolerance."""
     import cv2
@@ -121,16 +118,16 @@ def verify(name: str, tfl: bytes, onnx_bytes: bytes) -> dict:
         x = (cv2.resize(img, (224, 224), interpolation=cv2.INTER_AREA).astype(np.float32) / 127.5 - 1.0)[None]
         ref, got = _litert_run(tfl, x), _onnx_run(onnx_bytes, x)
         coord = float(np.abs(ref["Identity"] - got["Identity"]).max())       # [px of 224 input]
-        score = float(np.abs(_sigmoid(ref["Identity_1"]) - _sigmoid(got["Identity_1"])).max())
+        score = float(np.abs(expit(ref["Identity_1"]) - expit(got["Identity_1"])).max())
         res = {"max_abs_coord_px": coord, "max_abs_score": score,
-               "max_ref_score": float(_sigmoid(ref["Identity_1"]).max())}
+               "max_ref_score": float(expit(ref["Identity_1"]).max())}
         ok = coord < LANDMARK_TOL_PX and score < PRESENCE_TOL
     else:
         x = (cv2.resize(img, (256, 256), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0)[None]
         ref, got = _litert_run(tfl, x), _onnx_run(onnx_bytes, x)
         lr, lg = ref["Identity"].reshape(39, 5), got["Identity"].reshape(39, 5)
         coord = float(np.abs(lr[:, :2] - lg[:, :2]).max())                   # [px of 256 crop]
-        vis = float(np.abs(_sigmoid(lr[:, 3:]) - _sigmoid(lg[:, 3:])).max())
+        vis = float(np.abs(expit(lr[:, 3:]) - expit(lg[:, 3:])).max())
         presence = float(np.abs(ref["Identity_1"] - got["Identity_1"]).max())
         world = float(np.abs(ref["Identity_4"] - got["Identity_4"]).max())  # [m]
         res = {"max_abs_landmark_px": coord, "max_abs_presence": presence,

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
+from scipy.special import expit
 
 from ..camera import solve_root_translation
 from ..distortion import undistort_pixels
@@ -51,10 +52,6 @@ HEATMAP_KERNEL = 7                # tensors_to_pose_landmarks_and_segmentation: 
 HEATMAP_MIN_CONF = 0.5            # RefineLandmarksFromHeatmapCalculator default
 ROOT_MIN_CONFIDENCE = 0.3         # landmarks used for the absolute root placement
 ROOT_MIN_POINTS = 4
-
-
-def sigmoid(x):
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -80.0, 80.0)))
 
 
 def make_session(path, num_threads: int = 1, keep_outputs: Optional[list] = None):
@@ -170,7 +167,7 @@ def decode_detections(raw_boxes: np.ndarray, raw_scores: np.ndarray, anchors: np
     if raw_boxes.shape[0] != anchors.shape[0] or raw_scores.shape[0] != anchors.shape[0]:
         raise InputShapeError(f"detector output: expected {anchors.shape[0]} boxes, got "
                               f"{raw_boxes.shape[0]} / {raw_scores.shape[0]}")
-    scores = sigmoid(np.clip(raw_scores, -SCORE_CLIP, SCORE_CLIP))
+    scores = expit(np.clip(raw_scores, -SCORE_CLIP, SCORE_CLIP))
     keep = np.nonzero(scores >= min_score)[0]
     a = anchors[keep]
     r = raw_boxes[keep] / input_size
@@ -285,7 +282,7 @@ def refine_from_heatmap(xy_unit: np.ndarray, heatmap: np.ndarray, kernel: int = 
     valid = (((rows >= 0) & (rows < hh))[:, :, None] & ((cols >= 0) & (cols < hw))[:, None, :])
     win = heatmap[np.clip(rows, 0, hh - 1)[:, :, None], np.clip(cols, 0, hw - 1)[:, None, :],
                   np.arange(m)[:, None, None]]
-    conf = sigmoid(win.astype(np.float64)) * valid  # (m, k, k); cells past the border weigh 0
+    conf = expit(win.astype(np.float64)) * valid  # (m, k, k); cells past the border weigh 0
     s = conf.sum(axis=(1, 2))
     ok = inside & (conf.max(axis=(1, 2)) >= min_conf) & (s > 0)
     if ok.any():
@@ -318,7 +315,7 @@ def decode_landmarks(raw_landmarks: np.ndarray, raw_world: np.ndarray, pose_scor
     wy = s * world[:, 0] + c * world[:, 1]
     world_rot = np.stack([wx, wy, world[:, 2]], axis=1)
     world_rot -= 0.5 * (world_rot[23] + world_rot[24])   # exact hip-midpoint origin
-    return LandmarkResult(uv, z, sigmoid(lm[:, 3]), sigmoid(lm[:, 4]), float(pose_score),
+    return LandmarkResult(uv, z, expit(lm[:, 3]), expit(lm[:, 4]), float(pose_score),
                           world_rot, roi)
 
 
