@@ -96,6 +96,20 @@ def test_node_publishes_keypoints_with_image_stamp(ros_context, astronaut):
         h.close()
 
 
+def test_node_image_just_before_the_first_camera_info_waits_for_it(ros_context, astronaut):
+    # the first image of a replay often comes before its camera_info: it gets metric 3D
+    h = Harness(ros_context, id_seed=2)
+    try:
+        h.wait_matched()
+        h.pub_img.publish(image_msg(astronaut, 10))
+        h.spin_until(lambda: False, 0.1)
+        h.pub_info.publish(camera_info())
+        assert h.spin_until(lambda: len(h.kp) >= 1)
+        assert np.all(np.isfinite(pointcloud2_to_array(h.kp[0])["x"])) and h.node.counters["no_camera_info"] == 0
+    finally:
+        h.close()
+
+
 def test_node_without_camera_info_and_empty_frames(ros_context, astronaut):
     h = Harness(ros_context, id_seed=1)
     try:

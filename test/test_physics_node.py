@@ -156,6 +156,23 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
             Harness(ros_context, cam, **params)
 
 
+def test_a_frame_just_before_the_first_camera_info_waits_for_it(ros_context, scene):
+    # two topics without an order: the first keypoint frame of a replay often comes first;
+    # it is held for the first camera_info (at most FIRST_CAMERA_INFO_WAIT_S), not skipped
+    _, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    try:
+        assert h.wait_matched()
+        h.kp_pub.publish(keypoint_frame_to_msg(frames[0]))
+        h.spin_until(lambda: False, 0.15)
+        assert h.node.counters["processed"] == 0
+        h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
+        assert h.spin_until(lambda: h.node.counters["processed"] == 1, 5.0)
+        assert h.node.counters["no_camera_info"] == 0
+    finally:
+        h.close()
+
+
 def test_bodies_prefix_with_a_trailing_slash_is_the_same_prefix(ros_context, scene):
     # "/humans/bodies/" names the same topics as "/humans/bodies" (as in the other nodes)
     _, cam, frames, stamps = scene

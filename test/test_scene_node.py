@@ -196,6 +196,30 @@ def test_node_queue_size_keeps_a_burst_or_only_the_newest_frame(ros_context, seq
             h.close()
 
 
+def test_node_frame_before_the_first_camera_info_waits_for_it(ros_context, sequence):
+    rec, cam, frames, stamps = sequence
+    h = Harness(ros_context, cam, scene_cloud_topic="", scene_primitives_json=FLOOR_JSON)
+    try:
+        assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
+        h.kp_pub.publish(keypoint_frame_to_msg(frames[0]))
+        h.spin_until(lambda: False, 0.15)
+        h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
+        c = h.node.counters
+        assert h.spin_until(lambda: c["processed"] + c["fit_invalid"] == 1, 10)
+        assert c["no_camera_info"] == 0
+        # without any camera_info the frame is skipped after the wait, counted
+        h2 = Harness(ros_context, cam, scene_cloud_topic="", scene_primitives_json=FLOOR_JSON,
+                     camera_info_topic="/elsewhere/camera_info")
+        try:
+            assert h2.spin_until(lambda: h2.matched(h2.kp_pub), 10)
+            h2.kp_pub.publish(keypoint_frame_to_msg(frames[1]))
+            assert h2.spin_until(lambda: h2.node.counters["no_camera_info"] == 1, 5)
+        finally:
+            h2.close()
+    finally:
+        h.close()
+
+
 def test_node_rejects_bad_parameters(ros_context, sequence):
     _, cam, _, _ = sequence
     for bad in ({"T_world_cloud": [1.0, 2.0]}, {"scene_primitives_json": "[{"}, {"window": 0},

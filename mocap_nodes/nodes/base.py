@@ -40,6 +40,7 @@ from .params import coerce_value, type_name
 
 MIN_DIAGNOSTICS_PERIOD_S = 0.01  # [s] /diagnostics at most 100 Hz
 MAX_NUM_THREADS = 64             # onnxruntime intra-op threads a node may ask for
+FIRST_CAMERA_INFO_WAIT_S = 0.5   # [s] a worker holds a frame that came before the first camera_info
 
 
 _PACKAGE_PARAMETERS: Optional[frozenset] = None
@@ -113,6 +114,8 @@ class MocapNode(Node):
         self._check_common_parameters(parameters)
         self._warn_unknown_parameters(parameters)
         self.intrinsics: Optional[CameraIntrinsics] = None
+        self.camera_info_seen = False  # any camera_info received (valid or not)
+        self._camera_info_deadline: Optional[float] = None  # wait_first_camera_info: monotonic [s]
         self._diag_pub = None
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
         self._cv = threading.Condition()
@@ -476,6 +479,26 @@ class MocapNode(Node):
             self.intrinsics = None
             self.count("bad_camera_info")
             self.warn(f"ignoring camera_info (no intrinsics until a valid one arrives): {exc}")
+        with self._cv:
+            self.camera_info_seen = True
+            self._cv.notify_all()  # a worker may wait for the first one (wait_first_camera_info)
+
+    def wait_first_camera_info(self, received_monotonic_s: float) -> None:
+        """In a worker (holding ``self._cv``), for a frame that arrived at
+        ``received_monotonic_s`` [s, time.monotonic()] before any camera_info: wait for the
+        first one, until :data:`FIRST_CAMERA_INFO_WAIT_S` after the node's *first* frame.
+        The frame and camera_info topics have no order between them, so the first frame of a
+        replay often comes first and would otherwise be skipped; a camera without any
+        camera_info costs only that one wait."""
+        if self.camera_info_seen:
+            return
+        if self._camera_info_deadline is None:
+            self._camera_info_deadline = received_monotonic_s + FIRST_CAMERA_INFO_WAIT_S
+        while not self.camera_info_seen and not self._stop:
+            left = self._camera_info_deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._cv.wait(timeout=left)
 
     def start_worker(self, target, name: str) -> None:
         """Run ``target`` (a loop that waits on ``self._cv`` and returns once ``self._stop``)

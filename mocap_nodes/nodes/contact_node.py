@@ -87,7 +87,6 @@ class ContactNode(MocapNode):
                                                  "bad_person", "camera_tf_unavailable", "evicted",
                                                  "too_many_persons"), **kwargs)
         self.estimator = None
-        self._camera_info_seen = False
         self._early_frame: Optional[PointCloud2] = None  # one keypoint frame before the first camera_info
         self._camera_tf = None  # geometric with camera_pose_source tf: the tf2 buffer of the camera pose
         self.mode = ""
@@ -163,7 +162,6 @@ class ContactNode(MocapNode):
 
     def on_camera_info(self, msg: CameraInfo) -> None:
         super().on_camera_info(msg)
-        self._camera_info_seen = True
         early, self._early_frame = self._early_frame, None
         if early is not None and self.intrinsics is not None:
             # the first keypoint frame arrived just before the first camera_info (two topics,
@@ -174,7 +172,7 @@ class ContactNode(MocapNode):
         frame = self.decode_keypoints(msg)
         intr = self.intrinsics
         if intr is None:
-            if not self._camera_info_seen and self._early_frame is None:
+            if not self.camera_info_seen and self._early_frame is None:
                 self._early_frame = msg  # kept for the first camera_info (on_camera_info)
                 return
             self.count("no_camera_info")

@@ -91,10 +91,7 @@ class KeypointNode(MocapNode):
                                                  "no_camera_info"), **kwargs)
         self.pipeline = None
         self.active = False
-        self._lock = threading.Condition()
-        self._slot = None              # latest unprocessed (kind, msg)
-        self._stop = False
-        self._worker: Optional[threading.Thread] = None
+        self._slot = None              # latest unprocessed (kind, msg, monotonic arrival [s]), guarded by _cv
         self._rx_times: deque = deque(maxlen=120)
         self._t_activated = time.monotonic()
         self._image_topic = "image"
@@ -163,32 +160,23 @@ class KeypointNode(MocapNode):
         self.pub_dbg = self.create_publisher(Image, "debug_image", qos_profile_sensor_data) \
             if bool(self.p("publish_debug_image")) else None
         self.start_diagnostics(float(self.p("diagnostics_period")))
-        self._stop = False
-        self._worker = threading.Thread(target=self._run_worker, name="keypoint_worker", daemon=True)
-        self._worker.start()
+        self.start_worker(self._run_worker, "keypoint_worker")
         self.active = True
 
-    def shutdown(self) -> None:
-        with self._lock:
-            self._stop = True
-            self._lock.notify_all()
-        if self._worker is not None:
-            self._worker.join(timeout=5.0)
-        self.active = False
-
     def destroy_node(self):
-        self.shutdown()
-        return super().destroy_node()
+        self.active = False
+        return super().destroy_node()  # stops and joins the worker
 
     # -- callbacks (cheap: store the latest frame) --------------------------------------------
     def _store(self, kind: str, msg) -> None:
-        with self._lock:
+        with self._cv:
             self.count("received")
-            self._rx_times.append(time.monotonic())
+            now = time.monotonic()
+            self._rx_times.append(now)
             if self._slot is not None:
                 self.count("dropped")
-            self._slot = (kind, msg)
-            self._lock.notify()
+            self._slot = (kind, msg, now)
+            self._cv.notify_all()
 
     def _on_image(self, msg: Image) -> None:
         self._store("raw", msg)
@@ -199,13 +187,14 @@ class KeypointNode(MocapNode):
     # -- worker -------------------------------------------------------------------------------
     def _run_worker(self) -> None:
         while True:
-            with self._lock:
+            with self._cv:
                 while self._slot is None and not self._stop:
-                    self._lock.wait(timeout=0.5)
+                    self._cv.wait(timeout=0.5)
                 if self._stop:
                     return
-                kind, msg = self._slot
+                kind, msg, t_rx = self._slot
                 self._slot = None
+                self.wait_first_camera_info(t_rx)
             self.guarded("a frame", self._process, kind, msg)
 
     def _intrinsics_for(self, w: int, h: int) -> Optional[CameraIntrinsics]:

@@ -53,7 +53,9 @@ not a pip wheel, so without it nothing goes to /tf (logged once; ``root_pose`` c
 same pose).
 
 Heavy work is off the callbacks: keypoint frames go to a small queue (older frames beyond
-``queue_size`` are dropped and counted), a worker thread runs the pipeline. Bad input
+``queue_size`` are dropped and counted), a worker thread runs the pipeline. Frames that
+come before the very first camera_info wait for it (at most 0.5 s after the first frame,
+:meth:`~mocap_nodes.nodes.base.MocapNode.wait_first_camera_info`). Bad input
 (malformed clouds, NaN, stamps going backwards, time jumps, QP failures) is counted and
 handled by the core's documented fallbacks; the node never raises out of a callback. A
 person with incomplete keypoints is left out of its frame (``bad_person``), the others go
@@ -472,6 +474,7 @@ class PhysicsNode(MocapNode):
                 if self._stop:
                     return
                 frame, t_rx = self._queue.popleft()
+                self.wait_first_camera_info(t_rx)
                 # pair with the contact node's output: wait (bounded) for persons whose
                 # contact stream exists
                 deadline = t_rx + float(self.p("contact_wait_s"))

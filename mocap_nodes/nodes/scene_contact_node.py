@@ -45,7 +45,8 @@ counters, timings).
 Worker thread with a frame queue of ``queue_size`` frames (default 1: only the newest frame, a
 live camera's latency stays bounded; older frames are dropped and counted ``dropped``;
 ``replay:=true`` in the launch sets it deeper so that a replayed recording loses no frame while
-the node runs behind); callbacks only decode. Bad input is counted and never fatal; a person with bad keypoints (confidence outside
+the node runs behind; frames before the very first camera_info wait for it, at most 0.5 s);
+callbacks only decode. Bad input is counted and never fatal; a person with bad keypoints (confidence outside
 [0, 1] or non-finite, wrong sizes) is skipped and counted (``bad_person``) while the other
 persons of the frame are processed.
 """
@@ -321,7 +322,7 @@ class SceneContactNode(MocapNode):
         if frame is None:
             return
         with self._cv:
-            self._frames.append(frame)
+            self._frames.append((frame, time.monotonic()))
             while len(self._frames) > int(self.p("queue_size")):
                 self._frames.popleft()
                 self.count("dropped")
@@ -343,7 +344,10 @@ class SceneContactNode(MocapNode):
                     self._cv.wait(timeout=0.5)
                 if self._stop:
                     return
-                frame = self._frames.popleft() if self._frames else None
+                frame = None
+                if self._frames:
+                    frame, t_rx = self._frames.popleft()
+                    self.wait_first_camera_info(t_rx)
                 cloud = None
                 if (self._cloud_slot is not None
                         and time.monotonic() - self._last_scene_update >= float(self.p("scene_update_period_s"))):
