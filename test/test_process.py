@@ -454,8 +454,28 @@ def test_the_summary_says_which_camera_pose_and_counts_physics_fallbacks(tmp_pat
     assert main([str(DEMO_BAG), "-o", str(tmp_path / "c"), "--camera-height", "1.2",
                  "--camera-from-gt", str(DEMO_BAG) + ".gt.npz"]) == 2
     assert "would be ignored" in capsys.readouterr().err
-    assert main([str(DEMO_BAG), "-o", str(tmp_path / "d.mcap")]) == 2      # a file name for the bag folder
-    assert "bag *folder*" in capsys.readouterr().err and not (tmp_path / "d.mcap").exists()
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "d.db3")]) == 2       # the output is MCAP
+    assert "the output is MCAP" in capsys.readouterr().err and not (tmp_path / "d.db3").exists()
+
+
+def test_output_mcap_file_name_writes_one_mcap_file(tmp_path, capsys):
+    # mocap-process INPUT_BAG -o OUTPUT.mcap (issue 7): one MCAP file, readable as it is
+    from mocap_nodes.bag import BagReader
+    from mocap_nodes.tools.process import main
+    out = tmp_path / "sub" / "OUT.mcap"
+    js = tmp_path / "s.json"
+    assert main([str(DEMO_BAG), "-o", str(out), "--no-progress", "--max-frames", "8", "--summary-json", str(js),
+                 "--camera-from-gt", str(DEMO_BAG) + ".gt.npz"]) == 0
+    assert out.is_file() and not (tmp_path / "sub" / "OUT.mcap.partial").exists()
+    assert (tmp_path / "sub" / "OUT.mcap.report.html").is_file()
+    s = json.loads(js.read_text())
+    got = {}
+    for topic, _, _ in BagReader(out, rosbags_fallback=True):   # /mocap/frames: the package's own records
+        got[topic] = got.get(topic, 0) + 1
+    assert got == s["written"] and got["/mocap/keypoints"] == 8, got
+    capsys.readouterr()
+    assert main([str(DEMO_BAG), "-o", str(out), "--no-progress", "--max-frames", "2"]) == 2   # exists
+    assert "exists" in capsys.readouterr().err
 
 
 def test_a_bag_without_camera_info_takes_a_calibration_yaml(demo, tmp_path, capsys):

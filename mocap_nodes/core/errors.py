@@ -5,6 +5,10 @@ Every error the package raises on purpose derives from :class:`MocapError`, so c
 """
 from __future__ import annotations
 
+import math
+import numbers
+from typing import Optional
+
 
 class MocapError(Exception):
     """Base class of every deliberate mocap_nodes error."""
@@ -39,26 +43,49 @@ class TransformUnavailable(MocapError, LookupError):
     time outside the recorded ones)."""
 
 
-def check_finite_positive(name: str, value: float) -> float:
-    """Return ``float(value)`` or raise :class:`ParameterError` unless it is finite and > 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be a number, got {value!r}") from exc
-    if not (v == v) or v in (float("inf"), float("-inf")):
-        raise ParameterError(f"{name} must be finite, got {v}")
-    if v <= 0.0:
-        raise ParameterError(f"{name} must be > 0, got {v}")
+def _interval(low, high, low_open: bool, high_open: bool) -> str:
+    if high is None:
+        return f"{'>' if low_open else '>='} {low:g}"
+    if low is None:
+        return f"{'<' if high_open else '<='} {high:g}"
+    return f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+
+def check_number(name: str, value, low: Optional[float] = None, high: Optional[float] = None, *,
+                 low_open: bool = False, high_open: bool = False) -> float:
+    """Return ``float(value)`` or raise :class:`ParameterError` unless ``value`` is a real
+    number (not a bool), finite, and within [``low``, ``high``] (None = unbounded on that
+    side; ``low_open`` / ``high_open``: that bound excluded)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(f"{name}: expected a finite number, got {v}")
+    if (low is not None and (v < low or (low_open and v == low))) or \
+            (high is not None and (v > high or (high_open and v == high))):
+        raise ParameterError(f"{name}: expected a number {_interval(low, high, low_open, high_open)}, got {v:g}")
     return v
 
 
-def check_int_range(name: str, value, low: int, high: int) -> int:
-    """Return ``value`` or raise :class:`ParameterError` ("{name}: expected an integer in
-    low..high") unless it is an integer (not a bool) with ``low <= value <= high``."""
-    import numbers
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
-        raise ParameterError(f"{name}: expected an integer in {low}..{high}, got {value!r}")
+def check_finite_positive(name: str, value) -> float:
+    """Return ``float(value)`` or raise :class:`ParameterError` unless it is a finite number > 0."""
+    return check_number(name, value, 0.0, low_open=True)
+
+
+def check_int(name: str, value, low: int, high: Optional[int] = None) -> int:
+    """Return ``int(value)`` or raise :class:`ParameterError` ("{name}: expected an integer
+    in low..high" / ">= low") unless it is an integer (not a bool, numpy integers too) with
+    ``low <= value (<= high)``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low \
+            or (high is not None and value > high):
+        want = f"in {low}..{high}" if high is not None else f">= {low}"
+        raise ParameterError(f"{name}: expected an integer {want}, got {value!r}")
     return int(value)
+
+
+def check_int_range(name: str, value, low: int, high: int) -> int:
+    """:func:`check_int` with both bounds."""
+    return check_int(name, value, low, high)
 
 
 def check_shape(name: str, array, expected: tuple) -> None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import math
+import shutil
 import operator
 import time
 from dataclasses import asdict, dataclass, field
@@ -321,7 +322,10 @@ class OfflineProcessor:
     # -- the loop ------------------------------------------------------------------------
     def process(self, input_bag, output_bag, report_path=None, progress: bool = True,
                 on_frame: Optional[Callable] = None) -> ProcessSummary:
-        """Process ``input_bag`` into the new MCAP bag ``output_bag`` (must not exist) and,
+        """Process ``input_bag`` into the new MCAP bag ``output_bag`` (must not exist: a rosbag2
+        folder, or with a ``.mcap`` suffix one MCAP file, which ``ros2 bag``, Foxglove and
+        :class:`~mocap_nodes.bag.io.BagReader` read as it is; it is written as the folder
+        ``<output_bag>.partial`` and moved into place at the end) and,
         if ``report_path``, the HTML report. ``on_frame(index, PipelineFrame)`` is called
         per processed frame. Returns the :class:`ProcessSummary`."""
         from ..ros_io.camera_info import intrinsics_from_camera_info
@@ -330,9 +334,14 @@ class OfflineProcessor:
         summary = ProcessSummary(input=str(input_bag), output=str(output_bag))
         mode, topics = discover_topics(input_bag, cfg)
         summary.mode, summary.topics = mode, {k: v for k, v in topics.items() if not k.endswith("_type") and v}
-        out_path = Path(output_bag)
-        if out_path.exists():
-            raise ParameterError(f"output {out_path} exists: choose a new path")
+        final_path = Path(output_bag)
+        if final_path.suffix.lower() == ".db3":
+            raise ParameterError(f"output {final_path}: the output is MCAP; name a rosbag2 folder or an .mcap file")
+        single_file = final_path.suffix.lower() == ".mcap"
+        out_path = final_path.with_name(final_path.name + ".partial") if single_file else final_path
+        for p in {final_path, out_path}:
+            if p.exists():
+                raise ParameterError(f"output {p} exists: choose a new path")
         pipe = MocapPipeline(cfg.pipeline)
         tf_tree = self._recorded_tf(input_bag, summary) if cfg.camera_tf_world_frame else None
         contacts = self._contact_stage(summary)
@@ -458,6 +467,10 @@ class OfflineProcessor:
             except KeyboardInterrupt:  # Ctrl-C: keep what was processed, say so
                 summary.interrupted = True
             summary.written = dict(bag.counts)
+        if single_file:  # the one MCAP file of the folder becomes the output; the folder goes
+            (inner,) = out_path.glob("*.mcap")
+            inner.replace(final_path)
+            shutil.rmtree(out_path)
         bar.close()
         summary.wall_s = time.perf_counter() - t0
         summary.frames_per_s = summary.frames_processed / summary.wall_s if summary.wall_s > 0 else math.nan

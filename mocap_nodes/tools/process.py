@@ -4,7 +4,8 @@
         --camera-from-gt bench/data/bags/demo_stand_sway.gt.npz
 
 Input: rosbag2 (MCAP or sqlite3) with CameraInfo + keypoint clouds or images (the keypoint
-stage runs only for images). Output: an MCAP rosbag2 folder with every output topic and the
+stage runs only for images). Output: one MCAP file (``-o X.mcap``; ``ros2 bag``, Foxglove and
+this package read it as it is) or an MCAP rosbag2 folder (any other name) with every output topic and the
 ``msg/`` records (``/mocap/frames``), plus an HTML report (``--report``, default
 ``<OUTPUT>.report.html``). Runs as fast as the CPU allows; prints a summary of what was
 processed and skipped (``--summary-json`` writes it as JSON). Exit status 0 when at least one
@@ -130,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     from ..core.pipeline import DEFAULT_CAMERA_HEIGHT_M
     ap = argparse.ArgumentParser(prog="mocap-process", description=__doc__.splitlines()[0])
     ap.add_argument("input", help="input rosbag2 folder or .mcap / .db3 file")
-    ap.add_argument("-o", "--output", required=True, help="output MCAP rosbag2 folder (must not exist)")
+    ap.add_argument("-o", "--output", required=True,
+                    help="output bag (must not exist): X.mcap = one MCAP file; else a rosbag2 folder (MCAP inside)")
     ap.add_argument("--report", default=None, help="HTML report path (default <OUTPUT>.report.html; '' = none)")
     ap.add_argument("--summary-json", default=None, help="also write the summary as JSON here")
     ap.add_argument("--height", type=float, default=1.70, help="subject height [m] (default 1.70)")
@@ -179,9 +181,6 @@ def main(argv: list[str] | None = None) -> int:
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
                             camera_tf_world_frame=a.camera_tf, camera_pose_text=_camera_pose_text(a),
                             camera_info=camera_info_from_yaml(a.camera_info) if a.camera_info else None)
-        if Path(a.output).suffix.lower() in (".mcap", ".db3"):
-            raise ParameterError(f"-o {a.output}: names the output bag *folder* (rosbag2), e.g. "
-                                 f"{Path(a.output).with_suffix('')}; the output is always MCAP, its .mcap file is made inside it")
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
         processor = OfflineProcessor(cfg)
         inputs = [("input bag", a.input), ("output bag", a.output)]
