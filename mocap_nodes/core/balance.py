@@ -16,7 +16,18 @@ from typing import Callable, Optional
 import cv2
 import numpy as np
 
-from .errors import InputShapeError, InputValueError, ParameterError
+from .errors import InputShapeError, InputValueError, ParameterError, check_number
+
+
+def tangent_basis(normal) -> np.ndarray:
+    """Rotation(s) (3, 3) / (K, 3, 3) whose columns are a tangent ``t`` (world x projected onto
+    the plane, or world y where x is nearly normal), ``b = n x t`` and the unit normal ``n``,
+    for unit normal(s) ``normal`` (3,) / (K, 3) in the world frame."""
+    n = np.asarray(normal, float)
+    a = np.where(np.abs(n[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    t = a - n * np.sum(n * a, axis=-1, keepdims=True)
+    t /= np.linalg.norm(t, axis=-1, keepdims=True)
+    return np.stack([t, np.cross(n, t), n], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -34,16 +45,12 @@ class FloorPlane:
         if n.shape != (3,):
             raise InputShapeError(f"normal_world: expected shape (3,), got {n.shape}")
         norm = float(np.linalg.norm(n))
-        if not np.isfinite(norm) or norm < 1e-9 or not np.isfinite(self.offset_m):
-            raise ParameterError(f"floor plane: expected a finite non-zero normal and a finite offset, "
-                                 f"got normal {n}, offset {self.offset_m}")
+        if not np.isfinite(norm) or norm < 1e-9:
+            raise ParameterError(f"floor plane: expected a finite non-zero normal, got {n}")
         n = n / norm
-        t = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        t = t - n * float(n @ t)
-        t /= np.linalg.norm(t)
         object.__setattr__(self, "normal_world", n)
-        object.__setattr__(self, "offset_m", float(self.offset_m))
-        object.__setattr__(self, "R_world_plane", np.column_stack([t, np.cross(n, t), n]))
+        object.__setattr__(self, "offset_m", check_number("floor plane offset_m", self.offset_m))
+        object.__setattr__(self, "R_world_plane", tangent_basis(n))
 
     @classmethod
     def from_any(cls, plane) -> "FloorPlane":

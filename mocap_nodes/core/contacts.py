@@ -36,7 +36,7 @@ from scipy.special import expit
 
 from .camera import check_K, check_transform, solve_root_translation, transform_points
 from .errors import (InputShapeError, InputValueError, ModelNotFoundError, ParameterError,
-                     check_finite_positive, check_shape)
+                     check_finite_positive, check_int, check_shape)
 from .landmarks import LANDMARK_INDEX, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
 
@@ -89,8 +89,7 @@ class ContactRule:
         for name in ("velocity_threshold_mps", "height_margin_m", "root_speed_threshold_mps"):
             check_finite_positive(name, getattr(self, name))
         for name in ("reference_frames", "velocity_window"):
-            if int(getattr(self, name)) < 1:
-                raise ParameterError(f"{name}: expected >= 1, got {getattr(self, name)}")
+            check_int(name, getattr(self, name), 1)
 
     def contact(self, height_m, speed_mps, reference_height_m) -> np.ndarray:
         """The contact predicate on broadcastable arrays: speed < v_th and h < h_ref + margin."""

@@ -28,6 +28,7 @@ import numpy as np
 from transforms3d.axangles import axangle2mat
 
 from .camera import check_transform
+from .balance import tangent_basis
 from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive
 
 __all__ = ["GroundPlane", "GroundPlaneEstimate", "GroundPlaneEstimator",
@@ -382,10 +383,7 @@ class GroundPlaneEstimator:
         res = X[inl] @ nrm + d
         rms = float(np.sqrt(np.mean(res ** 2)))
         # distinct floor positions: inliers projected onto the plane, quantised into cells
-        u = np.cross(nrm, [1.0, 0.0, 0.0] if abs(nrm[0]) < 0.9 else [0.0, 1.0, 0.0])
-        u /= np.linalg.norm(u)
-        v = np.cross(nrm, u)
-        uv = np.stack([X[inl] @ u, X[inl] @ v], axis=1)
+        uv = X[inl] @ tangent_basis(nrm)[:, :2]
         n_distinct, inverse = _n_cells(uv, p.cell_size_m)
         centroids = np.array([uv[inverse == k].mean(axis=0) for k in range(n_distinct)])
         if n_distinct >= 2:

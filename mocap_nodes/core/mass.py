@@ -73,7 +73,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .body_model import G
-from .errors import InputShapeError, InputValueError, ParameterError, StampError, check_finite_positive
+from .errors import InputShapeError, InputValueError, ParameterError, StampError, check_finite_positive, check_int
 
 MASS_CLASSES = ("light", "medium", "heavy")
 LIGHT_MAX_KG = 1.0   #: light < 1 kg
@@ -161,10 +161,14 @@ class MassParams:
 
     def validated(self) -> "MassParams":
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool):
-                continue
-            check_finite_positive(f"MassParams.{f.name}", v)
+            v, name = getattr(self, f.name), f"MassParams.{f.name}"
+            if f.type in ("bool", bool):
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ParameterError(f"{name}: expected true or false, got {v!r}")
+            elif f.type in ("int", int):
+                check_int(name, v, 1)
+            else:
+                check_finite_positive(name, v)
         if self.grid_step_kg >= self.max_mass_kg - self.min_mass_kg:
             raise ParameterError(f"MassParams: expected grid_step_kg < max_mass_kg - min_mass_kg "
                                  f"({self.max_mass_kg - self.min_mass_kg}), got {self.grid_step_kg}")

@@ -58,7 +58,7 @@ from typing import Optional
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
-from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre_of_pressure,
+from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre_of_pressure, tangent_basis,
                       support_polygon)
 from .body_model import G
 from .camera import skew
@@ -1087,9 +1087,7 @@ class PhysicsStage:
             self.counters["extra_contacts_dropped"] += len(rows) - kmax
             rows = sorted(rows, key=lambda r: -r[0])[:kmax]
         n = np.array([r[3] for r in rows])
-        t1 = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
-        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-        R = np.stack([t1, np.cross(n, t1), n], axis=2)  # (K, 3, 3) columns t, b, n in world
+        R = tangent_basis(n)  # (K, 3, 3) columns t, b, n in world
         return _ExtraContacts(fid=[r[1] for r in rows], p_link=np.array([r[2] for r in rows]),
                               R_world_contact=R, scene_point_world=np.array([r[4] for r in rows]),
                               frames=tuple(self.model.frames[r[1]].name for r in rows))

@@ -42,7 +42,8 @@ from scipy.spatial import cKDTree
 from transforms3d.quaternions import quat2mat
 
 from .body_model import BodyModel
-from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive, check_shape
+from .errors import (InputShapeError, InputValueError, ParameterError, check_finite_positive, check_int,
+                     check_number, check_shape)
 
 __all__ = ["ScenePrimitive", "PRIMITIVE_TYPES", "TriangleMesh", "parse_scene", "SceneGeometry", "voxel_downsample",
            "estimate_normals",
@@ -826,19 +827,16 @@ class ContactParams:
         for n in ("distance_sigma_m", "max_distance_m", "speed_sigma_mps", "static_speed_mps", "map_radius_m",
                   "map_sigma_m", "non_support_sigma_m"):
             check_finite_positive(n, getattr(self, n))
-        if not (math.isfinite(self.non_support_margin_m) and self.non_support_margin_m >= 0):
-            raise ParameterError(f"non_support_margin_m: expected >= 0, got {self.non_support_margin_m}")
-        if not -1.0 <= self.support_normal_min_z <= 1.0:
-            raise ParameterError(f"support_normal_min_z: expected in [-1, 1], got {self.support_normal_min_z}")
-        if not -1.0 <= self.normal_min_cos < 1.0:
-            raise ParameterError(f"normal_min_cos: expected in [-1, 1), got {self.normal_min_cos}")
-        if not 0.0 < self.off_threshold <= self.on_threshold < 1.0:
+        check_number("non_support_margin_m", self.non_support_margin_m, 0.0)
+        check_number("support_normal_min_z", self.support_normal_min_z, -1.0, 1.0)
+        check_number("normal_min_cos", self.normal_min_cos, -1.0, 1.0, high_open=True)
+        check_number("off_threshold", self.off_threshold, 0.0, 1.0, low_open=True, high_open=True)
+        check_number("on_threshold", self.on_threshold, 0.0, 1.0, low_open=True, high_open=True)
+        if not self.off_threshold <= self.on_threshold:
             raise ParameterError(f"thresholds: expected 0 < off <= on < 1, got off={self.off_threshold}, "
                                  f"on={self.on_threshold}")
         for n in ("link_min_points", "speed_window_frames"):
-            v = getattr(self, n)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ParameterError(f"{n}: expected an integer >= 1, got {v!r}")
+            check_int(n, getattr(self, n), 1)
         return self
 
 

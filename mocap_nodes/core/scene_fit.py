@@ -36,7 +36,8 @@ import pinocchio as pin
 from scipy.optimize import least_squares
 
 from .camera import check_K, check_transform, invert_transform, skew
-from .errors import InputShapeError, InputValueError, ParameterError, check_finite_positive, check_shape
+from .errors import (InputShapeError, InputValueError, ParameterError, check_finite_positive, check_int,
+                     check_number, check_shape)
 from .landmarks import NUM_LANDMARKS
 from .scene import BodySurface, ContactParams, DenseContactEstimator, SceneGeometry
 
@@ -204,13 +205,12 @@ class LocalizationParams:
     def validated(self) -> "LocalizationParams":
         for n in ("lambda_2d", "lambda_con"):
             check_finite_positive(n, getattr(self, n))
-        if not (math.isfinite(self.lambda_smooth) and self.lambda_smooth >= 0):
-            raise ParameterError(f"lambda_smooth: expected >= 0, got {self.lambda_smooth}")
-        lo, hi = (float(x) for x in self.scale_bounds)
-        if not 0 < lo < 1.0 < hi:
-            raise ParameterError(f"scale_bounds: expected 0 < low < 1 < high, got {self.scale_bounds}")
-        if not isinstance(self.rounds, (int, np.integer)) or self.rounds < 1:
-            raise ParameterError(f"rounds: expected an integer >= 1, got {self.rounds!r}")
+        check_number("lambda_smooth", self.lambda_smooth, 0.0)
+        if len(self.scale_bounds) != 2:
+            raise ParameterError(f"scale_bounds: expected (low, high), got {self.scale_bounds!r}")
+        lo = check_number("scale_bounds low", self.scale_bounds[0], 0.0, 1.0, low_open=True, high_open=True)
+        check_number("scale_bounds high", self.scale_bounds[1], 1.0, low_open=True)
+        check_int("rounds", self.rounds, 1)
         self.candidate.validated()
         return self
 
@@ -536,19 +536,14 @@ class ResolveParams:
 
     def validated(self) -> "ResolveParams":
         for n in ("n_samples", "elites", "max_psi", "refine_evals", "max_test_points"):
-            v = getattr(self, n)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ParameterError(f"{n}: expected an integer >= 1, got {v!r}")
+            check_int(n, getattr(self, n), 1)
         if self.elites >= self.n_samples:
             raise ParameterError(f"elites: expected < n_samples ({self.n_samples}), got {self.elites}")
         for n in ("root_range_m", "root_rot_range_rad", "joint_range_rad", "penetration_tol_m", "lambda_2d",
                   "lambda_smooth", "lambda_con", "lambda_sli", "lambda_data", "refine_lambda_data",
                   "refine_penetration_weight", "refine_keep_contact_weight", "near_margin_m"):
-            v = getattr(self, n)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ParameterError(f"{n}: expected a finite number >= 0, got {v!r}")
-        if not isinstance(self.gamma_points, (int, np.integer)) or self.gamma_points < 0:
-            raise ParameterError(f"gamma_points: expected an integer >= 0, got {self.gamma_points!r}")
+            check_number(n, getattr(self, n), 0.0)
+        check_int("gamma_points", self.gamma_points, 0)
         return self
 
 
@@ -809,14 +804,10 @@ class TrackerParams:
 
     def validated(self) -> "TrackerParams":
         for n in ("window", "scale_history", "min_contact_frames", "ramp_frames"):
-            v = getattr(self, n)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ParameterError(f"{n}: expected an integer >= 1, got {v!r}")
+            check_int(n, getattr(self, n), 1)
         check_finite_positive("pin_max_offset_m", self.pin_max_offset_m)
-        if not (math.isfinite(self.pin_follow_correction_m) and self.pin_follow_correction_m >= 0):
-            raise ParameterError(f"pin_follow_correction_m: expected >= 0, got {self.pin_follow_correction_m}")
-        if not (math.isfinite(self.pin_creep_rate_hz) and self.pin_creep_rate_hz >= 0):
-            raise ParameterError(f"pin_creep_rate_hz: expected >= 0, got {self.pin_creep_rate_hz}")
+        check_number("pin_follow_correction_m", self.pin_follow_correction_m, 0.0)
+        check_number("pin_creep_rate_hz", self.pin_creep_rate_hz, 0.0)
         return self
 
 

@@ -34,7 +34,7 @@ from scipy.special import expit
 
 from ..camera import solve_root_translation
 from ..distortion import undistort_pixels
-from ..errors import InputShapeError, MocapError, ModelNotFoundError, ParameterError
+from ..errors import InputShapeError, MocapError, ModelNotFoundError, ParameterError, check_int, check_number
 from ..ids import IdGenerator
 from ..landmarks import MIRROR, NUM_LANDMARKS
 from ..types import CameraIntrinsics, KeypointFrame, PersonKeypoints
@@ -414,12 +414,9 @@ class LandmarkModel:
 def check_common_parameters(max_people: int, min_detection_score: float, num_threads: int) -> None:
     """The ranges both model families need (:class:`ParameterError`): max_people 1..16,
     min_detection_score in (0, 1), num_threads >= 1."""
-    if not 1 <= int(max_people) <= 16:
-        raise ParameterError(f"max_people must be in 1..16, got {max_people}")
-    if not 0.0 < float(min_detection_score) < 1.0:
-        raise ParameterError(f"min_detection_score must be in (0, 1), got {min_detection_score}")
-    if int(num_threads) < 1:
-        raise ParameterError(f"num_threads must be >= 1, got {num_threads}")
+    check_int("max_people", max_people, 1, 16)
+    check_number("min_detection_score", min_detection_score, 0.0, 1.0, low_open=True, high_open=True)
+    check_int("num_threads", num_threads, 1)
 
 
 @dataclass
