@@ -4,7 +4,7 @@ contact_node:
     estimator: "auto"  # auto (learned if the model loads, else geometric) | learned | geometric
     model_path: ""  # contact CNN .onnx path; empty = the packaged mocap_nodes/data/contact_cnn.onnx
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic
-    camera_info_topic: "camera_info"  # input sensor_msgs/CameraInfo topic (intrinsics)
+    camera_info_topic: "/camera/camera_info"  # input sensor_msgs/CameraInfo topic (intrinsics)
     output_prefix: "/humans/bodies"  # per-person output namespace: <prefix>/<id>/foot_contacts
     contact_threshold: 0.5  # learned: contact when the probability exceeds this (0..1)
     stationary_threshold: 0.5  # learned: stationary when the probability exceeds this (0..1)

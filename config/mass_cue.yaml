@@ -9,8 +9,8 @@ mass_cue_node:
     root_pose_topic: "root_pose"  # hand_source physics: geometry_msgs/PoseStamped root pose (world); relative = <bodies_prefix>/<id>/<name>
     urdf_topic: "urdf"  # hand_source physics: std_msgs/String per-person URDF (transient local); relative = <bodies_prefix>/<id>/<name>
     object_pose_topic: "/mocap/object_pose"  # pose: geometry_msgs/PoseStamped of the object
-    image_topic: "image_raw"  # aruco: sensor_msgs/Image (bgr8, bgra8, mono8, rgb8, rgba8, uyvy, yuv422, yuv422_yuy2, yuyv)
-    camera_info_topic: "camera_info"  # aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / rational_polynomial, or D all zeros; the image size)
+    image_topic: "/camera/image_raw"  # aruco: sensor_msgs/Image (bgr8, bgra8, mono8, rgb8, rgba8, uyvy, yuv422, yuv422_yuy2, yuyv)
+    camera_info_topic: "/camera/camera_info"  # aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / rational_polynomial, or D all zeros; the image size)
     aruco_dictionary: "DICT_4X4_50"  # aruco: cv2.aruco predefined dictionary name (ArUco, or AprilTag: DICT_APRILTAG_36h11, ...)
     aruco_marker_id: -1  # aruco: marker id on the object; -1 = any
     aruco_marker_length_m: 0.08  # aruco: marker side length [m]

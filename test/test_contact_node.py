@@ -99,7 +99,7 @@ class Harness(NodeHarness):
         self.out: list[PointCloud2] = []
         self.peer.create_subscription(PointCloud2, contact_topic("/humans/bodies", PID), self.out.append, RELIABLE)
         self.pub_kp = self.peer.create_publisher(PointCloud2, "/mocap/keypoints", RELIABLE)
-        self.pub_info = self.peer.create_publisher(CameraInfo, "camera_info", RELIABLE)
+        self.pub_info = self.peer.create_publisher(CameraInfo, "/camera/camera_info", RELIABLE)
 
     def camera_info(self):
         info = CameraInfo(width=640, height=480)

@@ -356,8 +356,8 @@ class ArucoHarness(NodeHarness):
             "object_source": "aruco", "aruco_marker_id": 7, "aruco_marker_length_m": LENGTH,
             "marker_to_object_m": [0.0, 0.0, -0.05], "camera_position_world_m": [1.0, 0.0, 1.3],
             "camera_quaternion_world_xyzw": [-0.5, 0.5, -0.5, 0.5]}, spin_period=0.01)
-        self.pub_img = self.peer.create_publisher(Image, "image_raw", 10)
-        self.pub_info = self.peer.create_publisher(CameraInfo, "camera_info", 10)
+        self.pub_img = self.peer.create_publisher(Image, "/camera/image_raw", 10)
+        self.pub_info = self.peer.create_publisher(CameraInfo, "/camera/camera_info", 10)
         assert self.spin_until(lambda: self.matched(self.pub_img, self.pub_info))
 
     @staticmethod

@@ -48,7 +48,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "estimator": ("auto", "auto (learned if the model loads, else geometric) | learned | geometric"),
     "model_path": ("", "contact CNN .onnx path; empty = the packaged mocap_nodes/data/contact_cnn.onnx"),
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
-    "camera_info_topic": ("camera_info", "input sensor_msgs/CameraInfo topic (intrinsics)"),
+    "camera_info_topic": ("/camera/camera_info", "input sensor_msgs/CameraInfo topic (intrinsics)"),
     "output_prefix": (BODIES_PREFIX, "per-person output namespace: <prefix>/<id>/foot_contacts"),
     "contact_threshold": (0.5, "learned: contact when the probability exceeds this (0..1)"),
     "stationary_threshold": (0.5, "learned: stationary when the probability exceeds this (0..1)"),

@@ -127,8 +127,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "urdf_topic": ("urdf", "hand_source physics: std_msgs/String per-person URDF (transient local); "
                            "relative = <bodies_prefix>/<id>/<name>"),
     "object_pose_topic": ("/mocap/object_pose", "pose: geometry_msgs/PoseStamped of the object"),
-    "image_topic": ("image_raw", f"aruco: sensor_msgs/Image ({', '.join(SUPPORTED_ENCODINGS)})"),
-    "camera_info_topic": ("camera_info", "aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / "
+    "image_topic": ("/camera/image_raw", f"aruco: sensor_msgs/Image ({', '.join(SUPPORTED_ENCODINGS)})"),
+    "camera_info_topic": ("/camera/camera_info", "aruco: sensor_msgs/CameraInfo (intrinsics, distortion: plumb_bob / "
                                          "rational_polynomial, or D all zeros; the image size)"),
     "aruco_dictionary": ("DICT_4X4_50", "aruco: cv2.aruco predefined dictionary name (ArUco, or AprilTag: "
                                         "DICT_APRILTAG_36h11, ...)"),
