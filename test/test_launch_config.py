@@ -306,3 +306,18 @@ def test_config_file_problems_are_warned(tmp_path):
                    "physics_node:\n  ros__parameters:\n    subject_mass_kg: 70\n")
     assert lc.config_warnings(lc.parse_launch_args({"config": str(cfg)})) == []
     assert len(lc.config_warnings(lc.parse_launch_args({"config": str(cfg), "use_sim_time": "true"}))) == len(lc.NODES)
+
+
+def test_readme_parameter_tables_equal_the_declared_parameters():
+    # DESIGN §4: every parameter in the README; generated from the PARAMETERS tables
+    from mocap_nodes.nodes.params import package_parameter_tables, readme_with_parameters, render_markdown
+    text = (lc.REPO_CONFIG_DIR.parent / "README.md").read_text()
+    assert readme_with_parameters(text) == text, \
+        "README parameter tables are stale: python -m mocap_nodes.nodes.params --readme README.md"
+    tables = package_parameter_tables()
+    assert [t[0] for t in tables] == list(lc.NODES)
+    for name, _, params in tables:
+        for p in params:
+            assert f"| `{p}` |" in text, (name, p)
+    md = render_markdown([("n", "n.yaml", {"a": ("x|y", "a <b> | c")})])
+    assert '| `a` | `"x\\|y"` | a &lt;b&gt; \\| c |' in md

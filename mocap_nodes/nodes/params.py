@@ -129,8 +129,55 @@ def write_config(module_name: str, path: str) -> None:
         f.write(render_yaml(mod.NODE_NAME, mod.PARAMETERS, header))
 
 
+README_BEGIN = "<!-- parameters:begin (generated: python -m mocap_nodes.nodes.params --readme README.md) -->"
+README_END = "<!-- parameters:end -->"
+
+
+def _md_cell(text: str, code: bool = False) -> str:
+    """A table cell: ``|`` escaped; outside code spans ``<`` / ``>`` too (not HTML tags)."""
+    text = str(text).replace("|", "\\|").replace("\n", " ")
+    return text if code else text.replace("<", "&lt;").replace(">", "&gt;")
+
+
+def render_markdown(nodes: list) -> str:
+    """The README's parameter tables: one collapsed ``<details>`` table (parameter, default,
+    description) per ``(node_name, config_file, parameters)`` of ``nodes``."""
+    out = []
+    for name, config_file, parameters in nodes:
+        out += ["<details>", f"<summary><code>{name}</code>: {len(parameters)} parameters "
+                             f"(<code>config/{config_file}</code>)</summary>", "",
+                "| parameter | default | description |", "|---|---|---|"]
+        for pname, (default, desc) in parameters.items():
+            out.append(f"| `{pname}` | `{_md_cell(_yaml_value(default), code=True)}` | {_md_cell(desc)} |")
+        out += ["", "</details>", ""]
+    return "\n".join(out)
+
+
+def package_parameter_tables() -> list:
+    """``[(node_name, config_file, PARAMETERS)]`` of every node of the package, in launch order."""
+    import importlib
+    from ..launch_config import NODES
+    return [(n.name, n.config_file, importlib.import_module(n.module).PARAMETERS) for n in NODES.values()]
+
+
+def readme_with_parameters(readme_text: str) -> str:
+    """``readme_text`` with the section between :data:`README_BEGIN` and :data:`README_END`
+    replaced by :func:`render_markdown` of every node."""
+    head, sep, rest = readme_text.partition(README_BEGIN)
+    _, sep2, tail = rest.partition(README_END)
+    if not (sep and sep2):
+        raise ValueError(f"the README has no {README_BEGIN} ... {README_END} section")
+    return head + README_BEGIN + "\n" + render_markdown(package_parameter_tables()) + README_END + tail
+
+
 if __name__ == "__main__":
     import sys
-    if len(sys.argv) != 3:
-        raise SystemExit("usage: python -m mocap_nodes.nodes.params NODE_MODULE CONFIG_YAML")
-    write_config(sys.argv[1], sys.argv[2])
+    if len(sys.argv) == 3 and sys.argv[1] == "--readme":
+        with open(sys.argv[2], encoding="utf-8") as f:
+            text = readme_with_parameters(f.read())
+        with open(sys.argv[2], "w", encoding="utf-8") as f:
+            f.write(text)
+    elif len(sys.argv) == 3:
+        write_config(sys.argv[1], sys.argv[2])
+    else:
+        raise SystemExit("usage: python -m mocap_nodes.nodes.params NODE_MODULE CONFIG_YAML | --readme README.md")
