@@ -9,6 +9,7 @@ Joints are matched by name, never by position, so the two orders may differ.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .body_model import BodyModel
 from .errors import InputShapeError
@@ -65,10 +66,7 @@ class MujocoBridge:
         return q
 
     def _root_rotation(self, q: np.ndarray) -> np.ndarray:
-        x, y, z, w = q[3:7] / np.linalg.norm(q[3:7])
-        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        return Rotation.from_quat(q[3:7]).as_matrix()  # pinocchio's free flyer: x, y, z, w
 
     def velocity_map(self, q: np.ndarray) -> np.ndarray:
         """T (mj_nv x nv) with qvel = T v at configuration q (pinocchio) for the body DoF."""

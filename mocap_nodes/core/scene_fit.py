@@ -34,6 +34,7 @@ from typing import Optional, Sequence
 import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from .camera import check_K, check_transform, invert_transform, skew
 from .errors import (InputShapeError, InputValueError, ParameterError, check_finite_positive, check_int,
@@ -48,27 +49,6 @@ __all__ = ["BatchedKinematics", "LocalizationParams", "LocalizationFrame", "Loca
 #: Usable 2D keypoints (finite, confidence >= the threshold) a localisation window needs in
 #: all; with fewer the input is returned unchanged (``success`` False).
 MIN_2D_POINTS = 6
-
-
-def _quat_xyzw_to_R(qs: np.ndarray) -> np.ndarray:
-    x, y, z, w = (qs / np.linalg.norm(qs, axis=-1, keepdims=True)).T
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
-
-
-def _axis_angle_to_quat_xyzw(w: np.ndarray) -> np.ndarray:
-    """Rotation vectors (S, 3) [rad] -> unit quaternions (S, 4) x, y, z, w."""
-    ang = np.linalg.norm(w, axis=1)
-    k = np.where(ang > 1e-12, np.sin(ang / 2) / np.maximum(ang, 1e-12), 0.5)
-    return np.c_[w * k[:, None], np.cos(ang / 2)]
-
-
-def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products a * b of quaternion arrays (S, 4) in x, y, z, w order."""
-    av, aw, bv, bw = a[:, :3], a[:, 3:], b[:, :3], b[:, 3:]
-    v = aw * bv + bw * av + np.cross(av, bv)
-    return np.c_[v, aw[:, 0] * bw[:, 0] - np.sum(av * bv, axis=1)]
 
 
 class BatchedKinematics:
@@ -102,7 +82,7 @@ class BatchedKinematics:
         R = np.zeros((S, nj, 3, 3))
         t = np.zeros((S, nj, 3))
         R[:, 0] = np.eye(3)
-        R[:, 1] = self.Rp[1] @ _quat_xyzw_to_R(Q[:, 3:7])
+        R[:, 1] = self.Rp[1] @ Rotation.from_quat(Q[:, 3:7]).as_matrix()  # x, y, z, w
         t[:, 1] = self.tp[1] + Q[:, :3]
         eye = np.eye(3)
         for j in range(2, nj):
@@ -587,7 +567,7 @@ class CollisionResolver:
         Q = np.repeat(centres, n_each, axis=0)
         Q[:, :3] += root * psi * self._rng.uniform(-P.root_range_m, P.root_range_m, (S, 3))
         dphi = rot * psi * self._rng.uniform(-P.root_rot_range_rad, P.root_rot_range_rad, (S, 3))
-        Q[:, 3:7] = _quat_mul_xyzw(_axis_angle_to_quat_xyzw(dphi), Q[:, 3:7])  # world-axes offset
+        Q[:, 3:7] = (Rotation.from_rotvec(dphi) * Rotation.from_quat(Q[:, 3:7])).as_quat()  # world-axes offset
         Q[:, 7:] += psi * (1.0 - jw) * self._rng.uniform(-P.joint_range_rad, P.joint_range_rad, (S, jw.size))
         Q[:, 7:] = np.clip(Q[:, 7:], self._lo, self._hi)
         return Q
