@@ -16,7 +16,7 @@ physics_node:
     contact_wait_s: 0.05  # how long a frame waits for its matching foot_contacts message [s]
     contact_warmup_s: 0.5  # after a person appears (or its fit restarts), until its first valid foot_contacts (the contact node fills its window), pass the kinematic fit through for at most this long instead of simulating with the geometric rule [s]; 0 = off
     max_persons: 16  # persons tracked at once (1..64); a new one beyond takes the place of the one seen longest ago (pipeline_evicted), or is skipped when all are in its frame (pipeline_too_many_persons, warned)
-    forget_after_s: 5.0  # a person unseen for this long (stamp time) is forgotten: state and topics released [s]
+    forget_after_s: 5.0  # a person unseen for this long (stamp time, either direction: a bag loop; and missing from 3 frames) is forgotten: state and topics released [s]
     scene_input: true  # use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node
     scene_max_age_s: 0.2  # scene messages further than this from the frame stamp are not used [s]
     scene_contacts_per_link: 4  # at most this many scene contact points per body link (highest probability)

@@ -26,7 +26,7 @@ scene_contact_node:
     resolve_collisions: true  # run the sampling-based collision resolution on every frame
     map_min_probability: 0.05  # scene map points with a lower contact probability are not published
     bodies_prefix: "/humans/bodies"  # REP-155 namespace of the per-person topics
-    person_timeout_s: 5.0  # drop a person's state after this long unseen [s]
+    forget_after_s: 5.0  # a person unseen for this long (stamp time, either direction: a bag loop; and missing from 3 frames) is forgotten: state and topics released [s]
     max_persons: 16  # persons tracked at once (1..64); a new one beyond takes the place of the one seen longest ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)
     queue_size: 1  # keypoint frames waiting for processing (1 = only the newest); older ones are dropped (counted dropped); the launch's replay:=true sets it deeper so that a replay loses no frame
     publish_markers: true  # publish /mocap/scene_markers (only while somebody subscribes)

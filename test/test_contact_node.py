@@ -170,14 +170,25 @@ def test_node_bad_input_is_counted_not_fatal(ros_context, tmp_path):
 
 
 def test_node_forgets_persons_after_timeout(ros_context, tmp_path):
-    h = Harness(ros_context, model_path=str(_model(tmp_path)), person_timeout_s=0.3, diagnostics_period=0.1)
+    # forget_after_s of *stamp* time (as the physics pipeline): a replay at any rate forgets
+    # the same persons at the same frames; one missing from 3 frames, 0.3 s of stamps
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), forget_after_s=0.3, diagnostics_period=0.1)
     try:
+        rng = np.random.default_rng(4)
         h.camera_info()
-        h.send(T0, [_person(np.random.default_rng(4), 0)])
+        h.send(T0, [_person(rng, 0)])
         assert h.spin_until(lambda: len(h.out) == 1)
         assert PID in h.node._pubs and PID in h.node.estimator._tracks
+        h.spin_until(lambda: False, 0.5)                     # wall time alone forgets nobody
+        assert PID in h.node._pubs
+        for k in range(1, 4):                                # 3 frames of another person, 0.1 s apart
+            h.send(T0 + k * 3 * DT, [_person(rng, k, "fghij")])
+            assert h.spin_until(lambda: h.node.counters["processed"] == 1 + k)
+        assert PID in h.node._pubs                            # 0.3 s of stamps: not yet beyond
+        h.send(T0 + 12 * DT, [_person(rng, 4, "fghij")])
         assert h.spin_until(lambda: PID not in h.node._pubs, 5.0)
         assert PID not in h.node.estimator._tracks          # its window is gone too
+        assert h.node.counters["forgotten"] == 1 and "fghij" in h.node._pubs
     finally:
         h.close()
 
@@ -280,7 +291,7 @@ def test_node_one_bad_person_is_skipped_others_published(ros_context, tmp_path, 
 
 @pytest.mark.parametrize("estimator", ["learned", "geometric"])
 @pytest.mark.parametrize("bad", [
-    {"person_timeout_s": -1.0}, {"person_timeout_s": 0.0}, {"max_gap_s": 0.0}, {"max_gap_s": float("inf")},
+    {"forget_after_s": -1.0}, {"forget_after_s": 0.0}, {"max_gap_s": 0.0}, {"max_gap_s": float("inf")},
     {"diagnostics_period": -1.0}, {"log_throttle_sec": float("nan")},
     {"contact_threshold": 1.5}, {"stationary_threshold": 0.0}, {"num_threads": 0},
     {"velocity_threshold_mps": -0.05}, {"height_margin_m": 0.0}, {"root_speed_threshold_mps": float("nan")},
@@ -312,7 +323,7 @@ def test_node_executable_reports_a_wrongly_typed_parameter_without_a_traceback()
     import sys
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", "0"))
     out = subprocess.run([sys.executable, "-m", "mocap_nodes.nodes.contact_node", "--ros-args",
-                          "-p", "person_timeout_s:=3", "-p", "num_threads:=1.5"],
+                          "-p", "forget_after_s:=3", "-p", "num_threads:=1.5"],
                          capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 2, out.stderr
     assert "num_threads: expected an integer" in out.stderr and "Traceback" not in out.stderr

@@ -42,3 +42,43 @@ def test_generator_seeded_unique_and_avoids_taken():
     assert len(set(ids)) == len(ids)
     first = IdGenerator(seed=5).new()
     assert IdGenerator(seed=5).new(taken=[first]) != first
+
+
+def test_person_roster_admits_evicts_and_forgets_by_frames_and_stamps():
+    from mocap_nodes.core.ids import FORGET_MIN_FRAMES, PersonRoster
+    S = 1_000_000_000
+    r = PersonRoster(max_persons=2, forget_after_s=1.0)
+    r.begin_frame()
+    assert r.admit("aaaaa", ["aaaaa", "bbbbb", "ccccc"]) == (True, None)
+    assert r.admit("bbbbb", ["aaaaa", "bbbbb", "ccccc"]) == (True, None)
+    assert r.admit("ccccc", ["aaaaa", "bbbbb", "ccccc"]) == (False, None)   # all places taken by this frame
+    r.seen("aaaaa", 0)
+    r.seen("bbbbb", 0)
+    r.begin_frame()
+    r.seen("bbbbb", S // 30)
+    r.begin_frame()
+    assert r.admit("ccccc", ["ccccc"]) == (True, "aaaaa")                    # seen longest ago (by frame)
+    assert sorted(r) == ["bbbbb", "ccccc"] and "aaaaa" not in r and len(r) == 2
+    # forgetting: more than forget_after_s of stamps AND missing from FORGET_MIN_FRAMES frames
+    r.seen("ccccc", 10 * S)               # a stray stamp far ahead: bbbbb missing from 1 frame only
+    assert r.forget(10 * S) == []
+    for k in range(FORGET_MIN_FRAMES - 1):
+        r.begin_frame()
+        r.seen("ccccc", 10 * S + k)
+    assert r.forget(10 * S + 1) == ["bbbbb"] and list(r) == ["ccccc"]
+    # a bag loop: stamps back by more than forget_after_s also forget (after 3 frames)
+    r.begin_frame()
+    assert r.admit("ddddd", ["ddddd"]) == (True, None)
+    r.seen("ddddd", 0)
+    assert r.forget(0) == []
+    for _ in range(FORGET_MIN_FRAMES):
+        r.begin_frame()
+        r.seen("ddddd", 0)
+    assert r.forget(0) == ["ccccc"]
+    # admitted but never seen (its state failed to build): forgotten after the frames alone
+    r.begin_frame()
+    r.admit("eeeee", ["eeeee"])
+    for _ in range(FORGET_MIN_FRAMES):
+        r.begin_frame()
+        r.seen("ddddd", 0)
+    assert r.forget(0) == ["eeeee"]

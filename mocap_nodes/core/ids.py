@@ -76,3 +76,71 @@ def person_to_evict(last_seen: Mapping[str, float], keep: Iterable[str]) -> Opti
     keep = set(keep)
     old = [p for p in last_seen if p not in keep]
     return min(old, key=lambda p: last_seen[p]) if old else None
+
+
+#: a person is forgotten only when missing from at least this many frames (and forget_after_s)
+FORGET_MIN_FRAMES = 3
+
+
+class PersonRoster:
+    """The persons a per-person stage keeps state for, bounded and aged by frames and stamps
+    (the pipeline, the contact and scene-contact nodes share it).
+
+    ``max_persons``: at most this many at once. A new person takes the place of the one seen
+    longest ago, by frame index (stamps may jump), never of a person of the frame at hand;
+    when every place is taken by the frame's own persons it is not admitted.
+    ``forget_after_s`` [s]: a person is forgotten once the frame stamps have moved more than
+    this from its last frame, in either direction (stamps going back: a bag loop), and only
+    once it has been missing from :data:`FORGET_MIN_FRAMES` frames (one stray stamp forgets
+    nobody). Per frame: :meth:`begin_frame`, :meth:`admit` each person, :meth:`seen` those
+    processed, then :meth:`forget`."""
+
+    def __init__(self, max_persons: int, forget_after_s: float) -> None:
+        self.max_persons, self.forget_after_s = int(max_persons), float(forget_after_s)
+        self.frame = 0                                  # index of the current frame
+        self._last_frame: dict[str, int] = {}           # person -> index of its last frame
+        self._last_stamp: dict[str, Optional[int]] = {}  # person -> stamp [ns] of its last frame
+
+    def __contains__(self, pid: str) -> bool:
+        return pid in self._last_frame
+
+    def __len__(self) -> int:
+        return len(self._last_frame)
+
+    def __iter__(self):
+        return iter(list(self._last_frame))
+
+    def begin_frame(self) -> None:
+        self.frame += 1
+
+    def admit(self, pid: str, frame_ids: Iterable[str]) -> tuple[bool, Optional[str]]:
+        """Whether ``pid`` (a person of the current frame, whose ids are ``frame_ids``) may be
+        tracked, and the person it evicted to get a place (removed here; None if none).
+        An admitted person counts as seen in this frame."""
+        victim = None
+        if pid not in self._last_frame and len(self._last_frame) >= self.max_persons:
+            victim = person_to_evict(self._last_frame, frame_ids)
+            if victim is None:
+                return False, None
+            self.remove(victim)
+        self._last_frame[pid] = self.frame
+        self._last_stamp.setdefault(pid, None)
+        return True, victim
+
+    def seen(self, pid: str, stamp_ns: int) -> None:
+        """``pid`` was processed in the current frame, stamped ``stamp_ns`` [ns]."""
+        self._last_frame[pid] = self.frame
+        self._last_stamp[pid] = int(stamp_ns)
+
+    def forget(self, stamp_ns: int) -> list[str]:
+        """Remove and return the persons to forget at the current frame, stamped ``stamp_ns``."""
+        limit = self.forget_after_s * 1e9
+        gone = [p for p, f in self._last_frame.items() if self.frame - f >= FORGET_MIN_FRAMES
+                and (self._last_stamp[p] is None or abs(int(stamp_ns) - self._last_stamp[p]) > limit)]
+        for p in gone:
+            self.remove(p)
+        return gone
+
+    def remove(self, pid: str) -> None:
+        self._last_frame.pop(pid, None)
+        self._last_stamp.pop(pid, None)

@@ -34,7 +34,7 @@ from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
 from .errors import InputShapeError, InputValueError, ParameterError, check_int_range
 from .ground_plane import GroundPlane, GroundPlaneEstimator
-from .ids import MAX_TRACKED_PERSONS, person_to_evict
+from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
 from .scene import ExtraContact
@@ -51,8 +51,6 @@ def _number(name: str, value) -> float:
         raise ParameterError(f"{name}: expected a number, got {value!r}") from None
 
 
-#: a person is forgotten only when missing from at least this many frames (and forget_after_s)
-FORGET_MIN_FRAMES = 3
 
 #: [m] the camera height assumed when none is given (height_pitch ground mode)
 DEFAULT_CAMERA_HEIGHT_M = 1.3
@@ -74,7 +72,7 @@ class PipelineConfig:
     fit, physics: the stage parameters (dissertation defaults, see their docstrings).
     forget_after_s [s]: a person unseen for longer is dropped (state freed); also one last
       seen more than this *after* the current stamp (stamps went back: a bag loop); either
-      only once it has been missing from FORGET_MIN_FRAMES frames (one stray stamp forgets
+      only once it has been missing from ids.FORGET_MIN_FRAMES frames (one stray stamp forgets
       nobody).
     max_persons: persons tracked at once (1..MAX_TRACKED_PERSONS). A new person beyond it
       takes the place of the one seen longest ago (counted ``evicted``); one that finds every
@@ -413,8 +411,7 @@ class MocapPipeline:
         self._last_ground_update_ns: Optional[int] = None
         self._last_ground_estimate = None  # the latest auto GroundPlaneEstimate (accepted or not)
         self.persons: dict[str, PersonPipeline] = {}
-        self._last_seen: dict[str, int] = {}       # person -> stamp [ns] of its last frame
-        self._last_frame: dict[str, int] = {}      # person -> index of its last frame (eviction order)
+        self.roster = PersonRoster(self.config.max_persons, self.config.forget_after_s)  # whose state is kept
         self._bodies: dict[str, BodyModel] = {}
         self.counters = {"frames": 0, "persons": 0, "no_intrinsics": 0, "geometric_contacts": 0,
                          "stamp_backwards": 0, "ground_updates": 0, "forgotten": 0, "bad_person": 0,
@@ -479,6 +476,7 @@ class MocapPipeline:
             ground = GroundPlane.from_transform(T)  # may refuse it: then nothing changes
             self.T_world_cam, self.ground = T, ground
         self.counters["frames"] += 1
+        self.roster.begin_frame()
         out = PipelineFrame(frame.stamp_ns, frame.frame_id)
         if intrinsics is None:
             self.counters["no_intrinsics"] += 1
@@ -499,12 +497,17 @@ class MocapPipeline:
             seen.add(kp.person_id)
             pp = self.persons.get(kp.person_id)
             if pp is None:
-                if len(self.persons) >= self.config.max_persons and not self._evict(in_frame):
+                admitted, evicted = self.roster.admit(kp.person_id, in_frame)
+                if evicted is not None:
+                    self._drop(evicted)
+                    self.counters["evicted"] += 1
+                if not admitted:
                     self.counters["too_many_persons"] += 1
                     continue
                 try:
                     pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
                 except ParameterError:
+                    self.roster.remove(kp.person_id)
                     self.counters["bad_person"] += 1  # an id the body model refuses (e.g. "p-1")
                     continue
                 self.persons[kp.person_id] = pp
@@ -519,13 +522,14 @@ class MocapPipeline:
             state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
                             self._checked_contacts(contacts.get(kp.person_id)), self.counters, sc, (hand_loads or {}).get(kp.person_id),
                             camera_moves=T_world_cam is not None)
-            self._last_seen[kp.person_id] = frame.stamp_ns
-            self._last_frame[kp.person_id] = self.counters["frames"]
+            self.roster.seen(kp.person_id, frame.stamp_ns)
             out.persons.append(state)
             if self.ground_estimator is not None and state.fit.valid:
                 self._feed_ground(pp, state)
         self._maybe_update_ground(frame.stamp_ns)
-        self._forget(frame.stamp_ns)
+        for pid in self.roster.forget(frame.stamp_ns):
+            self._drop(pid)
+            self.counters["forgotten"] += 1
         return out
 
     def _checked_contacts(self, ce: Optional[ContactEstimate]) -> Optional[ContactEstimate]:
@@ -589,31 +593,10 @@ class MocapPipeline:
                 "camera_pitch_rad": float(self.ground.pitch_rad)}
 
     def _drop(self, pid: str) -> None:
-        self._last_seen.pop(pid, None)
-        self._last_frame.pop(pid, None)
+        """Free a person's state (evicted or forgotten: the roster no longer has it)."""
+        self.roster.remove(pid)
         self.persons.pop(pid, None)
         self._bodies.pop(pid, None)
-
-    def _forget(self, stamp_ns: int) -> None:
-        limit = int(self.config.forget_after_s * 1e9)
-        # |difference|: after stamps jump back (a bag loop) persons of the later timeline go
-        # too; and only persons missing from the last FORGET_MIN_FRAMES frames, so that one
-        # stray stamp (far ahead or back) does not forget everyone else
-        frame = self.counters["frames"]
-        for pid in [p for p, t in self._last_seen.items() if abs(stamp_ns - t) > limit
-                    and frame - self._last_frame.get(p, frame) >= FORGET_MIN_FRAMES]:
-            self._drop(pid)
-            self.counters["forgotten"] += 1
-
-    def _evict(self, keep: set) -> bool:
-        """Drop the tracked person seen longest ago that is not in ``keep`` (counted
-        ``evicted``); False if every tracked person is in ``keep``."""
-        pid = person_to_evict({p: self._last_frame.get(p, -1) for p in self.persons}, keep)
-        if pid is None:
-            return False
-        self._drop(pid)
-        self.counters["evicted"] += 1
-        return True
 
 
 class FootWrenches:

@@ -31,7 +31,7 @@ from std_msgs.msg import Header
 
 from ..core.errors import (InputShapeError, InputValueError, MocapError, ParameterError,  # noqa: F401 (re-exported)
                            TransformUnavailable, check_int_range)
-from ..core.ids import MAX_TRACKED_PERSONS, person_to_evict
+from ..core.ids import MAX_TRACKED_PERSONS, PersonRoster
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 from ..ros_io.keypoints import msg_to_keypoint_frame
@@ -331,30 +331,39 @@ class MocapNode(Node):
             good.append(p)
         return good
 
-    def admit_persons(self, persons: list, last_seen: Mapping[str, float], drop: Callable[[str], None]) -> list:
+    def make_roster(self) -> PersonRoster:
+        """The node's :class:`~mocap_nodes.core.ids.PersonRoster` from its ``max_persons``
+        and ``forget_after_s`` parameters (the pipeline's rule: stamps, frames)."""
+        return PersonRoster(int(self.p("max_persons")), float(self.p("forget_after_s")))
+
+    def admit_persons(self, roster: PersonRoster, persons: list, drop: Callable[[str], None]) -> list:
         """The persons of a frame that may be processed with at most ``max_persons`` tracked
-        (``last_seen``: tracked id -> when last seen). A new one takes the place of the tracked
-        person seen longest ago (``drop(pid)`` frees it; counted ``evicted``, warned); one that finds
+        (call ``roster.begin_frame()`` first). A new one takes the place of the tracked person
+        seen longest ago (``drop(pid)`` frees it; counted ``evicted``, warned); one that finds
         every place taken by a person of this frame is skipped (``too_many_persons``, warned)."""
-        limit = int(self.p("max_persons"))
-        tracked, ids = dict(last_seen), {p.person_id for p in persons}
-        out, new = [], 0
+        ids = [p.person_id for p in persons]
+        out = []
         for p in persons:
-            if p.person_id not in tracked:
-                if len(tracked) + new >= limit:
-                    victim = person_to_evict(tracked, ids)
-                    if victim is None:
-                        self.count("too_many_persons")
-                        self.warn(f"person {p.person_id}: more persons in this frame than max_persons {limit}; skipped")
-                        continue
-                    drop(victim)
-                    tracked.pop(victim)
-                    self.count("evicted")
-                    self.warn(f"max_persons {limit} persons tracked: {victim} (seen longest ago) dropped for "
-                              f"{p.person_id}", key="evicted")
-                new += 1
+            admitted, victim = roster.admit(p.person_id, ids)
+            if victim is not None:
+                drop(victim)
+                self.count("evicted")
+                self.warn(f"max_persons {roster.max_persons} persons tracked: {victim} (seen longest ago) dropped for "
+                          f"{p.person_id}", key="evicted")
+            if not admitted:
+                self.count("too_many_persons")
+                self.warn(f"person {p.person_id}: more persons in this frame than max_persons {roster.max_persons}; "
+                          "skipped")
+                continue
             out.append(p)
         return out
+
+    def forget_persons(self, roster: PersonRoster, stamp_ns: int, drop: Callable[[str], None]) -> None:
+        """After a frame stamped ``stamp_ns``: ``drop`` every person the roster forgets
+        (unseen for ``forget_after_s`` of stamp time; counted ``forgotten``)."""
+        for pid in roster.forget(stamp_ns):
+            drop(pid)
+            self.count("forgotten")
 
     def count(self, name: str, n: int = 1) -> None:
         with self._counter_lock:

@@ -34,7 +34,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, ContactRule, GeometricContactEstimator,
                                        LearnedContactEstimator)
-from mocap_nodes.core.errors import MocapError, ModelNotFoundError, ParameterError
+from mocap_nodes.core.errors import MocapError, ModelNotFoundError, ParameterError, check_int, check_number
 from mocap_nodes.ros_io.contacts import contact_estimate_to_msg, contact_topic
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
@@ -53,7 +53,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "contact_threshold": (0.5, "learned: contact when the probability exceeds this (0..1)"),
     "stationary_threshold": (0.5, "learned: stationary when the probability exceeds this (0..1)"),
     "max_gap_s": (0.25, "a keypoint stamp gap longer than this [s] resets the person's window"),
-    "person_timeout_s": (5.0, "drop a person's publisher and state after this long unseen [s]"),
+    "forget_after_s": (5.0, "a person unseen for this long (stamp time, either direction: a bag loop; and missing "
+                            "from 3 frames) is forgotten: publisher and contact window released [s]"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
                         "ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)"),
     "num_threads": (1, "onnxruntime intra-op threads"),
@@ -85,14 +86,14 @@ class ContactNode(MocapNode):
         super().__init__(node_name, PARAMETERS, ("received", "processed", "persons_out", "bad_input", "errors",
                                                  "no_camera_info", "bad_camera_info", "unplaceable",
                                                  "bad_person", "camera_tf_unavailable", "evicted",
-                                                 "too_many_persons"), **kwargs)
+                                                 "too_many_persons", "forgotten"), **kwargs)
         self.estimator = None
         self._early_frame: Optional[PointCloud2] = None  # one keypoint frame before the first camera_info
         self._camera_tf = None  # geometric with camera_pose_source tf: the tf2 buffer of the camera pose
         self.mode = ""
         self.active = False
         self._pubs: dict[str, object] = {}
-        self._last_seen: dict[str, float] = {}
+        self.roster = None  # PersonRoster (configure): whose contact windows and publishers are kept
         self._lat_ms: deque = deque(maxlen=200)
         if autostart:
             self.configure()
@@ -105,6 +106,7 @@ class ContactNode(MocapNode):
         if est not in ("auto", "learned", "geometric"):
             raise ParameterError(f"parameter estimator: expected auto | learned | geometric, got {est!r}")
         self._check_numbers()
+        self.roster = self.make_roster()
         self.T_world_cam = self.camera_pose_parameters()
         if str(self.p("camera_pose_source")) not in ("parameters", "tf"):
             raise ParameterError(f"parameter camera_pose_source: expected parameters | tf, "
@@ -131,16 +133,12 @@ class ContactNode(MocapNode):
 
     def _check_numbers(self) -> None:
         """Every numeric parameter, whichever estimator is used (ParameterError)."""
-        self.positive("diagnostics_period", "log_throttle_sec", "person_timeout_s", "max_gap_s",
+        self.positive("diagnostics_period", "log_throttle_sec", "forget_after_s", "max_gap_s",
                       "velocity_threshold_mps", "height_margin_m", "root_speed_threshold_mps")
         for name in ("contact_threshold", "stationary_threshold"):
-            v = self.p(name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v < 1.0:
-                raise ParameterError(f"parameter {name}: expected in (0, 1), got {v!r}")
+            check_number(f"parameter {name}", self.p(name), 0.0, 1.0, low_open=True, high_open=True)
         for name in ("num_threads", "reference_frames", "velocity_window"):
-            v = self.p(name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ParameterError(f"parameter {name}: expected an integer >= 1, got {v!r}")
+            check_int(f"parameter {name}", self.p(name), 1)
 
     def activate(self) -> None:
         if self.estimator is None:
@@ -150,8 +148,6 @@ class ContactNode(MocapNode):
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, in_qos)
         self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
                                  qos_profile_sensor_data)
-        # unseen persons are forgotten at the diagnostics period
-        self.create_timer(float(self.p("diagnostics_period")), self._forget_unseen_persons)
         self.start_diagnostics(float(self.p("diagnostics_period")))
         self.active = True
 
@@ -179,7 +175,8 @@ class ContactNode(MocapNode):
             self.warn("no camera_info received yet: contacts need the intrinsics; frame skipped")
             return
         t0 = time.perf_counter()
-        persons = self.admit_persons(self.valid_persons(frame.persons), self._last_seen, self._drop)
+        self.roster.begin_frame()
+        persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop)
         resets = getattr(self.estimator, "resets", 0)
         if self.mode == "learned":
             estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
@@ -196,7 +193,6 @@ class ContactNode(MocapNode):
             self.warn(f"keypoint stamp {frame.stamp_ns} not after the previous one or a gap > max_gap_s: a person's "
                       "contact window restarts (window_resets)")
         self._lat_ms.append((time.perf_counter() - t0) * 1e3 / max(1, len(persons)))
-        now = time.monotonic()
         by_id = {p.person_id: p for p in persons}
         for est in estimates:
             p = by_id[est.person_id]
@@ -208,19 +204,16 @@ class ContactNode(MocapNode):
                 pub = self._pubs[est.person_id] = self.create_publisher(
                     PointCloud2, contact_topic(str(self.p("output_prefix")), est.person_id), self.out_qos)
             pub.publish(contact_estimate_to_msg(est, frame.frame_id, pos))
-            self._last_seen[est.person_id] = now
+            self.roster.seen(est.person_id, frame.stamp_ns)
             self.count("persons_out")
+        self.forget_persons(self.roster, frame.stamp_ns, self._drop)
         self.count("processed")
 
-    def _forget_unseen_persons(self) -> None:
-        now = time.monotonic()
-        for pid in [k for k, t in self._last_seen.items() if now - t > float(self.p("person_timeout_s"))]:
-            self._drop(pid)
-
     def _drop(self, pid: str) -> None:
-        """Free a person's publisher and contact window."""
-        self.destroy_publisher(self._pubs.pop(pid))
-        self._last_seen.pop(pid)
+        """Free a person's publisher and contact window (the roster has let it go)."""
+        pub = self._pubs.pop(pid, None)
+        if pub is not None:
+            self.destroy_publisher(pub)
         self.estimator.reset(pid)
 
     # -- diagnostics ---------------------------------------------------------------------------

@@ -123,7 +123,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "resolve_collisions": (True, "run the sampling-based collision resolution on every frame"),
     "map_min_probability": (0.05, "scene map points with a lower contact probability are not published"),
     "bodies_prefix": (BODIES_PREFIX, "REP-155 namespace of the per-person topics"),
-    "person_timeout_s": (5.0, "drop a person's state after this long unseen [s]"),
+    "forget_after_s": (5.0, "a person unseen for this long (stamp time, either direction: a bag loop; and missing "
+                            "from 3 frames) is forgotten: state and topics released [s]"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
                         "ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)"),
     "queue_size": (1, "keypoint frames waiting for processing (1 = only the newest); older ones are dropped "
@@ -170,7 +171,6 @@ class _Person:
         self.pub_js = node.create_publisher(JointState, person_topic(pre, pid, "joint_states_scene"), _RESULTS)
         self.pub_root = node.create_publisher(PoseStamped, person_topic(pre, pid, "scene_root_pose"), _RESULTS)
         self.pub_corr = node.create_publisher(JointState, person_topic(pre, pid, "scene_correction"), _RESULTS)
-        self.last_seen = time.monotonic()
         self.last_stamp_ns: Optional[int] = None
         self.last = None  # last SceneFrameResult
         self.window_camera: Optional[np.ndarray] = None  # camera pose at the current window's first frame
@@ -192,10 +192,11 @@ class SceneContactNode(MocapNode):
                                                  "no_camera_info", "fit_invalid", "stamp_backwards", "scene_updates",
                                                  "scene_bad", "scene_tf_unavailable", "localized_windows",
                                                  "bad_person", "camera_tf_unavailable", "camera_moved",
-                                                 "evicted", "too_many_persons"), **kwargs)
+                                                 "evicted", "too_many_persons", "forgotten"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
         self._camera_tf = None  # camera_pose_source tf: the tf2 buffer of the camera pose
         self._persons: dict[str, _Person] = {}
+        self.roster = None  # PersonRoster (configure): whose state is kept
         self._frames: deque = deque()  # decoded keypoint frames waiting for the worker, oldest first
         self._cloud_slot = None  # (points (N, 3) in the cloud frame, header.frame_id, header.stamp)
         self._tf_buffer = None
@@ -209,7 +210,7 @@ class SceneContactNode(MocapNode):
     def configure(self) -> None:
         """Validate the parameters, build the static scene; raises ParameterError."""
         self.positive("subject_height_m", "subject_mass_kg", "voxel_size_m", "primitive_spacing_m",
-                      "plane_half_extent_m", "scene_update_period_s", "tf_timeout_s", "window", "person_timeout_s",
+                      "plane_half_extent_m", "scene_update_period_s", "tf_timeout_s", "window", "forget_after_s",
                       "queue_size", "diagnostics_period", "log_throttle_sec")
         # the body model's accepted subject (else every person would fail, frame after frame)
         BodyParams(float(self.p("subject_height_m")), float(self.p("subject_mass_kg")), "subject").validated()
@@ -218,6 +219,7 @@ class SceneContactNode(MocapNode):
             float(self.p("camera_height_m")), float(self.p("camera_pitch_rad")),
             float(self.p("camera_roll_rad"))).T_world_cam())
         self.positive("camera_still_tolerance_m")
+        self.roster = self.make_roster()
         self._camera_tf = self.camera_tf_buffer()
         self.T_world_cloud = _transform_param("T_world_cloud", self.p("T_world_cloud"))
         vp = [float(x) for x in self.p("cloud_viewpoint")]
@@ -384,16 +386,15 @@ class SceneContactNode(MocapNode):
         T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, ns_to_stamp(frame.stamp_ns))
         if T_wc is None:
             return  # counted camera_tf_unavailable
-        now = time.monotonic()
         maps = []
         world = str(self.p("world_frame"))
-        persons = self.admit_persons(self.valid_persons(frame.persons),
-                                     {pid: q.last_seen for pid, q in self._persons.items()}, self._drop)
+        self.roster.begin_frame()
+        persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop)
         for kp in persons:
             p = self._persons.get(kp.person_id)
             if p is None:
                 p = self._persons[kp.person_id] = _Person(self, kp.person_id)
-            p.last_seen = now
+            self.roster.seen(kp.person_id, frame.stamp_ns)
             if p.last_stamp_ns is not None and frame.stamp_ns <= p.last_stamp_ns:
                 self.count("stamp_backwards")
                 self.warn(f"{kp.person_id}: keypoint stamp not after the previous one (a bag loop?): fit and scene "
@@ -437,13 +438,15 @@ class SceneContactNode(MocapNode):
         if self.pub_map.get_subscription_count() > 0:
             self.pub_map.publish(scene_map_msg(frame.stamp_ns, world, maps, self.scene,
                                                float(self.p("map_min_probability"))))
-        for pid in [k for k, v in self._persons.items() if now - v.last_seen > float(self.p("person_timeout_s"))]:
-            self._drop(pid)
+        self.forget_persons(self.roster, frame.stamp_ns, self._drop)
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _drop(self, pid: str) -> None:
-        p = self._persons.pop(pid)
+        """Free a person's state and topics (the roster has let it go)."""
+        p = self._persons.pop(pid, None)
+        if p is None:
+            return
         for pub in (p.pub_body, p.pub_summary, p.pub_js, p.pub_root, p.pub_corr):
             self.destroy_publisher(pub)
 
