@@ -17,10 +17,12 @@ contact_node:
     reference_frames: 10  # rule: frames averaged for the reference foot heights after a reset
     root_speed_threshold_mps: 0.2  # rule: stationary when the root speed is below this [m/s]
     velocity_window: 3  # geometric: frames of the causal finite difference of speeds
-    camera_pose_source: "parameters"  # geometric: camera pose in the world from parameters (camera_position_world_m, camera_quaternion_world_xyzw) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
+    camera_pose_source: "parameters"  # geometric: camera pose in the world from parameters (T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
     world_frame: "mocap_world"  # geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the camera pose is looked up in
     tf_timeout_s: 0.05  # geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]
-    camera_position_world_m: [0.0, 0.0, 1.3]  # geometric: camera optical centre in the world [m]
-    camera_quaternion_world_xyzw: [-0.5, 0.5, -0.5, 0.5]  # geometric: camera optical frame orientation in the world (x, y, z, w); default = level camera looking along world +x
+    camera_height_m: 1.3  # geometric: camera height above the floor [m] (when T_world_cam is unset)
+    camera_pitch_rad: 0.0  # geometric: downward tilt of the optical axis [rad] (when T_world_cam is unset)
+    camera_roll_rad: 0.0  # geometric: camera roll about its optical axis [rad] (when T_world_cam is unset)
+    T_world_cam: [0.0]  # geometric: camera pose in the world, 16 numbers row-major; [0.0] = from height / pitch / roll
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]

@@ -25,10 +25,12 @@ mass_cue_node:
     cop_topic: ""  # optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none
     body_mass_kg: 70.0  # person's body mass [kg] (the body model's)
     world_frame: "mocap_world"  # frame of the outputs and of CoM / polygon / forces (physics node's world_frame)
-    camera_pose_source: "parameters"  # camera pose in the world: parameters (camera_position_world_m, camera_quaternion_world_xyzw) | tf (world_frame <- each message's frame_id at its stamp: a moving camera; needs tf2_ros)
+    camera_pose_source: "parameters"  # camera pose in the world: parameters (T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame <- each message's frame_id at its stamp: a moving camera; needs tf2_ros)
     tf_timeout_s: 0.05  # camera_pose_source tf: how long an input waits for its transform [s]
-    camera_position_world_m: [0.0, 0.0, 1.3]  # camera optical centre in the world [m]
-    camera_quaternion_world_xyzw: [-0.5, 0.5, -0.5, 0.5]  # camera optical frame orientation in the world (x, y, z, w); default = level camera looking along world +x
+    camera_height_m: 1.3  # camera height above the floor [m] (when T_world_cam is unset)
+    camera_pitch_rad: 0.0  # downward tilt of the optical axis [rad] (when T_world_cam is unset)
+    camera_roll_rad: 0.0  # camera roll about its optical axis [rad] (when T_world_cam is unset)
+    T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major; [0.0] = from height / pitch / roll
     output_prefix: "/mocap/mass"  # outputs: <prefix>/<object_name>/inertia and .../estimate
     max_input_age_s: 0.5  # CoM / polygon / object / force inputs older than this are not used [s]
     body_wait_s: 1.0  # a keypoint frame waits for the physics outputs with its stamp until none came for this long (wall time), then it is processed with the latest ones [s]; 0 = no wait

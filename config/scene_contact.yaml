@@ -3,10 +3,10 @@ scene_contact_node:
   ros__parameters:
     subject_height_m: 1.7  # height of the body model [m]; the scene stage estimates the true scale
     subject_mass_kg: 70.0  # body mass of the model [kg]
-    camera_height_m: 1.3  # camera height above the floor [m] (used when T_world_cam is unset)
-    camera_pitch_rad: 0.0  # downward tilt of the optical axis [rad] (used when T_world_cam is unset)
-    camera_roll_rad: 0.0  # camera roll about its optical axis [rad] (used when T_world_cam is unset)
-    T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major; [0.0] = from height/pitch/roll
+    camera_height_m: 1.3  # camera height above the floor [m] (when T_world_cam is unset)
+    camera_pitch_rad: 0.0  # downward tilt of the optical axis [rad] (when T_world_cam is unset)
+    camera_roll_rad: 0.0  # camera roll about its optical axis [rad] (when T_world_cam is unset)
+    T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major; [0.0] = from height / pitch / roll
     world_frame: "mocap_world"  # frame_id of the outputs (z up, floor z = 0)
     camera_pose_source: "parameters"  # camera pose in the world: parameters (T_world_cam, else camera height / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
     camera_still_tolerance_m: 0.01  # camera_pose_source tf: a camera move beyond this (translation [m], or rotation [rad] x 1 m) from its pose at a localisation window's first frame restarts the window, which is solved with one camera pose

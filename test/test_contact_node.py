@@ -228,6 +228,25 @@ def test_a_misspelled_parameter_is_warned_with_the_closest_name(ros_context, tmp
         h.close()
 
 
+def test_a_renamed_parameter_is_warned_with_what_replaces_it(ros_context, tmp_path):
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), person_timeout_s=3.0)
+    try:
+        assert "'person_timeout_s' is no longer a parameter" in h.node.last_error
+        assert "forget_after_s" in h.node.last_error
+    finally:
+        h.close()
+
+
+def test_camera_pose_parameters_are_the_same_in_every_node():
+    # one shared /** section sets the camera pose of every node that needs it
+    from mocap_nodes.nodes import mass_cue_node, physics_node, scene_contact_node
+    from mocap_nodes.nodes.base import CAMERA_POSE_PARAMETERS
+    from mocap_nodes.nodes.contact_node import PARAMETERS
+    for table in (PARAMETERS, mass_cue_node.PARAMETERS, physics_node.PARAMETERS, scene_contact_node.PARAMETERS):
+        for name, (default, _) in CAMERA_POSE_PARAMETERS.items():
+            assert table[name][0] == default, name
+
+
 def test_node_geometric_mode_and_configuration_errors(ros_context, tmp_path):
     with pytest.raises(ModelNotFoundError):
         ContactNode(context=ros_context, parameter_overrides=[
@@ -296,7 +315,7 @@ def test_node_one_bad_person_is_skipped_others_published(ros_context, tmp_path, 
     {"contact_threshold": 1.5}, {"stationary_threshold": 0.0}, {"num_threads": 0},
     {"velocity_threshold_mps": -0.05}, {"height_margin_m": 0.0}, {"root_speed_threshold_mps": float("nan")},
     {"reference_frames": 0}, {"velocity_window": -1},
-    {"camera_position_world_m": [0.0, 1.0]}, {"camera_quaternion_world_xyzw": [0.0, 0.0, 0.0, 0.0]},
+    {"T_world_cam": [0.0, 1.0]}, {"T_world_cam": [1.0] * 16}, {"camera_height_m": float("nan")},
     {"output_prefix": "/bad prefix!"}, {"output_prefix": "/humans//bodies"}, {"output_prefix": "1abc"},
     {"output_prefix": "/x/{nope}"}, {"num_threads": 100000}, {"keypoints_topic": "/bad topic"},
     {"max_persons": 0}, {"max_persons": 65}, {"max_gap_s": 1e300}, {"camera_info_topic": ""},

@@ -110,7 +110,7 @@ def _person(right_palm_world, pid="abcde"):
 
 class Harness(NodeHarness):
     def __init__(self, ctx, **params):
-        base = {"camera_position_world_m": [0.0, 0.0, 0.0], "camera_quaternion_world_xyzw": [0.0, 0.0, 0.0, 1.0],
+        base = {"T_world_cam": [float(x) for x in np.eye(4).ravel()],  # camera frame = world
                 "body_mass_kg": MB, "grf_topic": "/test/grf", "cop_topic": "/test/cop",
                 "object_half_extents_m": [0.05, 0.05, 0.05]}
         base.update(params)
@@ -354,8 +354,9 @@ class ArucoHarness(NodeHarness):
         from test_aruco import LENGTH
         super().__init__(ctx, MassCueNode, "mass_aruco_peer", {
             "object_source": "aruco", "aruco_marker_id": 7, "aruco_marker_length_m": LENGTH,
-            "marker_to_object_m": [0.0, 0.0, -0.05], "camera_position_world_m": [1.0, 0.0, 1.3],
-            "camera_quaternion_world_xyzw": [-0.5, 0.5, -0.5, 0.5]}, spin_period=0.01)
+            "marker_to_object_m": [0.0, 0.0, -0.05],  # a level camera 1.3 m up at x = 1 m, looking along +x
+            "T_world_cam": [0.0, 0.0, 1.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.3, 0.0, 0.0, 0.0, 1.0]},
+            spin_period=0.01)
         self.pub_img = self.peer.create_publisher(Image, "/camera/image_raw", 10)
         self.pub_info = self.peer.create_publisher(CameraInfo, "/camera/camera_info", 10)
         assert self.spin_until(lambda: self.matched(self.pub_img, self.pub_info))

@@ -31,12 +31,29 @@ from std_msgs.msg import Header
 
 from ..core.errors import (InputShapeError, InputValueError, MocapError, ParameterError,  # noqa: F401 (re-exported)
                            TransformUnavailable, check_int_range)
+from ..core.camera import check_transform
+from ..core.ground_plane import GroundPlane
 from ..core.ids import MAX_TRACKED_PERSONS, PersonRoster
 from ..core.types import CameraIntrinsics
 from ..ros_io.camera_info import intrinsics_from_camera_info
 from ..ros_io.keypoints import msg_to_keypoint_frame
 from .params import coerce_value, type_name
 
+
+#: the camera pose in the world, the same parameters in every node that needs it (one shared
+#: ``/**`` section of a parameters file sets them all); the physics node adds ``ground_mode``
+CAMERA_POSE_PARAMETERS = {
+    "camera_height_m": (1.3, "camera height above the floor [m] (when T_world_cam is unset)"),
+    "camera_pitch_rad": (0.0, "downward tilt of the optical axis [rad] (when T_world_cam is unset)"),
+    "camera_roll_rad": (0.0, "camera roll about its optical axis [rad] (when T_world_cam is unset)"),
+    "T_world_cam": ([0.0], "camera pose in the world, 16 numbers row-major; [0.0] = from height / pitch / roll"),
+}
+#: parameters of earlier versions -> what replaces them (named in the unknown-parameter warning)
+RENAMED_PARAMETERS = {
+    "person_timeout_s": "forget_after_s (stamp time)",
+    "camera_position_world_m": "camera_height_m / camera_pitch_rad / camera_roll_rad or T_world_cam",
+    "camera_quaternion_world_xyzw": "camera_height_m / camera_pitch_rad / camera_roll_rad or T_world_cam",
+}
 
 MIN_DIAGNOSTICS_PERIOD_S = 0.01  # [s] /diagnostics at most 100 Hz
 MAX_NUM_THREADS = 64             # onnxruntime intra-op threads a node may ask for
@@ -195,23 +212,32 @@ class MocapNode(Node):
             raise TransformUnavailable(f"no transform {target_frame} <- {source_frame or '(empty frame_id)'} "
                                        f"within {timeout_s:g} s: {exc}") from exc
 
-    def camera_pose_parameters(self, position: str = "camera_position_world_m",
-                               quaternion: str = "camera_quaternion_world_xyzw") -> np.ndarray:
-        """(4, 4) camera pose in the world from a position [m] and an (x, y, z, w) quaternion
-        parameter (normalised); ParameterError naming them for bad values."""
-        import transforms3d
-        p = np.asarray(self.p(position), float)
-        q = np.asarray(self.p(quaternion), float)
-        if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-            raise ParameterError(f"parameters {position} / {quaternion}: expected 3 + 4 finite numbers, "
-                                 f"got {p.tolist()} / {q.tolist()}")
-        n = float(np.linalg.norm(q))
-        if n < 1e-9:
-            raise ParameterError(f"parameter {quaternion}: expected a non-zero quaternion")
-        T = np.eye(4)
-        T[:3, :3] = transforms3d.quaternions.quat2mat(np.r_[q[3], q[:3]] / n)
-        T[:3, 3] = p
-        return T
+    def transform_parameter(self, name: str) -> Optional[np.ndarray]:
+        """The rigid (4, 4) transform of parameter ``name`` (16 numbers, row-major), or None
+        for ``[0.0]`` (unset); ParameterError naming it otherwise."""
+        v = [float(x) for x in self.p(name)]
+        if v == [0.0]:
+            return None
+        if len(v) != 16:
+            raise ParameterError(f"parameter {name}: expected 16 numbers (row-major 4x4) or [0.0], got {len(v)}")
+        try:
+            return check_transform(f"parameter {name}", np.array(v).reshape(4, 4))
+        except MocapError as exc:
+            raise ParameterError(str(exc)) from exc
+
+    def camera_pose_parameters(self) -> np.ndarray:
+        """(4, 4) camera pose in the world from the :data:`CAMERA_POSE_PARAMETERS`:
+        ``T_world_cam`` when set, else ``camera_height_m`` / ``camera_pitch_rad`` /
+        ``camera_roll_rad`` (ParameterError naming them for bad values)."""
+        T = self.transform_parameter("T_world_cam")
+        if T is not None:
+            return T
+        try:
+            return GroundPlane.from_camera_height_pitch(float(self.p("camera_height_m")),
+                                                        float(self.p("camera_pitch_rad")),
+                                                        float(self.p("camera_roll_rad"))).T_world_cam()
+        except ParameterError as exc:
+            raise ParameterError(f"parameters camera_height_m / camera_pitch_rad / camera_roll_rad: {exc}") from exc
 
     def camera_tf_buffer(self, param: str = "camera_pose_source"):
         """The camera-pose source of a node whose camera pose comes from parameters or TF
@@ -291,6 +317,10 @@ class MocapNode(Node):
             self.warn(f"parameters of other mocap nodes, not of this one, are ignored here: {', '.join(others)}",
                       key="other_nodes_parameters")
         for name in (n for n in unknown if n not in others):
+            if name in RENAMED_PARAMETERS:
+                self.warn(f"parameter {name!r} is no longer a parameter and is ignored: use "
+                          f"{RENAMED_PARAMETERS[name]}", key=("unknown_parameter", name))
+                continue
             close = difflib.get_close_matches(name, list(parameters), n=2)
             self.warn(f"parameter {name!r} is not a parameter of this node and is ignored"
                       + (f" (did you mean {' or '.join(close)}?)" if close else ""), key=("unknown_parameter", name))

@@ -39,7 +39,7 @@ from mocap_nodes.ros_io.contacts import contact_estimate_to_msg, contact_topic
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 
-from .base import MocapNode, run_node
+from .base import CAMERA_POSE_PARAMETERS, MocapNode, run_node
 
 NODE_NAME = "contact_node"
 
@@ -64,16 +64,13 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "root_speed_threshold_mps": (0.2, "rule: stationary when the root speed is below this [m/s]"),
     "velocity_window": (3, "geometric: frames of the causal finite difference of speeds"),
     "camera_pose_source": ("parameters", "geometric: camera pose in the world from parameters "
-                                         "(camera_position_world_m, camera_quaternion_world_xyzw) | tf (world_frame "
+                                         "(T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame "
                                          "<- the keypoints' frame_id at each frame's stamp: a moving camera; needs "
                                          "tf2_ros)"),
     "world_frame": ("mocap_world", "geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the "
                                    "camera pose is looked up in"),
     "tf_timeout_s": (0.05, "geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]"),
-    "camera_position_world_m": ([0.0, 0.0, 1.3], "geometric: camera optical centre in the world [m]"),
-    "camera_quaternion_world_xyzw": ([-0.5, 0.5, -0.5, 0.5],
-                                     "geometric: camera optical frame orientation in the world (x, y, z, w); "
-                                     "default = level camera looking along world +x"),
+    **{k: (v, f"geometric: {d}") for k, (v, d) in CAMERA_POSE_PARAMETERS.items()},
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }

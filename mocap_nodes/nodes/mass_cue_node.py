@@ -66,8 +66,8 @@ too far from the body CoM, is left out of its frame (``implausible_inputs``, war
 ``MAX_OBJECT_RANGE_M`` from the world origin is skipped (``bad_object_pose``, warned).
 
 The camera pose in the world (object poses in a camera frame, keypoint hands):
-``camera_pose_source`` = ``parameters`` (default): ``camera_position_world_m`` /
-``camera_quaternion_world_xyzw`` (TF is not available everywhere, see DESIGN.md §4);
+``camera_pose_source`` = ``parameters`` (default): ``T_world_cam``, else ``camera_height_m`` /
+``camera_pitch_rad`` / ``camera_roll_rad`` (the same parameters in every node; TF is not available everywhere, see DESIGN.md §4);
 ``tf`` (a moving camera, e.g. on a robot, with the physics node's ``ground_mode`` tf): per
 message ``world_frame <- header.frame_id`` from TF at its stamp (waiting up to
 ``tf_timeout_s``; needs tf2_ros, a start-up error without it); an input without a transform
@@ -105,7 +105,7 @@ from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import MAX_MASS_KG, estimate_to_msgs, mass_topics
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 
-from .base import MocapNode, run_node
+from .base import CAMERA_POSE_PARAMETERS, MocapNode, run_node
 
 #: An object pose farther than this from the world origin [m] is no reading.
 MAX_OBJECT_RANGE_M = 1000.0
@@ -147,14 +147,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "cop_topic": ("", "optional measured centre of pressure (geometry_msgs/PointStamped, world); empty = none"),
     "body_mass_kg": (70.0, "person's body mass [kg] (the body model's)"),
     "world_frame": ("mocap_world", "frame of the outputs and of CoM / polygon / forces (physics node's world_frame)"),
-    "camera_pose_source": ("parameters", "camera pose in the world: parameters (camera_position_world_m, "
-                                         "camera_quaternion_world_xyzw) | tf (world_frame <- each message's frame_id "
+    "camera_pose_source": ("parameters", "camera pose in the world: parameters (T_world_cam, else camera_height_m "
+                                         "/ pitch / roll) | tf (world_frame <- each message's frame_id "
                                          "at its stamp: a moving camera; needs tf2_ros)"),
     "tf_timeout_s": (0.05, "camera_pose_source tf: how long an input waits for its transform [s]"),
-    "camera_position_world_m": ([0.0, 0.0, 1.3], "camera optical centre in the world [m]"),
-    "camera_quaternion_world_xyzw": ([-0.5, 0.5, -0.5, 0.5],
-                                     "camera optical frame orientation in the world (x, y, z, w); "
-                                     "default = level camera looking along world +x"),
+    **CAMERA_POSE_PARAMETERS,
     "output_prefix": ("/mocap/mass", "outputs: <prefix>/<object_name>/inertia and .../estimate"),
     "max_input_age_s": (0.5, "CoM / polygon / object / force inputs older than this are not used [s]"),
     "body_wait_s": (1.0, "a keypoint frame waits for the physics outputs with its stamp until none came for this "

@@ -304,12 +304,7 @@ class PhysicsNode(MocapNode):
         """Validate the parameters and build the pipeline; raises ParameterError on bad ones."""
         fit = FitParams(**_stage_values(self, "fit", FitParams))
         phys = PhysicsParams(**_stage_values(self, "physics", PhysicsParams))
-        T = [float(x) for x in self.p("T_world_cam")]
-        T_world_cam = None
-        if len(T) == 16:
-            T_world_cam = np.array(T).reshape(4, 4)
-        elif T != [0.0]:
-            raise ParameterError(f"T_world_cam: expected 16 numbers (row-major 4x4) or [0.0], got {len(T)}")
+        T_world_cam = self.transform_parameter("T_world_cam")
         self.positive("diagnostics_period", "log_throttle_sec", "queue_size", "tf_timeout_s")
         self._tf_buffer = None
         ground_mode = str(self.p("ground_mode"))

@@ -68,7 +68,6 @@ from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.body_model import BodyParams, build_body
 from mocap_nodes.core.errors import MocapError, ParameterError
-from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
@@ -79,7 +78,7 @@ from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_t
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
                                       scene_markers_msg, scene_points_from_cloud, summary_msg)
 
-from .base import MocapNode, TransformUnavailable, fastdds_profile_path, run_node
+from .base import CAMERA_POSE_PARAMETERS, MocapNode, TransformUnavailable, fastdds_profile_path, run_node
 
 NODE_NAME = "scene_contact_node"
 FLOOR_JSON = json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, 0.0]}])
@@ -88,10 +87,7 @@ FLOOR_JSON = json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, 0.
 PARAMETERS: dict[str, tuple[object, str]] = {
     "subject_height_m": (1.70, "height of the body model [m]; the scene stage estimates the true scale"),
     "subject_mass_kg": (70.0, "body mass of the model [kg]"),
-    "camera_height_m": (1.3, "camera height above the floor [m] (used when T_world_cam is unset)"),
-    "camera_pitch_rad": (0.0, "downward tilt of the optical axis [rad] (used when T_world_cam is unset)"),
-    "camera_roll_rad": (0.0, "camera roll about its optical axis [rad] (used when T_world_cam is unset)"),
-    "T_world_cam": ([0.0], "camera pose in the world, 16 numbers row-major; [0.0] = from height/pitch/roll"),
+    **CAMERA_POSE_PARAMETERS,
     "world_frame": ("mocap_world", "frame_id of the outputs (z up, floor z = 0)"),
     "camera_pose_source": ("parameters", "camera pose in the world: parameters (T_world_cam, else camera height / "
                                          "pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's "
@@ -142,18 +138,6 @@ SCENE_CLOUD_QOS = {
     "sensor": QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE),
     "map": QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
 }
-
-
-def _transform_param(name: str, values) -> Optional[np.ndarray]:
-    v = [float(x) for x in values]
-    if v == [0.0]:
-        return None
-    if len(v) != 16 or not np.all(np.isfinite(v)):
-        raise ParameterError(f"{name}: expected 16 finite numbers (row-major 4x4) or [0.0], got {len(v)} values")
-    T = np.array(v).reshape(4, 4)
-    if not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
-        raise ParameterError(f"{name}: expected a rigid transform")
-    return T
 
 
 class _Person:
@@ -214,14 +198,11 @@ class SceneContactNode(MocapNode):
                       "queue_size", "diagnostics_period", "log_throttle_sec")
         # the body model's accepted subject (else every person would fail, frame after frame)
         BodyParams(float(self.p("subject_height_m")), float(self.p("subject_mass_kg")), "subject").validated()
-        T = _transform_param("T_world_cam", self.p("T_world_cam"))
-        self.T_world_cam = (T if T is not None else GroundPlane.from_camera_height_pitch(
-            float(self.p("camera_height_m")), float(self.p("camera_pitch_rad")),
-            float(self.p("camera_roll_rad"))).T_world_cam())
+        self.T_world_cam = self.camera_pose_parameters()
         self.positive("camera_still_tolerance_m")
         self.roster = self.make_roster()
         self._camera_tf = self.camera_tf_buffer()
-        self.T_world_cloud = _transform_param("T_world_cloud", self.p("T_world_cloud"))
+        self.T_world_cloud = self.transform_parameter("T_world_cloud")
         vp = [float(x) for x in self.p("cloud_viewpoint")]
         if len(vp) != 3:
             raise ParameterError(f"cloud_viewpoint: expected 3 numbers, got {vp}")
