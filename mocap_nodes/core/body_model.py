@@ -47,7 +47,6 @@ from .errors import ParameterError, check_finite_positive
 from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
 
 G = 9.81  # gravity [m/s^2], also written into the MJCF
-REFERENCE_STATURE_M = 1.741  # de Leva's male reference stature [m]
 
 # de Leva (1996) Table 4, males: segment -> (mass fraction of body mass,
 # longitudinal CoM position as fraction of the segment length from its proximal end,

@@ -145,7 +145,8 @@ def project_points(X_world, K, T_cam_world, allow_behind: bool = False) -> np.nd
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera pose ``T_cam_world`` (4, 4) of a camera at ``eye`` [m] looking at ``target`` [m].
+    """Extrinsics ``T_cam_world`` (4, 4; world -> camera, the inverse of the camera pose
+    ``T_world_cam``) of a camera at ``eye`` [m] looking at ``target`` [m].
 
     Optical convention: the camera z axis points from ``eye`` to ``target``, x to the image
     right, y to the image bottom, with ``up`` (world, default +z) appearing upwards in the

@@ -487,6 +487,7 @@ class LearnedContactEstimator:
                 for p, pr, ok in zip(persons, prob, full)]
 
     def update(self, stamp_ns: int, person: PersonKeypoints, intrinsics) -> ContactEstimate:
+        """One person's estimate of one frame (:meth:`update_frame` with that person alone)."""
         return self.update_frame(stamp_ns, [person], intrinsics)[0]
 
 

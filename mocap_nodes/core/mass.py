@@ -788,6 +788,14 @@ class MassEstimator:
         self._unloaded = []
 
     def update(self, frame: Optional[MassFrame], carried: Optional[bool] = None) -> Optional[MassEstimate]:
+        """Feed one frame; returns the fused estimate of the current hold, or None when there
+        is none to give: ``frame`` None (no data this frame: a gap, which keeps the hold up to
+        ``episode_gap_s``), a frame with an implausible body CoM, object or support
+        (:meth:`_plausible`; ``last_implausible`` says what), an implausible object position
+        in a carried frame (a gap), or a frame not carried (``carried``, default: any hand
+        holding; it calibrates the CoP reference and ends the hold). ``frame.stamp_s`` [s]
+        must increase within the unloaded frames and within a hold (:class:`StampError`);
+        a carried frame without a finite object position is an InputValueError."""
         t0 = time.perf_counter()
         if frame is not None and carried is None:
             carried = bool(frame.hands_holding.any())

@@ -330,6 +330,15 @@ class PersonPipeline:
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
              counters: dict, scene: Optional[SceneInput] = None,
              hand_load_world_N: Optional[np.ndarray] = None, camera_moves: bool = False) -> PersonState:
+        """One frame of this person: Stage I fit of ``kp`` (pixels with ``intrinsics``, camera
+        pose ``T_world_cam`` (4, 4), world <- camera optical), Stage II contacts (``contacts``
+        from the contact node when valid, else the geometric rule on the fit), Stage III
+        physics; ``scene`` (the scene stage's correction / contacts) and ``hand_load_world_N``
+        (2, 3) [N, world] (held-object forces on the palms) are optional; ``camera_moves``:
+        the camera pose changes from frame to frame (TF). ``stamp_ns`` [ns] must increase: a
+        stamp not after the previous one restarts the fit (counted ``stamp_backwards`` in
+        ``counters``, the pipeline's counter dict, which this updates). Returns the frame's
+        :class:`PersonState`; the stages' fallbacks are in it, nothing raises for bad values."""
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         if self.last_stamp_ns is not None and (stamp_ns <= self.last_stamp_ns

@@ -912,6 +912,10 @@ class DenseContactEstimator:
         return p_d * p_n * p_v, d, n_s, vt
 
     def update(self, bp: BodyPoints, scene: SceneGeometry, stamp_s: float) -> DenseContacts:
+        """Dense body-scene contacts of one frame: ``bp`` the body surface points in the world
+        [m], ``scene`` the scene, ``stamp_s`` [s] (the points' speeds come from the last
+        ``speed_window_frames`` frames; a stamp not after the previous one restarts that
+        window). InputShapeError when ``bp`` has another number of points than the surface."""
         if bp.points_world.shape != (self.surface.num_points, 3):
             raise InputShapeError(f"body points: expected shape ({self.surface.num_points}, 3), "
                                   f"got {bp.points_world.shape}")

@@ -870,6 +870,12 @@ class SceneContactTracker:
         return self._corr.copy()
 
     def step(self, q, uv_px, confidence, K, T_world_cam, image_size: tuple, stamp_s: float) -> SceneFrameResult:
+        """One frame: ``q`` (42,) the kinematic pose (world; root quaternion x, y, z, w, any
+        non-zero norm), ``uv_px`` (33, 2) [px] and ``confidence`` (33,) the keypoints, ``K``
+        (3, 3) the intrinsics, ``T_world_cam`` (4, 4) world <- camera optical, ``image_size``
+        (width, height) [px], ``stamp_s`` [s]. Every ``params.window`` frames a localisation
+        window is solved (root correction and scale); each frame is collision-resolved and its
+        dense contacts updated. InputShapeError / InputValueError for malformed input."""
         from .scene import extra_contact_points
         q = np.asarray(q, float)
         check_shape("q", q, (self.surface.model.nq,))

@@ -226,6 +226,8 @@ class PoseDetector:
         self.nms_iou = float(nms_iou)
 
     def detect(self, rgb: np.ndarray) -> list[Detection]:
+        """Persons in ``rgb`` (H, W, 3) uint8, best first: score, box and the 4 alignment
+        keypoints in image pixels (letterboxed 224 x 224 input, SSD anchors, weighted NMS)."""
         import cv2
         h, w = rgb.shape[:2]
         lb = Letterbox.fit(w, h, DETECTOR_INPUT, DETECTOR_INPUT)
@@ -541,6 +543,11 @@ class BlazePosePipeline:
 
     def process(self, rgb: np.ndarray, stamp_ns: int = 0, frame_id: str = "",
                 intrinsics: Optional[CameraIntrinsics] = None) -> KeypointFrame:
+        """One image ``rgb`` (H, W, 3) uint8 -> the frame's persons (stamp ``stamp_ns`` [ns] and
+        ``frame_id`` copied): tracked persons from their last ROI, the detector when a track
+        was lost or for new persons (up to ``max_people``), stable ids. Pixels in ``rgb``'s
+        coordinates (undistorted to K when ``intrinsics`` has distortion); metric x, y, z in the
+        camera optical frame only with ``intrinsics`` (else None: root-relative 3D only)."""
         rgb = check_image(rgb)
         if intrinsics is not None:
             intrinsics.validate()

@@ -140,6 +140,9 @@ class HeatmapPipeline:
 
     def process(self, rgb: np.ndarray, stamp_ns: int = 0, frame_id: str = "",
                 intrinsics: Optional[CameraIntrinsics] = None) -> KeypointFrame:
+        """One image ``rgb`` (H, W, 3) uint8 -> the frame's persons: the COCO-17 keypoints of the
+        user's heatmap / SimCC model mapped onto the BlazePose landmarks (2D only: no metric
+        3D), one person per detector box (or the whole image without a detector)."""
         rgb = check_image(rgb)
         t0 = time.perf_counter()
         h, w = rgb.shape[:2]
