@@ -46,7 +46,7 @@ from . import records
 from .progress import ProgressBar
 from ..ros_io.physics import MARKERS_TOPIC
 from ..ros_io.topics import BODIES_PREFIX, person_topic
-from .report import TORQUE_JOINTS, ReportSeries, write_html_report
+from .report import ReportSeries, torque_columns, write_html_report
 
 TYPE_CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 TYPE_IMAGE = "sensor_msgs/msg/Image"
@@ -236,9 +236,7 @@ class _SeriesBuilder:
 
     def __init__(self, person_id: str, joint_names: list, weight_N: float):
         self.person_id = person_id
-        short = [n[:-(len(person_id) + 1)] if n.endswith("_" + person_id) else n for n in joint_names]
-        self.tau_idx = [short.index(j) for j in TORQUE_JOINTS if j in short]
-        self.tau_names = [short[i] for i in self.tau_idx]
+        self.tau_idx, self.tau_names = torque_columns(joint_names, person_id)
         self.weight_N = weight_N
         self.rows: list = []
 

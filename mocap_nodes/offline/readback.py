@@ -20,7 +20,7 @@ from ..bag.io import read_bag
 from ..core.errors import InputValueError
 from ..core.types import stamp_to_ns
 from ..ros_io.topics import BODIES_PREFIX, person_topic
-from .report import TORQUE_JOINTS, ReportSeries
+from .report import ReportSeries, torque_columns
 
 GRAVITY = 9.81
 
@@ -112,12 +112,11 @@ def load_person_outputs(path, person_id: str) -> PersonOutputs:
 
 def report_series(po: PersonOutputs, weight_N: float = float("nan")) -> ReportSeries:
     """:class:`ReportSeries` of the decoded outputs."""
-    short = [n[:-(len(po.person_id) + 1)] if n.endswith("_" + po.person_id) else n for n in po.joint_names]
-    idx = [short.index(j) for j in TORQUE_JOINTS if j in short]
+    idx, names = torque_columns(po.joint_names, po.person_id)
     f = po.contact_force_world_N
     grf = np.stack([f[:, 0, 2] + f[:, 1, 2], f[:, 2, 2] + f[:, 3, 2]], 1) if len(f) else np.zeros((0, 2))
     t = (po.stamps_ns - po.stamps_ns[0]) * 1e-9 if len(po.stamps_ns) else np.zeros(0)
-    return ReportSeries(po.person_id, t, grf, po.contact_active, po.tau_Nm[:, idx], [short[i] for i in idx],
+    return ReportSeries(po.person_id, t, grf, po.contact_active, po.tau_Nm[:, idx], names,
                         po.com_world_m, po.bos_min_m, po.bos_max_m, weight_N)
 
 

@@ -21,6 +21,14 @@ CONTACT_NAMES = ("l_heel", "l_forefoot", "r_heel", "r_forefoot")
 #: hinge base names plotted in the torque panel
 TORQUE_JOINTS = ("l_hip_flexion", "r_hip_flexion", "l_knee_flexion", "r_knee_flexion",
                  "l_ankle_flexion", "r_ankle_flexion")
+
+
+def torque_columns(joint_names: list, person_id: str) -> tuple[list, list]:
+    """Indices into ``joint_names`` (the model's ``<joint>_<id>`` names) of the plotted
+    :data:`TORQUE_JOINTS` present, and their names without the id suffix."""
+    short = [n[:-(len(person_id) + 1)] if n.endswith("_" + person_id) else n for n in joint_names]
+    idx = [short.index(j) for j in TORQUE_JOINTS if j in short]
+    return idx, [short[i] for i in idx]
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
 
 
