@@ -94,7 +94,7 @@ def _plan_record(subject: str) -> dict:
     top = hi[2]
     gap = np.inf
     for qk in q:
-        X = surf.pose(qk).points_world[thigh]
+        X = surf.pose(qk).points_world_m[thigh]
         over = np.all((X[:, :2] >= lo[:2]) & (X[:, :2] <= hi[:2]), axis=1)
         if over.any():
             gap = min(gap, float(X[over, 2].min() - top))
@@ -144,7 +144,7 @@ def _gt_links(record: dict, scene: SceneGeometry) -> np.ndarray:
     surf = BodySurface(body)
     out = np.zeros((len(record["q"]), len(surf.link_names)), bool)
     for k, q in enumerate(record["q"]):
-        d, _ = scene.signed_distance(surf.pose(q).points_world)
+        d, _ = scene.signed_distance(surf.pose(q).points_world_m)
         for i in range(len(surf.link_names)):
             out[k, i] = np.count_nonzero(d[surf.point_link == i] < GT_CONTACT_M) >= 1
     return out
@@ -163,8 +163,8 @@ def _score(Q, H, valid, record, surf, scene, gt_links, link_flags, landmarks) ->
     D, X = [], []
     for k in np.flatnonzero(v):
         bp = surf.pose(Q[k], float(Hs[k]))
-        D.append(scene.signed_distance(bp.points_world)[0])
-        X.append(bp.points_world)
+        D.append(scene.signed_distance(bp.points_world_m)[0])
+        X.append(bp.points_world_m)
     D = np.array(D)
     out["non_penetration_pct"] = non_penetration_ratio(D, PENETRATION_TOL_M)
     out["penetration_max_mm"] = 1e3 * float(max(0.0, -D.min()))
@@ -311,10 +311,10 @@ def run() -> dict:
     return out
 
 
-def grf_root_residual_pct(body, q, v, a, points_world, normals_world, links, mu: float = 0.8) -> tuple:
+def grf_root_residual_pct(body, q, v, a, points_world_m, normals_world, links, mu: float = 0.8) -> tuple:
     """Root residual of the GRF least squares of eq. 3.6 on one frame: the 6 root rows of
     inverse dynamics (pinocchio RNEA, ``M_1 a + c_1``: force [N], moment [N m] in the root
-    frame) explained by point forces at ``points_world`` (K, 3) on link frames ``links`` (K,)
+    frame) explained by point forces at ``points_world_m`` (K, 3) on link frames ``links`` (K,)
     inside linearised friction pyramids (4 edges, ``mu``) by non-negative least squares.
     Returns (|unexplained force| / (m g) [%], |unexplained moment| / (m g * 1 m) [%]).
     An evaluation of whether a contact set can carry the motion, not the physics stage."""
@@ -326,7 +326,7 @@ def grf_root_residual_pct(body, q, v, a, points_world, normals_world, links, mu:
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
     cols = []
-    for x, n, link in zip(points_world, normals_world, links):
+    for x, n, link in zip(points_world_m, normals_world, links):
         fid = model.getFrameId(link)
         J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
         r = np.asarray(x) - data.oMf[fid].translation
@@ -373,7 +373,7 @@ def _sitting_residual(record: dict) -> dict:
     for k in range(len(q)):
         bp = surf.pose(q[k])
         c = est.update(bp, scene, k / float(record["fps"]))
-        on_seat = np.min(np.concatenate([seat[0].distance(bp.points_world[surf.link_mask(["l_thigh", "r_thigh", "body"])])])) < GT_CONTACT_M
+        on_seat = np.min(np.concatenate([seat[0].distance(bp.points_world_m[surf.link_mask(["l_thigh", "r_thigh", "body"])])])) < GT_CONTACT_M
         if not on_seat:
             continue
         seated.append(k)

@@ -72,7 +72,7 @@ def sitting_residual(record: dict) -> dict:
     for k in range(1, len(Q)):
         bp = surf.pose(Q[k])
         c = est.update(bp, scene, k * dt)
-        is_seated = float(np.min(seat[0].distance(bp.points_world[thigh_pelvis]))) < SEATED_M
+        is_seated = float(np.min(seat[0].distance(bp.points_world_m[thigh_pelvis]))) < SEATED_M
         flags = _sole_flags(record, fitter, Q[k], k, weight)
         ex = extra_contact_points(surf, c, Q[k])
         # the node's path: world body points + outward body normals + signed distances
@@ -81,7 +81,7 @@ def sitting_residual(record: dict) -> dict:
         X = np.array([data.oMf[model.getFrameId(e.link_frame)].act(np.asarray(e.p_link, float))
                       for e in ex]).reshape(-1, 3)
         n_scene = np.array([e.normal_world for e in ex], float).reshape(-1, 3)
-        d = np.array([float(np.dot(x - np.asarray(e.scene_point_world), np.asarray(e.normal_world)))
+        d = np.array([float(np.dot(x - np.asarray(e.scene_point_world_m), np.asarray(e.normal_world)))
                       for x, e in zip(X, ex)])
         sc = SceneInput(points_world_m=X, body_normals_world=-n_scene, signed_distance_m=d,
                         link_frames=tuple(pin_frames), probability=np.array([e.probability for e in ex]))

@@ -18,7 +18,7 @@ class Contact:
     link_frame: str
     p_link: tuple
     normal_world: tuple
-    scene_point_world: tuple
+    scene_point_world_m: tuple
     probability: float = 1.0
 
 
@@ -101,7 +101,7 @@ def test_seat_is_not_penetrated_by_a_target_below_it(body):
     pin.framesForwardKinematics(model, data, r.q)
     oMf = data.oMf[model.getFrameId(body.name("body"))]
     for c in seat:
-        assert oMf.act(np.asarray(c.p_link))[2] >= c.scene_point_world[2] - 2e-3
+        assert oMf.act(np.asarray(c.p_link))[2] >= c.scene_point_world_m[2] - 2e-3
     assert r.extra_contact_force_world_N[:, 2].sum() > 0.9 * _weight(body)
 
 

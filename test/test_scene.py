@@ -54,9 +54,9 @@ def _sitting(body, surface):
     for side in "lr":
         _set(body, q, f"{side}_hip_flexion", 1.5)
         _set(body, q, f"{side}_knee_flexion", 1.5)
-    X = surface.pose(q).points_world
+    X = surface.pose(q).points_world_m
     q[2] -= X[:, 2].min()
-    X = surface.pose(q).points_world
+    X = surface.pose(q).points_world_m
     thigh = surface.link_mask(["l_thigh", "r_thigh"])
     top = X[thigh, 2].min()
     box = ScenePrimitive("seat", "box", (q[0] + 0.05, 0.0, top / 2), (0.18, 0.25, top / 2))
@@ -108,7 +108,7 @@ def test_parse_scene_json_and_bad_inputs():
         SceneGeometry.from_primitives(prims, plane_half_extent_m=-1.0)
     # a huge box is sampled more coarsely (bounded memory and time), not refused
     big = SceneGeometry.from_primitives([ScenePrimitive("hall", "box", (0, 0, 0), (50.0, 50.0, 50.0))])
-    assert len(big.points_world) <= 6 * 500_000
+    assert len(big.points_world_m) <= 6 * 500_000
 
 
 def test_bad_mesh_specs_raise_parameter_error(tmp_path):
@@ -181,7 +181,7 @@ def test_mesh_box_signed_distance_equals_box_primitive(tmp_path, fmt):
     rng = np.random.default_rng(0)
     X_local = np.r_[rng.uniform(-0.6, 0.6, (4000, 3)),
                     np.array(box.size) * np.sign(rng.uniform(-1, 1, (4000, 3))) + rng.normal(0, 0.01, (4000, 3))]
-    X = X_local @ box.R_world_local.T + np.asarray(box.pos_world)
+    X = X_local @ box.R_world_local.T + np.asarray(box.pos_world_m)
     d_box, n_box = box.signed_distance(X)
     d_mesh, n_mesh = mesh.signed_distance(X)
     assert np.count_nonzero(d_box < 0) > 500 and np.count_nonzero(np.abs(d_box) < 0.01) > 1000
@@ -190,7 +190,7 @@ def test_mesh_box_signed_distance_equals_box_primitive(tmp_path, fmt):
     np.testing.assert_allclose(mesh.distance(X), d_box, atol=1e-9)
     # the contact-map samples lie on the surface with the box's outward normals
     g = SceneGeometry.from_primitives([mesh], sample_spacing_m=0.05)
-    P, N = g.points_world, g.normals_world
+    P, N = g.points_world_m, g.normals_world
     d, n = box.signed_distance(P)
     assert P.shape[0] > 50 and np.abs(d).max() < 1e-9 and np.allclose(N, n, atol=1e-9)
 
@@ -200,7 +200,7 @@ def test_mesh_scene_contacts_and_resolution_equal_box(tmp_path, body, surface):
     collision resolver) a mesh seat gives the box seat's contacts and penetration results."""
     q, seat = _sitting(body, surface)
     path = write_mesh(tmp_path / "seat.obj", CUBE_V * np.asarray(seat.size), CUBE_F)
-    mesh = ScenePrimitive("seat", "mesh", seat.pos_world, file=path)
+    mesh = ScenePrimitive("seat", "mesh", seat.pos_world_m, file=path)
     scenes = [SceneGeometry.from_primitives([FLOOR, p], plane_half_extent_m=1.5) for p in (seat, mesh)]
     q_low = q.copy()
     q_low[2] -= 0.03   # 3 cm into the seat and the floor
@@ -288,9 +288,9 @@ def test_body_surface_sampling(body, surface):
     assert len(np.unique(surface.point_link)) == 16
     bp = surface.pose(body.neutral_q())
     np.testing.assert_allclose(np.linalg.norm(bp.normals_world, axis=1), 1.0, atol=1e-9)
-    assert bp.points_world[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # sole frames included
+    assert bp.points_world_m[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # sole frames included
     # no sampled point lies inside another proxy (interior points dropped)
-    assert surface.inside_depth(bp.points_world, body.neutral_q()).max() < 2e-3
+    assert surface.inside_depth(bp.points_world_m, body.neutral_q()).max() < 2e-3
     with pytest.raises(ParameterError):
         BodySurface(body, n_points=10)
 
@@ -303,9 +303,9 @@ def test_body_surface_pose_matches_pinocchio_and_scale(body, surface):
     bp = surface.pose(q)
     k = 123
     M = data.oMi[int(surface.joint_id[k])]
-    np.testing.assert_allclose(bp.points_world[k], M.rotation @ surface.p_joint[k] + M.translation, atol=1e-12)
+    np.testing.assert_allclose(bp.points_world_m[k], M.rotation @ surface.p_joint[k] + M.translation, atol=1e-12)
     bs = surface.pose(q, scale=0.9)
-    np.testing.assert_allclose(bs.points_world - q[:3], 0.9 * (bp.points_world - q[:3]), atol=1e-12)
+    np.testing.assert_allclose(bs.points_world_m - q[:3], 0.9 * (bp.points_world_m - q[:3]), atol=1e-12)
     inside = surface.inside_depth(np.array([q[:3], q[:3] + [5.0, 0, 0]]), q)
     assert inside[0] > 0.02 and inside[1] == 0.0
 
@@ -318,7 +318,7 @@ def test_dense_contacts_standing_feet_only(body, surface, floor_scene):
     assert c.region_contact["feet"] and not c.region_contact["hands"] and not c.region_contact["pelvis"]
     assert c.link_contact["l_foot"] and c.link_contact["r_foot"]
     assert c.scene_index.size > 0 and np.all(c.scene_probability > 0)
-    near = floor_scene.points_world[c.scene_index]
+    near = floor_scene.points_world_m[c.scene_index]
     assert np.all(near[:, 2] == 0.0)
     assert c.penetration_ratio == 0.0
     # lowered 3 cm: the feet penetrate
@@ -409,7 +409,7 @@ def test_localizer_breaks_scale_depth_ambiguity(surface, floor_scene):
     res = ContactLocalizer(surface).solve(frames, floor_scene, K, T_wc, (640, 480))
     assert res.success and res.cost < res.cost_initial
     assert res.scale * 1.70 == pytest.approx(1.60, abs=0.02)
-    assert np.linalg.norm(res.root_world[0] - q_true[:3]) < 0.02
+    assert np.linalg.norm(res.root_world_m[0] - q_true[:3]) < 0.02
     assert np.all(res.n_body_contacts > 0)
     with pytest.raises(InputShapeError):
         ContactLocalizer(surface).solve([], floor_scene, K, T_wc, (640, 480))
@@ -419,7 +419,7 @@ def test_localizer_breaks_scale_depth_ambiguity(surface, floor_scene):
     blind = ContactLocalizer(surface).solve([LocalizationFrame(q_est, uv, np.zeros(33))] * 5, floor_scene, K, T_wc,
                                             (640, 480))
     assert not blind.success and "2D" in blind.message and blind.scale == 1.0
-    np.testing.assert_array_equal(blind.root_world, np.tile(q_est[:3], (5, 1)))
+    np.testing.assert_array_equal(blind.root_world_m, np.tile(q_est[:3], (5, 1)))
     zero_quat = q_est.copy()
     zero_quat[3:7] = 0.0
     with pytest.raises(InputValueError, match="quaternion"):

@@ -62,7 +62,7 @@ def test_wire_formats_round_trip(standing):
     assert len(prob) == int(np.sum(c.scene_probability > 0.05)) and np.all(pts[:, 2] == 0.0)
     b = msg_to_body_contacts(body_contacts_msg(T0, "w", surf, c))
     assert b.shape == (surf.num_points,) and np.array_equal(b["contact"].astype(bool), c.contact)
-    np.testing.assert_allclose(b["z"], c.points.points_world[:, 2], atol=1e-6)
+    np.testing.assert_allclose(b["z"], c.points.points_world_m[:, 2], atol=1e-6)
     assert LINK_NAMES[b["link"][c.contact][0]] in ("l_foot", "r_foot")
     s = msg_to_summary(summary_msg(T0, "w", surf, c))
     assert set(s) == set(REGION_NAMES) and s["feet"]["contact"] and not s["hands"]["contact"]
@@ -320,7 +320,7 @@ def test_node_mesh_scene_from_parameter(ros_context, sequence, tmp_path):
     try:
         prim = h.node.scene.primitives[0]
         assert prim.type == "mesh" and prim.mesh.closed and prim.scale == (1.5, 1.5, 0.05)
-        top = h.node.scene.points_world[h.node.scene.normals_world[:, 2] > 0.99]
+        top = h.node.scene.points_world_m[h.node.scene.normals_world[:, 2] > 0.99]
         assert top.shape[0] > 1000 and np.allclose(top[:, 2], 0.0, atol=1e-6)
         assert h.spin_until(lambda: h.matched(h.kp_pub), 10)
         for k, fr in enumerate(frames):

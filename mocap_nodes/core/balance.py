@@ -122,12 +122,12 @@ class SupportPolygon:
         return self.vertices_2d.mean(axis=0)
 
 
-def support_polygon(points_world: np.ndarray, lateral_world: np.ndarray, half_width_m: float,
+def support_polygon(points_world_m: np.ndarray, lateral_world: np.ndarray, half_width_m: float,
                     plane: FloorPlane) -> SupportPolygon:
     """Base of support of contact points (k, 3) [m], each widened by ``half_width_m`` to both
     sides along its foot's lateral axis ``lateral_world`` (k, 3) (projected onto the plane),
     so that one flat foot (heel + forefoot) gives a sole-sized rectangle."""
-    pts = np.asarray(points_world, float).reshape(-1, 3)
+    pts = np.asarray(points_world_m, float).reshape(-1, 3)
     if len(pts) == 0:
         return SupportPolygon(np.zeros((0, 2)), None)
     R2 = plane.R_world_plane[:, :2]
@@ -163,7 +163,7 @@ def _hull(points_2d: np.ndarray) -> SupportPolygon:
     return SupportPolygon(v, eq)
 
 
-def centre_of_pressure(points_world: np.ndarray, normal_force_N: np.ndarray, plane: FloorPlane,
+def centre_of_pressure(points_world_m: np.ndarray, normal_force_N: np.ndarray, plane: FloorPlane,
                        min_force_N: float) -> np.ndarray:
     """Centre of pressure on the plane [m]: contact points (k, 3) projected onto the plane and
     weighted by their normal forces (k,) [N]; NaN (3,) if the total normal force is below
@@ -172,7 +172,7 @@ def centre_of_pressure(points_world: np.ndarray, normal_force_N: np.ndarray, pla
     total = float(fn.sum())
     if not np.isfinite(total) or total < min_force_N:
         return np.full(3, np.nan)
-    p = np.asarray(points_world, float)
+    p = np.asarray(points_world_m, float)
     p = p - np.outer(plane.height(p), plane.normal_world)
     return fn @ p / total
 

@@ -240,10 +240,12 @@ class BodyModel:
         return 6 + len(self.hinge_names)
 
     def link(self, base: str) -> Link:
+        """The link of base name ``base`` (``l_foot``, without the id suffix); ParameterError
+        naming the links if there is none."""
         for l in self.links:
             if l.name == base:
                 return l
-        raise KeyError(base)
+        raise ParameterError(f"unknown link {base!r}; links: {', '.join(l.name for l in self.links)}")
 
     def joint_limits(self) -> dict[str, tuple[float, float]]:
         """Base hinge name -> (lower, upper) [rad]."""

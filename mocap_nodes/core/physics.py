@@ -631,7 +631,7 @@ class _ExtraContacts:
     fid: list
     p_link: np.ndarray
     R_world_contact: np.ndarray
-    scene_point_world: np.ndarray
+    scene_point_world_m: np.ndarray
     frames: tuple
 
 
@@ -886,9 +886,9 @@ class PhysicsStage:
         ``extra_contacts``: body-scene contacts besides the soles (a seat, a table), a
         sequence of objects with ``link_frame`` (pinocchio frame name), ``p_link`` (3,) [m]
         (the body point in that frame), ``normal_world`` (3,) (the scene's outward normal)
-        and ``scene_point_world`` (3,) [m] (a point of the scene surface there), optionally
+        and ``scene_point_world_m`` (3,) [m] (a point of the scene surface there), optionally
         ``probability`` — e.g. :func:`mocap_nodes.core.scene.extra_contact_points`. Each
-        becomes a contact point on the half-space through ``scene_point_world`` (see
+        becomes a contact point on the half-space through ``scene_point_world_m`` (see
         ``max_extra_contacts`` in :class:`PhysicsParams`); malformed entries are counted in
         ``bad_extra_contact`` and skipped.
         ``camera_position_world_m`` (3,) [m]: the camera centre, for the lean prior
@@ -1070,7 +1070,7 @@ class PhysicsStage:
                 fid = self.model.getFrameId(str(e.link_frame))
                 p_link = np.asarray(e.p_link, float).reshape(3)
                 n = np.asarray(e.normal_world, float).reshape(3)
-                s_w = np.asarray(e.scene_point_world, float).reshape(3)
+                s_w = np.asarray(e.scene_point_world_m, float).reshape(3)
                 prob = float(getattr(e, "probability", 1.0))
             except (AttributeError, TypeError, ValueError):
                 self.counters["bad_extra_contact"] += 1
@@ -1089,7 +1089,7 @@ class PhysicsStage:
         n = np.array([r[3] for r in rows])
         R = tangent_basis(n)  # (K, 3, 3) columns t, b, n in world
         return _ExtraContacts(fid=[r[1] for r in rows], p_link=np.array([r[2] for r in rows]),
-                              R_world_contact=R, scene_point_world=np.array([r[4] for r in rows]),
+                              R_world_contact=R, scene_point_world_m=np.array([r[4] for r in rows]),
                               frames=tuple(self.model.frames[r[1]].name for r in rows))
 
     def _extra_geometry(self, X: _ExtraContacts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1109,7 +1109,7 @@ class PhysicsStage:
             R = X.R_world_contact[i]
             J[i] = R.T @ J_lin
             P[i] = oMf.translation + r
-            gap[i] = float(R[:, 2] @ (P[i] - X.scene_point_world[i]))
+            gap[i] = float(R[:, 2] @ (P[i] - X.scene_point_world_m[i]))
         return gap - self.params.floor_clearance_m, J, P
 
     # ----------------------------------------------------------------- the physics loop

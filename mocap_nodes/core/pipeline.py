@@ -239,12 +239,12 @@ MAX_ROOT_CORRECTION_MIN_M = 1.0
 MAX_ROOT_CORRECTION_DEPTH_FRACTION = 0.5
 
 
-def plausible_root_correction(root_kin_world: np.ndarray, root_world: np.ndarray, camera_world: np.ndarray,
+def plausible_root_correction(root_kin_world: np.ndarray, root_world_m: np.ndarray, camera_world: np.ndarray,
                               plane) -> bool:
-    """Whether the scene-corrected root ``root_world`` [m] may replace the kinematic root: all
+    """Whether the scene-corrected root ``root_world_m`` [m] may replace the kinematic root: all
     finite, moved by at most ``max(MAX_ROOT_CORRECTION_MIN_M, MAX_ROOT_CORRECTION_DEPTH_FRACTION
     x |root - camera|)`` and not below the floor ``plane`` (a :class:`.balance.FloorPlane`)."""
-    r0, r1, cam = (np.asarray(v, float).reshape(3) for v in (root_kin_world, root_world, camera_world))
+    r0, r1, cam = (np.asarray(v, float).reshape(3) for v in (root_kin_world, root_world_m, camera_world))
     if not (np.all(np.isfinite(r0)) and np.all(np.isfinite(r1))):
         return False
     limit = max(MAX_ROOT_CORRECTION_MIN_M, MAX_ROOT_CORRECTION_DEPTH_FRACTION * float(np.linalg.norm(r0 - cam)))

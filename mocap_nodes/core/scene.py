@@ -263,7 +263,7 @@ class ScenePrimitive:
     """A static scene primitive in the world frame.
 
     type ``'plane'`` (the local xy-plane, normal = local +z, infinite), ``'box'`` or
-    ``'mesh'``; ``pos_world`` (3,) [m] centre (mesh: its local origin); ``quat_wxyz`` (4,)
+    ``'mesh'``; ``pos_world_m`` (3,) [m] centre (mesh: its local origin); ``quat_wxyz`` (4,)
     orientation; ``size`` (3,) [m]: half extents for boxes (ignored otherwise). Meshes:
     ``file`` (any format coal's assimp MeshLoader reads: OBJ, STL, PLY, DAE, ...; ``~``
     expanded, relative paths from the working directory) and ``scale`` (3,) per local axis
@@ -272,7 +272,7 @@ class ScenePrimitive:
     """
     name: str
     type: str
-    pos_world: tuple
+    pos_world_m: tuple
     size: tuple = (0.0, 0.0, 0.0)
     quat_wxyz: tuple = (1.0, 0.0, 0.0, 0.0)
     file: str = ""
@@ -297,7 +297,7 @@ class ScenePrimitive:
         object.__setattr__(self, "scale", tuple(float(x) for x in s))
         if self.type == "mesh" and self.mesh is None:
             object.__setattr__(self, "mesh", TriangleMesh.load(self.file, self.scale, name=self.name))
-        for fname, n in (("pos_world", 3), ("size", 3), ("quat_wxyz", 4)):
+        for fname, n in (("pos_world_m", 3), ("size", 3), ("quat_wxyz", 4)):
             try:
                 v = np.asarray(getattr(self, fname), dtype=float)
             except (TypeError, ValueError):
@@ -315,13 +315,13 @@ class ScenePrimitive:
         return quat2mat(q / np.linalg.norm(q))
 
     def to_local(self, X_world: np.ndarray) -> np.ndarray:
-        return (X_world - np.asarray(self.pos_world, float)) @ self.R_world_local
+        return (X_world - np.asarray(self.pos_world_m, float)) @ self.R_world_local
 
     def distance(self, X_world: np.ndarray) -> np.ndarray:
         """Signed distance only [m] of points (N, 3) (the fast path of :meth:`signed_distance`)."""
         R = self.R_world_local
         if self.type == "plane":
-            return (X_world - np.asarray(self.pos_world, float)) @ R[:, 2]
+            return (X_world - np.asarray(self.pos_world_m, float)) @ R[:, 2]
         if self.type == "mesh":
             return self.mesh.signed_distance(self.to_local(X_world))[0]
         qd = np.abs(self.to_local(X_world)) - np.asarray(self.size, float)
@@ -333,7 +333,7 @@ class ScenePrimitive:
         R = self.R_world_local
         if self.type == "plane":
             n = R[:, 2]
-            return (X - np.asarray(self.pos_world, float)) @ n, np.broadcast_to(n, X.shape).copy()
+            return (X - np.asarray(self.pos_world_m, float)) @ n, np.broadcast_to(n, X.shape).copy()
         if self.type == "mesh":
             d, n_loc = self.mesh.signed_distance(self.to_local(X))
         else:
@@ -341,7 +341,7 @@ class ScenePrimitive:
         return d, n_loc @ R.T
 
     def as_dict(self) -> dict:
-        out = {"name": self.name, "type": self.type, "pos": [float(x) for x in self.pos_world],
+        out = {"name": self.name, "type": self.type, "pos": [float(x) for x in self.pos_world_m],
                "quat_wxyz": [float(x) for x in self.quat_wxyz], "size": [float(x) for x in self.size]}
         if self.type == "mesh":
             out.update(file=self.file, scale=list(self.scale))
@@ -397,7 +397,7 @@ def sample_primitive_surface(prim: ScenePrimitive, spacing_m: float, plane_half_
     larger ones are sampled more coarsely."""
     spacing_m = check_finite_positive("spacing_m", spacing_m)
     plane_half_extent_m = check_finite_positive("plane_half_extent_m", plane_half_extent_m)
-    R, c = prim.R_world_local, np.asarray(prim.pos_world, float)
+    R, c = prim.R_world_local, np.asarray(prim.pos_world_m, float)
     if prim.type == "plane":
         n = R[:, 2]
         ctr = c if plane_center_world is None else np.asarray(plane_center_world, float)
@@ -459,7 +459,7 @@ def estimate_normals(points: np.ndarray, tree: cKDTree, k: int = 12,
 class SceneGeometry:
     """The static scene of one update (world frame): primitives and/or a cloud.
 
-    ``points_world`` / ``normals_world`` (M, 3): the scene points the contact map is defined
+    ``points_world_m`` / ``normals_world`` (M, 3): the scene points the contact map is defined
     on (the down-sampled cloud, or regular samples of the primitives, meshes included, every
     ``sample_spacing_m``), indexed by ``tree``.
     Build with :meth:`from_primitives` or :meth:`from_cloud`; both do all per-scene work
@@ -488,9 +488,9 @@ class SceneGeometry:
             P, N = sample_primitive_surface(p, sample_spacing_m, plane_half_extent_m, plane_center_world)
             pts.append(P)
             nrm.append(N)
-        self.points_world = np.concatenate(pts) if pts else np.zeros((0, 3))
+        self.points_world_m = np.concatenate(pts) if pts else np.zeros((0, 3))
         self.normals_world = np.concatenate(nrm) if nrm else np.zeros((0, 3))
-        self.tree = cKDTree(self.points_world) if self.points_world.shape[0] else None
+        self.tree = cKDTree(self.points_world_m) if self.points_world_m.shape[0] else None
 
     @classmethod
     def from_primitives(cls, primitives, sample_spacing_m: float = 0.03, plane_half_extent_m: float = 3.0,
@@ -521,7 +521,7 @@ class SceneGeometry:
 
     @property
     def num_points(self) -> int:
-        return int(self.points_world.shape[0])
+        return int(self.points_world_m.shape[0])
 
     def distance(self, X_world) -> np.ndarray:
         """Signed distance only [m] (N,), as :meth:`signed_distance` (faster for primitives)."""
@@ -624,11 +624,11 @@ def _farthest_point_sample(X: np.ndarray, k: int, start: int = 0) -> np.ndarray:
 
 @dataclass
 class BodyPoints:
-    """Posed body surface points: ``points_world`` / ``normals_world`` (N, 3) [m], unit;
-    ``root_world`` (3,) the root (hip midpoint) [m]; ``scale`` h applied about the root."""
-    points_world: np.ndarray
+    """Posed body surface points: ``points_world_m`` / ``normals_world`` (N, 3) [m], unit;
+    ``root_world_m`` (3,) the root (hip midpoint) [m]; ``scale`` h applied about the root."""
+    points_world_m: np.ndarray
     normals_world: np.ndarray
-    root_world: np.ndarray
+    root_world_m: np.ndarray
     scale: float = 1.0
 
 
@@ -848,7 +848,7 @@ class DenseContacts:
     hysteresis), ``signed_distance_m`` (N,) [m] (inside < 0), ``scene_normal_world`` (N, 3),
     ``tangential_speed_mps`` (N,) (NaN on the first frame), ``points`` (:class:`BodyPoints`).
     Links: ``link_contact`` {link base name: bool}; ``region_contact`` {region: bool}.
-    Scene map: ``scene_index`` (K,) indices into ``scene.points_world`` with
+    Scene map: ``scene_index`` (K,) indices into ``scene.points_world_m`` with
     ``scene_probability`` (K,) > 0 (all other scene points 0).
     Penetration: ``penetration_ratio`` = fraction of body points with d < -tol,
     ``max_penetration_m`` [m] (>= 0). ``static`` (N,) bool: contact points whose tangential
@@ -871,7 +871,7 @@ class DenseContacts:
 
     def scene_contact_points(self, scene: SceneGeometry, threshold: float = 0.5) -> np.ndarray:
         """World scene points (K', 3) with map probability > ``threshold`` (HULC's C_en)."""
-        return scene.points_world[self.scene_index[self.scene_probability > threshold]]
+        return scene.points_world_m[self.scene_index[self.scene_probability > threshold]]
 
 
 class DenseContactEstimator:
@@ -890,12 +890,12 @@ class DenseContactEstimator:
 
     def reset(self) -> None:
         self._state = np.zeros(self.surface.num_points, bool)
-        self._hist: list = []  # (stamp_s, points_world) of the last speed_window_frames frames
+        self._hist: list = []  # (stamp_s, points_world_m) of the last speed_window_frames frames
 
     def probabilities(self, bp: BodyPoints, scene: SceneGeometry, velocity_world: Optional[np.ndarray] = None):
         """Stateless part: (probability, signed distance, scene normal, tangential speed)."""
         P = self.params
-        d, n_s = scene.signed_distance(bp.points_world)
+        d, n_s = scene.signed_distance(bp.points_world_m)
         support = n_s[:, 2] > P.support_normal_min_z
         p_d = np.where(support, np.exp(-0.5 * (np.maximum(d, 0.0) / P.distance_sigma_m) ** 2),
                        np.exp(-0.5 * (np.maximum(d + P.non_support_margin_m, 0.0) / P.non_support_sigma_m) ** 2))
@@ -916,24 +916,24 @@ class DenseContactEstimator:
         [m], ``scene`` the scene, ``stamp_s`` [s] (the points' speeds come from the last
         ``speed_window_frames`` frames; a stamp not after the previous one restarts that
         window). InputShapeError when ``bp`` has another number of points than the surface."""
-        if bp.points_world.shape != (self.surface.num_points, 3):
+        if bp.points_world_m.shape != (self.surface.num_points, 3):
             raise InputShapeError(f"body points: expected shape ({self.surface.num_points}, 3), "
-                                  f"got {bp.points_world.shape}")
+                                  f"got {bp.points_world_m.shape}")
         P = self.params
         vel = None
         if self._hist and stamp_s <= self._hist[-1][0]:
             self._hist = []  # time went backwards or repeated: restart the speed window
         if self._hist:
             t0, X0 = self._hist[0]
-            vel = (bp.points_world - X0) / (stamp_s - t0)
+            vel = (bp.points_world_m - X0) / (stamp_s - t0)
         prob, d, n_s, vt = self.probabilities(bp, scene, vel)
         self._state = np.where(self._state, prob >= P.off_threshold, prob >= P.on_threshold)
-        self._hist = (self._hist + [(float(stamp_s), bp.points_world.copy())])[-P.speed_window_frames:]
+        self._hist = (self._hist + [(float(stamp_s), bp.points_world_m.copy())])[-P.speed_window_frames:]
         links = {}
         for i, name in enumerate(self.surface.link_names):
             links[name] = bool(np.count_nonzero(self._state & (self.surface.point_link == i)) >= P.link_min_points)
         regions = {r: any(links.get(k, False) for k in ls) for r, ls in REGIONS.items()}
-        s_idx, s_p = self.scene_map(bp.points_world[self._state], prob[self._state], scene)
+        s_idx, s_p = self.scene_map(bp.points_world_m[self._state], prob[self._state], scene)
         pen = d < -self.penetration_tol_m
         static = self._state & (np.nan_to_num(vt, nan=np.inf) < P.static_speed_mps)
         return DenseContacts(float(stamp_s), bp, prob, self._state.copy(), d, n_s, vt, links, regions,
@@ -952,7 +952,7 @@ class DenseContactEstimator:
             return np.zeros(0, int), np.zeros(0)
         idx = np.concatenate([np.asarray(x, int) for x in lists])
         owner = np.repeat(np.arange(len(lists)), lens)
-        r = np.linalg.norm(scene.points_world[idx] - contact_points_world[owner], axis=1)
+        r = np.linalg.norm(scene.points_world_m[idx] - contact_points_world[owner], axis=1)
         val = contact_prob[owner] * np.exp(-0.5 * (r / P.map_sigma_m) ** 2)
         uniq, inv = np.unique(idx, return_inverse=True)
         best = np.zeros(uniq.size)
@@ -965,12 +965,12 @@ class DenseContactEstimator:
 class ExtraContact:
     """A scene contact for the physics stage: point ``p_link`` (3,) [m] in the frame of the
     link ``link_frame`` (pinocchio frame name, with the id suffix), the scene's outward normal
-    ``normal_world`` (3,), the scene feature it touches (``scene_point_world`` (3,) [m]) and its
+    ``normal_world`` (3,), the scene feature it touches (``scene_point_world_m`` (3,) [m]) and its
     ``probability``."""
     link_frame: str
     p_link: tuple
     normal_world: tuple
-    scene_point_world: tuple
+    scene_point_world_m: tuple
     probability: float
 
 
@@ -992,7 +992,7 @@ def extra_contact_points(surface: BodySurface, contacts: DenseContacts, q, max_p
     pin.framesForwardKinematics(model, data, np.asarray(q, float))
     sfx = "_" + surface.body.params.person_id
     root = np.asarray(q[:3], float)
-    X = contacts.points.points_world
+    X = contacts.points.points_world_m
     Xu = root + (X - root) / check_finite_positive("scale", scale)
     out = []
     for i, link in enumerate(surface.link_names):

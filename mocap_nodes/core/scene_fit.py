@@ -216,11 +216,11 @@ class LocalizationFrame:
 
 @dataclass
 class LocalizationResult:
-    """``root_world`` (T, 3) [m] corrected root translations, ``scale`` h (body size relative
+    """``root_world_m`` (T, 3) [m] corrected root translations, ``scale`` h (body size relative
     to the model), ``q`` (T, 42) the corrected configurations (root translation replaced; the
     scale is separate), ``cost`` / ``cost_initial`` (eq. 5.4 at the end / at the input),
     ``n_body_contacts`` per frame (|C_bo| of the last round), ``success``, ``message``."""
-    root_world: np.ndarray
+    root_world_m: np.ndarray
     scale: float
     q: np.ndarray
     cost: float
@@ -230,8 +230,8 @@ class LocalizationResult:
     message: str = ""
 
     @property
-    def root_correction_world(self) -> np.ndarray:
-        return self.root_world - self.q_input_root
+    def root_correction_world_m(self) -> np.ndarray:
+        return self.root_world_m - self.q_input_root
 
     q_input_root: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
@@ -796,7 +796,7 @@ class SceneFrameResult:
     """Output of :meth:`SceneContactTracker.step` for one frame.
 
     ``q`` (42,) corrected configuration (root translation corrected; collision-resolved);
-    ``scale`` h (the body is ``scale`` x the model, about the root); ``root_correction_world``
+    ``scale`` h (the body is ``scale`` x the model, about the root); ``root_correction_world_m``
     (3,) [m] = q[:3] - input root; ``contacts`` (:class:`~mocap_nodes.core.scene.DenseContacts`
     at ``q``/``scale``); ``resolve`` (:class:`ResolveResult` or None); ``localized`` True on
     frames where a window solve ran; ``extra_contacts`` (list of ExtraContact, non-foot).
@@ -805,7 +805,7 @@ class SceneFrameResult:
     q_input: np.ndarray
     q: np.ndarray
     scale: float
-    root_correction_world: np.ndarray
+    root_correction_world_m: np.ndarray
     contacts: object
     resolve: Optional[ResolveResult]
     localized: bool
@@ -866,7 +866,7 @@ class SceneContactTracker:
         return float(np.median(self._scales)) if self._scales else 1.0
 
     @property
-    def root_correction_world(self) -> np.ndarray:
+    def root_correction_world_m(self) -> np.ndarray:
         return self._corr.copy()
 
     def step(self, q, uv_px, confidence, K, T_world_cam, image_size: tuple, stamp_s: float) -> SceneFrameResult:
@@ -901,7 +901,7 @@ class SceneContactTracker:
                                                     if len(self._scales) >= 3 else None))
             if res.success and np.count_nonzero(res.n_body_contacts) >= self.params.min_contact_frames:
                 self._corr_from = self._corr.copy()
-                self._corr_to = np.mean(res.root_world - np.stack([f.q[:3] for f in self._buf]), axis=0)
+                self._corr_to = np.mean(res.root_world_m - np.stack([f.q[:3] for f in self._buf]), axis=0)
                 self._ramp = 0
                 self._scales = (self._scales + [res.scale])[-self.params.scale_history:]
                 localized = True
@@ -927,7 +927,7 @@ class SceneContactTracker:
             if self._anchor_idx.size and self._stamp_prev is not None and stamp_s > self._stamp_prev:
                 # anchors creep towards where the current estimate puts their points
                 a = 1.0 - math.exp(-self.params.pin_creep_rate_hz * (stamp_s - self._stamp_prev))
-                self._anchor_x += a * (self.surface.pose(qc, h).points_world[self._anchor_idx] + self._pin
+                self._anchor_x += a * (self.surface.pose(qc, h).points_world_m[self._anchor_idx] + self._pin
                                        - self._anchor_x)
             qc = self._pinned(qc, h)
         self._stamp_prev = float(stamp_s)
@@ -946,7 +946,7 @@ class SceneContactTracker:
         if self.params.pin_static:
             self._update_anchors(dc)
         self._c_mask_prev = dc.contact.copy()
-        self._c_prev = bp.points_world[dc.contact].copy()
+        self._c_prev = bp.points_world_m[dc.contact].copy()
         self._q_prev = qc.copy()
         self._last_root = qc[:3].copy()
         extra = extra_contact_points(self.surface, dc, qc, scale=h)
@@ -957,7 +957,7 @@ class SceneContactTracker:
         P = self.params
         out = np.array(q, float)
         if self._anchor_idx.size:
-            X = self.surface.pose(out, h).points_world[self._anchor_idx]
+            X = self.surface.pose(out, h).points_world_m[self._anchor_idx]
             e = self._anchor_x - X
             e -= np.einsum("ni,ni->n", e, self._anchor_n)[:, None] * self._anchor_n
             off = e.mean(axis=0)
@@ -987,7 +987,7 @@ class SceneContactTracker:
         ax, an, ai = self._anchor_x[keep], self._anchor_n[keep], self._anchor_idx[keep]
         new = idx[~np.isin(idx, ai)]
         self._anchor_idx = np.r_[ai, new].astype(int)
-        self._anchor_x = np.r_[ax, dc.points.points_world[new]]
+        self._anchor_x = np.r_[ax, dc.points.points_world_m[new]]
         self._anchor_n = np.r_[an, dc.scene_normal_world[new]]
 
     def _shift(self, q: np.ndarray) -> np.ndarray:

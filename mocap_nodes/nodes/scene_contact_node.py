@@ -410,12 +410,12 @@ class SceneContactNode(MocapNode):
             p.pub_summary.publish(summary_msg(frame.stamp_ns, world, p.surface, c))
             p.pub_js.publish(p.codec.to_msg(frame.stamp_ns, r.q))
             p.pub_root.publish(root_pose_msg(frame.stamp_ns, world, r.q))
-            p.pub_corr.publish(correction_msg(frame.stamp_ns, world, r.root_correction_world, r.scale))
+            p.pub_corr.publish(correction_msg(frame.stamp_ns, world, r.root_correction_world_m, r.scale))
             maps.append((kp.person_id, c.scene_index, c.scene_probability))
             if (self.p("publish_markers") and self.pub_markers.get_subscription_count() > 0):
                 keep = c.scene_probability > float(self.p("map_min_probability"))
                 self.pub_markers.publish(scene_markers_msg(frame.stamp_ns, world, kp.person_id, c,
-                                                           self.scene.points_world[c.scene_index[keep]]))
+                                                           self.scene.points_world_m[c.scene_index[keep]]))
         if self.pub_map.get_subscription_count() > 0:
             self.pub_map.publish(scene_map_msg(frame.stamp_ns, world, maps, self.scene,
                                                float(self.p("map_min_probability"))))

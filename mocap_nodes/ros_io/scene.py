@@ -59,7 +59,7 @@ def scene_map_msg(stamp_ns: int, frame_id: str, maps: list[tuple[str, np.ndarray
     for pid, idx, prob in maps:
         keep = np.asarray(prob) > min_probability
         a = np.zeros(int(keep.sum()), SCENE_MAP_DTYPE)
-        P = scene.points_world[np.asarray(idx)[keep]]
+        P = scene.points_world_m[np.asarray(idx)[keep]]
         a["x"], a["y"], a["z"] = P[:, 0], P[:, 1], P[:, 2]
         a["probability"] = np.asarray(prob)[keep]
         a["person"] = encode_id(pid)
@@ -82,7 +82,7 @@ def body_contacts_msg(stamp_ns: int, frame_id: str, surface: BodySurface, c: Den
     """Dense body contacts of one person (all surface points)."""
     if tuple(surface.link_names) != LINK_NAMES:
         raise InputShapeError(f"body links: expected {LINK_NAMES}, got {tuple(surface.link_names)}")
-    X, N = c.points.points_world, c.points.normals_world
+    X, N = c.points.points_world_m, c.points.normals_world
     a = np.zeros(X.shape[0], BODY_CONTACT_DTYPE)
     for i, k in enumerate("xyz"):
         a[k] = X[:, i]
@@ -109,7 +109,7 @@ def summary_msg(stamp_ns: int, frame_id: str, surface: BodySurface, c: DenseCont
         a["contact"][r] = bool(c.region_contact[name])
         a["probability"][r] = float(c.probability[m].max()) if m.any() else 0.0
         if mc.any():
-            ctr = c.points.points_world[mc].mean(axis=0)
+            ctr = c.points.points_world_m[mc].mean(axis=0)
             nrm = c.scene_normal_world[mc].mean(axis=0)
             nrm = nrm / max(np.linalg.norm(nrm), 1e-12)
         else:
@@ -134,11 +134,11 @@ def msg_to_summary(msg: PointCloud2) -> dict[str, dict]:
     return out
 
 
-def correction_msg(stamp_ns: int, frame_id: str, root_correction_world: np.ndarray, scale: float) -> JointState:
+def correction_msg(stamp_ns: int, frame_id: str, root_correction_world_m: np.ndarray, scale: float) -> JointState:
     """Root translation correction [m, world] and body scale as a named JointState."""
-    d = np.asarray(root_correction_world, float)
+    d = np.asarray(root_correction_world_m, float)
     if d.shape != (3,):
-        raise InputShapeError(f"root_correction_world: expected shape (3,), got {d.shape}")
+        raise InputShapeError(f"root_correction_world_m: expected shape (3,), got {d.shape}")
     return JointState(header=stamped_header(stamp_ns, frame_id), name=list(CORRECTION_NAMES),
                       position=[float(d[0]), float(d[1]), float(d[2]), float(scale)])
 
@@ -187,7 +187,7 @@ def scene_markers_msg(stamp_ns: int, frame_id: str, person_id: str, c: DenseCont
     body = Marker(header=h, ns=ns, id=0, type=Marker.SPHERE_LIST, action=Marker.ADD)
     body.scale = Vector3(x=0.02, y=0.02, z=0.02)
     body.color = ColorRGBA(r=1.0, g=0.1, b=0.1, a=1.0)
-    body.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in c.points.points_world[c.contact]]
+    body.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in c.points.points_world_m[c.contact]]
     sc = Marker(header=h, ns=ns, id=1, type=Marker.POINTS, action=Marker.ADD)
     sc.scale = Vector3(x=0.015, y=0.015, z=0.015)
     sc.color = ColorRGBA(r=1.0, g=0.9, b=0.1, a=1.0)
