@@ -171,10 +171,14 @@ def test_graph_in_processes_replays_a_bag(ros_context, short_bag):
         while time.monotonic() < deadline and (not stamps or stamps[-1] < bag_stamps[-1]):
             time.sleep(0.1)
         assert mon.count("/humans/bodies/simsm/joint_states") >= 30
+        # diagnostics run on the steady clock (also with sim time: they go on after the bag's
+        # /clock stopped): the next one reports every frame
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and int(diag.get("physics_node", {}).get("processed", 0)) < len(stamps):
+            time.sleep(0.1)
     # the per-person topic appears with the person, so its first messages may go before this
     # process has discovered it; from then on every frame comes out, in order
     assert len(stamps) >= 30 and stamps == bag_stamps[len(bag_stamps) - len(stamps):]
-    # diagnostics run on the node clock (sim time: they stop with the bag's /clock)
     pd = diag["physics_node"]
     assert int(pd["received"]) >= 30 and int(pd["dropped"]) == 0 and int(pd["errors"]) == 0, pd
     assert all(p.returncode == 0 for p in procs.values()), {n: p.returncode for n, p in procs.items()}
@@ -474,6 +478,10 @@ def test_lost_frames_are_warned(capsys):
                      {"physics_node": {"processed": 151, "scene_used": 149, "scene_stale": 2},
                       "scene_contact_node": {"processed": 151}})
     assert capsys.readouterr().err == ""
+    # nothing processed for want of camera_info: that is the cause named, not the replay speed
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 0, "no_camera_info": 151}})
+    err = capsys.readouterr().err
+    assert "processed 0 of 151" in err and "151 skipped without camera_info" in err and "replay slower" not in err
 
 
 def test_bringup_cli_replay_in_processes_reports_the_node_counters(short_bag, capsys):
@@ -481,7 +489,10 @@ def test_bringup_cli_replay_in_processes_reports_the_node_counters(short_bag, ca
     # processed (the replay starts once they are discovered, the tool waits for the outputs)
     from mocap_nodes.tools.bringup import main
     bag, _ = short_bag
-    assert main(["--bag", str(bag), "nodes:=contact_node", "--processes"]) == 0
-    out = capsys.readouterr().out
-    line = next(ln for ln in out.splitlines() if "contact_node counters (last /diagnostics)" in ln)
-    assert "received 45" in line and "processed 45" in line, line
+    assert main(["use_sim_time:=true", "nodes:=contact_node,physics_node", "--bag", str(bag), "--processes"]) == 0
+    cap = capsys.readouterr()
+    for node in ("contact_node", "physics_node"):
+        # with sim time too: /clock stops with the bag, the diagnostics (steady clock) go on
+        line = next(ln for ln in cap.out.splitlines() if f"{node} counters (last /diagnostics)" in ln)
+        assert "received 45" in line and "processed 45" in line, line
+    assert "processed" not in cap.err, cap.err   # no lost-frame warning

@@ -237,6 +237,26 @@ def test_a_renamed_parameter_is_warned_with_what_replaces_it(ros_context, tmp_pa
         h.close()
 
 
+def test_a_hand_typed_camera_rotation_is_orthonormalised(ros_context, tmp_path):
+    # the level camera with 4 decimals (0.7071 ...): accepted, made exactly rigid; a matrix
+    # that is no rotation stays an error
+    c, s = 0.7071, 0.7071   # pitched 45 deg down, 1.3 m up
+    T = [0.0, -s, c, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -c, -s, 1.3, 0.0, 0.0, 0.0, 1.0]
+    n = ContactNode(context=ros_context, parameter_overrides=[
+        Parameter("model_path", value=str(_model(tmp_path))), Parameter("estimator", value="geometric"),
+        Parameter("T_world_cam", value=T)])
+    try:
+        R = n.T_world_cam[:3, :3]
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.allclose(n.T_world_cam.ravel(), T, atol=1e-3)
+    finally:
+        n.destroy_node()
+    with pytest.raises(ParameterError, match="orthonormal"):
+        ContactNode(context=ros_context, parameter_overrides=[
+            Parameter("model_path", value=str(_model(tmp_path))), Parameter("estimator", value="geometric"),
+            Parameter("T_world_cam", value=[0.0, -0.6, 0.7, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -0.7, -0.6, 1.3,
+                                            0.0, 0.0, 0.0, 1.0])])
+
+
 def test_camera_pose_parameters_are_the_same_in_every_node():
     # one shared /** section sets the camera pose of every node that needs it
     from mocap_nodes.nodes import mass_cue_node, physics_node, scene_contact_node

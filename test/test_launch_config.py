@@ -321,3 +321,6 @@ def test_readme_parameter_tables_equal_the_declared_parameters():
             assert f"| `{p}` |" in text, (name, p)
     md = render_markdown([("n", "n.yaml", {"a": ("x|y", "a <b> | c")})])
     assert '| `a` | `"x\\|y"` | a &lt;b&gt; \\| c |' in md
+    md = render_markdown([("n", "n.yaml", {"a": (1, ":class:`~a.b.Cls` and ``<x>`` <y>")})])
+    assert "| `a` | `1` | `Cls` and `<x>` &lt;y&gt; |" in md, md
+    assert ":class:" not in text and "``" not in text.split("parameters:begin")[1].split("parameters:end")[0]

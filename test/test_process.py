@@ -416,7 +416,8 @@ def test_negative_stamps_are_skipped_and_ctrl_c_keeps_the_output(demo, tmp_path,
     assert sum(1 for t, _, _ in BagReader(tmp_path / "cut") if t == "/mocap/keypoints") == summary["frames_processed"]
 
 
-def test_a_write_error_mid_run_keeps_the_frames_flushed_before(tmp_path):
+@pytest.mark.parametrize("name", ["out", "out.mcap"])
+def test_a_write_error_mid_run_keeps_the_frames_flushed_before(tmp_path, name):
     # the output's file may not grow beyond 400 kB (a full disk): the run ends with exit 2
     # and one line, and the output bag holds the frames written before (periodic flush)
     import resource
@@ -427,11 +428,13 @@ def test_a_write_error_mid_run_keeps_the_frames_flushed_before(tmp_path):
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (400 * 1024, 400 * 1024))
 
-    out = tmp_path / "out"
+    out = tmp_path / name
     r = subprocess.run([sys.executable, "-m", "mocap_nodes.tools.process", str(DEMO_BAG), "-o", str(out),
                         "--camera-from-gt", str(DEMO_BAG) + ".gt.npz", "--no-progress", "--report", ""],
                        preexec_fn=limit, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "File too large" in r.stderr and "readable up to its last flush" in r.stderr
+    if name.endswith(".mcap"):   # the one file is in place (not left in out.mcap.partial/)
+        assert out.is_file() and not (tmp_path / "out.mcap.partial").exists(), list(tmp_path.iterdir())
     reader = BagReader(out)
     got = [m for m in reader if m.topic == "/mocap/keypoints"]
     assert len(got) >= 5 and reader.summary.read.get("/camera/camera_info", 0) >= len(got)
@@ -476,6 +479,11 @@ def test_output_mcap_file_name_writes_one_mcap_file(tmp_path, capsys):
     capsys.readouterr()
     assert main([str(DEMO_BAG), "-o", str(out), "--no-progress", "--max-frames", "2"]) == 2   # exists
     assert "exists" in capsys.readouterr().err
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "U.MCAP"), "--no-progress"]) == 2   # readers want .mcap
+    assert "lower-case suffix .mcap" in capsys.readouterr().err and not (tmp_path / "U.MCAP").exists()
+    (tmp_path / "K.mcap.partial").mkdir()                     # left by a killed run
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "K.mcap"), "--no-progress"]) == 2
+    assert "left by a run that was killed" in capsys.readouterr().err
 
 
 def test_a_bag_without_camera_info_takes_a_calibration_yaml(demo, tmp_path, capsys):

@@ -19,6 +19,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.utilities import remove_ros_args
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, NameValidationException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
@@ -214,16 +215,25 @@ class MocapNode(Node):
 
     def transform_parameter(self, name: str) -> Optional[np.ndarray]:
         """The rigid (4, 4) transform of parameter ``name`` (16 numbers, row-major), or None
-        for ``[0.0]`` (unset); ParameterError naming it otherwise."""
+        for ``[0.0]`` (unset); ParameterError naming it otherwise. A rotation typed with few
+        decimals (off from orthonormal by less than 1e-3) is orthonormalised, and logged."""
         v = [float(x) for x in self.p(name)]
         if v == [0.0]:
             return None
         if len(v) != 16:
             raise ParameterError(f"parameter {name}: expected 16 numbers (row-major 4x4) or [0.0], got {len(v)}")
+        T = np.array(v).reshape(4, 4)
         try:
-            return check_transform(f"parameter {name}", np.array(v).reshape(4, 4))
+            return check_transform(f"parameter {name}", T)
         except MocapError as exc:
-            raise ParameterError(str(exc)) from exc
+            R = T[:3, :3]
+            off = float(np.abs(R @ R.T - np.eye(3)).max()) if np.all(np.isfinite(R)) else math.inf
+            if off < 1e-3 and np.linalg.det(R) > 0 and np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+                U, _, Vt = np.linalg.svd(R)
+                T[:3, :3] = U @ Vt
+                self.get_logger().info(f"parameter {name}: rotation orthonormalised (it was off by {off:.1e})")
+                return check_transform(f"parameter {name}", T)
+            raise ParameterError(f"{exc} (the rotation must be orthonormal to 1e-3: R R^T = I, det R = +1)") from exc
 
     def camera_pose_parameters(self) -> np.ndarray:
         """(4, 4) camera pose in the world from the :data:`CAMERA_POSE_PARAMETERS`:
@@ -571,7 +581,13 @@ class MocapNode(Node):
         last in the node's activation, after the input subscriptions: launchers take the
         /diagnostics publisher as "ready" (:class:`mocap_nodes.bringup.Bringup`)."""
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(float(period_s), self.publish_diagnostics)
+        self.create_steady_timer(float(period_s), self.publish_diagnostics)
+
+    def create_steady_timer(self, period_s: float, callback):
+        """A timer on the steady (wall) clock, also with ``use_sim_time``: diagnostics and
+        housekeeping go on when /clock stops or pauses (the end of a replayed bag), where a
+        ROS-time timer would stop and leave its last report stale."""
+        return self.create_timer(float(period_s), callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def diagnostics_values(self) -> tuple[int, str, dict]:
         """(level, message, extra key/values) of this node's status; counters are added."""

@@ -195,6 +195,8 @@ class KeypointNode(MocapNode):
                 kind, msg, t_rx = self._slot
                 self._slot = None
                 self.wait_first_camera_info(t_rx)
+                if self._stop:  # shut down while it waited: the held frame goes
+                    return
             self.guarded("a frame", self._process, kind, msg)
 
     def _intrinsics_for(self, w: int, h: int) -> Optional[CameraIntrinsics]:

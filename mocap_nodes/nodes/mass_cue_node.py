@@ -310,7 +310,7 @@ class MassCueNode(MocapNode):
         self.pub_inertia = self.create_publisher(InertiaStamped, t_inertia, out_qos)
         self.pub_estimate = self.create_publisher(PointCloud2, t_est, out_qos)
         self.start_diagnostics(float(self.p("diagnostics_period")))
-        self.create_timer(0.05, self._drain)   # frames whose wait ran out while no message came
+        self.create_steady_timer(0.05, self._drain)   # frames whose wait ran out while no message came
         self.active = True
 
     # -- inputs ------------------------------------------------------------------------------

@@ -133,10 +133,18 @@ README_BEGIN = "<!-- parameters:begin (generated: python -m mocap_nodes.nodes.pa
 README_END = "<!-- parameters:end -->"
 
 
+_RST_ROLE = re.compile(r":(?:class|data|func|meth|attr|mod|obj):`~?([^`]+)`")
+
+
 def _md_cell(text: str, code: bool = False) -> str:
-    """A table cell: ``|`` escaped; outside code spans ``<`` / ``>`` too (not HTML tags)."""
+    """A table cell: ``|`` escaped; outside code spans also ``<`` / ``>`` (not HTML tags), and
+    the docstrings' reST (``:class:`~a.B```, double backquotes) becomes Markdown code."""
     text = str(text).replace("|", "\\|").replace("\n", " ")
-    return text if code else text.replace("<", "&lt;").replace(">", "&gt;")
+    if code:
+        return text
+    text = _RST_ROLE.sub(lambda m: "`" + m.group(1).split(".")[-1] + "`", text).replace("``", "`")
+    parts = text.split("`")  # odd parts are code spans: no entities there
+    return "`".join(p if k % 2 else p.replace("<", "&lt;").replace(">", "&gt;") for k, p in enumerate(parts))
 
 
 def render_markdown(nodes: list) -> str:

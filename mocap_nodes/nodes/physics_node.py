@@ -471,6 +471,8 @@ class PhysicsNode(MocapNode):
                     return
                 frame, t_rx = self._queue.popleft()
                 self.wait_first_camera_info(t_rx)
+                if self._stop:  # shut down while it waited: the held frame goes
+                    return
                 # pair with the contact node's output: wait (bounded) for persons whose
                 # contact stream exists
                 deadline = t_rx + float(self.p("contact_wait_s"))

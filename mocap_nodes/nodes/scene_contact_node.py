@@ -331,6 +331,8 @@ class SceneContactNode(MocapNode):
                 if self._frames:
                     frame, t_rx = self._frames.popleft()
                     self.wait_first_camera_info(t_rx)
+                    if self._stop:  # shut down while it waited: the held frame goes
+                        return
                 cloud = None
                 if (self._cloud_slot is not None
                         and time.monotonic() - self._last_scene_update >= float(self.p("scene_update_period_s"))):

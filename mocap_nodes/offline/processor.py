@@ -157,6 +157,16 @@ class ProcessSummary:
         return "\n".join(lines)
 
 
+def _single_mcap_into_place(folder: Path, final_path: Path) -> None:
+    """Move the MCAP file of the rosbag2 ``folder`` to ``final_path`` and remove the folder
+    (nothing when the folder holds no single MCAP file, e.g. the writer never started)."""
+    files = list(folder.glob("*.mcap")) if folder.is_dir() else []
+    if len(files) != 1:
+        return
+    files[0].replace(final_path)
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 #: frames read before a bag's first camera_info that are held for it (~1 s at 30 fps)
 EARLY_FRAMES_HELD = 30
 
@@ -336,10 +346,15 @@ class OfflineProcessor:
         if final_path.suffix.lower() == ".db3":
             raise ParameterError(f"output {final_path}: the output is MCAP; name a rosbag2 folder or an .mcap file")
         single_file = final_path.suffix.lower() == ".mcap"
+        if single_file and final_path.suffix != ".mcap":
+            raise ParameterError(f"output {final_path}: use the lower-case suffix .mcap (rosbag2 readers recognise "
+                                 "only that)")
         out_path = final_path.with_name(final_path.name + ".partial") if single_file else final_path
-        for p in {final_path, out_path}:
-            if p.exists():
-                raise ParameterError(f"output {p} exists: choose a new path")
+        if final_path.exists():
+            raise ParameterError(f"output {final_path} exists: choose a new path")
+        if out_path.exists():
+            raise ParameterError(f"{out_path} exists (left by a run that was killed: a readable rosbag2 folder "
+                                 "up to its last flush); remove it or choose a new output path")
         pipe = MocapPipeline(cfg.pipeline)
         tf_tree = self._recorded_tf(input_bag, summary) if cfg.camera_tf_world_frame else None
         contacts = self._contact_stage(summary)
@@ -374,101 +389,101 @@ class OfflineProcessor:
         last_stamp: Optional[int] = None
         proc_ms: list = []
         t0 = time.perf_counter()
-        with BagWriter(out_path, typestore=ts) as bag:
-            try:
-                for topic, log_ns, msg in (reader if fixed_info is not None
-                                           else camera_info_first(reader, topics["camera_info"])):
-                    if topic == topics["camera_info"]:
-                        try:
-                            intr = intrinsics_from_camera_info(msg)
-                        except MocapError as exc:
-                            intr = None  # as the nodes: not the previous one either
-                            summary.skip("bad camera_info", exc)
-                            continue
-                        bag.write(topic, msg, log_ns)
-                        continue
-                    if cfg.max_frames and summary.frames_processed >= cfg.max_frames:
-                        break
-                    summary.frames_in += 1
-                    bar.update(summary.frames_in)
-                    stamp = stamp_to_ns(msg.header.stamp)
-                    if intr is None:
-                        summary.skip("no camera_info yet")
-                        continue
-                    if stamp < 0:  # before 1970: no valid stamp (and no valid output message)
-                        summary.skip("negative stamp")
-                        continue
-                    if last_stamp is not None and stamp <= last_stamp:
-                        summary.skip("stamp not increasing")
-                        continue
-                    if fixed_info is not None:  # the given calibration, stamped like the frame
-                        fixed_info.header = msg.header
-                        bag.write("/camera/camera_info", fixed_info, log_ns)
-                    tf = time.perf_counter()
-                    try:
-                        if mode == "keypoints":
-                            frame: KeypointFrame = msg_to_keypoint_frame(
-                                msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints", exc))
-                        else:
-                            rgb = self._decode_image(msg, topics["image_type"])
-                            if intr.size_differs(rgb.shape[1], rgb.shape[0]):
-                                # intrinsics of another resolution would give wrong metric poses
-                                summary.skip("camera_info size differs from the image",
-                                             f"camera_info {intr.width} x {intr.height} px"
-                                             + (" (--camera-info file)" if fixed_info is not None else "")
-                                             + f", image {rgb.shape[1]} x {rgb.shape[0]} px")
-                                continue
-                            frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
-                        T_world_cam = None
-                        if tf_tree is not None:
+        try:
+            with BagWriter(out_path, typestore=ts) as bag:
+                try:
+                    for topic, log_ns, msg in (reader if fixed_info is not None
+                                               else camera_info_first(reader, topics["camera_info"])):
+                        if topic == topics["camera_info"]:
                             try:
-                                T_world_cam = tf_tree.lookup(cfg.camera_tf_world_frame, frame.frame_id, stamp)
-                            except TransformUnavailable:
-                                summary.skip("no camera transform in the recorded TF")
+                                intr = intrinsics_from_camera_info(msg)
+                            except MocapError as exc:
+                                intr = None  # as the nodes: not the previous one either
+                                summary.skip("bad camera_info", exc)
                                 continue
-                        est = {}
-                        if contacts is not None and frame.persons:
-                            for p in frame.persons:
-                                p.validate()
-                            est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
-                        out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
-                    except MocapError as exc:
-                        summary.skip(f"rejected frame ({type(exc).__name__})", exc)
-                        continue
-                    proc_ms.append((time.perf_counter() - tf) * 1e3)
-                    last_stamp = stamp
-                    summary.frames_processed += 1
-                    bag.write(topics.get("keypoints", "/mocap/keypoints"),
-                              msg if mode == "keypoints" else keypoint_frame_to_msg(frame, msg.header), log_ns)
-                    person_records = []
-                    for st in out.persons:
-                        summary.person_frames += 1
-                        if st.physics.fallback is not None:
-                            key = f"{st.physics.fallback}: {st.physics.solver_status}"
-                            summary.physics_fallbacks[key] = summary.physics_fallbacks.get(key, 0) + 1
-                        body = pipe.body_for(st.person_id)
-                        names = pipe.persons[st.person_id].physics.joint_names
-                        if st.person_id not in builders:
-                            builders[st.person_id] = _SeriesBuilder(st.person_id, names, body.total_mass * 9.81)
-                        builders[st.person_id].add(st)
-                        if cfg.write_standard_topics:
-                            self._write_person(bag, st, pipe, frame.frame_id)
+                            bag.write(topic, msg, log_ns)
+                            continue
+                        if cfg.max_frames and summary.frames_processed >= cfg.max_frames:
+                            break
+                        summary.frames_in += 1
+                        bar.update(summary.frames_in)
+                        stamp = stamp_to_ns(msg.header.stamp)
+                        if intr is None:
+                            summary.skip("no camera_info yet")
+                            continue
+                        if stamp < 0:  # before 1970: no valid stamp (and no valid output message)
+                            summary.skip("negative stamp")
+                            continue
+                        if last_stamp is not None and stamp <= last_stamp:
+                            summary.skip("stamp not increasing")
+                            continue
+                        if fixed_info is not None:  # the given calibration, stamped like the frame
+                            fixed_info.header = msg.header
+                            bag.write("/camera/camera_info", fixed_info, log_ns)
+                        tf = time.perf_counter()
+                        try:
+                            if mode == "keypoints":
+                                frame: KeypointFrame = msg_to_keypoint_frame(
+                                    msg, on_bad_person=lambda code, exc: summary.skip("person left out: bad keypoints", exc))
+                            else:
+                                rgb = self._decode_image(msg, topics["image_type"])
+                                if intr.size_differs(rgb.shape[1], rgb.shape[0]):
+                                    # intrinsics of another resolution would give wrong metric poses
+                                    summary.skip("camera_info size differs from the image",
+                                                 f"camera_info {intr.width} x {intr.height} px"
+                                                 + (" (--camera-info file)" if fixed_info is not None else "")
+                                                 + f", image {rgb.shape[1]} x {rgb.shape[0]} px")
+                                    continue
+                                frame = kp_stage.process(rgb, stamp, msg.header.frame_id, intr)
+                            T_world_cam = None
+                            if tf_tree is not None:
+                                try:
+                                    T_world_cam = tf_tree.lookup(cfg.camera_tf_world_frame, frame.frame_id, stamp)
+                                except TransformUnavailable:
+                                    summary.skip("no camera transform in the recorded TF")
+                                    continue
+                            est = {}
+                            if contacts is not None and frame.persons:
+                                for p in frame.persons:
+                                    p.validate()
+                                est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
+                            out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
+                        except MocapError as exc:
+                            summary.skip(f"rejected frame ({type(exc).__name__})", exc)
+                            continue
+                        proc_ms.append((time.perf_counter() - tf) * 1e3)
+                        last_stamp = stamp
+                        summary.frames_processed += 1
+                        bag.write(topics.get("keypoints", "/mocap/keypoints"),
+                                  msg if mode == "keypoints" else keypoint_frame_to_msg(frame, msg.header), log_ns)
+                        person_records = []
+                        for st in out.persons:
+                            summary.person_frames += 1
+                            if st.physics.fallback is not None:
+                                key = f"{st.physics.fallback}: {st.physics.solver_status}"
+                                summary.physics_fallbacks[key] = summary.physics_fallbacks.get(key, 0) + 1
+                            body = pipe.body_for(st.person_id)
+                            names = pipe.persons[st.person_id].physics.joint_names
+                            if st.person_id not in builders:
+                                builders[st.person_id] = _SeriesBuilder(st.person_id, names, body.total_mass * 9.81)
+                            builders[st.person_id].add(st)
+                            if cfg.write_standard_topics:
+                                self._write_person(bag, st, pipe, frame.frame_id)
+                            if cfg.write_records:
+                                person_records.append(records.person_frame(ts, st, names, body.total_mass,
+                                                                           cfg.world_frame))
                         if cfg.write_records:
-                            person_records.append(records.person_frame(ts, st, names, body.total_mass,
-                                                                       cfg.world_frame))
-                    if cfg.write_records:
-                        bag.write(FRAMES_TOPIC, records.mocap_frame(ts, stamp, frame.frame_id,
-                                                                    summary.frames_in - 1, proc_ms[-1],
-                                                                    person_records), log_ns)
-                    if on_frame is not None:
-                        on_frame(summary.frames_in - 1, out)
-            except KeyboardInterrupt:  # Ctrl-C: keep what was processed, say so
-                summary.interrupted = True
-            summary.written = dict(bag.counts)
-        if single_file:  # the one MCAP file of the folder becomes the output; the folder goes
-            (inner,) = out_path.glob("*.mcap")
-            inner.replace(final_path)
-            shutil.rmtree(out_path)
+                            bag.write(FRAMES_TOPIC, records.mocap_frame(ts, stamp, frame.frame_id,
+                                                                        summary.frames_in - 1, proc_ms[-1],
+                                                                        person_records), log_ns)
+                        if on_frame is not None:
+                            on_frame(summary.frames_in - 1, out)
+                except KeyboardInterrupt:  # Ctrl-C: keep what was processed, say so
+                    summary.interrupted = True
+                summary.written = dict(bag.counts)
+        finally:
+            if single_file:  # the one MCAP file of the folder becomes the output (also after an
+                _single_mcap_into_place(out_path, final_path)  # error: readable to its last flush)
         bar.close()
         summary.wall_s = time.perf_counter() - t0
         summary.frames_per_s = summary.frames_processed / summary.wall_s if summary.wall_s > 0 else math.nan

@@ -21,6 +21,8 @@ import time
 #: after a replay: the outputs have stopped once none arrived for QUIET_S [s]; wait at most DRAIN_TIMEOUT_S
 QUIET_S = 1.5
 DRAIN_TIMEOUT_S = 60.0
+#: with --processes: how long to wait for each node's /diagnostics after the outputs stopped [s]
+DIAGNOSTICS_WAIT_S = 3.0
 #: joint_states a topic monitor misses at a person's start (its topics are new, discovered every 0.25 s)
 DISCOVERY_LAG_FRAMES = 15
 
@@ -50,12 +52,12 @@ def cli_launch_args(items: list[str], replaying: bool):
 
 
 class _DiagnosticsCounters:
-    """The integer values (the counters) of the latest /diagnostics status of each node in
-    ``names``, received by ``node``: what the node processes report of themselves."""
+    """The integer values (the counters, zeros too) of the latest /diagnostics status of each
+    node in ``names``, received by ``node``: what the node processes report of themselves."""
 
     def __init__(self, node, names: set) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        self._names, self._latest = set(names), {}
+        self._names, self._latest, self._arrival = set(names), {}, {}
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_array, 50)
 
     def _on_array(self, msg) -> None:
@@ -64,12 +66,21 @@ class _DiagnosticsCounters:
                 vals = {}
                 for kv in st.values:
                     try:
-                        v = int(kv.value)
+                        vals[kv.key] = int(kv.value)
                     except ValueError:
                         continue
-                    if v:
-                        vals[kv.key] = v
                 self._latest[st.name] = vals
+                self._arrival[st.name] = time.monotonic()
+
+    def wait_fresh(self, since: float, timeout_s: float) -> bool:
+        """Wait until every node that reported has reported again after ``since``
+        (time.monotonic()), at most ``timeout_s``: counters from after the last frames."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if all(t > since for t in self._arrival.values()):
+                return True
+            time.sleep(0.05)
+        return False
 
     def latest(self) -> dict:
         return dict(self._latest)
@@ -104,9 +115,13 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
     why = ("frames were lost (the graph could not keep up with the replay, e.g. --rate above 1, or it started "
            "late); replay slower")
     for name in FRAME_NODES:
-        processed = counters.get(name, {}).get("processed")
+        c = counters.get(name, {})
+        processed = c.get("processed")
         if processed is not None and processed < 0.95 * frames:
-            print(f"warning: {name} processed {processed} of {frames} keypoint frames: {why}", file=sys.stderr)
+            no_info = c.get("no_camera_info", 0)
+            cause = (f"{no_info} skipped without camera_info (check the camera_info topic and remapping)"
+                     if no_info >= 0.5 * (frames - processed) else why)
+            print(f"warning: {name} processed {processed} of {frames} keypoint frames: {cause}", file=sys.stderr)
     phys = counters.get("physics_node", {})
     used, stale = phys.get("scene_used", 0), phys.get("scene_stale", 0)
     if "scene_contact_node" in counters and stale and used < 0.5 * phys.get("processed", frames):
@@ -206,6 +221,8 @@ def _main(argv: list[str] | None = None) -> int:
                         if not mon.wait_quiet(QUIET_S, DRAIN_TIMEOUT_S, publishers=[s.name for s in specs]):
                             print(f"mocap-bringup: the nodes' outputs still arriving {DRAIN_TIMEOUT_S:g} s after "
                                   "the bag ended; stopping", file=sys.stderr, flush=True)
+                        if diag is not None:  # their counters from after the last frames
+                            diag.wait_fresh(time.monotonic(), DIAGNOSTICS_WAIT_S)
                         break
                     if a.duration > 0 and time.monotonic() - t0 > a.duration:
                         break

@@ -168,6 +168,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C outside the frame loop (imports, model loading, the report): no traceback
+        print("mocap-process: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     a = build_parser().parse_args(argv)
     from ..core.errors import MocapError, ParameterError
     from ..core.kinematic_fit import FitParams
@@ -194,8 +202,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # e.g. the disk is full, the report's folder vanished while processing
         where = exc.filename or a.output
-        print(f"mocap-process: error: writing {where}: {exc.strerror or exc} (the output bag is readable up to "
-              f"its last flush, about every second or 256 kB; it has no metadata.yaml)", file=sys.stderr)
+        bag = (f"{a.output} is readable up to its last flush, about every second or 256 kB" if
+               str(a.output).endswith(".mcap") else "the output bag is readable up to its last flush, about every "
+               "second or 256 kB; it has no metadata.yaml")
+        print(f"mocap-process: error: writing {where}: {exc.strerror or exc} ({bag})", file=sys.stderr)
         return 2
     print(summary.text())
     if a.calibrate_bone_lengths and not summary.pipeline_counters.get("bone_calibrations", 0):
