@@ -13,6 +13,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from typing import Callable, Iterable, Optional
 
 import numpy as np
@@ -548,6 +549,17 @@ class MocapNode(Node):
             if left <= 0:
                 return
             self._cv.wait(timeout=left)
+
+    def enqueue_frame(self, queue: deque, frame) -> None:
+        """Hand ``frame`` to the worker: ``(frame, arrival time.monotonic())`` appended to
+        ``queue``; beyond the node's ``queue_size`` the oldest frames are dropped (counted
+        ``dropped``)."""
+        with self._cv:
+            queue.append((frame, time.monotonic()))
+            while len(queue) > int(self.p("queue_size")):
+                queue.popleft()
+                self.count("dropped")
+            self._cv.notify_all()
 
     def start_worker(self, target, name: str) -> None:
         """Run ``target`` (a loop that waits on ``self._cv`` and returns once ``self._stop``)

@@ -362,12 +362,7 @@ class PhysicsNode(MocapNode):
         frame = self.decode(self.decode_keypoints, msg, "keypoint message")
         if frame is None:
             return
-        with self._cv:
-            self._queue.append((frame, time.monotonic()))
-            while len(self._queue) > int(self.p("queue_size")):
-                self._queue.popleft()
-                self.count("dropped")
-            self._cv.notify_all()
+        self.enqueue_frame(self._queue, frame)
 
     def _on_contacts(self, pid: str, msg: PointCloud2) -> None:
         est = self.decode(lambda m: msg_to_contact_estimate(m, pid), msg, f"foot_contacts message of {pid}",

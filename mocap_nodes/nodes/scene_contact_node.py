@@ -304,12 +304,7 @@ class SceneContactNode(MocapNode):
         frame = self.decode(self.decode_keypoints, msg, "keypoint message")
         if frame is None:
             return
-        with self._cv:
-            self._frames.append((frame, time.monotonic()))
-            while len(self._frames) > int(self.p("queue_size")):
-                self._frames.popleft()
-                self.count("dropped")
-            self._cv.notify_all()
+        self.enqueue_frame(self._frames, frame)
 
     def _on_cloud(self, msg: PointCloud2) -> None:
         pts = self.decode(scene_points_from_cloud, msg, "scene cloud", "scene_bad")
