@@ -32,7 +32,7 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
 from ..core.errors import (InputShapeError, InputValueError, MocapError, ParameterError,  # noqa: F401 (re-exported)
-                           TransformUnavailable, check_int_range)
+                           TransformUnavailable, check_int, check_int_range, check_number)
 from ..core.camera import check_transform
 from ..core.ground_plane import GroundPlane
 from ..core.ids import MAX_TRACKED_PERSONS, PersonRoster
@@ -160,11 +160,14 @@ class MocapNode(Node):
         return self.get_parameter(name).value
 
     def positive(self, *names: str) -> None:
-        """Raise ParameterError unless every named numeric parameter is finite and > 0."""
+        """Raise ParameterError unless every named numeric parameter is > 0: an integer
+        parameter an integer >= 1, a float one a finite number > 0."""
         for name in names:
             v = self.p(name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"parameter {name}: expected a finite number > 0, got {v!r}")
+            if isinstance(v, int) and not isinstance(v, bool):
+                check_int(f"parameter {name}", v, 1)
+            else:
+                check_number(f"parameter {name}", v, 0.0, low_open=True)
 
     def make_tf_buffer(self):
         """A tf2_ros Buffer, or None where tf2_ros does not import (it is not a pip wheel: full
