@@ -83,11 +83,6 @@ def check_int(name: str, value, low: int, high: Optional[int] = None) -> int:
     return int(value)
 
 
-def check_int_range(name: str, value, low: int, high: int) -> int:
-    """:func:`check_int` with both bounds."""
-    return check_int(name, value, low, high)
-
-
 def check_shape(name: str, array, expected: tuple) -> None:
     """Raise :class:`InputShapeError` unless ``array.shape`` matches ``expected``.
 

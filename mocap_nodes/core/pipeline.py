@@ -32,7 +32,7 @@ import numpy as np
 from .body_model import PROPORTION_BOUNDS, BodyModel, BodyParams, build_body
 from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
-from .errors import InputShapeError, InputValueError, ParameterError, check_int_range
+from .errors import InputShapeError, InputValueError, ParameterError, check_int
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
@@ -125,7 +125,7 @@ class PipelineConfig:
             v = _number(name, getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name}: expected > 0, got {v}")
-        check_int_range("max_persons", self.max_persons, 1, MAX_TRACKED_PERSONS)
+        check_int("max_persons", self.max_persons, 1, MAX_TRACKED_PERSONS)
         w = _number("contact_warmup_s", self.contact_warmup_s)
         if not (math.isfinite(w) and w >= 0):
             raise ParameterError(f"contact_warmup_s: expected >= 0, got {self.contact_warmup_s}")

@@ -188,7 +188,7 @@ class LocalizationParams:
         check_number("lambda_smooth", self.lambda_smooth, 0.0)
         if len(self.scale_bounds) != 2:
             raise ParameterError(f"scale_bounds: expected (low, high), got {self.scale_bounds!r}")
-        lo = check_number("scale_bounds low", self.scale_bounds[0], 0.0, 1.0, low_open=True, high_open=True)
+        check_number("scale_bounds low", self.scale_bounds[0], 0.0, 1.0, low_open=True, high_open=True)
         check_number("scale_bounds high", self.scale_bounds[1], 1.0, low_open=True)
         check_int("rounds", self.rounds, 1)
         self.candidate.validated()

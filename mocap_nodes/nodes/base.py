@@ -32,7 +32,7 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
 from ..core.errors import (InputShapeError, InputValueError, MocapError, ParameterError,  # noqa: F401 (re-exported)
-                           TransformUnavailable, check_int, check_int_range, check_number)
+                           TransformUnavailable, check_int, check_number)
 from ..core.camera import check_transform
 from ..core.ground_plane import GroundPlane
 from ..core.ids import MAX_TRACKED_PERSONS, PersonRoster
@@ -313,7 +313,7 @@ class MocapNode(Node):
                 raise ParameterError(f"parameter diagnostics_period: expected >= {MIN_DIAGNOSTICS_PERIOD_S} s, got {v!r}")
         for name, high in (("max_persons", MAX_TRACKED_PERSONS), ("num_threads", MAX_NUM_THREADS)):
             if name in parameters:
-                check_int_range(f"parameter {name}", self.p(name), 1, high)
+                check_int(f"parameter {name}", self.p(name), 1, high)
 
     #: parameters rclpy itself declares or reads, never unknown
     _RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")

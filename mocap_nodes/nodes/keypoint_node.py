@@ -19,7 +19,6 @@ creates the interfaces and starts the worker. ``main()`` does both.
 """
 from __future__ import annotations
 
-import threading
 import time
 from collections import deque
 from typing import Optional

@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     a = build_parser().parse_args(argv)
-    from ..core.errors import MocapError, ParameterError
+    from ..core.errors import MocapError
     from ..core.kinematic_fit import FitParams
     from ..core.pipeline import PipelineConfig
     from ..offline.processor import OfflineProcessor, ProcessConfig
