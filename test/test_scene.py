@@ -75,6 +75,15 @@ def test_box_signed_distance_inside_outside_and_normals():
     np.testing.assert_allclose(n[4], [1, 0, 0])
 
 
+def test_primitive_geometry_is_computed_once_and_read_only():
+    box = ScenePrimitive("b", "box", (1.0, 2.0, 0.5), (0.2, 0.3, 0.5), (0.0, 0.0, 0.0, 2.0))
+    assert box.R_world_local is box.R_world_local  # not recomputed per query
+    np.testing.assert_allclose(box.R_world_local, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    with pytest.raises(ValueError):
+        box.R_world_local[0, 0] = 5.0
+    assert box == ScenePrimitive("b", "box", (1.0, 2.0, 0.5), (0.2, 0.3, 0.5), (0.0, 0.0, 0.0, 2.0))
+
+
 def test_rotated_box_primitive_and_plane():
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
     # long axis (local x, half 1.0) turned 90 deg about z: along world y
@@ -387,6 +396,48 @@ def test_batched_kinematics_matches_pinocchio(body):
         fk.transforms(np.zeros((2, 5)))
 
 
+def test_batched_kinematics_few_configurations_equal_the_batched_path(body):
+    """Fewer than PINOCCHIO_MAX_S configurations go through pinocchio, more through the numpy
+    loop: the same transforms, also for a root quaternion of another norm."""
+    model, _ = body.pinocchio
+    fk = BatchedKinematics(model)
+    rng = np.random.default_rng(7)
+    Q = np.stack([_random_q(model, rng, 2.0) for _ in range(fk.PINOCCHIO_MAX_S)])
+    Q[:, 3:7] *= np.array([3.0, 0.2, 1.0, 7.5])[:, None]
+    R_all, t_all = fk.transforms(Q)
+    for S in range(1, fk.PINOCCHIO_MAX_S):
+        R, t = fk.transforms(Q[:S])
+        np.testing.assert_allclose(R, R_all[:S], atol=1e-12)
+        np.testing.assert_allclose(t, t_all[:S], atol=1e-12)
+
+
+def test_projection_jacobian_matches_finite_differences():
+    from mocap_nodes.core.scene_fit import _project, _project_jacobian
+    T_cw = look_at([3.5, 0.3, 1.3], [0.0, 0.0, 0.9])
+    X = np.random.default_rng(3).uniform(-0.5, 0.5, (7, 3)) + [0.0, 0.0, 0.9]
+    J = _project_jacobian(X, K, T_cw)
+    eps = 1e-6
+    for a in range(3):
+        dX = np.zeros(3)
+        dX[a] = eps
+        fd = (_project(X + dX, K, T_cw) - _project(X - dX, K, T_cw)) / (2 * eps)
+        np.testing.assert_allclose(J[:, :, a], fd, rtol=1e-6, atol=1e-4)
+
+
+def test_hinge_confidence_with_precomputed_groups(surface):
+    from mocap_nodes.core.scene_fit import hinge_confidence, hinge_landmarks
+    conf = np.random.default_rng(4).uniform(0.0, 1.0, 33)
+    groups = hinge_landmarks(surface)
+    w = hinge_confidence(surface, conf)
+    np.testing.assert_array_equal(hinge_confidence(surface, conf, groups), w)
+    assert w.shape == (surface.model.nq - 7,)
+    # a hinge carrying no landmark has weight 1; the others the mean of their landmarks
+    for ks, wi in zip(groups, w):
+        assert wi == (np.mean(conf[ks]) if ks.size else 1.0)
+    with pytest.raises(InputShapeError):
+        hinge_confidence(surface, conf[:5])
+
+
 def _scale_depth_case(surface):
     """A 1.60 m person seen by a camera; the estimate is the 1.70 m model placed where it
     reprojects identically (scaled about the camera centre: the scale-depth ambiguity)."""
@@ -411,6 +462,11 @@ def test_localizer_breaks_scale_depth_ambiguity(surface, floor_scene):
     assert res.scale * 1.70 == pytest.approx(1.60, abs=0.02)
     assert np.linalg.norm(res.root_world_m[0] - q_true[:3]) < 0.02
     assert np.all(res.n_body_contacts > 0)
+    # fix_scale: h stays scale0, only the roots move (the tracker's per-frame solve)
+    fixed = ContactLocalizer(surface).solve(frames[:1], floor_scene, K, T_wc, (640, 480), scale0=1.6 / 1.7,
+                                            multistart=False, fix_scale=True)
+    assert fixed.success and fixed.scale == 1.6 / 1.7
+    assert np.linalg.norm(fixed.root_world_m[0] - q_true[:3]) < 0.02
     with pytest.raises(InputShapeError):
         ContactLocalizer(surface).solve([], floor_scene, K, T_wc, (640, 480))
     with pytest.raises(ParameterError):

@@ -308,36 +308,42 @@ class ScenePrimitive:
             raise ParameterError(f"scene primitive {self.name!r}: box half extents must be > 0, got {self.size}")
         if np.linalg.norm(np.asarray(self.quat_wxyz, float)) < 1e-9:
             raise ParameterError(f"scene primitive {self.name!r}: quat_wxyz must be non-zero")
+        # the geometry as read-only arrays, computed once (the distance queries run per sample)
+        q = np.asarray(self.quat_wxyz, float)
+        for name, value in (("_R", quat2mat(q / np.linalg.norm(q))), ("_pos", np.asarray(self.pos_world_m, float)),
+                            ("_half", np.asarray(self.size, float))):
+            value = np.array(value, float)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
 
     @property
     def R_world_local(self) -> np.ndarray:
-        q = np.asarray(self.quat_wxyz, float)
-        return quat2mat(q / np.linalg.norm(q))
+        """(3, 3) rotation world <- primitive (read-only)."""
+        return self._R
 
     def to_local(self, X_world: np.ndarray) -> np.ndarray:
-        return (X_world - np.asarray(self.pos_world_m, float)) @ self.R_world_local
+        return (X_world - self._pos) @ self._R
 
     def distance(self, X_world: np.ndarray) -> np.ndarray:
         """Signed distance only [m] of points (N, 3) (the fast path of :meth:`signed_distance`)."""
-        R = self.R_world_local
         if self.type == "plane":
-            return (X_world - np.asarray(self.pos_world_m, float)) @ R[:, 2]
+            return (X_world - self._pos) @ self._R[:, 2]
         if self.type == "mesh":
             return self.mesh.signed_distance(self.to_local(X_world))[0]
-        qd = np.abs(self.to_local(X_world)) - np.asarray(self.size, float)
+        qd = np.abs(self.to_local(X_world)) - self._half
         return np.linalg.norm(np.maximum(qd, 0.0), axis=-1) + np.minimum(qd.max(axis=-1), 0.0)
 
     def signed_distance(self, X_world) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance [m] (inside < 0) and outward unit normal (world) of points (N, 3)."""
         X = _points("X_world", X_world)
-        R = self.R_world_local
+        R = self._R
         if self.type == "plane":
             n = R[:, 2]
-            return (X - np.asarray(self.pos_world_m, float)) @ n, np.broadcast_to(n, X.shape).copy()
+            return (X - self._pos) @ n, np.broadcast_to(n, X.shape).copy()
         if self.type == "mesh":
             d, n_loc = self.mesh.signed_distance(self.to_local(X))
         else:
-            d, n_loc = box_signed_distance(self.to_local(X), np.asarray(self.size, float))
+            d, n_loc = box_signed_distance(self.to_local(X), self._half)
         return d, n_loc @ R.T
 
     def as_dict(self) -> dict:

@@ -44,7 +44,7 @@ from .scene import BodySurface, ContactParams, DenseContactEstimator, SceneGeome
 
 __all__ = ["BatchedKinematics", "LocalizationParams", "LocalizationFrame", "LocalizationResult",
            "ContactLocalizer", "ResolveParams", "ResolveResult", "CollisionResolver", "hinge_confidence",
-           "TrackerParams", "SceneFrameResult", "SceneContactTracker"]
+           "hinge_landmarks", "TrackerParams", "SceneFrameResult", "SceneContactTracker"]
 
 #: Usable 2D keypoints (finite, confidence >= the threshold) a localisation window needs in
 #: all; with fewer the input is returned unchanged (``success`` False).
@@ -53,7 +53,12 @@ MIN_2D_POINTS = 6
 
 class BatchedKinematics:
     """World transforms of every joint for S configurations at once (free flyer + revolute
-    joints only, as in :func:`build_body`); axes and placements read from the pinocchio model."""
+    joints only, as in :func:`build_body`); axes and placements read from the pinocchio model.
+    Below ``PINOCCHIO_MAX_S`` configurations pinocchio's forward kinematics is used instead
+    (the per-joint numpy loop costs ~0.6 ms whatever S is). Not thread-safe (one pinocchio
+    data object)."""
+
+    PINOCCHIO_MAX_S = 4
 
     def __init__(self, model: pin.Model) -> None:
         if model.joints[1].shortname() != "JointModelFreeFlyer":
@@ -61,18 +66,20 @@ class BatchedKinematics:
         data = model.createData()
         pin.forwardKinematics(model, data, pin.neutral(model))
         self.model = model
+        self._data = model.createData()
         self.parents = list(model.parents)
         self.idx_q = list(model.idx_qs)
         self.Rp = np.array([M.rotation for M in model.jointPlacements])
         self.tp = np.array([M.translation for M in model.jointPlacements])
-        self.K, self.K2 = [None, None], [None, None]
+        self.RpK, self.RpK2 = [None, None], [None, None]
         for j in range(2, model.njoints):
             if model.nqs[j] != 1:
                 raise ParameterError(f"BatchedKinematics: joint {model.names[j]} is not a 1-DoF revolute joint")
             axis = np.asarray(data.joints[j].S).reshape(6, -1)[3:6, 0]
             K = skew(axis / np.linalg.norm(axis))
-            self.K.append(K)
-            self.K2.append(K @ K)
+            # Rodrigues' formula premultiplied by the placement: Rp (I + sin K + (1 - cos) K^2)
+            self.RpK.append(self.Rp[j] @ K)
+            self.RpK2.append(self.Rp[j] @ K @ K)
 
     def transforms(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``Q`` (S, nq) -> rotations (S, njoints, 3, 3) and translations (S, njoints, 3)."""
@@ -81,15 +88,23 @@ class BatchedKinematics:
         S, nj = Q.shape[0], self.model.njoints
         R = np.zeros((S, nj, 3, 3))
         t = np.zeros((S, nj, 3))
+        if S < self.PINOCCHIO_MAX_S:
+            for s, q in enumerate(Q):
+                q = q.copy()
+                q[3:7] /= np.linalg.norm(q[3:7])  # as Rotation.from_quat below
+                pin.forwardKinematics(self.model, self._data, q)
+                for j, M in enumerate(self._data.oMi):
+                    R[s, j], t[s, j] = M.rotation, M.translation
+            return R, t
         R[:, 0] = np.eye(3)
         R[:, 1] = self.Rp[1] @ Rotation.from_quat(Q[:, 3:7]).as_matrix()  # x, y, z, w
         t[:, 1] = self.tp[1] + Q[:, :3]
-        eye = np.eye(3)
+        sin, one_minus_cos = np.sin(Q), 1.0 - np.cos(Q)
         for j in range(2, nj):
-            p = self.parents[j]
-            th = Q[:, self.idx_q[j]]
-            Rj = eye + np.sin(th)[:, None, None] * self.K[j] + (1 - np.cos(th))[:, None, None] * self.K2[j]
-            R[:, j] = R[:, p] @ (self.Rp[j] @ Rj)
+            p, i = self.parents[j], self.idx_q[j]
+            R_parent_j = (self.Rp[j] + sin[:, i, None, None] * self.RpK[j]
+                          + one_minus_cos[:, i, None, None] * self.RpK2[j])
+            np.matmul(R[:, p], R_parent_j, out=R[:, j])
             t[:, j] = t[:, p] + R[:, p] @ self.tp[j]
         return R, t
 
@@ -110,9 +125,10 @@ class _Attached:
         self.lm_p = np.array([f.placement.translation for f in lm])
         self.surf_joint, self.surf_p = surface.joint_id, surface.p_joint
 
-    def pose(self, Q: np.ndarray, scale: float = 1.0):
-        """(landmarks (S, 33, 3), surface points (S, N, 3)) in the world, scaled about the root."""
-        R, t = self.fk.transforms(Q)
+    def pose(self, Q: np.ndarray, scale: float = 1.0, transforms=None):
+        """(landmarks (S, 33, 3), surface points (S, N, 3)) in the world, scaled about the root;
+        ``transforms`` = ``fk.transforms(Q)`` if already computed."""
+        R, t = self.fk.transforms(Q) if transforms is None else transforms
         L = self.fk.apply(R, t, self.lm_joint, self.lm_p)
         V = self.fk.apply(R, t, self.surf_joint, self.surf_p)
         if scale != 1.0:
@@ -121,27 +137,47 @@ class _Attached:
         return L, V
 
 
-def hinge_confidence(surface: BodySurface, confidence: np.ndarray) -> np.ndarray:
-    """Per configuration entry q[7:] (35,): mean keypoint confidence of the landmarks carried
-    by the hinge's subtree (w_j of eq. 5.8, one value per DoF); 1 where none."""
+def hinge_landmarks(surface: BodySurface) -> list:
+    """Per configuration entry q[7:]: the indices of the landmarks carried by the hinge's
+    subtree (empty where none); the structure behind :func:`hinge_confidence`."""
     model = surface.model
+    lm_joint = [model.frames[model.getFrameId(n)].parentJoint for n in surface.body.landmark_frame_names]
+    groups = [np.zeros(0, int)] * (model.nq - 7)
+    for j in range(2, model.njoints):
+        sub = set(model.subtrees[j])
+        groups[model.idx_qs[j] - 7] = np.array([k for k, lj in enumerate(lm_joint) if lj in sub], int)
+    return groups
+
+
+def hinge_confidence(surface: BodySurface, confidence: np.ndarray, groups: Optional[list] = None) -> np.ndarray:
+    """Per configuration entry q[7:] (35,): mean keypoint confidence of the landmarks carried
+    by the hinge's subtree (w_j of eq. 5.8, one value per DoF); 1 where none. ``groups`` =
+    :func:`hinge_landmarks` (surface) if already computed."""
     conf = np.asarray(confidence, float)
     check_shape("confidence", conf, (NUM_LANDMARKS,))
-    lm_joint = [model.frames[model.getFrameId(n)].parentJoint for n in surface.body.landmark_frame_names]
-    sub = {j: set(model.subtrees[j]) for j in range(model.njoints)}
-    w = np.ones(model.nq - 7)
-    for j in range(2, model.njoints):
-        ks = [k for k, lj in enumerate(lm_joint) if lj in sub[j]]
-        if ks:
-            w[model.idx_qs[j] - 7] = float(np.mean(conf[ks]))
-    return w
+    groups = hinge_landmarks(surface) if groups is None else groups
+    return np.array([float(np.mean(conf[ks])) if ks.size else 1.0 for ks in groups])
 
 
 def _project(X_world: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray:
+    """Pixels (..., 2) of world points (..., 3) [m] (depth clamped at 1 um)."""
     Xc = X_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
     z = np.maximum(Xc[..., 2:3], 1e-6)
     uv = Xc[..., :2] / z
     return uv @ K[:2, :2].T + K[:2, 2]
+
+
+def _project_jacobian(X_world: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray:
+    """d pixels / d world point (..., 2, 3) [px/m] of :func:`_project`."""
+    Rcw = T_cam_world[:3, :3]
+    Xc = X_world @ Rcw.T + T_cam_world[:3, 3]
+    z = np.maximum(Xc[..., 2], 1e-6)
+    D = np.zeros(Xc.shape[:-1] + (2, 3))
+    D[..., 0, 0] = 1.0 / z
+    D[..., 1, 1] = 1.0 / z
+    D[..., 0, 2] = -Xc[..., 0] / z ** 2
+    D[..., 1, 2] = -Xc[..., 1] / z ** 2
+    return np.einsum("ab,...bc,cd->...ad", K[:2, :2], D, Rcw)
 
 
 # ----------------------------------------------------------------------------- localisation
@@ -255,9 +291,9 @@ class ContactLocalizer:
 
     def _rel(self, frames):
         Q = np.stack([np.asarray(f.q, float) for f in frames])
-        L, V = self._att.pose(Q)
+        R, t = self._att.fk.transforms(Q)
+        L, V = self._att.pose(Q, transforms=(R, t))
         root = Q[:, None, :3]
-        R, _ = self._att.fk.transforms(Q)
         Nrm = np.einsum("snij,nj->sni", R[:, self.surface.joint_id], self.surface.n_joint)
         return Q, L - root, V - root, Nrm
 
@@ -288,8 +324,9 @@ class ContactLocalizer:
         return (tau, h) if best is None else (best[2], best[3])
 
     def contact_sets(self, V_world: np.ndarray, N_world: np.ndarray, scene: SceneGeometry, round_: int = -1):
-        """Contact hypothesis of one frame: (C_bo mask (N,), C_en points (P, 3)) = body points
-        whose candidate probability > threshold, and their closest scene surface points."""
+        """Contact hypothesis of one frame: (C_bo mask (N,), C_en points (P, 3), scene normals
+        there (P, 3)) = body points whose candidate probability > threshold, and their closest
+        scene surface points."""
         from .scene import BodyPoints
         prob, d, n_s, _ = self._cands[round_].probabilities(BodyPoints(V_world, N_world, V_world.mean(0)), scene)
         prob = np.where(d < -self.params.candidate_penetration_max_m, 0.0, prob)
@@ -302,18 +339,21 @@ class ContactLocalizer:
         for i in np.unique(link[m]):
             li = m & (link == i)
             m[li] = d[li] <= d[li].min() + self.params.contact_band_m
-        return m, V_world[m] - d[m, None] * n_s[m]
+        return m, V_world[m] - d[m, None] * n_s[m], n_s[m]
 
     def solve(self, frames: Sequence[LocalizationFrame], scene: SceneGeometry, K, T_world_cam,
               image_size: tuple, tau_prev: Optional[np.ndarray] = None, scale0: float = 1.0,
               contact_masks: Optional[Sequence[np.ndarray]] = None,
-              scale_prior: Optional[tuple] = None, multistart: bool = True) -> LocalizationResult:
+              scale_prior: Optional[tuple] = None, multistart: bool = True,
+              fix_scale: bool = False) -> LocalizationResult:
         """Solve eq. 5.4 for the window ``frames``; ``tau_prev`` (3,) the root of the frame
         before the window (smoothness to it), ``scale0`` the initial h. ``contact_masks``
         (T of (N,) bool) fix C_bo instead of the geometric hypothesis (e.g. learned labels).
         ``scale_prior`` = (h_prior, weight): adds weight (h - h_prior)^2 (an addition: the
         streaming tracker keeps one h per person across windows). ``multistart``: the initial
-        placement search of :meth:`_initial_placement` (off: start from the input)."""
+        placement search of :meth:`_initial_placement` (off: start from the input).
+        ``fix_scale``: h stays ``scale0`` and only the roots are solved (unbounded; the
+        tracker's per-frame solve)."""
         P = self.params
         if len(frames) == 0:
             raise InputShapeError("frames: expected at least 1 frame, got 0")
@@ -377,36 +417,24 @@ class ContactLocalizer:
             out, counts = [], []
             for t in range(T):
                 Vw = tau[t] + h * Vrel[t]
+                # eq. 5.7: each body contact point to the closest point of the scene surface,
+                # linearised point-to-plane (the body may slide along it)
                 if contact_masks is not None:
-                    m = np.asarray(contact_masks[t], bool)
+                    idx = np.flatnonzero(np.asarray(contact_masks[t], bool))
+                    d, n_s = scene.signed_distance(Vw[idx]) if idx.size else (np.zeros(0), np.zeros((0, 3)))
+                    P_en = Vw[idx] - d[:, None] * n_s
                 else:
-                    m, _ = self.contact_sets(Vw, Nw[t], scene, round_)
-                idx = np.flatnonzero(m)
-                if idx.size:
-                    # eq. 5.7: each body contact point to the closest point of the scene
-                    # surface, linearised point-to-plane (the body may slide along it)
-                    d, n_s = scene.signed_distance(Vw[idx])
-                    out.append((idx, Vw[idx] - d[:, None] * n_s, n_s))
-                else:
-                    out.append((np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3))))
+                    m, P_en, n_s = self.contact_sets(Vw, Nw[t], scene, round_)
+                    idx = np.flatnonzero(m)
+                out.append((idx, P_en, n_s))
                 counts.append(idx.size)
             return out, np.array(counts)
 
         n2d = T * NUM_LANDMARKS * 2
-        K2 = K[:2, :2]
-        Rcw = T_cw[:3, :3]
 
         def jacobian(x, corr):
             tau, h = x[:-1].reshape(T, 3), x[-1]
-            X = tau[:, None] + h * Lrel
-            Xc = X @ Rcw.T + T_cw[:3, 3]
-            z = np.maximum(Xc[..., 2], 1e-6)
-            D = np.zeros((T, NUM_LANDMARKS, 2, 3))
-            D[..., 0, 0] = 1.0 / z
-            D[..., 1, 1] = 1.0 / z
-            D[..., 0, 2] = -Xc[..., 0] / z ** 2
-            D[..., 1, 2] = -Xc[..., 1] / z ** 2
-            J_X = np.einsum("ab,tkbc,cd->tkad", K2, D, Rcw) / size[:, None] * sw2d[..., None]  # (T,K,2,3)
+            J_X = _project_jacobian(tau[:, None] + h * Lrel, K, T_cw) / size[:, None] * sw2d[..., None]  # (T,K,2,3)
             rows = []
             J2 = np.zeros((n2d, 3 * T + 1))
             for t in range(T):
@@ -449,12 +477,19 @@ class ContactLocalizer:
             if rnd > 0:
                 corr, counts = correspondences(x, rnd)
             try:
-                sol = least_squares(residual, x, jac=jacobian, args=(corr,), bounds=(lo, hi), method="trf",
-                                    x_scale=np.r_[np.full(3 * T, 0.1), 0.05], max_nfev=P.max_evals)
+                if fix_scale:
+                    h_fixed = x[-1:]
+                    sol = least_squares(lambda xt, c: residual(np.r_[xt, h_fixed], c), x[:-1],
+                                        jac=lambda xt, c: jacobian(np.r_[xt, h_fixed], c)[:, :-1], args=(corr,),
+                                        method="lm", x_scale=np.full(3 * T, 0.1), max_nfev=P.max_evals)
+                    x = np.r_[sol.x, h_fixed]
+                else:
+                    sol = least_squares(residual, x, jac=jacobian, args=(corr,), bounds=(lo, hi), method="trf",
+                                        x_scale=np.r_[np.full(3 * T, 0.1), 0.05], max_nfev=P.max_evals)
+                    x = sol.x
             except (ValueError, np.linalg.LinAlgError) as exc:
                 ok, msg = False, f"least squares failed: {exc}"
                 break
-            x = sol.x
         r = residual(x, corr)
         tau, h = x[:-1].reshape(T, 3), float(x[-1])
         if not np.all(np.isfinite(x)):
@@ -555,6 +590,7 @@ class CollisionResolver:
         model = surface.model
         self._lo = np.asarray(model.lowerPositionLimit[7:], float)
         self._hi = np.asarray(model.upperPositionLimit[7:], float)
+        self._hinge_groups = hinge_landmarks(surface)
         # (35, njoints): hinge DoF i moves the points attached to joint j
         self._moves = np.zeros((model.nq - 7, model.njoints), bool)
         for j in range(2, model.njoints):
@@ -639,7 +675,7 @@ class CollisionResolver:
         if prev_contact_points_world is not None and cidx.size:
             c_prev = np.asarray(prev_contact_points_world, float)
             check_shape("prev_contact_points_world", c_prev, (cidx.size, 3))
-        jw = hinge_confidence(self.surface, conf)
+        jw = hinge_confidence(self.surface, conf, self._hinge_groups)
         jw_pin = None
         pm = None if pinned_mask is None else np.asarray(pinned_mask, bool)
         if pm is not None:
@@ -723,9 +759,15 @@ class CollisionResolver:
                  sk * d[cidx], sp * np.minimum(d + P.penetration_tol_m * 0.5, 0.0)]
             return np.concatenate(r)
 
+        def jac(dx):  # d distance / d translation = the outward scene normal
+            d, n_s = scene.signed_distance(V0 + dx)
+            J2 = (_project_jacobian(L0 + dx, K, T_cw) / size[:, None] * sw[:, :, None]).reshape(-1, 3)
+            pen = (d + P.penetration_tol_m * 0.5 < 0.0)[:, None]
+            return np.concatenate([J2, sd * np.eye(3), sk * n_s[cidx], sp * np.where(pen, n_s, 0.0)])
+
         if not np.any(res(np.zeros(3))[-n_pen:] < 0):
             return q
-        sol = least_squares(res, np.zeros(3), method="trf", max_nfev=P.refine_evals, diff_step=1e-4)
+        sol = least_squares(res, np.zeros(3), jac=jac, method="trf", max_nfev=P.refine_evals)
         out = q.copy()
         if np.all(np.isfinite(sol.x)):
             out[:3] += sol.x
@@ -919,8 +961,7 @@ class SceneContactTracker:
             # per-frame root with the person's scale fixed (window corrections lag the input's
             # drift by up to two windows): one-frame eq. 5.4, smooth to the previous root
             res1 = self.localizer.solve([LocalizationFrame(qc, uv, conf)], self.scene, K, T_world_cam, image_size,
-                                        tau_prev=self._last_root, scale0=h, scale_prior=(h, 1e6),
-                                        multistart=False)
+                                        tau_prev=self._last_root, scale0=h, multistart=False, fix_scale=True)
             if res1.success and res1.n_body_contacts[0] > 0:
                 qc = res1.q[0]
         if self.params.pin_static:
