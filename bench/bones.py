@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from mocap_nodes.core.body_model import build_body
+from mocap_nodes.core.body_model import BodyModel, build_body
 from mocap_nodes.core.kinematic_fit import FitParams, KinematicFitter
 
 from .monocular import CameraRig, error_seed_for
@@ -49,7 +49,7 @@ POSE_KEYS = ("mpjpe_mm", "mpjpe_pa_mm", "root_err_mm", "foot_slide_mm", "pnp_pct
 FORCE_KEYS = ("grf_rmse_bw_pct", "grf_vertical_rmse_bw_pct", "root_residual_bw_pct")
 
 
-def true_body(subject: str, record) -> "BodyModel":
+def true_body(subject: str, record) -> BodyModel:
     """The simulated subject's body model (its proportions from ``PROPORTION_SUBJECTS``)."""
     from bench.sim.engine import PROPORTION_SUBJECTS
     proportions = PROPORTION_SUBJECTS[subject][2] if subject in PROPORTION_SUBJECTS else None

@@ -65,7 +65,6 @@ from video pose.
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from typing import Optional

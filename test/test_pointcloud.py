@@ -166,7 +166,6 @@ def test_incomplete_person_left_out_when_asked():
 
 
 def test_camera_info_round_trip_with_distortion_and_bad_ones():
-    from sensor_msgs.msg import CameraInfo
     from mocap_nodes.core.errors import InputShapeError
     from mocap_nodes.core.types import CameraIntrinsics
     from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics, intrinsics_from_camera_info

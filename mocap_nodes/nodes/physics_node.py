@@ -551,7 +551,7 @@ class PhysicsNode(MocapNode):
                 continue
             height = s * float(self.p("subject_height_m"))
             try:
-                body = self.pipeline.set_subject(pid, height)
+                self.pipeline.set_subject(pid, height)
             except MocapError as exc:
                 # an implausible scale (stature outside the body model's range): keep the
                 # body; the estimates must settle anew before the next attempt

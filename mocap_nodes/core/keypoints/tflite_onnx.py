@@ -179,7 +179,6 @@ class _Builder:
 
     # -- ops -----------------------------------------------------------------------------
     def convert(self):
-        import tflite
         from tflite.BuiltinOperator import BuiltinOperator as B
         names = {v: k for k, v in B.__dict__.items() if not k.startswith("_")}
         sg = self.sg
