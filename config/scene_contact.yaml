@@ -24,6 +24,7 @@ scene_contact_node:
     scene_update_period_s: 1.0  # minimum interval between scene rebuilds from the cloud topic [s]
     window: 5  # frames per contact-guided localisation solve (HULC T = 5)
     resolve_collisions: true  # run the sampling-based collision resolution on every frame
+    spread_window_solve: false  # true: a window's localisation solve runs one correspondence round per frame (its correction arrives 3 frames later; the slowest frames ~25 % faster, for a live camera); false: all rounds in the frame that fills the window
     map_min_probability: 0.05  # scene map points with a lower contact probability are not published
     bodies_prefix: "/humans/bodies"  # REP-155 namespace of the per-person topics
     forget_after_s: 5.0  # a person unseen for this long (stamp time, either direction: a bag loop; and missing from 3 frames) is forgotten: state and topics released [s]

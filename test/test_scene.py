@@ -519,3 +519,30 @@ def test_tracker_streams_and_converges_scale(surface, floor_scene):
     assert np.all(np.isfinite(r.contacts.probability)) and np.linalg.norm(r.q[3:7]) == pytest.approx(1.0)
     with pytest.raises(ParameterError):
         TrackerParams(window=0).validated()
+
+
+def test_tracker_spread_window_solve_gives_the_window_result_rounds_later(surface, floor_scene):
+    """spread_window_solve: one correspondence round per frame; the window's result is the
+    one solve() gives, taken rounds - 1 frames after the window filled."""
+    q_true, q_est, uv, T_wc = _scale_depth_case(surface)
+    conf = np.full(33, 0.9)
+    args = (K, T_wc, (640, 480))
+    tp = dict(window=3, ramp_frames=1, resolve=False, per_frame_root=False)
+    plain = SceneContactTracker(surface, floor_scene, params=TrackerParams(**tp))
+    spread = SceneContactTracker(surface, floor_scene, params=TrackerParams(spread_window_solve=True, **tp))
+    rounds = spread.localizer.params.rounds
+    out_p = [plain.step(q_est, uv, conf, *args, k / 30.0) for k in range(3)]
+    out_s = [spread.step(q_est, uv, conf, *args, k / 30.0) for k in range(3 + rounds - 1)]
+    assert out_p[2].localized and [r.localized for r in out_s] == [False] * (2 + rounds - 1) + [True]
+    assert out_s[-1].scale == out_p[2].scale and out_s[-1].scale * 1.70 == pytest.approx(1.60, abs=0.02)
+    np.testing.assert_allclose(out_s[-1].root_correction_world_m, out_p[2].root_correction_world_m, atol=1e-12)
+    # solve() is the rounds run at once
+    frames = [LocalizationFrame(q_est, uv, conf)] * 3
+    gen = spread.localizer.solve_rounds(frames, floor_scene, *args)
+    for _ in range(rounds - 1):
+        assert next(gen) is None
+    with pytest.raises(StopIteration) as done:
+        next(gen)
+    direct = spread.localizer.solve(frames, floor_scene, *args)
+    assert done.value.value.scale == direct.scale
+    np.testing.assert_array_equal(done.value.value.root_world_m, direct.root_world_m)

@@ -346,7 +346,26 @@ class ContactLocalizer:
               contact_masks: Optional[Sequence[np.ndarray]] = None,
               scale_prior: Optional[tuple] = None, multistart: bool = True,
               fix_scale: bool = False) -> LocalizationResult:
-        """Solve eq. 5.4 for the window ``frames``; ``tau_prev`` (3,) the root of the frame
+        """Solve eq. 5.4 for the window ``frames`` (all rounds of :meth:`solve_rounds` at once)."""
+        rounds = self.solve_rounds(frames, scene, K, T_world_cam, image_size, tau_prev, scale0, contact_masks,
+                                   scale_prior, multistart, fix_scale)
+        while True:
+            try:
+                next(rounds)
+            except StopIteration as done:
+                return done.value
+
+    def solve_rounds(self, frames: Sequence[LocalizationFrame], scene: SceneGeometry, K, T_world_cam,
+                     image_size: tuple, tau_prev: Optional[np.ndarray] = None, scale0: float = 1.0,
+                     contact_masks: Optional[Sequence[np.ndarray]] = None,
+                     scale_prior: Optional[tuple] = None, multistart: bool = True,
+                     fix_scale: bool = False):
+        """Generator of the solve: each ``next()`` runs one correspondence round (the first one
+        also the checks and the initial placement); the last raises StopIteration with the
+        :class:`LocalizationResult` as its value (:meth:`solve` runs them all). Lets a caller
+        spread a window's cost over frames.
+
+        Solve eq. 5.4 for the window ``frames``; ``tau_prev`` (3,) the root of the frame
         before the window (smoothness to it), ``scale0`` the initial h. ``contact_masks``
         (T of (N,) bool) fix C_bo instead of the geometric hypothesis (e.g. learned labels).
         ``scale_prior`` = (h_prior, weight): adds weight (h - h_prior)^2 (an addition: the
@@ -475,6 +494,7 @@ class ContactLocalizer:
         ok, msg = True, ""
         for rnd in range(P.rounds):
             if rnd > 0:
+                yield
                 corr, counts = correspondences(x, rnd)
             try:
                 if fix_scale:
@@ -791,6 +811,10 @@ class TrackerParams:
     scale (and so depth) noise. ``per_frame_root`` = True: every frame also solves eq. 5.4
     for its own root with h fixed to that median (one frame, smoothness to the previous
     root): the window correction alone lags the input's drift (feet hovered ~3.5 cm).
+    ``spread_window_solve`` = False: the window solve runs in the frame that fills the window;
+    True: one of its ``LocalizationParams.rounds`` correspondence rounds per frame
+    (:meth:`ContactLocalizer.solve_rounds`), the correction arriving rounds - 1 frames later
+    (an addition for live cameras: that frame is otherwise the slowest; see docs/scene.md).
     ``link_windows`` = False: no L_smooth term to the root before the window (with it, the
     previous, uncorrected root holds the solution back: a lag of several windows; the
     blend below already keeps the output continuous). ``min_contact_frames`` = 1: windows with fewer frames with body contacts are skipped (no
@@ -817,6 +841,7 @@ class TrackerParams:
     link_windows: bool = False
     scale_prior_weight: float = 0.01
     per_frame_root: bool = True
+    spread_window_solve: bool = False
     resolve: bool = True
     pin_static: bool = True
     pin_max_offset_m: float = 0.1
@@ -877,6 +902,7 @@ class SceneContactTracker:
     def reset(self) -> None:
         self.estimator.reset()
         self._buf: list = []
+        self._pending = None  # (solve_rounds generator, the window's input roots (T, 3)) being solved
         self._corr = np.zeros(3)
         self._corr_from = np.zeros(3)
         self._corr_to = np.zeros(3)
@@ -933,21 +959,21 @@ class SceneContactTracker:
         frame = LocalizationFrame(q, uv, conf)
         frame.validate(self.surface.model.nq)
         self._buf.append(frame)
-        localized = False
+        localized = self._advance_window() if self._pending is not None else False
         if len(self._buf) >= self.params.window:
+            while self._pending is not None:  # a window still being solved (rounds > window) ends first
+                localized = self._advance_window() or localized
             frames = [LocalizationFrame(self._shift(f.q), f.uv_px, f.confidence) for f in self._buf]
-            res = self.localizer.solve(frames, self.scene, K, T_world_cam, image_size,
-                                       tau_prev=self._last_root if self.params.link_windows else None,
-                                       scale0=self.scale,
-                                       scale_prior=((self.scale, self.params.scale_prior_weight)
-                                                    if len(self._scales) >= 3 else None))
-            if res.success and np.count_nonzero(res.n_body_contacts) >= self.params.min_contact_frames:
-                self._corr_from = self._corr.copy()
-                self._corr_to = np.mean(res.root_world_m - np.stack([f.q[:3] for f in self._buf]), axis=0)
-                self._ramp = 0
-                self._scales = (self._scales + [res.scale])[-self.params.scale_history:]
-                localized = True
+            rounds = self.localizer.solve_rounds(frames, self.scene, K, T_world_cam, image_size,
+                                                 tau_prev=self._last_root if self.params.link_windows else None,
+                                                 scale0=self.scale,
+                                                 scale_prior=((self.scale, self.params.scale_prior_weight)
+                                                              if len(self._scales) >= 3 else None))
+            self._pending = (rounds, np.stack([f.q[:3] for f in self._buf]))
             self._buf = []
+            localized = self._advance_window() or localized
+            while self._pending is not None and not self.params.spread_window_solve:
+                localized = self._advance_window() or localized
         if self._ramp < self.params.ramp_frames:  # blend to the new correction (no root jumps)
             self._ramp += 1
             a = self._ramp / self.params.ramp_frames
@@ -992,6 +1018,24 @@ class SceneContactTracker:
         self._last_root = qc[:3].copy()
         extra = extra_contact_points(self.surface, dc, qc, scale=h)
         return SceneFrameResult(float(stamp_s), q.copy(), qc, h, qc[:3] - q[:3], dc, rr, localized, extra)
+
+    def _advance_window(self) -> bool:
+        """One round of the pending window solve; at its end the new correction and scale are
+        taken (True) if the solve succeeded with enough contact frames."""
+        rounds, input_roots = self._pending
+        try:
+            next(rounds)
+            return False
+        except StopIteration as done:
+            res = done.value
+        self._pending = None
+        if not (res.success and np.count_nonzero(res.n_body_contacts) >= self.params.min_contact_frames):
+            return False
+        self._corr_from = self._corr.copy()
+        self._corr_to = np.mean(res.root_world_m - input_roots, axis=0)
+        self._ramp = 0
+        self._scales = (self._scales + [res.scale])[-self.params.scale_history:]
+        return True
 
     def _pinned(self, q: np.ndarray, h: float) -> np.ndarray:
         """``q`` with its root shifted by the mean tangential offset of the anchored points."""

@@ -117,6 +117,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "scene_update_period_s": (1.0, "minimum interval between scene rebuilds from the cloud topic [s]"),
     "window": (5, "frames per contact-guided localisation solve (HULC T = 5)"),
     "resolve_collisions": (True, "run the sampling-based collision resolution on every frame"),
+    "spread_window_solve": (False, "true: a window's localisation solve runs one correspondence round per frame "
+                                   "(its correction arrives 3 frames later; the slowest frames ~25 % faster, for "
+                                   "a live camera); false: all rounds in the frame that fills the window"),
     "map_min_probability": (0.05, "scene map points with a lower contact probability are not published"),
     "bodies_prefix": (BODIES_PREFIX, "REP-155 namespace of the per-person topics"),
     "forget_after_s": (5.0, "a person unseen for this long (stamp time, either direction: a bag loop; and missing "
@@ -147,7 +150,9 @@ class _Person:
         self.surface = BodySurface(self.body)
         self.tracker = SceneContactTracker(self.surface, node.scene,
                                            params=TrackerParams(window=int(node.p("window")),
-                                                                resolve=bool(node.p("resolve_collisions"))))
+                                                                resolve=bool(node.p("resolve_collisions")),
+                                                                spread_window_solve=bool(
+                                                                    node.p("spread_window_solve"))))
         self.codec = JointStateCodec(self.body)
         pre = str(node.p("bodies_prefix"))
         self.pub_body = node.create_publisher(PointCloud2, person_topic(pre, pid, "scene_body_contacts"), _RESULTS)
