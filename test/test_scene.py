@@ -546,3 +546,19 @@ def test_tracker_spread_window_solve_gives_the_window_result_rounds_later(surfac
     direct = spread.localizer.solve(frames, floor_scene, *args)
     assert done.value.value.scale == direct.scale
     np.testing.assert_array_equal(done.value.value.root_world_m, direct.root_world_m)
+
+
+@pytest.mark.parametrize("spread", [False, True])
+def test_tracker_recovers_after_a_malformed_frame_that_fills_the_window(surface, floor_scene, spread):
+    """A bad K on the frame that starts a window solve is an error for that frame only: the
+    next window is solved normally (no half-run solve left behind)."""
+    q_true, q_est, uv, T_wc = _scale_depth_case(surface)
+    conf = np.full(33, 0.9)
+    tr = SceneContactTracker(surface, floor_scene, params=TrackerParams(
+        window=3, ramp_frames=1, resolve=False, per_frame_root=False, spread_window_solve=spread))
+    for k in range(2):
+        tr.step(q_est, uv, conf, K, T_wc, (640, 480), k / 30.0)
+    with pytest.raises(InputValueError):
+        tr.step(q_est, uv, conf, np.full((3, 3), np.nan), T_wc, (640, 480), 2 / 30.0)
+    out = [tr.step(q_est, uv, conf, K, T_wc, (640, 480), k / 30.0) for k in range(3, 12)]
+    assert any(r.localized for r in out) and out[-1].scale * 1.70 == pytest.approx(1.60, abs=0.02)

@@ -1028,7 +1028,9 @@ class SceneContactTracker:
             return False
         except StopIteration as done:
             res = done.value
-        self._pending = None
+        finally:  # finished, or failed (e.g. a malformed K: the error goes to the caller once)
+            if not rounds.gi_suspended:
+                self._pending = None
         if not (res.success and np.count_nonzero(res.n_body_contacts) >= self.params.min_contact_frames):
             return False
         self._corr_from = self._corr.copy()
