@@ -921,7 +921,8 @@ class SceneContactTracker:
     def restart_window(self) -> None:
         """Drop the frames collected for the next localisation window (e.g. the camera moved:
         a window is solved with one camera pose). The person's scale, root correction and
-        contact anchors (all in the world frame) are kept."""
+        contact anchors (all in the world frame) are kept, and so is a window already being
+        solved (``spread_window_solve``; its frames share one camera pose)."""
         self._buf = []
 
     @property
