@@ -26,5 +26,6 @@ keypoint_node:
     tracked_topic: "/humans/bodies/tracked"  # output topic of the tracked ids (std_msgs/String, space separated)
     frame_id: ""  # override of the output frame_id; empty = the image header frame_id
     publish_debug_image: false  # publish an annotated bgr8 image on 'debug_image' (only when subscribed)
+    queue_size: 1  # images waiting for the models (1 = only the newest, what a live camera wants); older ones are dropped (counted dropped); the launch's replay:=true sets it deeper so that a replayed image bag loses no frame (a queued 640x480 rgb8 image holds 0.9 MB)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]

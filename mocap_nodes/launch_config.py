@@ -22,11 +22,11 @@ height_m         ``1.70``                 subject height [m]
 mass_kg          ``70.0``                 subject mass [kg]
 max_people       ``1``                    persons tracked at once (1..16)
 use_sim_time     ``false``                follow ``/clock`` (bag replay)
-replay           ``false``                replaying a recording: the physics and scene-contact
-                                          nodes queue up to :data:`REPLAY_QUEUE_SIZE` keypoint
-                                          frames instead of the newest 3 / 1 (a live camera's
-                                          defaults), so a busy moment delays frames instead of
-                                          dropping them
+replay           ``false``                replaying a recording: the keypoint, physics and
+                                          scene-contact nodes queue up to
+                                          :data:`REPLAY_QUEUE_SIZE` frames instead of the newest
+                                          1 / 3 / 1 (a live camera's defaults), so a busy moment
+                                          delays frames instead of dropping them
 nodes            ``""``                   comma-separated subset of nodes; "" = all
                                           available
 rsp_person_id    ``""``                   start robot_state_publisher with this person's
@@ -88,8 +88,8 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "mass_kg": ("70.0", "subject mass [kg]"),
     "max_people": ("1", "number of persons tracked at once (1..16)"),
     "use_sim_time": ("false", "use /clock (bag replay)"),
-    "replay": ("false", "replaying a recording: the physics and scene-contact nodes queue frames instead of "
-                        f"dropping them (queue_size {REPLAY_QUEUE_SIZE} instead of 3 / 1)"),
+    "replay": ("false", "replaying a recording: the keypoint, physics and scene-contact nodes queue frames "
+                        f"instead of dropping them (queue_size {REPLAY_QUEUE_SIZE} instead of 1 / 3 / 1)"),
     "nodes": ("", "comma-separated subset of nodes to start; empty = every available node"),
     "rsp_person_id": ("", "start robot_state_publisher with this person's URDF (5-letter id; empty = none)"),
     "fastdds_profile": ("auto", "Fast DDS XML profile of the node processes: auto = the package's "
@@ -301,7 +301,7 @@ def node_overrides(args: LaunchArgs) -> dict[str, dict]:
     camera = {"camera_pose_source": "tf"} if args.ground_mode == "tf" else {}
     return {
         "keypoint_node": {"max_people": args.max_people,
-                          "image_transport": "compressed" if args.compressed else "raw"},
+                          "image_transport": "compressed" if args.compressed else "raw", **queue},
         "contact_node": {"camera_info_topic": args.camera_info, **world, **camera},
         "physics_node": {**physics, **world},
         "scene_contact_node": {"subject_height_m": args.height_m, "subject_mass_kg": args.mass_kg,

@@ -478,6 +478,13 @@ def test_lost_frames_are_warned(capsys):
                      {"physics_node": {"processed": 151, "scene_used": 149, "scene_stale": 2},
                       "scene_contact_node": {"processed": 151}})
     assert capsys.readouterr().err == ""
+    # images dropped by the keypoint node before any keypoints exist (an image bag): warned too
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"keypoint_node": {"received": 90, "dropped": 43},
+                                                        "physics_node": {"processed": 151}})
+    assert "keypoint_node dropped 43 of 90 images" in capsys.readouterr().err
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"keypoint_node": {"received": 90, "dropped": 2},
+                                                        "physics_node": {"processed": 151}})
+    assert capsys.readouterr().err == ""
     # nothing processed for want of camera_info: that is the cause named, not the replay speed
     warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 0, "no_camera_info": 151}})
     err = capsys.readouterr().err

@@ -226,6 +226,24 @@ def test_debug_image_dropped_frames_and_sim_time(ros_context, astronaut):
         h.close()
 
 
+def test_queue_size_keeps_a_burst_of_images(ros_context, astronaut):
+    """queue_size > 1 (replay:=true): a burst the model cannot keep up with is delayed, not
+    dropped; every image received is processed in order."""
+    h = Harness(ros_context, id_seed=7, landmark_model="lite", queue_size=16)
+    try:
+        h.wait_matched()
+        for i in range(8):
+            h.pub_img.publish(image_msg(astronaut, 2000 + i))
+        c = h.node.counters
+        assert h.spin_until(lambda: c["received"] >= 5 and len(h.kp) == c["received"]
+                            and stamp_to_ns(h.kp[-1].header.stamp) == 2007, 30.0)
+        assert c["dropped"] == 0 and c["processed"] == c["received"]
+        stamps = [stamp_to_ns(m.header.stamp) for m in h.kp]
+        assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    finally:
+        h.close()
+
+
 def test_node_with_user_heatmap_model(ros_context, tmp_path):
     """model_family heatmap_coco17 with a small COCO-17 heatmap ONNX model built here."""
     dot_heatmap_model(tmp_path / "dot.onnx")

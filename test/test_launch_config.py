@@ -95,15 +95,17 @@ def test_defaults_and_specs():
 
 
 def test_replay_queues_instead_of_dropping():
-    """replay:=true gives the physics and scene-contact nodes a long queue (over the configs);
-    no other node changes."""
+    """replay:=true gives the keypoint, physics and scene-contact nodes a long queue (over the
+    configs); no other node changes."""
     live = {s.name: s for s in lc.node_specs(lc.parse_launch_args({}), include_unavailable=True)}
     specs = {s.name: s for s in lc.node_specs(lc.parse_launch_args({"replay": "true"}), include_unavailable=True)}
     assert lc.load_node_parameters(specs["physics_node"])["queue_size"] == lc.REPLAY_QUEUE_SIZE > 3
     assert lc.load_node_parameters(live["scene_contact_node"])["queue_size"] == 1     # live: the newest frame
     assert lc.load_node_parameters(specs["scene_contact_node"])["queue_size"] == lc.REPLAY_QUEUE_SIZE
+    assert lc.load_node_parameters(live["keypoint_node"])["queue_size"] == 1          # live: the newest image
+    assert lc.load_node_parameters(specs["keypoint_node"])["queue_size"] == lc.REPLAY_QUEUE_SIZE
     for name in specs:
-        if name not in ("physics_node", "scene_contact_node"):
+        if name not in ("keypoint_node", "physics_node", "scene_contact_node"):
             assert specs[name].parameters == live[name].parameters
     with pytest.raises(ParameterError, match="replay: expected true or false"):
         lc.parse_launch_args({"replay": "sometimes"})

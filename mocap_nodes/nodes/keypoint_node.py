@@ -2,7 +2,8 @@
 
 Subscribes ``image`` (sensor_msgs/Image, or sensor_msgs/CompressedImage on
 ``image/compressed`` when ``image_transport: compressed``) with sensor-data QoS and
-``camera_info``; keeps only the latest frame and processes it on a worker thread; publishes
+``camera_info``; keeps only the latest frame (``queue_size`` 1; deeper for replays) and
+processes it on a worker thread; publishes
 per processed frame, stamped with the image header:
 
 * ``keypoints_topic`` (default ``/mocap/keypoints``), sensor_msgs/PointCloud2 - the keypoint
@@ -77,6 +78,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "tracked_topic": ("/humans/bodies/tracked", "output topic of the tracked ids (std_msgs/String, space separated)"),
     "frame_id": ("", "override of the output frame_id; empty = the image header frame_id"),
     "publish_debug_image": (False, "publish an annotated bgr8 image on 'debug_image' (only when subscribed)"),
+    "queue_size": (1, "images waiting for the models (1 = only the newest, what a live camera wants); older ones "
+                      "are dropped (counted dropped); the launch's replay:=true sets it deeper so that a replayed "
+                      "image bag loses no frame (a queued 640x480 rgb8 image holds 0.9 MB)"),
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }
@@ -90,7 +94,7 @@ class KeypointNode(MocapNode):
                                                  "no_camera_info"), **kwargs)
         self.pipeline = None
         self.active = False
-        self._slot = None              # latest unprocessed (kind, msg, monotonic arrival [s]), guarded by _cv
+        self._queue: deque = deque()   # unprocessed ((kind, msg), monotonic arrival [s]), guarded by _cv
         self._rx_times: deque = deque(maxlen=120)
         self._t_activated = time.monotonic()
         self._image_topic = "image"
@@ -110,7 +114,7 @@ class KeypointNode(MocapNode):
                               ("image_reliability", ("best_effort", "reliable"))):
             if str(self.p(name)) not in allowed:
                 raise ParameterError(f"parameter {name}: expected one of {allowed}, got {self.p(name)!r}")
-        self.positive("diagnostics_period", "log_throttle_sec")
+        self.positive("diagnostics_period", "log_throttle_sec", "queue_size")
         seed = int(self.p("id_seed"))
         seed = None if seed < 0 else seed
         cfg = PipelineConfig(
@@ -170,12 +174,8 @@ class KeypointNode(MocapNode):
     def _store(self, kind: str, msg) -> None:
         with self._cv:
             self.count("received")
-            now = time.monotonic()
-            self._rx_times.append(now)
-            if self._slot is not None:
-                self.count("dropped")
-            self._slot = (kind, msg, now)
-            self._cv.notify_all()
+            self._rx_times.append(time.monotonic())
+            self.enqueue_frame(self._queue, (kind, msg))
 
     def _on_image(self, msg: Image) -> None:
         self._store("raw", msg)
@@ -187,12 +187,11 @@ class KeypointNode(MocapNode):
     def _run_worker(self) -> None:
         while True:
             with self._cv:
-                while self._slot is None and not self._stop:
+                while not self._queue and not self._stop:
                     self._cv.wait(timeout=0.5)
                 if self._stop:
                     return
-                kind, msg, t_rx = self._slot
-                self._slot = None
+                (kind, msg), t_rx = self._queue.popleft()
                 self.wait_first_camera_info(t_rx)
                 if self._stop:  # shut down while it waited: the held frame goes
                     return

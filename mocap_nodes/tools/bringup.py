@@ -99,7 +99,8 @@ FRAME_NODES = ("physics_node", "scene_contact_node")
 
 
 def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict | None = None) -> None:
-    """Warn when a node handled fewer frames than the keypoint frames seen (a replay faster
+    """Warn when the keypoint node dropped more than 5 % of the images it received, when a
+    node handled fewer frames than the keypoint frames seen (a replay faster
     than the graph, frames sent before the nodes had discovered the player), and when the
     physics node found the scene-contact node's feedback stale on most frames (that node
     running behind the replay): nothing else would say so. ``counters``: node -> counters
@@ -108,6 +109,12 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
     joint_states seen, less the first ones a monitor misses while it discovers the person's
     new topics (``DISCOVERY_LAG_FRAMES``)."""
     counters = counters or {}
+    kpn = counters.get("keypoint_node", {})
+    received, dropped = kpn.get("received", 0), kpn.get("dropped", 0)
+    if received and dropped > 0.05 * received:
+        print(f"warning: keypoint_node dropped {dropped} of {received} images (it was busy when they came: the "
+              "machine could not keep up with the replay, or queue_size was 1 without replay:=true); replay "
+              "slower", file=sys.stderr)
     kp = stats.get("/mocap/keypoints")
     frames = max(kp.count if kp is not None else 0, (published or {}).get("/mocap/keypoints", 0))
     if not frames:
