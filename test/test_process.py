@@ -232,7 +232,9 @@ def test_bad_arguments_fail_up_front(demo, tmp_path, capsys):
         assert "not a usable transform" in err and "Traceback" not in err
     with pytest.raises(SystemExit) as exc:
         main([str(good), "-o", str(tmp_path / "neg"), "--max-frames", "-5"])
-    assert exc.value.code == 2 and "--max-frames: expected an integer >= 0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--max-frames: expected an integer >= 0" in err
+    assert err.count("\n") == 1 and "usage:" not in err                   # one line, no usage block
     assert not (tmp_path / "neg").exists()
     # writable paths in new folders work (the folders are created)
     rc = main([str(good), "-o", str(tmp_path / "ok"), "--no-progress", "--contacts", "pipeline",
@@ -526,3 +528,17 @@ def test_a_bag_without_camera_info_takes_a_calibration_yaml(demo, tmp_path, caps
         calib.write_text(text)
         with pytest.raises(ParameterError, match=field):
             camera_info_from_yaml(calib)
+
+
+def test_tool_parser_takes_negative_numbers_in_exponent_notation():
+    """A pasted matrix (numpy prints -3.9e-05) is values, not options; the value is exact."""
+    from decimal import Decimal
+
+    from mocap_nodes.tools.cli import plain_negative_numbers
+    from mocap_nodes.tools.process import build_parser
+    T = [1, 0, 0, 0, 0, 1, 0, "-3.88583189006031e-05", 0, 0, 1, 1.3, "-2E+2", 0, "-.5e1", 1]
+    a = build_parser().parse_args(["bag", "-o", "x.mcap", "--T-world-cam", *map(str, T), "--camera-pitch", "-1e-3"])
+    assert a.T_world_cam == [float(x) for x in T] and a.camera_pitch == -1e-3
+    assert plain_negative_numbers(["-1e-05", "-o", "-3.5", "--x", "1e-5", "-e5", "-1e"]) == \
+        ["-0.00001", "-o", "-3.5", "--x", "1e-5", "-e5", "-1e"]
+    assert Decimal(plain_negative_numbers(["-3.88583189006031e-05"])[0]) == Decimal("-3.88583189006031e-05")

@@ -4,17 +4,17 @@
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
 from ..core.body_model import build_body
 from ..core.errors import MocapError
 from ..core.ids import ID_LENGTH, is_valid_id
+from .cli import ToolParser
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="mocap-body", description=__doc__.splitlines()[0])
+    ap = ToolParser(prog="mocap-body", description=__doc__.splitlines()[0])
     ap.add_argument("--height", type=float, default=1.70, help="stature [m] (default 1.70)")
     ap.add_argument("--mass", type=float, default=70.0, help="body mass [kg] (default 70)")
     ap.add_argument("--id", default="human",

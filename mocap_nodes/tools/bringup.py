@@ -14,9 +14,10 @@ otherwise runs until Ctrl-C or ``--duration``. Prints per-topic rates at the end
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
+
+from .cli import ToolParser
 
 #: after a replay: the outputs have stopped once none arrived for QUIET_S [s]; wait at most DRAIN_TIMEOUT_S
 QUIET_S = 1.5
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="mocap-bringup", description=__doc__.splitlines()[0])
+    ap = ToolParser(prog="mocap-bringup", description=__doc__.splitlines()[0])
     ap.add_argument("args", nargs="*", help="launch arguments name:=value")
     ap.add_argument("--bag", help="replay this rosbag2 folder / .mcap / .db3 onto the graph")
     ap.add_argument("--rate", type=float, default=1.0,

@@ -19,7 +19,6 @@ holds keypoints; the ``e2e`` benchmark runs it on images.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -27,6 +26,8 @@ import shutil
 import sys
 import time
 from pathlib import Path
+
+from .cli import ToolParser
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_BAG = REPO / "bench" / "data" / "bags" / "demo_stand_sway"
@@ -119,7 +120,7 @@ def run_graph(bag: Path, gt: dict, out_bag: Path, rate: float = 1.0, drain_s: fl
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="mocap-demo", description=(
+    ap = ToolParser(prog="mocap-demo", description=(
         "The demo: a scenario bag (keypoints + camera_info, with its ground truth) replayed through "
         "contact_node and physics_node over real DDS; outputs recorded, rates, a report and the accuracy printed."))
     ap.add_argument("--bag", default=str(DEFAULT_BAG), help="scenario bag with <bag>.gt.npz (default: the demo bag)")

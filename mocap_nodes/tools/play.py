@@ -7,12 +7,13 @@ storage errors, printed as warnings: messages were lost).
 """
 from __future__ import annotations
 
-import argparse
 import sys
+
+from .cli import ToolParser
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="mocap-play", description=__doc__.splitlines()[0])
+    ap = ToolParser(prog="mocap-play", description=__doc__.splitlines()[0])
     ap.add_argument("bag", help="rosbag2 folder or .mcap/.db3 file")
     ap.add_argument("--rate", type=float, default=1.0, help="speed factor; <= 0 = as fast as possible")
     ap.add_argument("--remap", action="append", default=[], help="/from:=/to (repeatable)")

@@ -20,6 +20,8 @@ import json
 import sys
 from pathlib import Path
 
+from .cli import ToolParser
+
 
 def _camera_pose(a) -> dict:
     """PipelineConfig camera fields from the CLI options (one way of giving the camera pose:
@@ -127,9 +129,9 @@ def _camera_pose_text(a) -> str:
             "--camera-pitch, --T-world-cam, --camera-tf or --camera-from-gt)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> ToolParser:
     from ..core.pipeline import DEFAULT_CAMERA_HEIGHT_M
-    ap = argparse.ArgumentParser(prog="mocap-process", description=__doc__.splitlines()[0])
+    ap = ToolParser(prog="mocap-process", description=__doc__.splitlines()[0])
     ap.add_argument("input", help="input rosbag2 folder or .mcap / .db3 file")
     ap.add_argument("-o", "--output", required=True,
                     help="output bag (must not exist): X.mcap = one MCAP file; else a rosbag2 folder (MCAP inside)")
