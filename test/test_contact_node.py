@@ -368,12 +368,15 @@ def test_node_executable_reports_a_wrongly_typed_parameter_without_a_traceback()
     assert "num_threads: expected an integer" in out.stderr and "Traceback" not in out.stderr
     # arguments rclpy cannot parse: one line too, exit 2
     for args, want in ((["--params-file", "/nonexistent.yaml"], "params file"), (["-p", "world_frame:="], "quotes"),
-                       (["--bogus"], "unknown ROS arguments ['--bogus'] after --ros-args")):
+                       (["--bogus"], "unknown ROS arguments ['--bogus'] after --ros-args"),
+                       (["-p", "world_frame:=[{a"], "world_frame:=[{a")):
         out = subprocess.run([sys.executable, "-m", "mocap_nodes.nodes.contact_node", "--ros-args", *args],
                              capture_output=True, text=True, timeout=120, env=env)
         assert out.returncode == 2 and want in out.stderr and "Traceback" not in out.stderr, out.stderr
         ours = [ln for ln in out.stderr.splitlines() if ln.startswith("ContactNode:")]  # (rcl logs its own too)
         assert len(ours) == 1 and "usage: --ros-args" in ours[0], out.stderr
+        # the empty-value hint only where the value is empty (not for a malformed one)
+        assert ("needs quotes" in ours[0]) == (args == ["-p", "world_frame:="]), ours[0]
     # other arguments outside --ros-args are ignored by rclpy (rcl warns of name:=value itself): warned;
     # the node then stops on its configuration error
     out = subprocess.run([sys.executable, "-m", "mocap_nodes.nodes.contact_node", "--verbose", "--ros-args",

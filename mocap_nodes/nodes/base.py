@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -662,7 +663,9 @@ def run_node(node_cls, args=None) -> int:
         detail = " ".join(str(exc).split())
         if type(exc).__name__ == "UnknownROSArgsError":  # its text is only the list of arguments
             detail = f"unknown ROS arguments {detail} after --ros-args"
-        hint = " (an empty value needs quotes: -p 'name:=\"\"')" if "override rule" in detail else ""
+        # "-p name:=" with nothing after it (rcl quotes the rule: '-p name:=')
+        hint = " (an empty value needs quotes: -p 'name:=\"\"')" if re.search(r"override rule: '[^']*:='", detail) \
+            else ""
         print(f"{label}: command-line error: {detail}{hint}; {ROS_ARGS_USAGE}", file=sys.stderr)
         return 2
     ignored = remove_ros_args(args=sys.argv if args is None else args)[1 if args is None else 0:]
