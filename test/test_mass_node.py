@@ -307,12 +307,21 @@ def test_a_bad_object_pose_costs_one_frame_not_the_hold(ros_context):
         h.close()
 
 
+def test_marker_parameters_without_object_source_aruco_are_warned(ros_context, capfd):
+    node = MassCueNode(context=ros_context, parameter_overrides=[Parameter("aruco_marker_id", value=3)])
+    node.destroy_node()
+    assert "aruco_marker_id set but object_source is 'pose': not used" in capfd.readouterr().err
+    node = MassCueNode(context=ros_context)      # the defaults: nothing to say
+    node.destroy_node()
+    assert "not used" not in capfd.readouterr().err
+
+
 def test_node_bad_input_and_configuration_errors(ros_context):
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="magic")])
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_half_extents_m", value=[0.1, -1.0, 0.1])])
-    with pytest.raises(ParameterError):
+    with pytest.raises(ParameterError, match="^parameter aruco_dictionary: expected a cv2.aruco DICT_"):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="aruco"),
                                                               Parameter("aruco_dictionary", value="DICT_NOPE")])
     with pytest.raises(ParameterError, match="wire format"):   # its estimates would be refused downstream

@@ -232,6 +232,12 @@ class MassCueNode(MocapNode):
         src = str(self.p("object_source"))
         if src not in ("pose", "aruco"):
             raise ParameterError(f"parameter object_source: expected pose | aruco, got {src!r}")
+        unused = [n for n in ("aruco_dictionary", "aruco_marker_id", "aruco_marker_length_m", "marker_to_object_m")
+                  if src != "aruco" and list(np.atleast_1d(self.p(n))) != list(np.atleast_1d(PARAMETERS[n][0]))]
+        if unused:  # e.g. a marker id for a second object's node, without object_source aruco
+            self.get_logger().warning(f"{', '.join(unused)} set but object_source is {src!r}: not used (the object "
+                                      f"pose comes from {self.p('object_pose_topic')}; object_source:=aruco "
+                                      "detects the marker)")
         pid = str(self.p("person_id"))
         if pid and not is_valid_id(pid):
             raise ParameterError(f"parameter person_id: expected a person id as the keypoint node makes them "
@@ -281,8 +287,15 @@ class MassCueNode(MocapNode):
             if off.shape != (3,) or not np.all(np.isfinite(off)):
                 raise ParameterError(f"parameter marker_to_object_m: expected 3 finite numbers, got {off.tolist()}")
             T_mo[:3, 3] = off
-            self.aruco = ArucoPoseEstimator(float(self.p("aruco_marker_length_m")), str(self.p("aruco_dictionary")),
-                                            int(self.p("aruco_marker_id")), T_mo)
+            try:
+                self.aruco = ArucoPoseEstimator(float(self.p("aruco_marker_length_m")),
+                                                str(self.p("aruco_dictionary")), int(self.p("aruco_marker_id")), T_mo)
+            except ParameterError as exc:  # the core names its arguments; say which parameter it was
+                msg = str(exc)
+                for arg in ("dictionary", "marker_length_m"):
+                    if msg.startswith(arg + ":"):
+                        msg = f"parameter aruco_{msg}"
+                raise ParameterError(msg) from None
         self.get_logger().info(f"configured: object from {src}, body mass {self.estimator.body_mass_kg} kg")
 
     def activate(self) -> None:
