@@ -491,6 +491,31 @@ def test_lost_frames_are_warned(capsys):
     assert "processed 0 of 151" in err and "151 skipped without camera_info" in err and "replay slower" not in err
 
 
+def test_bringup_cli_warns_a_damaged_bag_once_and_exits_3(short_bag, tmp_path, capsys):
+    """An interrupted recording: played up to where it is readable, its storage errors warned
+    (once each: the library logger does not print them a second time), exit 3 as mocap-play."""
+    import shutil
+
+    from mocap_nodes.tools.bringup import main
+    bag, _ = short_bag
+    damaged = tmp_path / "damaged"
+    shutil.copytree(bag, damaged)
+    f = next(damaged.glob("*.mcap"))
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    assert main(["nodes:=contact_node", "--bag", str(damaged)]) == 3
+    err = capsys.readouterr().err.splitlines()
+    warned = [ln for ln in err if ln.startswith("mocap-bringup: warning:")]
+    assert any("reading stopped" in ln for ln in warned), err
+    # the library itself prints nothing (pytest's log capture hides Python's last-resort
+    # handler here, so in a fresh interpreter): the tools' own warnings are the only copy
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", "import sys; from mocap_nodes.bag.io import BagReader; "
+                          "r = BagReader(sys.argv[1]); list(r); print(len(r.summary.errors))", str(damaged)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and int(out.stdout) >= 1 and out.stderr == "", out.stderr
+
+
 def test_bringup_cli_replay_in_processes_reports_the_node_counters(short_bag, capsys):
     # node processes: their counters come over /diagnostics; every frame of the bag is
     # processed (the replay starts once they are discovered, the tool waits for the outputs)

@@ -57,6 +57,9 @@ __all__ = [
 ]
 
 _LOG = logging.getLogger(__name__)
+# a library logger: silent unless the application configures logging (the tools print the
+# summary's storage errors themselves; Python's last-resort handler printed them twice)
+_LOG.addHandler(logging.NullHandler())
 _TYPE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/(msg|srv|action)/[A-Za-z][A-Za-z0-9_]*$")
 PathLike = Union[str, Path]
 

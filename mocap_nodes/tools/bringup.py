@@ -9,8 +9,10 @@ mocap.launch.py`` gives them; all of them in this one process (they share its GI
 ``--processes`` each in its own, as ``ros2 launch`` starts them (a node that dies is
 reported, the others go on, exit code 1). ``--bag`` replays a rosbag2 recording onto the
 graph (with /clock) and stops once it is played (with ``--bag`` the default is
-``replay:=true``: the physics and scene-contact nodes queue frames instead of dropping all but the newest);
-otherwise runs until Ctrl-C or ``--duration``. Prints per-topic rates at the end.
+``replay:=true``: the keypoint, physics and scene-contact nodes queue frames instead of dropping all but
+the newest; a damaged bag is played up to where it is readable, its storage errors are warned and
+the exit code is 3, as ``mocap-play``'s); otherwise runs until Ctrl-C or ``--duration``. Prints
+per-topic rates at the end.
 """
 from __future__ import annotations
 
@@ -203,6 +205,7 @@ def _main(argv: list[str] | None = None) -> int:
     mode = "one process each" if a.processes else "in this process"
     print(f"mocap-bringup: nodes {', '.join(s.name for s in specs)} ({mode})", flush=True)
     t0 = time.monotonic()
+    damaged: list = []  # the bag's storage errors (messages lost)
     try:
         with Bringup(specs, processes=a.processes) as graph:
             mon = graph.add(TopicMonitor(context=graph.context, prefixes=("/humans/", "/mocap/")))
@@ -242,6 +245,9 @@ def _main(argv: list[str] | None = None) -> int:
                 st = player.stats
                 if player.error is None:
                     print(f"mocap-bringup: replayed {st.bag_span_s:.2f} s of {a.bag} in {st.wall_s:.2f} s")
+                damaged = list(st.summary.errors) if st.summary is not None else []
+                for err in damaged:  # e.g. an interrupted recording read up to its end
+                    print(f"mocap-bringup: warning: {err}", file=sys.stderr)
             print("mocap-bringup: topics seen")
             stats = mon.stats()
             print_rates(stats)
@@ -257,7 +263,7 @@ def _main(argv: list[str] | None = None) -> int:
         what = str(exc) if isinstance(exc, MocapError) else f"{type(exc).__name__}: {exc}"
         print(f"mocap-bringup: error: replaying {a.bag} failed: {what}", file=sys.stderr)
         return 2 if isinstance(exc, MocapError) else 1
-    return 1 if died else 0
+    return 1 if died else (3 if damaged else 0)
 
 
 if __name__ == "__main__":
