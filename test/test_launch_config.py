@@ -326,3 +326,20 @@ def test_readme_parameter_tables_equal_the_declared_parameters():
     md = render_markdown([("n", "n.yaml", {"a": (1, ":class:`~a.b.Cls` and ``<x>`` <y>")})])
     assert "| `a` | `1` | `Cls` and `<x>` &lt;y&gt; |" in md, md
     assert ":class:" not in text and "``" not in text.split("parameters:begin")[1].split("parameters:end")[0]
+
+
+def test_params_tool_errors_are_one_line(tmp_path, capsys):
+    from mocap_nodes.nodes.params import main
+    out = tmp_path / "contact.yaml"
+    assert main(["mocap_nodes.nodes.contact_node", str(out)]) == 0
+    assert out.read_text() == (lc.REPO_CONFIG_DIR / "contact.yaml").read_text()
+    no_markers = tmp_path / "README.md"
+    no_markers.write_text("# nothing generated here\n")
+    for argv, want in ((["mocap_nodes.nodes.nope", str(out)], "ModuleNotFoundError"),
+                       (["mocap_nodes.core.scene", str(out)], "NODE_NAME"),
+                       (["--readme", str(tmp_path / "missing.md")], "FileNotFoundError"),
+                       (["--readme", str(no_markers)], "no <!-- parameters:begin"), (["--help"], "usage:"), ([], "usage:")):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert want in err and err.count("\n") == 1, (argv, err)
+    assert no_markers.read_text() == "# nothing generated here\n"

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import sys
 
 
 def _yaml_value(v) -> str:
@@ -178,14 +179,28 @@ def readme_with_parameters(readme_text: str) -> str:
     return head + README_BEGIN + "\n" + render_markdown(package_parameter_tables()) + README_END + tail
 
 
+USAGE = "usage: python -m mocap_nodes.nodes.params NODE_MODULE CONFIG_YAML | --readme README.md"
+
+
+def main(argv: list) -> int:
+    """Regenerate a node's config YAML or the README's parameter tables; 0, or 2 with a
+    one-line error (unknown module, unreadable / unwritable file, README without markers)."""
+    try:
+        if len(argv) == 2 and argv[0] == "--readme":
+            with open(argv[1], encoding="utf-8") as f:
+                text = readme_with_parameters(f.read())
+            with open(argv[1], "w", encoding="utf-8") as f:
+                f.write(text)
+        elif len(argv) == 2 and not argv[0].startswith("-"):
+            write_config(argv[0], argv[1])
+        else:
+            print(USAGE, file=sys.stderr)
+            return 2
+    except (ImportError, AttributeError, OSError, ValueError) as exc:  # AttributeError: no PARAMETERS
+        print(f"params: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 if __name__ == "__main__":
-    import sys
-    if len(sys.argv) == 3 and sys.argv[1] == "--readme":
-        with open(sys.argv[2], encoding="utf-8") as f:
-            text = readme_with_parameters(f.read())
-        with open(sys.argv[2], "w", encoding="utf-8") as f:
-            f.write(text)
-    elif len(sys.argv) == 3:
-        write_config(sys.argv[1], sys.argv[2])
-    else:
-        raise SystemExit("usage: python -m mocap_nodes.nodes.params NODE_MODULE CONFIG_YAML | --readme README.md")
+    raise SystemExit(main(sys.argv[1:]))
