@@ -787,7 +787,12 @@ class CollisionResolver:
 
         if not np.any(res(np.zeros(3))[-n_pen:] < 0):
             return q
-        sol = least_squares(res, np.zeros(3), jac=jac, method="trf", max_nfev=P.refine_evals)
+        # a point-cloud scene's distance jumps where the nearest cloud point changes (3 mm noise):
+        # there finite differences over 0.1 mm resolved more points than the normals' gradient
+        # (measured on noisy clouds of the benchmark scenes: 828 vs 874 points left inside)
+        analytic = scene.cloud_tree is None
+        sol = least_squares(res, np.zeros(3), jac=jac if analytic else "2-point", method="trf",
+                            max_nfev=P.refine_evals, diff_step=None if analytic else 1e-4)
         out = q.copy()
         if np.all(np.isfinite(sol.x)):
             out[:3] += sol.x
@@ -1024,14 +1029,14 @@ class SceneContactTracker:
         """One round of the pending window solve; at its end the new correction and scale are
         taken (True) if the solve succeeded with enough contact frames."""
         rounds, input_roots = self._pending
+        self._pending = None  # finished, or failed (e.g. a malformed K: the error goes to the caller once)
         try:
             next(rounds)
-            return False
         except StopIteration as done:
             res = done.value
-        finally:  # finished, or failed (e.g. a malformed K: the error goes to the caller once)
-            if not rounds.gi_suspended:
-                self._pending = None
+        else:
+            self._pending = (rounds, input_roots)
+            return False
         if not (res.success and np.count_nonzero(res.n_body_contacts) >= self.params.min_contact_frames):
             return False
         self._corr_from = self._corr.copy()
