@@ -1158,3 +1158,32 @@ def test_lean_prior_pivot_moves_the_image_least():
     for h in np.linspace(0.0, 1.8, 37):  # the feet, the hips, ... any other height
         if abs(h - p[2]) > 0.01:
             assert m_p < image_motion(centre + h * plane.normal_world)
+
+
+def test_force_model_reproduces_mujoco_walking_forces_from_the_exact_motion():
+    """The stage's force model (eq. 3.6's Newton-Euler rows of the floating base, forces at the
+    sole edge points of the labelled links, its moment weight and regularisation) applied to the
+    *exact* motion of the MuJoCo walk (bench.sim walk, small subject; a by central differences)
+    reproduces MuJoCo's per-foot forces within 6 % BW: how double support divides the load is
+    not what limits the walking GRF. The PD-tracking stage fed the same q, v and labels is
+    further off (its simulated accelerations lag the target's; bench.grf_exact)."""
+    from bench.grf_exact import inverse_dynamics_forces
+    from bench.sim import generate_to_file, load
+    from mocap_nodes.core import metrics
+    rec = load(generate_to_file("walk", "small", 0, out_dir="bench/data/scenarios"))
+    assert rec["consistent"], rec["notes"]
+    body = build_body(rec["height_m"], rec["mass_kg"], rec["person_id"])
+    Q, V = np.asarray(rec["q"], float), np.asarray(rec["v"], float)
+    labels = np.asarray(rec["contact_labels"], bool)
+    gt = np.asarray(rec["foot_force_world"], float)
+    dt = 1.0 / float(rec["fps"])
+    stage = PhysicsStage(body, PhysicsParams())
+    forces = inverse_dynamics_forces(stage, Q, V, np.gradient(V, dt, axis=0), labels)
+    err_id = metrics.grf_rmse(forces, gt, rec["mass_kg"]).total_pct_bw
+    loaded = labels.reshape(-1, 2, 2).any(axis=2)
+    assert np.all(forces[~loaded] == 0.0)            # no force on a foot without a labelled link
+    raw = np.array([stage.step(Q[k], V[k], ContactState(labels[k].astype(float)), dt, False).foot_force_raw_world_N
+                    for k in range(len(Q))])
+    err_stage = metrics.grf_rmse(raw, gt, rec["mass_kg"]).total_pct_bw
+    assert err_id < 6.0, err_id
+    assert err_stage > err_id + 5.0, (err_stage, err_id)
