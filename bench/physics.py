@@ -31,7 +31,10 @@ of MuJoCo's leg torques on those frames, what a prediction of zero would score).
 Records the generator flags inconsistent get metrics but no force figures (not force
 ground truth) and are left out of ``mean``.
 Top level: ``fit_frames_per_s`` and ``stage3_frames_per_s`` (wall time of each stage inside
-the pipeline, process pinned to one core), ``pipeline_frames_per_s``,
+the pipeline, process pinned to one core; Stage III after warm-up: its simulation steps
+after each record's first ``STAGE3_WARMUP_STEPS`` (25), no passthrough frames;
+``stage3_all_frames_per_s``: every frame, the warm-up and the passthrough frames of the
+contact warm-up included), ``pipeline_frames_per_s``,
 ``walk_grf_rmse_bw_pct`` (mean over the ``walk`` records) and
 ``stand_squat_walk_grf_vertical_rmse_bw_pct`` (mean vertical per-foot RMSE over the
 stand_sway / squat / walk records: the set the vertical-GRF target names), both also
@@ -255,7 +258,8 @@ def run() -> dict:
     except (AttributeError, OSError):
         affinity = None
     results: dict = {}
-    tim = {"fit_s": 0.0, "physics_s": 0.0, "frames": 0, "wall_s": 0.0}
+    tim = {"fit_s": 0.0, "physics_s": 0.0, "frames": 0, "wall_s": 0.0, "physics_steady_s": 0.0,
+           "physics_steady_frames": 0}
     try:
         for scenario in sim.SCENARIOS:
             for subject in sim.SUBJECTS:
@@ -284,6 +288,8 @@ def run() -> dict:
                         tm = run_["timing"]
                         tim["fit_s"] += tm["fit_s"]
                         tim["physics_s"] += tm["physics_s"]
+                        tim["physics_steady_s"] += tm["physics_steady_s"]
+                        tim["physics_steady_frames"] += tm["physics_steady_frames"]
                         tim["frames"] += tm["frames"]
                         tim["wall_s"] += run_["wall_s"]
                     entry[method] = evaluate_configurations(fitter, run_["q_phys"], record, rig)
@@ -314,7 +320,9 @@ def run() -> dict:
     walk, ssw = grf_target_groups(names)
     out = {"scenarios": results, "mean": mean, "mean_entries": names,
            "fit_frames_per_s": tim["frames"] / tim["fit_s"] if tim["fit_s"] > 0 else None,
-           "stage3_frames_per_s": tim["frames"] / tim["physics_s"] if tim["physics_s"] > 0 else None,
+           "stage3_frames_per_s": (tim["physics_steady_frames"] / tim["physics_steady_s"]
+                                   if tim["physics_steady_s"] > 0 else None),
+           "stage3_all_frames_per_s": tim["frames"] / tim["physics_s"] if tim["physics_s"] > 0 else None,
            "pipeline_frames_per_s": tim["frames"] / tim["wall_s"] if tim["wall_s"] > 0 else None,
            }
     def physics_mean(key: str, group: list):

@@ -7,7 +7,8 @@ import contextlib
 import numpy as np
 import rclpy
 import pytest
-from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from std_msgs.msg import String
@@ -53,11 +54,15 @@ class Harness(NodeHarness):
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.kp_pub = self.peer.create_publisher(PointCloud2, "/mocap/keypoints", qos)
         self.ci_pub = self.peer.create_publisher(CameraInfo, "/camera/camera_info", qos)
-        self.got = {k: [] for k in ("js", "js_kin", "lw", "rw", "com", "urdf")}
+        self.got = {k: [] for k in ("js", "js_kin", "lw", "rw", "com", "urdf", "root", "root_kin", "twist",
+                                    "twist_kin", "status")}
         ns = f"/humans/bodies/{PID}"
         for key, typ, topic in (("js", JointState, "joint_states"), ("js_kin", JointState, "joint_states_kinematic"),
                                 ("lw", WrenchStamped, "left_foot_wrench"), ("rw", WrenchStamped, "right_foot_wrench"),
-                                ("com", PointStamped, "com")):
+                                ("com", PointStamped, "com"), ("root", PoseStamped, "root_pose"),
+                                ("root_kin", PoseStamped, "root_pose_kinematic"), ("twist", TwistStamped, "root_twist"),
+                                ("twist_kin", TwistStamped, "root_twist_kinematic"),
+                                ("status", DiagnosticArray, "physics_status")):
             self.peer.create_subscription(typ, f"{ns}/{topic}", self.got[key].append, qos)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.peer.create_subscription(String, f"{ns}/urdf", self.got["urdf"].append, latched)
@@ -84,10 +89,26 @@ def test_outputs_carry_input_stamps(ros_context, scene):
         # through (joint_states, no forces), then the geometric rule carries the physics
         assert h.spin_until(lambda: len(h.got["js"]) >= 40 and len(h.got["lw"]) >= 25 and h.got["urdf"], 20.0)
         sent = {int(s) for s in stamps}
-        for key in ("js", "js_kin", "lw", "rw", "com"):
+        assert h.spin_until(lambda: len(h.got["status"]) >= 40 and len(h.got["twist_kin"]) >= 40, 5.0)
+        for key in ("js", "js_kin", "lw", "rw", "com", "root", "root_kin", "twist", "twist_kin", "status"):
             got = [stamp_to_ns(m.header.stamp) for m in h.got[key]]
             assert got and set(got) <= sent, key
             assert got == sorted(got), key
+        # the Stage I root next to the physics root (swaying in place), velocities in body_<id>
+        p_phys, p_kin = h.got["root"][-1].pose.position, h.got["root_kin"][-1].pose.position
+        assert np.hypot(p_phys.x - p_kin.x, p_phys.y - p_kin.y) < 0.1 and abs(p_phys.z - p_kin.z) < 0.1
+        for key in ("twist", "twist_kin"):
+            tw = h.got[key][-1]
+            assert tw.header.frame_id == f"body_{PID}", key
+            lin = np.array([tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z])
+            assert np.all(np.isfinite(lin)) and np.linalg.norm(lin) < 0.5, (key, lin)
+        # per-frame status: passthrough while waiting for contacts (WARN), then physics (OK)
+        first, last = h.got["status"][0].status[0], h.got["status"][-1].status[0]
+        v_first, v_last = ({kv.key: kv.value for kv in st.values} for st in (first, last))
+        assert first.level == DiagnosticStatus.WARN and v_first["fallback"] == "passthrough", (first.level, v_first)
+        assert last.level == DiagnosticStatus.OK and last.message == "ok" and last.hardware_id == PID
+        assert v_last["fallback"] == "none" and v_last["balanced"] == "true" and v_last["solver_status"] == "ok"
+        assert v_last["contacts_source"] == "geometric" and int(v_last["substeps"]) >= 1
         js = h.got["js"][-1]
         assert len(js.name) == 35 and js.name[0].endswith(f"_{PID}") and len(js.effort) == 35
         # standing still: the feet carry about the body weight, CoM above the feet

@@ -44,6 +44,22 @@ def test_static_person_is_tracked_and_supported(data):
     assert pipe.persons[PID].timing["frames"] == 40
 
 
+def test_stage3_steady_timing_leaves_out_the_warm_up(data, monkeypatch):
+    """``timing["physics_steady_*"]`` (the benchmarks' "after warm-up" Stage III speed) counts
+    the simulation steps after the person's first STAGE3_WARMUP_STEPS, no passthrough frames
+    of the contact warm-up."""
+    import mocap_nodes.core.pipeline as pipeline_module
+    monkeypatch.setattr(pipeline_module, "STAGE3_WARMUP_STEPS", 10)
+    _, _, cam, frames = data
+    pipe = _pipe(cam)
+    outs = [pipe.process(fr, cam.intrinsics) for fr in frames[:40]]
+    stepped = sum(o.persons[0].physics.fallback != "passthrough" for o in outs)
+    tm = pipe.persons[PID].timing
+    assert 0 < stepped < 40                       # some passthrough frames: the contact warm-up
+    assert tm["physics_steady_frames"] == stepped - 10
+    assert 0.0 < tm["physics_steady_s"] < tm["physics_s"]
+
+
 def test_warm_up_leaves_no_person_and_changes_no_result(data):
     """warm_up() only loads what the first person needs: no person, no counter, the same
     outputs as without it."""
@@ -487,7 +503,8 @@ def test_message_encoder_builds_the_wanted_topics_only(data):
     assert np.all(np.isfinite(st.physics.contact_force_world_N))  # forces: every topic applies
     enc = PersonMessageEncoder(pipe.persons[PID].body, pipe.persons[PID].fitter)
     full = dict(enc.messages(st, "mocap_world", markers=False))
-    assert set(full) == {"joint_states", "root_pose", "joint_states_kinematic", "left_foot_wrench",
+    assert set(full) == {"joint_states", "root_pose", "root_twist", "joint_states_kinematic",
+                         "root_pose_kinematic", "root_twist_kinematic", "physics_status", "left_foot_wrench",
                          "right_foot_wrench", "contacts", "root_residual", "scene_contact_forces",
                          "com", "cop", "base_of_support"}
     for wanted in ({"joint_states"}, {"right_foot_wrench", "cop"}, {"contacts", "base_of_support"}, set()):

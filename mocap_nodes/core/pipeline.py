@@ -54,6 +54,9 @@ def _number(name: str, value) -> float:
 
 #: [m] the camera height assumed when none is given (height_pitch ground mode)
 DEFAULT_CAMERA_HEIGHT_M = 1.3
+#: Stage III steps of a person not counted in ``PersonPipeline.timing["physics_steady_*"]``
+#: (the benchmarks' "after warm-up" speed: first QP solves, caches)
+STAGE3_WARMUP_STEPS = 25
 
 
 @dataclass
@@ -300,8 +303,12 @@ class PersonPipeline:
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
-        #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks)
-        self.timing = {"fit_s": 0.0, "contacts_s": 0.0, "physics_s": 0.0, "frames": 0}
+        #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks);
+        #: ``physics_steady_s`` / ``physics_steady_frames``: Stage III simulation steps after
+        #: the person's first :data:`STAGE3_WARMUP_STEPS` (no passthrough frames)
+        self.timing = {"fit_s": 0.0, "contacts_s": 0.0, "physics_s": 0.0, "frames": 0,
+                       "physics_steady_s": 0.0, "physics_steady_frames": 0}
+        self._physics_steps = 0
 
     def restart_physics(self) -> None:
         """Drop the physics state (it re-initialises from the next kinematic fit)."""
@@ -396,16 +403,24 @@ class PersonPipeline:
                 and (stamp_ns - self.first_stamp_ns) * 1e-9 < self.config.contact_warmup_s):
             counters["contact_warmup_frames"] += 1
             phys = self.physics.passthrough(q_kin, qd_kin, "waiting for contacts")
+            stepped = False
         else:
             phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
                                      bool(contacts.stationary), confidence=conf, extra_contacts=extra,
                                      camera_position_world_m=T_world_cam[:3, 3],
                                      hand_load_world_N=hand_load_world_N)
+            stepped = True
+        t3 = time.perf_counter()
         tm = self.timing
         tm["fit_s"] += t1 - t0
         tm["contacts_s"] += t2 - t1
-        tm["physics_s"] += time.perf_counter() - t2
+        tm["physics_s"] += t3 - t2
         tm["frames"] += 1
+        if stepped:
+            self._physics_steps += 1
+            if self._physics_steps > STAGE3_WARMUP_STEPS:
+                tm["physics_steady_s"] += t3 - t2
+                tm["physics_steady_frames"] += 1
         return PersonState(stamp_ns, self.person_id, fit, contacts, source, phys, T_world_cam.copy())
 
 

@@ -33,7 +33,10 @@ physics) on every keypoint frame. Subscribes:
 
 Publishes per person under ``<bodies_prefix>/<id>/`` (every output carries the image stamp):
 ``joint_states`` (physics; effort = joint torque [N m]), ``joint_states_kinematic``,
-``root_pose`` (PoseStamped of ``body_<id>`` in the world, physics state),
+``root_pose`` (PoseStamped of ``body_<id>`` in the world, physics state), ``root_pose_kinematic``
+(the same of the Stage I fit), ``root_twist`` / ``root_twist_kinematic`` (TwistStamped: the
+root's velocity in ``body_<id>``), ``physics_status`` (DiagnosticArray per frame: balanced,
+solver status, fallback, :func:`mocap_nodes.ros_io.physics.physics_status_msg`),
 ``left_foot_wrench`` / ``right_foot_wrench`` (WrenchStamped in the foot link frames),
 ``contacts`` (PointCloud2 of the sole points with forces, world frame), ``scene_contact_forces``
 (PointCloud2 of the scene contact points with forces), ``com`` and ``cop``
@@ -73,8 +76,8 @@ from collections import deque
 from typing import Optional
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, WrenchStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, TwistStamped, WrenchStamped
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -229,6 +232,8 @@ class _PersonIO:
     """Publishers of one person (one per output suffix) and its message encoder."""
 
     SUFFIX_TYPES = {"joint_states": JointState, "joint_states_kinematic": JointState, "root_pose": PoseStamped,
+                    "root_pose_kinematic": PoseStamped, "root_twist": TwistStamped,
+                    "root_twist_kinematic": TwistStamped, "physics_status": DiagnosticArray,
                     "left_foot_wrench": WrenchStamped, "right_foot_wrench": WrenchStamped,
                     "root_residual": WrenchStamped, "contacts": PointCloud2, "com": PointStamped,
                     "scene_contact_forces": PointCloud2,

@@ -18,7 +18,17 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   fx, fy, fz [N] (force on the body), link (UINT16, index into
   :data:`mocap_nodes.ros_io.scene.LINK_NAMES`); an empty cloud when there are none;
 * ``root_pose``: geometry_msgs/PoseStamped, pose of ``body_<id>`` (hip midpoint) in the world
-  (physics state; with ``joint_states`` the full configuration);
+  (physics state; with ``joint_states`` the full configuration); ``root_pose_kinematic``: the
+  same of the Stage I fit (with ``joint_states_kinematic`` its full configuration);
+* ``root_twist`` / ``root_twist_kinematic``: geometry_msgs/TwistStamped, the root's velocity
+  (physics / Stage I) in ``body_<id>``: linear [m/s] and angular [rad/s] of the hip midpoint,
+  in the body frame's axes (pinocchio's free-flyer velocity; with the joint states' velocities
+  the full qd);
+* ``physics_status``: diagnostic_msgs/DiagnosticArray, one status per frame (stamped like the
+  other outputs; what ``/diagnostics`` reports once a second for the last frame): level OK,
+  WARN (a fallback: ``passthrough`` / ``reinit``, or a failed solve) or ERROR (``hold``);
+  message = the solver status; values ``balanced``, ``solver_status``, ``fallback``,
+  ``pose_corrected``, ``contacts_source``, ``substeps``;
 * ``com``: geometry_msgs/PointStamped, whole-body CoM in the world frame [m];
 * ``base_of_support``: geometry_msgs/PolygonStamped, base of support (world x, y at the
   floor, z = 0); ``cop``: geometry_msgs/PointStamped, the centre of pressure (NaN without
@@ -31,8 +41,9 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
 from __future__ import annotations
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (Point, Point32, PointStamped, PolygonStamped, PoseStamped, Quaternion,
-                               TransformStamped, Vector3, WrenchStamped)
+                               TransformStamped, TwistStamped, Vector3, WrenchStamped)
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -104,6 +115,35 @@ def root_pose_msg(stamp_ns: int, frame_id: str, q: np.ndarray) -> PoseStamped:
     msg.pose.position = Point(x=float(q[0]), y=float(q[1]), z=float(q[2]))
     msg.pose.orientation = Quaternion(x=float(q[3]), y=float(q[4]), z=float(q[5]), w=float(q[6]))
     return msg
+
+
+def root_twist_msg(stamp_ns: int, frame_id: str, v: np.ndarray) -> TwistStamped:
+    """Root velocity from a pinocchio velocity ``v`` (41,): the free-flyer's linear [m/s] and
+    angular [rad/s] velocity in the root frame ``frame_id`` (``body_<id>``)."""
+    v = np.asarray(v, float)
+    msg = TwistStamped(header=stamped_header(stamp_ns, frame_id))
+    msg.twist.linear = Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+    msg.twist.angular = Vector3(x=float(v[3]), y=float(v[4]), z=float(v[5]))
+    return msg
+
+
+def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticArray:
+    """One frame's Stage III status as a DiagnosticArray with one status ``name`` (see the
+    module docstring for levels and values)."""
+    ph = st.physics
+    if ph.fallback == "hold":
+        level = DiagnosticStatus.ERROR
+    elif ph.fallback is not None or ph.solver_status != "ok":
+        level = DiagnosticStatus.WARN
+    else:
+        level = DiagnosticStatus.OK
+    values = {"balanced": str(bool(ph.balanced)).lower(), "solver_status": str(ph.solver_status),
+              "fallback": "none" if ph.fallback is None else str(ph.fallback),
+              "pose_corrected": str(bool(ph.pose_corrected)).lower(),
+              "contacts_source": str(st.contacts_source), "substeps": str(int(ph.substeps))}
+    status = DiagnosticStatus(level=level, name=name, message=str(ph.solver_status), hardware_id=st.person_id,
+                              values=[KeyValue(key=k, value=v) for k, v in values.items()])
+    return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
 
 
 def root_transform_msg(root_pose: PoseStamped, child_frame_id: str) -> TransformStamped:
@@ -238,8 +278,17 @@ class PersonMessageEncoder:
                 out.append(("joint_states", self.codec.to_msg(stamp, ph.q, v, tau)))
             if want("root_pose"):
                 out.append(("root_pose", root_pose_msg(stamp, world_frame, ph.q)))
-        if want("joint_states_kinematic") and fit.valid and np.all(np.isfinite(fit.q)):
-            out.append(("joint_states_kinematic", self.codec.to_msg(stamp, fit.q, fit.qd)))
+            if want("root_twist") and np.all(np.isfinite(ph.v[:6])):
+                out.append(("root_twist", root_twist_msg(stamp, self.body.name("body"), ph.v)))
+        if fit.valid and np.all(np.isfinite(fit.q)):
+            if want("joint_states_kinematic"):
+                out.append(("joint_states_kinematic", self.codec.to_msg(stamp, fit.q, fit.qd)))
+            if want("root_pose_kinematic"):
+                out.append(("root_pose_kinematic", root_pose_msg(stamp, world_frame, fit.q)))
+            if want("root_twist_kinematic") and np.all(np.isfinite(fit.qd[:6])):
+                out.append(("root_twist_kinematic", root_twist_msg(stamp, self.body.name("body"), fit.qd)))
+        if want("physics_status"):
+            out.append(("physics_status", physics_status_msg(stamp, f"physics/{st.person_id}", st)))
         pos: Optional[np.ndarray] = None
         if finite_q and np.all(np.isfinite(ph.contact_force_world_N)):
             wrenches = ("left_foot_wrench", "right_foot_wrench")
