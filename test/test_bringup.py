@@ -92,7 +92,8 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
         assert phys.get_parameter("camera_info_topic").value == "/cam/info"
         assert phys.get_parameter("queue_size").value == REPLAY_QUEUE_SIZE
         mon = graph.add(TopicMonitor(context=ros_context, prefixes=("/humans/bodies/simsm/",),
-                                     suffixes=("/joint_states", "/foot_contacts", "/urdf"), writer=writer))
+                                     suffixes=("/joint_states", "/foot_contacts", "/urdf", "/left_foot_wrench",
+                                               "/right_foot_wrench"), writer=writer))
         pnode = graph.add(rclpy.create_node("test_player", context=ros_context))
         pnode.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec), 10)
         player = BagPlayer(pnode, str(bag), rate=1.0, remap={"/camera/camera_info": "/cam/info"},
@@ -123,8 +124,19 @@ def test_graph_replays_a_bag_and_records_the_outputs(ros_context, short_bag, tmp
     stamps = {int(s) for s in gt["stamps_ns"]}
     got = [(t, st) for t, st, _ in read_bag(rec)]
     assert {t for t, _ in got} == {"/humans/bodies/simsm/joint_states", "/humans/bodies/simsm/foot_contacts",
-                                   "/humans/bodies/simsm/urdf"}
+                                   "/humans/bodies/simsm/urdf", "/humans/bodies/simsm/left_foot_wrench",
+                                   "/humans/bodies/simsm/right_foot_wrench"}
     assert all(st in stamps for t, st in got if not t.endswith("/urdf"))  # log time = image stamp
+    # the GRF wrenches of the replayed frames: each carries its frame's stamp (header and log
+    # time), one per foot for every frame with forces, a stamp that joint_states has too
+    for side in ("left", "right"):
+        wr = [(st, msg) for t, st, msg in read_bag(rec) if t.endswith(f"/{side}_foot_wrench")]
+        assert len(wr) >= 20 and stats[f"/humans/bodies/simsm/{side}_foot_wrench"].msgtype == \
+            "geometry_msgs/msg/WrenchStamped"
+        assert all(st == msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec for st, msg in wr)
+        assert {st for st, _ in wr} <= {st for t, st in got if t.endswith("/joint_states")}
+        assert wr[-1][1].header.frame_id == f"{side[0]}_foot_simsm"
+        assert np.isfinite(wr[-1][1].wrench.force.z) and wr[-1][1].wrench.force.z > 0.2 * 55 * 9.81
     # the monitor subscribes once the per-person topic exists, so it may miss the first
     # messages; from then on none is lost: the recorded stamps are the bag's last frames
     js_stamps = sorted(st for t, st in got if t.endswith("/joint_states"))

@@ -164,6 +164,16 @@ def test_bad_input_is_counted_not_fatal(ros_context, scene):
         assert h.spin_until(lambda: h.node.counters["processed"] >= 4, 10.0)
         assert h.node.counters["errors"] == 0
         assert h.node.pipeline.counters["stamp_backwards"] >= 1
+        # an empty frame (nobody in view: a cloud of zero points) is a frame, not an error;
+        # the person's next frame is processed and published as usual
+        from mocap_nodes.core.types import KeypointFrame
+        processed, js_before = h.node.counters["processed"], len(h.got["js"])
+        h.kp_pub.publish(keypoint_frame_to_msg(KeypointFrame(int(stamps[8]), "camera_optical", [])))
+        assert h.spin_until(lambda: h.node.counters["processed"] == processed + 1, 5.0)
+        h.kp_pub.publish(keypoint_frame_to_msg(frames[9]))
+        assert h.spin_until(lambda: len(h.got["js"]) > js_before, 5.0)
+        assert stamp_to_ns(h.got["js"][-1].header.stamp) == int(stamps[9])
+        assert h.node.counters["errors"] == 0 and h.node.counters["bad_input"] == 3
     finally:
         h.close()
 
