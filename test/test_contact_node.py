@@ -165,6 +165,16 @@ def test_node_bad_input_is_counted_not_fatal(ros_context, tmp_path):
         assert stamp_to_ns(h.out[0].header.stamp) == T0 + 2 * DT
         assert h.spin_until(lambda: h.node.counters["persons_out"] == 1 + 2)
         assert set(h.node._pubs) == {PID, "fghij"}
+        # a refused camera_info (a skewed K): the frames after it say so, not "none received"
+        info = CameraInfo(width=640, height=480)
+        info.k = [500.0, 200.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]
+        h.pub_info.publish(info)
+        assert h.spin_until(lambda: h.node.counters["bad_camera_info"] == 1 and h.node.intrinsics is None)
+        h.send(T0 + 3 * DT, [_person(rng, 3)])
+        assert h.spin_until(lambda: h.node.counters["no_camera_info"] == 2)
+        assert "the last camera_info was refused" in h.node.last_error and "skew" in h.node.last_error
+        h.camera_info()                                             # a valid one again
+        assert h.node.camera_info_error is None
     finally:
         h.close()
 

@@ -199,6 +199,38 @@ def test_camera_info_round_trip_with_distortion_and_bad_ones():
     assert intrinsics_from_camera_info(msg).fx == 130.0
 
 
+def test_camera_info_binning_roi_skew_and_implausible_distortion():
+    """REP-104 binning / ROI give the intrinsics of the published image; a skewed or
+    non-normalised K, an ROI outside the sensor and a D that does not map the image (a
+    coefficient of 1e6; a barrel model that folds back before the corners) are refused."""
+    from mocap_nodes.core.distortion import check_distortion_over_image
+    from mocap_nodes.core.types import CameraIntrinsics
+    from mocap_nodes.ros_io.camera_info import camera_info_from_intrinsics, intrinsics_from_camera_info
+    full = camera_info_from_intrinsics(CameraIntrinsics(1000.0, 1010.0, 640.0, 480.0, 1280, 960), 5, "cam")
+    full.binning_x = full.binning_y = 2                 # a driver binning 2x2: 640x480 images
+    i = intrinsics_from_camera_info(full)
+    assert (i.fx, i.fy, i.cx, i.cy, i.width, i.height) == (500.0, 505.0, 320.0, 240.0, 640, 480)
+    full.roi.x_offset, full.roi.y_offset, full.roi.width, full.roi.height = 320, 160, 640, 480
+    i = intrinsics_from_camera_info(full)                # ROI, then binning: 320x240 images
+    assert (i.fx, i.cx, i.cy, i.width, i.height) == (500.0, 160.0, 160.0, 320, 240)
+    full.roi.width = 1000                               # 320 + 1000 > 1280
+    with pytest.raises(InputValueError, match="roi"):
+        intrinsics_from_camera_info(full)
+    msg = camera_info_from_intrinsics(CameraIntrinsics(500.0, 500.0, 320.0, 240.0, 640, 480), 5, "cam")
+    for index, value in ((1, 300.0), (8, 0.0), (6, 1.0)):
+        bad = camera_info_from_intrinsics(CameraIntrinsics(500.0, 500.0, 320.0, 240.0, 640, 480), 5, "cam")
+        bad.k[index] = value
+        with pytest.raises(InputValueError, match="pinhole matrix"):
+            intrinsics_from_camera_info(bad)
+    K = CameraIntrinsics(500.0, 500.0, 320.0, 240.0, 640, 480).K
+    for D in ((-0.3, 0.1, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0, 0.0), (-0.2, 0.05, 0.001, 0.0, -0.01)):
+        assert check_distortion_over_image(K, D, 640, 480) is not None          # real lenses
+    for D in ((1e6, 0.0, 0.0, 0.0, 0.0), (-0.45, 0.25, 0.0, 0.0, -0.08)):
+        msg.d = list(D)
+        with pytest.raises(InputValueError, match="do not map"):
+            intrinsics_from_camera_info(msg)
+
+
 def test_scene_inputs_of_the_physics_node_are_range_checked():
     # a root correction of 1e6 m, a contact point at 1e30 m, a probability of 7: refused
     # (the physics node counts scene_bad) instead of moving the published body

@@ -34,6 +34,47 @@ def check_dist_coeffs(dist_coeffs: Optional[Sequence[float]]) -> Optional[np.nda
     return D if D.size else None
 
 
+#: bounds of the undistorted / distorted distance from the principal point at the image's
+#: corners and edge midpoints: strong barrel (wide-angle) lenses reach ~2, pincushion ~0.8;
+#: beyond these a D is not a lens of this image (e.g. k1 = 1e6, or D of another camera)
+DISTORTION_RADIUS_RATIO_BOUNDS = (0.25, 4.0)
+#: [px per px of the image diagonal] largest round-trip error (undistort, then distort) at
+#: those points: OpenCV's iterative inverse does not converge for such a D
+DISTORTION_ROUND_TRIP_TOL = 0.01
+
+
+def check_distortion_over_image(K: np.ndarray, dist_coeffs: Optional[Sequence[float]], width: int,
+                                height: int) -> Optional[np.ndarray]:
+    """:func:`check_dist_coeffs`, then whether the distortion maps the ``width`` x ``height``
+    image consistently: at its corners and edge midpoints the undistorted points must be
+    finite, within :data:`DISTORTION_RADIUS_RATIO_BOUNDS` of their distance from the principal
+    point, and distort back to where they came from (:data:`DISTORTION_ROUND_TRIP_TOL`);
+    raises :class:`InputValueError` otherwise."""
+    D = check_dist_coeffs(dist_coeffs)
+    if D is None or not np.any(D):
+        return D
+    K = np.asarray(K, float)
+    w, h = float(width), float(height)
+    border = np.array([[0, 0], [w, 0], [0, h], [w, h], [w / 2, 0], [w / 2, h], [0, h / 2], [w, h / 2]])
+    c = K[:2, 2]
+    r_raw = np.linalg.norm(border - c, axis=1)
+    keep = r_raw > 0.05 * np.hypot(w, h)  # a principal point on the border: no ratio there
+    with np.errstate(all="ignore"):
+        und = undistort_pixels(border, K, D)
+        back = distort_pixels(und, K, D)
+        ratio = np.linalg.norm(und - c, axis=1)[keep] / r_raw[keep]
+        trip = np.linalg.norm(back - border, axis=1)
+    lo, hi = DISTORTION_RADIUS_RATIO_BOUNDS
+    if (not (np.all(np.isfinite(und)) and np.all(np.isfinite(back))) or np.any(ratio < lo) or np.any(ratio > hi)
+            or float(trip.max()) > DISTORTION_ROUND_TRIP_TOL * np.hypot(w, h)):
+        raise InputValueError(f"distortion coefficients {D.tolist()} do not map the {width}x{height} image "
+                              f"consistently (undistorted / distorted radius at its border "
+                              f"{np.round(ratio, 3).tolist()}, expected {lo:g}..{hi:g}; round-trip error up to "
+                              f"{float(np.nanmax(trip)) if np.any(np.isfinite(trip)) else float('nan'):.3g} px): "
+                              "a wrong D, or one of another camera")
+    return D
+
+
 def pinhole_dist_coeffs(model: str, dist_coeffs: Sequence[float]) -> Optional[np.ndarray]:
     """OpenCV distortion vector of a camera's (``model``, D) (sensor_msgs/CameraInfo
     ``distortion_model``, ``d``): None when D is empty or all zeros (any model), else the checked

@@ -76,8 +76,8 @@ class CameraIntrinsics:
         if not (-0.5 * self.width <= self.cx <= 1.5 * self.width and -0.5 * self.height <= self.cy <= 1.5 * self.height):
             raise InputValueError(f"principal point ({self.cx}, {self.cy}) px lies far outside the "
                                   f"{self.width}x{self.height} image")
-        from .distortion import check_dist_coeffs
-        check_dist_coeffs(self.dist_coeffs)
+        from .distortion import check_distortion_over_image
+        check_distortion_over_image(self.K, self.dist_coeffs, self.width, self.height)
 
 
 @dataclass

@@ -135,6 +135,7 @@ class MocapNode(Node):
         self._warn_unknown_parameters(parameters)
         self.intrinsics: Optional[CameraIntrinsics] = None
         self.camera_info_seen = False  # any camera_info received (valid or not)
+        self.camera_info_error: Optional[str] = None  # why the last camera_info was refused
         self._camera_info_deadline: Optional[float] = None  # wait_first_camera_info: monotonic [s]
         self._diag_pub = None
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
@@ -528,14 +529,23 @@ class MocapNode(Node):
     def on_camera_info(self, msg: CameraInfo) -> None:
         try:
             self.intrinsics = intrinsics_from_camera_info(msg)
+            self.camera_info_error = None
         except MocapError as exc:
             # not the previous one either: it may belong to another camera / resolution
             self.intrinsics = None
+            self.camera_info_error = str(exc)
             self.count("bad_camera_info")
             self.warn(f"ignoring camera_info (no intrinsics until a valid one arrives): {exc}")
         with self._cv:
             self.camera_info_seen = True
             self._cv.notify_all()  # a worker may wait for the first one (wait_first_camera_info)
+
+    def no_intrinsics_reason(self) -> str:
+        """Why :attr:`intrinsics` is None, for a per-frame warning: none received yet, or the
+        last camera_info was refused (and why)."""
+        if self.camera_info_error is not None:
+            return f"the last camera_info was refused ({self.camera_info_error})"
+        return "no camera_info received yet"
 
     def wait_first_camera_info(self, received_monotonic_s: float) -> None:
         """In a worker (holding ``self._cv``), for a frame that arrived at

@@ -169,7 +169,7 @@ class ContactNode(MocapNode):
                 self._early_frame = msg  # kept for the first camera_info (on_camera_info)
                 return
             self.count("no_camera_info")
-            self.warn("no camera_info received yet: contacts need the intrinsics; frame skipped")
+            self.warn(f"{self.no_intrinsics_reason()}: contacts need the intrinsics; frame skipped")
             return
         t0 = time.perf_counter()
         self.roster.begin_frame()

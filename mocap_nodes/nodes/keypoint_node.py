@@ -201,7 +201,7 @@ class KeypointNode(MocapNode):
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")
-            self.warn("no camera_info received: publishing hip-centred 3D (rx, ry, rz) only; "
+            self.warn(f"{self.no_intrinsics_reason()}: publishing hip-centred 3D (rx, ry, rz) only; "
                        "absolute x, y, z need the intrinsics and stay NaN")
             return None
         if intr.size_differs(w, h):

@@ -494,7 +494,7 @@ class PhysicsNode(MocapNode):
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")
-            self.warn("no valid camera_info (yet): cannot fit metric poses, frame skipped")
+            self.warn(f"{self.no_intrinsics_reason()}: cannot fit metric poses, frame skipped")
             return
         t0 = time.perf_counter()
         if bool(self.p("scene_scale_adopt")):

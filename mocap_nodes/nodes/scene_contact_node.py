@@ -363,7 +363,7 @@ class SceneContactNode(MocapNode):
         intr = self.intrinsics
         if intr is None:
             self.count("no_camera_info")
-            self.warn("no camera_info received yet: cannot fit metric poses, frame skipped")
+            self.warn(f"{self.no_intrinsics_reason()}: cannot fit metric poses, frame skipped")
             return
         t0 = time.perf_counter()
         T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, ns_to_stamp(frame.stamp_ns))

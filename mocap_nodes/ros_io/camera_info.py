@@ -11,13 +11,38 @@ from .stamps import stamped_header
 
 
 def intrinsics_from_camera_info(msg: CameraInfo) -> CameraIntrinsics:
-    """K and the distortion of the message as :class:`CameraIntrinsics`; raises
-    InputValueError / InputShapeError when invalid (zero/NaN focal lengths, zero image size,
-    a D of another length than OpenCV's, a non-zero D of a model that is not OpenCV's
-    pinhole one, e.g. ``equidistant``)."""
-    k = list(msg.k)
+    """K and the distortion of the message as :class:`CameraIntrinsics` of the image the camera
+    publishes: with binning or a region of interest (REP-104: K, width and height describe the
+    full-resolution sensor; the published image is the ROI ``roi`` of it, binned by
+    ``binning_x`` x ``binning_y``; 0 = 1) K becomes ``fx / bx``, ``(cx - x_offset) / bx`` (the
+    same in y) and the size ``roi size / binning``. Raises InputValueError / InputShapeError
+    when invalid: zero/NaN focal lengths, zero image size, a K that is not a pinhole matrix
+    ``[fx, 0, cx, 0, fy, cy, 0, 0, 1]`` (skew is not supported), an ROI outside the sensor, a D
+    of another length than OpenCV's, a non-zero D of a model that is not OpenCV's pinhole one
+    (e.g. ``equidistant``), a D that does not map the image consistently
+    (:meth:`CameraIntrinsics.validate`)."""
+    from ..core.errors import InputValueError
+    k = [float(x) for x in msg.k]
+    if len(k) != 9:
+        raise InputValueError(f"camera_info K: expected 9 values, got {len(k)}")
+    fx, fy = k[0], k[4]
+    off = (abs(k[1]), abs(k[3]), abs(k[6]), abs(k[7]), abs(k[8] - 1.0))
+    if all(map(np.isfinite, k)) and fx > 0.0 and fy > 0.0 and (
+            off[0] > 1e-6 * fx or max(off[1:4]) > 1e-9 or off[4] > 1e-9):
+        raise InputValueError(f"camera_info K: expected a pinhole matrix [fx, 0, cx, 0, fy, cy, 0, 0, 1] "
+                              f"(row-major; skew is not supported), got {k}")
     D = pinhole_dist_coeffs(str(msg.distortion_model), list(msg.d))
-    intr = CameraIntrinsics(float(k[0]), float(k[4]), float(k[2]), float(k[5]), int(msg.width), int(msg.height),
+    bx, by = int(msg.binning_x) or 1, int(msg.binning_y) or 1
+    width, height = int(msg.width), int(msg.height)
+    roi = msg.roi
+    x0, y0, rw, rh = int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height)
+    if rw == 0 and rh == 0:  # REP-104: ROI all zeros = the full resolution
+        x0 = y0 = 0
+        rw, rh = width, height
+    if rw <= 0 or rh <= 0 or x0 + rw > width or y0 + rh > height:
+        raise InputValueError(f"camera_info roi (x {x0}, y {y0}, {rw}x{rh}) does not lie within the "
+                              f"{width}x{height} sensor")
+    intr = CameraIntrinsics(fx / bx, fy / by, (k[2] - x0) / bx, (k[5] - y0) / by, rw // bx, rh // by,
                             () if D is None else tuple(float(x) for x in D))
     intr.validate()
     return intr
