@@ -22,6 +22,7 @@ keypoint_node:
     id_seed: -1  # seed of the random person-id generator; -1 = random
     image_transport: "raw"  # raw (sensor_msgs/Image on 'image') or compressed (sensor_msgs/CompressedImage on 'image/compressed')
     image_reliability: "best_effort"  # QoS reliability of the image subscription: best_effort or reliable
+    strict_jpeg: true  # compressed transport: a JPEG whose data libjpeg-turbo reports corrupt (a damaged MJPEG frame) is bad input, skipped and counted; false = decoded as well as possible (for cameras whose every frame carries a harmless warning)
     keypoints_topic: "/mocap/keypoints"  # output topic of the keypoint PointCloud2
     tracked_topic: "/humans/bodies/tracked"  # output topic of the tracked ids (std_msgs/String, space separated)
     frame_id: ""  # override of the output frame_id; empty = the image header frame_id

@@ -3,6 +3,7 @@ mass_cue_node:
   ros__parameters:
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic (needs absolute x, y, z)
     person_id: ""  # person to follow (5-letter id); empty = the first person seen, kept while it is in the frames
+    follow_switch_after_s: 1.0  # person_id empty: the followed person must be missing from the keypoint frames this long [s] before another one is followed (a switch resets the estimate; frames without it meanwhile are skipped, counted followed_absent)
     object_source: "pose"  # pose (PoseStamped topic) | aruco (marker on the object, from the image)
     hand_source: "physics"  # palm points from: physics (joint_states + root_pose + urdf of the physics node; the keypoints until the person's first joint state, then frames without a fresh one are skipped) | keypoints (the keypoint landmarks' x, y, z and the camera pose parameters)
     joint_states_topic: "joint_states"  # hand_source physics: sensor_msgs/JointState of the physics state; relative = <bodies_prefix>/<id>/<name>

@@ -406,3 +406,23 @@ def test_compressed_images_are_sized_before_decoding():
         decode_compressed("png", bomb)
     with pytest.raises(InputValueError, match="cannot decode"):
         decode_compressed("jpeg", b"\xff\xd8\xff\xe0 not a jpeg")
+
+
+def test_a_jpeg_with_corrupt_data_is_bad_input():
+    """2000 bytes of a JPEG's entropy data zeroed (a damaged MJPEG frame of a USB camera):
+    OpenCV decodes it with only libjpeg's warning on stderr (a partly wrong image); the strict
+    decoder refuses it. strict_jpeg=False decodes it anyway; good JPEGs decode as OpenCV does."""
+    from skimage import data as skdata
+    from mocap_nodes.core.keypoints.image import decode_compressed
+    rgb = np.ascontiguousarray(skdata.astronaut())
+    good = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+    ref = cv2.cvtColor(cv2.imdecode(np.frombuffer(good, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    out = decode_compressed("jpeg", good)
+    assert out.shape == ref.shape and out.dtype == np.uint8
+    assert np.abs(out.astype(int) - ref).max() <= 2          # same image (IDCT rounding may differ)
+    bad = bytearray(good)
+    bad[len(bad) // 2:len(bad) // 2 + 2000] = bytes(2000)
+    with pytest.raises(InputValueError, match="corrupt JPEG data"):
+        decode_compressed("jpeg", bytes(bad))
+    lenient = decode_compressed("jpeg", bytes(bad), strict_jpeg=False)
+    assert lenient.shape == ref.shape and (np.abs(lenient.astype(int) - ref).max(axis=2) > 40).mean() > 0.1

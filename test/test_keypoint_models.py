@@ -264,7 +264,7 @@ def test_heatmap_family_maps_back_to_image(tmp_path, dot):
     frame = pipe.process(img, 5, "cam")
     assert len(frame.persons) == 1
     p = frame.persons[0]
-    p.validate()
+    p.validate(body_extent=False)   # the test model puts every keypoint on the one dot
     idx = list(COCO17_TO_BLAZEPOSE)
     # crop = image scaled by 0.5 -> heatmap cells of 8 image px; sub-cell shift = 2 px
     assert np.abs(p.uv_px[idx] - dot).max() <= 4.0

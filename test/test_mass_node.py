@@ -105,7 +105,8 @@ def _person(right_palm_world, pid="abcde"):
     xyz = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.05, (33, 3))
     xyz[list(HAND_LANDMARKS["l"])] = [0.0, 0.3, 0.8]
     xyz[list(HAND_LANDMARKS["r"])] = right_palm_world
-    return PersonKeypoints(pid, np.full((33, 2), 100.0), np.full(33, 0.9), xyz - xyz[23:25].mean(0), xyz)
+    uv = 100.0 + 500.0 * xyz[:, :2] / xyz[:, 2:3]   # the pixels of those points (a body spans pixels)
+    return PersonKeypoints(pid, uv, np.full(33, 0.9), xyz - xyz[23:25].mean(0), xyz)
 
 
 class Harness(NodeHarness):
@@ -136,8 +137,9 @@ class Harness(NodeHarness):
         assert self.spin_until(lambda: self.matched(*[v for k, v in self.pubs.items()
                                                       if params.get("grf_topic", "x") or k not in ("grf", "cop")]))
 
-    def frame(self, k, obj_z, palm, bad_object=None):
-        """One frame ``k``; ``bad_object`` (x, y, z, stamp offset [ns]) replaces the object pose."""
+    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde"):
+        """One frame ``k``; ``bad_object`` (x, y, z, stamp offset [ns]) replaces the object pose;
+        ``pid``: the id of the person in the keypoint frame (the body inputs stay abcde's)."""
         stamp = T0 + k * DT
         hdr = Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world")
         x_obj = np.array([0.45, -0.1, obj_z])
@@ -166,7 +168,7 @@ class Harness(NodeHarness):
         assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp for k in keys)
                                and self.node.counters["object_poses"] == n_obj + 1)
         n = self.node.counters["keypoint_frames"]
-        self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person(palm)])))
+        self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person(palm, pid)])))
         assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == n + 1)
         return stamp
 
@@ -222,8 +224,9 @@ def test_node_grasp_lift_hold_release(ros_context, forces):
         assert h.node.counters["hands_from_keypoints"] >= 110 and h.node.counters["hands_from_physics"] == 0
         vals = {kv.key: kv.value for kv in h.node.diagnostics_status().values}
         assert vals["carried"] == "False" and vals["estimates"] == str(n)
-        # another person: its own body topics, the old ones are dropped
-        h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 + 120 * DT, "cam", [_person([0, 0, 1], "fghij")])))
+        # another person once abcde has been gone for follow_switch_after_s (1 s): its own body
+        # topics, the old ones are dropped
+        h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(T0 + 150 * DT, "cam", [_person([0, 0, 1], "fghij")])))
         assert h.spin_until(lambda: h.node._followed == "fghij")
         assert h.node._body_topic_names == {"com": "/humans/bodies/fghij/com",
                                             "bos": "/humans/bodies/fghij/base_of_support",
@@ -302,6 +305,37 @@ def test_a_bad_object_pose_costs_one_frame_not_the_hold(ros_context):
         assert h.spin_until(lambda: h.node.counters["estimates"] >= 15 + 12)
         assert h.node.counters["bad_object_pose"] == 2 and h.node.estimator.episodes == 1
         assert h.node.last_estimate.mass_kg == pytest.approx(want, rel=0.05)
+        assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
+def test_a_one_frame_id_flicker_does_not_end_the_estimate(ros_context):
+    """person_id empty: a keypoint frame whose only person has another id (the tracker's id
+    flickering for one frame) is skipped (followed_absent, warned), the followed person's hold
+    and estimate go on; only after follow_switch_after_s without it is another one followed
+    (person_switches, the estimate restarts)."""
+    h = Harness(ros_context, follow_switch_after_s=0.2)
+    try:
+        _stand_lift_hold(h, range(75))
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= 15)
+        n = h.node.counters["estimates"]
+        h.frame(75, 1.1, [0.45, -0.18, 1.1], pid="zzzzz")
+        assert h.node.counters["followed_absent"] == 1 and h.node._followed == "abcde"
+        assert "zzzzz" in h.node.last_error
+        for k in range(76, 88):
+            h.frame(k, 1.1, [0.45, -0.18, 1.1])
+        assert h.spin_until(lambda: h.node.counters["estimates"] >= n + 12)
+        assert h.node.estimator.episodes == 1 and h.node.counters["person_switches"] == 0
+        assert h.node.last_estimate.mass_kg == pytest.approx(MO, rel=0.1)
+        # gone for longer than follow_switch_after_s (0.2 s = 6 frames): the other one is followed
+        for k in range(88, 96):
+            stamp = T0 + k * DT
+            c = h.node.counters["keypoint_frames"]
+            h.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person([0.0, -0.4, 0.8], "zzzzz")])))
+            assert h.spin_until(lambda: h.node.counters["keypoint_frames"] == c + 1)
+        assert h.spin_until(lambda: h.node._followed == "zzzzz")
+        assert h.node.counters["person_switches"] == 1 and h.node.counters["followed_absent"] == 1 + 6
         assert h.node.counters["errors"] == 0
     finally:
         h.close()

@@ -846,11 +846,18 @@ def test_held_object_estimates_go_to_their_holder_only(ros_context, scene):
         one, two = KeypointFrame(st, "cam", [kp]), KeypointFrame(st, "cam", [kp, other])
         loads = h.node._hand_loads_for(one)
         np.testing.assert_allclose(loads[PID], [[0, 0, -4.0 * 9.81], [0, 0, 0]])
+        assert h.node.counters.get("held_object_unmatched", 0) == 0
         assert h.node._hand_loads_for(two) == {}                       # no id, two people: nobody
+        assert h.node.counters["held_object_unmatched"] == 1 and "not in this frame" in h.node.last_error
         h.node._held = {"/t": (_time.monotonic(), dict(est, person="vwxyz"))}
         assert set(h.node._hand_loads_for(two)) == {"vwxyz"}
+        assert h.node._hand_loads_for(one) == {}                       # its holder is not in view
+        assert h.node.counters["held_object_unmatched"] == 2 and "vwxyz" in h.node.last_error
+        assert h.node._hand_loads_for(KeypointFrame(st, "cam", [])) == {}   # nobody in view: no count
+        assert h.node.counters["held_object_unmatched"] == 2
         h.node._held = {"/t": (_time.monotonic() - 5.0, dict(est, stamp_ns=st - 10**9))}
         assert h.node._hand_loads_for(one) == {}                       # stale
+        assert h.node.counters["held_object_unmatched"] == 2
     finally:
         h.close()
 

@@ -6,7 +6,7 @@ import pytest
 
 from bench.monocular import CameraRig, MonocularErrorModel, kinematic_record
 from mocap_nodes.core.body_model import build_body
-from mocap_nodes.core.errors import ParameterError
+from mocap_nodes.core.errors import InputValueError, ParameterError
 from mocap_nodes.core.pipeline import FootWrenches, MocapPipeline, PipelineConfig
 from mocap_nodes.core.types import KeypointFrame
 from synthetic import swaying_q
@@ -339,6 +339,7 @@ def test_random_bad_input_never_raises_and_good_frames_recover(data):
             kp = _corrupt(kp, rng)
             try:
                 kp.validate()
+                kp.check_metric_extent()
             except (ValueError, IndexError):
                 n_bad_shape_or_value += 1
         out = pipe.process(KeypointFrame(stamp, fr.frame_id, [kp]), cam.intrinsics)
@@ -430,6 +431,32 @@ def test_one_bad_person_or_contact_costs_only_itself(data):
         assert len(out.persons) == 1
     assert pipe.counters["bad_contact_input"] == 2
     assert out.persons[0].contacts_source == "geometric"
+
+
+def test_a_collapsed_detection_is_a_bad_person(data):
+    """Every landmark at one pixel, or the hip-relative 3D all zero (a detector or driver
+    failure): refused as bad keypoints (counted ``bad_person``), the person's state is kept and
+    its next good frame goes on where it was."""
+    import copy
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:6]:
+        pipe.process(fr, cam.intrinsics)
+    root = pipe.process(frames[6], cam.intrinsics).persons[0].physics.q[:3].copy()
+    for k, field in enumerate(("uv_px", "xyz_rel_cam_m")):
+        fr = copy.deepcopy(frames[7 + k])
+        p = fr.persons[0]
+        arr = getattr(p, field)
+        arr[:] = arr[0] if field == "uv_px" else 0.0
+        with pytest.raises(InputValueError, match="collapsed detection"):
+            p.validate() if field == "uv_px" else p.check_metric_extent()
+        assert pipe.process(fr, cam.intrinsics).persons == []
+        assert pipe.counters["bad_person"] == k + 1
+    st = pipe.process(frames[9], cam.intrinsics).persons[0]
+    assert st.physics.solver_status == "ok" and np.linalg.norm(st.physics.q[:3] - root) < 0.05
+    p = copy.deepcopy(frames[9].persons[0])             # a person far away: a few px tall, fine
+    p.uv_px[:] = p.uv_px[0] + (p.uv_px - p.uv_px[0]) * (4.0 / np.ptp(p.uv_px[:, 1]))
+    p.validate()
 
 
 def test_a_refused_camera_pose_changes_nothing(data):

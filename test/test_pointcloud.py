@@ -86,6 +86,14 @@ def test_malformed_clouds():
     outside.data = b"\0" * 4
     with pytest.raises(InputShapeError, match="offset"):
         pointcloud2_to_array(outside)
+    overlap = PointCloud2(height=1, width=1, point_step=8, row_step=8,   # v on u's bytes
+                          fields=[PointField(name="u", offset=0, datatype=PointField.FLOAT32, count=1),
+                                  PointField(name="v", offset=2, datatype=PointField.FLOAT32, count=1)])
+    overlap.data = b"\0" * 8
+    with pytest.raises(InputShapeError, match="overlaps field 'u'"):
+        pointcloud2_to_array(overlap)
+    overlap.fields[1].offset = 4                                         # adjacent: fine
+    assert pointcloud2_to_array(overlap).dtype.names == ("u", "v")
     with pytest.raises(InputValueError, match="missing \\['zz'\\]"):
         pointcloud2_to_array(msg, required=["a", "zz"])
     with pytest.raises(InputValueError):

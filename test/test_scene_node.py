@@ -76,10 +76,10 @@ def test_wire_formats_round_trip(standing):
 
 
 def test_scene_points_from_cloud_drops_nan_and_needs_xyz():
-    a = np.zeros(3, SCENE_MAP_DTYPE)
-    a["x"] = [0.0, np.nan, 1.0]
-    P = scene_points_from_cloud(array_to_pointcloud2(a))
-    assert P.shape == (2, 3)
+    a = np.zeros(4, SCENE_MAP_DTYPE)
+    a["x"] = [0.0, np.nan, 1.0, 1e30]
+    P, implausible = scene_points_from_cloud(array_to_pointcloud2(a))
+    assert P.shape == (2, 3) and implausible == 1      # NaN: no return, dropped; 1e30: counted
     other = np.zeros(2, np.dtype([("u", "<f4")]))
     with pytest.raises(InputValueError):
         scene_points_from_cloud(array_to_pointcloud2(other))

@@ -512,6 +512,7 @@ class MocapPipeline:
         for kp in frame.persons:
             try:
                 kp.validate()
+                kp.check_metric_extent()  # Stage I fits the body to the hip-relative 3D
             except (InputShapeError, InputValueError):
                 self.counters["bad_person"] += 1  # wrong sizes or confidences: skip this person
                 continue

@@ -34,6 +34,10 @@ def ns_to_sec_nanosec(ns: int) -> tuple[int, int]:
 #: Keypoint coordinates beyond these magnitudes are no reading (pixels; metres).
 MAX_PIXEL_COORD = 1e6
 MAX_METRIC_COORD_M = 1e4
+#: smallest extent (bounding-box diagonal) of a person's confident landmarks: in the image [px]
+#: and hip-relative in 3D [m] (a body spans ~1.7 m; a collapsed detection spans ~0)
+MIN_PERSON_EXTENT_PX = 2.0
+MIN_PERSON_EXTENT_M = 0.05
 #: fx / width and fy / height of a usable pinhole camera: a horizontal field of view from
 #: about 0.3 to 175 degrees.
 FOCAL_PER_SIZE_BOUNDS = (0.02, 200.0)
@@ -94,7 +98,12 @@ class PersonKeypoints:
     xyz_rel_cam_m: np.ndarray
     xyz_cam_m: Optional[np.ndarray] = None
 
-    def validate(self) -> None:
+    def validate(self, body_extent: bool = True) -> None:
+        """Raise InputShapeError / InputValueError for wrong shapes, confidences outside [0, 1],
+        infinite or absurd coordinates and (``body_extent``) a body collapsed to a point: its
+        confident landmarks spanning less than MIN_PERSON_EXTENT_PX in the image (the keypoint
+        encoder passes False: it publishes what the model saw; the consumers refuse such a
+        person). The 3D extent: :meth:`check_metric_extent`."""
         for name, arr, shape in (("uv_px", self.uv_px, (NUM_LANDMARKS, 2)),
                                  ("confidence", self.confidence, (NUM_LANDMARKS,)),
                                  ("xyz_rel_cam_m", self.xyz_rel_cam_m, (NUM_LANDMARKS, 3))):
@@ -115,6 +124,23 @@ class PersonKeypoints:
                     if np.any(np.abs(np.asarray(arr, float)) > bound):
                         raise InputValueError(f"{name}: values beyond +-{bound:g} (or infinite); NaN marks a "
                                               "missing landmark")
+        if body_extent:  # a body collapsed to one pixel: a detector / driver failure, not a person
+            self._check_extent("uv_px", self.uv_px, MIN_PERSON_EXTENT_PX, "px")
+
+    def check_metric_extent(self) -> None:
+        """Raise InputValueError when the confident hip-relative 3D landmarks span less than
+        MIN_PERSON_EXTENT_M (all zero, say): for the stages that fit a body to them (Stage I)."""
+        self._check_extent("xyz_rel_cam_m", self.xyz_rel_cam_m, MIN_PERSON_EXTENT_M, "m")
+
+    def _check_extent(self, name: str, arr, least: float, unit: str) -> None:
+        arr = np.asarray(arr, float)
+        pts = arr[(np.asarray(self.confidence) > 0.0) & np.all(np.isfinite(arr), axis=1)]
+        if len(pts) >= 4:
+            extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+            if extent < least:
+                raise InputValueError(f"{name}: the {len(pts)} landmarks with confidence > 0 span only "
+                                      f"{extent:.3g} {unit} (at least {least:g} {unit} for a body): "
+                                      "a collapsed detection")
 
 
 @dataclass

@@ -74,6 +74,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "image_transport": ("raw", "raw (sensor_msgs/Image on 'image') or compressed "
                                "(sensor_msgs/CompressedImage on 'image/compressed')"),
     "image_reliability": ("best_effort", "QoS reliability of the image subscription: best_effort or reliable"),
+    "strict_jpeg": (True, "compressed transport: a JPEG whose data libjpeg-turbo reports corrupt (a damaged "
+                          "MJPEG frame) is bad input, skipped and counted; false = decoded as well as "
+                          "possible (for cameras whose every frame carries a harmless warning)"),
     "keypoints_topic": (DEFAULT_TOPIC, "output topic of the keypoint PointCloud2"),
     "tracked_topic": ("/humans/bodies/tracked", "output topic of the tracked ids (std_msgs/String, space separated)"),
     "frame_id": ("", "override of the output frame_id; empty = the image header frame_id"),
@@ -215,7 +218,7 @@ class KeypointNode(MocapNode):
         if kind == "raw":
             rgb = decode_raw(msg.encoding, msg.width, msg.height, msg.step, msg.data, msg.is_bigendian)
         else:
-            rgb = decode_compressed(msg.format, msg.data)
+            rgb = decode_compressed(msg.format, msg.data, bool(self.p("strict_jpeg")))
         rgb = check_image(rgb)  # an unusable image (e.g. 1 x 1) is one bad input, before its camera_info
         h, w = rgb.shape[:2]
         intr = self._intrinsics_for(w, h)

@@ -32,7 +32,10 @@ Inputs (all topics are parameters):
   default ``base_of_support``) of the physics stage. A relative name is resolved per person
   as ``<bodies_prefix>/<id>/<name>`` (REP-155, what the physics node publishes; ``<id>`` =
   ``person_id``, or, when that is empty, the followed person of the keypoint frames: the
-  subscriptions move with it and a change of person resets the estimator); an absolute
+  subscriptions move with it and a change of person resets the estimator; another person is
+  followed only once the followed one has been missing from the keypoint frames for
+  ``follow_switch_after_s``, frames without it meanwhile are skipped, ``followed_absent``,
+  and a switch is counted ``person_switches`` and warned); an absolute
   name (leading ``/``) is used as is. Likewise ``feet_topic`` (default ``contacts``, the
   physics node's sole point cloud: x, y, z of every sole point, in contact or not; empty =
   off): their mean is the foot reference of the CoP calibration (steadier than the BoS
@@ -116,6 +119,9 @@ NODE_NAME = "mass_cue_node"
 PARAMETERS: dict[str, tuple[object, str]] = {
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic (needs absolute x, y, z)"),
     "person_id": ("", "person to follow (5-letter id); empty = the first person seen, kept while it is in the frames"),
+    "follow_switch_after_s": (1.0, "person_id empty: the followed person must be missing from the keypoint frames "
+                                   "this long [s] before another one is followed (a switch resets the estimate; "
+                                   "frames without it meanwhile are skipped, counted followed_absent)"),
     "object_source": ("pose", "pose (PoseStamped topic) | aruco (marker on the object, from the image)"),
     "hand_source": ("physics", "palm points from: physics (joint_states + root_pose + urdf of the physics node; the "
                                "keypoints until the person's first joint state, then frames without a fresh one are "
@@ -205,7 +211,7 @@ class MassCueNode(MocapNode):
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
                                                  "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
                                                  "stamp_jumps", "duplicate_frames", "implausible_inputs",
-                                                 "bad_object_pose"), **kwargs)
+                                                 "bad_object_pose", "followed_absent", "person_switches"), **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
@@ -216,6 +222,7 @@ class MassCueNode(MocapNode):
         self.last_estimate: Optional[MassEstimate] = None
         self.last_hands = np.zeros(2, bool)
         self._followed = ""                      # person whose hands / body the estimator follows
+        self._followed_seen_ns: Optional[int] = None  # stamp of the last frame with that person
         self._last_stamp_ns: Optional[int] = None  # of the last processed keypoint frame
         self._stamp_candidate: Optional[int] = None  # a skipped frame's stamp off the timeline
         self._implausible_seen = 0               # estimator.implausible_inputs already counted
@@ -248,7 +255,7 @@ class MassCueNode(MocapNode):
         self.check_topic_prefix("output_prefix", mass_topics(str(self.p("output_prefix")), "object")[0])
         self.check_topic_prefix("object_name", mass_topics(str(self.p("output_prefix")), str(self.p("object_name")))[0])
         self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames",
-                      "max_stamp_gap_s")
+                      "max_stamp_gap_s", "follow_switch_after_s")
         if not float(self.p("body_wait_s")) >= 0.0:
             raise ParameterError(f"parameter body_wait_s: expected >= 0, got {self.p('body_wait_s')}")
         if not 0.0 < float(self.p("max_mass_kg")) <= MAX_MASS_KG:
@@ -571,22 +578,41 @@ class MassCueNode(MocapNode):
             if stamp < last:
                 self.estimator.reset()
                 self.tracker.reset()
+                self._followed_seen_ns = None
                 self.get_logger().info("keypoint stamps went back (a bag loop?): hand state and estimate restart")
         self._stamp_candidate = None
         self._last_stamp_ns = stamp
         pid = str(self.p("person_id"))
         valid = self.valid_persons(frame.persons)  # malformed persons: counted bad_person, skipped
-        persons = [p for p in valid if p.person_id == (pid or self._followed)] or ([] if pid else valid)
+        persons = [p for p in valid if p.person_id == (pid or self._followed)]
+        if not persons and not pid and valid:
+            # the followed person is not in this frame: another one is followed only once it has
+            # been missing for follow_switch_after_s (a one-frame id flicker of the tracker must
+            # not end the estimate)
+            gone_s = (math.inf if self._followed_seen_ns is None or not self._followed
+                      else (stamp - self._followed_seen_ns) * 1e-9)
+            if gone_s < float(self.p("follow_switch_after_s")):
+                self.count("followed_absent")
+                self.warn(f"followed person {self._followed} not in this frame (others: "
+                          f"{' '.join(p.person_id for p in valid)}); frame skipped", key="followed_absent")
+                self.estimator.update(None)
+                return
+            persons = valid
         if not persons:
             self.count("no_person")
             self.estimator.update(None)
             return
         kp = persons[0]
         if kp.person_id != self._followed:  # another person: its own body inputs, a new estimate
+            if self._followed:
+                self.count("person_switches")
+                self.warn(f"following person {kp.person_id} instead of {self._followed}: estimate restarted",
+                          key="person_switches")
             self._followed = kp.person_id
             self.estimator.reset()
             self.tracker.reset()
             self._follow_body(pid or kp.person_id)
+        self._followed_seen_ns = stamp
         physics_hands = str(self.p("hand_source")) == "physics"
         palms = self._physics_palms(stamp) if physics_hands else None
         if palms is not None:

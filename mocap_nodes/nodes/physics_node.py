@@ -216,7 +216,7 @@ _RESULTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: pipeline counters whose increase is also warned (they are all in the diagnostics)
 _WARNED_PIPELINE_COUNTERS = {
     "stamp_backwards": "stamp not after the person's previous one (a bag loop, a repeated stamp): fit restarted",
-    "bad_person": "a person with malformed keypoints or an invalid id was skipped",
+    "bad_person": "a person with malformed keypoints (or collapsed to a point) or an invalid id was skipped",
     "duplicate_person": "a person id appeared twice; the second was skipped",
     "bad_contact_input": "a malformed foot contact estimate; the geometric rule was used",
     "too_many_persons": "more new persons in a frame than max_persons leaves room for; the rest were skipped",
@@ -287,7 +287,7 @@ class PhysicsNode(MocapNode):
                                                  "no_camera_info", "contacts_received", "contacts_paired",
                                                  "contacts_bad", "fallback_frames", "scene_received",
                                                  "scene_bad", "scene_used", "scene_stale", "held_objects_received",
-                                                 "held_objects_bad", "held_object_frames", "persons_released", "bad_person",
+                                                 "held_objects_bad", "held_object_frames", "held_object_unmatched", "persons_released", "bad_person",
                                                  "camera_tf_unavailable",
                                                  "scene_scale_rejected", "robot_description_updates",
                                                  "robot_description_update_failed"), **kwargs)
@@ -435,8 +435,15 @@ class PhysicsNode(MocapNode):
             pid = est["person"] or (next(iter(present)) if len(present) == 1 else "")
             # fresh: near the frame's stamp, or just received (a replay this node runs behind)
             fresh = abs(frame.stamp_ns - est["stamp_ns"]) <= max_age_ns or now - t_rx <= max_age_ns * 1e-9
-            if pid in present and fresh and any(est["hands"]):
+            if not (fresh and any(est["hands"])):
+                continue
+            if pid in present:
                 out[pid] = out.get(pid, 0.0) + held_object_load(est["mass_kg"], est["hands"])  # world z up
+            elif present:  # its holder is not in this frame (another id, or several persons and none named)
+                self.count("held_object_unmatched")
+                self.warn(f"a held-object estimate names holder {est['person'] or '(none)'}, who is not "
+                          f"in this frame (persons: {' '.join(sorted(present)) or 'none'}): its load is not "
+                          "applied", key="held_object_unmatched")
         return out
 
     def _scene_for(self, frame) -> dict:

@@ -76,7 +76,8 @@ from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.stamps import ns_to_stamp
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.scene import (body_contacts_msg, correction_msg, root_pose_msg, scene_map_msg,
-                                      scene_markers_msg, scene_points_from_cloud, summary_msg)
+                                      scene_markers_msg, scene_points_from_cloud, summary_msg,
+                                      MAX_CLOUD_COORD_M)
 
 from .base import CAMERA_POSE_PARAMETERS, MocapNode, TransformUnavailable, fastdds_profile_path, run_node
 
@@ -179,7 +180,7 @@ class SceneContactNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "fit_invalid", "stamp_backwards", "scene_updates",
-                                                 "scene_bad", "scene_tf_unavailable", "localized_windows",
+                                                 "scene_bad", "scene_points_implausible", "scene_tf_unavailable", "localized_windows",
                                                  "bad_person", "camera_tf_unavailable", "camera_moved",
                                                  "evicted", "too_many_persons", "forgotten"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
@@ -312,9 +313,14 @@ class SceneContactNode(MocapNode):
         self.enqueue_frame(self._frames, frame)
 
     def _on_cloud(self, msg: PointCloud2) -> None:
-        pts = self.decode(scene_points_from_cloud, msg, "scene cloud", "scene_bad")
-        if pts is None:
+        out = self.decode(scene_points_from_cloud, msg, "scene cloud", "scene_bad")
+        if out is None:
             return
+        pts, implausible = out
+        if implausible:
+            self.count("scene_points_implausible", implausible)
+            self.warn(f"scene cloud: dropped {implausible} points beyond +-{MAX_CLOUD_COORD_M:g} m "
+                      f"(kept {len(pts)})", key="scene_points_implausible")
         with self._cv:
             self._cloud_slot = (pts, msg.header.frame_id, msg.header.stamp)
             self._cv.notify_all()

@@ -49,7 +49,7 @@ def keypoint_frame_to_array(frame: KeypointFrame) -> np.ndarray:
     n = len(frame.persons)
     arr = np.zeros(n * NUM_LANDMARKS, dtype=KEYPOINT_DTYPE)
     for k, p in enumerate(frame.persons):
-        p.validate()
+        p.validate(body_extent=False)  # published as detected; the consumers refuse collapsed bodies
         s = slice(k * NUM_LANDMARKS, (k + 1) * NUM_LANDMARKS)
         arr["u"][s], arr["v"][s] = p.uv_px[:, 0], p.uv_px[:, 1]
         arr["confidence"][s] = p.confidence

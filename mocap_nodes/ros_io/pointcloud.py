@@ -64,6 +64,10 @@ def fields_to_dtype(fields: Sequence[PointField], point_step: int, big_endian: b
                                   f"got offset {f.offset} + {base.itemsize}")
         if f.name in names:
             raise InputValueError(f"field {f.name!r} appears twice")
+        for other, fmt, off in zip(names, formats, offsets):  # two fields on the same bytes
+            if f.offset < off + fmt.itemsize and off < f.offset + base.itemsize:
+                raise InputShapeError(f"field {f.name!r} (offset {f.offset}, {base.itemsize} B) overlaps "
+                                      f"field {other!r} (offset {off}, {fmt.itemsize} B)")
         names.append(f.name)
         formats.append(base)
         offsets.append(f.offset)

@@ -167,11 +167,19 @@ def msg_to_correction(msg: JointState) -> tuple[np.ndarray, float]:
     return corr, scale
 
 
-def scene_points_from_cloud(msg: PointCloud2) -> np.ndarray:
-    """x, y, z of any PointCloud2 (depth camera, map) as (N, 3) float [m], non-finite dropped."""
+#: scene cloud coordinates beyond this [m] (in the cloud's frame) are no reading
+MAX_CLOUD_COORD_M = 1.0e4
+
+
+def scene_points_from_cloud(msg: PointCloud2) -> tuple[np.ndarray, int]:
+    """x, y, z of any PointCloud2 (depth camera, map) as (N, 3) float [m] with the non-finite
+    points dropped (a depth camera's no-return pixels) and the number of finite points dropped
+    as implausible (beyond :data:`MAX_CLOUD_COORD_M`: a driver glitch, not the room)."""
     a = pointcloud2_to_array(msg, required=("x", "y", "z"))
     P = np.c_[np.ravel(a["x"]), np.ravel(a["y"]), np.ravel(a["z"])].astype(float)
-    return P[np.all(np.isfinite(P), axis=1)]
+    finite = np.all(np.isfinite(P), axis=1)
+    sane = finite & (np.abs(np.where(finite[:, None], P, 0.0)).max(axis=1, initial=0.0) <= MAX_CLOUD_COORD_M)
+    return P[sane], int(np.count_nonzero(finite & ~sane))
 
 
 

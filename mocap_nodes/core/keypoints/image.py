@@ -3,7 +3,8 @@
 Pure numpy/cv2 (no ROS import): the node passes the message fields in. Supported raw
 encodings (names of ROS ``sensor_msgs/image_encodings.hpp``): rgb8, bgr8, rgba8, bgra8,
 mono8, and the packed YUV 4:2:2 formats ``yuv422`` (= UYVY) and ``yuv422_yuy2`` (= YUYV).
-Compressed: whatever ``cv2.imdecode`` reads (jpeg, png, ...).
+Compressed: JPEG by simplejpeg (libjpeg-turbo) in strict mode (corrupt data is an error)
+unless asked otherwise, everything else (png, ...) by ``cv2.imdecode``.
 """
 from __future__ import annotations
 
@@ -81,8 +82,17 @@ def compressed_image_size(raw: bytes):
     return None
 
 
-def decode_compressed(fmt: str, data) -> np.ndarray:
-    """Decode a CompressedImage payload to RGB uint8; raises :class:`InputValueError`."""
+try:  # strict JPEG decoding (simplejpeg, libjpeg-turbo; in requirements.lock)
+    from simplejpeg import decode_jpeg as _strict_jpeg
+except ImportError:  # e.g. a colcon install without it: OpenCV decodes, corrupt data undetected
+    _strict_jpeg = None
+
+
+def decode_compressed(fmt: str, data, strict_jpeg: bool = True) -> np.ndarray:
+    """Decode a CompressedImage payload to RGB uint8; raises :class:`InputValueError` (with
+    ``strict_jpeg`` and simplejpeg installed also for a JPEG whose data libjpeg-turbo reports
+    corrupt; False: OpenCV decodes it as well as it can, for cameras whose every frame
+    carries a harmless warning)."""
     import cv2
     raw = bytes(data)
     buf = np.frombuffer(raw, dtype=np.uint8)
@@ -92,6 +102,16 @@ def decode_compressed(fmt: str, data) -> np.ndarray:
     if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
         raise InputShapeError(f"compressed image ({fmt!r}): {size[0]}x{size[1]} px is more than "
                               f"{MAX_IMAGE_PIXELS} pixels")
+    if strict_jpeg and raw[:2] == b"\xff\xd8" and _strict_jpeg is not None:
+        # libjpeg-turbo in strict mode: corrupt entropy data (a USB camera's damaged MJPEG
+        # frame) is an error; OpenCV's decoder only prints libjpeg's warning and returns a
+        # partly grey image
+        try:
+            return _strict_jpeg(raw, colorspace="RGB", strict=True)
+        except ValueError as exc:
+            raise InputValueError(f"compressed image ({fmt!r}): cannot decode {buf.size} bytes: corrupt JPEG data "
+                                  f"({str(exc)[:160]}; "
+                                  "strict_jpeg false decodes such frames anyway)") from None
     try:
         img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
     except cv2.error as exc:  # e.g. OpenCV's own size limit (OPENCV_IO_MAX_IMAGE_PIXELS)
