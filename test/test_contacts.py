@@ -313,6 +313,22 @@ def test_learned_estimator_window_padding_and_reset(tmp_path):
     e = est.update(int(st[-1] + 500_000_000), _person(uv[3], c[3]), K)
     assert est.resets == 1 and not e.valid
     np.testing.assert_allclose(e.prob, m.predict(sequence_features(uv[3:4], c[3:4], K))[0, :4], atol=1e-5)
+    # a single frame stamped far ahead (a driver's clock glitch), then the timeline goes on:
+    # the interrupted window resumes, the estimate is the one without the glitch
+    est2 = LearnedContactEstimator(str(path), max_gap_s=0.2)
+    for k in range(WINDOW):
+        est2.update(int(st[k]), _person(uv[k], c[k]), K)
+    glitch = est2.update(int(st[WINDOW - 1] + 3600 * 10**9), _person(uv[WINDOW], c[WINDOW]), K)
+    assert not glitch.valid and est2.resets == 1
+    e = est2.update(int(st[WINDOW]), _person(uv[WINDOW], c[WINDOW]), K)
+    assert e.valid and est2.resumed == 1
+    np.testing.assert_allclose(e.prob, expected[WINDOW, :4], atol=1e-5)
+    # one frame out of order (older than the last): the same
+    old = est2.update(int(st[WINDOW] - 10_000_000), _person(uv[2], c[2]), K)
+    assert not old.valid and est2.resets == 2
+    e = est2.update(int(st[WINDOW + 1]), _person(uv[WINDOW + 1], c[WINDOW + 1]), K)
+    assert e.valid and est2.resumed == 2
+    np.testing.assert_allclose(e.prob, expected[WINDOW + 1, :4], atol=1e-5)
     # persons are independent; a frame with two persons batches them
     both = est.update_frame(int(st[-1] + 600_000_000), [_person(uv[0], c[0]), _person(uv[1], c[1], "fghij")], K)
     assert [b.person_id for b in both] == ["abcde", "fghij"]

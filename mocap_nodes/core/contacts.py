@@ -436,22 +436,40 @@ class LearnedContactEstimator:
         self.max_gap_ns = _gap_ns(max_gap_s)
         self.min_confidence = float(min_confidence)
         self._tracks: dict[str, _Track] = {}
+        #: per person, the window a stamp discontinuity interrupted: a frame that continues it
+        #: (a single frame stamped far ahead or back was a glitch) resumes it
+        self._interrupted: dict[str, _Track] = {}
         self.resets = 0
+        self.resumed = 0
 
     def reset(self, person_id: Optional[str] = None) -> None:
         if person_id is None:
             self._tracks.clear()
+            self._interrupted.clear()
         else:
             self._tracks.pop(person_id, None)
+            self._interrupted.pop(person_id, None)
+
+    def _continues(self, tr: Optional["_Track"], stamp_ns: int) -> bool:
+        return tr is not None and 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns
 
     def _push(self, stamp_ns: int, p: PersonKeypoints) -> _Track:
         p.validate()
-        tr = self._tracks.get(p.person_id)
-        if tr is not None and not 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns:
+        pid = p.person_id
+        tr = self._tracks.get(pid)
+        old = self._interrupted.get(pid)
+        if self._continues(old, stamp_ns) and (not self._continues(tr, stamp_ns) or len(old.stamps) > len(tr.stamps)):
+            # back on the timeline a glitched stamp (far ahead, or one frame out of order) left:
+            # that window goes on, the glitch's is dropped
+            self.resumed += 1
+            del self._interrupted[pid]
+            tr = self._tracks[pid] = old
+        elif tr is not None and not self._continues(tr, stamp_ns):
             self.resets += 1
+            self._interrupted[pid] = tr
             tr = None
         if tr is None:
-            tr = self._tracks[p.person_id] = _Track()
+            tr = self._tracks[pid] = _Track()
         tr.stamps.append(int(stamp_ns))
         tr.uv.append(np.asarray(p.uv_px, float))
         tr.conf.append(np.asarray(p.confidence, float))

@@ -16,8 +16,10 @@ Estimators (:mod:`mocap_nodes.core.contacts`): ``learned`` (the packaged ONNX CN
 in the world with the camera pose parameters, or with ``camera_pose_source`` tf the pose of the
 keypoints' frame_id in ``world_frame`` from TF at each frame's stamp (a moving camera; a frame
 without one is skipped, counted ``camera_tf_unavailable``) - crude, see the core docs), ``auto`` = learned if
-the model loads, else geometric (with a warning). A stamp gap > ``max_gap_s`` resets that
-person's window (not the node). The per-frame work is < 1 ms, so it runs in the callback.
+the model loads, else geometric (with a warning). A stamp gap > ``max_gap_s`` (or a stamp
+not after the previous one) resets that person's window (not the node); a frame that continues
+the interrupted window resumes it (``window_resumes``: a single frame stamped far ahead or out
+of order costs that frame only, not a window of invalid estimates). The per-frame work is < 1 ms, so it runs in the callback.
 Lifecycle-style: parameters in ``__init__``, estimator built in :meth:`configure` (clear error
 for a bad model path), interfaces in :meth:`activate`; ``main()`` does both.
 """
@@ -224,6 +226,7 @@ class ContactNode(MocapNode):
                                                      f"{c['errors']} errors: {self.last_error}")
         values = {"estimator": self.mode, "persons": str(len(self._pubs)),
                   "window_resets": str(getattr(self.estimator, "resets", 0)),
+                  "window_resumes": str(getattr(self.estimator, "resumed", 0)),
                   "latency_ms_per_person": f"{float(np.mean(self._lat_ms)) if self._lat_ms else 0.0:.3f}"}
         return level, message, values
 
