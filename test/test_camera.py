@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap_nodes.core.camera import (check_transform, invert_transform, look_at,
+from mocap_nodes.core.camera import (check_transform, cross, invert_transform, look_at,
                                      project_cam_points, project_points, skew,
                                      solve_root_translation, transform_points)
 from mocap_nodes.core.errors import (InputShapeError, InputValueError, ParameterError,
@@ -155,3 +155,11 @@ def test_skew_is_the_cross_product_batched():
     a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
     np.testing.assert_allclose(np.einsum("nij,nj->ni", skew(a), b), np.cross(a, b), atol=1e-12)
     np.testing.assert_allclose(skew(a[0]) @ b[0], np.cross(a[0], b[0]), atol=1e-12)
+
+
+def test_cross_equals_numpy_cross_with_broadcasting():
+    rng = np.random.default_rng(3)
+    for sa, sb in (((3,), (3,)), ((40, 3), (3,)), ((3,), (40, 3)), ((5, 40, 3), (40, 3)), ((2, 1, 3), (4, 3))):
+        a, b = rng.normal(size=sa), rng.normal(size=sb)
+        np.testing.assert_array_equal(cross(a, b), np.cross(a, b))
+    assert cross([1, 0, 0], [0, 1, 0]).tolist() == [0.0, 0.0, 1.0]

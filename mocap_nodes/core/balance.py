@@ -16,6 +16,7 @@ from typing import Callable, Optional
 import cv2
 import numpy as np
 
+from .camera import cross
 from .errors import InputShapeError, InputValueError, ParameterError, check_number
 
 
@@ -412,7 +413,7 @@ class LeanPrior:
         the unit ray from the camera C. p stays above the sole centre so that the feet keep
         their height (a pivot offset along e would lift or lower the whole body)."""
         n = plane.normal_world
-        a = np.cross(n, axis_e)
+        a = cross(n, axis_e)
         X = np.asarray(points_world_m, float)
         s = np.asarray(sole_centre_world_m, float)
         r = X - np.asarray(camera_position_world_m, float)
@@ -422,7 +423,7 @@ class LeanPrior:
         def image(v):  # (N, 3) displacements -> their components across the rays / distance
             return (v - rh * np.einsum("ij,ij->i", v, rh)[:, None]) / dist[:, None]
 
-        rhs = image(np.cross(a, X - s)).ravel()
+        rhs = image(cross(a, X - s)).ravel()
         col = image(np.broadcast_to(axis_e, X.shape)).ravel()  # a x (w n) = w e
         w = float(col @ rhs) / max(float(col @ col), 1e-12)
         return s + w * n

@@ -77,6 +77,23 @@ def check_transform(name: str, T) -> np.ndarray:
     return T
 
 
+def cross(a, b) -> np.ndarray:
+    """a x b for vectors (..., 3) with broadcasting, by components (``np.cross`` costs ~80 us
+    a call in its axis handling, more than the arithmetic of a few hundred points)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape == b.shape == (3,):
+        (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def skew(r) -> np.ndarray:
     """Cross-product matrices [r]x (..., 3, 3) of vectors r (..., 3): [r]x v = r x v."""
     r = np.asarray(r, dtype=float)

@@ -61,7 +61,7 @@ from scipy.linalg.lapack import dposv as _dposv
 from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre_of_pressure, tangent_basis,
                       support_polygon)
 from .body_model import G
-from .camera import skew
+from .camera import cross, skew
 from .errors import InputShapeError, ParameterError, check_shape
 from .filters import cascade_lowpass_update, smoothing_factor
 from .landmarks import HAND_LANDMARKS
@@ -1031,7 +1031,7 @@ class PhysicsStage:
             return q_kin
         pts = np.vstack([np.array([T.translation for T in self.data.oMi[1:]]), pos])
         pivot = LeanPrior.pivot(pts, cam, centre, e, plane)
-        return self._apply_lean(q_kin, np.cross(plane.normal_world, e), pivot, -lean)
+        return self._apply_lean(q_kin, cross(plane.normal_world, e), pivot, -lean)
 
     def _checked_hand_load(self, load) -> Optional[np.ndarray]:
         """(2, 3) hand forces [N, world] or None (none / all zero / malformed: counted)."""
