@@ -78,7 +78,7 @@ def check_transform(name: str, T) -> np.ndarray:
 
 
 def cross(a, b) -> np.ndarray:
-    """a x b for vectors (..., 3) with broadcasting, by components (``np.cross`` costs ~80 us
+    """a x b for vectors (..., 3) with broadcasting, by components (``np.cross`` costs ~35 us
     a call in its axis handling, more than the arithmetic of a few hundred points)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)

@@ -7,6 +7,7 @@ coordinates to the ideal pinhole pixels of ``K`` (what every later stage project
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Optional, Sequence
 
 import numpy as np
@@ -54,6 +55,13 @@ def check_distortion_over_image(K: np.ndarray, dist_coeffs: Optional[Sequence[fl
     if D is None or not np.any(D):
         return D
     K = np.asarray(K, float)
+    _check_distortion_cached(tuple(K.ravel().tolist()), tuple(D.tolist()), int(width), int(height))
+    return D
+
+
+@lru_cache(maxsize=64)  # a camera's intrinsics are checked per frame (~0.3 ms each time otherwise)
+def _check_distortion_cached(K_flat: tuple, D_tuple: tuple, width: int, height: int) -> None:
+    K, D = np.reshape(K_flat, (3, 3)), np.asarray(D_tuple, float)
     w, h = float(width), float(height)
     border = np.array([[0, 0], [w, 0], [0, h], [w, h], [w / 2, 0], [w / 2, h], [0, h / 2], [w, h / 2]])
     c = K[:2, 2]
@@ -72,7 +80,6 @@ def check_distortion_over_image(K: np.ndarray, dist_coeffs: Optional[Sequence[fl
                               f"{np.round(ratio, 3).tolist()}, expected {lo:g}..{hi:g}; round-trip error up to "
                               f"{float(np.nanmax(trip)) if np.any(np.isfinite(trip)) else float('nan'):.3g} px): "
                               "a wrong D, or one of another camera")
-    return D
 
 
 def pinhole_dist_coeffs(model: str, dist_coeffs: Sequence[float]) -> Optional[np.ndarray]:
