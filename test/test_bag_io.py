@@ -288,6 +288,29 @@ def test_interrupted_mcap_recording_is_read_up_to_its_last_complete_chunk(tmp_pa
     assert len(list(r)) == len(_messages()) and "metadata" in r.summary.errors[0]
 
 
+@pytest.mark.parametrize("damage", ["cut_3_bytes_short", "cut_in_summary", "corrupt_end"])
+def test_an_mcap_damaged_at_its_end_is_read_in_file_order(tmp_path, damage):
+    """A cut inside the summary section / footer (struct.error in the readers) or a footer whose
+    summary offset points into the data (garbage lengths: OverflowError / MemoryError in
+    rosbags) used to end every tool with a traceback; now every message before the damage is
+    read in file order, the damage noted."""
+    import struct
+    _write(tmp_path / "bag", "mcap")
+    f = next((tmp_path / "bag").glob("*.mcap"))
+    data = bytearray(f.read_bytes())
+    last = _message_record_offsets(bytes(data))[-1]
+    if damage == "cut_3_bytes_short":
+        data = data[:-3]
+    elif damage == "cut_in_summary":
+        data = data[:last + (len(data) - last) * 3 // 4]
+    else:  # the footer's summary_start (the footer: opcode, length, 3 fields; then the magic)
+        struct.pack_into("<Q", data, len(data) - 28, len(data) // 2)
+    f.write_bytes(bytes(data))
+    r = BagReader(tmp_path / "bag")
+    got = list(r)
+    assert len(got) == len(_messages()) and not r.summary.ok and r.summary.errors
+
+
 def test_a_writer_that_dies_leaves_what_it_flushed_readable(tmp_path):
     # a run killed (or out of disk space) after writing: its MCAP has no summary, no footer
     # and no metadata.yaml; what the periodic flush put on disk is read back. Small messages

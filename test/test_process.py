@@ -223,6 +223,12 @@ def test_bad_arguments_fail_up_front(demo, tmp_path, capsys):
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (extra, err)
         assert not out.exists(), extra
+    # the output bag itself inside the input bag folder (the report elsewhere)
+    assert main([str(good), "-o", str(good / "inner.mcap"), "--report", str(tmp_path / "r.html"),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "would write into the input bag" in err and len(err.strip().splitlines()) == 1, err
+    assert not (good / "inner.mcap").exists() and not (tmp_path / "r.html").exists()
     assert (good / "metadata.yaml").read_text() == meta                     # the input untouched
     for i, T in enumerate((np.zeros((4, 4)), np.zeros(16))):                # singular, not 4x4
         gt = tmp_path / f"gt{i}.npz"
@@ -461,6 +467,31 @@ def test_the_summary_says_which_camera_pose_and_counts_physics_fallbacks(tmp_pat
     assert "would be ignored" in capsys.readouterr().err
     assert main([str(DEMO_BAG), "-o", str(tmp_path / "d.db3")]) == 2       # the output is MCAP
     assert "the output is MCAP" in capsys.readouterr().err and not (tmp_path / "d.db3").exists()
+
+
+def test_several_camera_info_topics_need_a_choice(demo, tmp_path, capsys):
+    """Two CameraInfo topics (a second camera with other intrinsics): which one is meant is
+    not guessed (it used to take the alphabetically first, silently); --camera-info-topic
+    chooses."""
+    import copy
+    from mocap_nodes.tools.process import main
+    msgs, _ = demo
+    infos = [(t, st, m) for t, st, m in msgs if m.__class__.__name__ == "CameraInfo"]
+    assert infos
+    other = []
+    for t, st, m in infos:
+        wrong = copy.deepcopy(m)
+        wrong.k = [2.0 * wrong.k[0], 0.0, wrong.k[2], 0.0, 2.0 * wrong.k[4], wrong.k[5], 0.0, 0.0, 1.0]
+        other.append(("/a_cam/camera_info", st, wrong))
+    bag = _write(tmp_path / "two", msgs + other)
+    assert main([str(bag), "-o", str(tmp_path / "o1"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "2 camera_info topics" in err and "/a_cam/camera_info" in err and "--camera-info-topic" in err, err
+    assert not (tmp_path / "o1").exists()
+    real = infos[0][0]
+    assert main([str(bag), "-o", str(tmp_path / "o2"), "--no-progress", "--camera-info-topic", real]) == 0
+    out = capsys.readouterr().out
+    assert f"'camera_info': '{real}'" in out
 
 
 def test_output_mcap_file_name_writes_one_mcap_file(tmp_path, capsys):

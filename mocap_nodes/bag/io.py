@@ -369,6 +369,12 @@ class _UnindexedConnection(NamedTuple):
     msgdef: Any  #: ``.data``: the embedded message definition text
 
 
+#: what a damaged bag makes the storage readers raise (rosbags, the mcap library, struct
+#: unpacking of a cut record, an absurd length field)
+_OPEN_ERRORS = (ReaderError, OSError, KeyError, ValueError, IndexError, EOFError, struct.error, OverflowError,
+                MemoryError)  # MemoryError: a garbage length field, not a full memory
+
+
 def _unindexed_records(mcap_file: Path, errors: Optional[list] = None):
     """MCAP records of a file read front to back with the ``mcap`` library (chunk CRCs
     checked where written); a truncated or damaged end stops the read (noted in
@@ -378,7 +384,7 @@ def _unindexed_records(mcap_file: Path, errors: Optional[list] = None):
     with open(mcap_file, "rb") as fh:
         try:
             yield from StreamReader(fh, validate_crcs=True).records
-        except (McapError, OSError, ValueError, EOFError) as exc:
+        except (McapError, *_OPEN_ERRORS) as exc:
             if errors is not None:
                 errors.append(f"{mcap_file.name}: reading stopped at byte {fh.tell()}: "
                               f"{type(exc).__name__} {exc}".rstrip())
@@ -448,7 +454,7 @@ class BagReader:
         try:
             reader = Reader(self.path)
             reader.open()
-        except (ReaderError, OSError, KeyError, ValueError) as exc:
+        except _OPEN_ERRORS as exc:
             db3 = sorted(self.path.glob("*.db3")) if self.path.is_dir() else []
             if len(db3) == 1 and not (self.path / "metadata.yaml").exists():
                 # a sqlite3 bag folder without metadata.yaml (a recording that died): its
@@ -456,12 +462,13 @@ class BagReader:
                 try:
                     reader = Reader(db3[0])
                     reader.open()
-                except (ReaderError, OSError, KeyError, ValueError):
+                except _OPEN_ERRORS:
                     pass
                 else:
-                    self._open_error = f"cannot open bag {self.path}: {exc} -> read {db3[0].name} alone"
+                    self._open_error = (f"cannot open bag {self.path}: {exc or type(exc).__name__} "
+                                        f"-> read {db3[0].name} alone")
                     return reader
-            raise BagError(f"cannot open bag {self.path}: {exc}") from exc
+            raise BagError(f"cannot open bag {self.path}: {exc or type(exc).__name__}") from exc
         return reader
 
     def _mcap_file(self) -> Optional[Path]:
@@ -528,7 +535,7 @@ class BagReader:
                 conn, stamp, raw = next(it)
             except StopIteration:
                 break
-            except (ReaderError, OSError, ValueError, KeyError, IndexError, EOFError, struct.error) as exc:
+            except _OPEN_ERRORS as exc:
                 s.errors.append(f"storage error, indexed reading stopped: {exc or type(exc).__name__}")
                 _LOG.warning("bag %s: %s", self.path, s.errors[-1])
                 if mcap_file is not None:

@@ -9,7 +9,7 @@ The frame loop runs the same core as the live graph, without ROS:
 
 as fast as the CPU allows. Input: a rosbag2 folder or file (MCAP or sqlite3) holding
 ``sensor_msgs/CameraInfo`` and either keypoint clouds (``/mocap/keypoints`` wire format) or
-images; topics are found by type when not given. Output (MCAP, definitions embedded):
+images; topics are found by type when not given (several of a kind: an error naming them). Output (MCAP, definitions embedded):
 
 * the input ``camera_info`` and the keypoint clouds (input or computed);
 * per person ``/humans/bodies/<id>/``: ``joint_states``, ``joint_states_kinematic``,
@@ -218,15 +218,22 @@ def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
             if given not in types:
                 raise ParameterError(f"topic {given} ({role}) is not in the bag; it has {sorted(types)}")
             return given
+        if len(candidates) > 1:  # which one is meant: never a silent guess
+            raise ParameterError(f"{path}: {len(candidates)} {role} topics ({', '.join(candidates)}): choose one "
+                                 f"(mocap-process --{role.replace('_', '-')}-topic TOPIC)")
         return candidates[0] if candidates else None
 
     from ..ros_io.keypoints import DEFAULT_TOPIC
-    info = pick("camera_info", config.camera_info_topic, of_type(TYPE_CAMERA_INFO))
+    infos = of_type(TYPE_CAMERA_INFO)
+    if config.camera_info is not None and not config.camera_info_topic and len(infos) > 1:
+        infos = []  # the calibration is given: no need to choose among the bag's own
+    info = pick("camera_info", config.camera_info_topic, infos)
     clouds = of_type(TYPE_CLOUD)
     if config.keypoints_topic is None:
         clouds = [DEFAULT_TOPIC] if DEFAULT_TOPIC in clouds else [c for c in clouds if _is_keypoint_cloud_topic(reader, c)]
-    kp = pick("keypoints", config.keypoints_topic, clouds)
-    img = pick("image", config.image_topic, of_type(TYPE_IMAGE) + of_type(TYPE_COMPRESSED))
+    kp = pick("keypoints", config.keypoints_topic, clouds) if not config.image_topic else None
+    img = (pick("image", config.image_topic, of_type(TYPE_IMAGE) + of_type(TYPE_COMPRESSED))
+           if kp is None else None)  # keypoint clouds are used when the bag has them
     bag_info = info
     if config.camera_info is not None:
         info = ""  # given: the bag's camera_info (if any) is not used, only checked for its size
@@ -235,7 +242,7 @@ def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
         raise ParameterError(f"{path}: no sensor_msgs/CameraInfo topic: the pipeline needs the intrinsics{why} "
                              "(mocap-process --camera-info CALIBRATION.yaml gives them)")
     extra = {"bag_camera_info": bag_info} if config.camera_info is not None and bag_info else {}
-    if kp is not None and not config.image_topic:
+    if kp is not None:
         return "keypoints", {"camera_info": info, "keypoints": kp, **extra}
     if img is not None:
         return "images", {"camera_info": info, "image": img, "image_type": types[img], **extra}

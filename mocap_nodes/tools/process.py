@@ -156,6 +156,12 @@ def build_parser() -> ToolParser:
     ap.add_argument("--camera-info", default=None, metavar="CALIBRATION_YAML",
                     help="intrinsics from a camera calibration YAML (camera_calibration / camera_info_manager "
                          "format) for every frame, instead of the bag's camera_info topic")
+    ap.add_argument("--camera-info-topic", default=None, metavar="TOPIC",
+                    help="the CameraInfo topic to use (default: the bag's only one; several: an error)")
+    ap.add_argument("--keypoints-topic", default=None, metavar="TOPIC",
+                    help="the keypoint PointCloud2 topic (default /mocap/keypoints, else the bag's only keypoint cloud)")
+    ap.add_argument("--image-topic", default=None, metavar="TOPIC",
+                    help="the image topic of an image bag (default: the bag's only Image / CompressedImage topic)")
     ap.add_argument("--contacts", default="learned", choices=("learned", "pipeline"),
                     help="learned = contact_node's CNN (default); pipeline = geometric rule")
     ap.add_argument("--calibrate-bone-lengths", action="store_true",
@@ -179,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     a = build_parser().parse_args(argv)
-    from ..core.errors import MocapError
+    from ..core.errors import MocapError, ParameterError
     from ..core.kinematic_fit import FitParams
     from ..core.pipeline import PipelineConfig
     from ..offline.processor import OfflineProcessor, ProcessConfig
@@ -190,10 +196,15 @@ def _main(argv: list[str] | None) -> int:
                             contact_estimator=a.contacts, keypoint_model=a.keypoint_model,
                             models_dir=a.models_dir, max_frames=a.max_frames, write_records=not a.no_records,
                             camera_tf_world_frame=a.camera_tf, camera_pose_text=_camera_pose_text(a),
-                            camera_info=camera_info_from_yaml(a.camera_info) if a.camera_info else None)
+                            camera_info=camera_info_from_yaml(a.camera_info) if a.camera_info else None,
+                            camera_info_topic=a.camera_info_topic, keypoints_topic=a.keypoints_topic,
+                            image_topic=a.image_topic)
         report = (str(Path(a.output)) + ".report.html") if a.report is None else (a.report or None)
         processor = OfflineProcessor(cfg)
         inputs = [("input bag", a.input), ("output bag", a.output)]
+        out, inp = Path(a.output).resolve(), Path(a.input).resolve()
+        if inp in out.parents:
+            raise ParameterError(f"-o {a.output}: would write into the input bag ({a.input})")
         if report:
             check_writable("--report", report, inputs)
         if a.summary_json:
