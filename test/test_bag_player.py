@@ -101,6 +101,12 @@ def test_play_cli_errors(bag, tmp_path, capsys):
         assert main(argv + ["--delay", "0", "--rate", "0"]) == 2, argv
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err and err.startswith("mocap-play: error:"), err
+    # a replay that would never end (a bag second in 31 years), NaN / negative delays
+    for argv, msg in ((["--rate", "1e-9", "--delay", "0"], "rate"), (["--rate", "nan", "--delay", "0"], "rate"),
+                      (["--rate", "0", "--delay", "-1"], "start delay"), (["--rate", "0", "--delay", "nan"], "start delay")):
+        assert main([str(bag)] + argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and err.startswith("mocap-play: error:"), err
     assert main([str(bag), "--delay", "0", "--rate", "0", "--no-clock"]) == 0
     assert "/js: 12 messages" in capsys.readouterr().out
     # an interrupted recording whose first chunk never completed: nothing to play is an error
@@ -148,3 +154,22 @@ def test_missing_bag_is_a_clear_error(ros_context, tmp_path):
     node = rclpy.create_node("player_test_missing", context=ros_context)
     with pytest.raises(BagError, match="does not exist"):
         BagPlayer(node, tmp_path / "nope")
+
+
+def test_play_cli_stops_on_sigterm(bag, tmp_path):
+    """SIGTERM during a replay: stopped between two messages, exit 143, no traceback (rclpy's
+    own handler invalidated the context under the next publish: RCLError)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    env = dict(os.environ)
+    proc = subprocess.Popen([sys.executable, "-m", "mocap_nodes.tools.play", str(bag), "--rate", "0.01",
+                             "--delay", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout.readline().startswith("playing ")   # the replay (55 s at this rate) has begun
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143, (proc.returncode, err)
+    assert "Traceback" not in err and "stopped by SIGTERM" in err, err

@@ -573,3 +573,20 @@ def test_tool_parser_takes_negative_numbers_in_exponent_notation():
     assert plain_negative_numbers(["-1e-05", "-o", "-3.5", "--x", "1e-5", "-e5", "-1e"]) == \
         ["-0.00001", "-o", "-3.5", "--x", "1e-5", "-e5", "-1e"]
     assert Decimal(plain_negative_numbers(["-3.88583189006031e-05"])[0]) == Decimal("-3.88583189006031e-05")
+
+
+def test_ctrl_c_is_held_back_while_a_frame_is_written():
+    """SIGINT inside _sigint_deferred is raised as KeyboardInterrupt only after the block: a
+    frame's messages go into the output whole (2 of 5 interrupted runs had left a frame's
+    keypoints without its /mocap/frames record, and the summary counted it)."""
+    import os
+    import signal
+    from mocap_nodes.offline.processor import _sigint_deferred
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with _sigint_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            for k in range(1000):       # the signal is pending, not delivered, meanwhile
+                done.append(k)
+    assert len(done) == 1000
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == set()   # unblocked again

@@ -11,6 +11,7 @@ reliable and best-effort (sensor-data QoS) subscribers.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -24,6 +25,11 @@ from ..core.errors import ParameterError
 from ..ros_io.stamps import ns_to_stamp
 from .io import BagReader, BagSummary, resolve_msg_class
 
+#: slowest replay factor (a bag second in 100 s): below it a replay never ends in practice
+MIN_RATE = 0.01
+#: longest wait [s] before the first message
+MAX_START_DELAY_S = 3600.0
+
 
 def check_remaps(remaps: dict) -> dict:
     """``remaps`` ({from: to}) unchanged, or ParameterError naming the first entry whose
@@ -35,6 +41,16 @@ def check_remaps(remaps: dict) -> dict:
             if why:
                 raise ParameterError(f"remap {src}:={dst}: {name!r} is not a valid topic name ({why})")
     return remaps
+
+
+def check_rate(rate: float) -> float:
+    """The replay factor ``rate``, or ParameterError: <= 0 (as fast as possible) or a finite
+    factor >= :data:`MIN_RATE`."""
+    rate = float(rate)
+    if not (math.isfinite(rate) and (rate <= 0.0 or rate >= MIN_RATE)):
+        raise ParameterError(f"rate: expected <= 0 (as fast as possible) or a finite factor >= {MIN_RATE:g}, "
+                             f"got {rate}")
+    return rate
 
 
 def parse_remaps(remaps: Iterable[str]) -> dict[str, str]:
@@ -70,8 +86,9 @@ class BagPlayer:
     def __init__(self, node: Node, path: str, *, rate: float = 1.0, remap: Optional[dict] = None,
                  topics: Optional[Iterable[str]] = None, publish_clock: bool = True,
                  start_delay_s: float = 0.0, qos_depth: int = 100):
-        if not (rate == rate):
-            raise ParameterError(f"rate must be a number, got {rate}")
+        check_rate(rate)
+        if not (math.isfinite(start_delay_s) and 0.0 <= start_delay_s <= MAX_START_DELAY_S):
+            raise ParameterError(f"start delay: expected 0..{MAX_START_DELAY_S:g} s, got {start_delay_s}")
         self.node, self.path, self.rate = node, str(path), float(rate)
         self.remap = check_remaps(dict(remap or {}))
         self.reader = BagReader(path, topics)

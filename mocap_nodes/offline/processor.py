@@ -9,7 +9,8 @@ The frame loop runs the same core as the live graph, without ROS:
 
 as fast as the CPU allows. Input: a rosbag2 folder or file (MCAP or sqlite3) holding
 ``sensor_msgs/CameraInfo`` and either keypoint clouds (``/mocap/keypoints`` wire format) or
-images; topics are found by type when not given (several of a kind: an error naming them). Output (MCAP, definitions embedded):
+images; topics are found by type when not given (several of a kind: an error naming them).
+Output (MCAP, definitions embedded):
 
 * the input ``camera_info`` and the keypoint clouds (input or computed);
 * per person ``/humans/bodies/<id>/``: ``joint_states``, ``joint_states_kinematic``,
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import math
+from contextlib import contextmanager
 import shutil
 import operator
 import time
@@ -203,6 +205,21 @@ def _is_keypoint_cloud_topic(reader: BagReader, topic: str) -> bool:
     for _, _, msg in BagReader(reader.path, [topic]):
         return {f.name for f in msg.fields} >= set(KEYPOINT_FIELDS)
     return False
+
+
+@contextmanager
+def _sigint_deferred():
+    """SIGINT (Ctrl-C) held back while the block runs (it is raised as KeyboardInterrupt
+    right after): one frame's messages go into the output bag together or not at all."""
+    import signal
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
@@ -459,31 +476,32 @@ class OfflineProcessor:
                         except MocapError as exc:
                             summary.skip(f"rejected frame ({type(exc).__name__})", exc)
                             continue
-                        proc_ms.append((time.perf_counter() - tf) * 1e3)
-                        last_stamp = stamp
-                        summary.frames_processed += 1
-                        bag.write(topics.get("keypoints", "/mocap/keypoints"),
-                                  msg if mode == "keypoints" else keypoint_frame_to_msg(frame, msg.header), log_ns)
-                        person_records = []
-                        for st in out.persons:
-                            summary.person_frames += 1
-                            if st.physics.fallback is not None:
-                                key = f"{st.physics.fallback}: {st.physics.solver_status}"
-                                summary.physics_fallbacks[key] = summary.physics_fallbacks.get(key, 0) + 1
-                            body = pipe.body_for(st.person_id)
-                            names = pipe.persons[st.person_id].physics.joint_names
-                            if st.person_id not in builders:
-                                builders[st.person_id] = _SeriesBuilder(st.person_id, names, body.total_mass * 9.81)
-                            builders[st.person_id].add(st)
-                            if cfg.write_standard_topics:
-                                self._write_person(bag, st, pipe, frame.frame_id)
+                        with _sigint_deferred():  # a frame's outputs are written whole (Ctrl-C)
+                            proc_ms.append((time.perf_counter() - tf) * 1e3)
+                            last_stamp = stamp
+                            summary.frames_processed += 1
+                            bag.write(topics.get("keypoints", "/mocap/keypoints"),
+                                      msg if mode == "keypoints" else keypoint_frame_to_msg(frame, msg.header), log_ns)
+                            person_records = []
+                            for st in out.persons:
+                                summary.person_frames += 1
+                                if st.physics.fallback is not None:
+                                    key = f"{st.physics.fallback}: {st.physics.solver_status}"
+                                    summary.physics_fallbacks[key] = summary.physics_fallbacks.get(key, 0) + 1
+                                body = pipe.body_for(st.person_id)
+                                names = pipe.persons[st.person_id].physics.joint_names
+                                if st.person_id not in builders:
+                                    builders[st.person_id] = _SeriesBuilder(st.person_id, names, body.total_mass * 9.81)
+                                builders[st.person_id].add(st)
+                                if cfg.write_standard_topics:
+                                    self._write_person(bag, st, pipe, frame.frame_id)
+                                if cfg.write_records:
+                                    person_records.append(records.person_frame(ts, st, names, body.total_mass,
+                                                                               cfg.world_frame))
                             if cfg.write_records:
-                                person_records.append(records.person_frame(ts, st, names, body.total_mass,
-                                                                           cfg.world_frame))
-                        if cfg.write_records:
-                            bag.write(FRAMES_TOPIC, records.mocap_frame(ts, stamp, frame.frame_id,
-                                                                        summary.frames_in - 1, proc_ms[-1],
-                                                                        person_records), log_ns)
+                                bag.write(FRAMES_TOPIC, records.mocap_frame(ts, stamp, frame.frame_id,
+                                                                            summary.frames_in - 1, proc_ms[-1],
+                                                                            person_records), log_ns)
                         if on_frame is not None:
                             on_frame(summary.frames_in - 1, out)
                 except KeyboardInterrupt:  # Ctrl-C: keep what was processed, say so

@@ -186,9 +186,10 @@ def _main(argv: list[str] | None = None) -> int:
         from ..bringup import node_parameters
         for spec in specs:
             node_parameters(spec)
-        from ..bag.player import parse_remaps
+        from ..bag.player import check_rate, parse_remaps
         remaps = parse_remaps(a.remap)
         if a.bag:
+            check_rate(a.rate)
             from ..bag.io import BagReader
             BagReader(a.bag).topic_types()
     except MocapError as exc:  # BagError too

@@ -3,10 +3,12 @@
     mocap-play bench/data/bags/demo_stand_sway --rate 1.0 --remap /mocap/keypoints:=/other
 (On full ROS installs `ros2 bag play --clock` does the same.) Exit code 0 = played, 1 = nothing
 was published, 2 = a bad argument or bag, 3 = played, but the bag is damaged (the reader's
-storage errors, printed as warnings: messages were lost).
+storage errors, printed as warnings: messages were lost), 130 / 143 = stopped by SIGINT
+(Ctrl-C) / SIGTERM.
 """
 from __future__ import annotations
 
+import signal
 import sys
 
 from .cli import ToolParser
@@ -15,7 +17,8 @@ from .cli import ToolParser
 def main(argv: list[str] | None = None) -> int:
     ap = ToolParser(prog="mocap-play", description=__doc__.splitlines()[0])
     ap.add_argument("bag", help="rosbag2 folder or .mcap/.db3 file")
-    ap.add_argument("--rate", type=float, default=1.0, help="speed factor; <= 0 = as fast as possible")
+    ap.add_argument("--rate", type=float, default=1.0,
+                    help="speed factor (>= 0.01); <= 0 = as fast as possible")
     ap.add_argument("--remap", action="append", default=[], help="/from:=/to (repeatable)")
     ap.add_argument("--topics", nargs="+", help="only these topics")
     ap.add_argument("--no-clock", action="store_true", help="do not publish /clock")
@@ -33,10 +36,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rclpy.init(args=[])  # not sys.argv: --remap is this tool's option, not a ROS remap rule
     node = rclpy.create_node("mocap_bag_player")
+    terminated = []
     try:
         player = BagPlayer(node, args.bag, rate=args.rate, remap=remap,
                            topics=args.topics, publish_clock=not args.no_clock,
                            start_delay_s=args.delay)
+
+        def on_sigterm(signum, frame):  # stop between two messages (rclpy's own handler would
+            terminated.append(signum)   # invalidate the context under the next publish)
+            player.stop()
+        signal.signal(signal.SIGTERM, on_sigterm)
+        print(f"playing {args.bag} at rate {args.rate:g}" + (" (as fast as possible)" if args.rate <= 0 else ""),
+              flush=True)
         stats = player.play()
     except MocapError as exc:  # BagError too
         print(f"mocap-play: error: {exc}", file=sys.stderr)
@@ -46,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    if terminated:
+        print(f"mocap-play: stopped by SIGTERM after {sum(stats.published.values())} messages", file=sys.stderr)
+        return 143
     for topic, n in sorted(stats.published.items()):
         print(f"{topic}: {n} messages")
     s = stats.summary

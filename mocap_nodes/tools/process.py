@@ -159,7 +159,8 @@ def build_parser() -> ToolParser:
     ap.add_argument("--camera-info-topic", default=None, metavar="TOPIC",
                     help="the CameraInfo topic to use (default: the bag's only one; several: an error)")
     ap.add_argument("--keypoints-topic", default=None, metavar="TOPIC",
-                    help="the keypoint PointCloud2 topic (default /mocap/keypoints, else the bag's only keypoint cloud)")
+                    help="the keypoint PointCloud2 topic (default /mocap/keypoints, else the bag's only "
+                         "keypoint cloud)")
     ap.add_argument("--image-topic", default=None, metavar="TOPIC",
                     help="the image topic of an image bag (default: the bag's only Image / CompressedImage topic)")
     ap.add_argument("--contacts", default="learned", choices=("learned", "pipeline"),
