@@ -291,6 +291,11 @@ def test_bringup_cli_bag_errors(short_bag, tmp_path, capsys):
         assert main(["--bag", str(bag), "--remap", remap, "nodes:=contact_node", "--rate", "0"]) == 2
         err = capsys.readouterr().err
         assert "remap" in err and "Traceback" not in err
+    from mocap_nodes.bag.io import BagWriter
+    with BagWriter(tmp_path / "empty"):     # a bag without messages: nothing played is an error, as mocap-play's
+        pass
+    assert main(["--bag", str(tmp_path / "empty"), "nodes:=contact_node", "--rate", "0"]) == 1
+    assert "nothing was published" in capsys.readouterr().err
     for rate in ("1e-9", "nan", "inf"):       # a replay that never ends: refused before the nodes start
         assert main(["--bag", str(bag), "nodes:=contact_node", "--rate", rate]) == 2
         err = capsys.readouterr().err

@@ -11,8 +11,9 @@ reported, the others go on, exit code 1). ``--bag`` replays a rosbag2 recording 
 graph (with /clock) and stops once it is played (with ``--bag`` the default is
 ``replay:=true``: the keypoint, physics and scene-contact nodes queue frames instead of dropping all but
 the newest; a damaged bag is played up to where it is readable, its storage errors are warned and
-the exit code is 3, as ``mocap-play``'s); otherwise runs until Ctrl-C or ``--duration``. Prints
-per-topic rates at the end.
+the exit code is 3, as ``mocap-play``'s; a bag of which nothing was published: exit 1, as
+``mocap-play``'s); otherwise runs until Ctrl-C or ``--duration``. Prints per-topic rates at the
+end.
 """
 from __future__ import annotations
 
@@ -264,6 +265,9 @@ def _main(argv: list[str] | None = None) -> int:
         what = str(exc) if isinstance(exc, MocapError) else f"{type(exc).__name__}: {exc}"
         print(f"mocap-bringup: error: replaying {a.bag} failed: {what}", file=sys.stderr)
         return 2 if isinstance(exc, MocapError) else 1
+    if player is not None and not sum(player.stats.published.values()):
+        print(f"mocap-bringup: error: nothing was published from {a.bag}", file=sys.stderr)  # as mocap-play
+        return 1
     return 1 if died else (3 if damaged else 0)
 
 
