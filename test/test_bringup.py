@@ -522,7 +522,11 @@ def test_bringup_cli_warns_a_damaged_bag_once_and_exits_3(short_bag, tmp_path, c
     damaged = tmp_path / "damaged"
     shutil.copytree(bag, damaged)
     f = next(damaged.glob("*.mcap"))
-    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) // 2])   # its one chunk cut: nothing readable, nothing to play
+    assert main(["nodes:=contact_node", "--bag", str(damaged), "--rate", "0"]) == 1
+    assert "nothing was published" in capsys.readouterr().err
+    f.write_bytes(data[:-3])                # cut in its summary section: every message readable
     assert main(["nodes:=contact_node", "--bag", str(damaged)]) == 3
     err = capsys.readouterr().err.splitlines()
     warned = [ln for ln in err if ln.startswith("mocap-bringup: warning:")]

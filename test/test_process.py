@@ -583,10 +583,14 @@ def test_ctrl_c_is_held_back_while_a_frame_is_written():
     import signal
     from mocap_nodes.offline.processor import _sigint_deferred
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with _sigint_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            for k in range(1000):       # the signal is pending, not delivered, meanwhile
-                done.append(k)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # (a background job ignores it)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                for k in range(1000):       # the signal is pending, not delivered, meanwhile
+                    done.append(k)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert len(done) == 1000
     assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == set()   # unblocked again
