@@ -223,6 +223,17 @@ def test_bad_arguments_fail_up_front(demo, tmp_path, capsys):
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (extra, err)
         assert not out.exists(), extra
+    # an output that cannot be written: named as -o (the default report path was named before)
+    for out in (blocker / "x.mcap", blocker / "folder"):
+        assert main([str(good), "-o", str(out), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"mocap-process: error: -o {out}: cannot write there"), err
+    # a calibration file that is not YAML: one line
+    garbage = tmp_path / "garbage.yaml"
+    garbage.write_text("[[[\n")
+    assert main([str(good), "-o", str(tmp_path / "gy"), "--camera-info", str(garbage), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read it" in err and len(err.strip().splitlines()) == 1, err
     # the output bag itself inside the input bag folder (the report elsewhere)
     assert main([str(good), "-o", str(good / "inner.mcap"), "--report", str(tmp_path / "r.html"),
                  "--no-progress"]) == 2

@@ -226,6 +226,9 @@ def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
     """(mode, {role: topic}) of an input bag; raises ParameterError if unusable."""
     reader = BagReader(path)
     types = reader.topic_types()
+    if not types:  # e.g. an interrupted recording whose first chunk never completed
+        why = f": {'; '.join(reader.open_errors)}" if reader.open_errors else ""
+        raise ParameterError(f"{path}: no readable topic in the bag{why}")
 
     def of_type(t):
         return sorted(k for k, v in types.items() if v == t)

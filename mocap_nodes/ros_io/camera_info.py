@@ -77,7 +77,8 @@ def camera_info_from_yaml(path) -> CameraInfo:
     try:
         doc = yaml.safe_load(Path(path).read_text())
     except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f"camera calibration {path}: cannot read it: {exc}") from exc
+        what = " ".join(str(exc).split())  # the YAML parser's message is several lines
+        raise ParameterError(f"camera calibration {path}: cannot read it: {what}") from exc
 
     def matrix(name: str, n: int, required: bool = True):
         """``name``'s numbers: ``{rows, cols, data}`` (rows x cols must match) or a plain list;

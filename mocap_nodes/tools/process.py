@@ -206,6 +206,8 @@ def _main(argv: list[str] | None) -> int:
         out, inp = Path(a.output).resolve(), Path(a.input).resolve()
         if inp in out.parents:
             raise ParameterError(f"-o {a.output}: would write into the input bag ({a.input})")
+        if not out.exists():  # (an existing one: the processor's own "exists" error)
+            check_writable("-o", a.output)
         if report:
             check_writable("--report", report, inputs)
         if a.summary_json:
