@@ -76,11 +76,26 @@ def inverse_dynamics_forces(stage, Q: np.ndarray, V: np.ndarray, A: np.ndarray, 
     return out
 
 
+def exact_input(record) -> tuple:
+    """(body, Q (T, 42), V (T, 41), contact labels (T, 4) bool, MuJoCo's per-foot forces
+    (T, 2, 3) [N, world], dt [s]) of a ``bench.sim`` record."""
+    from mocap_nodes.core.body_model import build_body
+    body = build_body(record["height_m"], record["mass_kg"], record["person_id"])
+    return (body, np.asarray(record["q"], float), np.asarray(record["v"], float),
+            np.asarray(record["contact_labels"], bool), np.asarray(record["foot_force_world"], float),
+            1.0 / float(record["fps"]))
+
+
+def stage_replay(stage, Q: np.ndarray, V: np.ndarray, labels: np.ndarray, dt: float) -> list:
+    """``stage`` (a PhysicsStage) fed q, v and the labels frame by frame: its PhysicsResults."""
+    from mocap_nodes.core.physics import ContactState
+    return [stage.step(Q[k], V[k], ContactState(labels[k].astype(float)), dt, False) for k in range(len(Q))]
+
+
 def run(records=RECORDS) -> dict:
     from bench import sim
     from mocap_nodes.core import metrics
-    from mocap_nodes.core.body_model import build_body
-    from mocap_nodes.core.physics import ContactState, PhysicsParams, PhysicsStage
+    from mocap_nodes.core.physics import PhysicsParams, PhysicsStage
 
     from .scenarios import SIM_CACHE_DIR
     t0 = time.perf_counter()
@@ -89,13 +104,8 @@ def run(records=RECORDS) -> dict:
         rec = sim.load(sim.generate_to_file(scenario, subject, 0, out_dir=str(SIM_CACHE_DIR)))
         if not rec.get("consistent", False):
             continue
-        body = build_body(rec["height_m"], rec["mass_kg"], rec["person_id"])
-        Q, V = np.asarray(rec["q"], float), np.asarray(rec["v"], float)
-        labels = np.asarray(rec["contact_labels"], bool)
-        gt = np.asarray(rec["foot_force_world"], float)
-        dt = 1.0 / float(rec["fps"])
-        stage = PhysicsStage(body, PhysicsParams())
-        steps = [stage.step(Q[k], V[k], ContactState(labels[k].astype(float)), dt, False) for k in range(len(Q))]
+        body, Q, V, labels, gt, dt = exact_input(rec)
+        steps = stage_replay(PhysicsStage(body, PhysicsParams()), Q, V, labels, dt)
         raw = np.array([r.foot_force_raw_world_N for r in steps])
         Qp, Vp = np.array([r.q for r in steps]), np.array([r.v for r in steps])
         dV = np.diff(Vp, axis=0) / dt

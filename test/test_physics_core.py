@@ -1167,23 +1167,18 @@ def test_force_model_reproduces_mujoco_walking_forces_from_the_exact_motion():
     reproduces MuJoCo's per-foot forces within 6 % BW: how double support divides the load is
     not what limits the walking GRF. The PD-tracking stage fed the same q, v and labels is
     further off (its simulated accelerations lag the target's; bench.grf_exact)."""
-    from bench.grf_exact import inverse_dynamics_forces
+    from bench.grf_exact import exact_input, inverse_dynamics_forces, stage_replay
     from bench.sim import generate_to_file, load
     from mocap_nodes.core import metrics
     rec = load(generate_to_file("walk", "small", 0, out_dir="bench/data/scenarios"))
     assert rec["consistent"], rec["notes"]
-    body = build_body(rec["height_m"], rec["mass_kg"], rec["person_id"])
-    Q, V = np.asarray(rec["q"], float), np.asarray(rec["v"], float)
-    labels = np.asarray(rec["contact_labels"], bool)
-    gt = np.asarray(rec["foot_force_world"], float)
-    dt = 1.0 / float(rec["fps"])
+    body, Q, V, labels, gt, dt = exact_input(rec)
     stage = PhysicsStage(body, PhysicsParams())
     forces = inverse_dynamics_forces(stage, Q, V, np.gradient(V, dt, axis=0), labels)
     err_id = metrics.grf_rmse(forces, gt, rec["mass_kg"]).total_pct_bw
     loaded = labels.reshape(-1, 2, 2).any(axis=2)
     assert np.all(forces[~loaded] == 0.0)            # no force on a foot without a labelled link
-    raw = np.array([stage.step(Q[k], V[k], ContactState(labels[k].astype(float)), dt, False).foot_force_raw_world_N
-                    for k in range(len(Q))])
+    raw = np.array([r.foot_force_raw_world_N for r in stage_replay(stage, Q, V, labels, dt)])
     err_stage = metrics.grf_rmse(raw, gt, rec["mass_kg"]).total_pct_bw
     assert err_id < 6.0, err_id
     assert err_stage > err_id + 5.0, (err_stage, err_id)
