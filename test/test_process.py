@@ -604,4 +604,18 @@ def test_ctrl_c_is_held_back_while_a_frame_is_written():
     finally:
         signal.signal(signal.SIGINT, previous)
     assert len(done) == 1000
-    assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == set()   # unblocked again
+    # from another thread (the OS may deliver SIGINT to any thread: onnxruntime's, DDS's)
+    import threading
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_deferred():
+                t = threading.Thread(target=lambda: signal.pthread_kill(threading.main_thread().ident, signal.SIGINT))
+                t.start()
+                t.join()
+                os.kill(os.getpid(), signal.SIGINT)
+                done.extend(range(1000))
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert len(done) == 2000

@@ -209,17 +209,25 @@ def _is_keypoint_cloud_topic(reader: BagReader, topic: str) -> bool:
 
 @contextmanager
 def _sigint_deferred():
-    """SIGINT (Ctrl-C) held back while the block runs (it is raised as KeyboardInterrupt
-    right after): one frame's messages go into the output bag together or not at all."""
+    """SIGINT (Ctrl-C) held back while the block runs and raised as KeyboardInterrupt right
+    after it: one frame's messages go into the output bag together or not at all. (A Python
+    handler that only notes the signal: Python runs signal handlers in the main thread, whichever
+    thread the OS delivered it to. Outside the main thread, or when SIGINT is not Python's
+    default handler (ignored, or the caller's own), nothing changes.)"""
     import signal
-    if not hasattr(signal, "pthread_sigmask"):
+    import threading
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    caught = []
+    signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if caught:
+        raise KeyboardInterrupt
 
 
 def discover_topics(path, config: ProcessConfig) -> tuple[str, dict]:
