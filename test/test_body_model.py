@@ -183,6 +183,8 @@ def test_cli_unwritable_output_paths(tmp_path, capsys):
             assert main([opt, str(path)]) == 2, (opt, path)
             err = capsys.readouterr().err
             assert err.startswith(f"mocap-body: error: {opt}") and len(err.strip().splitlines()) == 1, err
+            if path != tmp_path:   # the reason, not errno's "File exists"
+                assert "is a file, not a folder" in err, err
     # nothing written before the check of every output path
     assert main(["--urdf", str(tmp_path / "ok.urdf"), "--mjcf", str(tmp_path)]) == 2
     assert not (tmp_path / "ok.urdf").exists()

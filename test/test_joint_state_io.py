@@ -104,7 +104,8 @@ def test_demo_bad_bag(tmp_path, capsys):
     for args, msg in ((["--bag", str(tmp_path / "nope")], "does not exist"),
                       (["--bag", str(tmp_path / "plain")], "no metadata.yaml"),
                       (["--rate", "nan"], "--rate"), (["--rate", "0"], "--rate"),
-                      (["--bag", str(inside), "--out", str(tmp_path / "o")], "inside the output")):
+                      (["--bag", str(inside), "--out", str(tmp_path / "o")], "inside the output"),
+                      (["--out", str(inside / "metadata.yaml")], "is a file; expected an output folder")):
         assert main(args + ([] if "--out" in args else ["--out", str(tmp_path / "x")])) == 2, args
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (args, err)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
 from ..core.body_model import build_body
 from ..core.errors import MocapError
@@ -45,8 +46,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {idx:2d} {name:<18} {link:<22} ({off[0]:+.3f}, {off[1]:+.3f}, {off[2]:+.3f})")
     texts = {"--urdf": body.urdf, "--mjcf": body.mjcf}
     for opt, path in outputs:
+        parent = os.path.dirname(os.path.abspath(path))
+        blocker = next((p for p in (parent, *map(str, Path(parent).parents)) if os.path.exists(p)), None)
+        if blocker is not None and not os.path.isdir(blocker):
+            print(f"mocap-body: error: {opt}: cannot write {path}: {blocker} is a file, not a folder", file=sys.stderr)
+            return 2
         try:
-            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            os.makedirs(parent, exist_ok=True)
             with open(path, "w", encoding="utf-8") as f:
                 f.write(texts[opt]())
         except OSError as exc:

@@ -142,6 +142,8 @@ def _run(args) -> int:
         raise ParameterError(f"--rate: expected a replay speed in (0, 10] (as fast as possible, the nodes' input "
                              f"queues would overflow and lose frames), got {args.rate}")
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out}: is a file; expected an output folder")
     bag = Path(args.bag)
     graph_out = (out / "graph_output").resolve()
     if bag.resolve() == graph_out or graph_out in bag.resolve().parents:
