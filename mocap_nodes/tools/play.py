@@ -3,7 +3,7 @@
     mocap-play bench/data/bags/demo_stand_sway --rate 1.0 --remap /mocap/keypoints:=/other
 (On full ROS installs `ros2 bag play --clock` does the same.) Exit code 0 = played, 1 = nothing
 was published, 2 = a bad argument or bag, 3 = played, but the bag is damaged (the reader's
-storage errors, printed as warnings: messages were lost), 130 / 143 = stopped by SIGINT
+storage errors, printed as warnings: messages may be lost), 130 / 143 = stopped by SIGINT
 (Ctrl-C) / SIGTERM.
 """
 from __future__ import annotations

@@ -245,7 +245,7 @@ def _main(argv: list[str] | None) -> int:
     if summary.bag.get("errors"):
         # the frames that could be read were processed, but the recording is damaged: say so
         # in the exit code too (a script must not take this for a complete run)
-        print(f"mocap-process: warning: the input bag is damaged, messages were lost: "
+        print(f"mocap-process: warning: the input bag is damaged (messages may be lost): "
               f"{'; '.join(summary.bag['errors'])}", file=sys.stderr)
         return 3
     return 0
