@@ -163,7 +163,7 @@ def test_bad_input_is_counted_not_fatal(ros_context, scene):
             h.spin_until(lambda: False, 0.15)
         assert h.spin_until(lambda: h.node.counters["processed"] >= 4, 10.0)
         assert h.node.counters["errors"] == 0
-        assert h.node.pipeline.counters["stamp_backwards"] >= 1
+        assert h.node.pipeline.counters["stamp_out_of_order"] >= 1   # frames[2] after 5, 6: skipped
         # an empty frame (nobody in view: a cloud of zero points) is a frame, not an error;
         # the person's next frame is processed and published as usual
         from mocap_nodes.core.types import KeypointFrame

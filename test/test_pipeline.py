@@ -82,12 +82,28 @@ def test_without_intrinsics_nothing_is_fitted(data):
 
 
 def test_stamp_backwards_restarts_the_fit(data):
+    """One frame older than the last (reordered) or repeated: skipped (stamp_out_of_order), the
+    fit and the simulation go on; two in a row (a bag loop): the fit restarts; a frame stamped
+    far ahead and then the old timeline: restarts at the return, without a skipped frame."""
+    import copy
     _, _, cam, frames = data
     pipe = _pipe(cam, contact_warmup_s=0.0)  # physics from the first frame
-    for fr in frames[:5] + [frames[2]] + frames[5:8]:
-        pipe.process(fr, cam.intrinsics)
-    assert pipe.counters["stamp_backwards"] == 1
+    for fr in frames[:5] + [frames[2]] + [frames[5], frames[5]] + frames[6:8]:   # reordered; repeated
+        out = pipe.process(fr, cam.intrinsics)
+    assert pipe.counters["stamp_out_of_order"] == 2 and pipe.counters["stamp_backwards"] == 0
+    assert pipe.persons[PID].physics.counters.get("reinit_stamp_backwards", 0) == 0
+    assert out.persons[0].physics.solver_status == "ok"
+    assert pipe.process(frames[3], cam.intrinsics).persons == []            # a bag loop: held back once,
+    assert len(pipe.process(frames[4], cam.intrinsics).persons) == 1         # then the fit restarts
+    assert pipe.counters["stamp_out_of_order"] == 3 and pipe.counters["stamp_backwards"] == 1
     assert pipe.persons[PID].physics.counters["reinit_stamp_backwards"] >= 1
+    for fr in frames[5:9]:
+        pipe.process(fr, cam.intrinsics)
+    ahead = copy.deepcopy(frames[9])
+    ahead.stamp_ns += 3600 * 10**9                                           # a clock glitch of one frame
+    assert len(pipe.process(ahead, cam.intrinsics).persons) == 1
+    assert len(pipe.process(frames[10], cam.intrinsics).persons) == 1        # back: processed (restart)
+    assert pipe.counters["stamp_out_of_order"] == 3 and pipe.counters["stamp_backwards"] == 2
 
 
 def test_unseen_person_is_forgotten(data):
@@ -127,20 +143,22 @@ def test_physics_waits_for_the_first_valid_contacts(data):
 
 
 def test_contact_warmup_restarts_with_the_fit(data):
-    """A stamp going backwards (a bag loop) restarts the fit and the contact node's window:
-    Stage III waits again for valid contacts; a valid estimate on that frame means no wait."""
+    """Stamps going backwards (a bag loop: its first frame is held back, the second restarts)
+    restart the fit and the contact node's window: Stage III waits again for valid contacts; a
+    valid estimate on that frame means no wait."""
     _, _, cam, frames = data
     pipe = _pipe(cam)
     for i, fr in enumerate(frames[:10]):
         pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=i >= 2))
     assert pipe.counters["contact_warmup_frames"] == 2
-    ph = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=i >= 3)).persons[0].physics
-          for i, fr in enumerate(frames[:6])]
-    assert pipe.counters["stamp_backwards"] == 1 and pipe.counters["contact_warmup_frames"] == 5
-    assert [p.solver_status == "waiting for contacts" for p in ph] == [True] * 3 + [False] * 3
+    outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=i >= 3)) for i, fr in enumerate(frames[:7])]
+    assert outs[0].persons == [] and pipe.counters["stamp_out_of_order"] == 1
+    ph = [o.persons[0].physics for o in outs[1:]]
+    assert pipe.counters["stamp_backwards"] == 1 and pipe.counters["contact_warmup_frames"] == 4
+    assert [p.solver_status == "waiting for contacts" for p in ph] == [True] * 2 + [False] * 4
     for fr in frames[:3]:  # loop again, contacts valid throughout: no waiting
         pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
-    assert pipe.counters["stamp_backwards"] == 2 and pipe.counters["contact_warmup_frames"] == 5
+    assert pipe.counters["stamp_backwards"] == 2 and pipe.counters["contact_warmup_frames"] == 4
 
 
 def test_contact_warmup_is_bounded_and_can_be_off(data):
@@ -474,12 +492,15 @@ def test_a_refused_camera_pose_changes_nothing(data):
 
 
 def test_stamps_a_float_cannot_tell_apart_count_as_repeated(data):
-    # 1 ns apart near 1e18 ns: the same float seconds; a restart, not a StampError
+    # 1 ns apart near 1e18 ns: the same float seconds; a repeated frame (held back once, then a
+    # restart), not a StampError
     _, _, cam, frames = data
     pipe = _pipe(cam)
     pipe.process(frames[0], cam.intrinsics)
     again = KeypointFrame(frames[0].stamp_ns + 1, frames[0].frame_id, frames[0].persons)
-    assert len(pipe.process(again, cam.intrinsics).persons) == 1
+    assert pipe.process(again, cam.intrinsics).persons == [] and pipe.counters["stamp_out_of_order"] == 1
+    again2 = KeypointFrame(frames[0].stamp_ns + 2, frames[0].frame_id, frames[0].persons)
+    assert len(pipe.process(again2, cam.intrinsics).persons) == 1
     assert pipe.counters["stamp_backwards"] == 1
 
 

@@ -300,6 +300,8 @@ class PersonPipeline:
         self.geometric = GeometricContactEstimator(reference_height_m=np.zeros(4))
         self._scene_data = body.pinocchio[0].createData()
         self.last_stamp_ns: Optional[int] = None
+        self._prev_stamp_ns: Optional[int] = None  # the stamp before last_stamp_ns
+        self._held_back = False  # the previous frame was held back as out of order
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
@@ -333,6 +335,24 @@ class PersonPipeline:
         self._scene_data = self.body.pinocchio[0].createData()
         counters["bone_calibrations"] += 1
 
+    def holds_back(self, stamp_ns: int) -> bool:
+        """Whether the frame at ``stamp_ns`` is skipped as out of order: a stamp not after the
+        person's last one is held back once (a single reordered or repeated frame must not
+        restart the fit and the simulation); the next frame decides. A second such frame in a
+        row (a bag loop, a clock reset) and a frame back on the timeline a forward jump left (a
+        frame stamped far ahead, :attr:`PhysicsParams.max_gap_s`) go to :meth:`step`, which
+        restarts the fit (``stamp_backwards``)."""
+        last, prev = self.last_stamp_ns, self._prev_stamp_ns
+        if last is None or (stamp_ns > last and stamp_ns * 1e-9 > last * 1e-9):
+            self._held_back = False
+            return False
+        returns = prev is not None and (last - prev) * 1e-9 > self.config.physics.max_gap_s and stamp_ns > prev
+        if returns or self._held_back:
+            self._held_back = False
+            return False
+        self._held_back = True
+        return True
+
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
              counters: dict, scene: Optional[SceneInput] = None,
@@ -354,7 +374,7 @@ class PersonPipeline:
             # the fitter needs strictly increasing stamps: restart it (physics re-inits itself)
             counters["stamp_backwards"] += 1
             self.fitter.reset()
-        self.last_stamp_ns = stamp_ns
+        self._prev_stamp_ns, self.last_stamp_ns = self.last_stamp_ns, stamp_ns
         valid_contacts = contacts is not None and bool(contacts.valid)
         t0 = time.perf_counter()
         # Stage II contacts for the fit's E_floor: only the contact node's, which come from the
@@ -442,7 +462,7 @@ class MocapPipeline:
                          "scene_corrections": 0, "scene_correction_refused": 0, "scene_contact_frames": 0,
                          "bad_scene_input": 0, "evicted": 0, "too_many_persons": 0,
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
-                         "bad_contact_input": 0, "duplicate_person": 0}
+                         "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP
@@ -537,6 +557,10 @@ class MocapPipeline:
                     continue
                 self.persons[kp.person_id] = pp
                 self.counters["persons"] += 1
+            if pp.holds_back(frame.stamp_ns):
+                self.counters["stamp_out_of_order"] += 1  # one frame older than the last: skipped
+                self.roster.seen(kp.person_id, frame.stamp_ns)
+                continue
             sc = scene.get(kp.person_id)
             if sc is not None:
                 try:
