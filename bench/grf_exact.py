@@ -165,7 +165,8 @@ def _monocular(names) -> dict:
         Qp, Vp, act = (np.array([s[i] for s in states[first:]]) for i in range(3))
         gt, m, fps = np.asarray(rec["foot_force_world"], float)[first:], float(rec["mass_kg"]), float(rec["fps"])
         body = build_body(rec["height_m"], rec["mass_kg"], rec["person_id"])
-        F = inverse_dynamics_forces(PhysicsStage(body, PhysicsParams()), Qp, Vp, np.gradient(Vp, 1.0 / fps, axis=0), act)
+        F = inverse_dynamics_forces(PhysicsStage(body, PhysicsParams()), Qp, Vp,
+                                    np.gradient(Vp, 1.0 / fps, axis=0), act)
         b, a = butter(2, 2.0 / (fps / 2.0))
         out[name] = {key: metrics.grf_rmse(f, gt, m).total_pct_bw for key, f in (
             ("published", np.asarray(run_["foot_force"], float)[first:]),

@@ -16,7 +16,8 @@ import sys
 import time
 
 BENCHMARKS = ("scenarios", "keypoints", "fit_speed", "physics", "contacts", "e2e", "scene", "mass")
-STUDIES = ("physics_draws", "bones", "grf_exact", "physics_speed")  #: longer studies behind a benchmark's figures: by name only, not in "all"
+#: longer studies behind a benchmark's figures: by name only, not in "all"
+STUDIES = ("physics_draws", "bones", "grf_exact", "physics_speed")
 RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 

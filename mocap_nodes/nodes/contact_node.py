@@ -19,7 +19,8 @@ without one is skipped, counted ``camera_tf_unavailable``) - crude, see the core
 the model loads, else geometric (with a warning). A stamp gap > ``max_gap_s`` (or a stamp
 not after the previous one) resets that person's window (not the node); a frame that continues
 the interrupted window resumes it (``window_resumes``: a single frame stamped far ahead or out
-of order costs that frame only, not a window of invalid estimates). The per-frame work is < 1 ms, so it runs in the callback.
+of order costs that frame only, not a window of invalid estimates). The per-frame work is
+< 1 ms, so it runs in the callback.
 Lifecycle-style: parameters in ``__init__``, estimator built in :meth:`configure` (clear error
 for a bad model path), interfaces in :meth:`activate`; ``main()`` does both.
 """

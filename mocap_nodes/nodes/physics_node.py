@@ -290,7 +290,8 @@ class PhysicsNode(MocapNode):
                                                  "no_camera_info", "contacts_received", "contacts_paired",
                                                  "contacts_bad", "fallback_frames", "scene_received",
                                                  "scene_bad", "scene_used", "scene_stale", "held_objects_received",
-                                                 "held_objects_bad", "held_object_frames", "held_object_unmatched", "persons_released", "bad_person",
+                                                 "held_objects_bad", "held_object_frames", "held_object_unmatched",
+                                                 "persons_released", "bad_person",
                                                  "camera_tf_unavailable",
                                                  "scene_scale_rejected", "robot_description_updates",
                                                  "robot_description_update_failed"), **kwargs)

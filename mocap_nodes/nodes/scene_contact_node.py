@@ -180,7 +180,8 @@ class SceneContactNode(MocapNode):
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "fit_invalid", "stamp_backwards", "scene_updates",
-                                                 "scene_bad", "scene_points_implausible", "scene_tf_unavailable", "localized_windows",
+                                                 "scene_bad", "scene_points_implausible", "scene_tf_unavailable",
+                                                 "localized_windows",
                                                  "bad_person", "camera_tf_unavailable", "camera_moved",
                                                  "evicted", "too_many_persons", "forgotten"), **kwargs)
         self.scene: Optional[SceneGeometry] = None

@@ -15,9 +15,10 @@ Output (MCAP, definitions embedded):
 * the input ``camera_info`` and the keypoint clouds (input or computed);
 * per person ``/humans/bodies/<id>/``: ``joint_states``, ``joint_states_kinematic``,
   ``root_pose``, ``root_pose_kinematic``, ``root_twist``, ``root_twist_kinematic``,
-  ``physics_status``, ``scene_contact_forces``, ``left_foot_wrench``, ``right_foot_wrench``, ``root_residual``, ``contacts``, ``com``,
-  ``cop``, ``base_of_support``, ``foot_contacts``, ``urdf`` (once, and again when the bone-length
-  calibration rebuilt the body), and ``/mocap/markers``
+  ``physics_status``, ``scene_contact_forces``, ``left_foot_wrench``, ``right_foot_wrench``,
+  ``root_residual``, ``contacts``, ``com``, ``cop``, ``base_of_support``, ``foot_contacts``,
+  ``urdf`` (once, and again when the bone-length calibration rebuilt the body), and
+  ``/mocap/markers``
   (:mod:`mocap_nodes.ros_io.physics`, the physics node's topics and encoders);
 * ``/mocap/frames`` (``mocap_nodes/msg/MocapFrame``: per frame all ``PersonFrame`` records).
 
