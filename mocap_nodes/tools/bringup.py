@@ -27,6 +27,8 @@ QUIET_S = 1.5
 DRAIN_TIMEOUT_S = 60.0
 #: with --processes: how long to wait for each node's /diagnostics after the outputs stopped [s]
 DIAGNOSTICS_WAIT_S = 3.0
+#: [s] longest wait for the node processes' first /diagnostics before a bag replay
+NODES_UP_TIMEOUT_S = 60.0
 #: joint_states a topic monitor misses at a person's start (its topics are new, discovered every 0.25 s)
 DISCOVERY_LAG_FRAMES = 15
 
@@ -85,6 +87,15 @@ class _DiagnosticsCounters:
                 return True
             time.sleep(0.05)
         return False
+
+    def wait_all_reported(self, timeout_s: float) -> list:
+        """Wait until every node in ``names`` has reported once (a node starts its diagnostics
+        after its subscriptions: then it can take the bag's messages), at most ``timeout_s``;
+        returns the nodes still silent."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and set(self._arrival) < self._names:
+            time.sleep(0.05)
+        return sorted(self._names - set(self._arrival))
 
     def latest(self) -> dict:
         return dict(self._latest)
@@ -215,6 +226,12 @@ def _main(argv: list[str] | None = None) -> int:
             diag = _DiagnosticsCounters(mon, {s.name for s in specs}) if a.processes else None
             player = None
             if a.bag:
+                if diag is not None:  # node processes: replay only once they take messages (their
+                    # start-up, imports and models, can outlast any fixed delay: frames were lost)
+                    silent = diag.wait_all_reported(NODES_UP_TIMEOUT_S)
+                    if silent:
+                        print(f"mocap-bringup: warning: {', '.join(silent)} not up after {NODES_UP_TIMEOUT_S:g} s "
+                              "(no /diagnostics); replaying anyway", file=sys.stderr, flush=True)
                 pnode = graph.add(rclpy.create_node("mocap_bag_player", context=graph.context))
                 player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps,
                                    start_delay_s=3.0 if a.processes else 1.0)  # DDS discovery across processes
