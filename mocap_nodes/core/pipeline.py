@@ -54,6 +54,12 @@ def _number(name: str, value) -> float:
 
 #: [m] the camera height assumed when none is given (height_pitch ground mode)
 DEFAULT_CAMERA_HEIGHT_M = 1.3
+def _stamp_after(stamp_ns: int, last_ns: int) -> bool:
+    """``stamp_ns`` after ``last_ns`` [ns], also as float seconds (the fitter's time: stamps
+    closer than a float's resolution of seconds since 1970, ~240 ns, are the same time)."""
+    return stamp_ns > last_ns and stamp_ns * 1e-9 > last_ns * 1e-9
+
+
 #: Stage III steps of a person not counted in ``PersonPipeline.timing["physics_steady_*"]``
 #: (the benchmarks' "after warm-up" speed: first QP solves, caches)
 STAGE3_WARMUP_STEPS = 25
@@ -343,7 +349,7 @@ class PersonPipeline:
         frame stamped far ahead, :attr:`PhysicsParams.max_gap_s`) go to :meth:`step`, which
         restarts the fit (``stamp_backwards``)."""
         last, prev = self.last_stamp_ns, self._prev_stamp_ns
-        if last is None or (stamp_ns > last and stamp_ns * 1e-9 > last * 1e-9):
+        if last is None or _stamp_after(stamp_ns, last):
             self._held_back = False
             return False
         returns = prev is not None and (last - prev) * 1e-9 > self.config.physics.max_gap_s and stamp_ns > prev
@@ -368,9 +374,7 @@ class PersonPipeline:
         :class:`PersonState`; the stages' fallbacks are in it, nothing raises for bad values."""
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
-        if self.last_stamp_ns is not None and (stamp_ns <= self.last_stamp_ns
-                                               or stamp_s <= self.last_stamp_ns * 1e-9):
-            # (the second: stamps closer than a float's resolution of seconds since 1970, ~240 ns)
+        if self.last_stamp_ns is not None and not _stamp_after(stamp_ns, self.last_stamp_ns):
             # the fitter needs strictly increasing stamps: restart it (physics re-inits itself)
             counters["stamp_backwards"] += 1
             self.fitter.reset()
