@@ -3,12 +3,12 @@ physics_node:
   ros__parameters:
     subject_height_m: 1.7  # stature of the tracked persons [m] (body model parameter)
     subject_mass_kg: 70.0  # body mass of the tracked persons [kg] (body model parameter)
-    ground_mode: "height_pitch"  # camera pose in the world: height_pitch (camera_height_m/pitch/roll), transform (T_world_cam), auto (estimate the floor from stance feet) or tf (a moving camera: world_frame <- the keypoints' frame_id looked up in TF for every frame; world_frame's xy-plane must be the floor; needs tf2_ros)
+    ground_mode: "height_pitch"  # camera pose in the world: height_pitch (camera_height_m/pitch/roll; a set T_world_cam makes it transform, as the other nodes read it), transform (T_world_cam), auto (estimate the floor from stance feet) or tf (a moving camera: world_frame <- the keypoints' frame_id looked up in TF for every frame; world_frame's xy-plane must be the floor; needs tf2_ros)
     tf_timeout_s: 0.05  # ground_mode tf: how long a frame waits for its camera transform; without one it is skipped (camera_tf_unavailable) [s]
     camera_height_m: 1.3  # height of the camera above the floor [m] (height_pitch, and auto's start)
     camera_pitch_rad: 0.0  # downward tilt of the optical axis [rad] (height_pitch)
     camera_roll_rad: 0.0  # roll of the camera about its optical axis [rad] (height_pitch)
-    T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major (ground_mode transform); [0.0] = unset
+    T_world_cam: [0.0]  # camera pose in the world, 16 numbers row-major (ground_mode transform; set, it makes height_pitch transform); [0.0] = unset
     world_frame: "mocap_world"  # frame_id of world-frame outputs (z up, floor at z = 0)
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic
     camera_info_topic: "/camera/camera_info"  # input CameraInfo topic

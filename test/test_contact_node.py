@@ -139,6 +139,26 @@ def test_node_learned_stamps_window_and_gap_reset(ros_context, tmp_path):
         h.close()
 
 
+def test_an_exception_in_a_timer_is_counted_and_the_node_spins_on(ros_context, tmp_path):
+    """Timers (diagnostics, housekeeping) run through guarded like subscriptions: an
+    exception is counted (``errors`` for a bug, ``bad_input`` for a MocapError) and warned,
+    and the executor keeps spinning (before, it ended the node's spin)."""
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), estimator="learned")
+    try:
+        calls = []
+
+        def broken():
+            calls.append(1)
+            raise RuntimeError("deque mutated during iteration")
+
+        h.node.create_steady_timer(0.02, broken)
+        assert h.spin_until(lambda: len(calls) >= 3, 5.0)  # spin_once would have raised at the first
+        assert h.node.counters["errors"] >= 3 and "deque mutated" in h.node.last_error
+        h.camera_info()  # the node still takes its inputs
+    finally:
+        h.close()
+
+
 def test_node_bad_input_is_counted_not_fatal(ros_context, tmp_path):
     h = Harness(ros_context, model_path=str(_model(tmp_path)))
     try:

@@ -187,6 +187,29 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
             Harness(ros_context, cam, **params)
 
 
+def test_a_set_T_world_cam_is_used_with_the_default_ground_mode(ros_context, scene):
+    """The camera-pose parameters mean the same in every node: a set T_world_cam with
+    ground_mode left at height_pitch is the transform (the other nodes read it so), not the
+    default 1.3 m camera; [0.0] keeps height / pitch."""
+    _, cam, _, _ = scene
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]  # optical axis along world x
+    T[2, 3] = 2.5
+    h = Harness(ros_context, cam, ground_mode="height_pitch", T_world_cam=[float(x) for x in T.ravel()])
+    try:
+        assert h.node.pipeline.config.ground_mode == "transform"
+        assert np.allclose(h.node.pipeline.T_world_cam, T)
+        assert h.node.pipeline.ground_status()["camera_height_m"] == pytest.approx(2.5)
+    finally:
+        h.close()
+    h = Harness(ros_context, cam, ground_mode="height_pitch", T_world_cam=[0.0], camera_height_m=1.7)
+    try:
+        assert h.node.pipeline.config.ground_mode == "height_pitch"
+        assert h.node.pipeline.ground_status()["camera_height_m"] == pytest.approx(1.7)
+    finally:
+        h.close()
+
+
 def test_a_frame_just_before_the_first_camera_info_waits_for_it(ros_context, scene):
     # two topics without an order: the first keypoint frame of a replay often comes first;
     # it is held for the first camera_info (at most FIRST_CAMERA_INFO_WAIT_S), not skipped

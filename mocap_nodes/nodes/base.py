@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 from typing import Callable, Iterable, Optional
 
@@ -199,8 +200,11 @@ class MocapNode(Node):
     def _spin_tf(self) -> None:
         try:
             self._tf_executor.spin()
-        except Exception:  # noqa: BLE001 - shutdown races (context shut down first) end the thread quietly
-            pass
+        except Exception as exc:  # noqa: BLE001 - shutdown races (context shut down first) end the thread quietly
+            if self.context.ok():  # not a shutdown: TF stops arriving, say why
+                self.count("errors")
+                self.get_logger().error(f"the TF listener stopped ({type(exc).__name__}: {exc}); camera poses "
+                                        f"from TF are no longer received:\n{traceback.format_exc()}")
 
     @staticmethod
     def lookup_pose(buffer, target_frame: str, source_frame: str, stamp, timeout_s: float):
@@ -508,7 +512,11 @@ class MocapNode(Node):
             self.warn(f"dropped {what}: {exc}", key=("guarded", what, type(exc)))
         except Exception as exc:  # noqa: BLE001 - never let a callback or worker die
             self.count("errors")
-            self.warn(f"internal error on {what} ({type(exc).__name__}): {exc}", key=("error", what, type(exc)))
+            key = ("error", what, type(exc))
+            first = key not in self._warned
+            self.warn(f"internal error on {what} ({type(exc).__name__}): {exc}", key=key)
+            if first:  # a bug, not bad input: its traceback once per kind, for the report
+                self.get_logger().error(f"traceback of the internal error on {what}:\n{traceback.format_exc()}")
 
     def decode(self, decoder, msg, what: str, counter: str = "bad_input"):
         """``decoder(msg)``, or None after counting ``counter`` and warning when the message is
@@ -612,8 +620,11 @@ class MocapNode(Node):
     def create_steady_timer(self, period_s: float, callback):
         """A timer on the steady (wall) clock, also with ``use_sim_time``: diagnostics and
         housekeeping go on when /clock stops or pauses (the end of a replayed bag), where a
-        ROS-time timer would stop and leave its last report stale."""
-        return self.create_timer(float(period_s), callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        ROS-time timer would stop and leave its last report stale. ``callback`` runs through
+        :meth:`guarded` like a subscription callback: an exception never ends the spin."""
+        what = f"timer {getattr(callback, '__name__', 'callback')}"
+        return self.create_timer(float(period_s), lambda: self.guarded(what, callback),
+                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def diagnostics_values(self) -> tuple[int, str, dict]:
         """(level, message, extra key/values) of this node's status; counters are added."""
@@ -694,7 +705,10 @@ def run_node(node_cls, args=None) -> int:
             raise
         # MocapError: our own checks; the others: a parameter value rclpy or a conversion
         # refused (e.g. an invalid topic name, a number too large for an integer)
-        what = "" if isinstance(exc, MocapError) else f" ({type(exc).__name__})"
+        what = ""
+        if not isinstance(exc, MocapError):  # where it came from: a refused value, or a bug to report
+            where = traceback.extract_tb(exc.__traceback__)[-1]
+            what = f" ({type(exc).__name__} at {os.path.basename(where.filename)}:{where.lineno})"
         print(f"{getattr(node_cls, '__name__', 'node')}: configuration error{what}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2

@@ -260,7 +260,7 @@ class KeypointNode(MocapNode):
     @staticmethod
     def _rate(times: deque, window: float = 5.0) -> float:
         now = time.monotonic()
-        recent = [t for t in times if now - t <= window]
+        recent = [t for t in list(times) if now - t <= window]  # list(): one step, the worker appends
         if len(recent) < 2:
             return 0.0
         return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)

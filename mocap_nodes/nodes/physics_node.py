@@ -157,7 +157,8 @@ def _stage_values(node: "MocapNode", prefix: str, cls) -> dict:
 PARAMETERS: dict[str, tuple[object, str]] = {
     "subject_height_m": (1.70, "stature of the tracked persons [m] (body model parameter)"),
     "subject_mass_kg": (70.0, "body mass of the tracked persons [kg] (body model parameter)"),
-    "ground_mode": ("height_pitch", "camera pose in the world: height_pitch (camera_height_m/pitch/roll), "
+    "ground_mode": ("height_pitch", "camera pose in the world: height_pitch (camera_height_m/pitch/roll; a set "
+                                    "T_world_cam makes it transform, as the other nodes read it), "
                                     "transform (T_world_cam), auto (estimate the floor from stance feet) or tf "
                                     "(a moving camera: world_frame <- the keypoints' frame_id looked up in TF for "
                                     "every frame; world_frame's xy-plane must be the floor; needs tf2_ros)"),
@@ -166,7 +167,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "camera_height_m": (1.3, "height of the camera above the floor [m] (height_pitch, and auto's start)"),
     "camera_pitch_rad": (0.0, "downward tilt of the optical axis [rad] (height_pitch)"),
     "camera_roll_rad": (0.0, "roll of the camera about its optical axis [rad] (height_pitch)"),
-    "T_world_cam": ([0.0], "camera pose in the world, 16 numbers row-major (ground_mode transform); [0.0] = unset"),
+    "T_world_cam": ([0.0], "camera pose in the world, 16 numbers row-major (ground_mode transform; set, it makes "
+                           "height_pitch transform); [0.0] = unset"),
     "world_frame": ("mocap_world", "frame_id of world-frame outputs (z up, floor at z = 0)"),
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic"),
     "camera_info_topic": ("/camera/camera_info", "input CameraInfo topic"),
@@ -317,6 +319,14 @@ class PhysicsNode(MocapNode):
         self.positive("diagnostics_period", "log_throttle_sec", "queue_size", "tf_timeout_s")
         self._tf_buffer = None
         ground_mode = str(self.p("ground_mode"))
+        if T_world_cam is not None and ground_mode == "height_pitch":
+            # the other nodes take a set T_world_cam over height / pitch (one shared /** section):
+            # so does this one, else its world would not be theirs
+            ground_mode = "transform"
+            self.get_logger().info("T_world_cam is set: ground_mode transform (camera_height_m / pitch / roll unused)")
+        elif T_world_cam is not None and ground_mode in ("auto", "tf"):
+            self.get_logger().warning(f"T_world_cam is set but not used: ground_mode {ground_mode} "
+                                      f"{'estimates the floor' if ground_mode == 'auto' else 'looks the camera up in TF'}")
         if ground_mode == "tf":
             self._tf_buffer = self.require_tf_buffer("ground_mode tf", "use transform, height_pitch or auto here")
             # the pipeline gets every frame's looked-up pose; the height/pitch one only until the first
