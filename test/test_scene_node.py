@@ -261,6 +261,46 @@ def test_node_one_bad_person_is_skipped_others_published(ros_context, sequence):
         h.close()
 
 
+def test_node_stamp_order_a_single_reordered_frame_is_skipped_a_loop_restarts(ros_context, sequence):
+    """The physics pipeline's rule (StampGate): one frame not after the last (repeated) is
+    skipped without restarting the fit; a bag loop (two frames back in a row) restarts once
+    and is published from its second frame on; a person whose processing raises loses only
+    its own frame."""
+    _, cam, frames, stamps = sequence
+    h = Harness(ros_context, cam)
+    try:
+        assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
+        h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
+        assert h.spin_until(lambda: h.node.intrinsics is not None, 10)
+        order = [0, 1, 2, 3, 3, 4, 5, 0, 1, 2]  # a repeat, then the bag starts again
+        for k, i in enumerate(order):
+            h.kp_pub.publish(keypoint_frame_to_msg(frames[i]))
+            assert h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 10)
+        assert h.spin_until(lambda: len(h.got["js"]) == 8, 10)
+        c = h.node.counters
+        assert c["stamp_out_of_order"] == 2 and c["stamp_backwards"] == 1 and c["errors"] == 0
+        got = [stamp_to_ns(m.header.stamp) for m in h.got["js"]]
+        assert got == [int(stamps[i]) for i in (0, 1, 2, 3, 4, 5, 1, 2)]
+        # one person raising inside its step: the other's frame is still published
+        other = copy.deepcopy(frames[3].persons[0])
+        other.person_id = "fghij"
+        h.kp_pub.publish(keypoint_frame_to_msg(KeypointFrame(int(stamps[3]), "camera_optical",
+                                                             [other, frames[3].persons[0]])))
+        assert h.spin_until(lambda: len(h.got["js"]) == 9 and h.node.counters["processed"] == 11, 10)
+        assert "fghij" in h.node._persons and h.node.counters["errors"] == 0
+
+        def broken(*a, **k):
+            raise RuntimeError("tracker bug")
+        h.node._persons["fghij"].tracker.step = broken
+        h.kp_pub.publish(keypoint_frame_to_msg(KeypointFrame(int(stamps[4]), "camera_optical",
+                                                             [other, frames[4].persons[0]])))
+        assert h.spin_until(lambda: len(h.got["js"]) == 10 and h.node.counters["errors"] == 1, 10), \
+            (len(h.got["js"]), {k: v for k, v in h.node.counters.items() if v})
+        assert stamp_to_ns(h.got["js"][-1].header.stamp) == int(stamps[4])
+    finally:
+        h.close()
+
+
 def test_node_scene_cloud_and_camera_info_from_best_effort_publishers(ros_context, sequence):
     """Depth cameras and camera drivers publish best effort: with the default scene_cloud_qos
     "sensor" both the cloud and camera_info arrive (a reliable subscription would never match)."""

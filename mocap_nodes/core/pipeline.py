@@ -38,7 +38,7 @@ from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
 from .scene import ExtraContact
-from .types import CameraIntrinsics, KeypointFrame, PersonKeypoints
+from .types import CameraIntrinsics, KeypointFrame, PersonKeypoints, StampGate
 
 GROUND_MODES = ("transform", "height_pitch", "auto")
 
@@ -54,10 +54,6 @@ def _number(name: str, value) -> float:
 
 #: [m] the camera height assumed when none is given (height_pitch ground mode)
 DEFAULT_CAMERA_HEIGHT_M = 1.3
-def _stamp_after(stamp_ns: int, last_ns: int) -> bool:
-    """``stamp_ns`` after ``last_ns`` [ns], also as float seconds (the fitter's time: stamps
-    closer than a float's resolution of seconds since 1970, ~240 ns, are the same time)."""
-    return stamp_ns > last_ns and stamp_ns * 1e-9 > last_ns * 1e-9
 
 
 #: Stage III steps of a person not counted in ``PersonPipeline.timing["physics_steady_*"]``
@@ -305,9 +301,7 @@ class PersonPipeline:
         self.physics = PhysicsStage(body, config.physics)
         self.geometric = GeometricContactEstimator(reference_height_m=np.zeros(4))
         self._scene_data = body.pinocchio[0].createData()
-        self.last_stamp_ns: Optional[int] = None
-        self._prev_stamp_ns: Optional[int] = None  # the stamp before last_stamp_ns
-        self._held_back = False  # the previous frame was held back as out of order
+        self.stamps = StampGate(config.physics.max_gap_s)  # the frame-order rule (holds_back)
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
@@ -341,23 +335,18 @@ class PersonPipeline:
         self._scene_data = self.body.pinocchio[0].createData()
         counters["bone_calibrations"] += 1
 
+    @property
+    def last_stamp_ns(self) -> Optional[int]:
+        """[ns] stamp of this person's last processed frame (None before the first)."""
+        return self.stamps.last_ns
+
     def holds_back(self, stamp_ns: int) -> bool:
-        """Whether the frame at ``stamp_ns`` is skipped as out of order: a stamp not after the
-        person's last one is held back once (a single reordered or repeated frame must not
-        restart the fit and the simulation); the next frame decides. A second such frame in a
-        row (a bag loop, a clock reset) and a frame back on the timeline a forward jump left (a
-        frame stamped far ahead, :attr:`PhysicsParams.max_gap_s`) go to :meth:`step`, which
-        restarts the fit (``stamp_backwards``)."""
-        last, prev = self.last_stamp_ns, self._prev_stamp_ns
-        if last is None or _stamp_after(stamp_ns, last):
-            self._held_back = False
-            return False
-        returns = prev is not None and (last - prev) * 1e-9 > self.config.physics.max_gap_s and stamp_ns > prev
-        if returns or self._held_back:
-            self._held_back = False
-            return False
-        self._held_back = True
-        return True
+        """Whether the frame at ``stamp_ns`` is skipped as out of order
+        (:class:`~mocap_nodes.core.types.StampGate`, with :attr:`PhysicsParams.max_gap_s`):
+        a single reordered or repeated frame is held back; a second one in a row and the
+        return after a frame stamped far ahead go to :meth:`step`, which restarts the fit
+        (``stamp_backwards``)."""
+        return self.stamps.holds_back(stamp_ns)
 
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
              T_world_cam: np.ndarray, contacts: Optional[ContactEstimate],
@@ -374,11 +363,11 @@ class PersonPipeline:
         :class:`PersonState`; the stages' fallbacks are in it, nothing raises for bad values."""
         stamp_s = stamp_ns * 1e-9
         dt_s = float("nan") if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
-        if self.last_stamp_ns is not None and not _stamp_after(stamp_ns, self.last_stamp_ns):
+        if not self.stamps.after_last(stamp_ns):
             # the fitter needs strictly increasing stamps: restart it (physics re-inits itself)
             counters["stamp_backwards"] += 1
             self.fitter.reset()
-        self._prev_stamp_ns, self.last_stamp_ns = self.last_stamp_ns, stamp_ns
+        self.stamps.accept(stamp_ns)
         valid_contacts = contacts is not None and bool(contacts.valid)
         t0 = time.perf_counter()
         # Stage II contacts for the fit's E_floor: only the contact node's, which come from the

@@ -31,6 +31,50 @@ def ns_to_sec_nanosec(ns: int) -> tuple[int, int]:
     return ns // NS_PER_S, ns % NS_PER_S
 
 
+def stamp_after(stamp_ns: int, last_ns: int) -> bool:
+    """``stamp_ns`` after ``last_ns`` [ns], also as float seconds (the fit's time: stamps
+    closer than a float's resolution of seconds since 1970, ~240 ns, are the same time)."""
+    return stamp_ns > last_ns and stamp_ns * 1e-9 > last_ns * 1e-9
+
+
+class StampGate:
+    """The frame-order rule of one person's stream (the physics pipeline, the scene node).
+
+    :meth:`holds_back` says whether a frame is skipped as out of order: a stamp not after
+    the last accepted one is held back once (a single reordered or repeated frame must not
+    restart the stream's state); the next frame decides. A second such frame in a row (a
+    bag loop, a clock reset) and a frame back on the timeline that a frame stamped more than
+    ``max_gap_s`` [s] ahead left are not held back: the caller sees them as not
+    :meth:`after_last` and restarts. :meth:`accept` records a processed frame's stamp."""
+
+    def __init__(self, max_gap_s: float) -> None:
+        self.max_gap_s = float(max_gap_s)
+        self.last_ns: Optional[int] = None
+        self.prev_ns: Optional[int] = None  # the accepted stamp before last_ns
+        self._held_back = False  # the previous frame was held back
+
+    def after_last(self, stamp_ns: int) -> bool:
+        """True for the first frame and for a stamp after the last accepted one."""
+        return self.last_ns is None or stamp_after(stamp_ns, self.last_ns)
+
+    def holds_back(self, stamp_ns: int) -> bool:
+        """Whether the frame at ``stamp_ns`` [ns] is skipped (see the class)."""
+        last, prev = self.last_ns, self.prev_ns
+        if self.after_last(stamp_ns):
+            self._held_back = False
+            return False
+        returns = prev is not None and (last - prev) * 1e-9 > self.max_gap_s and stamp_ns > prev
+        if returns or self._held_back:
+            self._held_back = False
+            return False
+        self._held_back = True
+        return True
+
+    def accept(self, stamp_ns: int) -> None:
+        """Record the stamp [ns] of a frame that was processed."""
+        self.prev_ns, self.last_ns = self.last_ns, int(stamp_ns)
+
+
 #: Keypoint coordinates beyond these magnitudes are no reading (pixels; metres).
 MAX_PIXEL_COORD = 1e6
 MAX_METRIC_COORD_M = 1e4

@@ -48,7 +48,11 @@ live camera's latency stays bounded; older frames are dropped and counted ``drop
 the node runs behind; frames before the very first camera_info wait for it, at most 0.5 s);
 callbacks only decode. Bad input is counted and never fatal; a person with bad keypoints (confidence outside
 [0, 1] or non-finite, wrong sizes) is skipped and counted (``bad_person``) while the other
-persons of the frame are processed.
+persons of the frame are processed; so is a person whose fit or localisation raises
+(``bad_input`` / ``errors``). Frame order per person, as in the physics node
+(:class:`~mocap_nodes.core.types.StampGate`): a single frame not after the last one
+(reordered or repeated) is skipped (``stamp_out_of_order``); a second in a row (a bag loop,
+a clock reset) restarts the fit and the localisation (``stamp_backwards``).
 """
 from __future__ import annotations
 
@@ -71,6 +75,7 @@ from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.kinematic_fit import KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
+from mocap_nodes.core.types import StampGate
 from mocap_nodes.ros_io.joint_state import JointStateCodec
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.stamps import ns_to_stamp
@@ -161,7 +166,7 @@ class _Person:
         self.pub_js = node.create_publisher(JointState, person_topic(pre, pid, "joint_states_scene"), _RESULTS)
         self.pub_root = node.create_publisher(PoseStamped, person_topic(pre, pid, "scene_root_pose"), _RESULTS)
         self.pub_corr = node.create_publisher(JointState, person_topic(pre, pid, "scene_correction"), _RESULTS)
-        self.last_stamp_ns: Optional[int] = None
+        self.stamps = StampGate(self.fitter.params.max_gap_s)  # the frame-order rule
         self.last = None  # last SceneFrameResult
         self.window_camera: Optional[np.ndarray] = None  # camera pose at the current window's first frame
 
@@ -179,7 +184,8 @@ class SceneContactNode(MocapNode):
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
-                                                 "no_camera_info", "fit_invalid", "stamp_backwards", "scene_updates",
+                                                 "no_camera_info", "fit_invalid", "stamp_backwards", "stamp_out_of_order",
+                                                 "scene_updates",
                                                  "scene_bad", "scene_points_implausible", "scene_tf_unavailable",
                                                  "localized_windows",
                                                  "bad_person", "camera_tf_unavailable", "camera_moved",
@@ -381,56 +387,68 @@ class SceneContactNode(MocapNode):
         self.roster.begin_frame()
         persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop)
         for kp in persons:
-            p = self._persons.get(kp.person_id)
-            if p is None:
-                p = self._persons[kp.person_id] = _Person(self, kp.person_id)
-            self.roster.seen(kp.person_id, frame.stamp_ns)
-            if p.last_stamp_ns is not None and frame.stamp_ns <= p.last_stamp_ns:
-                self.count("stamp_backwards")
-                self.warn(f"{kp.person_id}: keypoint stamp not after the previous one (a bag loop?): fit and scene "
-                          "localisation restart")
-                p.fitter.reset()
-                p.tracker.reset()
-            p.last_stamp_ns = frame.stamp_ns
-            stamp_s = frame.stamp_ns * 1e-9
-            if self._camera_tf is not None:
-                # a localisation window is solved with one camera pose: it restarts when the
-                # camera moved away from where it was at the window's first frame (the person's
-                # scale, correction and anchors are world-frame and stay; so does the fit's state)
-                if p.tracker.window_frames == 0:
-                    p.window_camera = T_wc
-                elif _camera_motion(p.window_camera, T_wc) > float(self.p("camera_still_tolerance_m")):
-                    self.count("camera_moved")
-                    p.tracker.restart_window()
-                    p.window_camera = T_wc
-            fit = p.fitter.fit(kp, intr, T_wc, stamp_s, camera_moves=self._camera_tf is not None)
-            if not (fit.valid and np.all(np.isfinite(fit.q))):
-                self.count("fit_invalid")
-                self.warn(f"{kp.person_id}: no valid kinematic fit in this frame (too few usable keypoints); skipped")
-                continue
-            r = p.tracker.step(fit.q, kp.uv_px, kp.confidence, intr.K, T_wc,
-                               (intr.width, intr.height), stamp_s)
-            p.last = r
-            if r.localized:
-                self.count("localized_windows")
-            c = r.contacts
-            if p.pub_body.get_subscription_count() > 0:
-                p.pub_body.publish(body_contacts_msg(frame.stamp_ns, world, p.surface, c))
-            p.pub_summary.publish(summary_msg(frame.stamp_ns, world, p.surface, c))
-            p.pub_js.publish(p.codec.to_msg(frame.stamp_ns, r.q))
-            p.pub_root.publish(root_pose_msg(frame.stamp_ns, world, r.q))
-            p.pub_corr.publish(correction_msg(frame.stamp_ns, world, r.root_correction_world_m, r.scale))
-            maps.append((kp.person_id, c.scene_index, c.scene_probability))
-            if (self.p("publish_markers") and self.pub_markers.get_subscription_count() > 0):
-                keep = c.scene_probability > float(self.p("map_min_probability"))
-                self.pub_markers.publish(scene_markers_msg(frame.stamp_ns, world, kp.person_id, c,
-                                                           self.scene.points_world_m[c.scene_index[keep]]))
+            self.guarded(f"person {kp.person_id} of a keypoint frame", self._process_person, kp, frame, intr,
+                         T_wc, world, maps)
         if self.pub_map.get_subscription_count() > 0:
             self.pub_map.publish(scene_map_msg(frame.stamp_ns, world, maps, self.scene,
                                                float(self.p("map_min_probability"))))
         self.forget_persons(self.roster, frame.stamp_ns, self._drop)
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _process_person(self, kp, frame, intr, T_wc: np.ndarray, world: str, maps: list) -> None:
+        """One person ``kp`` of a keypoint frame: stamp order, fit, localisation,
+        publications; its scene-map entry goes to ``maps``. Run through :meth:`guarded`: what
+        it raises drops this person's frame only."""
+        self.roster.seen(kp.person_id, frame.stamp_ns)
+        p = self._persons.get(kp.person_id)
+        if p is None:
+            p = self._persons[kp.person_id] = _Person(self, kp.person_id)
+        if p.stamps.holds_back(frame.stamp_ns):
+            self.count("stamp_out_of_order")
+            self.warn(f"{kp.person_id}: keypoint stamp not after the previous one: this frame skipped (a second "
+                      "in a row restarts the fit)", key="stamp_out_of_order")
+            return
+        if not p.stamps.after_last(frame.stamp_ns):
+            self.count("stamp_backwards")
+            self.warn(f"{kp.person_id}: keypoint stamps went back again (a bag loop?): fit and scene "
+                      "localisation restart")
+            p.fitter.reset()
+            p.tracker.reset()
+        p.stamps.accept(frame.stamp_ns)
+        stamp_s = frame.stamp_ns * 1e-9
+        if self._camera_tf is not None:
+            # a localisation window is solved with one camera pose: it restarts when the
+            # camera moved away from where it was at the window's first frame (the person's
+            # scale, correction and anchors are world-frame and stay; so does the fit's state)
+            if p.tracker.window_frames == 0:
+                p.window_camera = T_wc
+            elif _camera_motion(p.window_camera, T_wc) > float(self.p("camera_still_tolerance_m")):
+                self.count("camera_moved")
+                p.tracker.restart_window()
+                p.window_camera = T_wc
+        fit = p.fitter.fit(kp, intr, T_wc, stamp_s, camera_moves=self._camera_tf is not None)
+        if not (fit.valid and np.all(np.isfinite(fit.q))):
+            self.count("fit_invalid")
+            self.warn(f"{kp.person_id}: no valid kinematic fit in this frame (too few usable keypoints); skipped")
+            return
+        r = p.tracker.step(fit.q, kp.uv_px, kp.confidence, intr.K, T_wc,
+                           (intr.width, intr.height), stamp_s)
+        p.last = r
+        if r.localized:
+            self.count("localized_windows")
+        c = r.contacts
+        if p.pub_body.get_subscription_count() > 0:
+            p.pub_body.publish(body_contacts_msg(frame.stamp_ns, world, p.surface, c))
+        p.pub_summary.publish(summary_msg(frame.stamp_ns, world, p.surface, c))
+        p.pub_js.publish(p.codec.to_msg(frame.stamp_ns, r.q))
+        p.pub_root.publish(root_pose_msg(frame.stamp_ns, world, r.q))
+        p.pub_corr.publish(correction_msg(frame.stamp_ns, world, r.root_correction_world_m, r.scale))
+        maps.append((kp.person_id, c.scene_index, c.scene_probability))
+        if (self.p("publish_markers") and self.pub_markers.get_subscription_count() > 0):
+            keep = c.scene_probability > float(self.p("map_min_probability"))
+            self.pub_markers.publish(scene_markers_msg(frame.stamp_ns, world, kp.person_id, c,
+                                                       self.scene.points_world_m[c.scene_index[keep]]))
 
     def _drop(self, pid: str) -> None:
         """Free a person's state and topics (the roster has let it go)."""
