@@ -164,6 +164,24 @@ def test_node_compressed_and_yuv(ros_context, astronaut):
         h.pub_cmp.publish(m)
         assert h.spin_until(lambda: len(h.kp) >= 1)
         assert stamp_to_ns(h.kp[0].header.stamp) == 77 and h.kp[0].width == 33
+        assert "strict_jpeg" not in h.node.diagnostics_values()[2]  # simplejpeg is installed
+    finally:
+        h.close()
+
+
+def test_strict_jpeg_without_simplejpeg_is_said(ros_context, monkeypatch):
+    """A ROS install without simplejpeg cannot refuse corrupt JPEG data: the node says so
+    (start-up warning, a /diagnostics value) instead of ignoring strict_jpeg silently."""
+    import mocap_nodes.nodes.keypoint_node as kn
+    monkeypatch.setattr(kn, "STRICT_JPEG_AVAILABLE", False)
+    h = Harness(ros_context, image_transport="compressed", id_seed=3)
+    try:
+        assert h.node.diagnostics_values()[2]["strict_jpeg"].startswith("unavailable")
+    finally:
+        h.close()
+    h = Harness(ros_context, image_transport="raw", id_seed=3)  # raw images: nothing to say
+    try:
+        assert "strict_jpeg" not in h.node.diagnostics_values()[2]
     finally:
         h.close()
 

@@ -34,7 +34,7 @@ from mocap_nodes.core.distortion import distort_pixels
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.keypoints import models as M
 from mocap_nodes.core.keypoints.blazepose import check_image
-from mocap_nodes.core.keypoints.image import decode_compressed, decode_raw
+from mocap_nodes.core.keypoints.image import STRICT_JPEG_AVAILABLE, decode_compressed, decode_raw
 from mocap_nodes.core.landmarks import BLAZEPOSE_EDGES
 from mocap_nodes.core.types import CameraIntrinsics, KeypointFrame
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC, keypoint_frame_to_msg
@@ -143,6 +143,10 @@ class KeypointNode(MocapNode):
             self.pipeline = HeatmapPipeline(
                 path, det, cfg.max_people, cfg.num_threads, cfg.min_detection_score, seed,
                 list(self.p("heatmap_mean")), list(self.p("heatmap_std")))
+        if self._strict_jpeg_unavailable():
+            self.get_logger().warning("strict_jpeg is true but simplejpeg is not installed (pip install simplejpeg, "
+                                      "requirements.lock): corrupt JPEG frames are decoded by OpenCV as well as "
+                                      "it can, not refused")
         self.get_logger().info(f"configured: {fam} ({self.p('landmark_model') if fam == 'blazepose' else self.p('heatmap_model')})")
 
     def activate(self) -> None:
@@ -257,6 +261,11 @@ class KeypointNode(MocapNode):
         return out
 
     # -- diagnostics ---------------------------------------------------------------------------
+    def _strict_jpeg_unavailable(self) -> bool:
+        """strict_jpeg asked for on the compressed transport, but simplejpeg is missing."""
+        return (bool(self.p("strict_jpeg")) and str(self.p("image_transport")) == "compressed"
+                and not STRICT_JPEG_AVAILABLE)
+
     @staticmethod
     def _rate(times: deque, window: float = 5.0) -> float:
         now = time.monotonic()
@@ -274,6 +283,8 @@ class KeypointNode(MocapNode):
                   "inference_ms": f"{infer:.2f}",
                   "dropped_frames": str(c["dropped"]),
                   "camera_info": "yes" if self.intrinsics is not None else "no"}
+        if self._strict_jpeg_unavailable():
+            values["strict_jpeg"] = "unavailable (simplejpeg not installed)"
         stats = getattr(self.pipeline, "stats", {})
         for k in ("detector_runs", "landmark_runs", "nonfinite_landmarks"):
             if k in stats:

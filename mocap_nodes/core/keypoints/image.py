@@ -86,6 +86,8 @@ try:  # strict JPEG decoding (simplejpeg, libjpeg-turbo; in requirements.lock)
     from simplejpeg import decode_jpeg as _strict_jpeg
 except ImportError:  # e.g. a colcon install without it: OpenCV decodes, corrupt data undetected
     _strict_jpeg = None
+#: whether ``decode_compressed(strict_jpeg=True)`` can detect corrupt JPEG data (simplejpeg)
+STRICT_JPEG_AVAILABLE = _strict_jpeg is not None
 
 
 def decode_compressed(fmt: str, data, strict_jpeg: bool = True) -> np.ndarray:
