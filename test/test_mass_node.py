@@ -310,6 +310,35 @@ def test_a_bad_object_pose_costs_one_frame_not_the_hold(ros_context):
         h.close()
 
 
+def test_inputs_in_another_frame_are_skipped_not_taken_as_world_or_camera(ros_context):
+    """The CoM / support polygon / forces are world inputs: one stamped in another frame (a
+    force plate's, odom) is skipped (``wrong_frame``); without TF an object pose must be in
+    the world or the camera frame (the keypoints'): one in 'map' is skipped, not taken as
+    the camera's."""
+    h = Harness(ros_context, person_id="abcde")
+    try:
+        h.frame(0, 1.0, [0.0, -0.4, 0.8])  # keypoints in "cam", everything else in mocap_world
+        assert h.node.counters["wrong_frame"] == 0
+        stamp = T0 + DT
+        h.pubs["com"].publish(PointStamped(header=Header(stamp=ns_to_stamp(stamp), frame_id="odom"),
+                                           point=_pt(0.0, 0.0, 1.0)))
+        w = WrenchStamped(header=Header(stamp=ns_to_stamp(stamp), frame_id="force_plate"))
+        w.wrench.force.z = 700.0
+        h.pubs["grf"].publish(w)
+        pose = PoseStamped(header=Header(stamp=ns_to_stamp(stamp), frame_id="map"))
+        pose.pose.position.z = 1.0
+        h.pubs["obj"].publish(pose)
+        assert h.spin_until(lambda: h.node.counters["wrong_frame"] == 3)
+        assert h.node._latest["com"][0] == T0 and h.node._latest["grf"][0] == T0
+        assert h.node._latest["object"][0] == T0
+        pose.header.frame_id = "cam"  # the camera's frame: transformed (identity here)
+        h.pubs["obj"].publish(pose)
+        assert h.spin_until(lambda: h.node._latest["object"][0] == stamp)
+        assert h.node.counters["wrong_frame"] == 3 and h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
 def test_a_one_frame_id_flicker_does_not_end_the_estimate(ros_context):
     """person_id empty: a keypoint frame whose only person has another id (the tracker's id
     flickering for one frame) is skipped (followed_absent, warned), the followed person's hold

@@ -15,8 +15,10 @@ Inputs (all topics are parameters):
   y, z in the camera optical frame (needs the absolute x, y, z fields: keypoint node with
   intrinsics) and the camera pose parameters.
 * the object pose: ``object_source`` = ``pose``: geometry_msgs/PoseStamped on
-  ``object_pose_topic`` (another tracker), in ``world_frame`` or, for any other frame_id, in
-  the camera optical frame; ``aruco``: sensor_msgs/Image on ``image_topic`` + CameraInfo on
+  ``object_pose_topic`` (another tracker), in ``world_frame`` or in the camera optical frame
+  (the keypoints' frame_id, or empty; with ``camera_pose_source`` tf any frame TF knows); a
+  pose in another frame is skipped (``wrong_frame``: without TF it cannot be transformed;
+  before the first keypoint frame any frame is taken as the camera's); ``aruco``: sensor_msgs/Image on ``image_topic`` + CameraInfo on
   ``camera_info_topic``, ArUco marker ``aruco_marker_id`` of ``aruco_dictionary`` with side
   ``aruco_marker_length_m`` (:class:`mocap_nodes.core.aruco.ArucoPoseEstimator`), the object
   centre at ``marker_to_object_m`` in the marker frame. A CameraInfo whose distortion OpenCV's
@@ -45,7 +47,9 @@ Inputs (all topics are parameters):
   plates. Do not feed the physics stage's own GRF there: it balances the body alone (or
   with its ``held_object_load``, the body plus this node's own estimate) and carries no
   measured information on the object (see :mod:`mocap_nodes.core.mass`).
-  Inputs older than ``max_input_age_s`` relative to the keypoint stamp are not used.
+  Inputs older than ``max_input_age_s`` relative to the keypoint stamp are not used. These
+  world inputs (and the root pose) must be stamped in ``world_frame``: another frame_id is
+  skipped, counted ``wrong_frame`` and warned (they are not transformed).
 
 Pairing: the physics node's outputs of a frame arrive after the keypoints of that frame
 (and seconds later when it lags, e.g. in a bag replay faster than it runs). So a keypoint
@@ -211,10 +215,12 @@ class MassCueNode(MocapNode):
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
                                                  "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
                                                  "stamp_jumps", "duplicate_frames", "implausible_inputs",
-                                                 "bad_object_pose", "followed_absent", "person_switches"), **kwargs)
+                                                 "bad_object_pose", "followed_absent", "person_switches", "wrong_frame"),
+                         **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
+        self._camera_frames: set = set()  # frame_ids of the keypoint frames seen (the camera's)
         self._history: dict[str, OrderedDict] = {}       # body key -> {stamp_ns: value}, the last ones
         self._pending: deque = deque()                   # (arrival monotonic s, stamp_ns, keypoint msg)
         self._last_body_arrival = -math.inf              # monotonic s of the last physics output
@@ -334,7 +340,22 @@ class MassCueNode(MocapNode):
         self.active = True
 
     # -- inputs ------------------------------------------------------------------------------
+    def _in_world(self, key: str, msg) -> bool:
+        """Whether a world-frame input (CoM, support polygon, sole points, root, measured GRF /
+        CoP) is in ``world_frame``; else it is counted ``wrong_frame``, warned and skipped
+        (this node does not transform them: a force plate's or another map's frame would be
+        taken as the world)."""
+        frame_id, world = msg.header.frame_id, str(self.p("world_frame"))
+        if frame_id == world:
+            return True
+        self.count("wrong_frame")
+        self.warn(f"{key} input in frame {frame_id!r}, expected world_frame {world!r}: skipped",
+                  key=("wrong_frame", key))
+        return False
+
     def _on_feet(self, msg: PointCloud2) -> None:
+        if not self._in_world("feet", msg):
+            return
         arr = self.decode(lambda m: pointcloud2_to_array(m, required=("x", "y", "z")), msg, "sole point cloud")
         if arr is not None and arr.size:
             self._keep("feet", stamp_to_ns(msg.header.stamp),
@@ -430,7 +451,8 @@ class MassCueNode(MocapNode):
 
     def _store(self, key: str):
         def cb(msg) -> None:
-            self._keep(key, stamp_to_ns(msg.header.stamp), msg)
+            if key == "js" or self._in_world(key, msg):  # a joint state has no frame
+                self._keep(key, stamp_to_ns(msg.header.stamp), msg)
         return cb
 
     def _required_body_keys(self) -> tuple:
@@ -504,6 +526,15 @@ class MassCueNode(MocapNode):
         frame: :meth:`camera_pose`); None without the camera pose."""
         p = np.asarray(p_frame, float)
         if frame_id != str(self.p("world_frame")):
+            if (self._tf_buffer is None and frame_id and self._camera_frames
+                    and frame_id not in self._camera_frames):
+                # without TF only the world and the camera frame are known: another frame
+                # (map, odom, a tracker's own) would be taken as the camera's
+                self.count("wrong_frame")
+                self.warn(f"object pose in frame {frame_id!r}: neither world_frame {self.p('world_frame')!r} "
+                          f"nor the camera's ({' '.join(sorted(self._camera_frames))}); without TF "
+                          "(camera_pose_source tf) it cannot be transformed: skipped", key=("wrong_frame", "object"))
+                return None
             T = self.camera_pose(self._tf_buffer, self.T_world_cam, frame_id, stamp)
             if T is None:
                 return None
@@ -558,6 +589,8 @@ class MassCueNode(MocapNode):
         t0 = time.perf_counter()
         frame = self.decode_keypoints(msg)
         stamp = frame.stamp_ns
+        if frame.frame_id and len(self._camera_frames) < 8:
+            self._camera_frames.add(frame.frame_id)
         last = self._last_stamp_ns
         if last is not None and stamp == last:
             self.count("duplicate_frames")
