@@ -4,7 +4,11 @@ integer)."""
 import numpy as np
 import pytest
 
-from mocap_nodes.core.balance import FloorPlane
+from mocap_nodes.core.balance import FloorPlane, LeanPrior
+from mocap_nodes.core.body_model import BodyParams
+from mocap_nodes.core.kinematic_fit import FitParams
+from mocap_nodes.core.physics import PhysicsParams
+from mocap_nodes.core.pipeline import PipelineConfig
 from mocap_nodes.core.contacts import ContactRule
 from mocap_nodes.core.errors import ParameterError, check_int, check_number
 from mocap_nodes.core.keypoints.blazepose import check_common_parameters
@@ -28,6 +32,16 @@ BAD = [
     ("MassParams.min_grf_frames", lambda: MassParams(min_grf_frames=2.5).validated()),
     ("MassParams.use_grf", lambda: MassParams(use_grf=1).validated()),
     ("offset_m", lambda: FloorPlane(offset_m="x")),
+    # these used float() or math.isfinite: "2" and True passed, "a" was a bare TypeError
+    ("w_ik", lambda: FitParams(w_ik="2").validated()),
+    ("w_ik", lambda: FitParams(w_ik=True).validated()),
+    ("iterations", lambda: FitParams(iterations=2.0).validated()),
+    ("forget_after_s", lambda: PipelineConfig(forget_after_s="5").validated()),
+    ("camera_height_m", lambda: PipelineConfig(camera_height_m=True).validated()),
+    ("tau_s", lambda: LeanPrior(tau_s="a")),
+    ("target_velocity_cutoff_hz", lambda: PhysicsParams(target_velocity_cutoff_hz=-1.0).validated()),
+    ("target_velocity_cutoff_hz", lambda: PhysicsParams(target_velocity_cutoff_hz=0.0).validated()),
+    ("proportions", lambda: BodyParams(1.7, 70.0, "p", {"thigh": "1.1"}).validated()),
 ]
 
 

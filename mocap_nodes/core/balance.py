@@ -345,12 +345,9 @@ class LeanPrior:
                  min_horizontal_distance_m: float = 0.5, max_lean_rad: float = 0.2):
         for name, v in (("tau_s", tau_s), ("min_horizontal_distance_m", min_horizontal_distance_m),
                         ("max_lean_rad", max_lean_rad)):
-            if not (math.isfinite(v) and v > 0.0):
-                raise ParameterError(f"{name} must be finite and > 0, got {v}")
-        if not (math.isfinite(prior_frames) and prior_frames >= 0.0):
-            raise ParameterError(f"prior_frames must be finite and >= 0, got {prior_frames}")
-        if not (math.isfinite(min_com_height_ratio) and 0.0 <= min_com_height_ratio <= 1.5):
-            raise ParameterError(f"min_com_height_ratio must be in [0, 1.5], got {min_com_height_ratio}")
+            check_number(name, v, 0.0, low_open=True)
+        check_number("prior_frames", prior_frames, 0.0)
+        check_number("min_com_height_ratio", min_com_height_ratio, 0.0, 1.5)
         self.tau_s, self.prior_frames = float(tau_s), float(prior_frames)
         self.min_com_height_ratio = float(min_com_height_ratio)
         self.min_horizontal_distance_m = float(min_horizontal_distance_m)

@@ -43,7 +43,7 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import ParameterError, check_finite_positive
+from .errors import ParameterError, check_finite_positive, check_number
 from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
 
 G = 9.81  # gravity [m/s^2], also written into the MJCF
@@ -141,12 +141,7 @@ def _checked_proportions(proportions) -> tuple:
     for key, value in items.items():
         if key not in PROPORTION_SEGMENTS:
             raise ParameterError(f"proportions: unknown segment {key!r} (expected one of {PROPORTION_SEGMENTS})")
-        try:
-            f = float(value)
-        except (TypeError, ValueError) as exc:
-            raise ParameterError(f"proportions[{key!r}]: expected a number, got {value!r}") from exc
-        if not (math.isfinite(f) and lo <= f <= hi):
-            raise ParameterError(f"proportions[{key!r}]: expected a factor within [{lo}, {hi}], got {value!r}")
+        f = check_number(f"proportions[{key!r}]", value, lo, hi)
         if f != 1.0:
             out.append((str(key), f))
     return tuple(sorted(out))

@@ -36,7 +36,7 @@ from scipy.special import expit
 
 from .camera import check_K, check_transform, solve_root_translation, transform_points
 from .errors import (InputShapeError, InputValueError, ModelNotFoundError, ParameterError,
-                     check_finite_positive, check_int, check_shape)
+                     check_finite_positive, check_int, check_number, check_shape)
 from .landmarks import LANDMARK_INDEX, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
 
@@ -413,10 +413,8 @@ class LearnedContactEstimator:
             raise ModelNotFoundError(f"contact model: expected an .onnx file at {path}, not found "
                                      "(regenerate with `python -m bench.train_contacts`)")
         for name, v in (("contact_threshold", contact_threshold), ("stationary_threshold", stationary_threshold)):
-            if not (np.isfinite(v) and 0.0 < v < 1.0):
-                raise ParameterError(f"{name}: expected in (0, 1), got {v}")
-        if int(num_threads) < 1:
-            raise ParameterError(f"num_threads: expected >= 1, got {num_threads}")
+            check_number(name, v, 0.0, 1.0, low_open=True, high_open=True)
+        num_threads = check_int("num_threads", num_threads, 1)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(num_threads)
         opts.inter_op_num_threads = 1

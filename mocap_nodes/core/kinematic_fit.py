@@ -98,7 +98,7 @@ from transforms3d.quaternions import mat2quat
 from .body_model import PROPORTION_BOUNDS, PROPORTION_SEGMENTS, BodyModel
 from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
-                     StampError)
+                     StampError, check_int, check_number)
 from .filters import OneEuroFilter
 from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
@@ -247,27 +247,13 @@ class FitParams:
         pos = ("w_ik", "ik_depth_weight", "w_proj", "max_gap_s", "reinit_ik_m", "huber_ik_m", "huber_proj_px", "reinit_reproj_px",
                "max_valid_reproj_px", "lm_damping", "one_euro_min_cutoff_hz",
                "one_euro_d_cutoff_hz")
-        for name in nonneg + pos + ("one_euro_beta", "confidence_threshold"):
-            v = getattr(self, name)
-            try:
-                v = float(v)
-            except (TypeError, ValueError) as exc:
-                raise ParameterError(f"{name}: expected a number, got {v!r}") from exc
-            if not math.isfinite(v):
-                raise ParameterError(f"{name}: expected a finite number, got {v}")
-            if name in pos and v <= 0.0:
-                raise ParameterError(f"{name}: expected > 0, got {v}")
-            if v < 0.0:
-                raise ParameterError(f"{name}: expected >= 0, got {v}")
-        if not 0.0 <= float(self.confidence_threshold) < 1.0:
-            raise ParameterError(f"confidence_threshold: expected in [0, 1), got "
-                                 f"{self.confidence_threshold}")
+        for name in nonneg + pos + ("one_euro_beta",):
+            check_number(name, getattr(self, name), 0.0, low_open=name in pos)
+        check_number("confidence_threshold", self.confidence_threshold, 0.0, 1.0, high_open=True)
         for name, lo in (("iterations", 1), ("first_frame_iterations", 1),
                          ("calibration_frames", 1), ("min_landmarks", 4), ("bone_min_samples", 1),
                          ("bone_calibration_frames", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise ParameterError(f"{name}: expected an integer >= {lo}, got {v!r}")
+            check_int(name, getattr(self, name), lo)
         lo_s, hi_s = _pair("scale_bounds", self.scale_bounds)
         if not (0.0 < lo_s < hi_s and math.isfinite(hi_s)):
             raise ParameterError(f"scale_bounds: expected 0 < low < high, got {self.scale_bounds}")

@@ -62,7 +62,7 @@ from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre
                       support_polygon)
 from .body_model import G
 from .camera import cross, skew
-from .errors import InputShapeError, ParameterError, check_shape
+from .errors import InputShapeError, ParameterError, check_number, check_shape
 from .filters import cascade_lowpass_update, smoothing_factor
 from .landmarks import HAND_LANDMARKS
 from .physics_qp import QP_SOLVERS, DenseQP
@@ -320,7 +320,8 @@ class PhysicsParams:
         differences of the target velocity across frames); off by default because the
         twice-differenced noisy target adds jitter (measured, docs/physics.md).
       target_velocity_cutoff_hz = 3.0 [Hz]: first-order low-pass of the target velocity
-        qd_kin (given or finite-differenced); None = off. Cuts the GRF noise that
+        qd_kin (given or finite-differenced), > 0; None = off (contact_target_speed_mps then
+        low-passes its positions at 3 Hz). Cuts the GRF noise that
         kd (qd_kin - qd) injects; lags very fast motions.
       contact_force_threshold_N = 10 [N]: centre of pressure only above this normal force.
       output_force_cutoff_hz = 6.0 [Hz]: the published forces and torques (contact / foot
@@ -437,13 +438,7 @@ class PhysicsParams:
     def validated(self) -> "PhysicsParams":
         """Return self or raise :class:`ParameterError` naming the bad field."""
         def num(name, lo=None, lo_open=False, hi=None):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ParameterError(f"{name}: expected a finite number, got {v!r}")
-            if lo is not None and (v < lo or (lo_open and v == lo)):
-                raise ParameterError(f"{name}: expected {'>' if lo_open else '>='} {lo}, got {v}")
-            if hi is not None and v > hi:
-                raise ParameterError(f"{name}: expected <= {hi}, got {v}")
+            check_number(name, getattr(self, name), lo, hi, low_open=lo_open)
         for name in ("kp_joint", "kd_joint", "kp_root_angular", "kd_root_angular",
                      "kp_root_linear", "kd_root_linear", "contact_height_psi_m",
                      "floor_collision_margin_m", "friction_mu", "sliding_sigma_mps",
@@ -476,6 +471,8 @@ class PhysicsParams:
             raise ParameterError(f"max_extra_contacts: expected an integer >= 0, got {self.max_extra_contacts!r}")
         if self.step_s is not None:
             num("step_s", MIN_STEP_S)
+        if self.target_velocity_cutoff_hz is not None:
+            num("target_velocity_cutoff_hz", 0.0, lo_open=True)
         if self.contact_target_speed_mps is not None:
             num("contact_target_speed_mps", 0.0, lo_open=True)
         if self.liftoff_sigma_mps is not None:
@@ -1150,7 +1147,8 @@ class PhysicsStage:
             # of the target positions low-passed at target_velocity_cutoff_hz (3 Hz if None)
             if self._prev_tgt_tb is None:
                 self._prev_tgt_tb = tb_tgt
-            a = float(smoothing_factor(p.target_velocity_cutoff_hz or 3.0, dt))
+            fc = 3.0 if p.target_velocity_cutoff_hz is None else p.target_velocity_cutoff_hz
+            a = float(smoothing_factor(fc, dt))
             tb_lp = self._prev_tgt_tb + a * (tb_tgt - self._prev_tgt_tb)
             step_tb = tb_lp - self._prev_tgt_tb
             fast = np.sqrt(np.einsum("ij,ij->i", step_tb, step_tb)) / dt > p.contact_target_speed_mps

@@ -32,7 +32,7 @@ import numpy as np
 from .body_model import PROPORTION_BOUNDS, BodyModel, BodyParams, build_body
 from .camera import check_transform
 from .contacts import ContactEstimate, GeometricContactEstimator
-from .errors import InputShapeError, InputValueError, ParameterError, check_int
+from .errors import InputShapeError, InputValueError, ParameterError, check_int, check_number
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
@@ -41,15 +41,6 @@ from .scene import ExtraContact
 from .types import CameraIntrinsics, KeypointFrame, PersonKeypoints, StampGate
 
 GROUND_MODES = ("transform", "height_pitch", "auto")
-
-
-def _number(name: str, value) -> float:
-    """``float(value)``, or ParameterError naming ``name``."""
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name}: expected a number, got {value!r}") from None
-
 
 
 #: [m] the camera height assumed when none is given (height_pitch ground mode)
@@ -117,25 +108,14 @@ class PipelineConfig:
         if self.ground_mode == "transform" and self.T_world_cam is None:
             raise ParameterError("ground_mode 'transform' needs T_world_cam (4x4)")
         if self.ground_mode != "transform":  # the camera pose comes from these
-            h, p, r = (_number(n, getattr(self, n)) for n in ("camera_height_m", "camera_pitch_rad",
-                                                                "camera_roll_rad"))
-            if not (math.isfinite(h) and h > 0):
-                raise ParameterError(f"camera_height_m: expected a finite value > 0, got {self.camera_height_m}")
-            if not (math.isfinite(p) and abs(p) <= math.pi / 2):
-                raise ParameterError(f"camera_pitch_rad: expected a value in [-pi/2, pi/2], "
-                                     f"got {self.camera_pitch_rad}")
-            if not (math.isfinite(r) and abs(r) <= math.pi):
-                raise ParameterError(f"camera_roll_rad: expected a value in [-pi, pi], got {self.camera_roll_rad}")
+            check_number("camera_height_m", self.camera_height_m, 0.0, low_open=True)
+            check_number("camera_pitch_rad", self.camera_pitch_rad, -math.pi / 2, math.pi / 2)
+            check_number("camera_roll_rad", self.camera_roll_rad, -math.pi, math.pi)
         for name in ("auto_update_period_s", "forget_after_s"):
-            v = _number(name, getattr(self, name))
-            if not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"{name}: expected > 0, got {v}")
+            check_number(name, getattr(self, name), 0.0, low_open=True)
         check_int("max_persons", self.max_persons, 1, MAX_TRACKED_PERSONS)
-        w = _number("contact_warmup_s", self.contact_warmup_s)
-        if not (math.isfinite(w) and w >= 0):
-            raise ParameterError(f"contact_warmup_s: expected >= 0, got {self.contact_warmup_s}")
-        if not 0.0 <= _number("auto_min_confidence", self.auto_min_confidence) <= 1.0:
-            raise ParameterError(f"auto_min_confidence: expected in [0, 1], got {self.auto_min_confidence}")
+        check_number("contact_warmup_s", self.contact_warmup_s, 0.0)
+        check_number("auto_min_confidence", self.auto_min_confidence, 0.0, 1.0)
         self.fit.validated()
         self.physics.validated()
         return self
