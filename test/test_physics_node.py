@@ -109,6 +109,7 @@ def test_outputs_carry_input_stamps(ros_context, scene):
         assert last.level == DiagnosticStatus.OK and last.message == "ok" and last.hardware_id == PID
         assert v_last["fallback"] == "none" and v_last["balanced"] == "true" and v_last["solver_status"] == "ok"
         assert v_last["contacts_source"] == "geometric" and int(v_last["substeps"]) >= 1
+        assert v_last["contacts_interrupted"] == "false"  # no contact node at all: the rule is the source
         js = h.got["js"][-1]
         assert len(js.name) == 35 and js.name[0].endswith(f"_{PID}") and len(js.effort) == 35
         # standing still: the feet carry about the body weight, CoM above the feet
@@ -897,3 +898,29 @@ def test_transform_msg_round_trip():
     msg.transform.rotation.w = msg.transform.rotation.x = msg.transform.rotation.y = msg.transform.rotation.z = 0.0
     with pytest.raises(InputValueError):
         transform_msg_to_matrix(msg)
+
+
+def test_physics_status_is_warn_while_the_contact_stream_is_interrupted(scene):
+    """A controller gating on physics_status: frames whose contact estimates stopped coming
+    (held, then the geometric rule) are WARN and say so; with the contact node's estimates
+    they are OK."""
+    from mocap_nodes.core.contacts import ContactEstimate
+    from mocap_nodes.core.pipeline import MocapPipeline, PipelineConfig
+    from mocap_nodes.ros_io.physics import physics_status_msg
+    _, cam, frames, _ = scene
+    pipe = MocapPipeline(PipelineConfig(ground_mode="transform", T_world_cam=cam.T_world_cam, contact_hold_s=0.1))
+    levels, messages = [], []
+    for i, fr in enumerate(frames[:20]):
+        c = None if 12 <= i < 18 else {PID: ContactEstimate(fr.stamp_ns, PID, np.ones(4), np.ones(4, bool), 1.0,
+                                                             True, True)}
+        st = pipe.process(fr, cam.intrinsics, c).persons[0]
+        status = physics_status_msg(fr.stamp_ns, f"physics/{PID}", st).status[0]
+        levels.append(status.level)
+        messages.append(status.message)
+        if i in (12, 16):
+            v = {kv.key: kv.value for kv in status.values}
+            assert v["contacts_interrupted"] == "true"
+            assert v["contacts_source"] == ("held" if i == 12 else "geometric")
+    ok, warn = DiagnosticStatus.OK, DiagnosticStatus.WARN
+    assert levels[2:12] == [ok] * 10 and levels[12:18] == [warn] * 6 and levels[18:] == [ok] * 2
+    assert "contact stream interrupted (contacts held)" in messages[12]

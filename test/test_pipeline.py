@@ -161,6 +161,37 @@ def test_contact_warmup_restarts_with_the_fit(data):
     assert pipe.counters["stamp_backwards"] == 2 and pipe.counters["contact_warmup_frames"] == 4
 
 
+def test_an_interrupted_contact_stream_is_bridged_by_the_last_estimate_then_geometric(data):
+    """Once the person has had contact estimates, frames without one reuse the last for up
+    to contact_hold_s (source "held"; the person stays supported), then the geometric rule
+    takes over; all of them are flagged contacts_interrupted. contact_hold_s 0: geometric at
+    once (the old behaviour)."""
+    from mocap_nodes.core.contacts import ContactEstimate
+    _, _, cam, frames = data
+    for hold_s, n_held in ((0.2, 6), (0.0, 0)):  # 30 fps: 6 frames within 0.2 s
+        pipe = _pipe(cam, contact_hold_s=hold_s)
+        outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)) for fr in frames[:20]]
+        outs += [pipe.process(fr, cam.intrinsics) for fr in frames[20:32]]  # the stream stops
+        outs += [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)) for fr in frames[32:]]
+        st = [o.persons[0] for o in outs]
+        want = ["node"] * 20 + ["held"] * n_held + ["geometric"] * (12 - n_held) + ["node"] * 8
+        assert [s.contacts_source for s in st] == want
+        assert [s.contacts_interrupted for s in st] == [False] * 20 + [True] * 12 + [False] * 8
+        assert pipe.counters["contacts_held"] == n_held
+        for s in st[20:20 + n_held]:
+            assert s.contacts.stamp_ns == s.stamp_ns and s.contacts.contact.all()
+            fz = s.physics.foot_force_world_N[:, 2].sum()
+            assert abs(fz - 70 * 9.81) < 0.2 * 70 * 9.81  # still standing on both feet
+    # a stamp before the last estimate (a bag loop) is never bridged with it
+    pipe = _pipe(cam)
+    for fr in frames[10:20]:
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
+    for fr in frames[:2]:
+        out = pipe.process(fr, cam.intrinsics)
+    assert out.persons[0].contacts_source == "geometric" and pipe.counters["contacts_held"] == 0
+    assert isinstance(out.persons[0].contacts, ContactEstimate)
+
+
 def test_contact_warmup_is_bounded_and_can_be_off(data):
     """Without any valid contact estimate the geometric rule takes over after
     contact_warmup_s; with 0 it is used from the first frame."""

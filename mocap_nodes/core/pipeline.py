@@ -83,6 +83,14 @@ class PipelineConfig:
       ``contact_warmup_frames``) instead of simulating with the geometric rule on the fit's
       first, floating feet; afterwards a missing estimate falls back to the geometric rule.
       0 = off.
+    contact_hold_s [s]: a frame without a valid Stage II estimate after the person has had
+      one (the contact stream interrupted: frames lost between processes, a contact node
+      behind) reuses the last valid estimate while it is at most this old (contacts source
+      "held", counter ``contacts_held``; also for Stage I's E_floor); older, the geometric
+      rule takes over. From monocular input the geometric rule on the fit's feet often sees
+      no contact at all (their jitter exceeds its 5 cm/s), and the simulated person then
+      falls (measured: a standing person with 0 N on both feet and 250 N m joint torques).
+      Either way the frame's ``contacts_interrupted`` is set. 0 = off.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0
@@ -97,6 +105,7 @@ class PipelineConfig:
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     forget_after_s: float = 5.0
     contact_warmup_s: float = 0.5
+    contact_hold_s: float = 0.5
     max_persons: int = 16
 
     def validated(self) -> "PipelineConfig":
@@ -115,6 +124,7 @@ class PipelineConfig:
             check_number(name, getattr(self, name), 0.0, low_open=True)
         check_int("max_persons", self.max_persons, 1, MAX_TRACKED_PERSONS)
         check_number("contact_warmup_s", self.contact_warmup_s, 0.0)
+        check_number("contact_hold_s", self.contact_hold_s, 0.0)
         check_number("auto_min_confidence", self.auto_min_confidence, 0.0, 1.0)
         self.fit.validated()
         self.physics.validated()
@@ -132,9 +142,11 @@ class PersonState:
     """All stage outputs of one person in one frame (``stamp_ns`` = the image stamp).
 
     ``fit``: Stage I result (``fit.q`` = q_kin, world frame); ``contacts``: the Stage II
-    estimate used; ``contacts_source``: "node" or "geometric"; ``physics``: Stage III result
-    (q_phys, tau, GRF, CoM, CoP, balance, solver status, fallback); ``T_world_cam``: the
-    camera pose used.
+    estimate used; ``contacts_source``: "node", "held" (the last valid one, within
+    ``PipelineConfig.contact_hold_s``) or "geometric"; ``contacts_interrupted``: the person
+    has had Stage II estimates and this frame has none (the stream is interrupted: the
+    outputs are degraded); ``physics``: Stage III result (q_phys, tau, GRF, CoM, CoP,
+    balance, solver status, fallback); ``T_world_cam``: the camera pose used.
     """
     stamp_ns: int
     person_id: str
@@ -143,6 +155,7 @@ class PersonState:
     contacts_source: str
     physics: PhysicsResult
     T_world_cam: np.ndarray
+    contacts_interrupted: bool = False
 
     @property
     def valid(self) -> bool:
@@ -284,6 +297,7 @@ class PersonPipeline:
         self.stamps = StampGate(config.physics.max_gap_s)  # the frame-order rule (holds_back)
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
+        self._last_node_contacts: Optional[ContactEstimate] = None  # the last valid Stage II estimate
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks);
         #: ``physics_steady_s`` / ``physics_steady_frames``: Stage III simulation steps after
@@ -349,22 +363,33 @@ class PersonPipeline:
             self.fitter.reset()
         self.stamps.accept(stamp_ns)
         valid_contacts = contacts is not None and bool(contacts.valid)
+        last = self._last_node_contacts
+        held = None
+        if valid_contacts:
+            self._last_node_contacts = contacts
+        elif last is not None and 0 < (stamp_ns - last.stamp_ns) * 1e-9 <= self.config.contact_hold_s:
+            held = replace(last, stamp_ns=stamp_ns)  # the stream interrupted: bridge it
+        interrupted = not valid_contacts and last is not None
         t0 = time.perf_counter()
-        # Stage II contacts for the fit's E_floor: only the contact node's, which come from the
-        # keypoints; the geometric rule reads the fit's own sole heights, so feeding its
-        # flags back would hold any flagged foot on the floor for good
-        flags = np.asarray(contacts.contact, bool) if valid_contacts else None
+        # Stage II contacts for the fit's E_floor: only the contact node's (or the last of them,
+        # held), which come from the keypoints; the geometric rule reads the fit's own sole
+        # heights, so feeding its flags back would hold any flagged foot on the floor for good
+        external = contacts if valid_contacts else held
+        flags = np.asarray(external.contact, bool) if external is not None else None
         fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags, camera_moves=camera_moves)
         if self.fitter.calibration.proportions is not None and not self.proportions_adopted:
             self._adopt_proportions(counters)
         t1 = time.perf_counter()
         # the contact warm-up (re)starts with the fit: its first frames float, and the contact
         # node's window restarts on the same gaps and stamp jumps
-        if self.first_stamp_ns is None or (fit.reinitialised and not valid_contacts):
+        if self.first_stamp_ns is None or (fit.reinitialised and external is None):
             self.first_stamp_ns, self.contacts_ready = stamp_ns, False
         self.contacts_ready |= valid_contacts
         source = "node"
-        if not valid_contacts:
+        if held is not None:
+            source, contacts = "held", held
+            counters["contacts_held"] += 1
+        elif not valid_contacts:
             source = "geometric"
             counters["geometric_contacts"] += 1
             if fit.valid and np.all(np.isfinite(fit.q)):
@@ -414,7 +439,7 @@ class PersonPipeline:
             if self._physics_steps > STAGE3_WARMUP_STEPS:
                 tm["physics_steady_s"] += t3 - t2
                 tm["physics_steady_frames"] += 1
-        return PersonState(stamp_ns, self.person_id, fit, contacts, source, phys, T_world_cam.copy())
+        return PersonState(stamp_ns, self.person_id, fit, contacts, source, phys, T_world_cam.copy(), interrupted)
 
 
 class MocapPipeline:
@@ -435,7 +460,8 @@ class MocapPipeline:
                          "scene_corrections": 0, "scene_correction_refused": 0, "scene_contact_frames": 0,
                          "bad_scene_input": 0, "evicted": 0, "too_many_persons": 0,
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
-                         "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0}
+                         "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
+                         "contacts_held": 0}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP

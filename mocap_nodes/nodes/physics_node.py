@@ -10,6 +10,9 @@ physics) on every keypoint frame. Subscribes:
   output), paired with the keypoints by stamp: a frame waits at most ``contact_wait_s`` for
   the matching contact message; without one (no contact node running, or late) the
   geometric rule on the kinematic fit is used (counted as ``pipeline_geometric_contacts``);
+  once a person has had contact messages, a frame without one first reuses the last one for
+  up to ``contact_hold_s`` (``pipeline_contacts_held``), and such frames' ``physics_status``
+  is WARN (``contacts_interrupted``);
 * with ``scene_input`` (default on), per person the scene-contact node's
   ``<bodies_prefix>/<id>/scene_body_contacts`` (its non-foot body points in contact with a
   supporting surface, scene normal z >= ``scene_support_min_normal_z``, become extra contact
@@ -177,6 +180,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "contact_warmup_s": (0.5, "after a person appears (or its fit restarts), until its first valid foot_contacts "
                               "(the contact node fills its window), pass the kinematic fit through for at most "
                               "this long instead of simulating with the geometric rule [s]; 0 = off"),
+    "contact_hold_s": (0.5, "a frame without foot_contacts after the person has had them (the stream interrupted) "
+                            "reuses the last ones while at most this old, then the geometric rule; either way "
+                            "physics_status is WARN (contacts_interrupted) [s]; 0 = off"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen "
                         "longest ago (pipeline_evicted), or is skipped when all are in its frame "
                         "(pipeline_too_many_persons, warned)"),
@@ -224,6 +230,8 @@ _WARNED_PIPELINE_COUNTERS = {
     "bad_person": "a person with malformed keypoints (or collapsed to a point) or an invalid id was skipped",
     "duplicate_person": "a person id appeared twice; the second was skipped",
     "bad_contact_input": "a malformed foot contact estimate; the geometric rule was used",
+    "contacts_held": "foot contacts missing after the person had them (the contact stream interrupted): the last "
+                     "ones were reused (contact_hold_s; physics_status WARN)",
     "too_many_persons": "more new persons in a frame than max_persons leaves room for; the rest were skipped",
     "evicted": "max_persons persons tracked: the one seen longest ago was dropped for a new one",
     "scene_correction_refused": "a scene root correction moving the root implausibly far or under the floor "
@@ -344,7 +352,8 @@ class PhysicsNode(MocapNode):
                              camera_height_m=float(self.p("camera_height_m")),
                              camera_pitch_rad=float(self.p("camera_pitch_rad")),
                              camera_roll_rad=float(self.p("camera_roll_rad")),
-                             contact_warmup_s=float(self.p("contact_warmup_s")), fit=fit, physics=phys,
+                             contact_warmup_s=float(self.p("contact_warmup_s")),
+                             contact_hold_s=float(self.p("contact_hold_s")), fit=fit, physics=phys,
                              max_persons=int(self.p("max_persons")), forget_after_s=float(self.p("forget_after_s")))
         self.pipeline = MocapPipeline(cfg)
         self.pipeline.warm_up()

@@ -26,9 +26,11 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   the full qd);
 * ``physics_status``: diagnostic_msgs/DiagnosticArray, one status per frame (stamped like the
   other outputs; what ``/diagnostics`` reports once a second for the last frame): level OK,
-  WARN (a fallback: ``passthrough`` / ``reinit``, or a failed solve) or ERROR (``hold``);
-  message = the solver status; values ``balanced``, ``solver_status``, ``fallback``,
-  ``pose_corrected``, ``contacts_source``, ``substeps``;
+  WARN (a fallback: ``passthrough`` / ``reinit``, a failed solve, or the contact stream
+  interrupted: the person had foot contacts from the contact node and this frame has none)
+  or ERROR (``hold``); message = the solver status (and the interruption); values
+  ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``, ``contacts_source``
+  (node / held / geometric), ``contacts_interrupted``, ``substeps``;
 * ``com``: geometry_msgs/PointStamped, whole-body CoM in the world frame [m];
 * ``base_of_support``: geometry_msgs/PolygonStamped, base of support (world x, y at the
   floor, z = 0); ``cop``: geometry_msgs/PointStamped, the centre of pressure (NaN without
@@ -131,17 +133,22 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     """One frame's Stage III status as a DiagnosticArray with one status ``name`` (see the
     module docstring for levels and values)."""
     ph = st.physics
+    interrupted = bool(getattr(st, "contacts_interrupted", False))
     if ph.fallback == "hold":
         level = DiagnosticStatus.ERROR
-    elif ph.fallback is not None or ph.solver_status != "ok":
+    elif ph.fallback is not None or ph.solver_status != "ok" or interrupted:
         level = DiagnosticStatus.WARN
     else:
         level = DiagnosticStatus.OK
+    message = str(ph.solver_status)
+    if interrupted:
+        message += f"; contact stream interrupted (contacts {st.contacts_source})"
     values = {"balanced": str(bool(ph.balanced)).lower(), "solver_status": str(ph.solver_status),
               "fallback": "none" if ph.fallback is None else str(ph.fallback),
               "pose_corrected": str(bool(ph.pose_corrected)).lower(),
-              "contacts_source": str(st.contacts_source), "substeps": str(int(ph.substeps))}
-    status = DiagnosticStatus(level=level, name=name, message=str(ph.solver_status), hardware_id=st.person_id,
+              "contacts_source": str(st.contacts_source), "contacts_interrupted": str(interrupted).lower(),
+              "substeps": str(int(ph.substeps))}
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=st.person_id,
                               values=[KeyValue(key=k, value=v) for k, v in values.items()])
     return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
 
