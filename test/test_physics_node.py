@@ -207,8 +207,16 @@ def test_a_set_T_world_cam_is_used_with_the_default_ground_mode(ros_context, sce
     try:
         assert h.node.pipeline.config.ground_mode == "height_pitch"
         assert h.node.pipeline.ground_status()["camera_height_m"] == pytest.approx(1.7)
+        assert h.node.diagnostics_values()[2]["ground_source"] == "parameters"
     finally:
         h.close()
+    # no camera pose given at all: the defaults, and /diagnostics says they are a guess
+    node = PhysicsNode(context=ros_context)
+    try:
+        assert node.camera_pose_assumed()
+        assert node.diagnostics_values()[2]["ground_source"].startswith("defaults (assumed")
+    finally:
+        node.destroy_node()
 
 
 def test_a_frame_just_before_the_first_camera_info_waits_for_it(ros_context, scene):

@@ -245,6 +245,20 @@ class MocapNode(Node):
                 return check_transform(f"parameter {name}", T)
             raise ParameterError(f"{exc} (the rotation must be orthonormal to 1e-3: R R^T = I, det R = +1)") from exc
 
+    def camera_pose_assumed(self) -> bool:
+        """True when none of the :data:`CAMERA_POSE_PARAMETERS` was given (command line,
+        parameters file, overrides): the camera pose is the defaults' guess."""
+        return not any(name in self._parameter_overrides for name in CAMERA_POSE_PARAMETERS)
+
+    def warn_assumed_camera_pose(self) -> None:
+        """A start-up warning when :meth:`camera_pose_assumed`: a wrong camera pose puts the
+        body off the floor (the physics falls back, contacts fail) without any other sign."""
+        if self.camera_pose_assumed():
+            self.get_logger().warning(
+                "camera pose not given: assumed 1.3 m above the floor, level (camera_height_m / camera_pitch_rad "
+                "/ camera_roll_rad or T_world_cam, e.g. in a /** section of the parameters file; a wrong pose "
+                "makes the physics fall back)")
+
     def camera_pose_parameters(self) -> np.ndarray:
         """(4, 4) camera pose in the world from the :data:`CAMERA_POSE_PARAMETERS`:
         ``T_world_cam`` when set, else ``camera_height_m`` / ``camera_pitch_rad`` /

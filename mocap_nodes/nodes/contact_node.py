@@ -129,6 +129,8 @@ class ContactNode(MocapNode):
             self.estimator = GeometricContactEstimator(rule, max_gap_s=float(self.p("max_gap_s")))
             self.mode = "geometric"
             self._camera_tf = self.camera_tf_buffer()  # the rule places the keypoints in the world
+            if self._camera_tf is None:
+                self.warn_assumed_camera_pose()
         self.get_logger().info(f"configured: {self.mode} contact estimator")
 
     def _check_numbers(self) -> None:

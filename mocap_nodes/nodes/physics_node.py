@@ -335,6 +335,8 @@ class PhysicsNode(MocapNode):
         elif T_world_cam is not None and ground_mode in ("auto", "tf"):
             self.get_logger().warning(f"T_world_cam is set but not used: ground_mode {ground_mode} "
                                       f"{'estimates the floor' if ground_mode == 'auto' else 'looks the camera up in TF'}")
+        if ground_mode == "height_pitch":
+            self.warn_assumed_camera_pose()
         if ground_mode == "tf":
             self._tf_buffer = self.require_tf_buffer("ground_mode tf", "use transform, height_pitch or auto here")
             # the pipeline gets every frame's looked-up pose; the height/pitch one only until the first
@@ -672,7 +674,11 @@ class PhysicsNode(MocapNode):
             v.update({f"pipeline_{k}": n for k, n in self.pipeline.counters.items()})
             g = self.pipeline.ground_status()
             tf_mode = self._tf_buffer is not None
-            v.update({"ground_mode": "tf" if tf_mode else g["mode"], "ground_source": "tf" if tf_mode else g["source"],
+            source = g["source"]
+            if source == "parameters" and self.pipeline.config.ground_mode == "height_pitch" \
+                    and self.camera_pose_assumed():
+                source = "defaults (assumed: no camera pose given)"
+            v.update({"ground_mode": "tf" if tf_mode else g["mode"], "ground_source": "tf" if tf_mode else source,
                       "ground_confidence": f"{g['confidence']:.2f}",
                       "ground_latest_estimate": "n/a" if g["latest_estimate_confidence"] is None
                       else f"{g['latest_estimate_confidence']:.2f}"

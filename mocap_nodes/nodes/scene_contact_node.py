@@ -215,6 +215,8 @@ class SceneContactNode(MocapNode):
         self.positive("camera_still_tolerance_m")
         self.roster = self.make_roster()
         self._camera_tf = self.camera_tf_buffer()
+        if self._camera_tf is None:
+            self.warn_assumed_camera_pose()
         self.T_world_cloud = self.transform_parameter("T_world_cloud")
         vp = [float(x) for x in self.p("cloud_viewpoint")]
         if len(vp) != 3:

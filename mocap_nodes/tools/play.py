@@ -34,6 +34,10 @@ def main(argv: list[str] | None = None) -> int:
     except MocapError as exc:
         print(f"mocap-play: error: {exc}", file=sys.stderr)
         return 2
+    from ..launch_config import use_node_environment
+    # the nodes' Fast DDS profile (large-data transport), unless the environment names one:
+    # without it, 640x480 images to a node in another process were lost (22 of 60)
+    use_node_environment()
     rclpy.init(args=[])  # not sys.argv: --remap is this tool's option, not a ROS remap rule
     node = rclpy.create_node("mocap_bag_player")
     terminated = []
