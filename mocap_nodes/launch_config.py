@@ -398,7 +398,8 @@ def _same_value(a, b) -> bool:
 
 def config_warnings(args: LaunchArgs) -> list[str]:
     """What the user's ``config:=`` YAML would silently not do: sections for no node of this
-    package (a typo such as ``phyiscs_node``), a section without ``ros__parameters``, and
+    package (a typo such as ``phyiscs_node``), names in the ``/**`` section that no node
+    declares (``camera_heigth_m``), a section without ``ros__parameters``, and
     parameters that a launch argument sets anyway to another value (launch arguments win:
     use the argument)."""
     if not args.config:
@@ -426,6 +427,8 @@ def config_warnings(args: LaunchArgs) -> list[str]:
         if not isinstance(params, dict):
             out.append(f"config {args.config}: section {key!r} has no ros__parameters mapping; it is not used")
             continue
+        if key == "/**":
+            out += _unknown_wildcard_names(args.config, params)
         for node in ([name] if key != "/**" else list(NODES)):
             ov = {**overrides.get(node, {}), "use_sim_time": args.use_sim_time}  # every node gets use_sim_time
             for p in sorted(set(params) & set(ov)):
@@ -434,6 +437,26 @@ def config_warnings(args: LaunchArgs) -> list[str]:
                 arg = launch_arg_of.get(p, "a launch argument")
                 out.append(f"config {args.config}: {node}.{p} is set by the launch argument {arg} "
                            f"({ov[p]!r}), which wins; pass {arg}:=... instead")
+    return out
+
+
+def _unknown_wildcard_names(config: str, params: dict) -> list[str]:
+    """Warnings for the names of a ``/**`` section that no node of this package declares (a
+    typo there is otherwise dropped without a word: each node takes only its own names from
+    ``/**``); nodes whose module cannot be imported are left out of the check."""
+    import difflib
+    import importlib
+    declared: set = {"use_sim_time"}
+    for info in NODES.values():
+        try:
+            declared |= set(getattr(importlib.import_module(info.module), "PARAMETERS", {}))
+        except ImportError:
+            return []  # a node's names unknown: no check rather than false alarms
+    out = []
+    for name in sorted(set(map(str, params)) - declared):
+        close = difflib.get_close_matches(name, sorted(declared), n=2)
+        out.append(f"config {config}: /**.{name} is a parameter of no node of this package"
+                   + (f" (did you mean {' or '.join(close)}?)" if close else "") + "; it is not used")
     return out
 
 

@@ -308,6 +308,12 @@ def test_config_file_problems_are_warned(tmp_path):
                    "physics_node:\n  ros__parameters:\n    subject_mass_kg: 70\n")
     assert lc.config_warnings(lc.parse_launch_args({"config": str(cfg)})) == []
     assert len(lc.config_warnings(lc.parse_launch_args({"config": str(cfg), "use_sim_time": "true"}))) == len(lc.NODES)
+    # a typo in the /** section (each node takes only its own names from it): warned with the
+    # closest names; a name some node declares is not
+    cfg.write_text("/**:\n  ros__parameters:\n    camera_heigth_m: 1.5\n    camera_pitch_rad: 0.1\n")
+    warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
+    assert len(warnings) == 1 and "/**.camera_heigth_m is a parameter of no node" in warnings[0], warnings
+    assert "did you mean camera_height_m" in warnings[0]
 
 
 def test_readme_parameter_tables_equal_the_declared_parameters():
