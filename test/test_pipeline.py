@@ -704,3 +704,23 @@ def test_keypoint_values_beyond_any_reading_are_refused(data):
         arr[5] = value
         with pytest.raises(InputValueError, match=field):
             replace(kp, **{field: arr}).validate()
+
+
+def test_a_frame_without_a_valid_fit_holds_with_that_reason(data):
+    """Stage I finds no fit (every landmark below its confidence threshold): Stage III holds
+    and says why ("no valid kinematic fit", counter hold_no_fit), not "nonfinite input"."""
+    import copy
+    _, _, cam, frames = data
+    pipe = _pipe(cam)
+    for fr in frames[:10]:
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
+    dim = copy.deepcopy(frames[10])
+    dim.persons[0].confidence = np.full(33, 0.01)
+    st = pipe.process(dim, cam.intrinsics, _contacts_for(dim, valid=True)).persons[0]
+    assert not st.fit.valid
+    assert st.physics.fallback == "hold" and st.physics.solver_status == "no valid kinematic fit"
+    counters = pipe.persons[PID].physics.counters
+    assert counters["hold_no_fit"] == 1 and counters["hold_nonfinite_input"] == 0
+    assert np.all(np.isfinite(st.physics.q))  # the last physics state, held
+    nxt = pipe.process(frames[11], cam.intrinsics, _contacts_for(frames[11], valid=True)).persons[0]
+    assert nxt.physics.fallback is None and nxt.physics.solver_status == "ok"

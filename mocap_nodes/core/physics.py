@@ -646,7 +646,7 @@ class _ContactGeometry:
     J_edge_plane: np.ndarray
 
 
-COUNTER_KEYS = ("frames", "init", "reinit_stamp_backwards", "reinit_time_jump",
+COUNTER_KEYS = ("frames", "init", "hold_no_fit", "reinit_stamp_backwards", "reinit_time_jump",
                 "reinit_after_hold", "hold_nonfinite_input", "hold_low_confidence",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
@@ -868,6 +868,19 @@ class PhysicsStage:
         self.counters["frames"] += 1
         self._clear_state()
         return self._passthrough(q_kin, qd_kin, np.zeros(N_CONTACTS, bool), "passthrough", str(status))
+
+    def hold(self, dt_s: float, status: str) -> PhysicsResult:
+        """Hold the last physics state (fallback "hold", ``status`` as the solver status) for
+        a frame the caller has no kinematic estimate for (Stage I found no valid fit); held
+        longer than ``max_gap_s`` in all, the next :meth:`step` re-initialises. Counted in
+        ``hold_no_fit``."""
+        self.counters["frames"] += 1
+        self.counters["hold_no_fit"] += 1
+        try:
+            dt = float(dt_s)
+        except (TypeError, ValueError):
+            dt = float("nan")
+        return self._hold(dt, str(status))
 
     def step(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], contacts, dt_s: float,
              stationary: bool, confidence: float = 1.0, extra_contacts=None,

@@ -417,7 +417,10 @@ class PersonPipeline:
             if extra:
                 counters["scene_contact_frames"] += 1
         t2 = time.perf_counter()
-        if (not self.contacts_ready and fit.valid and np.all(np.isfinite(q_kin))
+        if not (fit.valid and np.all(np.isfinite(q_kin))):  # no valid Stage I fit: nothing to simulate towards
+            phys = self.physics.hold(dt_s, "no valid kinematic fit")
+            stepped = False
+        elif (not self.contacts_ready and fit.valid
                 and (stamp_ns - self.first_stamp_ns) * 1e-9 < self.config.contact_warmup_s):
             counters["contact_warmup_frames"] += 1
             phys = self.physics.passthrough(q_kin, qd_kin, "waiting for contacts")
