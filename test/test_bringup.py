@@ -489,6 +489,13 @@ def test_lost_frames_are_warned(capsys):
     assert "physics_node processed 38 of 151" in capsys.readouterr().err
     warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 151}})
     assert capsys.readouterr().err == ""
+    # any loss counts (306 of 322 was not warned below a 95 % threshold), the contact node's too,
+    # with the queue drops as the cause when there were some
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 149, "dropped": 2},
+                                                        "contact_node": {"processed": 139}})
+    err = capsys.readouterr().err
+    assert "physics_node processed 149 of 151 keypoint frames: 2 dropped from its queue" in err, err
+    assert "contact_node processed 139 of 151" in err, err
     # the scene-contact node's own count, and its feedback going stale while it runs behind
     warn_lost_frames(stats, {"/mocap/keypoints": 151},
                      {"physics_node": {"processed": 151, "scene_used": 16, "scene_stale": 228},

@@ -240,6 +240,11 @@ def test_debug_image_dropped_frames_and_sim_time(ros_context, astronaut):
         diff = np.frombuffer(bytes(dbg[0].data), np.uint8).reshape(512, 512, 3)[..., ::-1].astype(int) - astronaut
         assert np.count_nonzero(np.abs(diff).sum(2)) > 500          # something was drawn
         assert h.node.get_parameter("use_sim_time").value is True
+        # the drops make the node's status WARN (it falls behind), with the queue's figures
+        status = h.node.diagnostics_status()
+        vals = {kv.key: kv.value for kv in status.values}
+        assert status.level == DiagnosticStatus.WARN and "falling behind" in status.message, status.message
+        assert vals["queue_depth"] == "0" and float(vals["queue_wait_ms_max"]) >= 0.0
     finally:
         h.close()
 

@@ -139,6 +139,9 @@ class MocapNode(Node):
         self.camera_info_error: Optional[str] = None  # why the last camera_info was refused
         self._camera_info_deadline: Optional[float] = None  # wait_first_camera_info: monotonic [s]
         self._diag_pub = None
+        self._frame_queue: Optional[deque] = None  # the worker's frame queue (enqueue_frame)
+        self._queue_wait_s: deque = deque(maxlen=200)  # [s] recent frames' wait in it (take_frame)
+        self._last_drop = float("-inf")  # time.monotonic() of the last frame dropped from it
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
         self._cv = threading.Condition()
         self._stop = False
@@ -592,10 +595,26 @@ class MocapNode(Node):
         ``dropped``)."""
         with self._cv:
             queue.append((frame, time.monotonic()))
+            self._frame_queue = queue
+            dropped = 0
             while len(queue) > int(self.p("queue_size")):
                 queue.popleft()
-                self.count("dropped")
+                dropped += 1
             self._cv.notify_all()
+        if dropped:
+            self.count("dropped", dropped)
+            self._last_drop = time.monotonic()
+            self.warn(f"the node falls behind: {self.counters['dropped']} frames dropped so far, the oldest first "
+                      f"(queue_size {self.p('queue_size')}; diagnostics WARN for {self.TRANSPORT_LOSS_RECENT_S:g} s)",
+                      key="dropped_frames")
+
+    def take_frame(self, queue: deque):
+        """The worker's next ``(frame, arrival time.monotonic())`` from ``queue`` (call with
+        ``self._cv`` held, ``queue`` not empty); its wait in the queue goes into the
+        diagnostics (``queue_wait_ms_*``)."""
+        item, t_rx = queue.popleft()
+        self._queue_wait_s.append(time.monotonic() - t_rx)
+        return item, t_rx
 
     def start_worker(self, target, name: str) -> None:
         """Run ``target`` (a loop that waits on ``self._cv`` and returns once ``self._stop``)
@@ -645,7 +664,22 @@ class MocapNode(Node):
         return DiagnosticStatus.OK, "ok", {}
 
     def diagnostics_status(self) -> DiagnosticStatus:
+        """:meth:`diagnostics_values` with the counters and, for nodes with a frame queue, its
+        depth and the recent frames' wait in it (``queue_depth``, ``queue_wait_ms_p50`` /
+        ``_max``); a frame dropped from it in the last :data:`TRANSPORT_LOSS_RECENT_S` seconds
+        makes an OK status WARN (the node falls behind its input)."""
         level, message, values = self.diagnostics_values()
+        if self._frame_queue is not None:
+            waits = np.array(list(self._queue_wait_s), float) * 1e3
+            values = {**values, "queue_depth": str(len(self._frame_queue)),
+                      "queue_wait_ms_p50": f"{np.median(waits):.1f}" if waits.size else "n/a",
+                      "queue_wait_ms_max": f"{waits.max():.1f}" if waits.size else "n/a"}
+            if time.monotonic() - self._last_drop <= self.TRANSPORT_LOSS_RECENT_S:
+                behind = f"falling behind: {self.counters.get('dropped', 0)} frames dropped (queue full)"
+                if level == DiagnosticStatus.OK:
+                    level, message = DiagnosticStatus.WARN, behind
+                elif level == DiagnosticStatus.WARN:
+                    message = f"{message}; {behind}"
         with self._counter_lock:
             values = {**{k: str(v) for k, v in self.counters.items()}, **{k: str(v) for k, v in values.items()}}
         return DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="mocap_nodes",

@@ -145,7 +145,10 @@ class ContactNode(MocapNode):
     def activate(self) -> None:
         if self.estimator is None:
             raise MocapError("activate() before configure()")
-        in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # 100 deep (small messages; the estimate runs in the callback): a burst while the
+        # executor is busy (its first inferences, a loaded machine) queues instead of
+        # overwriting (depth 10 lost 12 of 151 frames of a replay between processes)
+        in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, in_qos)
         self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,

@@ -198,7 +198,7 @@ class KeypointNode(MocapNode):
                     self._cv.wait(timeout=0.5)
                 if self._stop:
                     return
-                (kind, msg), t_rx = self._queue.popleft()
+                (kind, msg), t_rx = self.take_frame(self._queue)
                 self.wait_first_camera_info(t_rx)
                 if self._stop:  # shut down while it waited: the held frame goes
                     return

@@ -344,7 +344,7 @@ class SceneContactNode(MocapNode):
                     return
                 frame = None
                 if self._frames:
-                    frame, t_rx = self._frames.popleft()
+                    frame, t_rx = self.take_frame(self._frames)
                     self.wait_first_camera_info(t_rx)
                     if self._stop:  # shut down while it waited: the held frame goes
                         return

@@ -110,12 +110,13 @@ def print_counters(counters: dict, source: str = "") -> None:
 
 
 #: nodes whose own ``processed`` counter says how many keypoint frames they handled
-FRAME_NODES = ("physics_node", "scene_contact_node")
+FRAME_NODES = ("contact_node", "physics_node", "scene_contact_node")
 
 
 def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict | None = None) -> None:
     """Warn when the keypoint node dropped more than 5 % of the images it received, when a
-    node handled fewer frames than the keypoint frames seen (a replay faster
+    node of :data:`FRAME_NODES` handled fewer frames than the keypoint frames seen (any: a
+    replay faster
     than the graph, frames sent before the nodes had discovered the player), and when the
     physics node found the scene-contact node's feedback stale on most frames (that node
     running behind the replay): nothing else would say so. ``counters``: node -> counters
@@ -139,10 +140,13 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
     for name in FRAME_NODES:
         c = counters.get(name, {})
         processed = c.get("processed")
-        if processed is not None and processed < 0.95 * frames:
+        if processed is not None and processed < frames:  # every lost frame: a replay should lose none
             no_info = c.get("no_camera_info", 0)
+            dropped = c.get("dropped", 0)
             cause = (f"{no_info} skipped without camera_info (check the camera_info topic and remapping)"
-                     if no_info >= 0.5 * (frames - processed) else why)
+                     if no_info >= 0.5 * (frames - processed) else
+                     f"{dropped} dropped from its queue (it fell behind the replay); replay slower" if dropped
+                     else why)
             print(f"warning: {name} processed {processed} of {frames} keypoint frames: {cause}", file=sys.stderr)
     phys = counters.get("physics_node", {})
     used, stale = phys.get("scene_used", 0), phys.get("scene_stale", 0)
