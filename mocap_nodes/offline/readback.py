@@ -142,8 +142,9 @@ def accuracy_against_ground_truth(po: PersonOutputs, gt: Mapping) -> dict:
     """Accuracy of the outputs at the ground-truth stamps (``None`` where not computable).
 
     ``matched_frames`` (output stamps found in ``gt['stamps_ns']``); ``pa_mpjpe_mm``
-    (Procrustes-aligned landmark error of the joint angles: the root pose is not a standard
-    topic, so the root is aligned away); ``joint_angle_mae_deg``; ``grf_rmse_vertical_pct_bw``
+    (Procrustes-aligned landmark error of the joint angles by forward kinematics: the
+    root is aligned away, so this measures the joint angles; the root pose is scored by
+    the benchmarks); ``joint_angle_mae_deg``; ``grf_rmse_vertical_pct_bw``
     and ``grf_rmse_total_pct_bw`` per foot over GT stance (only if ``gt['consistent']``);
     ``root_residual_pct_bw`` (mean of the published residual force: it includes the
     horizontal force of the target's jitter that the published GRF leave out,
