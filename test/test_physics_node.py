@@ -740,6 +740,8 @@ def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_m
         if publish_markers:
             assert h.spin_until(lambda: len(markers) > 0, 5.0)
             assert all(stamp_to_ns(m.markers[0].header.stamp) in sent for m in markers if m.markers)
+            # they expire (republished every frame): a person who left does not stay in RViz
+            assert all(mk.lifetime.sec == 1 and mk.lifetime.nanosec == 0 for m in markers for mk in m.markers)
         else:
             h.spin_until(lambda: False, 0.5)
             assert not markers

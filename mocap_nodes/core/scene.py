@@ -687,7 +687,7 @@ class BodySurface:
         # drop interior points (inside another proxy at the neutral pose: overlapping joints)
         q0 = body.neutral_q()
         Xw, _ = self._pose_arrays(q0, jid, pj, nj)
-        keep = self.inside_depth(Xw, q0, exclude=None) <= 1e-3 + 1e-9
+        keep = self.inside_depth(Xw, q0) <= 1e-3 + 1e-9
         # a point is always "inside" its own proxy boundary at depth 0: handled by the tolerance
         idx = np.flatnonzero(keep)
         if idx.size < n_points:
@@ -757,7 +757,7 @@ class BodySurface:
             X = root + check_finite_positive("scale", scale) * (X - root)
         return BodyPoints(X, N, root.copy(), float(scale))
 
-    def inside_depth(self, X_world, q, scale: float = 1.0, exclude=None) -> np.ndarray:
+    def inside_depth(self, X_world, q, scale: float = 1.0) -> np.ndarray:
         """Penetration depth [m] (>= 0; 0 = outside) of world points (M, 3) into the body
         (union of the collision proxies) at ``q`` scaled by ``scale`` about the root."""
         X = _points("X_world", X_world)

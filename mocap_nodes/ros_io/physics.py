@@ -73,6 +73,18 @@ SCENE_FORCE_DTYPE = np.dtype({
     "itemsize": 28,
 })
 GRF_ARROW_SCALE_M_PER_N = 0.001  # marker arrow length per newton
+#: [s] display markers expire this long after their frame (they are republished every frame):
+#: a person who left does not stay in RViz
+MARKER_LIFETIME_S = 1.0
+
+
+def with_lifetime(markers: MarkerArray) -> MarkerArray:
+    """``markers`` with every marker's lifetime set to :data:`MARKER_LIFETIME_S`."""
+    from builtin_interfaces.msg import Duration
+    sec = int(MARKER_LIFETIME_S)
+    for m in markers.markers:
+        m.lifetime = Duration(sec=sec, nanosec=int(round((MARKER_LIFETIME_S - sec) * 1e9)))
+    return markers
 MARKERS_TOPIC = "/mocap/markers"  #: absolute topic of the display markers
 
 
@@ -205,7 +217,8 @@ def markers_msg(stamp_ns: int, frame_id: str, person_id: str, landmarks_world: n
                 contact_positions: np.ndarray, contact_forces: np.ndarray, com: np.ndarray,
                 support_xy: np.ndarray, balanced: bool) -> MarkerArray:
     """Display markers of one person (namespace ``mocap/<id>``): skeleton lines, GRF arrows
-    (1 mm per N), CoM sphere (green when balanced, red otherwise), base-of-support outline."""
+    (1 mm per N), CoM sphere (green when balanced, red otherwise), base-of-support outline;
+    each expires after :data:`MARKER_LIFETIME_S`."""
     h = stamped_header(stamp_ns, frame_id)
     ns = f"mocap/{person_id}"
     out = MarkerArray()
@@ -247,7 +260,7 @@ def markers_msg(stamp_ns: int, frame_id: str, person_id: str, landmarks_world: n
     else:
         bos.action = Marker.DELETE
     out.markers.append(bos)
-    return out
+    return with_lifetime(out)
 
 
 class PersonMessageEncoder:

@@ -30,7 +30,7 @@ from ..core.errors import InputShapeError, InputValueError
 from ..core.ids import decode_id, encode_id
 from ..core.scene import REGIONS, BodySurface, DenseContacts, SceneGeometry
 from .stamps import stamped_header
-from .physics import root_pose_msg  # noqa: F401 - re-exported: the scene node publishes it too
+from .physics import root_pose_msg, with_lifetime  # noqa: F401 - root_pose_msg re-exported: the scene node publishes it too
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
 
 SCENE_MAP_DTYPE = np.dtype({"names": ["x", "y", "z", "probability", "person"],
@@ -186,7 +186,8 @@ def scene_points_from_cloud(msg: PointCloud2) -> tuple[np.ndarray, int]:
 def scene_markers_msg(stamp_ns: int, frame_id: str, person_id: str, c: DenseContacts,
                       scene_points_world: np.ndarray):
     """Display markers of one person (namespace ``mocap_scene/<id>``): body contact points
-    (red spheres) and the person's scene contact-map points (yellow points). Display only."""
+    (red spheres) and the person's scene contact-map points (yellow points); they expire
+    after :data:`~mocap_nodes.ros_io.physics.MARKER_LIFETIME_S`. Display only."""
     from geometry_msgs.msg import Point, Vector3
     from std_msgs.msg import ColorRGBA
     from visualization_msgs.msg import Marker, MarkerArray
@@ -200,4 +201,4 @@ def scene_markers_msg(stamp_ns: int, frame_id: str, person_id: str, c: DenseCont
     sc.scale = Vector3(x=0.015, y=0.015, z=0.015)
     sc.color = ColorRGBA(r=1.0, g=0.9, b=0.1, a=1.0)
     sc.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in np.asarray(scene_points_world)]
-    return MarkerArray(markers=[body, sc])
+    return with_lifetime(MarkerArray(markers=[body, sc]))
