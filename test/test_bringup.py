@@ -300,6 +300,10 @@ def test_bringup_cli_bag_errors(short_bag, tmp_path, capsys):
         assert main(["--bag", str(bag), "nodes:=contact_node", "--rate", rate]) == 2
         err = capsys.readouterr().err
         assert "rate: expected" in err and "Traceback" not in err and "configured" not in err, err
+    for delay in ("-1", "nan", "1e9"):        # --delay likewise
+        assert main(["--bag", str(bag), "nodes:=contact_node", "--delay", delay]) == 2
+        err = capsys.readouterr().err
+        assert "--delay: expected 0..3600 s" in err and "configured" not in err, err
     # rsp_person_id without launch_ros: said, not silently ignored
     assert main(["--bag", str(bag), "--remap", "nosep", "nodes:=physics_node", "rsp_person_id:=abcde"]) == 2
     assert "no robot_state_publisher is started here" in capsys.readouterr().err

@@ -17,6 +17,7 @@ end.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -179,6 +180,9 @@ def _main(argv: list[str] | None = None) -> int:
                     help="bag replay speed (default 1 = real time; <= 0: as fast as possible, which the nodes' "
                          "queues cannot take: frames are lost, and warned)")
     ap.add_argument("--remap", action="append", default=[], help="bag topic remap /from:=/to")
+    ap.add_argument("--delay", type=float, default=None,
+                    help="with --bag: wait this long [s] before the first message, e.g. so that an external "
+                         "subscriber (your controller) has matched the topics (default 1, with --processes 3)")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)")
     ap.add_argument("--processes", action="store_true",
                     help="run every node in its own process, as ros2 launch does (default: all in this one)")
@@ -202,10 +206,13 @@ def _main(argv: list[str] | None = None) -> int:
         from ..bringup import node_parameters
         for spec in specs:
             node_parameters(spec)
-        from ..bag.player import check_rate, parse_remaps
+        from ..bag.player import MAX_START_DELAY_S, check_rate, parse_remaps
+        from ..core.errors import ParameterError
         remaps = parse_remaps(a.remap)
         if a.bag:
             check_rate(a.rate)
+            if a.delay is not None and not (math.isfinite(a.delay) and 0.0 <= a.delay <= MAX_START_DELAY_S):
+                raise ParameterError(f"--delay: expected 0..{MAX_START_DELAY_S:g} s, got {a.delay:g}")
             from ..bag.io import BagReader
             BagReader(a.bag).topic_types()
     except MocapError as exc:  # BagError too
@@ -237,8 +244,8 @@ def _main(argv: list[str] | None = None) -> int:
                         print(f"mocap-bringup: warning: {', '.join(silent)} not up after {NODES_UP_TIMEOUT_S:g} s "
                               "(no /diagnostics); replaying anyway", file=sys.stderr, flush=True)
                 pnode = graph.add(rclpy.create_node("mocap_bag_player", context=graph.context))
-                player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps,
-                                   start_delay_s=3.0 if a.processes else 1.0)  # DDS discovery across processes
+                delay = a.delay if a.delay is not None else (3.0 if a.processes else 1.0)  # DDS discovery
+                player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps, start_delay_s=delay)
                 player.start()
             died: dict = {}
             try:
