@@ -25,6 +25,7 @@ TOOL_SCRIPTS = {
     "mocap-play": "mocap_nodes.tools.play:main",
     "mocap-bringup": "mocap_nodes.tools.bringup:main",
     "mocap-process": "mocap_nodes.tools.process:main",
+    "mocap-video2bag": "mocap_nodes.tools.video2bag:main",
 }
 
 
