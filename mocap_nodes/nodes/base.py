@@ -476,27 +476,32 @@ class MocapNode(Node):
             event_callbacks = PublisherEventCallbacks(use_default_callbacks=False)
         return super().create_publisher(msg_type, topic, qos_profile, event_callbacks=event_callbacks, **kwargs)
 
-    def create_lossy_subscription(self, msg_type, topic: str, callback, qos, what: str):
-        """``create_subscription`` for large best-effort messages (images): the RMW's
-        message-lost events (samples that never arrived whole) are counted in
+    def create_lossy_subscription(self, msg_type, topic: str, callback, qos, what: str,
+                                  lost_remedy: str = "", incompatible_remedy: str = ""):
+        """``create_subscription`` for large best-effort messages (images, scene clouds): the
+        RMW's message-lost events (samples that never arrived whole) are counted in
         ``<what>_lost_in_transport`` and warned (rate-limited) with the remedy; publishers
         whose QoS does not match (e.g. best effort against a reliable subscription: nothing
         arrives) in ``<what>_incompatible_publishers``, warned. With Fast DDS
         that happens to images above its 512 KiB shared-memory segment sent between
-        processes (docs/bringup.md, "Images between processes"). An RMW without the event
-        gets a plain subscription (logged once; losses are then invisible)."""
+        processes (docs/bringup.md, "Images between processes"). ``lost_remedy`` /
+        ``incompatible_remedy``: what the warnings advise (default: the image subscriptions').
+        An RMW without the event gets a plain subscription (logged once; losses are then
+        invisible)."""
         counter = f"{what}_lost_in_transport"
         self.count(counter, 0)
         topic = self.resolve_topic_name(topic)  # the warnings name it as remapped
+        lost_remedy = lost_remedy or ("start the publisher (camera driver, bag player) with "
+                                      f"FASTRTPS_DEFAULT_PROFILES_FILE={fastdds_profile_path()}, or "
+                                      "publish reliably and set image_reliability: reliable (docs/bringup.md)")
+        incompatible_remedy = incompatible_remedy or "a best-effort publisher needs image_reliability: best_effort"
 
         def on_lost(info) -> None:
             self.count(counter, int(info.total_count_change))
             self._last_transport_loss = time.monotonic()
             self.warn(f"{info.total_count} {what} messages lost in transport on {topic} so far (best-effort "
                       f"samples that did not arrive whole; with Fast DDS: messages above 512 KiB between "
-                      f"processes): start the publisher (camera driver, bag player) with "
-                      f"FASTRTPS_DEFAULT_PROFILES_FILE={fastdds_profile_path()}, or "
-                      f"publish reliably and set image_reliability: reliable (docs/bringup.md)")
+                      f"processes): {lost_remedy}")
         incompatible = f"{what}_incompatible_publishers"
         self.count(incompatible, 0)
 
@@ -504,7 +509,7 @@ class MocapNode(Node):
             self.count(incompatible, int(info.total_count_change))
             self.warn(f"a publisher on {topic} offers QoS incompatible with this subscription (policy "
                       f"{qos_policy_name_from_kind(info.last_policy_kind)}): none of its messages arrive "
-                      f"(a best-effort publisher needs image_reliability: best_effort)")
+                      f"({incompatible_remedy})")
         try:
             return self.create_subscription(msg_type, topic, callback, qos,
                                             event_callbacks=SubscriptionEventCallbacks(
@@ -607,6 +612,19 @@ class MocapNode(Node):
             self.warn(f"the node falls behind: {self.counters['dropped']} frames dropped so far, the oldest first "
                       f"(queue_size {self.p('queue_size')}; diagnostics WARN for {self.TRANSPORT_LOSS_RECENT_S:g} s)",
                       key="dropped_frames")
+
+    def next_frame(self, queue: deque):
+        """The worker's wait for its next frame; call with ``self._cv`` held. Waits until
+        ``queue`` has a frame, takes it (:meth:`take_frame`) and waits for the first
+        camera_info (:meth:`wait_first_camera_info`); returns ``(frame, arrival time)``, or
+        None once the node stops (also while it waited)."""
+        while not queue and not self._stop:
+            self._cv.wait(timeout=0.5)
+        if self._stop:
+            return None
+        item, t_rx = self.take_frame(queue)
+        self.wait_first_camera_info(t_rx)
+        return None if self._stop else (item, t_rx)
 
     def take_frame(self, queue: deque):
         """The worker's next ``(frame, arrival time.monotonic())`` from ``queue`` (call with

@@ -194,14 +194,10 @@ class KeypointNode(MocapNode):
     def _run_worker(self) -> None:
         while True:
             with self._cv:
-                while not self._queue and not self._stop:
-                    self._cv.wait(timeout=0.5)
-                if self._stop:
-                    return
-                (kind, msg), t_rx = self.take_frame(self._queue)
-                self.wait_first_camera_info(t_rx)
-                if self._stop:  # shut down while it waited: the held frame goes
-                    return
+                got = self.next_frame(self._queue)
+            if got is None:  # stopping (a frame held for camera_info goes)
+                return
+            (kind, msg), _ = got
             self.guarded("a frame", self._process, kind, msg)
 
     def _intrinsics_for(self, w: int, h: int) -> Optional[CameraIntrinsics]:

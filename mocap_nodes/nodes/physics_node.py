@@ -497,14 +497,10 @@ class PhysicsNode(MocapNode):
     def _run_worker(self) -> None:
         while True:
             with self._cv:
-                while not self._queue and not self._stop:
-                    self._cv.wait(timeout=0.5)
-                if self._stop:
+                got = self.next_frame(self._queue)
+                if got is None:  # stopping (a frame held for camera_info goes)
                     return
-                frame, t_rx = self.take_frame(self._queue)
-                self.wait_first_camera_info(t_rx)
-                if self._stop:  # shut down while it waited: the held frame goes
-                    return
+                frame, t_rx = got
                 # pair with the contact node's output: wait (bounded) for persons whose
                 # contact stream exists
                 deadline = t_rx + float(self.p("contact_wait_s"))

@@ -64,9 +64,7 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_policy_name_from_kind,
-                       qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -288,30 +286,15 @@ class SceneContactNode(MocapNode):
     def _subscribe_cloud(self, name: str, mode: str) -> None:
         """The scene cloud subscription with ``SCENE_CLOUD_QOS[mode]``; clouds lost in transport
         (best effort) are counted in ``scene_cloud_lost_in_transport``, publishers whose QoS
-        cannot match (nothing arrives) in ``scene_cloud_incompatible_publishers``, both warned."""
-        self.count("scene_cloud_lost_in_transport", 0)
-        self.count("scene_cloud_incompatible_publishers", 0)
-
-        def on_lost(info) -> None:
-            self.count("scene_cloud_lost_in_transport", int(info.total_count_change))
-            self.warn(f"{info.total_count} scene clouds lost in transport on {name} so far (best effort; with "
-                      f"Fast DDS: clouds above 512 KiB between processes): give the publisher "
-                      f"FASTRTPS_DEFAULT_PROFILES_FILE={fastdds_profile_path()} "
-                      f"(docs/bringup.md), or publish reliably + transient local and set scene_cloud_qos: map")
-
-        def on_incompatible(info) -> None:
-            self.count("scene_cloud_incompatible_publishers", int(info.total_count_change))
-            self.warn(f"a publisher on {name} offers QoS incompatible with scene_cloud_qos {mode!r} (policy "
-                      f"{qos_policy_name_from_kind(info.last_policy_kind)}): none of its clouds arrive"
-                      + (" (map needs a reliable, transient-local publisher; use sensor for others)"
-                         if mode == "map" else ""))
-        try:
-            self.create_subscription(PointCloud2, name, self._on_cloud, SCENE_CLOUD_QOS[mode],
-                                     event_callbacks=SubscriptionEventCallbacks(
-                                         message_lost=on_lost, incompatible_qos=on_incompatible))
-        except UnsupportedEventTypeError:
-            self.get_logger().info(f"this RMW does not report lost messages: {name} losses are not counted")
-            self.create_subscription(PointCloud2, name, self._on_cloud, SCENE_CLOUD_QOS[mode])
+        cannot match (nothing arrives) in ``scene_cloud_incompatible_publishers``, both warned
+        (:meth:`~.base.MocapNode.create_lossy_subscription`)."""
+        self.create_lossy_subscription(
+            PointCloud2, name, self._on_cloud, SCENE_CLOUD_QOS[mode], "scene_cloud",
+            lost_remedy=(f"give the publisher FASTRTPS_DEFAULT_PROFILES_FILE={fastdds_profile_path()} "
+                         "(docs/bringup.md), or publish reliably + transient local and set scene_cloud_qos: map"),
+            incompatible_remedy=(f"scene_cloud_qos {mode!r}"
+                                 + (": map needs a reliable, transient-local publisher; use sensor for others"
+                                    if mode == "map" else "")))
 
     # -- callbacks (decode only) ------------------------------------------------------------
     def _on_keypoints(self, msg: PointCloud2) -> None:
