@@ -335,6 +335,11 @@ def test_inputs_in_another_frame_are_skipped_not_taken_as_world_or_camera(ros_co
         h.pubs["obj"].publish(pose)
         assert h.spin_until(lambda: h.node._latest["object"][0] == stamp)
         assert h.node.counters["wrong_frame"] == 3 and h.node.counters["errors"] == 0
+        # a sole cloud with a NaN point: skipped and counted, the last good one stays
+        soles = np.array([[-0.05, -0.1, 0.0], [np.nan, -0.1, 0.0], [-0.05, 0.1, 0.0], [0.2, 0.1, 0.0]])
+        h.pubs["feet"].publish(contact_cloud_msg(stamp, "mocap_world", soles, np.zeros((4, 3)), np.ones(4, bool)))
+        assert h.spin_until(lambda: h.node.counters["bad_feet"] == 1)
+        assert h.node._latest["feet"][0] == T0 and np.all(np.isfinite(h.node._latest["feet"][1]))
     finally:
         h.close()
 

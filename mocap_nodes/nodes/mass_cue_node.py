@@ -215,7 +215,8 @@ class MassCueNode(MocapNode):
                                                  "hands_from_keypoints", "no_hands", "body_paired", "body_unpaired",
                                                  "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
                                                  "stamp_jumps", "duplicate_frames", "implausible_inputs",
-                                                 "bad_object_pose", "followed_absent", "person_switches", "wrong_frame"),
+                                                 "bad_object_pose", "followed_absent", "person_switches", "wrong_frame",
+                                                 "bad_feet"),
                          **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
@@ -358,8 +359,13 @@ class MassCueNode(MocapNode):
             return
         arr = self.decode(lambda m: pointcloud2_to_array(m, required=("x", "y", "z")), msg, "sole point cloud")
         if arr is not None and arr.size:
-            self._keep("feet", stamp_to_ns(msg.header.stamp),
-                       np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).reshape(-1, 3).astype(float))
+            feet = np.stack([arr["x"], arr["y"], arr["z"]], axis=-1).reshape(-1, 3).astype(float)
+            if not np.all(np.isfinite(feet)):  # the core would drop the whole cloud: say so here
+                self.count("bad_feet")
+                self.warn("a sole point cloud with non-finite points was skipped (the CoP reference uses the "
+                          "last good one, else the base of support)", key="bad_feet")
+                return
+            self._keep("feet", stamp_to_ns(msg.header.stamp), feet)
 
     def _body_topics(self, pid: str) -> Optional[dict]:
         """``{"com": topic, "bos": topic[, "feet": topic][, "js", "root", "urdf": topics]}`` of
