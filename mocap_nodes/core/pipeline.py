@@ -669,6 +669,9 @@ class FootWrenches:
         self._contact_ids = [self.model.getFrameId(n) for n in body.contact_frame_names]
 
     def compute(self, q: np.ndarray, contact_force_world_N: np.ndarray) -> np.ndarray:
+        """(2, 6) wrenches [N, N m] (left, right foot) in the foot links' frames (``l_foot`` /
+        ``r_foot``): force and moment about the link origin (the ankle) of the four sole
+        points' forces ``contact_force_world_N`` (4, 3) [N, world] at configuration ``q``."""
         pin = self._pin
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         f = np.asarray(contact_force_world_N, float).reshape(4, 3)

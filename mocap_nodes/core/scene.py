@@ -322,6 +322,7 @@ class ScenePrimitive:
         return self._R
 
     def to_local(self, X_world: np.ndarray) -> np.ndarray:
+        """World points (N, 3) [m] in the primitive's own frame (its ``pos`` origin, its axes)."""
         return (X_world - self._pos) @ self._R
 
     def distance(self, X_world: np.ndarray) -> np.ndarray:

@@ -46,6 +46,10 @@ KEYPOINT_DTYPE = np.dtype({
 
 
 def keypoint_frame_to_array(frame: KeypointFrame) -> np.ndarray:
+    """The wire format's structured array (:data:`KEYPOINT_DTYPE`, 33 rows per person):
+    ``u, v`` [px], ``confidence``, ``x, y, z`` [m] in the camera optical frame (NaN without
+    intrinsics), ``rx, ry, rz`` [m] hip-centred in camera axes, ``landmark``, ``person`` (the
+    id's code). Raises InputShapeError / InputValueError for a malformed person."""
     n = len(frame.persons)
     arr = np.zeros(n * NUM_LANDMARKS, dtype=KEYPOINT_DTYPE)
     for k, p in enumerate(frame.persons):

@@ -117,6 +117,8 @@ def contact_cloud_msg(stamp_ns: int, frame_id: str, positions_m: np.ndarray, for
 
 
 def point_msg(stamp_ns: int, frame_id: str, p: np.ndarray) -> PointStamped:
+    """PointStamped of the point ``p`` (3,) [m] given in ``frame_id`` (CoM, CoP: the world
+    frame), stamped ``stamp_ns`` [ns]; NaN stays NaN."""
     p = np.asarray(p, float)
     return PointStamped(header=stamped_header(stamp_ns, frame_id), point=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
 
@@ -284,6 +286,9 @@ class PersonMessageEncoder:
 
     def messages(self, st: PersonState, world_frame: str, markers: bool = True,
                  wanted: Optional[Collection[str]] = None) -> list:
+        """``[(suffix, msg), ...]`` of one person's frame ``st`` (the class docstring's rules);
+        world-frame messages carry ``world_frame``, body-frame ones ``body_<id>`` / the foot
+        links; every stamp is ``st.stamp_ns``; ``markers``: also the display markers."""
         ph, fit, stamp = st.physics, st.fit, st.stamp_ns
         out: list = []
 

@@ -134,6 +134,8 @@ def check_outputs(what: str, outs: list, expected: dict) -> None:
 
 
 def check_image(rgb) -> np.ndarray:
+    """``rgb`` if it is a uint8 (H, W, 3) RGB image of at least 8 x 8 px, else
+    InputShapeError naming what it is."""
     if not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise InputShapeError(f"image: expected uint8 array (H, W, 3) RGB, got "
                               f"{getattr(rgb, 'dtype', type(rgb))} {getattr(rgb, 'shape', None)}")

@@ -88,6 +88,7 @@ class Roi:
         return crop_to_image(unit, self)
 
     def aabb(self) -> tuple[float, float, float, float]:
+        """Axis-aligned bounds of the rotated ROI in image pixels: (x_min, y_min, x_max, y_max) [px]."""
         c = self.corners()
         return float(c[:, 0].min()), float(c[:, 1].min()), float(c[:, 0].max()), float(c[:, 1].max())
 
@@ -156,6 +157,8 @@ class Letterbox:
 
     @classmethod
     def fit(cls, img_w: int, img_h: int, out_w: int, out_h: int) -> "Letterbox":
+        """The keep-aspect scaling of an ``img_w`` x ``img_h`` image into an ``out_w`` x
+        ``out_h`` model input [px], centred with equal padding; InputShapeError for an empty image."""
         if img_w <= 0 or img_h <= 0:
             raise InputShapeError(f"image size: expected > 0, got {img_w}x{img_h}")
         s = min(out_w / img_w, out_h / img_h)
@@ -172,4 +175,5 @@ class Letterbox:
         return (xy - np.array([self.pad_x, self.pad_y])) / self.scale
 
     def to_model(self, xy_img: np.ndarray) -> np.ndarray:
+        """Image pixel coordinates (..., 2) [px] -> model-input pixel coordinates [px]."""
         return np.asarray(xy_img, float) * self.scale + np.array([self.pad_x, self.pad_y])
