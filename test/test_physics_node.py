@@ -560,6 +560,10 @@ def test_forgotten_persons_release_their_topics(ros_context, scene):
         assert len(list(h.node.publishers)) == n_pubs and len(list(h.node.subscriptions)) == n_subs
         assert h.node.diagnostics_values()[2]["tracked_persons"] == decode_id(1011)
         assert h.node.counters["errors"] == 0
+        # the first person's last physics_status said its topics end (level STALE)
+        stale = lambda: [m for m in h.got["status"] if m.status[0].level == DiagnosticStatus.STALE]  # noqa: E731
+        assert h.spin_until(lambda: len(stale()) == 1, 5.0)
+        assert "person forgotten" in stale()[0].status[0].message and stale()[0].status[0].hardware_id == PID
     finally:
         h.close()
 

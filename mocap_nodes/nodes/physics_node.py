@@ -66,7 +66,8 @@ come before the very first camera_info wait for it (at most 0.5 s after the firs
 handled by the core's documented fallbacks; the node never raises out of a callback. A
 person with incomplete keypoints is left out of its frame (``bad_person``), the others go
 on. Persons the pipeline has forgotten (unseen for ``forget_after_s``) release their topics
-and state (``persons_released``); at most ``max_persons`` are tracked at once (a new one
+and state (``persons_released``), after a last ``physics_status`` of level STALE ("person
+forgotten"); at most ``max_persons`` are tracked at once (a new one
 takes the place of the one seen longest ago).
 """
 from __future__ import annotations
@@ -94,7 +95,7 @@ from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
-from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns, stamped_header
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
@@ -540,7 +541,7 @@ class PhysicsNode(MocapNode):
         for k, what in _WARNED_PIPELINE_COUNTERS.items():
             if self.pipeline.counters[k] > before[k]:
                 self.warn(f"keypoint frame {frame.stamp_ns}: {what} (pipeline_{k})", key=k)
-        self._release_forgotten()
+        self._release_forgotten(frame.stamp_ns)
         for st in out.persons:
             io = self._io.get(st.person_id)
             if io is None:
@@ -556,10 +557,12 @@ class PhysicsNode(MocapNode):
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
 
-    def _release_forgotten(self) -> None:
+    def _release_forgotten(self, stamp_ns: int) -> None:
         """Free the topics and scene state of the persons the pipeline has forgotten (unseen
         for ``forget_after_s``): ids are not reused, so a long-running node would otherwise
-        keep the publishers and subscriptions of every person it has ever seen."""
+        keep the publishers and subscriptions of every person it has ever seen. Each one's
+        last ``physics_status`` (stamped ``stamp_ns``, the frame that forgot it) is level
+        STALE, "person forgotten", so a subscriber knows the topics end."""
         gone = [pid for pid in self._io if pid not in self.pipeline.persons]
         for pid in gone:
             with self._cv:
@@ -568,6 +571,12 @@ class PhysicsNode(MocapNode):
                     table.pop(pid, None)
                 for key in [k for k in self._contacts if k[0] == pid]:
                     self._contacts.pop(key)
+            pub = io.pubs.get("physics_status")
+            if pub is not None:
+                pub.publish(DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[DiagnosticStatus(
+                    level=DiagnosticStatus.STALE, name=f"physics/{pid}", hardware_id=pid,
+                    message=f"person forgotten (unseen for forget_after_s {self.p('forget_after_s')} s): its "
+                            "topics are released")]))
             io.destroy(self)
             self.count("persons_released")
 
