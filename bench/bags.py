@@ -283,7 +283,7 @@ def main(argv: Optional[list] = None) -> int:
                   file=sys.stderr)
             continue
         print(f"bench.bags: {res.bag_path} ({res.num_frames} frames, camera {res.camera}, "
-              f"{time.perf_counter() - t0:.1f} s) + {res.gt_path.name}", file=sys.stderr)
+              f"generated in {time.perf_counter() - t0:.1f} s) + {res.gt_path.name}", file=sys.stderr)
     print(f"bench.bags: {len(jobs) - len(failed)} bag(s) in {time.perf_counter() - t_all:.1f} s"
           + (f", {len(failed)} skipped: {' '.join(failed)}" if failed else ""), file=sys.stderr)
     return 1 if failed else 0

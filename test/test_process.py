@@ -473,6 +473,11 @@ def test_the_summary_says_which_camera_pose_and_counts_physics_fallbacks(tmp_pat
     assert main([str(DEMO_BAG), "-o", str(tmp_path / "b"), "--summary-json", str(js), "--no-progress",
                  "--no-records", "--report", "", "--max-frames", "5", "--camera-height", "1.2"]) == 0
     assert json.loads(js.read_text())["camera_pose"].startswith("height 1.2 m")
+    # the automatic floor: whether its estimate ever replaced the initial guess
+    assert main([str(DEMO_BAG), "-o", str(tmp_path / "e"), "--summary-json", str(js), "--no-progress",
+                 "--no-records", "--report", "", "--max-frames", "5", "--ground-mode", "auto"]) == 0
+    assert json.loads(js.read_text())["camera_pose"].endswith("never adopted (not confident enough): the initial "
+                                                               "guess throughout")
     assert main([str(DEMO_BAG), "-o", str(tmp_path / "c"), "--camera-height", "1.2",
                  "--camera-from-gt", str(DEMO_BAG) + ".gt.npz"]) == 2
     assert "would be ignored" in capsys.readouterr().err

@@ -529,6 +529,11 @@ class OfflineProcessor:
         summary.persons = sorted(builders)
         summary.pipeline_counters = dict(pipe.counters)
         summary.camera_pose = self.config.camera_pose_text
+        if cfg.pipeline.ground_mode == "auto":  # whether the estimate ever replaced the guess
+            n = int(pipe.counters.get("ground_updates", 0))
+            summary.camera_pose += (f"; the floor estimate was adopted {n} time{'s' * (n != 1)}" if n else
+                                    "; the floor estimate was never adopted (not confident enough): the initial "
+                                    "guess throughout")
         summary.bag = reader.summary.as_dict()
         self.series = [b.series() for b in builders.values()]
         if report_path:

@@ -172,8 +172,21 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _launch_arguments_epilog() -> str:
+    """The launch arguments (name:=value) for ``--help``: the launch file's, with defaults."""
+    import textwrap
+    from ..launch_config import LAUNCH_ARGUMENTS
+    lines = ["launch arguments (name:=value, as for ros2 launch mocap_nodes mocap.launch.py; defaults shown):"]
+    for name, (default, desc) in LAUNCH_ARGUMENTS.items():
+        lines.append(f"  {name}:={default}")
+        lines += textwrap.wrap(desc, 96, initial_indent=" " * 6, subsequent_indent=" " * 6)
+    return "\n".join(lines)
+
+
 def _main(argv: list[str] | None = None) -> int:
-    ap = ToolParser(prog="mocap-bringup", description=__doc__.splitlines()[0])
+    import argparse
+    ap = ToolParser(prog="mocap-bringup", description=__doc__.splitlines()[0], epilog=_launch_arguments_epilog(),
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("args", nargs="*", help="launch arguments name:=value")
     ap.add_argument("--bag", help="replay this rosbag2 folder / .mcap / .db3 onto the graph")
     ap.add_argument("--rate", type=float, default=1.0,
