@@ -446,14 +446,22 @@ def _unknown_wildcard_names(config: str, params: dict) -> list[str]:
     ``/**``); nodes whose module cannot be imported are left out of the check."""
     import difflib
     import importlib
-    declared: set = {"use_sim_time"}
+    declared: set = {"use_sim_time", "start_type_description_service"}  # rclpy's own
     for info in NODES.values():
         try:
             declared |= set(getattr(importlib.import_module(info.module), "PARAMETERS", {}))
-        except ImportError:
-            return []  # a node's names unknown: no check rather than false alarms
+        except Exception:  # noqa: BLE001 - a node's names unknown: no check rather than false alarms
+            return []
+
+    def flat(d: dict, prefix: str = "") -> list:  # nested YAML is ROS's dotted names
+        out = []
+        for k, v in d.items():
+            name = f"{prefix}{k}"
+            out += flat(v, name + ".") if isinstance(v, dict) else [name]
+        return out
+    names = {n for n in flat(params) if not n.startswith("qos_overrides.")}
     out = []
-    for name in sorted(set(map(str, params)) - declared):
+    for name in sorted(names - declared):
         close = difflib.get_close_matches(name, sorted(declared), n=2)
         out.append(f"config {config}: /**.{name} is a parameter of no node of this package"
                    + (f" (did you mean {' or '.join(close)}?)" if close else "") + "; it is not used")

@@ -500,6 +500,9 @@ def test_lost_frames_are_warned(capsys):
     err = capsys.readouterr().err
     assert "physics_node processed 149 of 151 keypoint frames: 2 dropped from its queue" in err, err
     assert "contact_node processed 139 of 151" in err, err
+    # stopped before the end (Ctrl-C, --duration): the last frames in flight are no loss
+    warn_lost_frames(stats, {"/mocap/keypoints": 151}, {"physics_node": {"processed": 149}}, complete=False)
+    assert capsys.readouterr().err == ""
     # the scene-contact node's own count, and its feedback going stale while it runs behind
     warn_lost_frames(stats, {"/mocap/keypoints": 151},
                      {"physics_node": {"processed": 151, "scene_used": 16, "scene_stale": 228},

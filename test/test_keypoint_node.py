@@ -240,11 +240,29 @@ def test_debug_image_dropped_frames_and_sim_time(ros_context, astronaut):
         diff = np.frombuffer(bytes(dbg[0].data), np.uint8).reshape(512, 512, 3)[..., ::-1].astype(int) - astronaut
         assert np.count_nonzero(np.abs(diff).sum(2)) > 500          # something was drawn
         assert h.node.get_parameter("use_sim_time").value is True
-        # the drops make the node's status WARN (it falls behind), with the queue's figures
+        # a one-frame slot drops by design (live: the newest frame): no "falling behind";
+        # the queue's figures are in the values
         status = h.node.diagnostics_status()
         vals = {kv.key: kv.value for kv in status.values}
-        assert status.level == DiagnosticStatus.WARN and "falling behind" in status.message, status.message
+        assert "falling behind" not in status.message, status.message
         assert vals["queue_depth"] == "0" and float(vals["queue_wait_ms_max"]) >= 0.0
+    finally:
+        h.close()
+
+
+def test_a_deeper_queue_that_overflows_makes_the_status_warn(ros_context, astronaut):
+    """queue_size > 1 (a replay: frames should not be lost): a drop makes /diagnostics WARN,
+    "falling behind", for a while, and is warned."""
+    h = Harness(ros_context, id_seed=8, landmark_model="lite", queue_size=2)
+    try:
+        h.wait_matched()
+        for i in range(10):
+            h.pub_img.publish(image_msg(astronaut, 2000 + i))
+        c = h.node.counters
+        assert h.spin_until(lambda: c["received"] >= 4 and c["processed"] + c["dropped"] == c["received"]
+                            and c["dropped"] >= 1, 20.0), dict(c)
+        status = h.node.diagnostics_status()
+        assert status.level >= DiagnosticStatus.WARN and "falling behind" in status.message, status.message
     finally:
         h.close()
 

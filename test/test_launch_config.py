@@ -314,6 +314,11 @@ def test_config_file_problems_are_warned(tmp_path):
     warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
     assert len(warnings) == 1 and "/**.camera_heigth_m is a parameter of no node" in warnings[0], warnings
     assert "did you mean camera_height_m" in warnings[0]
+    # nested names (ROS's dotted parameters) and rclpy's own are names too: not warned
+    cfg.write_text("/**:\n  ros__parameters:\n    physics:\n      kp_joint: 900.0\n"
+                   "    start_type_description_service: false\n"
+                   "    qos_overrides:\n      /clock:\n        subscription:\n          depth: 5\n")
+    assert lc.config_warnings(lc.parse_launch_args({"config": str(cfg)})) == []
 
 
 def test_readme_parameter_tables_equal_the_declared_parameters():

@@ -210,11 +210,22 @@ def test_a_set_T_world_cam_is_used_with_the_default_ground_mode(ros_context, sce
         assert h.node.diagnostics_values()[2]["ground_source"] == "parameters"
     finally:
         h.close()
-    # no camera pose given at all: the defaults, and /diagnostics says they are a guess
-    node = PhysicsNode(context=ros_context)
+    # no camera pose given: the launch path passes the package config (which lists the
+    # defaults), and /diagnostics still says they are a guess
+    from mocap_nodes.bringup import make_node
+    from mocap_nodes.launch_config import node_specs, parse_launch_args
+    spec = next(sp for sp in node_specs(parse_launch_args({"nodes": "physics_node"})) if sp.name == "physics_node")
+    node = make_node(spec, ros_context)
     try:
         assert node.camera_pose_assumed()
         assert node.diagnostics_values()[2]["ground_source"].startswith("defaults (assumed")
+    finally:
+        node.destroy_node()
+    node = PhysicsNode(context=ros_context, parameter_overrides=[rclpy.parameter.Parameter("camera_height_m",
+                                                                                           value=1.1)])
+    try:
+        assert not node.camera_pose_assumed()
+        assert node.diagnostics_values()[2]["ground_source"] == "parameters"
     finally:
         node.destroy_node()
 
@@ -557,6 +568,13 @@ def test_forgotten_persons_release_their_topics(ros_context, scene):
         assert set(h.node._io) == {decode_id(1011)} == set(h.node.pipeline.persons)
         assert len(h.node.pipeline._bodies) == 1
         assert h.node.counters["persons_released"] == 12
+        # their publishers go RELEASE_DELAY_S after the STALE status (so that it reaches
+        # subscribers in other processes), at the next frame's release step
+        import time
+        from mocap_nodes.nodes.physics_node import RELEASE_DELAY_S
+        assert len(list(h.node.publishers)) > n_pubs
+        time.sleep(RELEASE_DELAY_S)
+        h.node._release_forgotten(f.stamp_ns)
         assert len(list(h.node.publishers)) == n_pubs and len(list(h.node.subscriptions)) == n_subs
         assert h.node.diagnostics_values()[2]["tracked_persons"] == decode_id(1011)
         assert h.node.counters["errors"] == 0

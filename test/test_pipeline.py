@@ -166,6 +166,7 @@ def test_an_interrupted_contact_stream_is_bridged_by_the_last_estimate_then_geom
     to contact_hold_s (source "held"; the person stays supported), then the geometric rule
     takes over; all of them are flagged contacts_interrupted. contact_hold_s 0: geometric at
     once (the old behaviour)."""
+    import copy
     from mocap_nodes.core.contacts import ContactEstimate
     _, _, cam, frames = data
     for hold_s, n_held in ((0.2, 6), (0.0, 0)):  # 30 fps: 6 frames within 0.2 s
@@ -182,6 +183,14 @@ def test_an_interrupted_contact_stream_is_bridged_by_the_last_estimate_then_geom
             assert s.contacts.stamp_ns == s.stamp_ns and s.contacts.contact.all()
             fz = s.physics.foot_force_world_N[:, 2].sum()
             assert abs(fz - 70 * 9.81) < 0.2 * 70 * 9.81  # still standing on both feet
+    # never across a gap Stage III restarts on (max_gap_s 0.5 s), whatever contact_hold_s
+    pipe = _pipe(cam, contact_hold_s=2.0)
+    for fr in frames[:10]:
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
+    late = copy.deepcopy(frames[10])
+    late.stamp_ns = frames[9].stamp_ns + 800_000_000  # 0.8 s later
+    st = pipe.process(late, cam.intrinsics).persons[0]
+    assert st.contacts_source != "held" and st.contacts_interrupted
     # a stamp before the last estimate (a bag loop) is never bridged with it
     pipe = _pipe(cam)
     for fr in frames[10:20]:
@@ -724,3 +733,32 @@ def test_a_frame_without_a_valid_fit_holds_with_that_reason(data):
     assert np.all(np.isfinite(st.physics.q))  # the last physics state, held
     nxt = pipe.process(frames[11], cam.intrinsics, _contacts_for(frames[11], valid=True)).persons[0]
     assert nxt.physics.fallback is None and nxt.physics.solver_status == "ok"
+
+
+def test_stamp_gate_rules():
+    """core.types.StampGate: a single frame not after the last is held back; a second one
+    restarts; the return after a frame stamped far ahead restarts at once; a duplicate of
+    that far frame is only held back (it is no return to the old timeline)."""
+    from mocap_nodes.core.types import StampGate
+    S = 1_000_000_000
+    g = StampGate(0.5)
+    for t in (10 * S, 10 * S + S // 30):
+        assert not g.holds_back(t)
+        g.accept(t)
+    assert g.holds_back(10 * S)                 # reordered: held back once
+    assert not g.holds_back(10 * S) and not g.after_last(10 * S)  # again: restart
+    g = StampGate(0.5)
+    for t in (10 * S, 20 * S):                  # a frame stamped 10 s ahead
+        g.accept(t)
+    assert g.holds_back(20 * S)                 # its duplicate: held back, not a restart
+    assert not g.holds_back(10 * S + S // 30)   # back on the old timeline: restart now
+    g = StampGate(0.5)
+    for t in (10 * S, 11 * S):                  # a real 1 s gap
+        g.accept(t)
+    assert g.holds_back(11 * S)                 # a duplicate after it is held back
+    g = StampGate(0.5)
+    for t in (10 * S, 11 * S):
+        g.accept(t)
+    # a frame from just after the one before the gap cannot be told from the return after a
+    # far-ahead glitch: it restarts (not held back)
+    assert not g.holds_back(10 * S + S // 30) and not g.after_last(10 * S + S // 30)

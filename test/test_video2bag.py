@@ -106,6 +106,13 @@ def test_the_bag_goes_through_mocap_process(clip, tmp_path, capsys):
     assert len(_messages(out)["/mocap/keypoints"]) == 6
 
 
+def test_duration_keeps_the_frames_within_it(clip, tmp_path, capsys):
+    bag = tmp_path / "bag"
+    assert main([str(clip), "-o", str(bag), "--hfov-deg", "60", "--duration", "0.2"]) == 0
+    assert "5 frames 640x480 over 0.16 s" in capsys.readouterr().out  # 0, 40, ..., 160 ms at 25 fps
+    assert len(_messages(bag)["/camera/image_raw"]) == 5
+
+
 def test_pinhole_intrinsics():
     intr = pinhole_intrinsics(640, 480, 90.0)
     assert (intr.fx, intr.fy, intr.cx, intr.cy) == pytest.approx((320.0, 320.0, 319.5, 239.5))

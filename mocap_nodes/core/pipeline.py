@@ -87,7 +87,8 @@ class PipelineConfig:
       one (the contact stream interrupted: frames lost between processes, a contact node
       behind) reuses the last valid estimate while it is at most this old (contacts source
       "held", counter ``contacts_held``; also for Stage I's E_floor); older, the geometric
-      rule takes over. From monocular input the geometric rule on the fit's feet often sees
+      rule takes over (never beyond ``physics.max_gap_s``, after which Stage III restarts). From
+      monocular input the geometric rule on the fit's feet often sees
       no contact at all (their jitter exceeds its 5 cm/s), and the simulated person then
       falls (measured: a standing person with 0 N on both feet and 250 N m joint torques).
       Either way the frame's ``contacts_interrupted`` is set. 0 = off.
@@ -367,7 +368,9 @@ class PersonPipeline:
         held = None
         if valid_contacts:
             self._last_node_contacts = contacts
-        elif last is not None and 0 < (stamp_ns - last.stamp_ns) * 1e-9 <= self.config.contact_hold_s:
+        elif last is not None and 0 < (stamp_ns - last.stamp_ns) * 1e-9 <= min(self.config.contact_hold_s,
+                                                                              self.config.physics.max_gap_s):
+            # (not across a gap the physics restarts on: its warm-up waits for fresh contacts)
             held = replace(last, stamp_ns=stamp_ns)  # the stream interrupted: bridge it
         interrupted = not valid_contacts and last is not None
         t0 = time.perf_counter()

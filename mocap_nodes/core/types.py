@@ -63,7 +63,10 @@ class StampGate:
         if self.after_last(stamp_ns):
             self._held_back = False
             return False
-        returns = prev is not None and (last - prev) * 1e-9 > self.max_gap_s and stamp_ns > prev
+        # back on the timeline a frame stamped far ahead left: after the stamp before it and
+        # close to it (a duplicate of the far frame itself is no return)
+        returns = (prev is not None and (last - prev) * 1e-9 > self.max_gap_s
+                   and stamp_after(stamp_ns, prev) and stamp_ns < last and (stamp_ns - prev) * 1e-9 <= self.max_gap_s)
         if returns or self._held_back:
             self._held_back = False
             return False

@@ -249,18 +249,26 @@ class MocapNode(Node):
             raise ParameterError(f"{exc} (the rotation must be orthonormal to 1e-3: R R^T = I, det R = +1)") from exc
 
     def camera_pose_assumed(self) -> bool:
-        """True when none of the :data:`CAMERA_POSE_PARAMETERS` was given (command line,
-        parameters file, overrides): the camera pose is the defaults' guess."""
-        return not any(name in self._parameter_overrides for name in CAMERA_POSE_PARAMETERS)
+        """True when every one of the :data:`CAMERA_POSE_PARAMETERS` has its default value
+        (``T_world_cam`` unset, 1.3 m, level): the camera pose is most likely the defaults'
+        guess, not the user's camera (the package configs, which the launch file and
+        ``mocap-bringup`` always pass, list the defaults, so what was given cannot tell)."""
+        for name, (default, _) in CAMERA_POSE_PARAMETERS.items():
+            value = self.p(name) if self.has_parameter(name) else default
+            if isinstance(default, list):
+                value = list(value)
+            if value != default:
+                return False
+        return True
 
     def warn_assumed_camera_pose(self) -> None:
         """A start-up warning when :meth:`camera_pose_assumed`: a wrong camera pose puts the
         body off the floor (the physics falls back, contacts fail) without any other sign."""
         if self.camera_pose_assumed():
             self.get_logger().warning(
-                "camera pose not given: assumed 1.3 m above the floor, level (camera_height_m / camera_pitch_rad "
-                "/ camera_roll_rad or T_world_cam, e.g. in a /** section of the parameters file; a wrong pose "
-                "makes the physics fall back)")
+                "camera pose parameters at their defaults: assuming a level camera 1.3 m above the floor (if "
+                "yours differs, set camera_height_m / camera_pitch_rad / camera_roll_rad or T_world_cam, e.g. in "
+                "a /** section of the parameters file; a wrong pose makes the physics fall back)")
 
     def camera_pose_parameters(self) -> np.ndarray:
         """(4, 4) camera pose in the world from the :data:`CAMERA_POSE_PARAMETERS`:
@@ -608,10 +616,11 @@ class MocapNode(Node):
             self._cv.notify_all()
         if dropped:
             self.count("dropped", dropped)
-            self._last_drop = time.monotonic()
-            self.warn(f"the node falls behind: {self.counters['dropped']} frames dropped so far, the oldest first "
-                      f"(queue_size {self.p('queue_size')}; diagnostics WARN for {self.TRANSPORT_LOSS_RECENT_S:g} s)",
-                      key="dropped_frames")
+            if int(self.p("queue_size")) > 1:  # a one-frame slot drops by design (live: the newest frame)
+                self._last_drop = time.monotonic()
+                self.warn(f"the node falls behind: {self.counters['dropped']} frames dropped so far, the oldest "
+                          f"first (queue_size {self.p('queue_size')} full; diagnostics WARN for "
+                          f"{self.TRANSPORT_LOSS_RECENT_S:g} s)", key="dropped_frames")
 
     def next_frame(self, queue: deque):
         """The worker's wait for its next frame; call with ``self._cv`` held. Waits until
@@ -684,8 +693,9 @@ class MocapNode(Node):
     def diagnostics_status(self) -> DiagnosticStatus:
         """:meth:`diagnostics_values` with the counters and, for nodes with a frame queue, its
         depth and the recent frames' wait in it (``queue_depth``, ``queue_wait_ms_p50`` /
-        ``_max``); a frame dropped from it in the last :data:`TRANSPORT_LOSS_RECENT_S` seconds
-        makes an OK status WARN (the node falls behind its input)."""
+        ``_max``); with ``queue_size`` above 1 (a replay, a queue meant to lose nothing), a
+        frame dropped from it in the last :data:`TRANSPORT_LOSS_RECENT_S` seconds makes an OK
+        status WARN (the node falls behind its input); a one-frame slot drops by design."""
         level, message, values = self.diagnostics_values()
         if self._frame_queue is not None:
             waits = np.array(list(self._queue_wait_s), float) * 1e3

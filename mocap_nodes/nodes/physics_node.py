@@ -238,6 +238,7 @@ _WARNED_PIPELINE_COUNTERS = {
     "scene_correction_refused": "a scene root correction moving the root implausibly far or under the floor "
                                 "was not applied",
 }
+RELEASE_DELAY_S = 1.0  # [s] from a forgotten person's STALE status to the destruction of its topics
 RSP_RETRY_S = 1.0     # [s] between attempts to reach a robot_state_publisher that is not (yet) there
 RSP_TIMEOUT_S = 5.0   # [s] a set_parameters call without an answer by then counts as failed
 
@@ -314,6 +315,8 @@ class PhysicsNode(MocapNode):
         self._scales: dict = {}            # pid -> recent scene scale estimates
         self._scale_used: dict = {}        # pid -> scale of the body model in use
         self._io: dict[str, _PersonIO] = {}
+        #: forgotten persons' topics, destroyed once their last (STALE) status had time to go out
+        self._closing: list[tuple[float, _PersonIO]] = []
         self._proc_ms: deque = deque(maxlen=200)
         if autostart:
             self.configure()
@@ -562,7 +565,14 @@ class PhysicsNode(MocapNode):
         for ``forget_after_s``): ids are not reused, so a long-running node would otherwise
         keep the publishers and subscriptions of every person it has ever seen. Each one's
         last ``physics_status`` (stamped ``stamp_ns``, the frame that forgot it) is level
-        STALE, "person forgotten", so a subscriber knows the topics end."""
+        STALE, "person forgotten", so a subscriber knows the topics end; the publishers are
+        destroyed :data:`RELEASE_DELAY_S` later (destroyed at once, the status was lost between
+        processes for up to 19 of 20 topics)."""
+        now = time.monotonic()
+        due = [io for t, io in self._closing if t <= now]
+        self._closing = [(t, io) for t, io in self._closing if t > now]
+        for io in due:
+            io.destroy(self)
         gone = [pid for pid in self._io if pid not in self.pipeline.persons]
         for pid in gone:
             with self._cv:
@@ -575,9 +585,9 @@ class PhysicsNode(MocapNode):
             if pub is not None:
                 pub.publish(DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[DiagnosticStatus(
                     level=DiagnosticStatus.STALE, name=f"physics/{pid}", hardware_id=pid,
-                    message=f"person forgotten (unseen for forget_after_s {self.p('forget_after_s')} s): its "
-                            "topics are released")]))
-            io.destroy(self)
+                    message=f"person forgotten (unseen for forget_after_s {self.p('forget_after_s')} s, or "
+                            "evicted for a new person beyond max_persons): its topics are released")]))
+            self._closing.append((now + RELEASE_DELAY_S, io))
             self.count("persons_released")
 
     def _adopt_scales(self, frame) -> None:

@@ -114,9 +114,11 @@ def print_counters(counters: dict, source: str = "") -> None:
 FRAME_NODES = ("contact_node", "physics_node", "scene_contact_node")
 
 
-def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict | None = None) -> None:
+def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict | None = None,
+                     complete: bool = True) -> None:
     """Warn when the keypoint node dropped more than 5 % of the images it received, when a
-    node of :data:`FRAME_NODES` handled fewer frames than the keypoint frames seen (any: a
+    node of :data:`FRAME_NODES` handled fewer frames than the keypoint frames seen (any, when
+    ``complete``: the replay ran to its end and the outputs stopped; else fewer than 95 %: a
     replay faster
     than the graph, frames sent before the nodes had discovered the player), and when the
     physics node found the scene-contact node's feedback stale on most frames (that node
@@ -141,7 +143,9 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
     for name in FRAME_NODES:
         c = counters.get(name, {})
         processed = c.get("processed")
-        if processed is not None and processed < frames:  # every lost frame: a replay should lose none
+        # a replay that ran to its end and drained should lose no frame; stopped early (Ctrl-C,
+        # --duration, a live camera) the last frames are still in flight or the counters older
+        if processed is not None and processed < (frames if complete else 0.95 * frames):
             no_info = c.get("no_camera_info", 0)
             dropped = c.get("dropped", 0)
             cause = (f"{no_info} skipped without camera_info (check the camera_info topic and remapping)"
@@ -261,6 +265,7 @@ def _main(argv: list[str] | None = None) -> int:
                 player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps, start_delay_s=delay)
                 player.start()
             died: dict = {}
+            drained = False  # the bag played to its end and the outputs stopped
             try:
                 while True:
                     time.sleep(0.2)
@@ -272,11 +277,12 @@ def _main(argv: list[str] | None = None) -> int:
                     if player is not None and player.join(0):
                         # the nodes may still work through queued frames (replay queues):
                         # wait until the outputs stop, then say what each node did
-                        if not mon.wait_quiet(QUIET_S, DRAIN_TIMEOUT_S, publishers=[s.name for s in specs]):
+                        drained = mon.wait_quiet(QUIET_S, DRAIN_TIMEOUT_S, publishers=[s.name for s in specs])
+                        if not drained:
                             print(f"mocap-bringup: the nodes' outputs still arriving {DRAIN_TIMEOUT_S:g} s after "
                                   "the bag ended; stopping", file=sys.stderr, flush=True)
                         if diag is not None:  # their counters from after the last frames
-                            diag.wait_fresh(time.monotonic(), DIAGNOSTICS_WAIT_S)
+                            drained &= bool(diag.wait_fresh(time.monotonic(), DIAGNOSTICS_WAIT_S))
                         break
                     if a.duration > 0 and time.monotonic() - t0 > a.duration:
                         break
@@ -296,7 +302,8 @@ def _main(argv: list[str] | None = None) -> int:
             print_rates(stats)
             counters = diag.latest() if diag is not None else {  # in this process: the nodes' own
                 name: dict(getattr(node, "counters", {})) for name, node in graph.nodes.items()}
-            warn_lost_frames(stats, player.stats.published if player is not None else None, counters)
+            warn_lost_frames(stats, player.stats.published if player is not None else None, counters,
+                             complete=drained)
             print_counters(counters, " (last /diagnostics)" if diag is not None else "")
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)

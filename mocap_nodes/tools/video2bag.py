@@ -80,7 +80,9 @@ class _Stamps:
         self.last: int | None = None
         self.t0 = None
 
-    def next(self, index: int, pos_ms: float) -> int:
+    def peek(self, index: int, pos_ms: float) -> int:
+        """The stamp [ns] of frame ``index`` (``pos_ms``: the video's time of it [ms]); the
+        caller sets :attr:`last` to it once the frame is taken."""
         if self.wall:
             now = time.monotonic()
             self.t0 = now if self.t0 is None else self.t0
@@ -92,7 +94,6 @@ class _Stamps:
         stamp = self.start_ns + rel_ns
         if self.last is not None and stamp <= self.last:  # a container's repeated / unordered time
             stamp = self.last + int(round(1e9 / self.fps))
-        self.last = stamp
         return stamp
 
 
@@ -146,9 +147,10 @@ def main(argv: list[str] | None = None) -> int:
                     ok, bgr = cap.read()
                     if not ok or bgr is None:
                         break
-                    stamp = stamps.next(n, float(cap.get(cv2.CAP_PROP_POS_MSEC)))
-                    if a.duration and stamp - stamps.start_ns > a.duration * 1e9:
-                        break
+                    stamp = stamps.peek(n, float(cap.get(cv2.CAP_PROP_POS_MSEC)))
+                    if a.duration and stamp - stamps.start_ns >= a.duration * 1e9:
+                        break  # frames in [start, start + duration)
+                    stamps.last = stamp
                     h, w = bgr.shape[:2]
                     if info is None:
                         size = (w, h)
@@ -185,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         cap.release()
     if n == 0:
+        shutil.rmtree(a.output, ignore_errors=True)
         return fail(f"no frame could be read from {a.video}", 1)
     span = (stamps.last - stamps.start_ns) * 1e-9
     print(f"wrote {a.output}: {n} frames {size[0]}x{size[1]} over {span:.2f} s "
