@@ -113,6 +113,75 @@ def test_duration_keeps_the_frames_within_it(clip, tmp_path, capsys):
     assert len(_messages(bag)["/camera/image_raw"]) == 5
 
 
+def test_a_damaged_frame_mid_file_is_skipped_and_said(tmp_path, capsys, monkeypatch):
+    """A frame that fails to decode in the middle (a capture that fails once, as OpenCV's
+    does on a damaged MJPG frame): the frames after it are kept, the lost one is counted and
+    the exit code is 3 (damaged), not a silently shorter bag; a cut file likewise."""
+    class Capture:
+        def __init__(self, fail_at, listed=12, readable=12):
+            self.k, self.fail_at, self.listed, self.readable = 0, fail_at, listed, readable
+
+        def isOpened(self):
+            return True
+
+        def get(self, prop):
+            return {cv2.CAP_PROP_FRAME_COUNT: self.listed, cv2.CAP_PROP_FPS: FPS,
+                    cv2.CAP_PROP_POS_MSEC: (self.k - 1) * 1000.0 / FPS}.get(prop, 0.0)
+
+        def read(self):
+            self.k += 1
+            if self.k - 1 in self.fail_at or self.k > self.readable:
+                return False, None
+            return True, np.full((48, 64, 3), 7 * self.k, np.uint8)
+
+        def release(self):
+            pass
+    video = tmp_path / "v.avi"
+    video.write_bytes(b"x")
+    for cap, n_kept, rc, text in ((Capture({5}), 11, 3, "1 frame(s) could not be decoded"),
+                                  (Capture(set(), readable=7), 7, 3, "5 frame(s) could not be decoded"),
+                                  (Capture(set()), 12, 0, "")):
+        monkeypatch.setattr(cv2, "VideoCapture", lambda *a, cap=cap: cap)
+        bag = tmp_path / f"bag{n_kept}"
+        assert main([str(video), "-o", str(bag), "--hfov-deg", "60"]) == rc
+        err = capsys.readouterr().err
+        assert text in err and ("of the 12 the container lists" in err) == bool(text), err
+        stamps = [stamp_to_ns(m.header.stamp) for m in _messages(bag)["/camera/image_raw"]]
+        assert len(stamps) == n_kept and stamps == sorted(stamps)
+
+
+def test_more_bad_arguments(clip, tmp_path, capsys):
+    binary = tmp_path / "calib.bin"
+    binary.write_bytes(bytes(range(256)) * 4)
+    rows = tmp_path / "rows.yaml"
+    rows.write_text("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: x, cols: 3, data: [500, 0, 319.5, "
+                    "0, 500, 239.5, 0, 0, 1]}\n")
+    for k in range(3):  # a 4x4 image sequence (OpenCV's MJPG writer aborts on 4x4)
+        cv2.imwrite(str(tmp_path / f"tiny_{k:03d}.png"), np.full((4, 4, 3), 9 * k, np.uint8))
+    tiny = tmp_path / "tiny_%03d.png"
+    cases = [(["--start-s", "2147483646"], "--start-s"),             # stamps would wrap in 2038
+             (["--fps", "1e-9"], "--fps"),
+             (["--image-topic", "bad topic!"], "not a valid absolute topic name"),
+             (["--frame-id", " "], "--frame-id"),
+             (["--camera-info", str(binary)], "cannot read it"),
+             (["--camera-info", str(rows)], "camera_matrix")]
+    for extra, text in cases:
+        argv = [str(clip), "-o", str(tmp_path / "x")] + extra + ([] if "--camera-info" in extra else ["--hfov-deg", "60"])
+        assert main(argv) == 2, extra
+        err = capsys.readouterr().err
+        assert text in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert main([str(tiny), "-o", str(tmp_path / "y"), "--hfov-deg", "60"]) == 2
+    assert "at least 8x8" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_an_explicit_fps_sets_the_stamps(clip, tmp_path):
+    bag = tmp_path / "bag"
+    assert main([str(clip), "-o", str(bag), "--hfov-deg", "60", "--fps", "50", "--max-frames", "4"]) == 0
+    stamps = [stamp_to_ns(m.header.stamp) for m in _messages(bag)["/camera/image_raw"]]
+    assert np.allclose(np.diff(stamps), 2e7)  # 50 fps, not the clip's 25
+
+
 def test_pinhole_intrinsics():
     intr = pinhole_intrinsics(640, 480, 90.0)
     assert (intr.fx, intr.fy, intr.cx, intr.cy) == pytest.approx((320.0, 320.0, 319.5, 239.5))

@@ -76,7 +76,7 @@ def camera_info_from_yaml(path) -> CameraInfo:
     from ..core.errors import MocapError, ParameterError
     try:
         doc = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:  # also a binary file
         what = " ".join(str(exc).split())  # the YAML parser's message is several lines
         raise ParameterError(f"camera calibration {path}: cannot read it: {what}") from exc
 
@@ -96,8 +96,11 @@ def camera_info_from_yaml(path) -> CameraInfo:
         except (TypeError, ValueError) as exc:
             raise bad from exc
         shape = (m.get("rows"), m.get("cols")) if isinstance(m, dict) else (None, None)
-        if (n and len(v) != n) or (not v and required) or (
-                None not in shape and int(shape[0]) * int(shape[1]) != len(v)):
+        try:
+            size_ok = None in shape or int(shape[0]) * int(shape[1]) == len(v)
+        except (TypeError, ValueError, OverflowError):  # rows: x, rows: .inf
+            size_ok = False
+        if (n and len(v) != n) or (not v and required) or not size_ok:
             raise bad
         return v
 
@@ -105,8 +108,11 @@ def camera_info_from_yaml(path) -> CameraInfo:
         raise ParameterError(f"camera calibration {path}: expected a mapping (image_width, camera_matrix, ...)")
     try:
         width, height = int(doc["image_width"]), int(doc["image_height"])
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ParameterError(f"camera calibration {path}: image_width / image_height: expected integers") from exc
+    if width <= 0 or height <= 0:
+        raise ParameterError(f"camera calibration {path}: image_width / image_height: expected > 0, got "
+                             f"{width} x {height}")
     K = matrix("camera_matrix", 9)
     if K[1] != 0.0 or K[3] != 0.0 or K[6] != 0.0 or K[7] != 0.0 or K[8] != 1.0:
         raise ParameterError(f"camera calibration {path}: camera_matrix: expected a pinhole K "

@@ -10,9 +10,17 @@ from ..core.types import ns_to_sec_nanosec, stamp_to_ns
 __all__ = ["ns_to_stamp", "stamp_to_ns", "stamped_header"]
 
 
+#: builtin_interfaces/Time's seconds are int32: stamps from 1901 to January 2038
+MAX_STAMP_SEC = 2**31 - 1
+
+
 def ns_to_stamp(ns: int) -> Time:
-    """Integer nanoseconds -> builtin_interfaces/Time."""
+    """Integer nanoseconds -> builtin_interfaces/Time; InputValueError for a time its int32
+    seconds cannot hold (it would wrap, or not serialise)."""
     sec, nanosec = ns_to_sec_nanosec(ns)
+    if not -MAX_STAMP_SEC - 1 <= sec <= MAX_STAMP_SEC:
+        from ..core.errors import InputValueError
+        raise InputValueError(f"stamp {ns} ns: beyond a ROS time's int32 seconds (1901 .. 2038)")
     return Time(sec=sec, nanosec=nanosec)
 
 
