@@ -134,7 +134,7 @@ def test_frames_before_the_first_camera_info_wait_for_it():
     assert [m for _, _, m in camera_info_first(iter(seq), None)] == ["a", "b", "i", "c", "j"]
 
 
-def test_image_bag_runs_the_keypoint_stage(tmp_path):
+def test_image_bag_runs_the_keypoint_stage(tmp_path, capsys):
     import cv2
     from sensor_msgs.msg import Image
     from skimage import data
@@ -167,6 +167,11 @@ def test_image_bag_runs_the_keypoint_stage(tmp_path):
     s = OfflineProcessor(ProcessConfig(keypoint_model="lite")).process(bad, tmp_path / "out2", None, progress=False)
     assert s.frames_processed == 0 and s.skipped == {"camera_info size differs from the image": 4}
     assert s.skip_examples["camera_info size differs from the image"].startswith("camera_info 1280 x 960 px, image ")
+    # the CLI: nothing processed is exit 1 with the reasons on stderr
+    from mocap_nodes.tools.process import main
+    assert main([str(bad), "-o", str(tmp_path / "out3"), "--no-progress", "--report", ""]) == 1
+    err = capsys.readouterr().err
+    assert "no frame was processed (camera_info size differs from the image: 4)" in err, err
 
 
 def test_bad_inputs(demo, tmp_path):

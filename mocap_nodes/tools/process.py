@@ -241,6 +241,9 @@ def _main(argv: list[str] | None) -> int:
               file=sys.stderr)
         return 130
     if not summary.frames_processed:
+        reasons = ", ".join(f"{k}: {v}" for k, v in summary.skipped.items()) if summary.skipped else \
+            f"{summary.frames_in} frames in the bag's input topic"
+        print(f"mocap-process: error: no frame was processed ({reasons})", file=sys.stderr)
         return 1
     if summary.bag.get("errors"):
         # the frames that could be read were processed, but the recording is damaged: say so
