@@ -943,8 +943,8 @@ def test_physics_status_is_warn_while_the_contact_stream_is_interrupted(scene):
     pipe = MocapPipeline(PipelineConfig(ground_mode="transform", T_world_cam=cam.T_world_cam, contact_hold_s=0.1))
     levels, messages = [], []
     for i, fr in enumerate(frames[:20]):
-        c = None if 12 <= i < 18 else {PID: ContactEstimate(fr.stamp_ns, PID, np.ones(4), np.ones(4, bool), 1.0,
-                                                             True, True)}
+        c = None if 12 <= i < 18 else {PID: ContactEstimate(fr.stamp_ns, PID, np.ones(4), np.ones(4, bool), 0.0,
+                                                             False, True)}  # moving: the short hold
         st = pipe.process(fr, cam.intrinsics, c).persons[0]
         status = physics_status_msg(fr.stamp_ns, f"physics/{PID}", st).status[0]
         levels.append(status.level)

@@ -169,11 +169,16 @@ def test_an_interrupted_contact_stream_is_bridged_by_the_last_estimate_then_geom
     import copy
     from mocap_nodes.core.contacts import ContactEstimate
     _, _, cam, frames = data
-    for hold_s, n_held in ((0.2, 6), (0.0, 0)):  # 30 fps: 6 frames within 0.2 s
+    def moving(fr):  # the estimate says "not stationary": the short hold
+        return {PID: ContactEstimate(fr.stamp_ns, PID, np.ones(4), np.ones(4, bool), 0.0, False, True)}
+    # 30 fps: 6 frames within 0.2 s; standing still (stationary, the root within 5 cm): all
+    # 12 within contact_hold_stationary_s; contact_hold_s 0: none either way
+    for hold_s, n_held, est in ((0.2, 6, moving), (0.2, 12, lambda fr: _contacts_for(fr, valid=True)),
+                                (0.0, 0, moving), (0.0, 0, lambda fr: _contacts_for(fr, valid=True))):
         pipe = _pipe(cam, contact_hold_s=hold_s)
-        outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)) for fr in frames[:20]]
+        outs = [pipe.process(fr, cam.intrinsics, est(fr)) for fr in frames[:20]]
         outs += [pipe.process(fr, cam.intrinsics) for fr in frames[20:32]]  # the stream stops
-        outs += [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)) for fr in frames[32:]]
+        outs += [pipe.process(fr, cam.intrinsics, est(fr)) for fr in frames[32:]]
         st = [o.persons[0] for o in outs]
         want = ["node"] * 20 + ["held"] * n_held + ["geometric"] * (12 - n_held) + ["node"] * 8
         assert [s.contacts_source for s in st] == want
@@ -183,7 +188,7 @@ def test_an_interrupted_contact_stream_is_bridged_by_the_last_estimate_then_geom
             assert s.contacts.stamp_ns == s.stamp_ns and s.contacts.contact.all()
             fz = s.physics.foot_force_world_N[:, 2].sum()
             assert abs(fz - 70 * 9.81) < 0.2 * 70 * 9.81  # still standing on both feet
-    # never across a gap Stage III restarts on (max_gap_s 0.5 s), whatever contact_hold_s
+    # never across a frame gap Stage III restarts on (max_gap_s 0.5 s), whatever the hold
     pipe = _pipe(cam, contact_hold_s=2.0)
     for fr in frames[:10]:
         pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))

@@ -47,6 +47,10 @@ GROUND_MODES = ("transform", "height_pitch", "auto")
 DEFAULT_CAMERA_HEIGHT_M = 1.3
 
 
+#: [m] a person whose fitted root stays this close (horizontally) to where it was at the last
+#: contact estimate, which said "stationary", keeps that estimate for contact_hold_stationary_s
+STATIONARY_HOLD_RADIUS_M = 0.05
+
 #: Stage III steps of a person not counted in ``PersonPipeline.timing["physics_steady_*"]``
 #: (the benchmarks' "after warm-up" speed: first QP solves, caches)
 STAGE3_WARMUP_STEPS = 25
@@ -87,11 +91,16 @@ class PipelineConfig:
       one (the contact stream interrupted: frames lost between processes, a contact node
       behind) reuses the last valid estimate while it is at most this old (contacts source
       "held", counter ``contacts_held``; also for Stage I's E_floor); older, the geometric
-      rule takes over (never beyond ``physics.max_gap_s``, after which Stage III restarts). From
+      rule takes over (and never across a frame gap above ``physics.max_gap_s``, after which
+      Stage III restarts and waits for fresh contacts). From
       monocular input the geometric rule on the fit's feet often sees
       no contact at all (their jitter exceeds its 5 cm/s), and the simulated person then
       falls (measured: a standing person with 0 N on both feet and 250 N m joint torques).
       Either way the frame's ``contacts_interrupted`` is set. 0 = off.
+    contact_hold_stationary_s [s]: the same bridge while the last estimate said the person
+      stands still and the fitted root has stayed within STATIONARY_HOLD_RADIUS_M (5 cm) of
+      where it was then (a person standing near the robot keeps its feet where they were);
+      never shorter than ``contact_hold_s``; with ``contact_hold_s`` 0 no estimate is held.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0
@@ -107,6 +116,7 @@ class PipelineConfig:
     forget_after_s: float = 5.0
     contact_warmup_s: float = 0.5
     contact_hold_s: float = 0.5
+    contact_hold_stationary_s: float = 5.0
     max_persons: int = 16
 
     def validated(self) -> "PipelineConfig":
@@ -126,6 +136,7 @@ class PipelineConfig:
         check_int("max_persons", self.max_persons, 1, MAX_TRACKED_PERSONS)
         check_number("contact_warmup_s", self.contact_warmup_s, 0.0)
         check_number("contact_hold_s", self.contact_hold_s, 0.0)
+        check_number("contact_hold_stationary_s", self.contact_hold_stationary_s, 0.0)
         check_number("auto_min_confidence", self.auto_min_confidence, 0.0, 1.0)
         self.fit.validated()
         self.physics.validated()
@@ -299,6 +310,8 @@ class PersonPipeline:
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
         self._last_node_contacts: Optional[ContactEstimate] = None  # the last valid Stage II estimate
+        self._root_at_contacts: Optional[np.ndarray] = None  # [m, world] the fit's root at that frame
+        self._last_fit_root: Optional[np.ndarray] = None     # [m, world] the last valid fit's root
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks);
         #: ``physics_steady_s`` / ``physics_steady_frames``: Stage III simulation steps after
@@ -329,6 +342,18 @@ class PersonPipeline:
         self.restart_physics()
         self._scene_data = self.body.pinocchio[0].createData()
         counters["bone_calibrations"] += 1
+
+    def _hold_limit_s(self, last: ContactEstimate) -> float:
+        """[s] how long ``last`` (the last valid Stage II estimate) may bridge an interrupted
+        contact stream: ``contact_hold_s``; ``contact_hold_stationary_s`` while it said the
+        person stands still and the fit's root has stayed within
+        :data:`STATIONARY_HOLD_RADIUS_M` (horizontally) of where it was then."""
+        cfg = self.config
+        a, b = self._root_at_contacts, self._last_fit_root
+        if (cfg.contact_hold_s > 0 and last.stationary and a is not None and b is not None
+                and float(np.hypot(*(b[:2] - a[:2]))) <= STATIONARY_HOLD_RADIUS_M):
+            return max(cfg.contact_hold_s, cfg.contact_hold_stationary_s)
+        return cfg.contact_hold_s
 
     @property
     def last_stamp_ns(self) -> Optional[int]:
@@ -365,14 +390,14 @@ class PersonPipeline:
         self.stamps.accept(stamp_ns)
         valid_contacts = contacts is not None and bool(contacts.valid)
         last = self._last_node_contacts
+        interrupted = not valid_contacts and last is not None
+        if last is not None and math.isfinite(dt_s) and dt_s > self.config.physics.max_gap_s:
+            last = self._last_node_contacts = None  # a gap Stage III restarts on: fresh contacts only
         held = None
         if valid_contacts:
             self._last_node_contacts = contacts
-        elif last is not None and 0 < (stamp_ns - last.stamp_ns) * 1e-9 <= min(self.config.contact_hold_s,
-                                                                              self.config.physics.max_gap_s):
-            # (not across a gap the physics restarts on: its warm-up waits for fresh contacts)
+        elif last is not None and 0 < (stamp_ns - last.stamp_ns) * 1e-9 <= self._hold_limit_s(last):
             held = replace(last, stamp_ns=stamp_ns)  # the stream interrupted: bridge it
-        interrupted = not valid_contacts and last is not None
         t0 = time.perf_counter()
         # Stage II contacts for the fit's E_floor: only the contact node's (or the last of them,
         # held), which come from the keypoints; the geometric rule reads the fit's own sole
@@ -382,6 +407,10 @@ class PersonPipeline:
         fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags, camera_moves=camera_moves)
         if self.fitter.calibration.proportions is not None and not self.proportions_adopted:
             self._adopt_proportions(counters)
+        if fit.valid and np.all(np.isfinite(fit.q[:3])):
+            self._last_fit_root = fit.q[:3].copy()
+            if valid_contacts:
+                self._root_at_contacts = self._last_fit_root
         t1 = time.perf_counter()
         # the contact warm-up (re)starts with the fit: its first frames float, and the contact
         # node's window restarts on the same gaps and stamp jumps

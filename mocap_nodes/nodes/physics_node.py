@@ -184,6 +184,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "contact_hold_s": (0.5, "a frame without foot_contacts after the person has had them (the stream interrupted) "
                             "reuses the last ones while at most this old, then the geometric rule; either way "
                             "physics_status is WARN (contacts_interrupted) [s]; 0 = off"),
+    "contact_hold_stationary_s": (5.0, "the same while the last foot_contacts said the person stands still and "
+                                       "the fitted root stays within 5 cm of where it was then [s]"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen "
                         "longest ago (pipeline_evicted), or is skipped when all are in its frame "
                         "(pipeline_too_many_persons, warned)"),
@@ -359,7 +361,8 @@ class PhysicsNode(MocapNode):
                              camera_pitch_rad=float(self.p("camera_pitch_rad")),
                              camera_roll_rad=float(self.p("camera_roll_rad")),
                              contact_warmup_s=float(self.p("contact_warmup_s")),
-                             contact_hold_s=float(self.p("contact_hold_s")), fit=fit, physics=phys,
+                             contact_hold_s=float(self.p("contact_hold_s")),
+                             contact_hold_stationary_s=float(self.p("contact_hold_stationary_s")), fit=fit, physics=phys,
                              max_persons=int(self.p("max_persons")), forget_after_s=float(self.p("forget_after_s")))
         self.pipeline = MocapPipeline(cfg)
         self.pipeline.warm_up()
