@@ -11,8 +11,9 @@ physics) on every keypoint frame. Subscribes:
   the matching contact message; without one (no contact node running, or late) the
   geometric rule on the kinematic fit is used (counted as ``pipeline_geometric_contacts``);
   once a person has had contact messages, a frame without one first reuses the last one for
-  up to ``contact_hold_s`` (``pipeline_contacts_held``), and such frames' ``physics_status``
-  is WARN (``contacts_interrupted``);
+  up to ``contact_hold_s`` (``contact_hold_stationary_s`` for a person standing still;
+  ``pipeline_contacts_held``), and such frames' ``physics_status`` is WARN
+  (``contacts_interrupted``);
 * with ``scene_input`` (default on), per person the scene-contact node's
   ``<bodies_prefix>/<id>/scene_body_contacts`` (its non-foot body points in contact with a
   supporting surface, scene normal z >= ``scene_support_min_normal_z``, become extra contact
