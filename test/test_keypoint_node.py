@@ -41,6 +41,14 @@ class Harness(NodeHarness):
         assert self.spin_until(lambda: self.pub_img.get_subscription_count() + self.pub_cmp.get_subscription_count() > 0
                                and self.node.pub_kp.get_subscription_count() > 0, 10.0)
 
+    def burst(self, rgb, n: int, first_stamp_ns: int) -> dict:
+        """Publish ``n`` images at once (stamps from ``first_stamp_ns``) once matched; the
+        node's counters (live) for the caller's waits."""
+        self.wait_matched()
+        for i in range(n):
+            self.pub_img.publish(image_msg(rgb, first_stamp_ns + i))
+        return self.node.counters
+
 
 def image_msg(rgb, stamp_ns, encoding="rgb8", frame="cam_optical"):
     if encoding == "bgr8":
@@ -255,10 +263,7 @@ def test_a_deeper_queue_that_overflows_makes_the_status_warn(ros_context, astron
     "falling behind", for a while, and is warned."""
     h = Harness(ros_context, id_seed=8, landmark_model="lite", queue_size=2)
     try:
-        h.wait_matched()
-        for i in range(10):
-            h.pub_img.publish(image_msg(astronaut, 2000 + i))
-        c = h.node.counters
+        c = h.burst(astronaut, 10, 2000)
         assert h.spin_until(lambda: c["received"] >= 4 and c["processed"] + c["dropped"] == c["received"]
                             and c["dropped"] >= 1, 20.0), dict(c)
         status = h.node.diagnostics_status()
@@ -272,10 +277,7 @@ def test_queue_size_keeps_a_burst_of_images(ros_context, astronaut):
     dropped; every image received is processed in order."""
     h = Harness(ros_context, id_seed=7, landmark_model="lite", queue_size=16)
     try:
-        h.wait_matched()
-        for i in range(8):
-            h.pub_img.publish(image_msg(astronaut, 2000 + i))
-        c = h.node.counters
+        c = h.burst(astronaut, 8, 2000)
         assert h.spin_until(lambda: c["received"] >= 5 and len(h.kp) == c["received"]
                             and stamp_to_ns(h.kp[-1].header.stamp) == 2007, 30.0)
         assert c["dropped"] == 0 and c["processed"] == c["received"]

@@ -118,6 +118,12 @@ class Harness(NodeHarness):
                                 ("corr", JointState, f"{ns}/scene_correction")):
             self.peer.create_subscription(typ, topic, self.got[key].append, qos)
 
+    def camera_ready(self, cam, stamp_ns: int, timeout: float = 10.0) -> None:
+        """Wait for the node's inputs to match, send its camera_info, wait until it has it."""
+        assert self.spin_until(lambda: self.matched(self.kp_pub, self.ci_pub), 10)
+        self.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamp_ns), "camera_optical"))
+        assert self.spin_until(lambda: self.node.intrinsics is not None, timeout)
+
 
 def _floor_cloud(n=20000, seed=0):
     rng = np.random.default_rng(seed)
@@ -176,9 +182,7 @@ def test_node_queue_size_keeps_a_burst_or_only_the_newest_frame(ros_context, seq
     for depth in (1, 64):
         h = Harness(ros_context, cam, queue_size=depth, scene_cloud_topic="", scene_primitives_json=FLOOR_JSON)
         try:
-            assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
-            h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
-            assert h.spin_until(lambda: h.node.intrinsics is not None, 5)
+            h.camera_ready(cam, stamps[0], timeout=5)
             with h.node._cv:                     # the worker is held: every frame arrives before it runs
                 for fr in frames[:12]:
                     h.node._on_keypoints(keypoint_frame_to_msg(fr))
@@ -238,9 +242,7 @@ def test_node_one_bad_person_is_skipped_others_published(ros_context, sequence):
     _, cam, frames, stamps = sequence
     h = Harness(ros_context, cam)
     try:
-        assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
-        h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
-        assert h.spin_until(lambda: h.node.intrinsics is not None, 10)
+        h.camera_ready(cam, stamps[0])
         n = 6
         for k in range(n):
             other = copy.deepcopy(frames[k].persons[0])
@@ -269,9 +271,7 @@ def test_node_stamp_order_a_single_reordered_frame_is_skipped_a_loop_restarts(ro
     _, cam, frames, stamps = sequence
     h = Harness(ros_context, cam)
     try:
-        assert h.spin_until(lambda: h.matched(h.kp_pub, h.ci_pub), 10)
-        h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
-        assert h.spin_until(lambda: h.node.intrinsics is not None, 10)
+        h.camera_ready(cam, stamps[0])
         order = [0, 1, 2, 3, 3, 4, 5, 0, 1, 2]  # a repeat, then the bag starts again
         for k, i in enumerate(order):
             h.kp_pub.publish(keypoint_frame_to_msg(frames[i]))
