@@ -196,6 +196,10 @@ def test_an_interrupted_contact_stream_is_bridged_by_the_last_estimate_then_geom
     late.stamp_ns = frames[9].stamp_ns + 800_000_000  # 0.8 s later
     st = pipe.process(late, cam.intrinsics).persons[0]
     assert st.contacts_source != "held" and st.contacts_interrupted
+    later = copy.deepcopy(frames[11])
+    later.stamp_ns = late.stamp_ns + 33_333_333
+    st = pipe.process(later, cam.intrinsics).persons[0]  # still none after the gap: still interrupted
+    assert st.contacts_source != "held" and st.contacts_interrupted
     # a stamp before the last estimate (a bag loop) is never bridged with it
     pipe = _pipe(cam)
     for fr in frames[10:20]:

@@ -310,6 +310,7 @@ class PersonPipeline:
         self.first_stamp_ns: Optional[int] = None
         self.contacts_ready = False  #: a valid Stage II estimate has arrived for this person
         self._last_node_contacts: Optional[ContactEstimate] = None  # the last valid Stage II estimate
+        self._had_node_contacts = False  # any valid Stage II estimate so far (the stream exists)
         self._root_at_contacts: Optional[np.ndarray] = None  # [m, world] the fit's root at that frame
         self._last_fit_root: Optional[np.ndarray] = None     # [m, world] the last valid fit's root
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
@@ -390,7 +391,8 @@ class PersonPipeline:
         self.stamps.accept(stamp_ns)
         valid_contacts = contacts is not None and bool(contacts.valid)
         last = self._last_node_contacts
-        interrupted = not valid_contacts and last is not None
+        self._had_node_contacts |= valid_contacts
+        interrupted = not valid_contacts and self._had_node_contacts
         if last is not None and math.isfinite(dt_s) and dt_s > self.config.physics.max_gap_s:
             last = self._last_node_contacts = None  # a gap Stage III restarts on: fresh contacts only
         held = None
