@@ -541,6 +541,8 @@ class MocapNode(Node):
             self.count("bad_input")
             self.warn(f"dropped {what}: {exc}", key=("guarded", what, type(exc)))
         except Exception as exc:  # noqa: BLE001 - never let a callback or worker die
+            if not self.context.ok():  # shutting down (SIGTERM): a publish on the dead context, no bug
+                return
             self.count("errors")
             key = ("error", what, type(exc))
             first = key not in self._warned
