@@ -446,12 +446,13 @@ def _unknown_wildcard_names(config: str, params: dict) -> list[str]:
     ``/**``); nodes whose module cannot be imported are left out of the check."""
     import difflib
     import importlib
-    declared: set = {"use_sim_time", "start_type_description_service"}  # rclpy's own
-    for info in NODES.values():
-        try:
+    declared: set = set()
+    try:
+        from .nodes.base import is_rclpy_parameter
+        for info in NODES.values():
             declared |= set(getattr(importlib.import_module(info.module), "PARAMETERS", {}))
-        except Exception:  # noqa: BLE001 - a node's names unknown: no check rather than false alarms
-            return []
+    except Exception:  # noqa: BLE001 - a node's names unknown: no check rather than false alarms
+        return []
 
     def flat(d: dict, prefix: str = "") -> list:  # nested YAML is ROS's dotted names
         out = []
@@ -459,7 +460,7 @@ def _unknown_wildcard_names(config: str, params: dict) -> list[str]:
             name = f"{prefix}{k}"
             out += flat(v, name + ".") if isinstance(v, dict) else [name]
         return out
-    names = {n for n in flat(params) if not n.startswith("qos_overrides.")}
+    names = {n for n in flat(params) if not is_rclpy_parameter(n)}
     out = []
     for name in sorted(names - declared):
         close = difflib.get_close_matches(name, sorted(declared), n=2)

@@ -597,17 +597,17 @@ def test_tool_parser_takes_negative_numbers_in_exponent_notation():
 
 
 def test_ctrl_c_is_held_back_while_a_frame_is_written():
-    """SIGINT inside _sigint_deferred is raised as KeyboardInterrupt only after the block: a
+    """SIGINT inside sigint_deferred is raised as KeyboardInterrupt only after the block: a
     frame's messages go into the output whole (2 of 5 interrupted runs had left a frame's
     keypoints without its /mocap/frames record, and the summary counted it)."""
     import os
     import signal
-    from mocap_nodes.offline.processor import _sigint_deferred
+    from mocap_nodes.offline.processor import sigint_deferred
     done = []
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # (a background job ignores it)
     try:
         with pytest.raises(KeyboardInterrupt):
-            with _sigint_deferred():
+            with sigint_deferred():
                 os.kill(os.getpid(), signal.SIGINT)
                 for k in range(1000):       # the signal is pending, not delivered, meanwhile
                     done.append(k)
@@ -619,7 +619,7 @@ def test_ctrl_c_is_held_back_while_a_frame_is_written():
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
-            with _sigint_deferred():
+            with sigint_deferred():
                 t = threading.Thread(target=lambda: signal.pthread_kill(threading.main_thread().ident, signal.SIGINT))
                 t.start()
                 t.join()

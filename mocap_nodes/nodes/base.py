@@ -44,6 +44,15 @@ from ..ros_io.keypoints import msg_to_keypoint_frame
 from .params import coerce_value, type_name
 
 
+#: parameters rclpy itself declares or reads (besides ``qos_overrides.*``), never unknown
+RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def is_rclpy_parameter(name: str) -> bool:
+    """Whether ``name`` is a parameter of rclpy's own (:data:`RCLPY_PARAMETERS`, QoS overrides)."""
+    return name in RCLPY_PARAMETERS or name.startswith("qos_overrides.")
+
+
 #: the camera pose in the world, the same parameters in every node that needs it (one shared
 #: ``/**`` section of a parameters file sets them all); the physics node adds ``ground_mode``
 CAMERA_POSE_PARAMETERS = {
@@ -346,17 +355,13 @@ class MocapNode(Node):
             if name in parameters:
                 check_int(f"parameter {name}", self.p(name), 1, high)
 
-    #: parameters rclpy itself declares or reads, never unknown
-    _RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
-
     def _warn_unknown_parameters(self, parameters: dict) -> list:
         """Warn (once, at start-up) about overrides (``-p``, ``--params-file``) that name no
         parameter of this node, with the closest names: a misspelled one would otherwise be
         ignored without a word. Not an error: one parameters file may serve several nodes
         (``/**``): another node's parameters are named in one line. Returns the unknown names."""
         import difflib
-        unknown = sorted(n for n in self._parameter_overrides
-                         if n not in parameters and n not in self._RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
+        unknown = sorted(n for n in self._parameter_overrides if n not in parameters and not is_rclpy_parameter(n))
         others = [n for n in unknown if n in _other_nodes_parameters()]
         if others:  # one line: a shared file (/**) for several nodes gives many
             self.warn(f"parameters of other mocap nodes, not of this one, are ignored here: {', '.join(others)}",

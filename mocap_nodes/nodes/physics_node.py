@@ -96,11 +96,11 @@ from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
-from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns, stamped_header
+from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
-from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
+from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg, physics_forgotten_msg,
                                         root_transform_msg, scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
@@ -587,10 +587,9 @@ class PhysicsNode(MocapNode):
                     self._contacts.pop(key)
             pub = io.pubs.get("physics_status")
             if pub is not None:
-                pub.publish(DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[DiagnosticStatus(
-                    level=DiagnosticStatus.STALE, name=f"physics/{pid}", hardware_id=pid,
-                    message=f"person forgotten (unseen for forget_after_s {self.p('forget_after_s')} s, or "
-                            "evicted for a new person beyond max_persons): its topics are released")]))
+                pub.publish(physics_forgotten_msg(stamp_ns, pid, f"unseen for forget_after_s "
+                                                  f"{self.p('forget_after_s')} s, or evicted for a new person "
+                                                  "beyond max_persons"))
             self._closing.append((now + RELEASE_DELAY_S, io))
             self.count("persons_released")
 

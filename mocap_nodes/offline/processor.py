@@ -209,7 +209,7 @@ def _is_keypoint_cloud_topic(reader: BagReader, topic: str) -> bool:
 
 
 @contextmanager
-def _sigint_deferred():
+def sigint_deferred():
     """SIGINT (Ctrl-C) held back while the block runs and raised as KeyboardInterrupt right
     after it: one frame's messages go into the output bag together or not at all. (A Python
     handler that only notes the signal: Python runs signal handlers in the main thread, whichever
@@ -488,7 +488,7 @@ class OfflineProcessor:
                         except MocapError as exc:
                             summary.skip(f"rejected frame ({type(exc).__name__})", exc)
                             continue
-                        with _sigint_deferred():  # a frame's outputs are written whole (Ctrl-C)
+                        with sigint_deferred():  # a frame's outputs are written whole (Ctrl-C)
                             proc_ms.append((time.perf_counter() - tf) * 1e3)
                             last_stamp = stamp
                             summary.frames_processed += 1

@@ -143,6 +143,20 @@ def root_twist_msg(stamp_ns: int, frame_id: str, v: np.ndarray) -> TwistStamped:
     return msg
 
 
+def physics_status_name(person_id: str) -> str:
+    """The ``name`` of a person's per-frame physics status."""
+    return f"physics/{person_id}"
+
+
+def physics_forgotten_msg(stamp_ns: int, person_id: str, reason: str) -> DiagnosticArray:
+    """A forgotten person's last ``physics_status``: level STALE, "person forgotten (``reason``):
+    its topics are released", stamped ``stamp_ns`` (the frame that forgot it)."""
+    status = DiagnosticStatus(level=DiagnosticStatus.STALE, name=physics_status_name(person_id),
+                              hardware_id=person_id,
+                              message=f"person forgotten ({reason}): its topics are released")
+    return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
+
+
 def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticArray:
     """One frame's Stage III status as a DiagnosticArray with one status ``name`` (see the
     module docstring for levels and values)."""
@@ -313,7 +327,7 @@ class PersonMessageEncoder:
             if want("root_twist_kinematic") and np.all(np.isfinite(fit.qd[:6])):
                 out.append(("root_twist_kinematic", root_twist_msg(stamp, self.body.name("body"), fit.qd)))
         if want("physics_status"):
-            out.append(("physics_status", physics_status_msg(stamp, f"physics/{st.person_id}", st)))
+            out.append(("physics_status", physics_status_msg(stamp, physics_status_name(st.person_id), st)))
         pos: Optional[np.ndarray] = None
         if finite_q and np.all(np.isfinite(ph.contact_force_world_N)):
             wrenches = ("left_foot_wrench", "right_foot_wrench")

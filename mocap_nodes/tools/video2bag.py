@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from ..bag.io import BagWriter
     from ..core.errors import MocapError, ParameterError, check_number
-    from ..offline.processor import _sigint_deferred
+    from ..offline.processor import sigint_deferred
     from ..ros_io.camera_info import camera_info_from_intrinsics, camera_info_from_yaml, intrinsics_from_camera_info
     from ..ros_io.stamps import MAX_STAMP_SEC, ns_to_stamp
 
@@ -228,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
                                     data=rgb.tobytes())
                     msg.header.stamp, msg.header.frame_id = header_stamp, a.frame_id
                     info.header.stamp, info.header.frame_id = header_stamp, a.frame_id
-                    with _sigint_deferred():  # a frame's camera_info and image are written together
+                    with sigint_deferred():  # a frame's camera_info and image are written together
                         bag.write(a.camera_info_topic, info, stamp)
                         bag.write(image_topic, msg, stamp)
                     stamps.last = stamp
