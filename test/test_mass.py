@@ -654,3 +654,35 @@ def test_one_wrong_grf_inside_the_plausible_range_does_not_carry_the_fit():
     fr[30].grf_vertical_N = 100.0                     # among ~716 N
     cue = grf_load_cue(fr, MB, MassParams())
     assert cue.mass_kg == pytest.approx(3.0, abs=0.05)
+
+
+def test_dropped_frames_keep_speeds_and_accelerations():
+    """A tracker that drops frames samples unevenly: the Savitzky-Golay derivatives work on
+    the true times (resampled), a drop is not a jump in position per sample."""
+    p = MassParams()
+    rng = np.random.default_rng(3)
+    keep = np.sort(rng.choice(150, 100, replace=False))        # 150 frames at 30 fps, a third dropped
+    keep = keep[np.diff(np.concatenate([[-1], keep])) <= 4]    # gaps up to 4 frames (0.13 s)
+    frames = []
+    for k in keep:  # object and CoM gliding at 0.08 m/s: slower than static_speed_mps (0.1)
+        t = k / 30.0
+        frames.append(MassFrame(t, np.array([0.08 * t, 0.0, 1.0]), np.array([0.45 + 0.08 * t, -0.1, 1.2]),
+                                FOOT, np.array([False, True])))
+    assert static_mask(frames, p).all()
+    feats = kinematic_features(frames, p)
+    assert feats.peak_speed_mps == pytest.approx(0.08, abs=1e-6)
+    assert feats.peak_accel_mps2 < 1e-6                           # constant velocity
+    # the same motion at 0.12 m/s is not static (edges aside: the window's edge mode holds
+    # the end positions, no polynomial extrapolation)
+    fast = [MassFrame(f.stamp_s, f.body_com_world_m * [1.5, 1, 1], f.object_pos_world_m + [0.04 * f.stamp_s, 0, 0],
+                      FOOT, f.hands_holding) for f in frames]
+    assert not static_mask(fast, p)[8:-8].any()
+
+
+def test_a_long_gap_splits_the_derivative():
+    """Two still stretches 3 s apart at different places (a carry between them): the frames
+    next to the gap stay static, the displacement across it is no speed."""
+    p = MassParams()
+    frames = [MassFrame(k / 30.0, np.array([0.0 if k < 60 else 0.3, 0.0, 1.0]), np.array([0.4, 0.0, 1.2]),
+                        FOOT, np.array([False, False])) for k in list(range(60)) + list(range(150, 210))]
+    assert static_mask(frames, p, keys=("body_com_world_m",)).all()

@@ -599,17 +599,12 @@ def static_mask(frames: Sequence[MassFrame], params: MassParams,
     ``speed_window_s``, robust to tracking jitter)."""
     if len(frames) < 3:
         return np.zeros(len(frames), bool)
-    from scipy.signal import savgol_filter
     t = np.array([f.stamp_s for f in frames])
-    dt = float(np.median(np.diff(t)))
-    win = max(3, int(round(params.speed_window_s / max(dt, 1e-6))) | 1)
     out = np.ones(len(frames), bool)
     for key in keys:
         x = np.array([getattr(f, key) for f in frames])
-        if len(x) >= win:
-            v = savgol_filter(x, win, 2, deriv=1, delta=dt, axis=0, mode="nearest")  # no edge polyfits
-        else:
-            v = np.gradient(x, t, axis=0)
+        v = _savgol_derivative(x, t, params.speed_window_s, order=2, deriv=1, min_window=3,
+                               mode="nearest")  # no edge polyfits
         out &= np.linalg.norm(v, axis=1) < params.static_speed_mps
     return out
 
@@ -627,10 +622,12 @@ def hold_mask(frames: Sequence[MassFrame], params: MassParams,
     already known."""
     st = static_mask(frames, params) if static is None else np.asarray(static, bool)
     dt = _dt(frames)
-    gap = int(round(params.hold_gap_s / dt)) if dt > 0 else 0
+    t = np.array([f.stamp_s for f in frames])
     joined = st.copy()
     for a, b in _runs(~st):
-        if 0 < a and b < len(st) and b - a <= gap:  # bounded by static frames on both sides
+        # bounded by static frames on both sides, and not longer than hold_gap_s (to half a
+        # frame) between them
+        if 0 < a and b < len(st) and t[b] - t[a - 1] - dt <= params.hold_gap_s + 0.5 * dt:
             joined[a:b] = True
     out = np.zeros_like(st)
     runs = _runs(joined)
@@ -651,20 +648,63 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _dt(frames: Sequence[MassFrame]) -> float:
+    """Typical frame spacing [s]: the median, so that frame counts x it are durations even
+    across a gap (dropped frames, a carry between two unloaded stretches)."""
     if len(frames) < 2:
         return 0.0
-    return float(frames[-1].stamp_s - frames[0].stamp_s) / (len(frames) - 1)
+    return float(np.median(np.diff([f.stamp_s for f in frames])))
+
+
+#: Sampling gaps [s] up to this long inside a series (dropped or skipped frames) are bridged
+#: by linear interpolation onto an even grid before a Savitzky-Golay derivative; a longer
+#: gap (e.g. the seconds of a carry between two unloaded stretches) splits the series.
+RESAMPLE_MAX_GAP_S = 0.25
+#: Relative deviation of the frame spacing from its median still treated as even sampling.
+EVEN_SPACING_TOL = 0.05
+
+
+def _savgol_derivative(y: np.ndarray, t: np.ndarray, window_s: float, order: int, deriv: int,
+                       min_window: int, mode: str = "interp") -> np.ndarray:
+    """``deriv``-th time derivative of ``y`` (N,) or (N, k) sampled at the increasing times
+    ``t`` (N,) [s]: a Savitzky-Golay filter of polynomial ``order`` over ``window_s`` (at least
+    ``min_window`` samples, odd) per stretch without a gap over ``RESAMPLE_MAX_GAP_S``. The
+    filter assumes even sampling: an unevenly sampled stretch (dropped frames) is resampled at
+    its median spacing, filtered and read back at ``t``. A stretch shorter than the window
+    gets finite differences (zero for a single sample)."""
+    y, t = np.asarray(y, float), np.asarray(t, float)
+    out = np.zeros_like(y)
+    if len(t) < 2:
+        return out
+    d = np.diff(t)
+    cuts = (np.flatnonzero(d > max(RESAMPLE_MAX_GAP_S, 1.5 * float(np.median(d)))) + 1).tolist()
+    for a, b in zip([0] + cuts, cuts + [len(t)]):
+        if b - a >= 2:
+            out[a:b] = _savgol_stretch(y[a:b], t[a:b], window_s, order, deriv, min_window, mode)
+    return out
+
+
+def _savgol_stretch(y, t, window_s, order, deriv, min_window, mode):
+    from scipy.signal import savgol_filter
+    d = np.diff(t)
+    dt = float(np.median(d))
+    win = max(min_window, int(round(window_s / max(dt, 1e-6))) | 1)
+    if len(t) < win:
+        for _ in range(deriv):
+            y = np.gradient(y, t, axis=0)
+        return y
+    if np.all(np.abs(d - dt) <= EVEN_SPACING_TOL * dt):
+        return savgol_filter(y, win, order, deriv=deriv, delta=dt, axis=0, mode=mode)
+    n = int(round((t[-1] - t[0]) / dt)) + 1
+    tg = np.linspace(t[0], t[-1], n)
+    yg = np.interp(tg, t, y) if y.ndim == 1 else np.column_stack([np.interp(tg, t, c) for c in y.T])
+    dg = savgol_filter(yg, win, order, deriv=deriv, delta=float(tg[1] - tg[0]), axis=0, mode=mode)
+    return np.interp(t, tg, dg) if y.ndim == 1 else np.column_stack([np.interp(t, tg, c) for c in dg.T])
 
 
 def _savgol_d2(y: np.ndarray, t: np.ndarray, params: MassParams) -> np.ndarray:
-    """Second time derivative of ``y`` (N,) or (N, k) sampled at ``t`` (cubic Savitzky-Golay
-    over ``accel_window_s``; finite differences for short series)."""
-    from scipy.signal import savgol_filter
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    win = max(5, int(round(params.accel_window_s / max(dt, 1e-6))) | 1)
-    if len(y) < win:
-        return np.gradient(np.gradient(y, t, axis=0), t, axis=0)
-    return savgol_filter(y, win, 3, deriv=2, delta=dt, axis=0)
+    """Second time derivative of ``y`` (N,) or (N, k) sampled at ``t`` [s] (cubic Savitzky-Golay
+    over ``accel_window_s``, :func:`_savgol_derivative`)."""
+    return _savgol_derivative(y, t, params.accel_window_s, order=3, deriv=2, min_window=5)
 
 
 def _accel(frames, key: str, params: MassParams) -> np.ndarray:
