@@ -159,6 +159,33 @@ def test_an_exception_in_a_timer_is_counted_and_the_node_spins_on(ros_context, t
         h.close()
 
 
+def test_a_decoder_raising_a_plain_exception_is_bad_input_with_its_traceback_once(ros_context, tmp_path):
+    """A decoder that raises IndexError (not a MocapError) drops the message as malformed
+    (counted, warned), and logs the traceback once per kind: it may be a decoder bug."""
+    h = Harness(ros_context, model_path=str(_model(tmp_path)))
+    try:
+        lines = []
+
+        class Recorder:
+            def warning(self, text, **_):
+                lines.append(text)
+            error = info = debug = warning
+
+        h.node.get_logger = Recorder
+        n0 = h.node.counters["bad_input"]
+        out = [h.node.decode(lambda m: m[3], [], "test message") for _ in range(3)]
+
+        def bad(_msg):
+            raise InputValueError("not a cloud")
+        out.append(h.node.decode(bad, [], "test message"))
+        assert out == [None] * 4 and h.node.counters["bad_input"] == n0 + 4
+        tracebacks = [t for t in lines if "Traceback" in t]
+        assert len(tracebacks) == 1 and "IndexError" in tracebacks[0] and "a bug" in tracebacks[0]
+        assert any("dropped a malformed test message" in t and "not a cloud" in t for t in lines)
+    finally:
+        h.close()
+
+
 def test_node_bad_input_is_counted_not_fatal(ros_context, tmp_path):
     h = Harness(ros_context, model_path=str(_model(tmp_path)))
     try:

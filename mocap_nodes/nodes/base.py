@@ -566,9 +566,16 @@ class MocapNode(Node):
             self.warn(f"dropped a malformed {what}: {exc}", key=("decode", what))
             return None
         except (ValueError, TypeError, OverflowError, IndexError, KeyError) as exc:
-            # a decoder tripping over a value it did not expect: still a malformed message
+            # a decoder tripping over a value it did not expect: most likely a malformed
+            # message, but it could be a decoder bug, so its traceback is logged once per kind
             self.count(counter)
-            self.warn(f"dropped a malformed {what} ({type(exc).__name__}: {exc})", key=("decode", what))
+            key = ("decode", what, type(exc))
+            first = key not in self._warned
+            self.warn(f"dropped a malformed {what} ({type(exc).__name__}: {exc})", key=key)
+            if first:
+                self.get_logger().warning(
+                    f"the decoder of {what} raised {type(exc).__name__}, not a MocapError; if this {what} "
+                    f"is well-formed, this is a bug (please report it):\n{traceback.format_exc()}")
             return None
 
     def on_camera_info(self, msg: CameraInfo) -> None:
