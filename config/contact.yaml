@@ -9,6 +9,7 @@ contact_node:
     contact_threshold: 0.5  # learned: contact when the probability exceeds this (0..1)
     stationary_threshold: 0.5  # learned: stationary when the probability exceeds this (0..1)
     max_gap_s: 0.25  # a keypoint stamp gap longer than this [s] resets the person's window
+    resample_to_trained_fps: true  # learned: sample the model's 7-frame window at the frame spacing it was trained at (30 fps), interpolating between frames, so that it covers the same time at any camera rate; false = the last 7 frames as they come
     forget_after_s: 5.0  # a person unseen for this long (stamp time, either direction: a bag loop; and missing from 3 frames) is forgotten: publisher and contact window released [s]
     max_persons: 16  # persons tracked at once (1..64); a new one beyond takes the place of the one seen longest ago (evicted), or is skipped when all are in its frame (too_many_persons, warned)
     num_threads: 1  # onnxruntime intra-op threads

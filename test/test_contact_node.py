@@ -135,6 +135,28 @@ def test_node_learned_stamps_window_and_gap_reset(ros_context, tmp_path):
         status = h.node.diagnostics_status()
         vals = {kv.key: kv.value for kv in status.values}
         assert vals["estimator"] == "learned" and vals["window_resets"] == "1" and vals["processed"] == "10"
+        assert vals["window"] == "resampled to 30 fps"
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("resample", [True, False])
+def test_node_at_60fps_window_covers_the_trained_time(ros_context, tmp_path, resample):
+    """A 60 fps camera: the resampled window (default) needs 200 ms of frames (13) before its
+    estimate is valid, the raw one the last 7 frames (100 ms)."""
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), estimator="learned",
+                resample_to_trained_fps=resample)
+    try:
+        h.camera_info()
+        rng = np.random.default_rng(4)
+        n = 14
+        for k in range(n):
+            h.send(T0 + k * 16_666_667, [_person(rng, k)])
+            assert h.spin_until(lambda: len(h.out) == k + 1), f"no contact cloud for frame {k}"
+        first_valid = 12 if resample else 6
+        assert [msg_to_contact_estimate(m, PID).valid for m in h.out] == [False] * first_valid + [True] * (n - first_valid)
+        vals = {kv.key: kv.value for kv in h.node.diagnostics_status().values}
+        assert vals["window"] == ("resampled to 30 fps" if resample else "last 7 frames")
     finally:
         h.close()
 

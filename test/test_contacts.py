@@ -13,7 +13,7 @@ from mocap_nodes.core.contact_cnn import ContactCNN, TrainConfig, gradient_check
 from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, DEFAULT_MODEL, FEATURE_CHANNELS, WINDOW, ContactRule,
                                        GeometricContactEstimator, LearnedContactEstimator, causal_speed,
                                        keypoint_window_features, keypoints_to_world, label_sequence,
-                                       load_model_metadata, sequence_features)
+                                       load_model_metadata, resampled_window, sequence_features)
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ModelNotFoundError, ParameterError
 from mocap_nodes.core.types import CameraIntrinsics, PersonKeypoints
 
@@ -333,6 +333,61 @@ def test_learned_estimator_window_padding_and_reset(tmp_path):
     both = est.update_frame(int(st[-1] + 600_000_000), [_person(uv[0], c[0]), _person(uv[1], c[1], "fghij")], K)
     assert [b.person_id for b in both] == ["abcde", "fghij"]
     np.testing.assert_allclose(both[1].prob, m.predict(sequence_features(uv[1:2], c[1:2], K))[0, :4], atol=1e-5)
+
+
+def test_resampled_window_samples_the_trained_spacing():
+    """The window's 7 samples are 1/30 s apart back from the latest frame whatever the
+    input rate: every other frame at 60 fps, linear interpolation between frames at 15 fps,
+    the usable one of two frames where a landmark is lost in the other."""
+    spacing = int(round(1e9 / 30.0))
+    rng = np.random.default_rng(11)
+    uv0, vel = rng.uniform(100, 500, (33, 2)), rng.normal(0, 200, (33, 2))  # [px], [px/s]
+
+    def frames(fps, n):
+        st = 1_000_000_000 + (np.arange(n) * 1e9 / fps).astype(np.int64)
+        return st, [uv0 + vel * (t - st[0]) * 1e-9 for t in st], [np.full(33, 0.9) for _ in st]
+
+    st, uv, c = frames(60.0, 20)
+    w_uv, w_c, covered = resampled_window(st, uv, c, spacing, 0.1, spacing // 10)
+    assert covered
+    np.testing.assert_array_equal(w_uv, np.stack(uv[-13::2]))           # frames 7, 9, ..., 19
+    st, uv, c = frames(15.0, 6)
+    w_uv, w_c, covered = resampled_window(st, uv, c, spacing, 0.1, spacing // 10)
+    taus = (st[-1] - spacing * np.arange(WINDOW - 1, -1, -1) - st[0]) * 1e-9
+    np.testing.assert_allclose(w_uv, uv0 + vel * taus[:, None, None], atol=1e-9)  # on the line
+    c[-2] = np.where(np.arange(33) == 5, 0.0, 0.9)                       # landmark 5 lost one frame
+    w_uv, w_c, _ = resampled_window(st, uv, c, spacing, 0.1, spacing // 10)
+    np.testing.assert_array_equal(w_uv[-2, 5], uv[-1][5])                # the usable neighbour's
+    assert w_c[-2, 5] == 0.9 and w_c[-2, 4] == pytest.approx(0.9)
+    _, _, covered = resampled_window(st[-2:], uv[-2:], c[-2:], spacing, 0.1, spacing // 10)
+    assert not covered                                                   # 67 ms of history < 200 ms
+
+
+def test_learned_estimator_at_60fps_sees_the_30fps_window(tmp_path):
+    """At 60 fps the resampled estimator's window is every other frame: its estimate on
+    the even frames equals the estimator fed the 30-fps stream; ``resample=False`` feeds
+    the last 7 frames (100 ms) instead."""
+    m, path = _export(tmp_path)
+    rng = np.random.default_rng(12)
+    T = 30
+    uv = np.array([320.0, 240.0]) + rng.normal(0, 50, (T, 33, 2)) + np.linspace(0, 40, T)[:, None, None]
+    c = rng.uniform(0.3, 1.0, (T, 33))
+    st = 1_000_000_000 + (np.arange(T) * 1e9 / 60.0).astype(np.int64)
+    fast, slow = LearnedContactEstimator(str(path)), LearnedContactEstimator(str(path))
+    raw = LearnedContactEstimator(str(path), resample=False)
+    assert fast.trained_fps == 30.0 and fast.resample and not raw.resample
+    raw_expected = m.predict(sequence_features(uv, c, K))
+    for k in range(T):
+        e = fast.update(int(st[k]), _person(uv[k], c[k]), K)
+        assert e.valid == (k >= 2 * (WINDOW - 1))                        # 200 ms of history
+        if k % 2 == 0:
+            e30 = slow.update(int(st[k]), _person(uv[k], c[k]), K)
+            np.testing.assert_allclose(e.prob, e30.prob, atol=1e-6)
+        r = raw.update(int(st[k]), _person(uv[k], c[k]), K)
+        np.testing.assert_allclose(r.prob, raw_expected[k, :4], atol=1e-5)
+        assert r.valid == (k >= WINDOW - 1)
+    with pytest.raises(ParameterError, match="resample"):
+        LearnedContactEstimator(str(path), resample="yes")
 
 
 def test_learned_estimator_without_evidence_is_not_valid(tmp_path):

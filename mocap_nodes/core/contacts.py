@@ -29,14 +29,14 @@ import json
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 from scipy.special import expit
 
 from .camera import check_K, check_transform, solve_root_translation, transform_points
 from .errors import (InputShapeError, InputValueError, ModelNotFoundError, ParameterError,
-                     check_finite_positive, check_int, check_number, check_shape)
+                     check_bool, check_finite_positive, check_int, check_number, check_shape)
 from .landmarks import LANDMARK_INDEX, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
 
@@ -54,6 +54,13 @@ MIN_EVIDENCE = 4
 #: midpoint track (x, y) and the log apparent-size ratio (see :func:`keypoint_window_features`).
 FEATURE_CHANNELS = 3 * NUM_LANDMARKS + 3
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "contact_cnn.onnx"
+#: Frame rate [1/s] a learned model is taken to be trained at when its metadata
+#: (``fps_trained`` in the JSON next to it) does not say.
+DEFAULT_TRAINED_FPS = 30.0
+#: A window sample time within this fraction of the trained frame spacing of a frame's stamp
+#: takes that frame as it is (no interpolation): at the trained rate the window is the last
+#: frames themselves, camera stamp jitter included.
+SNAP_FRACTION = 0.1
 
 
 @dataclass
@@ -356,7 +363,8 @@ def _window_features(uv: np.ndarray, c: np.ndarray, K: np.ndarray, min_confidenc
 def sequence_features(uv_px, confidence, K, min_confidence: float = 0.1) -> np.ndarray:
     """(T, 99, 7) CNN inputs of a whole sequence (T, 33, 2) / (T, 33): each frame with its causal
     window, padded at the start by repeating the first frame - exactly what
-    :class:`LearnedContactEstimator` feeds online (used for training and evaluation)."""
+    :class:`LearnedContactEstimator` feeds online for a sequence at the model's trained frame
+    rate (used for training and evaluation)."""
     uv = np.asarray(uv_px, float)
     c = np.asarray(confidence, float)
     if uv.ndim != 3:
@@ -386,9 +394,54 @@ def _last_finite(a: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Track:
-    stamps: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
-    uv: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
-    conf: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    """One person's recent frames: the last ``WINDOW`` without resampling, else those that
+    cover the last ``WINDOW - 1`` trained frame spacings (pruned in :meth:`prune`)."""
+    stamps: deque = field(default_factory=deque)
+    uv: deque = field(default_factory=deque)
+    conf: deque = field(default_factory=deque)
+
+    def prune(self, oldest_needed_ns: int) -> None:
+        """Drop the frames before the last one at or before ``oldest_needed_ns``."""
+        while len(self.stamps) > 1 and self.stamps[1] <= oldest_needed_ns:
+            self.stamps.popleft()
+            self.uv.popleft()
+            self.conf.popleft()
+
+
+def resampled_window(stamps_ns: Sequence[int], uv_px: Sequence[np.ndarray], confidence: Sequence[np.ndarray],
+                     spacing_ns: int, min_confidence: float, snap_ns: int = 0):
+    """The ``WINDOW`` samples ending at the last frame, ``spacing_ns`` apart, of a frame
+    history (increasing ``stamps_ns`` [ns], per frame ``uv_px`` (33, 2) [px] and
+    ``confidence`` (33,)): returns ``(uv (WINDOW, 33, 2), confidence (WINDOW, 33), covered)``.
+    A sample between two frames interpolates them linearly where a landmark is usable
+    (finite, confidence >= ``min_confidence``) in both, else takes the frame that has it
+    usable, else the nearer frame; a sample within ``snap_ns`` of a frame takes that frame.
+    Samples before the first frame repeat it, and ``covered`` is False then (the history is
+    shorter than the window)."""
+    s = np.asarray(stamps_ns, np.int64)
+    taus = s[-1] - int(spacing_ns) * np.arange(WINDOW - 1, -1, -1, dtype=np.int64)
+    uv_out = np.empty((WINDOW,) + np.shape(uv_px[-1]))
+    cf_out = np.empty((WINDOW,) + np.shape(confidence[-1]))
+    for k, tau in enumerate(taus):
+        j = int(np.searchsorted(s, tau))  # first frame at or after tau
+        if j == 0 or s[j] - tau <= snap_ns:
+            uv_out[k], cf_out[k] = uv_px[j], confidence[j]
+            continue
+        a = j - 1
+        if tau - s[a] <= snap_ns:
+            uv_out[k], cf_out[k] = uv_px[a], confidence[a]
+            continue
+        w = float(tau - s[a]) / float(s[j] - s[a])
+        ua, ub, ca, cb = uv_px[a], uv_px[j], confidence[a], confidence[j]
+        ok_a, ok_b = _usable(ua, ca, min_confidence), _usable(ub, cb, min_confidence)
+        near_u, near_c = (ua, ca) if w < 0.5 else (ub, cb)
+        uv_k = np.where((ok_a & ~ok_b)[:, None], ua, np.where((ok_b & ~ok_a)[:, None], ub, near_u))
+        cf_k = np.where(ok_a & ~ok_b, ca, np.where(ok_b & ~ok_a, cb, near_c))
+        both = ok_a & ok_b
+        uv_k[both] = (1.0 - w) * ua[both] + w * ub[both]
+        cf_k[both] = (1.0 - w) * ca[both] + w * cb[both]
+        uv_out[k], cf_out[k] = uv_k, cf_k
+    return uv_out, cf_out, bool(s[0] <= taus[0] + snap_ns)
 
 
 class LearnedContactEstimator:
@@ -402,11 +455,18 @@ class LearnedContactEstimator:
     gap > ``max_gap_s`` or a stamp not after the previous one resets that person's window.
     Contacts / stationary = probability > the thresholds. :meth:`update_frame` batches all
     persons of a frame into one inference.
+
+    The model's 7 frames span 6 frame spacings of the rate it was trained at
+    (``fps_trained`` of its metadata, else :data:`DEFAULT_TRAINED_FPS`). With ``resample``
+    (default) the window is sampled at that spacing back from the latest frame
+    (:func:`resampled_window`: at the trained rate the frames themselves; at 60 fps every
+    other frame, at 15 fps interpolated between frames), so it covers the time the model
+    learned from at any camera rate; ``resample=False`` feeds the last 7 frames as they come.
     """
 
     def __init__(self, model_path: Optional[str] = None, contact_threshold: float = 0.5,
                  stationary_threshold: float = 0.5, max_gap_s: float = 0.25, num_threads: int = 1,
-                 min_confidence: float = 0.1):
+                 min_confidence: float = 0.1, resample: bool = True):
         import onnxruntime as ort
         path = Path(model_path) if model_path else DEFAULT_MODEL
         if not path.is_file():
@@ -429,6 +489,12 @@ class LearnedContactEstimator:
         self.input_name = inp.name
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
         self.path = path
+        fps = load_model_metadata(str(path)).get("fps_trained", DEFAULT_TRAINED_FPS)
+        #: frame rate [1/s] the model's window was trained at (its metadata, or the default)
+        self.trained_fps = check_finite_positive("fps_trained (model metadata)", fps)
+        self.resample = check_bool("resample", resample)
+        self._spacing_ns = int(round(1e9 / self.trained_fps))
+        self._snap_ns = int(SNAP_FRACTION * self._spacing_ns)
         self.contact_threshold = float(contact_threshold)
         self.stationary_threshold = float(stationary_threshold)
         self.max_gap_ns = _gap_ns(max_gap_s)
@@ -471,7 +537,18 @@ class LearnedContactEstimator:
         tr.stamps.append(int(stamp_ns))
         tr.uv.append(np.asarray(p.uv_px, float))
         tr.conf.append(np.asarray(p.confidence, float))
+        if self.resample:
+            tr.prune(int(stamp_ns) - (WINDOW - 1) * self._spacing_ns + self._snap_ns)
+        elif len(tr.stamps) > WINDOW:
+            tr.prune(tr.stamps[-WINDOW])
         return tr
+
+    def _window(self, tr: _Track):
+        """(uv (WINDOW, 33, 2), confidence (WINDOW, 33), full) of a track's latest window."""
+        if self.resample:
+            return resampled_window(tr.stamps, tr.uv, tr.conf, self._spacing_ns, self.min_confidence, self._snap_ns)
+        pad = WINDOW - len(tr.stamps)
+        return (np.stack([tr.uv[0]] * pad + list(tr.uv)), np.stack([tr.conf[0]] * pad + list(tr.conf)), pad == 0)
 
     def update_frame(self, stamp_ns: int, persons: list[PersonKeypoints], intrinsics) -> list[ContactEstimate]:
         """One estimate per person of a frame (same order); ``intrinsics`` K (3, 3) or
@@ -482,9 +559,7 @@ class LearnedContactEstimator:
         feats, full, finite = [], [], []
         for p in persons:
             tr = self._push(int(stamp_ns), p)
-            pad = WINDOW - len(tr.stamps)
-            uv = np.stack([tr.uv[0]] * pad + list(tr.uv))
-            cf = np.stack([tr.conf[0]] * pad + list(tr.conf))
+            uv, cf, covered = self._window(tr)
             with np.errstate(over="ignore", invalid="ignore"):  # overflow: handled below
                 f = _window_features(uv, cf, K, self.min_confidence)
                 usable = int(np.count_nonzero(_usable(uv[-1], cf[-1], self.min_confidence)))
@@ -493,7 +568,7 @@ class LearnedContactEstimator:
             # valid: a full window, and the latest frame shows the person (>= MIN_EVIDENCE
             # usable landmarks); otherwise the estimate is a best effort (the pipeline then
             # uses the geometric rule)
-            full.append(pad == 0 and usable >= MIN_EVIDENCE and finite[-1])
+            full.append(covered and usable >= MIN_EVIDENCE and finite[-1])
         prob = self.session.run(None, {self.input_name: np.stack(feats).astype(np.float32)})[0].astype(float)
         for pr, ok in zip(prob, finite):
             if not ok:  # overflowing inputs: nothing known

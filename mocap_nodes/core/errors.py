@@ -9,6 +9,8 @@ import math
 import numbers
 from typing import Optional
 
+import numpy as np
+
 
 class MocapError(Exception):
     """Base class of every deliberate mocap_nodes error."""
@@ -81,6 +83,13 @@ def check_int(name: str, value, low: int, high: Optional[int] = None) -> int:
         want = f"in {low}..{high}" if high is not None else f">= {low}"
         raise ParameterError(f"{name}: expected an integer {want}, got {value!r}")
     return int(value)
+
+
+def check_bool(name: str, value) -> bool:
+    """Return ``bool(value)`` or raise :class:`ParameterError` unless it is a bool (numpy's too)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name}: expected a bool, got {value!r}")
+    return bool(value)
 
 
 def check_shape(name: str, array, expected: tuple) -> None:

@@ -98,7 +98,7 @@ from transforms3d.quaternions import mat2quat
 from .body_model import PROPORTION_BOUNDS, PROPORTION_SEGMENTS, BodyModel
 from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
-                     StampError, check_int, check_number)
+                     StampError, check_bool, check_int, check_number)
 from .filters import OneEuroFilter
 from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
@@ -265,8 +265,7 @@ class FitParams:
         if (isinstance(segs, str) or not all(isinstance(x, str) for x in segs)
                 or not set(segs) <= set(PROPORTION_SEGMENTS)):
             raise ParameterError(f"bone_segments: expected names among {PROPORTION_SEGMENTS}, got {segs!r}")
-        if not isinstance(self.calibrate_bone_lengths, (bool, np.bool_)):
-            raise ParameterError(f"calibrate_bone_lengths: expected a bool, got {self.calibrate_bone_lengths!r}")
+        check_bool("calibrate_bone_lengths", self.calibrate_bone_lengths)
         if self.input_scale is not None:
             s = float(self.input_scale)
             if not (math.isfinite(s) and s > 0.0):

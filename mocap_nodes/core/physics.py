@@ -62,7 +62,7 @@ from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre
                       support_polygon)
 from .body_model import G
 from .camera import cross, skew
-from .errors import InputShapeError, ParameterError, check_number, check_shape
+from .errors import InputShapeError, ParameterError, check_bool, check_number, check_shape
 from .filters import cascade_lowpass_update, smoothing_factor
 from .landmarks import HAND_LANDMARKS
 from .physics_qp import QP_SOLVERS, DenseQP
@@ -488,8 +488,7 @@ class PhysicsParams:
         for name in ("nonpenetration_all_points", "pose_correction", "feedforward_acceleration",
                      "grf_contact_consistent", "grf_from_realised", "grf_touching_only",
                      "hold_contacts_when_stationary", "lean_prior"):
-            if not isinstance(getattr(self, name), bool):
-                raise ParameterError(f"{name}: expected a bool, got {getattr(self, name)!r}")
+            check_bool(name, getattr(self, name))
         return self
 
 

@@ -17,7 +17,9 @@ in the world with the camera pose parameters, or with ``camera_pose_source`` tf 
 keypoints' frame_id in ``world_frame`` from TF at each frame's stamp (a moving camera; a frame
 without one is skipped, counted ``camera_tf_unavailable``) - crude, see the core docs), ``auto`` = learned if
 the model loads, else geometric (with a warning). A stamp gap > ``max_gap_s`` (or a stamp
-not after the previous one) resets that person's window (not the node); a frame that continues
+not after the previous one) resets that person's window (not the node); the learned window is sampled at the spacing
+the model was trained at (``resample_to_trained_fps``), so 15 or 60 fps cameras see the
+same 200 ms as at 30 fps; a frame that continues
 the interrupted window resumes it (``window_resumes``: a single frame stamped far ahead or out
 of order costs that frame only, not a window of invalid estimates). The per-frame work is
 < 1 ms, so it runs in the callback.
@@ -56,6 +58,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "contact_threshold": (0.5, "learned: contact when the probability exceeds this (0..1)"),
     "stationary_threshold": (0.5, "learned: stationary when the probability exceeds this (0..1)"),
     "max_gap_s": (0.25, "a keypoint stamp gap longer than this [s] resets the person's window"),
+    "resample_to_trained_fps": (True, "learned: sample the model's 7-frame window at the frame spacing it was trained "
+                                      "at (30 fps), interpolating between frames, so that it covers the same time "
+                                      "at any camera rate; false = the last 7 frames as they come"),
     "forget_after_s": (5.0, "a person unseen for this long (stamp time, either direction: a bag loop; and missing "
                             "from 3 frames) is forgotten: publisher and contact window released [s]"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen longest "
@@ -116,7 +121,8 @@ class ContactNode(MocapNode):
             try:
                 self.estimator = LearnedContactEstimator(
                     str(self.p("model_path")) or None, float(self.p("contact_threshold")),
-                    float(self.p("stationary_threshold")), float(self.p("max_gap_s")), int(self.p("num_threads")))
+                    float(self.p("stationary_threshold")), float(self.p("max_gap_s")), int(self.p("num_threads")),
+                    resample=bool(self.p("resample_to_trained_fps")))
                 self.mode = "learned"
             except ModelNotFoundError as exc:
                 if est == "learned":
@@ -234,6 +240,9 @@ class ContactNode(MocapNode):
                   "window_resets": str(getattr(self.estimator, "resets", 0)),
                   "window_resumes": str(getattr(self.estimator, "resumed", 0)),
                   "latency_ms_per_person": f"{float(np.mean(self._lat_ms)) if self._lat_ms else 0.0:.3f}"}
+        if isinstance(self.estimator, LearnedContactEstimator):
+            values["window"] = (f"resampled to {self.estimator.trained_fps:g} fps" if self.estimator.resample
+                                else "last 7 frames")
         return level, message, values
 
 
