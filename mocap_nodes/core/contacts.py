@@ -422,8 +422,8 @@ def resampled_window(stamps_ns: Sequence[int], uv_px: Sequence[np.ndarray], conf
     taus = s[-1] - int(spacing_ns) * np.arange(WINDOW - 1, -1, -1, dtype=np.int64)
     uv_out = np.empty((WINDOW,) + np.shape(uv_px[-1]))
     cf_out = np.empty((WINDOW,) + np.shape(confidence[-1]))
-    for k, tau in enumerate(taus):
-        j = int(np.searchsorted(s, tau))  # first frame at or after tau
+    after = np.searchsorted(s, taus)  # per sample, the first frame at or after it
+    for k, (tau, j) in enumerate(zip(taus.tolist(), after.tolist())):
         if j == 0 or s[j] - tau <= snap_ns:
             uv_out[k], cf_out[k] = uv_px[j], confidence[j]
             continue
