@@ -1,7 +1,7 @@
 """Training recipe of the learned contact / motion-state CNN (issue 6), and its data.
 
-``python -m bench.train_contacts [--out mocap_nodes/data/contact_cnn.onnx] [--sim-seeds 2]
-[--kinematic-seeds 0] [--quick]``
+``python -m bench.train_contacts [--out mocap_nodes/data/contact_cnn.onnx] [--sim-seeds 3]
+[--kinematic-seeds 8] [--quick]`` (the defaults shown; they made the packaged model)
 
 Data (all synthetic, from the benchmark's generators; nothing from the evaluation split):
 
@@ -12,7 +12,7 @@ Data (all synthetic, from the benchmark's generators; nothing from the evaluatio
   The sim seed draws the motion parameters (sway amplitude/frequency, squat depth/period,
   step length/turn/timing, jump depth/height, ...; ``bench/sim/references.py``), so
   different seeds are different motions.
-* Optional augmentation (``--kinematic-seeds N``, default 0 = off): the *kinematic*
+* Augmentation (``--kinematic-seeds N``, default 8; 0 = off): the *kinematic*
   families ``walk``, ``march``, ``jump``, ``heel_toe``, ``one_leg`` built here with the
   benchmark's inverse kinematics (``bench.sim.ik.PoseIK``) from procedural footstep plans
   (toe-off about the forefoot, swing, heel strike about the heel; jumps land forefoot

@@ -4,7 +4,7 @@ keypoint_node:
     model_family: "blazepose"  # blazepose (built-in two-stage MediaPipe BlazePose) or heatmap_coco17 (user ONNX top-down COCO-17 model, 2D only)
     landmark_model: "full"  # BlazePose landmark model: lite | full | heavy, or a path to an .onnx file
     detector_model: ""  # person detector .onnx path; empty = the cached pose_detection.onnx
-    models_dir: ""  # model cache directory; empty = $MOCAP_MODELS_DIR or <repo>/models
+    models_dir: ""  # model cache directory; empty = $MOCAP_MODELS_DIR, else <repo>/models in a source checkout, else ~/.cache/mocap_nodes/models
     heatmap_model: ""  # path of the COCO-17 heatmap/SimCC .onnx model (model_family heatmap_coco17)
     heatmap_use_detector: true  # heatmap_coco17: crop persons with the BlazePose detector (false = one person filling the image)
     heatmap_mean: [0.485, 0.456, 0.406]  # heatmap_coco17: per-channel RGB mean on 0..1 pixels

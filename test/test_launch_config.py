@@ -322,7 +322,7 @@ def test_config_file_problems_are_warned(tmp_path):
 
 
 def test_readme_parameter_tables_equal_the_declared_parameters():
-    # DESIGN §4: every parameter in the README; generated from the PARAMETERS tables
+    # every parameter in the README; generated from the PARAMETERS tables
     from mocap_nodes.nodes.params import package_parameter_tables, readme_with_parameters, render_markdown
     text = (lc.REPO_CONFIG_DIR.parent / "README.md").read_text()
     assert readme_with_parameters(text) == text, \

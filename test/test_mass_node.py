@@ -384,6 +384,22 @@ def test_marker_parameters_without_object_source_aruco_are_warned(ros_context, c
     assert "not used" not in capfd.readouterr().err
 
 
+def test_the_assumed_camera_pose_is_warned_when_the_node_uses_it(ros_context, capfd):
+    """Keypoint hands (and ArUco objects) are placed with the camera pose: at its defaults the
+    node says it assumes one; world-frame inputs only (the defaults) need none."""
+    said = "camera pose parameters at their defaults"
+    node = MassCueNode(context=ros_context, parameter_overrides=[Parameter("hand_source", value="keypoints")])
+    node.destroy_node()
+    assert said in capfd.readouterr().err
+    node = MassCueNode(context=ros_context, parameter_overrides=[Parameter("hand_source", value="keypoints"),
+                                                                 Parameter("camera_height_m", value=1.1)])
+    node.destroy_node()
+    assert said not in capfd.readouterr().err
+    node = MassCueNode(context=ros_context)
+    node.destroy_node()
+    assert said not in capfd.readouterr().err
+
+
 def test_node_bad_input_and_configuration_errors(ros_context):
     with pytest.raises(ParameterError):
         MassCueNode(context=ros_context, parameter_overrides=[Parameter("object_source", value="magic")])

@@ -51,7 +51,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                   "heatmap_coco17 (user ONNX top-down COCO-17 model, 2D only)"),
     "landmark_model": ("full", "BlazePose landmark model: lite | full | heavy, or a path to an .onnx file"),
     "detector_model": ("", "person detector .onnx path; empty = the cached pose_detection.onnx"),
-    "models_dir": ("", "model cache directory; empty = $MOCAP_MODELS_DIR or <repo>/models"),
+    "models_dir": ("", "model cache directory; empty = $MOCAP_MODELS_DIR, else <repo>/models in a source checkout, "
+                       "else ~/.cache/mocap_nodes/models"),
     "heatmap_model": ("", "path of the COCO-17 heatmap/SimCC .onnx model (model_family heatmap_coco17)"),
     "heatmap_use_detector": (True, "heatmap_coco17: crop persons with the BlazePose detector "
                                    "(false = one person filling the image)"),

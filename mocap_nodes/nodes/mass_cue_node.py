@@ -74,7 +74,7 @@ too far from the body CoM, is left out of its frame (``implausible_inputs``, war
 
 The camera pose in the world (object poses in a camera frame, keypoint hands):
 ``camera_pose_source`` = ``parameters`` (default): ``T_world_cam``, else ``camera_height_m`` /
-``camera_pitch_rad`` / ``camera_roll_rad`` (the same parameters in every node; TF is not available everywhere, see DESIGN.md §4);
+``camera_pitch_rad`` / ``camera_roll_rad`` (the same parameters in every node: set them once in a ``/**`` section; TF is optional, see the README's set-up);
 ``tf`` (a moving camera, e.g. on a robot, with the physics node's ``ground_mode`` tf): per
 message ``world_frame <- header.frame_id`` from TF at its stamp (waiting up to
 ``tf_timeout_s``; needs tf2_ros, a start-up error without it); an input without a transform
@@ -293,6 +293,8 @@ class MassCueNode(MocapNode):
                                                     float(self.p("lift_threshold_m"))), half)
         self.T_world_cam = self.camera_pose_parameters()
         self._tf_buffer = self.camera_tf_buffer()
+        if self._tf_buffer is None and (src == "aruco" or str(self.p("hand_source")) == "keypoints"):
+            self.warn_assumed_camera_pose()  # the camera pose places the marker / the keypoint hands
         self.aruco = None
         if src == "aruco":
             from mocap_nodes.core.aruco import ArucoPoseEstimator

@@ -4,8 +4,8 @@ node graph over real DDS, end to end.
 1. The default input is ``bench/data/bags/demo_stand_sway`` (5 s of a MuJoCo standing-sway
    scenario seen by a frontal camera through the monocular error model: keypoint clouds +
    camera_info, with its ground truth ``.gt.npz``); it is generated (~10 s) if missing.
-2. ``contact_node`` and ``physics_node`` run in this process on a multi-threaded executor
-   (:mod:`mocap_nodes.bringup`, real rclpy / Fast DDS, ``use_sim_time``); the bag is replayed
+2. ``contact_node`` and ``physics_node`` run in this process, each spun by its own
+   single-threaded executor thread (:mod:`mocap_nodes.bringup`, real rclpy / Fast DDS, ``use_sim_time``); the bag is replayed
    at real speed with ``/clock`` (:class:`mocap_nodes.bag.player.BagPlayer`). The physics
    node is given the subject's height/mass and the camera pose of the ground truth (as
    every benchmark method knows the camera; see docs/bringup.md).

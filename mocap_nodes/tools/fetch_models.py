@@ -179,7 +179,7 @@ def build(directory: Path, package_dir: Path | None = None) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dir", default=None, help="model cache directory (default: $MOCAP_MODELS_DIR or <repo>/models)")
+    ap.add_argument("--dir", default=None, help="model cache directory (default: $MOCAP_MODELS_DIR, else <repo>/models in a source checkout, else ~/.cache/mocap_nodes/models)")
     ap.add_argument("--force", action="store_true", help="re-fetch and re-convert even if the cache is valid")
     ap.add_argument("--package-dir", default=None, help="use an already extracted npm package directory")
     args = ap.parse_args(argv)
