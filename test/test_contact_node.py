@@ -293,6 +293,30 @@ def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
         h.close()
 
 
+def test_a_person_skipped_for_bad_keypoints_is_not_evicted(ros_context, tmp_path):
+    """A tracked person whose keypoints are bad in one frame is still in that frame: a new
+    person does not take its place (the physics pipeline's rule, so that every node that
+    pairs by id keeps the same persons)."""
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), max_persons=2)
+    try:
+        h.camera_info()
+        rng = np.random.default_rng(7)
+        h.send(T0, [_person(rng, 0), _person(rng, 0, "bbbbb")])
+        assert h.spin_until(lambda: h.node.counters["persons_out"] == 2)
+        arr = keypoint_frame_to_array(KeypointFrame(int(T0 + DT), "cam_optical",
+                                                    [_person(rng, 1), _person(rng, 1, "bbbbb"),
+                                                     _person(rng, 1, "ccccc")]))
+        arr["confidence"][3] = np.nan  # PID's keypoints bad on the wire
+        h.pub_kp.publish(array_to_pointcloud2(arr, Header(stamp=ns_to_stamp(int(T0 + DT)), frame_id="cam_optical"),
+                                              is_dense=False))
+        assert h.spin_until(lambda: h.node.counters["bad_person"] == 1 and h.node.counters["too_many_persons"] == 1)
+        assert h.node.counters["evicted"] == 0 and set(h.node._pubs) == {PID, "bbbbb"}
+        h.send(T0 + 2 * DT, [_person(rng, 2), _person(rng, 2, "bbbbb")])
+        assert h.spin_until(lambda: len(h.out) == 2)  # PID's window went on: its topic kept
+    finally:
+        h.close()
+
+
 def test_a_misspelled_parameter_is_warned_with_the_closest_name(ros_context, tmp_path):
     # (another node's parameters, e.g. from a shared /** file: one line naming them)
     h = Harness(ros_context, model_path=str(_model(tmp_path)), subject_height_m=1.8, num_thread=4)

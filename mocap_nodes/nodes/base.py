@@ -416,12 +416,16 @@ class MocapNode(Node):
         and ``forget_after_s`` parameters (the pipeline's rule: stamps, frames)."""
         return PersonRoster(int(self.p("max_persons")), float(self.p("forget_after_s")))
 
-    def admit_persons(self, roster: PersonRoster, persons: list, drop: Callable[[str], None]) -> list:
+    def admit_persons(self, roster: PersonRoster, persons: list, drop: Callable[[str], None],
+                      in_frame: Optional[list] = None) -> list:
         """The persons of a frame that may be processed with at most ``max_persons`` tracked
         (call ``roster.begin_frame()`` first). A new one takes the place of the tracked person
         seen longest ago (``drop(pid)`` frees it; counted ``evicted``, warned); one that finds
-        every place taken by a person of this frame is skipped (``too_many_persons``, warned)."""
-        ids = [p.person_id for p in persons]
+        every place taken by a person of this frame is skipped (``too_many_persons``, warned).
+        ``in_frame``: the ids of every person in the frame, those skipped for bad keypoints
+        too (default: the ids of ``persons``); none of them is evicted, as in the physics
+        pipeline, so that every node that pairs by id keeps the same persons."""
+        ids = [p.person_id for p in persons] if in_frame is None else list(in_frame)
         out = []
         for p in persons:
             admitted, victim = roster.admit(p.person_id, ids)

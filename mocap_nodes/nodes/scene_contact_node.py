@@ -370,7 +370,8 @@ class SceneContactNode(MocapNode):
         maps = []
         world = str(self.p("world_frame"))
         self.roster.begin_frame()
-        persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop)
+        persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop,
+                                     [p.person_id for p in frame.persons])
         for kp in persons:
             self.guarded(f"person {kp.person_id} of a keypoint frame", self._process_person, kp, frame, intr,
                          T_wc, world, maps)
