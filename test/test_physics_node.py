@@ -573,6 +573,8 @@ def test_forgotten_persons_release_their_topics(ros_context, scene):
         import time
         from mocap_nodes.nodes.physics_node import RELEASE_DELAY_S
         assert len(list(h.node.publishers)) > n_pubs
+        # ... but their inputs stop at once (a returning person must not share its messages)
+        assert len(list(h.node.subscriptions)) == n_subs
         time.sleep(RELEASE_DELAY_S)
         h.node._release_forgotten(f.stamp_ns)
         assert len(list(h.node.publishers)) == n_pubs and len(list(h.node.subscriptions)) == n_subs

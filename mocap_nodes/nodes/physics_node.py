@@ -287,12 +287,19 @@ class _PersonIO:
         else:
             self.scene_subs = ()
 
+    def destroy_subscriptions(self, node: "PhysicsNode") -> None:
+        """Stop the person's inputs (at once when it is forgotten: a returning person's new
+        subscriptions must not share its messages with these)."""
+        for sub in (self.contact_sub, *self.scene_subs):
+            node.destroy_subscription(sub)
+        self.contact_sub, self.scene_subs = None, ()
+
     def destroy(self, node: "PhysicsNode") -> None:
         """Release the person's publishers and subscriptions (the pipeline forgot the person)."""
         for pub in (*self.pubs.values(), self.urdf):
             node.destroy_publisher(pub)
-        for sub in (self.contact_sub, *self.scene_subs):
-            node.destroy_subscription(sub)
+        if self.contact_sub is not None:
+            self.destroy_subscriptions(node)
         if self.rsp_client is not None:
             node.destroy_client(self.rsp_client)
 
@@ -590,6 +597,7 @@ class PhysicsNode(MocapNode):
                 pub.publish(physics_forgotten_msg(stamp_ns, pid, f"unseen for forget_after_s "
                                                   f"{self.p('forget_after_s')} s, or evicted for a new person "
                                                   "beyond max_persons"))
+            io.destroy_subscriptions(self)  # the publishers wait for the STALE status to go out
             self._closing.append((now + RELEASE_DELAY_S, io))
             self.count("persons_released")
 
