@@ -544,6 +544,36 @@ def test_a_person_with_incomplete_landmarks_is_left_out_not_the_frame(ros_contex
         h.close()
 
 
+def test_a_tracked_person_with_unusable_keypoints_gets_a_skipped_status(ros_context, scene):
+    """A tracked person whose keypoints in a frame are unusable (a NaN confidence) gets that
+    frame's physics_status only: ERROR "skipped: bad keypoints"; /diagnostics is WARN while
+    such skips are recent (the counters keep the totals)."""
+    import copy
+    _, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    try:
+        h.node.intrinsics = cam.intrinsics
+        for k in range(3):
+            h.node._process(frames[k], {})
+        assert h.node.diagnostics_values()[0] == DiagnosticStatus.OK
+        bad = copy.deepcopy(frames[3])
+        bad.persons[0].confidence[5] = np.nan
+        h.node._process(bad, {})
+        skipped = lambda: [m for m in h.got["status"] if m.status[0].message.startswith("skipped")]  # noqa: E731
+        assert h.spin_until(lambda: len(skipped()) == 1, 5.0)
+        st = skipped()[0]
+        assert st.status[0].level == DiagnosticStatus.ERROR and "bad keypoints" in st.status[0].message
+        assert stamp_to_ns(st.header.stamp) == bad.stamp_ns
+        assert {kv.key: kv.value for kv in st.status[0].values}["fallback"] == "skipped"
+        level, message, values = h.node.diagnostics_values()
+        assert level == DiagnosticStatus.WARN and "1 persons skipped (bad keypoints)" in message
+        assert values[f"{PID}_last_frame"].startswith("skipped: bad keypoints")
+        h.node._counted_at["bad_person"] -= h.node.PROBLEM_RECENT_S + 1.0  # as if long ago
+        assert h.node.diagnostics_values()[0] == DiagnosticStatus.OK and h.node.counters["bad_person"] == 1
+    finally:
+        h.close()
+
+
 def test_forgotten_persons_release_their_topics(ros_context, scene):
     # the keypoint node gives every re-detection a new id: persons the pipeline forgot
     # (unseen for forget_after_s) must not keep their publishers, subscriptions and bodies

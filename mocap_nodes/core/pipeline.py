@@ -176,10 +176,14 @@ class PersonState:
 
 @dataclass
 class PipelineFrame:
-    """Outputs of one processed image: one :class:`PersonState` per person seen."""
+    """Outputs of one processed image: one :class:`PersonState` per person seen;
+    ``skipped``: person id -> (counter, why) for a person of the frame that has none: the
+    pipeline counter it was counted in (``bad_person``: bad keypoints or an id the body model
+    refuses; ``too_many_persons``; ``stamp_out_of_order``) and a short reason."""
     stamp_ns: int
     frame_id: str
     persons: list = field(default_factory=list)
+    skipped: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -569,8 +573,9 @@ class MocapPipeline:
             try:
                 kp.validate()
                 kp.check_metric_extent()  # Stage I fits the body to the hip-relative 3D
-            except (InputShapeError, InputValueError):
+            except (InputShapeError, InputValueError) as exc:
                 self.counters["bad_person"] += 1  # wrong sizes or confidences: skip this person
+                out.skipped.setdefault(kp.person_id, ("bad_person", f"bad keypoints ({exc})"))
                 continue
             if kp.person_id in seen:
                 self.counters["duplicate_person"] += 1  # one id twice in a frame: the first counts
@@ -584,18 +589,21 @@ class MocapPipeline:
                     self.counters["evicted"] += 1
                 if not admitted:
                     self.counters["too_many_persons"] += 1
+                    out.skipped[kp.person_id] = ("too_many_persons", "no place among max_persons")
                     continue
                 try:
                     pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
-                except ParameterError:
+                except ParameterError as exc:
                     self.roster.remove(kp.person_id)
                     self.counters["bad_person"] += 1  # an id the body model refuses (e.g. "p-1")
+                    out.skipped[kp.person_id] = ("bad_person", f"id refused ({exc})")
                     continue
                 self.persons[kp.person_id] = pp
                 self.counters["persons"] += 1
             if pp.holds_back(frame.stamp_ns):
                 self.counters["stamp_out_of_order"] += 1  # one frame older than the last: skipped
                 self.roster.seen(kp.person_id, frame.stamp_ns)
+                out.skipped[kp.person_id] = ("stamp_out_of_order", "a frame out of order (held back)")
                 continue
             sc = scene.get(kp.person_id)
             if sc is not None:

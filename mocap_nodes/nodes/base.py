@@ -122,6 +122,11 @@ class MocapNode(Node):
 
     #: how long after the last transport loss :meth:`recent_transport_loss` says so [s]
     TRANSPORT_LOSS_RECENT_S = 10.0
+    #: counters of dropped input and internal errors, and how :meth:`recent_problems` names them
+    PROBLEM_COUNTERS = {"bad_input": "bad messages dropped", "bad_person": "persons skipped (bad keypoints)",
+                        "errors": "internal errors"}
+    #: how long after the last of them :meth:`recent_problems` reports it (the /diagnostics WARN) [s]
+    PROBLEM_RECENT_S = 10.0
 
     def __init__(self, node_name: str, parameters: dict, counters: Iterable[str], **kwargs) -> None:
         super().__init__(node_name, **kwargs)
@@ -137,6 +142,7 @@ class MocapNode(Node):
                                      f"{getattr(given, 'value', '?')!r}") from exc
         self._counter_lock = threading.Lock()
         self.counters = {k: 0 for k in counters}
+        self._counted_at: dict[str, float] = {}  # counter -> time.monotonic() of its last increase
         self.counters.setdefault("bad_camera_info", 0)
         self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
@@ -452,6 +458,20 @@ class MocapNode(Node):
     def count(self, name: str, n: int = 1) -> None:
         with self._counter_lock:
             self.counters[name] = self.counters.get(name, 0) + n
+            self._counted_at[name] = time.monotonic()
+
+    def recent_problems(self) -> Optional[str]:
+        """A /diagnostics WARN message while one of :data:`PROBLEM_COUNTERS` grew in the last
+        :data:`PROBLEM_RECENT_S` seconds (their totals), else None: a node that dropped bad
+        input a minute ago and runs cleanly since is OK again (the counters keep the history;
+        ``last_warning`` in the values says what the last warning was)."""
+        now = time.monotonic()
+        with self._counter_lock:
+            kinds = [k for k in self.PROBLEM_COUNTERS if now - self._counted_at.get(k, -math.inf) <= self.PROBLEM_RECENT_S]
+            if not kinds:
+                return None
+            totals = ", ".join(f"{self.counters.get(k, 0)} {self.PROBLEM_COUNTERS[k]}" for k in kinds)
+        return f"{totals} (in total; the last within {self.PROBLEM_RECENT_S:g} s)"
 
     def warn(self, text: str, key=None) -> None:
         """Log a warning, at most once per ``log_throttle_sec`` for each kind: ``key``, by
@@ -726,6 +746,8 @@ class MocapNode(Node):
                     level, message = DiagnosticStatus.WARN, behind
                 elif level == DiagnosticStatus.WARN:
                     message = f"{message}; {behind}"
+        if self.last_error:
+            values = {**values, "last_warning": self.last_error}
         with self._counter_lock:
             values = {**{k: str(v) for k, v in self.counters.items()}, **{k: str(v) for k, v in values.items()}}
         return DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="mocap_nodes",

@@ -230,13 +230,12 @@ class ContactNode(MocapNode):
 
     # -- diagnostics ---------------------------------------------------------------------------
     def diagnostics_values(self):
-        c = self.counters
         level, message = DiagnosticStatus.OK, f"ok ({self.mode})"
         if self.intrinsics is None:
             level, message = DiagnosticStatus.WARN, "no camera_info: contacts not estimated"
-        if c["bad_input"] or c["errors"] or c["bad_person"]:
-            level, message = DiagnosticStatus.WARN, (f"{c['bad_input']} bad frames, {c['bad_person']} bad persons, "
-                                                     f"{c['errors']} errors: {self.last_error}")
+        problems = self.recent_problems()
+        if problems:
+            level, message = DiagnosticStatus.WARN, problems
         values = {"estimator": self.mode, "persons": str(len(self._pubs)),
                   "window_resets": str(getattr(self.estimator, "resets", 0)),
                   "window_resumes": str(getattr(self.estimator, "resumed", 0)),

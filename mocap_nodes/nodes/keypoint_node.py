@@ -301,8 +301,9 @@ class KeypointNode(MocapNode):
         if self.recent_transport_loss():
             level, message = DiagnosticStatus.WARN, (f"{c['image_lost_in_transport']} images lost in transport "
                                                      f"(see the log for the remedy)")
-        if c["bad_input"] or c["errors"]:
-            level, message = DiagnosticStatus.WARN, f"{c['bad_input']} bad frames, {c['errors']} errors: {self.last_error}"
+        problems = self.recent_problems()
+        if problems:
+            level, message = DiagnosticStatus.WARN, problems
         return level, message, values
 
 

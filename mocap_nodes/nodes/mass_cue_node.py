@@ -729,8 +729,9 @@ class MassCueNode(MocapNode):
     def diagnostics_values(self):
         c = self.counters
         level, message = DiagnosticStatus.OK, "ok"
-        if c["bad_input"] or c["errors"]:
-            level, message = DiagnosticStatus.WARN, f"{c['bad_input']} bad inputs, {c['errors']} errors: {self.last_error}"
+        problems = self.recent_problems()
+        if problems:
+            level, message = DiagnosticStatus.WARN, problems
         elif c["no_body"]:
             level, message = DiagnosticStatus.WARN, "object carried without CoM / support polygon input"
         elif c["bad_camera_info"]:

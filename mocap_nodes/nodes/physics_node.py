@@ -101,7 +101,7 @@ from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_t
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
 from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg, physics_forgotten_msg,
-                                        root_transform_msg, scene_contacts_from_cloud)
+                                        physics_skipped_msg, root_transform_msg, scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
 from .base import MocapNode, run_node
@@ -556,6 +556,13 @@ class PhysicsNode(MocapNode):
             if self.pipeline.counters[k] > before[k]:
                 self.warn(f"keypoint frame {frame.stamp_ns}: {what} (pipeline_{k})", key=k)
         self._release_forgotten(frame.stamp_ns)
+        for pid, (kind, why) in out.skipped.items():
+            if kind == "bad_person":
+                self.count("bad_person")  # /diagnostics WARN while recent (recent_problems)
+            io = self._io.get(pid)
+            if io is not None and kind != "stamp_out_of_order":  # that one is a repeat: no news
+                io.last_frame = f"skipped: {why}"
+                io.pubs["physics_status"].publish(physics_skipped_msg(frame.stamp_ns, pid, why))
         for st in out.persons:
             io = self._io.get(st.person_id)
             if io is None:
@@ -722,8 +729,9 @@ class PhysicsNode(MocapNode):
         v["tracked_persons"] = " ".join(sorted(self._io))
         if self.intrinsics is None:
             return DiagnosticStatus.WARN, "no camera_info", v
-        if self.counters["errors"] or self.counters["bad_input"]:
-            return DiagnosticStatus.WARN, self.last_error or "bad input", v
+        problems = self.recent_problems()
+        if problems:
+            return DiagnosticStatus.WARN, problems, v
         return DiagnosticStatus.OK, "ok", v
 
 

@@ -456,8 +456,9 @@ class SceneContactNode(MocapNode):
         v["processing_ms_p50"] = f"{float(np.median(self._proc_ms)):.2f}" if self._proc_ms else "nan"
         if self.intrinsics is None:
             return DiagnosticStatus.WARN, "no camera_info", v
-        if self.counters["errors"] or self.counters["bad_input"] or self.counters["bad_person"]:
-            return DiagnosticStatus.WARN, self.last_error or "bad input", v
+        problems = self.recent_problems()
+        if problems:
+            return DiagnosticStatus.WARN, problems, v
         return DiagnosticStatus.OK, "ok", v
 
 

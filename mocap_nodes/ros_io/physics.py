@@ -30,7 +30,10 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   interrupted: the person had foot contacts from the contact node and this frame has none)
   or ERROR (``hold``); message = the solver status (and the interruption); values
   ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``, ``contacts_source``
-  (node / held / geometric), ``contacts_interrupted``, ``substeps``;
+  (node / held / geometric), ``contacts_interrupted``, ``substeps``. A tracked person whose
+  keypoints in a frame cannot be used (bad keypoints, no place among ``max_persons``) gets
+  only this status, level ERROR, "skipped: <why>", value ``fallback`` skipped
+  (:func:`physics_skipped_msg`); a forgotten one a last STALE status;
 * ``com``: geometry_msgs/PointStamped, whole-body CoM in the world frame [m];
 * ``base_of_support``: geometry_msgs/PolygonStamped, base of support (world x, y at the
   floor, z = 0); ``cop``: geometry_msgs/PointStamped, the centre of pressure (NaN without
@@ -148,13 +151,25 @@ def physics_status_name(person_id: str) -> str:
     return f"physics/{person_id}"
 
 
+def _status_only_msg(stamp_ns: int, person_id: str, level: int, message: str, values: dict) -> DiagnosticArray:
+    status = DiagnosticStatus(level=level, name=physics_status_name(person_id), hardware_id=person_id,
+                              message=message, values=[KeyValue(key=k, value=v) for k, v in values.items()])
+    return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
+
+
 def physics_forgotten_msg(stamp_ns: int, person_id: str, reason: str) -> DiagnosticArray:
     """A forgotten person's last ``physics_status``: level STALE, "person forgotten (``reason``):
     its topics are released", stamped ``stamp_ns`` (the frame that forgot it)."""
-    status = DiagnosticStatus(level=DiagnosticStatus.STALE, name=physics_status_name(person_id),
-                              hardware_id=person_id,
-                              message=f"person forgotten ({reason}): its topics are released")
-    return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
+    return _status_only_msg(stamp_ns, person_id, DiagnosticStatus.STALE,
+                            f"person forgotten ({reason}): its topics are released", {})
+
+
+def physics_skipped_msg(stamp_ns: int, person_id: str, reason: str) -> DiagnosticArray:
+    """The ``physics_status`` of a tracked person the frame stamped ``stamp_ns`` had but could
+    not use (``reason``, e.g. bad keypoints): level ERROR, "skipped: ...", value ``fallback``
+    skipped; none of the person's other outputs has this frame."""
+    return _status_only_msg(stamp_ns, person_id, DiagnosticStatus.ERROR, f"skipped: {reason}",
+                            {"fallback": "skipped"})
 
 
 def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticArray:
