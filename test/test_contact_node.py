@@ -87,8 +87,13 @@ def _model(tmp_path) -> Path:
     return m.export_onnx(tmp_path / "contact_test.onnx")
 
 
+#: a fixed made-up pose [px] the test persons jitter around (a stream of one body: landmarks
+#: redrawn at random every frame would be another person every frame, contacts.body_jumped)
+POSE_PX = np.random.default_rng(100).normal(0, 40, (33, 2))
+
+
 def _person(rng, k, pid=PID, xyz=False):
-    uv = np.array([320.0, 240.0]) + rng.normal(0, 40, (33, 2)) + [2.0 * k, 0.0]
+    uv = np.array([320.0, 240.0]) + POSE_PX + rng.normal(0, 3, (33, 2)) + [2.0 * k, 0.0]
     rel = rng.normal(0, 0.3, (33, 3))
     return PersonKeypoints(pid, uv, np.full(33, 0.9), rel, rel + [0, 0, 3.0] if xyz else None)
 

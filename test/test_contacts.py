@@ -13,7 +13,7 @@ from mocap_nodes.core.contact_cnn import ContactCNN, TrainConfig, gradient_check
 from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, DEFAULT_MODEL, FEATURE_CHANNELS, WINDOW, ContactRule,
                                        GeometricContactEstimator, LearnedContactEstimator, causal_speed,
                                        keypoint_window_features, keypoints_to_world, label_sequence,
-                                       load_model_metadata, resampled_window, sequence_features)
+                                       body_jumped, load_model_metadata, resampled_window, sequence_features)
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ModelNotFoundError, ParameterError
 from mocap_nodes.core.types import CameraIntrinsics, PersonKeypoints
 
@@ -290,6 +290,11 @@ def test_onnx_export_matches_numpy(tmp_path):
 
 
 # ----------------------------------------------------------------------------- learned estimator
+#: a fixed made-up pose [px] the test streams jitter around (landmarks redrawn at random every
+#: frame would be another person every frame, body_jumped)
+POSE_PX = np.random.default_rng(100).normal(0, 50, (33, 2))
+
+
 def _person(uv, c, pid="abcde"):
     return PersonKeypoints(pid, uv, c, np.zeros((33, 3)))
 
@@ -299,7 +304,7 @@ def test_learned_estimator_window_padding_and_reset(tmp_path):
     est = LearnedContactEstimator(str(path), max_gap_s=0.2)
     rng = np.random.default_rng(7)
     T = 12
-    uv = np.array([320.0, 240.0]) + rng.normal(0, 50, (T, 33, 2)) + np.linspace(0, 40, T)[:, None, None]
+    uv = np.array([320.0, 240.0]) + POSE_PX + rng.normal(0, 3, (T, 33, 2)) + np.linspace(0, 40, T)[:, None, None]
     c = rng.uniform(0.3, 1.0, (T, 33))
     expected = m.predict(sequence_features(uv, c, K))
     st = _stamps(T)
@@ -370,7 +375,7 @@ def test_learned_estimator_at_60fps_sees_the_30fps_window(tmp_path):
     m, path = _export(tmp_path)
     rng = np.random.default_rng(12)
     T = 30
-    uv = np.array([320.0, 240.0]) + rng.normal(0, 50, (T, 33, 2)) + np.linspace(0, 40, T)[:, None, None]
+    uv = np.array([320.0, 240.0]) + POSE_PX + rng.normal(0, 3, (T, 33, 2)) + np.linspace(0, 40, T)[:, None, None]
     c = rng.uniform(0.3, 1.0, (T, 33))
     st = 1_000_000_000 + (np.arange(T) * 1e9 / 60.0).astype(np.int64)
     fast, slow = LearnedContactEstimator(str(path)), LearnedContactEstimator(str(path))
@@ -388,6 +393,37 @@ def test_learned_estimator_at_60fps_sees_the_30fps_window(tmp_path):
         assert r.valid == (k >= WINDOW - 1)
     with pytest.raises(ParameterError, match="resample"):
         LearnedContactEstimator(str(path), resample="yes")
+
+
+def test_an_id_swap_does_not_mix_two_persons_in_a_window(tmp_path):
+    """Another person's keypoints under this id for 3 frames (a tracker's id swap), then the
+    person again: the window restarts on the other person (counted ``jumps``) and, once the
+    person is back within max_gap_s, resumes its own frames - the estimate then is the one
+    of the person's frames alone."""
+    _, path = _export(tmp_path)
+    rng = np.random.default_rng(13)
+    T = 12
+    a = np.array([320.0, 240.0]) + POSE_PX + rng.normal(0, 3, (T, 33, 2))
+    b = a + [260.0, 0.0]                                   # another person 260 px to the right
+    c = np.full((T, 33), 0.9)
+    st = _stamps(T)
+    swapped = (8, 9, 10)
+    est = LearnedContactEstimator(str(path))
+    for k in range(T):
+        e = est.update(int(st[k]), _person(b[k] if k in swapped else a[k], c[k]), K)
+        assert e.valid == (k >= WINDOW - 1 and k not in swapped)
+    assert est.jumps == 1 and est.resets == 1 and est.resumed == 1
+    ref = LearnedContactEstimator(str(path))
+    for k in [i for i in range(T) if i not in swapped]:
+        r = ref.update(int(st[k]), _person(a[k], c[k]), K)
+    np.testing.assert_allclose(e.prob, r.prob, atol=1e-6)
+    # the rule itself: a move of more than a torso length, or a size change over 1.5 x
+    assert body_jumped(a[0], c[0], b[0], c[0]) and not body_jumped(a[0], c[0], a[1], c[1])
+    grown = 320.0 + 1.6 * (a[0] - 320.0)
+    assert body_jumped(a[0], c[0], grown, c[0])
+    hidden = c[0].copy()
+    hidden[[11, 12]] = 0.0                                  # no shoulders: nothing to compare
+    assert not body_jumped(a[0], c[0], b[0], hidden)
 
 
 def test_learned_estimator_without_evidence_is_not_valid(tmp_path):

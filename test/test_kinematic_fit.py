@@ -275,7 +275,8 @@ def test_invalid_frames_hold_previous_state(body, helper):
 
 def test_long_gap_drops_root_priors(body, helper):
     """After a gap > max_gap_s the constant-velocity root prediction is not used (the
-    person may have moved anywhere); within the gap, strong priors resist the same jump."""
+    person may have moved anywhere); within the gap, strong priors resist the same jump
+    (with the jump rule off: it would take this jump as another person, below)."""
     seq = _sequence(body, helper, n=2)
     q = seq[1][1].copy()
     q[0] += 0.8                                  # the person is 0.8 m further along x
@@ -283,7 +284,7 @@ def test_long_gap_drops_root_priors(body, helper):
     errs = {}
     for gap in (1 / 30.0, 2.0):
         f = KinematicFitter(body, FitParams(filter_enabled=False, w_smooth=100.0,
-                                            w_depth=100.0, reinit_reproj_px=1e3))
+                                            w_depth=100.0, reinit_reproj_px=1e3, jump_distance_m=None))
         for t, qs in seq:
             kp, _ = _keypoints(helper, qs)
             f.fit(kp, INTR, T_WC, t)
@@ -291,6 +292,33 @@ def test_long_gap_drops_root_priors(body, helper):
         errs[gap] = np.linalg.norm(r.q[:3] - q[:3])
     assert errs[1 / 30.0] > 0.1                 # the priors hold the root back ...
     assert errs[2.0] < 0.02                     # ... but not across a long gap
+
+
+@pytest.mark.parametrize("jump_m", [0.5, 1.0, 2.0])
+def test_another_person_under_the_id_is_followed_at_once(body, helper, jump_m):
+    """A tracker's id swap: the keypoints of a person jump_m to the side arrive under this
+    id for 3 frames, then the first person's again. The output (filtered) follows each jump
+    in its frame (before: a slide between the two over 3-4 frames), the frame says jumped,
+    and a smooth motion never does."""
+    seq = _sequence(body, helper, n=14)
+    f = KinematicFitter(body)
+    for k, (t, q) in enumerate(seq):
+        other = k in (8, 9, 10)
+        qs = q.copy()
+        if other:
+            qs[1] += jump_m
+        kp, _ = _keypoints(helper, qs)
+        r = f.fit(kp, INTR, T_WC, t)
+        assert r.valid and r.jumped == (k in (8, 11))
+        if k in (8, 11):
+            assert r.reinitialised and np.linalg.norm(r.q[:3] - qs[:3]) < 0.03
+            assert np.all(r.qd == 0.0)  # the output restarts: no velocity across the jump
+    off = KinematicFitter(body, FitParams(jump_distance_m=None))
+    for k, (t, q) in enumerate(seq[:9]):
+        qs = q.copy()
+        qs[1] += jump_m if k == 8 else 0.0
+        r = off.fit(_keypoints(helper, qs)[0], INTR, T_WC, t)
+    assert not r.jumped and np.linalg.norm(r.q[:3] - qs[:3]) > 0.1  # the filter slides
 
 
 def test_turning_around_triggers_reinitialisation(body, helper):
@@ -373,7 +401,8 @@ def test_bad_shapes_values_and_stamps(body, helper):
                                  dict(confidence_threshold=1.0), dict(min_landmarks=2),
                                  dict(scale_bounds=(2.0, 1.0)), dict(input_scale=0.0),
                                  dict(one_euro_min_cutoff_hz=0.0), dict(lm_damping="x"),
-                                 dict(max_gap_s=0.0), dict(reinit_ik_m=-1.0)])
+                                 dict(max_gap_s=0.0), dict(reinit_ik_m=-1.0), dict(jump_distance_m=0.0),
+                                 dict(jump_speed_mps=-1.0)])
 def test_bad_params(body, bad):
     with pytest.raises(ParameterError):
         KinematicFitter(body, FitParams(**bad))

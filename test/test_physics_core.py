@@ -646,6 +646,32 @@ def test_lost_tracking_reinitialises(body, stage):
     assert r.fallback is None and abs(r.q[0] - far[0]) < 0.01
 
 
+def test_a_target_jump_reinitialises_there(body, stage):
+    """The kinematic root 1 m away from the previous frame's (another person under the id):
+    re-initialised there with a passthrough frame, not dragged across by huge forces; a fast
+    but possible motion (4 m/s) is simulated."""
+    q0 = body.neutral_q()
+    q = q0.copy()
+    for _ in range(3):
+        r = stage.step(q, None, ContactState.all_contacts(), DT, False)
+    fast = q.copy()
+    fast[0] += 4.0 * DT
+    r = stage.step(fast, None, ContactState.all_contacts(), DT, False)
+    assert r.fallback is None and r.counters["reinit_target_jump"] == 0
+    far = fast.copy()
+    far[1] += 1.0
+    r = stage.step(far, None, ContactState.all_contacts(), DT, False)
+    assert r.fallback == "reinit" and r.solver_status.startswith("target jumped")
+    assert r.counters["reinit_target_jump"] == 1
+    np.testing.assert_allclose(r.q[:3], far[:3], atol=0.05)  # placed on the floor there
+    r = stage.step(far, None, ContactState.all_contacts(), DT, False)
+    assert r.fallback is None and abs(r.q[1] - far[1]) < 0.05
+    off = PhysicsStage(body, PhysicsParams(target_jump_distance_m=None))
+    for target in (q, q, far):
+        r = off.step(target, None, ContactState.all_contacts(), DT, False)
+    assert r.counters["reinit_target_jump"] == 0
+
+
 def test_nan_contact_probabilities_count_and_mean_no_flag(body, stage):
     q0 = body.neutral_q()
     stage.reset(q0)
@@ -735,8 +761,9 @@ def test_absurd_frames_do_not_poison_the_following_ones(body):
     # one frame with an overflowing quaternion or a root 1e12 m away: held or reset, and
     # the good frames after it are simulated again at once (no velocity history kept)
     q0 = body.neutral_q()
-    for k, v in ((slice(3, 7), 1e200), (0, 1e12)):
-        stage = PhysicsStage(body)
+    for k, v, params in ((slice(3, 7), 1e200, PhysicsParams()), (0, 1e12, PhysicsParams()),
+                         (0, 1e12, PhysicsParams(target_jump_distance_m=None))):
+        stage = PhysicsStage(body, params)
         for _ in range(3):
             stage.step(q0, None, ContactState.all_contacts(), 1 / 30, True)
         qb = q0.copy()
@@ -747,7 +774,9 @@ def test_absurd_frames_do_not_poison_the_following_ones(body):
         assert status[2:] == ["ok"] * 8, status
         r = stage.step(q0, None, ContactState.all_contacts(), 1 / 30, True)
         assert np.linalg.norm(r.q[3:7]) == pytest.approx(1.0)
-    assert stage.counters["target_velocity_reset"] >= 1
+        if k == 0:  # the far root: a target jump (re-init), or without that rule a velocity reset
+            key = "reinit_target_jump" if params.target_jump_distance_m is not None else "target_velocity_reset"
+            assert stage.counters[key] >= 1
 
 
 def test_a_denormal_frame_interval_is_a_repeated_stamp(body):

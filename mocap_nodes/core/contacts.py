@@ -61,6 +61,13 @@ DEFAULT_TRAINED_FPS = 30.0
 #: takes that frame as it is (no interpolation): at the trained rate the window is the last
 #: frames themselves, camera stamp jitter included.
 SNAP_FRACTION = 0.1
+#: A person whose hip midpoint moves farther than this many torso lengths (hip midpoint to
+#: shoulder midpoint, pixels) from one frame to the next, or whose torso length changes by
+#: more than :data:`JUMP_SIZE_RATIO`, is another person under the same id (a tracker's id
+#: swap), not a motion: the window does not mix the two (a person walking at 2 m/s moves
+#: ~0.13 torso lengths per 30 fps frame).
+JUMP_TORSO_LENGTHS = 1.0
+JUMP_SIZE_RATIO = 1.5
 
 
 @dataclass
@@ -408,6 +415,30 @@ class _Track:
             self.conf.popleft()
 
 
+def _hip_and_torso(uv: np.ndarray, c: np.ndarray, min_confidence: float):
+    """(hip midpoint (2,) [px], torso length [px]) of one frame's landmarks, None unless both
+    hips and both shoulders are usable."""
+    idx = list(HIPS + SHOULDERS)
+    if not _usable(uv[idx], c[idx], min_confidence).all():
+        return None
+    hip, sho = uv[list(HIPS)].mean(axis=0), uv[list(SHOULDERS)].mean(axis=0)
+    length = float(np.linalg.norm(sho - hip))
+    return (hip, length) if length > 1.0 else None
+
+
+def body_jumped(uv_prev_px, conf_prev, uv_px, conf, min_confidence: float = 0.1) -> bool:
+    """True when the person of the frame (``uv_px`` (33, 2), ``conf`` (33,)) cannot be the one
+    of the previous frame: the hip midpoint moved more than :data:`JUMP_TORSO_LENGTHS` torso
+    lengths, or the torso length changed by more than :data:`JUMP_SIZE_RATIO` (another person
+    nearer or farther). False when either frame lacks usable hips and shoulders."""
+    a = _hip_and_torso(np.asarray(uv_prev_px, float), np.asarray(conf_prev, float), min_confidence)
+    b = _hip_and_torso(np.asarray(uv_px, float), np.asarray(conf, float), min_confidence)
+    if a is None or b is None:
+        return False
+    (ha, la), (hb, lb) = a, b
+    return bool(np.linalg.norm(hb - ha) > JUMP_TORSO_LENGTHS * max(la, lb) or max(la, lb) > JUMP_SIZE_RATIO * min(la, lb))
+
+
 def resampled_window(stamps_ns: Sequence[int], uv_px: Sequence[np.ndarray], confidence: Sequence[np.ndarray],
                      spacing_ns: int, min_confidence: float, snap_ns: int = 0):
     """The ``WINDOW`` samples ending at the last frame, ``spacing_ns`` apart, of a frame
@@ -505,6 +536,7 @@ class LearnedContactEstimator:
         self._interrupted: dict[str, _Track] = {}
         self.resets = 0
         self.resumed = 0
+        self.jumps = 0  # resets because another person came under the id (body_jumped)
 
     def reset(self, person_id: Optional[str] = None) -> None:
         if person_id is None:
@@ -514,22 +546,28 @@ class LearnedContactEstimator:
             self._tracks.pop(person_id, None)
             self._interrupted.pop(person_id, None)
 
-    def _continues(self, tr: Optional["_Track"], stamp_ns: int) -> bool:
-        return tr is not None and 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns
+    def _continues(self, tr: Optional["_Track"], stamp_ns: int, p: PersonKeypoints) -> bool:
+        """``p`` at ``stamp_ns`` goes on ``tr``: within ``max_gap_s`` after its last frame and
+        not another person (:func:`body_jumped`)."""
+        return (tr is not None and 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns
+                and not body_jumped(tr.uv[-1], tr.conf[-1], p.uv_px, p.confidence, self.min_confidence))
 
     def _push(self, stamp_ns: int, p: PersonKeypoints) -> _Track:
         p.validate()
         pid = p.person_id
         tr = self._tracks.get(pid)
         old = self._interrupted.get(pid)
-        if self._continues(old, stamp_ns) and (not self._continues(tr, stamp_ns) or len(old.stamps) > len(tr.stamps)):
-            # back on the timeline a glitched stamp (far ahead, or one frame out of order) left:
-            # that window goes on, the glitch's is dropped
+        goes_on = self._continues(tr, stamp_ns, p)
+        if self._continues(old, stamp_ns, p) and (not goes_on or len(old.stamps) > len(tr.stamps)):
+            # back on the timeline a glitched stamp (far ahead, or one frame out of order) left,
+            # or the person back after an id swap: that window goes on, the other is dropped
             self.resumed += 1
             del self._interrupted[pid]
             tr = self._tracks[pid] = old
-        elif tr is not None and not self._continues(tr, stamp_ns):
+        elif tr is not None and not goes_on:
             self.resets += 1
+            if 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns:
+                self.jumps += 1  # in time, but another person
             self._interrupted[pid] = tr
             tr = None
         if tr is None:

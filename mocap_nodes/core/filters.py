@@ -148,3 +148,17 @@ class OneEuroFilter:
         return self._x.copy()
 
     filter = __call__
+
+
+def root_jumped(prev_root_m, root_m, dt_s: float, distance_m: Optional[float], speed_mps: float) -> bool:
+    """True when a person's root moved farther than ``max(distance_m, speed_mps * dt_s)`` [m]
+    between two frames ``dt_s`` [s] apart: not a motion but another person under the same id
+    (a tracker's id swap) or a track that re-attached elsewhere. ``distance_m`` None = never;
+    non-finite positions never jump (other checks handle them)."""
+    if distance_m is None:
+        return False
+    d = np.asarray(root_m, float) - np.asarray(prev_root_m, float)
+    if not np.all(np.isfinite(d)):
+        return False
+    limit = max(float(distance_m), float(speed_mps) * max(float(dt_s), 0.0))
+    return float(d @ d) > limit * limit

@@ -99,7 +99,7 @@ from .body_model import PROPORTION_BOUNDS, PROPORTION_SEGMENTS, BodyModel
 from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
                      StampError, check_bool, check_int, check_number)
-from .filters import OneEuroFilter
+from .filters import OneEuroFilter, root_jumped
 from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
 from .types import CameraIntrinsics, PersonKeypoints
 
@@ -178,6 +178,12 @@ class FitParams:
       max_gap_s [s]: after a longer gap since the last valid fit, the root priors (E_smooth,
         E_depth) are dropped and the output filter restarts (the warm start is kept, with
         the re-initialisation check as the fallback).
+      jump_distance_m [m], jump_speed_mps [m/s]: a fitted root farther than max(jump_distance_m,
+        jump_speed_mps x dt) from the previous frame's is a jump, not a motion (another person
+        under this id after a tracker's id swap, a track re-attached elsewhere; the benchmark's
+        monocular root moves at most 8 cm per frame): the frame is fitted afresh without the
+        root priors and the output filter restarts there (``FitResult.jumped``), so the output
+        follows at once instead of sliding over several frames between two persons. None = off.
     Solver:
       iterations: LM iterations per frame when warm-started; first_frame_iterations on
         (re-)initialisation; lm_damping: initial LM damping lambda (relative to diag(H));
@@ -227,6 +233,8 @@ class FitParams:
     tolerance: float = 1e-6
     respect_joint_limits: bool = True
     max_gap_s: float = 0.5
+    jump_distance_m: Optional[float] = 0.3
+    jump_speed_mps: float = 5.0
     calibration_frames: int = 30
     input_scale: Optional[float] = None
     scale_bounds: tuple = (0.5, 2.0)
@@ -246,10 +254,12 @@ class FitParams:
                   "floor_min_confidence")
         pos = ("w_ik", "ik_depth_weight", "w_proj", "max_gap_s", "reinit_ik_m", "huber_ik_m", "huber_proj_px", "reinit_reproj_px",
                "max_valid_reproj_px", "lm_damping", "one_euro_min_cutoff_hz",
-               "one_euro_d_cutoff_hz")
+               "one_euro_d_cutoff_hz", "jump_speed_mps")
         for name in nonneg + pos + ("one_euro_beta",):
             check_number(name, getattr(self, name), 0.0, low_open=name in pos)
         check_number("confidence_threshold", self.confidence_threshold, 0.0, 1.0, high_open=True)
+        if self.jump_distance_m is not None:
+            check_number("jump_distance_m", self.jump_distance_m, 0.0, low_open=True)
         for name, lo in (("iterations", 1), ("first_frame_iterations", 1),
                          ("calibration_frames", 1), ("min_landmarks", 4), ("bone_min_samples", 1),
                          ("bone_calibration_frames", 1)):
@@ -316,6 +326,7 @@ class FitResult:
     mean_ik_m [m]: confidence-weighted mean 3D (root-relative) landmark error of the raw fit.
     n_landmarks: usable landmarks; input_scale: the scale applied to the 3D input;
     reinitialised: True if this frame was (re-)initialised from scratch.
+    jumped: True if the root jumped (``FitParams.jump_distance_m``): fitted afresh, filter restarted.
     """
     stamp_s: float
     q: np.ndarray
@@ -329,6 +340,7 @@ class FitResult:
     n_landmarks: int
     input_scale: float
     reinitialised: bool = False
+    jumped: bool = False
 
 
 @dataclass
@@ -567,13 +579,31 @@ class KinematicFitter:
                     reproj, ik_err = self._errors(fr, q)
         if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px and math.isfinite(ik_err)):
             return self._invalid(t, its, int(mask.sum()))
+        jumped = bool(self._roots) and t - self._roots[-1][0] <= p.max_gap_s and root_jumped(
+            self._roots[-1][1], q[:3], t - self._roots[-1][0], p.jump_distance_m, p.jump_speed_mps)
+        if jumped:
+            # another person, not a motion: no priors from before, the output starts here
+            self._roots = []
+            candidates = [self._solve(fr, q, p.first_frame_iterations, rounds=3)]
+            q1 = self._initial_q(fr)
+            if q1 is not None:
+                candidates.append(self._solve(fr, q1, p.first_frame_iterations, rounds=3))
+            self._prepare(fr, q)  # compare the candidates on the same weights
+            costs = [self._cost(fr, c[0]) for c in candidates]
+            q = candidates[int(np.argmin(costs))][0]
+            cost, reinit = float(min(costs)), True
+            its += sum(c[2] for c in candidates)
+            reproj, ik_err = self._errors(fr, q)
+            if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px and math.isfinite(ik_err)):
+                return self._invalid(t, its, int(mask.sum()))
+            self._restart_output()
         self._q = q
         self._update_calibration(fr, xyz, q)
         root = q[:3].copy()  # the body frame origin is the hip midpoint (the root)
         self._roots = (self._roots + [(t, root)])[-2:]
         q_out, qd = self._filter_output(q, t)
         return FitResult(t, q_out, qd, q.copy(), float(cost), int(its), True, float(reproj),
-                         float(ik_err), int(mask.sum()), float(self.calibration.scale), reinit)
+                         float(ik_err), int(mask.sum()), float(self.calibration.scale), reinit, jumped)
 
     # ------------------------------------------------------------------ helpers
     def _fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -969,6 +999,12 @@ class KinematicFitter:
         e2 = np.sqrt(np.einsum("ij,ij->i", d2, d2))
         e3 = np.sqrt(np.einsum("ij,ij->i", d3, d3))
         return float(w @ e2 / w.sum()), float(w @ e3 / w.sum())
+
+    def _restart_output(self) -> None:
+        """The output filter and its velocity start afresh at the next fitted configuration."""
+        if self._filter is not None:
+            self._filter.reset()
+        self._q_out, self._stamp_out, self._quat_sign_ref = None, None, None
 
     def _filter_output(self, q: np.ndarray, t: float):
         """One Euro filter on [xyz, sign-continuous quaternion, joints]; qd by difference."""

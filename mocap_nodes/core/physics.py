@@ -63,7 +63,7 @@ from .balance import (BalanceState, FloorPlane, LeanPrior, PoseCorrector, centre
 from .body_model import G
 from .camera import cross, skew
 from .errors import InputShapeError, ParameterError, check_bool, check_number, check_shape
-from .filters import cascade_lowpass_update, smoothing_factor
+from .filters import cascade_lowpass_update, root_jumped, smoothing_factor
 from .landmarks import HAND_LANDMARKS
 from .physics_qp import QP_SOLVERS, DenseQP
 
@@ -359,6 +359,12 @@ class PhysicsParams:
       max_root_error_m = 0.3 [m]: a physics root further than this from the kinematic
         root counts as "tracking lost" (e.g. support by a scene object the stage does not
         model): kinematic passthrough and re-initialisation.
+      target_jump_distance_m = 0.3 [m], target_jump_speed_mps = 5.0 [m/s]: a kinematic root
+        farther than max(target_jump_distance_m, target_jump_speed_mps x dt) from the previous
+        frame's is another person under the same id (a tracker's id swap), not a motion: the
+        stage re-initialises there with a passthrough frame ("target jumped",
+        ``reinit_target_jump``) instead of dragging the body across with forces of many body
+        weights under status OK. None = off.
     Scene contacts (addition, issue 8; :meth:`PhysicsStage.step` ``extra_contacts``):
       max_extra_contacts = 16: at most this many body-scene contact points (seat, table,
         wall) per frame besides the sole points; more are dropped by lowest probability
@@ -433,6 +439,8 @@ class PhysicsParams:
     min_confidence: float = 0.2
     max_speed: float = 100.0
     max_root_error_m: float = 0.3
+    target_jump_distance_m: Optional[float] = 0.3
+    target_jump_speed_mps: float = 5.0
     max_extra_contacts: int = 16
 
     def validated(self) -> "PhysicsParams":
@@ -451,8 +459,11 @@ class PhysicsParams:
                      "output_horizontal_force_cutoff_hz"):
             num(name, 0.0)
         for name in ("max_step_s", "w_tau_root", "w_track_root_angular", "w_track_root_linear", "lean_rate", "lean_done_rad", "qp_tol",
-                     "max_gap_s", "max_speed", "max_root_error_m", "lean_prior_tau_s", "lean_prior_max_rad"):
+                     "max_gap_s", "max_speed", "max_root_error_m", "lean_prior_tau_s", "lean_prior_max_rad",
+                     "target_jump_speed_mps"):
             num(name, 0.0, lo_open=True)
+        if self.target_jump_distance_m is not None:
+            num("target_jump_distance_m", 0.0, lo_open=True)
         num("contact_threshold", 0.0, hi=1.0)
         num("lean_prior_frames", 0.0)
         num("lean_prior_min_com_height_ratio", 0.0, hi=1.5)
@@ -650,7 +661,8 @@ COUNTER_KEYS = ("frames", "init", "hold_no_fit", "reinit_stamp_backwards", "rein
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
                 "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates",
-                "bad_camera_position", "bad_hand_load", "hand_load_frames", "target_velocity_reset")
+                "bad_camera_position", "bad_hand_load", "hand_load_frames", "target_velocity_reset",
+                "reinit_target_jump")
 
 
 class PhysicsStage:
@@ -957,6 +969,13 @@ class PhysicsStage:
             c["reinit_after_hold"] += 1
             self._reinit(q_kin, qd_kin, flags=flags)
             return self._passthrough(q_kin, qd_kin, flags, "reinit", "held too long")
+        elif self._prev_q_kin is not None and dt_ok and root_jumped(
+                self._prev_q_kin[:3], q_kin[:3], self._held_s + dt, self.params.target_jump_distance_m,
+                self.params.target_jump_speed_mps):
+            c["reinit_target_jump"] += 1
+            self._held_s = 0.0
+            self._reinit(q_kin, qd_kin, flags=flags)
+            return self._passthrough(q_kin, qd_kin, flags, "reinit", "target jumped (another person under this id?)")
         self._held_s = 0.0
         if not dt_ok:
             return self._passthrough(q_kin, qd_kin, flags, fallback, "first frame without dt")

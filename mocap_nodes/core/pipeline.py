@@ -411,6 +411,8 @@ class PersonPipeline:
         external = contacts if valid_contacts else held
         flags = np.asarray(external.contact, bool) if external is not None else None
         fit = self.fitter.fit(kp, intrinsics, T_world_cam, stamp_s, contact_flags=flags, camera_moves=camera_moves)
+        if fit.jumped:
+            counters["fit_jumps"] += 1  # another person under this id? Stage III re-initialises too
         if self.fitter.calibration.proportions is not None and not self.proportions_adopted:
             self._adopt_proportions(counters)
         if fit.valid and np.all(np.isfinite(fit.q[:3])):
@@ -502,7 +504,7 @@ class MocapPipeline:
                          "bad_scene_input": 0, "evicted": 0, "too_many_persons": 0,
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
-                         "contacts_held": 0}
+                         "contacts_held": 0, "fit_jumps": 0}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP

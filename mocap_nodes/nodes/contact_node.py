@@ -239,6 +239,7 @@ class ContactNode(MocapNode):
         values = {"estimator": self.mode, "persons": str(len(self._pubs)),
                   "window_resets": str(getattr(self.estimator, "resets", 0)),
                   "window_resumes": str(getattr(self.estimator, "resumed", 0)),
+                  "window_jumps": str(getattr(self.estimator, "jumps", 0)),
                   "latency_ms_per_person": f"{float(np.mean(self._lat_ms)) if self._lat_ms else 0.0:.3f}"}
         if isinstance(self.estimator, LearnedContactEstimator):
             values["window"] = (f"resampled to {self.estimator.trained_fps:g} fps" if self.estimator.resample

@@ -237,6 +237,8 @@ _WARNED_PIPELINE_COUNTERS = {
     "contacts_held": "foot contacts missing after the person had them (the contact stream interrupted): the last "
                      "ones were reused (contact_hold_s; physics_status WARN)",
     "too_many_persons": "more new persons in a frame than max_persons leaves room for; the rest were skipped",
+    "fit_jumps": "a person's fitted root jumped farther than it can move (another person under its id, e.g. a "
+                 "tracker's id swap): fit and physics restarted there (fit.jump_distance_m)",
     "evicted": "max_persons persons tracked: the one seen longest ago was dropped for a new one",
     "scene_correction_refused": "a scene root correction moving the root implausibly far or under the floor "
                                 "was not applied",
