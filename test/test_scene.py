@@ -521,6 +521,28 @@ def test_tracker_streams_and_converges_scale(surface, floor_scene):
         TrackerParams(window=0).validated()
 
 
+def test_tracker_starts_the_frame_state_afresh_after_a_gap(body, surface, floor_scene):
+    """A person out of view for 1 s (over max_gap_s) comes back 0.8 m to the side: its first
+    frame is not smoothed towards the root from before the gap, nor pinned to old anchors
+    (before, the corrected root was pulled ~0.7 m back for two frames)."""
+    T_cw = look_at([3.5, 0.0, 1.3], [0.0, 0.0, 0.9])
+    T_wc = invert_transform(T_cw)
+    q = body.neutral_q()
+    q[2] -= surface.pose(q).points_world_m[:, 2].min()  # standing on the floor
+    att = _Attached(surface)
+    conf = np.full(33, 0.9)
+    tr = SceneContactTracker(surface, floor_scene)
+    for k in range(15):
+        tr.step(q, project_points(att.pose(q[None])[0][0], K, T_cw), conf, K, T_wc, (640, 480), k / 30.0)
+    moved = q.copy()
+    moved[1] += 0.8
+    uv = project_points(att.pose(moved[None])[0][0], K, T_cw)
+    r = tr.step(moved, uv, conf, K, T_wc, (640, 480), 14 / 30.0 + 1.0)
+    assert tr.gaps == 1 and abs(r.q[1] - moved[1]) < 0.05
+    with pytest.raises(ParameterError):
+        TrackerParams(max_gap_s=0.0).validated()
+
+
 def test_tracker_spread_window_solve_gives_the_window_result_rounds_later(surface, floor_scene):
     """spread_window_solve: one correspondence round per frame; the window's result is the
     one solve() gives, taken rounds - 1 frames after the window filled."""

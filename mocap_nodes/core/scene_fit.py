@@ -838,6 +838,11 @@ class TrackerParams:
     localiser's noise and are held) and creep towards the estimate's contact points at
     ``pin_creep_rate_hz`` (default 0: measured 1 /s made the bench's slide error 11.6 -> 14.4 mm
     and F1 0.86 -> 0.79; following every window correction: 13.8 mm).
+    ``max_gap_s`` = 0.5 s (the kinematic fit's): a frame more than this after the previous one
+    (the person out of view, then back, perhaps elsewhere) starts the per-frame state afresh:
+    no smoothing to the root from before the gap, no contact anchors or previous contacts,
+    the partial window dropped; the person's scale and window correction stay (as for a
+    camera move, :meth:`SceneContactTracker.restart_window`).
     """
     window: int = 5
     scale_history: int = 30
@@ -853,6 +858,7 @@ class TrackerParams:
     pin_creep_rate_hz: float = 0.0
     pin_follow_correction_m: float = 0.05
     pin_support_normal_min_z: float = 0.7
+    max_gap_s: float = 0.5
 
     def validated(self) -> "TrackerParams":
         for n in ("window", "scale_history", "min_contact_frames", "ramp_frames"):
@@ -860,6 +866,7 @@ class TrackerParams:
         check_finite_positive("pin_max_offset_m", self.pin_max_offset_m)
         check_number("pin_follow_correction_m", self.pin_follow_correction_m, 0.0)
         check_number("pin_creep_rate_hz", self.pin_creep_rate_hz, 0.0)
+        check_finite_positive("max_gap_s", self.max_gap_s)
         return self
 
 
@@ -899,6 +906,7 @@ class SceneContactTracker:
         self.resolver = CollisionResolver(surface, resolve_params)
         self.estimator = _DCE(surface, contact_params)
         self.scene = scene
+        self.gaps = 0  # frames that came after a gap longer than params.max_gap_s
         self.reset()
 
     def set_scene(self, scene: SceneGeometry) -> None:
@@ -906,13 +914,19 @@ class SceneContactTracker:
 
     def reset(self) -> None:
         self.estimator.reset()
-        self._buf: list = []
+        self._clear_frame_state()
         self._pending = None  # (solve_rounds generator, the window's input roots (T, 3)) being solved
         self._corr = np.zeros(3)
         self._corr_from = np.zeros(3)
         self._corr_to = np.zeros(3)
         self._ramp = self.params.ramp_frames
         self._scales: list = []
+        self._stamp_prev: Optional[float] = None
+
+    def _clear_frame_state(self) -> None:
+        """Forget what ties a frame to the previous ones (partial window, root smoothing,
+        contact anchors, previous contacts), not the person's scale and correction."""
+        self._buf: list = []
         self._q_prev: Optional[np.ndarray] = None
         self._c_prev: Optional[np.ndarray] = None
         self._c_mask_prev: Optional[np.ndarray] = None
@@ -921,7 +935,6 @@ class SceneContactTracker:
         self._anchor_x = np.zeros((0, 3))        # their scene anchors [m, world]
         self._anchor_n = np.zeros((0, 3))        # scene normals there
         self._pin = np.zeros(3)                  # current pin offset of the root [m]
-        self._stamp_prev: Optional[float] = None
 
     def restart_window(self) -> None:
         """Drop the frames collected for the next localisation window (e.g. the camera moved:
@@ -964,6 +977,10 @@ class SceneContactTracker:
         conf = np.asarray(confidence, float)
         frame = LocalizationFrame(q, uv, conf)
         frame.validate(self.surface.model.nq)
+        if self._stamp_prev is not None and float(stamp_s) - self._stamp_prev > self.params.max_gap_s:
+            self._clear_frame_state()  # back after a gap: nothing ties this frame to the last
+            self.estimator.reset()
+            self.gaps += 1
         self._buf.append(frame)
         localized = self._advance_window() if self._pending is not None else False
         if len(self._buf) >= self.params.window:
