@@ -13,7 +13,8 @@ from mocap_nodes.core.contact_cnn import ContactCNN, TrainConfig, gradient_check
 from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, DEFAULT_MODEL, FEATURE_CHANNELS, WINDOW, ContactRule,
                                        GeometricContactEstimator, LearnedContactEstimator, causal_speed,
                                        keypoint_window_features, keypoints_to_world, label_sequence,
-                                       body_jumped, load_model_metadata, resampled_window, sequence_features)
+                                       body_jumped, load_model_metadata, resampled_window, sequence_features,
+                                       torso_reference)
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ModelNotFoundError, ParameterError
 from mocap_nodes.core.types import CameraIntrinsics, PersonKeypoints
 
@@ -417,13 +418,40 @@ def test_an_id_swap_does_not_mix_two_persons_in_a_window(tmp_path):
     for k in [i for i in range(T) if i not in swapped]:
         r = ref.update(int(st[k]), _person(a[k], c[k]), K)
     np.testing.assert_allclose(e.prob, r.prob, atol=1e-6)
-    # the rule itself: a move of more than a torso length, or a size change over 1.5 x
-    assert body_jumped(a[0], c[0], b[0], c[0]) and not body_jumped(a[0], c[0], a[1], c[1])
-    grown = 320.0 + 1.6 * (a[0] - 320.0)
-    assert body_jumped(a[0], c[0], grown, c[0])
+    # the rule itself: a move of more than a body size (more with time and no velocity), or
+    # a size change over 1.5 x
+    ra, rb = torso_reference(a[0], c[0]), torso_reference(b[0], c[0])
+    assert body_jumped(ra, rb, 1 / 30) and not body_jumped(ra, torso_reference(a[1], c[1]), 1 / 30)
+    assert not body_jumped(ra, rb, 1.0)                     # 1 s later it may be there
+    assert body_jumped(ra, rb, 1.0, velocity_px_s=np.zeros(2))  # ... unless it stood still
+    assert body_jumped(ra, torso_reference(320.0 + 1.6 * (a[0] - 320.0), c[0]), 1 / 30)
     hidden = c[0].copy()
     hidden[[11, 12]] = 0.0                                  # no shoulders: nothing to compare
-    assert not body_jumped(a[0], c[0], b[0], hidden)
+    assert torso_reference(b[0], hidden) is None and not body_jumped(ra, None, 1 / 30)
+
+
+def test_the_id_swap_rule_passes_fast_motion_and_sees_through_an_occluded_frame(tmp_path):
+    """A jog across the image at 10 fps (1.1 body sizes per frame) is one person; a swap
+    whose first frame hides the torso is caught at the next frame with a torso (compared
+    with the last sighting, not the last frame)."""
+    _, path = _export(tmp_path)
+    rng = np.random.default_rng(14)
+    size = torso_reference(320.0 + POSE_PX, np.full(33, 0.9))[1]
+    est = LearnedContactEstimator(str(path))
+    for k in range(12):
+        uv = np.array([80.0, 240.0]) + POSE_PX + [1.1 * size * k, 0.0] + rng.normal(0, 2, (33, 2))
+        est.update(1_000_000_000 + k * 100_000_000, _person(uv, np.full(33, 0.9)), K)
+    assert est.jumps == 0 and est.resets == 0
+    est = LearnedContactEstimator(str(path))
+    c = np.full(33, 0.9)
+    st = _stamps(12)
+    for k in range(12):
+        uv = np.array([200.0, 240.0]) + POSE_PX + rng.normal(0, 2, (33, 2)) + ([300.0, 0.0] if k >= 8 else 0.0)
+        ck = c.copy()
+        if k == 8:
+            ck[[11, 12]] = 0.0                              # the swap's first frame: no shoulders
+        est.update(int(st[k]), _person(uv, ck), K)
+    assert est.jumps == 1
 
 
 def test_learned_estimator_without_evidence_is_not_valid(tmp_path):

@@ -321,6 +321,18 @@ def test_another_person_under_the_id_is_followed_at_once(body, helper, jump_m):
     assert not r.jumped and np.linalg.norm(r.q[:3] - qs[:3]) > 0.1  # the filter slides
 
 
+@pytest.mark.parametrize("fps, speed", [(30.0, 9.5), (15.0, 8.0), (10.0, 11.0)])
+def test_a_fast_run_is_no_jump(body, helper, fps, speed):
+    """A sprint past the camera (up to 1.1 m per frame at 10 fps) is followed as a motion:
+    the step is compared with the constant-velocity prediction, not with the last root."""
+    f = KinematicFitter(body)
+    for k in range(int(0.6 * fps)):
+        q = body.neutral_q()
+        q[1] = -2.0 + speed * k / fps
+        r = f.fit(_keypoints(helper, q)[0], INTR, T_WC, k / fps)
+        assert r.valid and not r.jumped
+
+
 def test_turning_around_triggers_reinitialisation(body, helper):
     """A warm start facing the wrong way (the person turned by 180 deg between frames) is
     detected by the residual checks and replaced by a fresh initialisation."""

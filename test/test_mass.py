@@ -679,10 +679,14 @@ def test_dropped_frames_keep_speeds_and_accelerations():
     assert not static_mask(fast, p)[8:-8].any()
 
 
-def test_a_long_gap_splits_the_derivative():
+def test_a_long_gap_splits_the_derivative(monkeypatch):
     """Two still stretches 3 s apart at different places (a carry between them): the frames
-    next to the gap stay static, the displacement across it is no speed."""
+    next to the gap stay static, the displacement across it is no speed (bridged by
+    interpolation instead, the 2 m would be a 0.67 m/s ramp)."""
+    import mocap_nodes.core.mass as mass_core
     p = MassParams()
-    frames = [MassFrame(k / 30.0, np.array([0.0 if k < 60 else 0.3, 0.0, 1.0]), np.array([0.4, 0.0, 1.2]),
+    frames = [MassFrame(k / 30.0, np.array([0.0 if k < 60 else 2.0, 0.0, 1.0]), np.array([0.4, 0.0, 1.2]),
                         FOOT, np.array([False, False])) for k in list(range(60)) + list(range(150, 210))]
     assert static_mask(frames, p, keys=("body_com_world_m",)).all()
+    monkeypatch.setattr(mass_core, "RESAMPLE_MAX_GAP_S", 1e9)   # no split: the ramp shows
+    assert not static_mask(frames, p, keys=("body_com_world_m",)).all()

@@ -666,6 +666,13 @@ def test_a_target_jump_reinitialises_there(body, stage):
     np.testing.assert_allclose(r.q[:3], far[:3], atol=0.05)  # placed on the floor there
     r = stage.step(far, None, ContactState.all_contacts(), DT, False)
     assert r.fallback is None and abs(r.q[1] - far[1]) < 0.05
+    # a sprint at 10 m/s sampled at 15 fps (0.67 m per frame): a motion, not a jump
+    run = PhysicsStage(body)
+    for k in range(8):
+        qk = q0.copy()
+        qk[0] += 10.0 * k / 15.0
+        r = run.step(qk, None, ContactState.all_contacts(), 1 / 15, False)
+    assert r.counters["reinit_target_jump"] == 0
     off = PhysicsStage(body, PhysicsParams(target_jump_distance_m=None))
     for target in (q, q, far):
         r = off.step(target, None, ContactState.all_contacts(), DT, False)

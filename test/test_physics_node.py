@@ -566,7 +566,7 @@ def test_a_tracked_person_with_unusable_keypoints_gets_a_skipped_status(ros_cont
         assert stamp_to_ns(st.header.stamp) == bad.stamp_ns
         assert {kv.key: kv.value for kv in st.status[0].values}["fallback"] == "skipped"
         level, message, values = h.node.diagnostics_values()
-        assert level == DiagnosticStatus.WARN and "1 persons skipped (bad keypoints)" in message
+        assert level == DiagnosticStatus.WARN and "1 persons skipped (bad keypoints or id) so far; last: person " in message
         assert values[f"{PID}_last_frame"].startswith("skipped: bad keypoints")
         h.node._counted_at["bad_person"] -= h.node.PROBLEM_RECENT_S + 1.0  # as if long ago
         assert h.node.diagnostics_values()[0] == DiagnosticStatus.OK and h.node.counters["bad_person"] == 1

@@ -449,6 +449,7 @@ def test_tracked_persons_are_bounded(data):
     out = pipe.process(frame(3, ["fffff", "ggggg", "hhhhh", "iiiii"]), cam.intrinsics)
     assert [st.person_id for st in out.persons] == ["fffff", "ggggg", "hhhhh"]
     assert pipe.counters["too_many_persons"] == 1 and len(pipe.persons) == 3
+    assert out.skipped == {"iiiii": ("too_many_persons", "no place among max_persons")}
     # new ids listed before the tracked ones: no tracked person of the frame makes room
     kept = {pid: pipe.persons[pid] for pid in pipe.persons}
     out = pipe.process(frame(4, ["jjjjj", "fffff", "ggggg", "hhhhh"]), cam.intrinsics)
@@ -489,6 +490,7 @@ def test_one_bad_person_or_contact_costs_only_itself(data):
     out = pipe.process(fr, cam.intrinsics)
     assert [st.person_id for st in out.persons] == [PID]
     assert pipe.counters["bad_person"] == 2 and pipe.counters["duplicate_person"] == 1
+    assert {pid: kind for pid, (kind, _) in out.skipped.items()} == {"p-1": "bad_person", "other": "bad_person"}
     malformed = (ContactEstimate(0, PID, np.ones(4), np.ones(3, bool), 1.0, True, True),     # wrong size
                  ContactEstimate(0, PID, [1.0, 1.0, 1.0, 1.0], [True] * 4, 1.0, True, True),  # lists: fine
                  ContactEstimate(0, PID, np.full(4, np.nan), np.ones(4, bool), 1.0, True, True))
@@ -498,6 +500,13 @@ def test_one_bad_person_or_contact_costs_only_itself(data):
         assert len(out.persons) == 1
     assert pipe.counters["bad_contact_input"] == 2
     assert out.persons[0].contacts_source == "geometric"
+    # the id twice, the first copy bad: the good one is processed and the id not "skipped"
+    fr2 = copy.deepcopy(frames[9])
+    bad_twin = copy.deepcopy(fr2.persons[0])
+    bad_twin.confidence = np.full(33, np.nan)
+    fr2.persons.insert(0, bad_twin)
+    out = pipe.process(fr2, cam.intrinsics)
+    assert [st.person_id for st in out.persons] == [PID] and PID not in out.skipped
 
 
 def test_a_collapsed_detection_is_a_bad_person(data):

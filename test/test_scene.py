@@ -539,6 +539,13 @@ def test_tracker_starts_the_frame_state_afresh_after_a_gap(body, surface, floor_
     uv = project_points(att.pose(moved[None])[0][0], K, T_cw)
     r = tr.step(moved, uv, conf, K, T_wc, (640, 480), 14 / 30.0 + 1.0)
     assert tr.gaps == 1 and abs(r.q[1] - moved[1]) < 0.05
+    # the same without a gap (an id swap; the scene node calls this on the fit's jump)
+    tr = SceneContactTracker(surface, floor_scene)
+    for k in range(15):
+        tr.step(q, project_points(att.pose(q[None])[0][0], K, T_cw), conf, K, T_wc, (640, 480), k / 30.0)
+    tr.restart_frame_state()
+    r = tr.step(moved, uv, conf, K, T_wc, (640, 480), 15 / 30.0)
+    assert tr.gaps == 0 and abs(r.q[1] - moved[1]) < 0.05
     with pytest.raises(ParameterError):
         TrackerParams(max_gap_s=0.0).validated()
 

@@ -59,14 +59,17 @@ DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "contact_cnn.onnx
 DEFAULT_TRAINED_FPS = 30.0
 #: A window sample time within this fraction of the trained frame spacing of a frame's stamp
 #: takes that frame as it is (no interpolation): at the trained rate the window is the last
-#: frames themselves, camera stamp jitter included.
-SNAP_FRACTION = 0.1
-#: A person whose hip midpoint moves farther than this many torso lengths (hip midpoint to
-#: shoulder midpoint, pixels) from one frame to the next, or whose torso length changes by
-#: more than :data:`JUMP_SIZE_RATIO`, is another person under the same id (a tracker's id
-#: swap), not a motion: the window does not mix the two (a person walking at 2 m/s moves
-#: ~0.13 torso lengths per 30 fps frame).
+#: frames themselves while the stamps jitter by up to +-5 ms (10 ms at 30 fps: a sample lands
+#: within the difference of two frames' jitters).
+SNAP_FRACTION = 0.3
+#: Id swaps (:func:`body_jumped`): a person's hip midpoint farther than this many body sizes
+#: (the larger of torso length and shoulder width, pixels) from where its last two torso
+#: sightings' velocity puts it, or, with one sighting, farther than max(this,
+#: :data:`JUMP_SIZES_PER_S` x the time since) from it, or whose size changes by more than
+#: :data:`JUMP_SIZE_RATIO`, is another person under the same id, not a motion (the window
+#: does not mix the two). 12 sizes per second is ~6 m/s for a 0.5 m torso.
 JUMP_TORSO_LENGTHS = 1.0
+JUMP_SIZES_PER_S = 12.0
 JUMP_SIZE_RATIO = 1.5
 
 
@@ -406,6 +409,20 @@ class _Track:
     stamps: deque = field(default_factory=deque)
     uv: deque = field(default_factory=deque)
     conf: deque = field(default_factory=deque)
+    #: (stamp [ns], hip midpoint [px], size [px]) of the last frame with a usable torso, and
+    #: the hip midpoint's velocity [px/s] between the last two such frames (id-swap rule)
+    torso: Optional[tuple] = None
+    torso_velocity: Optional[np.ndarray] = None
+
+    def see_torso(self, stamp_ns: int, ref, max_gap_ns: int) -> None:
+        """Note this frame's :func:`torso_reference` (None: not visible, nothing changes)."""
+        if ref is None:
+            return
+        if self.torso is not None and 0 < stamp_ns - self.torso[0] <= max_gap_ns:
+            self.torso_velocity = (ref[0] - self.torso[1]) / ((stamp_ns - self.torso[0]) * 1e-9)
+        else:
+            self.torso_velocity = None
+        self.torso = (int(stamp_ns), ref[0], ref[1])
 
     def prune(self, oldest_needed_ns: int) -> None:
         """Drop the frames before the last one at or before ``oldest_needed_ns``."""
@@ -415,28 +432,35 @@ class _Track:
             self.conf.popleft()
 
 
-def _hip_and_torso(uv: np.ndarray, c: np.ndarray, min_confidence: float):
-    """(hip midpoint (2,) [px], torso length [px]) of one frame's landmarks, None unless both
+def torso_reference(uv_px, confidence, min_confidence: float = 0.1):
+    """(hip midpoint (2,) [px], body size [px]: the larger of the torso length, hip midpoint
+    to shoulder midpoint, and the shoulder width) of one frame's landmarks, None unless both
     hips and both shoulders are usable."""
+    uv, c = np.asarray(uv_px, float), np.asarray(confidence, float)
     idx = list(HIPS + SHOULDERS)
     if not _usable(uv[idx], c[idx], min_confidence).all():
         return None
     hip, sho = uv[list(HIPS)].mean(axis=0), uv[list(SHOULDERS)].mean(axis=0)
-    length = float(np.linalg.norm(sho - hip))
-    return (hip, length) if length > 1.0 else None
+    size = max(float(np.linalg.norm(sho - hip)), float(np.linalg.norm(uv[SHOULDERS[0]] - uv[SHOULDERS[1]])))
+    return (hip, size) if size > 1.0 else None
 
 
-def body_jumped(uv_prev_px, conf_prev, uv_px, conf, min_confidence: float = 0.1) -> bool:
-    """True when the person of the frame (``uv_px`` (33, 2), ``conf`` (33,)) cannot be the one
-    of the previous frame: the hip midpoint moved more than :data:`JUMP_TORSO_LENGTHS` torso
-    lengths, or the torso length changed by more than :data:`JUMP_SIZE_RATIO` (another person
-    nearer or farther). False when either frame lacks usable hips and shoulders."""
-    a = _hip_and_torso(np.asarray(uv_prev_px, float), np.asarray(conf_prev, float), min_confidence)
-    b = _hip_and_torso(np.asarray(uv_px, float), np.asarray(conf, float), min_confidence)
-    if a is None or b is None:
+def body_jumped(ref, cur, dt_s: float, velocity_px_s=None) -> bool:
+    """True when the person of :func:`torso_reference` ``cur`` cannot be the one of ``ref``
+    seen ``dt_s`` [s] before (``velocity_px_s`` (2,): its hip midpoint's velocity then, None
+    if unknown): see :data:`JUMP_TORSO_LENGTHS`. False when either is None."""
+    if ref is None or cur is None:
         return False
-    (ha, la), (hb, lb) = a, b
-    return bool(np.linalg.norm(hb - ha) > JUMP_TORSO_LENGTHS * max(la, lb) or max(la, lb) > JUMP_SIZE_RATIO * min(la, lb))
+    (ha, sa), (hb, sb) = ref, cur
+    size = max(sa, sb)
+    if size > JUMP_SIZE_RATIO * min(sa, sb):
+        return True
+    dt = max(float(dt_s), 0.0)
+    if velocity_px_s is not None:
+        pred, limit = ha + np.asarray(velocity_px_s, float) * dt, JUMP_TORSO_LENGTHS * size
+    else:
+        pred, limit = ha, max(JUMP_TORSO_LENGTHS, JUMP_SIZES_PER_S * dt) * size
+    return bool(np.linalg.norm(hb - pred) > limit)
 
 
 def resampled_window(stamps_ns: Sequence[int], uv_px: Sequence[np.ndarray], confidence: Sequence[np.ndarray],
@@ -546,19 +570,24 @@ class LearnedContactEstimator:
             self._tracks.pop(person_id, None)
             self._interrupted.pop(person_id, None)
 
-    def _continues(self, tr: Optional["_Track"], stamp_ns: int, p: PersonKeypoints) -> bool:
-        """``p`` at ``stamp_ns`` goes on ``tr``: within ``max_gap_s`` after its last frame and
-        not another person (:func:`body_jumped`)."""
-        return (tr is not None and 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns
-                and not body_jumped(tr.uv[-1], tr.conf[-1], p.uv_px, p.confidence, self.min_confidence))
+    def _continues(self, tr: Optional["_Track"], stamp_ns: int, ref) -> bool:
+        """A frame at ``stamp_ns`` with :func:`torso_reference` ``ref`` goes on ``tr``: within
+        ``max_gap_s`` after its last frame and not another person (:func:`body_jumped`
+        against the track's last torso sighting, however many frames ago)."""
+        if tr is None or not 0 < stamp_ns - tr.stamps[-1] <= self.max_gap_ns:
+            return False
+        if tr.torso is None:
+            return True
+        return not body_jumped((tr.torso[1], tr.torso[2]), ref, (stamp_ns - tr.torso[0]) * 1e-9, tr.torso_velocity)
 
     def _push(self, stamp_ns: int, p: PersonKeypoints) -> _Track:
         p.validate()
         pid = p.person_id
         tr = self._tracks.get(pid)
         old = self._interrupted.get(pid)
-        goes_on = self._continues(tr, stamp_ns, p)
-        if self._continues(old, stamp_ns, p) and (not goes_on or len(old.stamps) > len(tr.stamps)):
+        ref = torso_reference(p.uv_px, p.confidence, self.min_confidence)
+        goes_on = self._continues(tr, stamp_ns, ref)
+        if self._continues(old, stamp_ns, ref) and (not goes_on or len(old.stamps) > len(tr.stamps)):
             # back on the timeline a glitched stamp (far ahead, or one frame out of order) left,
             # or the person back after an id swap: that window goes on, the other is dropped
             self.resumed += 1
@@ -575,6 +604,7 @@ class LearnedContactEstimator:
         tr.stamps.append(int(stamp_ns))
         tr.uv.append(np.asarray(p.uv_px, float))
         tr.conf.append(np.asarray(p.confidence, float))
+        tr.see_torso(int(stamp_ns), ref, self.max_gap_ns)
         if self.resample:
             tr.prune(int(stamp_ns) - (WINDOW - 1) * self._spacing_ns + self._snap_ns)
         elif len(tr.stamps) > WINDOW:

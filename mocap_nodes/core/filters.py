@@ -150,15 +150,24 @@ class OneEuroFilter:
     filter = __call__
 
 
-def root_jumped(prev_root_m, root_m, dt_s: float, distance_m: Optional[float], speed_mps: float) -> bool:
-    """True when a person's root moved farther than ``max(distance_m, speed_mps * dt_s)`` [m]
-    between two frames ``dt_s`` [s] apart: not a motion but another person under the same id
-    (a tracker's id swap) or a track that re-attached elsewhere. ``distance_m`` None = never;
-    non-finite positions never jump (other checks handle them)."""
+def root_jumped(prev_root_m, root_m, dt_s: float, distance_m: Optional[float], speed_mps: float,
+                velocity_mps=None) -> bool:
+    """True when a person's root [m] is not where it can be ``dt_s`` [s] after ``prev_root_m``:
+    not a motion but another person under the same id (a tracker's id swap) or a track that
+    re-attached elsewhere. With ``velocity_mps`` (3,) [m/s] (the previous frames' velocity)
+    the root is compared with the constant-velocity prediction and may be ``distance_m`` off
+    it (a run at any speed is no jump; a person's acceleration moves it by far less within a
+    frame); without, it may be ``max(distance_m, speed_mps * dt_s)`` from ``prev_root_m``.
+    ``distance_m`` None = never; non-finite positions never jump (other checks handle them)."""
     if distance_m is None:
         return False
-    d = np.asarray(root_m, float) - np.asarray(prev_root_m, float)
+    dt = max(float(dt_s), 0.0)
+    pred = np.asarray(prev_root_m, float)
+    limit = max(float(distance_m), float(speed_mps) * dt)
+    if velocity_mps is not None and np.all(np.isfinite(velocity_mps)):
+        pred = pred + np.asarray(velocity_mps, float) * dt
+        limit = float(distance_m)
+    d = np.asarray(root_m, float) - pred
     if not np.all(np.isfinite(d)):
         return False
-    limit = max(float(distance_m), float(speed_mps) * max(float(dt_s), 0.0))
     return float(d @ d) > limit * limit

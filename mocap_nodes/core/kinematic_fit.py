@@ -178,12 +178,15 @@ class FitParams:
       max_gap_s [s]: after a longer gap since the last valid fit, the root priors (E_smooth,
         E_depth) are dropped and the output filter restarts (the warm start is kept, with
         the re-initialisation check as the fallback).
-      jump_distance_m [m], jump_speed_mps [m/s]: a fitted root farther than max(jump_distance_m,
-        jump_speed_mps x dt) from the previous frame's is a jump, not a motion (another person
-        under this id after a tracker's id swap, a track re-attached elsewhere; the benchmark's
-        monocular root moves at most 8 cm per frame): the frame is fitted afresh without the
-        root priors and the output filter restarts there (``FitResult.jumped``), so the output
-        follows at once instead of sliding over several frames between two persons. None = off.
+      jump_distance_m [m], jump_speed_mps [m/s]: a fitted root farther than jump_distance_m from
+        where the last two fits' velocity puts it (after a single fit: farther than
+        max(jump_distance_m, jump_speed_mps x dt) from it; 12 m/s, a sprinter's top speed) is
+        a jump, not a motion (another
+        person under this id after a tracker's id swap, a track re-attached elsewhere; a run at
+        any speed is no jump; the benchmark's monocular root moves at most 8 cm per frame): the
+        frame is fitted afresh without the root priors and the output filter restarts there
+        (``FitResult.jumped``), so the output follows at once instead of sliding over several
+        frames between two persons. None = off.
     Solver:
       iterations: LM iterations per frame when warm-started; first_frame_iterations on
         (re-)initialisation; lm_damping: initial LM damping lambda (relative to diag(H));
@@ -234,7 +237,7 @@ class FitParams:
     respect_joint_limits: bool = True
     max_gap_s: float = 0.5
     jump_distance_m: Optional[float] = 0.3
-    jump_speed_mps: float = 5.0
+    jump_speed_mps: float = 12.0
     calibration_frames: int = 30
     input_scale: Optional[float] = None
     scale_bounds: tuple = (0.5, 2.0)
@@ -580,7 +583,8 @@ class KinematicFitter:
         if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px and math.isfinite(ik_err)):
             return self._invalid(t, its, int(mask.sum()))
         jumped = bool(self._roots) and t - self._roots[-1][0] <= p.max_gap_s and root_jumped(
-            self._roots[-1][1], q[:3], t - self._roots[-1][0], p.jump_distance_m, p.jump_speed_mps)
+            self._roots[-1][1], q[:3], t - self._roots[-1][0], p.jump_distance_m, p.jump_speed_mps,
+            self._root_velocity(p.max_gap_s))
         if jumped:
             # another person, not a motion: no priors from before, the output starts here
             self._roots = []
@@ -999,6 +1003,16 @@ class KinematicFitter:
         e2 = np.sqrt(np.einsum("ij,ij->i", d2, d2))
         e3 = np.sqrt(np.einsum("ij,ij->i", d3, d3))
         return float(w @ e2 / w.sum()), float(w @ e3 / w.sum())
+
+    def _root_velocity(self, max_gap_s: float) -> Optional[np.ndarray]:
+        """(3,) [m/s] raw root velocity of the last two fits (within ``max_gap_s`` of each
+        other), None without them."""
+        if len(self._roots) < 2:
+            return None
+        (t2, h2), (t1, h1) = self._roots[-2], self._roots[-1]
+        if not 0.0 < t1 - t2 <= max_gap_s:
+            return None
+        return (h1 - h2) / (t1 - t2)
 
     def _restart_output(self) -> None:
         """The output filter and its velocity start afresh at the next fitted configuration."""

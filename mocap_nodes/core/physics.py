@@ -359,12 +359,13 @@ class PhysicsParams:
       max_root_error_m = 0.3 [m]: a physics root further than this from the kinematic
         root counts as "tracking lost" (e.g. support by a scene object the stage does not
         model): kinematic passthrough and re-initialisation.
-      target_jump_distance_m = 0.3 [m], target_jump_speed_mps = 5.0 [m/s]: a kinematic root
-        farther than max(target_jump_distance_m, target_jump_speed_mps x dt) from the previous
-        frame's is another person under the same id (a tracker's id swap), not a motion: the
-        stage re-initialises there with a passthrough frame ("target jumped",
-        ``reinit_target_jump``) instead of dragging the body across with forces of many body
-        weights under status OK. None = off.
+      target_jump_distance_m = 0.3 [m], target_jump_speed_mps = 12.0 [m/s]: a kinematic root
+        farther than target_jump_distance_m from where the last two targets' velocity puts it
+        (without two: farther than max(target_jump_distance_m, target_jump_speed_mps x dt) from
+        the last, 12 m/s being a sprinter's top speed; a run at any speed is no jump) is another person under the same id (a
+        tracker's id swap), not a motion: the stage re-initialises there with a passthrough
+        frame ("target jumped", ``reinit_target_jump``) instead of dragging the body across
+        with forces of many body weights under status OK. None = off.
     Scene contacts (addition, issue 8; :meth:`PhysicsStage.step` ``extra_contacts``):
       max_extra_contacts = 16: at most this many body-scene contact points (seat, table,
         wall) per frame besides the sole points; more are dropped by lowest probability
@@ -440,7 +441,7 @@ class PhysicsParams:
     max_speed: float = 100.0
     max_root_error_m: float = 0.3
     target_jump_distance_m: Optional[float] = 0.3
-    target_jump_speed_mps: float = 5.0
+    target_jump_speed_mps: float = 12.0
     max_extra_contacts: int = 16
 
     def validated(self) -> "PhysicsParams":
@@ -828,6 +829,7 @@ class PhysicsStage:
         self._q = None
         self._v = None
         self._prev_q_kin = None
+        self._prev_root_v: Optional[np.ndarray] = None  # [m/s, world] the target root's last step / dt
         self._prev_v_kin = None
         self._held_s = 0.0
         self._prev_tgt_h = None  # kinematic target contact heights of the previous frame [m]
@@ -971,7 +973,7 @@ class PhysicsStage:
             return self._passthrough(q_kin, qd_kin, flags, "reinit", "held too long")
         elif self._prev_q_kin is not None and dt_ok and root_jumped(
                 self._prev_q_kin[:3], q_kin[:3], self._held_s + dt, self.params.target_jump_distance_m,
-                self.params.target_jump_speed_mps):
+                self.params.target_jump_speed_mps, self._prev_root_v if self._held_s == 0.0 else None):
             c["reinit_target_jump"] += 1
             self._held_s = 0.0
             self._reinit(q_kin, qd_kin, flags=flags)
@@ -999,6 +1001,7 @@ class PhysicsStage:
         qdd_kin = None  # feed-forward acceleration, None = off
         if self.params.feedforward_acceleration and self._prev_v_kin is not None:
             qdd_kin = (qd_kin - self._prev_v_kin) / dt
+        self._prev_root_v = None if self._prev_q_kin is None else (q_kin[:3] - self._prev_q_kin[:3]) / dt
         self._prev_q_kin, self._prev_v_kin = q_kin, qd_kin
 
         extra = self._prepare_extra(extra_contacts)

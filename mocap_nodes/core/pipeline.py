@@ -625,6 +625,8 @@ class MocapPipeline:
         for pid in self.roster.forget(frame.stamp_ns):
             self._drop(pid)
             self.counters["forgotten"] += 1
+        for st in out.persons:  # an id twice, one copy bad: the good copy was processed
+            out.skipped.pop(st.person_id, None)
         return out
 
     def _checked_contacts(self, ce: Optional[ContactEstimate]) -> Optional[ContactEstimate]:

@@ -923,6 +923,15 @@ class SceneContactTracker:
         self._scales: list = []
         self._stamp_prev: Optional[float] = None
 
+    def restart_frame_state(self) -> None:
+        """Forget what ties the next frame to the previous ones (partial window, root
+        smoothing, contact anchors, previous contacts, the dense contacts' history), not the
+        person's scale and correction: after a gap (``max_gap_s``, done in :meth:`step`) or
+        when the keypoints jumped to another person under the id (the kinematic fit's
+        ``FitResult.jumped``)."""
+        self._clear_frame_state()
+        self.estimator.reset()
+
     def _clear_frame_state(self) -> None:
         """Forget what ties a frame to the previous ones (partial window, root smoothing,
         contact anchors, previous contacts), not the person's scale and correction."""
@@ -978,8 +987,7 @@ class SceneContactTracker:
         frame = LocalizationFrame(q, uv, conf)
         frame.validate(self.surface.model.nq)
         if self._stamp_prev is not None and float(stamp_s) - self._stamp_prev > self.params.max_gap_s:
-            self._clear_frame_state()  # back after a gap: nothing ties this frame to the last
-            self.estimator.reset()
+            self.restart_frame_state()  # back after a gap: nothing ties this frame to the last
             self.gaps += 1
         self._buf.append(frame)
         localized = self._advance_window() if self._pending is not None else False

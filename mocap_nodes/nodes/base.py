@@ -123,9 +123,10 @@ class MocapNode(Node):
     #: how long after the last transport loss :meth:`recent_transport_loss` says so [s]
     TRANSPORT_LOSS_RECENT_S = 10.0
     #: counters of dropped input and internal errors, and how :meth:`recent_problems` names them
-    PROBLEM_COUNTERS = {"bad_input": "bad messages dropped", "bad_person": "persons skipped (bad keypoints)",
+    PROBLEM_COUNTERS = {"bad_input": "bad messages dropped", "bad_person": "persons skipped (bad keypoints or id)",
                         "errors": "internal errors"}
-    #: how long after the last of them :meth:`recent_problems` reports it (the /diagnostics WARN) [s]
+    #: how long after the last bad input :meth:`recent_problems` reports it (the /diagnostics
+    #: WARN) [s]; an internal error (a bug) is reported for good
     PROBLEM_RECENT_S = 10.0
 
     def __init__(self, node_name: str, parameters: dict, counters: Iterable[str], **kwargs) -> None:
@@ -143,6 +144,9 @@ class MocapNode(Node):
         self._counter_lock = threading.Lock()
         self.counters = {k: 0 for k in counters}
         self._counted_at: dict[str, float] = {}  # counter -> time.monotonic() of its last increase
+        self._problem_pending = False  # a PROBLEM_COUNTERS count whose warning comes next
+        self.last_problem = ""  # the warning of the last bad input / internal error
+        self._traced: set = set()  # error kinds whose traceback was logged (_first_traceback)
         self.counters.setdefault("bad_camera_info", 0)
         self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
@@ -459,25 +463,40 @@ class MocapNode(Node):
         with self._counter_lock:
             self.counters[name] = self.counters.get(name, 0) + n
             self._counted_at[name] = time.monotonic()
+            if name in self.PROBLEM_COUNTERS:
+                self._problem_pending = True
+
+    def _first_traceback(self, key) -> bool:
+        """True the first time for ``key`` (an error kind whose traceback is logged once),
+        atomically: two callbacks that fail at once log it once."""
+        with self._counter_lock:
+            if key in self._traced:
+                return False
+            self._traced.add(key)
+            return True
 
     def recent_problems(self) -> Optional[str]:
         """A /diagnostics WARN message while one of :data:`PROBLEM_COUNTERS` grew in the last
-        :data:`PROBLEM_RECENT_S` seconds (their totals), else None: a node that dropped bad
-        input a minute ago and runs cleanly since is OK again (the counters keep the history;
-        ``last_warning`` in the values says what the last warning was)."""
+        :data:`PROBLEM_RECENT_S` seconds, or after any internal error (a bug, for good): their
+        totals and the last such warning; else None. A node that dropped bad input a minute
+        ago and runs cleanly since is OK again (the counters keep the history)."""
         now = time.monotonic()
         with self._counter_lock:
-            kinds = [k for k in self.PROBLEM_COUNTERS if now - self._counted_at.get(k, -math.inf) <= self.PROBLEM_RECENT_S]
+            kinds = [k for k in self.PROBLEM_COUNTERS
+                     if now - self._counted_at.get(k, -math.inf) <= self.PROBLEM_RECENT_S
+                     or (k == "errors" and self.counters.get(k, 0))]
             if not kinds:
                 return None
             totals = ", ".join(f"{self.counters.get(k, 0)} {self.PROBLEM_COUNTERS[k]}" for k in kinds)
-        return f"{totals} (in total; the last within {self.PROBLEM_RECENT_S:g} s)"
+        return f"{totals} so far; last: {self.last_problem}" if self.last_problem else f"{totals} so far"
 
     def warn(self, text: str, key=None) -> None:
         """Log a warning, at most once per ``log_throttle_sec`` for each kind: ``key``, by
         default the calling line (so one kind of bad input does not hide another); the next
         line of a kind says how many were held back meanwhile (they are all counted)."""
         self.last_error = text
+        if self._problem_pending:  # the warning of the bad input / error just counted
+            self.last_problem, self._problem_pending = text, False
         throttle = float(self.p("log_throttle_sec")) if self.has_parameter("log_throttle_sec") else 5.0
         if key is None:
             caller = sys._getframe(1)
@@ -574,9 +593,8 @@ class MocapNode(Node):
                 return
             self.count("errors")
             key = ("error", what, type(exc))
-            first = key not in self._warned
             self.warn(f"internal error on {what} ({type(exc).__name__}): {exc}", key=key)
-            if first:  # a bug, not bad input: its traceback once per kind, for the report
+            if self._first_traceback(key):  # a bug, not bad input: its traceback once per kind, for the report
                 self.get_logger().error(f"traceback of the internal error on {what}:\n{traceback.format_exc()}")
 
     def decode(self, decoder, msg, what: str, counter: str = "bad_input"):
@@ -594,9 +612,8 @@ class MocapNode(Node):
             # message, but it could be a decoder bug, so its traceback is logged once per kind
             self.count(counter)
             key = ("decode", what, type(exc))
-            first = key not in self._warned
             self.warn(f"dropped a malformed {what} ({type(exc).__name__}: {exc})", key=key)
-            if first:
+            if self._first_traceback(key):
                 self.get_logger().warning(
                     f"the decoder of {what} raised {type(exc).__name__}, not a MocapError; if this {what} "
                     f"is well-formed, this is a bug (please report it):\n{traceback.format_exc()}")

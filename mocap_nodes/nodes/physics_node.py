@@ -561,6 +561,7 @@ class PhysicsNode(MocapNode):
         for pid, (kind, why) in out.skipped.items():
             if kind == "bad_person":
                 self.count("bad_person")  # /diagnostics WARN while recent (recent_problems)
+                self.warn(f"person {pid}: skipped in frame {frame.stamp_ns}: {why}", key="skipped_person")
             io = self._io.get(pid)
             if io is not None and kind != "stamp_out_of_order":  # that one is a repeat: no news
                 io.last_frame = f"skipped: {why}"

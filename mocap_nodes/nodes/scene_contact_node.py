@@ -418,6 +418,11 @@ class SceneContactNode(MocapNode):
             self.count("fit_invalid")
             self.warn(f"{kp.person_id}: no valid kinematic fit in this frame (too few usable keypoints); skipped")
             return
+        if fit.jumped:  # another person under the id (a tracker's id swap): no ties to the last frames
+            self.count("fit_jumps")
+            self.warn(f"{kp.person_id}: the fitted root jumped farther than a person moves (another person "
+                      "under this id?): the scene tracking restarts its frame state", key="fit_jumps")
+            p.tracker.restart_frame_state()
         r = p.tracker.step(fit.q, kp.uv_px, kp.confidence, intr.K, T_wc,
                            (intr.width, intr.height), stamp_s)
         p.last = r

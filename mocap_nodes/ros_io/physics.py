@@ -31,7 +31,7 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   or ERROR (``hold``); message = the solver status (and the interruption); values
   ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``, ``contacts_source``
   (node / held / geometric), ``contacts_interrupted``, ``substeps``. A tracked person whose
-  keypoints in a frame cannot be used (bad keypoints, no place among ``max_persons``) gets
+  keypoints in a frame cannot be used (bad keypoints, a refused id) gets
   only this status, level ERROR, "skipped: <why>", value ``fallback`` skipped
   (:func:`physics_skipped_msg`); a forgotten one a last STALE status;
 * ``com``: geometry_msgs/PointStamped, whole-body CoM in the world frame [m];
