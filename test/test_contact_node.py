@@ -277,15 +277,21 @@ def test_node_forgets_persons_after_timeout(ros_context, tmp_path):
         h.close()
 
 
+def _track_two(h, seed: int):
+    """camera_info, then a first frame of PID and bbbbb (both published); returns the rng."""
+    h.camera_info()
+    rng = np.random.default_rng(seed)
+    h.send(T0, [_person(rng, 0), _person(rng, 0, "bbbbb")])
+    assert h.spin_until(lambda: h.node.counters["persons_out"] == 2)
+    return rng
+
+
 def test_node_bounds_the_tracked_persons(ros_context, tmp_path):
     # max_persons 2: a third id takes the place of the one seen longest ago (publisher and
     # window freed); a frame with more new ids than places skips the rest (counted, warned)
     h = Harness(ros_context, model_path=str(_model(tmp_path)), max_persons=2)
     try:
-        h.camera_info()
-        rng = np.random.default_rng(6)
-        h.send(T0, [_person(rng, 0), _person(rng, 0, "bbbbb")])
-        assert h.spin_until(lambda: h.node.counters["persons_out"] == 2)
+        rng = _track_two(h, 6)
         h.send(T0 + DT, [_person(rng, 1, "bbbbb"), _person(rng, 1, "ccccc")])
         assert h.spin_until(lambda: h.node.counters["persons_out"] == 4)
         assert set(h.node._pubs) == {"bbbbb", "ccccc"} and PID not in h.node.estimator._tracks
@@ -304,10 +310,7 @@ def test_a_person_skipped_for_bad_keypoints_is_not_evicted(ros_context, tmp_path
     pairs by id keeps the same persons)."""
     h = Harness(ros_context, model_path=str(_model(tmp_path)), max_persons=2)
     try:
-        h.camera_info()
-        rng = np.random.default_rng(7)
-        h.send(T0, [_person(rng, 0), _person(rng, 0, "bbbbb")])
-        assert h.spin_until(lambda: h.node.counters["persons_out"] == 2)
+        rng = _track_two(h, 7)
         arr = keypoint_frame_to_array(KeypointFrame(int(T0 + DT), "cam_optical",
                                                     [_person(rng, 1), _person(rng, 1, "bbbbb"),
                                                      _person(rng, 1, "ccccc")]))
