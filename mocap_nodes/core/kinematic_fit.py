@@ -180,13 +180,12 @@ class FitParams:
         the re-initialisation check as the fallback).
       jump_distance_m [m], jump_speed_mps [m/s]: a fitted root farther than jump_distance_m from
         where the last two fits' velocity puts it (after a single fit: farther than
-        max(jump_distance_m, jump_speed_mps x dt) from it; 12 m/s, a sprinter's top speed) is
-        a jump, not a motion (another
-        person under this id after a tracker's id swap, a track re-attached elsewhere; a run at
-        any speed is no jump; the benchmark's monocular root moves at most 8 cm per frame): the
-        frame is fitted afresh without the root priors and the output filter restarts there
-        (``FitResult.jumped``), so the output follows at once instead of sliding over several
-        frames between two persons. None = off.
+        max(jump_distance_m, jump_speed_mps x dt) from it; 12 m/s, a sprinter's top speed) is a
+        jump, not a motion (another person under this id after a tracker's id swap, a track
+        re-attached elsewhere; a run at any speed is no jump; the benchmark's monocular root
+        moves at most 8 cm per frame): the frame is fitted afresh without the root priors and
+        the output filter restarts there (``FitResult.jumped``), so the output follows at once
+        instead of sliding over several frames between two persons. None = off.
     Solver:
       iterations: LM iterations per frame when warm-started; first_frame_iterations on
         (re-)initialisation; lm_damping: initial LM damping lambda (relative to diag(H));
@@ -571,16 +570,14 @@ class KinematicFitter:
             q, cost, its = self._solve(fr, q0, p.iterations, rounds=1)
         reproj, ik_err = self._errors(fr, q)
         if not reinit and not (reproj <= p.reinit_reproj_px and ik_err <= p.reinit_ik_m):
-            q1 = self._initial_q(fr)
-            if q1 is not None:
-                qb, _, itb = self._solve(fr, q1, p.first_frame_iterations, rounds=3)
-                its += itb
-                self._prepare(fr, q)  # compare both candidates on the same weights
-                c_old, c_new = self._cost(fr, q), self._cost(fr, qb)
-                if c_new < c_old:
-                    q, cost, reinit = qb, c_new, True
+            fresh = self._fresh_fit(fr)
+            if fresh is not None:
+                its += fresh[2]
+                k, c_best = self._lowest_cost(fr, q, [q, fresh[0]])
+                if k == 1:
+                    q, cost, reinit = fresh[0], c_best, True
                     reproj, ik_err = self._errors(fr, q)
-        if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px and math.isfinite(ik_err)):
+        if not self._acceptable(q, reproj, ik_err):
             return self._invalid(t, its, int(mask.sum()))
         jumped = bool(self._roots) and t - self._roots[-1][0] <= p.max_gap_s and root_jumped(
             self._roots[-1][1], q[:3], t - self._roots[-1][0], p.jump_distance_m, p.jump_speed_mps,
@@ -589,16 +586,14 @@ class KinematicFitter:
             # another person, not a motion: no priors from before, the output starts here
             self._roots = []
             candidates = [self._solve(fr, q, p.first_frame_iterations, rounds=3)]
-            q1 = self._initial_q(fr)
-            if q1 is not None:
-                candidates.append(self._solve(fr, q1, p.first_frame_iterations, rounds=3))
-            self._prepare(fr, q)  # compare the candidates on the same weights
-            costs = [self._cost(fr, c[0]) for c in candidates]
-            q = candidates[int(np.argmin(costs))][0]
-            cost, reinit = float(min(costs)), True
+            fresh = self._fresh_fit(fr)
+            if fresh is not None:
+                candidates.append(fresh)
+            k, cost = self._lowest_cost(fr, q, [c[0] for c in candidates])
+            q, reinit = candidates[k][0], True
             its += sum(c[2] for c in candidates)
             reproj, ik_err = self._errors(fr, q)
-            if not (np.all(np.isfinite(q)) and reproj <= p.max_valid_reproj_px and math.isfinite(ik_err)):
+            if not self._acceptable(q, reproj, ik_err):
                 return self._invalid(t, its, int(mask.sum()))
             self._restart_output()
         self._q = q
@@ -1003,6 +998,27 @@ class KinematicFitter:
         e2 = np.sqrt(np.einsum("ij,ij->i", d2, d2))
         e3 = np.sqrt(np.einsum("ij,ij->i", d3, d3))
         return float(w @ e2 / w.sum()), float(w @ e3 / w.sum())
+
+    def _fresh_fit(self, fr: _Frame):
+        """(q, cost, iterations) of a fit from a fresh initialisation (:meth:`_initial_q`,
+        ``first_frame_iterations``), None when the frame gives no initialisation."""
+        q1 = self._initial_q(fr)
+        if q1 is None:
+            return None
+        return self._solve(fr, q1, self.params.first_frame_iterations, rounds=3)
+
+    def _lowest_cost(self, fr: _Frame, q_weights: np.ndarray, candidates: list) -> tuple[int, float]:
+        """(index, cost) of the candidate configuration with the lowest energy, all weighed with
+        the per-frame weights of ``q_weights`` (the first of equal costs wins)."""
+        self._prepare(fr, q_weights)
+        costs = [self._cost(fr, c) for c in candidates]
+        k = int(np.argmin(costs))
+        return k, float(costs[k])
+
+    def _acceptable(self, q: np.ndarray, reproj_px: float, ik_err_m: float) -> bool:
+        """A fit to report as valid: finite, reprojecting within ``max_valid_reproj_px``."""
+        return bool(np.all(np.isfinite(q)) and reproj_px <= self.params.max_valid_reproj_px
+                    and math.isfinite(ik_err_m))
 
     def _root_velocity(self, max_gap_s: float) -> Optional[np.ndarray]:
         """(3,) [m/s] raw root velocity of the last two fits (within ``max_gap_s`` of each
