@@ -913,8 +913,7 @@ class SceneContactTracker:
         self.scene = scene
 
     def reset(self) -> None:
-        self.estimator.reset()
-        self._clear_frame_state()
+        self.restart_frame_state()
         self._pending = None  # (solve_rounds generator, the window's input roots (T, 3)) being solved
         self._corr = np.zeros(3)
         self._corr_from = np.zeros(3)
@@ -929,12 +928,7 @@ class SceneContactTracker:
         person's scale and correction: after a gap (``max_gap_s``, done in :meth:`step`) or
         when the keypoints jumped to another person under the id (the kinematic fit's
         ``FitResult.jumped``)."""
-        self._clear_frame_state()
         self.estimator.reset()
-
-    def _clear_frame_state(self) -> None:
-        """Forget what ties a frame to the previous ones (partial window, root smoothing,
-        contact anchors, previous contacts), not the person's scale and correction."""
         self._buf: list = []
         self._q_prev: Optional[np.ndarray] = None
         self._c_prev: Optional[np.ndarray] = None

@@ -459,6 +459,11 @@ class MocapNode(Node):
             drop(pid)
             self.count("forgotten")
 
+    def admit_valid_persons(self, roster: PersonRoster, persons: list, drop: Callable[[str], None]) -> list:
+        """:meth:`valid_persons` of a frame's ``persons`` admitted by :meth:`admit_persons`,
+        the invalid ones still counting as in the frame (not evicted)."""
+        return self.admit_persons(roster, self.valid_persons(persons), drop, [p.person_id for p in persons])
+
     def count(self, name: str, n: int = 1) -> None:
         with self._counter_lock:
             self.counters[name] = self.counters.get(name, 0) + n

@@ -187,8 +187,7 @@ class ContactNode(MocapNode):
             return
         t0 = time.perf_counter()
         self.roster.begin_frame()
-        persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop,
-                                     [p.person_id for p in frame.persons])
+        persons = self.admit_valid_persons(self.roster, frame.persons, self._drop)
         resets = getattr(self.estimator, "resets", 0)
         if self.mode == "learned":
             estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)

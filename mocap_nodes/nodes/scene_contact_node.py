@@ -370,8 +370,7 @@ class SceneContactNode(MocapNode):
         maps = []
         world = str(self.p("world_frame"))
         self.roster.begin_frame()
-        persons = self.admit_persons(self.roster, self.valid_persons(frame.persons), self._drop,
-                                     [p.person_id for p in frame.persons])
+        persons = self.admit_valid_persons(self.roster, frame.persons, self._drop)
         for kp in persons:
             self.guarded(f"person {kp.person_id} of a keypoint frame", self._process_person, kp, frame, intr,
                          T_wc, world, maps)
