@@ -83,8 +83,7 @@ def test_without_intrinsics_nothing_is_fitted(data):
 
 def test_stamp_backwards_restarts_the_fit(data):
     """One frame older than the last (reordered) or repeated: skipped (stamp_out_of_order), the
-    fit and the simulation go on; two in a row (a bag loop): the fit restarts; a frame stamped
-    far ahead and then the old timeline: restarts at the return, without a skipped frame."""
+    fit and the simulation go on; two in a row (a bag loop): the fit restarts."""
     import copy
     _, _, cam, frames = data
     pipe = _pipe(cam, contact_warmup_s=0.0)  # physics from the first frame
@@ -97,13 +96,54 @@ def test_stamp_backwards_restarts_the_fit(data):
     assert len(pipe.process(frames[4], cam.intrinsics).persons) == 1         # then the fit restarts
     assert pipe.counters["stamp_out_of_order"] == 3 and pipe.counters["stamp_backwards"] == 1
     assert pipe.persons[PID].physics.counters["reinit_stamp_backwards"] >= 1
-    for fr in frames[5:9]:
+
+
+def _glitched(frame, ahead_s: float):
+    import copy
+    out = copy.deepcopy(frame)
+    out.stamp_ns += int(ahead_s * 1e9)
+    return out
+
+
+def test_a_frame_stamped_far_ahead_leaves_the_person_state_alone(data):
+    """One frame stamped an hour ahead (a clock glitch) is processed on its own (a fresh
+    fit, published) and the next frame, back on the timeline, goes on exactly as if the
+    glitched frame had been lost: no restart, the same outputs."""
+    _, _, cam, frames = data
+    pipe, ref = _pipe(cam, contact_warmup_s=0.0), _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:9]:
         pipe.process(fr, cam.intrinsics)
-    ahead = copy.deepcopy(frames[9])
-    ahead.stamp_ns += 3600 * 10**9                                           # a clock glitch of one frame
-    assert len(pipe.process(ahead, cam.intrinsics).persons) == 1
-    assert len(pipe.process(frames[10], cam.intrinsics).persons) == 1        # back: processed (restart)
-    assert pipe.counters["stamp_out_of_order"] == 3 and pipe.counters["stamp_backwards"] == 2
+        ref.process(fr, cam.intrinsics)
+    glitch = pipe.process(_glitched(frames[9], 3600.0), cam.intrinsics).persons
+    assert len(glitch) == 1 and glitch[0].fit.valid and glitch[0].fit.reinitialised
+    assert pipe.counters["stamp_ahead"] == 1
+    for fr in frames[10:14]:
+        a, b = pipe.process(fr, cam.intrinsics).persons[0], ref.process(fr, cam.intrinsics).persons[0]
+        np.testing.assert_array_equal(a.fit.q, b.fit.q)
+        np.testing.assert_array_equal(a.physics.q, b.physics.q)
+        assert a.physics.solver_status == "ok" and a.physics.fallback is None
+    assert pipe.counters["stamp_backwards"] == pipe.counters["stamp_out_of_order"] == 0
+    ph = pipe.persons[PID].physics.counters
+    assert ph.get("reinit_time_jump", 0) == ph.get("reinit_stamp_backwards", 0) == 0
+    assert pipe.persons[PID].fitter.calibration == ref.persons[PID].fitter.calibration
+
+
+def test_a_time_jump_restarts_the_person_at_the_second_frame(data):
+    """Frames stamped far ahead that go on from each other (a real time jump: a paused
+    camera): the first is processed on its own, the second restarts the person's own fit and
+    simulation there (its input-scale calibration kept), the third goes on from it."""
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:9]:
+        pipe.process(fr, cam.intrinsics)
+    scale = pipe.persons[PID].fitter.calibration.scale
+    outs = [pipe.process(_glitched(fr, 5.0), cam.intrinsics).persons for fr in frames[9:13]]
+    assert all(len(o) == 1 and o[0].fit.valid for o in outs)
+    assert pipe.counters["stamp_ahead"] == 1 and pipe.counters["stamp_backwards"] == 0
+    assert outs[1][0].physics.fallback is not None and outs[2][0].physics.fallback is None
+    assert pipe.persons[PID].physics.counters["reinit_time_jump"] == 1
+    assert pipe.persons[PID].fitter.calibration.scale == scale
+    assert outs[3][0].physics.fallback is None
 
 
 def test_unseen_person_is_forgotten(data):
@@ -780,3 +820,29 @@ def test_stamp_gate_rules():
     # a frame from just after the one before the gap cannot be told from the return after a
     # far-ahead glitch: it restarts (not held back)
     assert not g.holds_back(10 * S + S // 30) and not g.after_last(10 * S + S // 30)
+
+
+def test_stamp_gate_holds_a_frame_stamped_far_ahead_once():
+    """StampGate(hold_ahead=True) (the scene node): a frame more than max_gap_s after the last
+    is held back (held_ahead); back on the timeline goes on; a frame after the held one and
+    within max_gap_s of it confirms a time jump (not held back: the caller sees the gap)."""
+    from mocap_nodes.core.types import StampGate
+    S, F = 1_000_000_000, 33_333_333
+    g = StampGate(0.5, hold_ahead=True)
+    for t in (10 * S, 10 * S + F):
+        assert not g.holds_back(t) and not g.held_ahead
+        g.accept(t)
+    assert g.holds_back(3610 * S) and g.held_ahead           # an hour ahead: held back
+    assert not g.holds_back(10 * S + 2 * F)                  # back on the timeline: goes on
+    g.accept(10 * S + 2 * F)
+    assert g.holds_back(20 * S) and g.held_ahead             # 10 s ahead ...
+    assert not g.holds_back(20 * S + F) and g.after_last(20 * S + F)  # ... confirmed: a time jump
+    g.accept(20 * S + F)
+    assert g.holds_back(40 * S) and g.held_ahead
+    assert g.holds_back(80 * S) and g.held_ahead             # farther again: not a confirmation
+    assert g.holds_back(20 * S) and not g.held_ahead         # a repeat of the last: out of order
+    assert not g.holds_back(20 * S + 2 * F)
+    assert not StampGate(0.5).holds_back(10 * S)              # default: no hold ahead
+    g = StampGate(0.5)
+    g.accept(10 * S)
+    assert not g.holds_back(3610 * S)

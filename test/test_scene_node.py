@@ -301,6 +301,27 @@ def test_node_stamp_order_a_single_reordered_frame_is_skipped_a_loop_restarts(ro
         h.close()
 
 
+def test_node_a_frame_stamped_far_ahead_is_skipped_and_the_localisation_goes_on(ros_context, sequence):
+    """A single frame stamped an hour ahead (a clock glitch) is skipped (stamp_ahead); the
+    next frames, back on the timeline, go on without a restart or a gap."""
+    _, cam, frames, stamps = sequence
+    h = Harness(ros_context, cam)
+    try:
+        h.camera_ready(cam, stamps[0])
+        glitch = copy.deepcopy(frames[4])
+        glitch.stamp_ns += 3600 * 10**9
+        for k, fr in enumerate(frames[:4] + [glitch] + frames[5:8]):
+            h.kp_pub.publish(keypoint_frame_to_msg(fr))
+            assert h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 10)
+        assert h.spin_until(lambda: len(h.got["js"]) == 7, 10)
+        c = h.node.counters
+        assert c["stamp_ahead"] == 1 and c["stamp_backwards"] == c["stamp_out_of_order"] == 0
+        assert [stamp_to_ns(m.header.stamp) for m in h.got["js"]] == [int(stamps[i]) for i in (0, 1, 2, 3, 5, 6, 7)]
+        assert h.node._persons[PID].tracker.gaps == 0
+    finally:
+        h.close()
+
+
 def test_node_scene_cloud_and_camera_info_from_best_effort_publishers(ros_context, sequence):
     """Depth cameras and camera drivers publish best effort: with the default scene_cloud_qos
     "sensor" both the cloud and camera_info arrive (a reliable subscription would never match)."""

@@ -360,6 +360,24 @@ class PersonPipeline:
             return max(cfg.contact_hold_s, cfg.contact_hold_stationary_s)
         return cfg.contact_hold_s
 
+    def far_ahead(self, stamp_ns: int) -> bool:
+        """Whether ``stamp_ns`` [ns] lies more than ``physics.max_gap_s`` after this person's
+        last processed frame (a time jump, or a single frame's glitched stamp)."""
+        last = self.stamps.last_ns
+        return last is not None and (int(stamp_ns) - last) * 1e-9 > self.config.physics.max_gap_s
+
+    def detached(self) -> "PersonPipeline":
+        """A fresh pipeline of this person's body that starts with this one's input scale
+        (fixed), for one frame processed on its own (:meth:`MocapPipeline.process`: a frame
+        stamped far ahead); this pipeline's state is left as it is."""
+        other = PersonPipeline(self.person_id, self.body, self.config)
+        cal = self.fitter.calibration
+        if cal.done or cal.frames_used > 0:
+            other.fitter.calibration = replace(cal, done=True, bone_ratio=dict(cal.bone_ratio))
+        other.proportions_adopted = True  # the body is this person's; nothing to rebuild
+        other._had_node_contacts = self._had_node_contacts  # a missing estimate is an interruption
+        return other
+
     @property
     def last_stamp_ns(self) -> Optional[int]:
         """[ns] stamp of this person's last processed frame (None before the first)."""
@@ -368,9 +386,10 @@ class PersonPipeline:
     def holds_back(self, stamp_ns: int) -> bool:
         """Whether the frame at ``stamp_ns`` is skipped as out of order
         (:class:`~mocap_nodes.core.types.StampGate`, with :attr:`PhysicsParams.max_gap_s`):
-        a single reordered or repeated frame is held back; a second one in a row and the
-        return after a frame stamped far ahead go to :meth:`step`, which restarts the fit
-        (``stamp_backwards``)."""
+        a single reordered or repeated frame is held back; a second one in a row goes to
+        :meth:`step`, which restarts the fit (``stamp_backwards``). A frame stamped far ahead
+        never reaches this pipeline's state (:meth:`far_ahead`, :meth:`MocapPipeline.process`),
+        so the frame after it, back on the timeline, simply goes on."""
         return self.stamps.holds_back(stamp_ns)
 
     def step(self, stamp_ns: int, kp: PersonKeypoints, intrinsics: CameraIntrinsics,
@@ -504,7 +523,10 @@ class MocapPipeline:
                          "bad_scene_input": 0, "evicted": 0, "too_many_persons": 0,
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
-                         "contacts_held": 0, "fit_jumps": 0}
+                         "contacts_held": 0, "fit_jumps": 0, "stamp_ahead": 0}
+        #: person -> stamp [ns] of the frame stamped far ahead that was processed on its own
+        #: (:meth:`process`); the person's next frame goes to its own pipeline either way
+        self._ahead: dict[str, int] = {}
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP
@@ -607,6 +629,14 @@ class MocapPipeline:
                 self.roster.seen(kp.person_id, frame.stamp_ns)
                 out.skipped[kp.person_id] = ("stamp_out_of_order", "a frame out of order (held back)")
                 continue
+            run = pp
+            if self._ahead.pop(kp.person_id, None) is None and pp.far_ahead(frame.stamp_ns):
+                # a glitched stamp or a time jump: this frame alone goes to a fresh pipeline,
+                # the person's own state waits for the next frame, which tells: back on the
+                # timeline it goes on; after this one (a time jump) it restarts there
+                run = pp.detached()
+                self._ahead[kp.person_id] = frame.stamp_ns
+                self.counters["stamp_ahead"] += 1
             sc = scene.get(kp.person_id)
             if sc is not None:
                 try:
@@ -614,13 +644,13 @@ class MocapPipeline:
                 except InputValueError:
                     self.counters["bad_scene_input"] += 1  # malformed scene input: run without it
                     sc = None
-            state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
+            state = run.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
                             self._checked_contacts(contacts.get(kp.person_id)), self.counters, sc, (hand_loads or {}).get(kp.person_id),
                             camera_moves=T_world_cam is not None)
             self.roster.seen(kp.person_id, frame.stamp_ns)
             out.persons.append(state)
             if self.ground_estimator is not None and state.fit.valid:
-                self._feed_ground(pp, state)
+                self._feed_ground(run, state)
         self._maybe_update_ground(frame.stamp_ns)
         for pid in self.roster.forget(frame.stamp_ns):
             self._drop(pid)
@@ -694,6 +724,7 @@ class MocapPipeline:
         self.roster.remove(pid)
         self.persons.pop(pid, None)
         self._bodies.pop(pid, None)
+        self._ahead.pop(pid, None)
 
 
 class FootWrenches:

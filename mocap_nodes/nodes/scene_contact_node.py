@@ -52,7 +52,9 @@ persons of the frame are processed; so is a person whose fit or localisation rai
 (``bad_input`` / ``errors``). Frame order per person, as in the physics node
 (:class:`~mocap_nodes.core.types.StampGate`): a single frame not after the last one
 (reordered or repeated) is skipped (``stamp_out_of_order``); a second in a row (a bag loop,
-a clock reset) restarts the fit and the localisation (``stamp_backwards``).
+a clock reset) restarts the fit and the localisation (``stamp_backwards``). A frame stamped
+more than ``max_gap_s`` after the person's last one is skipped too (``stamp_ahead``): the
+next frame back on the timeline goes on, one after it (a time jump) restarts the frame state.
 """
 from __future__ import annotations
 
@@ -164,7 +166,7 @@ class _Person:
         self.pub_js = node.create_publisher(JointState, person_topic(pre, pid, "joint_states_scene"), _RESULTS)
         self.pub_root = node.create_publisher(PoseStamped, person_topic(pre, pid, "scene_root_pose"), _RESULTS)
         self.pub_corr = node.create_publisher(JointState, person_topic(pre, pid, "scene_correction"), _RESULTS)
-        self.stamps = StampGate(self.fitter.params.max_gap_s)  # the frame-order rule
+        self.stamps = StampGate(self.fitter.params.max_gap_s, hold_ahead=True)  # the frame-order rule
         self.last = None  # last SceneFrameResult
         self.window_camera: Optional[np.ndarray] = None  # camera pose at the current window's first frame
 
@@ -182,7 +184,7 @@ class SceneContactNode(MocapNode):
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
-                                                 "no_camera_info", "fit_invalid", "stamp_backwards", "stamp_out_of_order",
+                                                 "no_camera_info", "fit_invalid", "stamp_backwards", "stamp_out_of_order", "stamp_ahead",
                                                  "scene_updates",
                                                  "scene_bad", "scene_points_implausible", "scene_tf_unavailable",
                                                  "localized_windows",
@@ -390,6 +392,12 @@ class SceneContactNode(MocapNode):
         if p is None:
             p = self._persons[kp.person_id] = _Person(self, kp.person_id)
         if p.stamps.holds_back(frame.stamp_ns):
+            if p.stamps.held_ahead:
+                self.count("stamp_ahead")
+                self.warn(f"{kp.person_id}: keypoint stamp far after the previous one (a clock glitch or a "
+                          "time jump): this frame skipped, the next decides (back on the timeline: the "
+                          "localisation goes on; after this one: its frame state restarts)", key="stamp_ahead")
+                return
             self.count("stamp_out_of_order")
             self.warn(f"{kp.person_id}: keypoint stamp not after the previous one: this frame skipped (a second "
                       "in a row restarts the fit)", key="stamp_out_of_order")
