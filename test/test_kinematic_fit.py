@@ -321,6 +321,29 @@ def test_another_person_under_the_id_is_followed_at_once(body, helper, jump_m):
     assert not r.jumped and np.linalg.norm(r.q[:3] - qs[:3]) > 0.1  # the filter slides
 
 
+def test_a_jump_restarts_a_running_scale_calibration(body, helper):
+    """Another person under the id while the input scale is still being calibrated (their
+    3D landmarks 1.3x larger, 1 m to the side, frames 5-24): the calibration starts again at
+    each jump, so the scale fixed at the end is the returning person's alone (before, the
+    median over all 30 samples was the other person's, 1 / 1.3)."""
+    seq = _sequence(body, helper, n=60)
+    f = KinematicFitter(body)
+    for k, (t, q) in enumerate(seq):
+        other = 5 <= k < 25
+        qs = q.copy()
+        qs[1] += 1.0 if other else 0.0
+        r = f.fit(_keypoints(helper, qs, scale=1.3 if other else 1.0)[0], INTR, T_WC, t)
+        assert r.valid and r.jumped == (k in (5, 25))
+        if k in (5, 25):  # restarted from the frame's bone-length ratio, no sample yet
+            assert f.calibration.frames_used == 0
+            assert f.calibration.scale == pytest.approx(1 / 1.3 if other else 1.0, rel=1e-3)
+    assert f.calibration.done and abs(f.calibration.scale - 1.0) < 0.01
+    done = KinematicFitter(body, FitParams(calibration_frames=5))
+    for k, (t, q) in enumerate(seq[:8]):  # a finished calibration stays as it is
+        r = done.fit(_keypoints(helper, q, scale=1.3 if k == 7 else 1.0)[0], INTR, T_WC, t)
+    assert done.calibration.frames_used == 5 and abs(done.calibration.scale - 1.0) < 0.02
+
+
 @pytest.mark.parametrize("fps, speed", [(30.0, 9.5), (15.0, 8.0), (10.0, 11.0)])
 def test_a_fast_run_is_no_jump(body, helper, fps, speed):
     """A sprint past the camera (up to 1.1 m per frame at 10 fps) is followed as a motion:

@@ -597,7 +597,8 @@ class KinematicFitter:
                 return self._invalid(t, its, int(mask.sum()))
             self._restart_output()
         self._q = q
-        self._update_calibration(fr, xyz, q)
+        if not (jumped and self._restart_running_calibration(xyz, mask)):
+            self._update_calibration(fr, xyz, q)  # (a jump frame was fitted with the old scale)
         root = q[:3].copy()  # the body frame origin is the hip midpoint (the root)
         self._roots = (self._roots + [(t, root)])[-2:]
         q_out, qd = self._filter_output(q, t)
@@ -663,6 +664,21 @@ class KinematicFitter:
                 if lo > 0.01:
                     ratios.append(L / lo)
         return float(np.median(ratios)) if len(ratios) >= 3 else None
+
+    def _restart_running_calibration(self, xyz: np.ndarray, mask: np.ndarray) -> bool:
+        """After a jump (another person under the id): the samples of a calibration still
+        running belonged to someone else, so it starts again, from this frame's bone-length
+        ratio (as a person's first frame does) and the next frame's sample; a finished
+        calibration stays fixed. Returns whether the input-scale calibration restarted."""
+        cal = self.calibration
+        if cal.proportions is None:
+            self._bone_samples = {seg: [] for seg in PROPORTION_BONES}
+            self._bone_frames = 0
+        if cal.done:
+            return False
+        self._scale_samples, cal.frames_used = [], 0
+        self._initial_scale(xyz, mask)
+        return True
 
     def _initial_scale(self, xyz: np.ndarray, mask: np.ndarray) -> None:
         """Before the first calibration sample: the bone-length ratio of this frame."""
