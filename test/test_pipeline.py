@@ -84,7 +84,6 @@ def test_without_intrinsics_nothing_is_fitted(data):
 def test_stamp_backwards_restarts_the_fit(data):
     """One frame older than the last (reordered) or repeated: skipped (stamp_out_of_order), the
     fit and the simulation go on; two in a row (a bag loop): the fit restarts."""
-    import copy
     _, _, cam, frames = data
     pipe = _pipe(cam, contact_warmup_s=0.0)  # physics from the first frame
     for fr in frames[:5] + [frames[2]] + [frames[5], frames[5]] + frames[6:8]:   # reordered; repeated
