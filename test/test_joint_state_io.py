@@ -36,6 +36,26 @@ def test_round_trip(body):
     np.testing.assert_allclose(tau2, tau)
 
 
+def test_each_joint_gets_its_own_position_velocity_and_torque(body):
+    """Every array of the message is in the name order: with q, v and tau carrying the same
+    value per joint (tau in pinocchio's velocity order, tau[6:] of the dynamics), a joint's
+    position, velocity and effort agree (before 2026-12-21 the effort went out in
+    pinocchio's order under the names' order: 22 of 35 torques under another joint's name),
+    and each name's value is pinocchio's for that joint."""
+    model, _ = body.pinocchio
+    codec = JointStateCodec(body)
+    q = body.neutral_q()
+    v = np.zeros(body.nv)
+    for j in range(2, model.njoints):  # the 35 one-DoF joints after the free flyer
+        val = 0.01 * j
+        q[model.idx_qs[j]], v[model.idx_vs[j]] = val, val
+    msg = codec.to_msg(0, q, v, v[6:].copy())
+    np.testing.assert_allclose(msg.effort, msg.velocity)
+    np.testing.assert_allclose(msg.position, msg.velocity)
+    for name, e in zip(msg.name, msg.effort):
+        assert e == pytest.approx(0.01 * model.getJointId(name))
+
+
 def test_stamp_conversion_edges():
     for ns in (0, 1, 999_999_999, 1_000_000_000, 12_345_678_901_234):
         assert stamp_to_ns(ns_to_stamp(ns)) == ns

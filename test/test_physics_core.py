@@ -272,23 +272,27 @@ def test_output_horizontal_total_bounded_by_friction_and_off_in_flight(body):
         PhysicsParams(output_horizontal_force_cutoff_hz=-1.0).validated()
 
 
-def test_output_lowpass_no_force_on_a_lifted_foot(body):
-    """The right foot's target rises 15 cm with its contact flags off: from the frame on which
-    the raw forces of that foot are zero, the published ones are zero too (no filter tail)."""
-    stage = PhysicsStage(body, PhysicsParams())
+def _lifting_right_foot(body, stage, frames=40):
+    """Frames of ``stage`` standing, then (from frame 10) lifting the right foot, its flags off."""
     q0 = body.neutral_q()
     stage.reset(q0)
-    i_hip = _iq(body, "r_hip_flexion")
-    i_knee = _iq(body, "r_knee_flexion")
-    zero_frames = 0
-    for i in range(40):
+    i_hip, i_knee = _iq(body, "r_hip_flexion"), _iq(body, "r_knee_flexion")
+    for i in range(frames):
         q = q0.copy()
         flags = ContactState.all_contacts()
-        if i >= 10:  # lift the right foot: hip and knee flexed
+        if i >= 10:
             q[i_hip], q[i_knee] = 0.6, 1.0
             flags = ContactState(np.array([1.0, 1.0, 0.0, 0.0]))
         r = stage.step(q, None, flags, 1 / 30, stationary=False)
         assert r.solver_status == "ok"
+        yield r
+
+
+def test_output_lowpass_no_force_on_a_lifted_foot(body):
+    """The right foot's target rises 15 cm with its contact flags off: from the frame on which
+    the raw forces of that foot are zero, the published ones are zero too (no filter tail)."""
+    zero_frames = 0
+    for i, r in enumerate(_lifting_right_foot(body, PhysicsStage(body, PhysicsParams()))):
         if i < 10:
             assert np.all(r.foot_force_world_N[1] != 0.0)
         if np.all(r.foot_force_raw_world_N[1] == 0.0):
@@ -296,6 +300,62 @@ def test_output_lowpass_no_force_on_a_lifted_foot(body):
             assert np.all(r.foot_force_world_N[1] == 0.0)
             assert np.all(r.contact_force_world_N[2:] == 0.0)
     assert zero_frames >= 20
+
+
+def test_output_lowpass_a_zeroed_foot_force_goes_to_the_root_residual(body):
+    """The filter tail of a lifted foot is not published as force: the published root
+    residual takes it instead (the forces, torques and residual stay one filtered equation
+    of motion; before 2026-12-21 it was dropped, single frames off by up to 80 N m). With
+    the horizontal total off, residual force (world) = the low-pass of the raw residual +
+    the low-passed raw force of the zeroed foot; without a zeroed foot the low-pass alone."""
+    from mocap_nodes.core.filters import cascade_lowpass_update
+    from mocap_nodes.core.physics import _quat_to_R
+    p = PhysicsParams(output_horizontal_force_cutoff_hz=0.0)
+    lp = None
+    zeroed = 0
+    for r in _lifting_right_foot(body, PhysicsStage(body, p)):
+        x = np.concatenate([r.root_residual_raw_wrench, r.foot_force_raw_world_N[1]])
+        if lp is None:
+            lp = np.stack([x, x])
+        else:
+            cascade_lowpass_update(lp, x, p.output_force_cutoff_hz, 1 / 30)
+        res_lp, tail = lp[1][:6], lp[1][6:]
+        R = _quat_to_R(r.q[3:7])
+        if np.all(r.foot_force_world_N[1] == 0.0) and np.linalg.norm(tail) > 1.0:
+            zeroed += 1
+            np.testing.assert_allclose(R @ (r.root_residual_wrench[:3] - res_lp[:3]), tail, atol=0.02 * np.linalg.norm(tail) + 0.5)
+        elif not np.all(r.foot_force_world_N[1] == 0.0):
+            np.testing.assert_allclose(r.root_residual_wrench, res_lp, atol=1e-6)
+    assert zeroed >= 3
+
+
+def test_contact_points_are_where_the_forces_act(body):
+    """``contact_point_world_m``: each link's two edge forces act at their normal-force
+    weighted point, so the published per-link forces there have the published CoP, and the
+    foot wrenches computed with these points give it too (standing on one foot, whose
+    edges carry unequal loads; at the contact frames the CoP would be off)."""
+    from mocap_nodes.core.pipeline import FootWrenches
+    fw = FootWrenches(body)
+    checked = 0
+    for r in _lifting_right_foot(body, PhysicsStage(body, PhysicsParams())):
+        f, app = r.contact_force_world_N, r.contact_point_world_m
+        fz = f[:, 2]
+        if fz.sum() < 0.5 * _weight(body):
+            continue
+        np.testing.assert_allclose((fz @ app[:, :2]) / fz.sum(), r.cop_world_m[:2], atol=1e-9)
+        w = fw.compute(r.q, f, app)
+        pin.framesForwardKinematics(fw.model, fw.data, r.q)
+        M = np.zeros(3)
+        F = np.zeros(3)
+        for side, fid in enumerate(fw._foot_ids):
+            oMf = fw.data.oMf[fid]
+            f_w, m_w = oMf.rotation @ w[side, :3], oMf.rotation @ w[side, 3:]
+            F += f_w
+            M += m_w + np.cross(oMf.translation, f_w)
+        # the soles lie on the floor (z ~ 0): the CoP from the total wrench about the origin
+        np.testing.assert_allclose([-M[1] / F[2], M[0] / F[2]], r.cop_world_m[:2], atol=1e-3)
+        checked += 1
+    assert checked >= 30
 
 
 @pytest.mark.parametrize("drift_rate", [0.0, None])

@@ -552,6 +552,10 @@ class PhysicsResult:
     the floor or NaN without contact force; ``support_polygon_world_m`` (K, 2) world x, y of
     the base-of-support hull vertices; ``balanced``: CoM projection inside it.
     ``contact_active`` (4,): refined contact mask of the last sub-step.
+    ``contact_point_world_m`` (4, 3) [m, world]: where each contact link's force acts, its
+    two sole-edge points weighted by their normal forces (the link's contact frame when it
+    carries none; None when not computed): the per-point forces at these points have the
+    centre of pressure ``cop_world_m`` and the moments of the edge forces' normal parts.
     ``extra_contact_force_world_N`` (K, 3) [N, world]: forces at the frame's scene contacts
     (``extra_contact_frames`` (K,) their link frames, ``extra_contact_points_world_m`` (K, 3)
     the body points at ``q``; empty without scene contacts; the CoP
@@ -586,11 +590,27 @@ class PhysicsResult:
     extra_contact_points_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     foot_force_raw_world_N: Optional[np.ndarray] = None
     root_residual_raw_wrench: Optional[np.ndarray] = None
+    contact_point_world_m: Optional[np.ndarray] = None
 
     @property
     def root_residual_force_world_N(self) -> np.ndarray:
         """Root residual force (3,) [N] rotated into the world frame."""
         return _quat_to_R(self.q[3:7]) @ self.root_residual_wrench[:3]
+
+
+def force_application_points(edges_world_m: np.ndarray, normal_force_N: np.ndarray,
+                             frames_world_m: np.ndarray) -> np.ndarray:
+    """(4, 3) [m] where each contact link's force acts: its two sole-edge points
+    ``edges_world_m`` (8, 3) (pairs in CONTACT_ORDER) weighted by their normal forces
+    ``normal_force_N`` (8,) [N] (negative ones count 0); the link's contact frame position
+    ``frames_world_m`` (4, 3) where the pair carries no normal force (or a NaN one)."""
+    fn = np.clip(np.asarray(normal_force_N, float).reshape(N_CONTACTS, 2), 0.0, None)
+    e = np.asarray(edges_world_m, float).reshape(N_CONTACTS, 2, 3)
+    total = fn.sum(axis=1)
+    out = np.asarray(frames_world_m, float).reshape(N_CONTACTS, 3).copy()
+    ok = np.isfinite(total) & (total > 0.0)
+    out[ok] = np.einsum("ke,kei->ki", fn[ok], e[ok]) / total[ok, None]
+    return out
 
 
 def held_object_load(mass_kg: float, holding, up_world=(0.0, 0.0, 1.0), g_mps2: float = G) -> np.ndarray:
@@ -1368,7 +1388,7 @@ class PhysicsStage:
         tau_raw = tau_sum / n
         lam_mean = lam_sum / n
         lam_raw = lam_mean[:N_POINTS] @ R_pl.T  # (8, 3) world, per edge point
-        lam_w, tau = self._output_lowpass(lam_raw, tau_raw, dt)
+        lam_w, tau = self._output_lowpass(lam_raw, tau_raw, J_edge_pl, R_pl, dt)
         lam_w, tau = self._output_horizontal_total(lam_w, lam_raw, tau, J_edge_pl, R_pl, dt)
         res = self._result(q, v, qdd, q_tgt, v_tgt, tau, lam_w, active, status, fallback,
                            corrected, n, phi)
@@ -1498,8 +1518,9 @@ class PhysicsStage:
         poly = support_polygon(pos[active], lat[active], self._half_width, self.plane)
         balanced = poly.contains(self.plane.to_plane_2d(com))
         edges = (pos[:, None, :] + self._half_width * lat[:, None, :] * self._edge_sign).reshape(N_POINTS, 3)
-        cop = centre_of_pressure(edges, lam_pts_w @ self.plane.normal_world, self.plane,
-                                 self.params.contact_force_threshold_N)
+        fn = lam_pts_w @ self.plane.normal_world
+        cop = centre_of_pressure(edges, fn, self.plane, self.params.contact_force_threshold_N)
+        application = force_application_points(edges, fn, pos)
         lam_w = lam_pts_w.reshape(N_CONTACTS, 2, 3).sum(axis=1)
         hull_w = self.plane.from_plane_2d(poly.vertices_2d)[:, :2] if len(poly.vertices_2d) else np.zeros((0, 2))
         res = PhysicsResult(
@@ -1509,15 +1530,19 @@ class PhysicsStage:
             contact_active=active.copy(), com_world_m=com, cop_world_m=cop,
             support_polygon_world_m=hull_w, balanced=bool(balanced), solver_status=status,
             fallback=fallback, pose_corrected=corrected, substeps=n, step_s=phi,
-            counters=dict(self.counters))
+            counters=dict(self.counters), contact_point_world_m=application)
         self._last = res
         return res
 
-    def _output_lowpass(self, lam_pts_w: np.ndarray, tau: np.ndarray, dt: float):
+    def _output_lowpass(self, lam_pts_w: np.ndarray, tau: np.ndarray, J_edge_pl: np.ndarray,
+                        R_pl: np.ndarray, dt: float):
         """(edge-point forces (8, 3) [N], tau (nv,)) after the causal output low-pass
         (PhysicsParams.output_force_cutoff_hz; two cascaded first-order stages, restarted with
         the physics state). A link that carried no force in this frame publishes none (no
-        filter tail on a lifted foot); the filter state runs on."""
+        filter tail on a lifted foot; the filter state runs on), and tau takes the tail's
+        -J^T share (``J_edge_pl``, ``R_pl`` as in :meth:`_output_horizontal_total`), so that
+        forces and torques stay the same filtered equation of motion: the force the filtered
+        motion still needs goes to the root residual and the joints."""
         fc = self.params.output_force_cutoff_hz
         if fc <= 0.0:
             return lam_pts_w, tau
@@ -1528,9 +1553,15 @@ class PhysicsStage:
             cascade_lowpass_update(self._out_lp, x, fc, dt)
         y = self._out_lp[1]
         lam = y[:3 * N_POINTS].reshape(N_POINTS, 3).copy()
+        tau_lp = y[3 * N_POINTS:].copy()
         unloaded = ~np.any(lam_pts_w.reshape(N_CONTACTS, 6) != 0.0, axis=1)  # per link
-        lam.reshape(N_CONTACTS, 2, 3)[unloaded] = 0.0
-        return lam, y[3 * N_POINTS:].copy()
+        if unloaded.any():
+            tail = np.zeros((N_CONTACTS, 2, 3))
+            tail[unloaded] = lam.reshape(N_CONTACTS, 2, 3)[unloaded]
+            lam.reshape(N_CONTACTS, 2, 3)[unloaded] = 0.0
+            # tau = M qdd + h - J^T lambda: a force taken away adds its J^T back
+            tau_lp += np.einsum("pi,pin->n", tail.reshape(N_POINTS, 3) @ R_pl, J_edge_pl[:N_POINTS])
+        return lam, tau_lp
 
     def _output_horizontal_total(self, lam_w: np.ndarray, lam_raw: np.ndarray, tau: np.ndarray,
                                  J_edge_pl: np.ndarray, R_pl: np.ndarray, dt: float):

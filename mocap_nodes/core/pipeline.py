@@ -745,19 +745,23 @@ class FootWrenches:
         self._foot_ids = [self.model.getFrameId(n) for n in self.foot_frames]
         self._contact_ids = [self.model.getFrameId(n) for n in body.contact_frame_names]
 
-    def compute(self, q: np.ndarray, contact_force_world_N: np.ndarray) -> np.ndarray:
+    def compute(self, q: np.ndarray, contact_force_world_N: np.ndarray,
+                points_world_m: Optional[np.ndarray] = None) -> np.ndarray:
         """(2, 6) wrenches [N, N m] (left, right foot) in the foot links' frames (``l_foot`` /
         ``r_foot``): force and moment about the link origin (the ankle) of the four sole
-        points' forces ``contact_force_world_N`` (4, 3) [N, world] at configuration ``q``."""
+        points' forces ``contact_force_world_N`` (4, 3) [N, world] at configuration ``q``,
+        acting at ``points_world_m`` (4, 3) [m, world] (``PhysicsResult.contact_point_world_m``)
+        or, if None, at the contact frames."""
         pin = self._pin
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
         f = np.asarray(contact_force_world_N, float).reshape(4, 3)
+        pts = None if points_world_m is None else np.asarray(points_world_m, float).reshape(4, 3)
         out = np.zeros((2, 6))
         for side in range(2):
             M = self.data.oMf[self._foot_ids[side]]
             R, o = M.rotation, M.translation
             for k in (2 * side, 2 * side + 1):
-                p = self.data.oMf[self._contact_ids[k]].translation
+                p = self.data.oMf[self._contact_ids[k]].translation if pts is None else pts[k]
                 out[side, :3] += R.T @ f[k]
                 out[side, 3:] += R.T @ np.cross(p - o, f[k])
         return out

@@ -1,7 +1,9 @@
 """sensor_msgs/JointState <-> model configuration (REP-155 ``/humans/bodies/<id>/joint_states``).
 
 Names are the model's hinge joint names (``l_knee_flexion_<id>``, ...) in the body
-description order; ``position`` [rad], ``velocity`` [rad/s], ``effort`` = joint torque [N m].
+description order; ``position`` [rad], ``velocity`` [rad/s], ``effort`` = joint torque [N m],
+each array in that name order (the torques arrive in pinocchio's velocity order, ``tau[6:]``,
+and are permuted like the velocities).
 The floating base is not a joint: its pose goes to TF / PoseStamped (frame ``body_<id>``).
 """
 from __future__ import annotations
@@ -25,10 +27,15 @@ class JointStateCodec:
         self.names = [body.name(h) for h in body.hinge_names]
         self._idx_q = np.array([model.idx_qs[model.getJointId(n)] for n in self.names])
         self._idx_v = np.array([model.idx_vs[model.getJointId(n)] for n in self.names])
+        #: each named joint's entry in a joint-torque vector, which is in pinocchio's velocity
+        #: order without the free flyer (``tau[6:]``, e.g. ``PhysicsResult.tau_joint_Nm``)
+        self._idx_tau = self._idx_v - 6
 
     def to_msg(self, stamp_ns: int, q: np.ndarray, v: Optional[np.ndarray] = None,
                tau_joint_Nm: Optional[np.ndarray] = None, frame_id: str = "") -> JointState:
-        """Build a JointState; ``q`` (nq,), ``v`` (nv,), ``tau_joint_Nm`` (35,) in hinge order."""
+        """Build a JointState; ``q`` (nq,), ``v`` (nv,), ``tau_joint_Nm`` (35,) [N m] in
+        pinocchio's velocity order without the free flyer (``tau[6:]``); every array goes out
+        in :attr:`names` order."""
         q = np.asarray(q, float)
         if q.shape != (self.body.nq,):
             raise InputShapeError(f"q: expected shape ({self.body.nq},), got {q.shape}")
@@ -46,11 +53,12 @@ class JointStateCodec:
             tau = np.asarray(tau_joint_Nm, float)
             if tau.shape != (len(self.names),):
                 raise InputShapeError(f"tau_joint_Nm: expected shape ({len(self.names)},), got {tau.shape}")
-            msg.effort = tau.tolist()
+            msg.effort = tau[self._idx_tau].tolist()
         return msg
 
     def from_msg(self, msg: JointState, q_root: Optional[np.ndarray] = None):
-        """JointState -> (q (nq,), v (nv,) or None, tau (35,) or None); names matched by name.
+        """JointState -> (q (nq,), v (nv,) or None, tau (35,) [N m] or None, in the orders
+        :meth:`to_msg` takes); joints matched by name.
 
         ``q_root`` (7,) = root position + quaternion (x, y, z, w); identity at the origin if None.
         """
@@ -70,5 +78,6 @@ class JointStateCodec:
             v = np.zeros(self.body.nv)
             v[self._idx_v] = np.asarray(msg.velocity, float)[order]
         if len(msg.effort) == len(msg.name):
-            tau = np.asarray(msg.effort, float)[order]
+            tau = np.zeros(len(self.names))
+            tau[self._idx_tau] = np.asarray(msg.effort, float)[order]
         return q, v, tau

@@ -345,13 +345,13 @@ class PersonMessageEncoder:
             out.append(("physics_status", physics_status_msg(stamp, physics_status_name(st.person_id), st)))
         pos: Optional[np.ndarray] = None
         if finite_q and np.all(np.isfinite(ph.contact_force_world_N)):
+            pos = self._application_points(ph)
             wrenches = ("left_foot_wrench", "right_foot_wrench")
             if any(want(name) for name in wrenches):
-                w = self.wrenches.compute(ph.q, ph.contact_force_world_N)
+                w = self.wrenches.compute(ph.q, ph.contact_force_world_N, pos)
                 out += [(name, wrench_msg(stamp, self.wrenches.foot_frames[side], w[side]))
                         for side, name in enumerate(wrenches) if want(name)]
             if want("contacts"):
-                pos = self.fitter.contact_points_world(ph.q)
                 out.append(("contacts", contact_cloud_msg(stamp, world_frame, pos, ph.contact_force_world_N,
                                                           ph.contact_active)))
             if want("root_residual"):
@@ -372,6 +372,14 @@ class PersonMessageEncoder:
                                                    ph.contact_force_world_N, ph.com_world_m,
                                                    ph.support_polygon_world_m, ph.balanced)))
         return out
+
+    def _application_points(self, ph) -> np.ndarray:
+        """(4, 3) [m, world] where the sole contacts' forces act (``contact_point_world_m``),
+        or the contact frames of ``ph.q`` where the stage gives none."""
+        app = ph.contact_point_world_m
+        if app is not None and np.all(np.isfinite(app)):
+            return np.asarray(app, float)
+        return self.fitter.contact_points_world(ph.q)
 
     def _scene_forces_msg(self, stamp: int, world_frame: str, ph) -> PointCloud2:
         from .scene import LINK_NAMES
