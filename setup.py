@@ -10,13 +10,15 @@ from setuptools import find_packages, setup
 
 PACKAGE = "mocap_nodes"
 
-# console script name -> module:function. One node = one file = one executable.
+# console script name -> module:function. One node = one file = one executable; each goes
+# through mocap_nodes.nodes.child, which runs the node module's main() and ends quietly on a
+# Ctrl-C that arrives while the module is still importing.
 NODE_SCRIPTS = {
-    "keypoint_node": "mocap_nodes.nodes.keypoint_node:main",
-    "contact_node": "mocap_nodes.nodes.contact_node:main",
-    "physics_node": "mocap_nodes.nodes.physics_node:main",
-    "scene_contact_node": "mocap_nodes.nodes.scene_contact_node:main",
-    "mass_cue_node": "mocap_nodes.nodes.mass_cue_node:main",
+    "keypoint_node": "mocap_nodes.nodes.child:keypoint_node",
+    "contact_node": "mocap_nodes.nodes.child:contact_node",
+    "physics_node": "mocap_nodes.nodes.child:physics_node",
+    "scene_contact_node": "mocap_nodes.nodes.child:scene_contact_node",
+    "mass_cue_node": "mocap_nodes.nodes.child:mass_cue_node",
 }
 TOOL_SCRIPTS = {
     "mocap-body": "mocap_nodes.tools.body_cli:main",

@@ -382,3 +382,18 @@ def test_incompatible_image_publisher_is_counted(ros_context):
         assert st.level == DiagnosticStatus.WARN and "incompatible QoS" in st.message
     finally:
         h.close()
+
+
+def test_reliable_images_still_take_a_best_effort_camera_info(ros_context):
+    """image_reliability only concerns the images: camera_info is subscribed with sensor-data
+    QoS (best effort), so a best-effort camera_info publisher is heard with reliable images
+    too (before 2026-12-21 it was subscribed reliable then, and metric 3D never came)."""
+    h = Harness(ros_context, id_seed=5, image_reliability="reliable")
+    try:
+        be = h.peer.create_publisher(CameraInfo, "camera_info", qos_profile_sensor_data)
+        assert h.spin_until(lambda: be.get_subscription_count() == 1, 10.0)
+        assert h.node.camera_info_topic.endswith("camera_info")
+        be.publish(camera_info())
+        assert h.spin_until(lambda: h.node.intrinsics is not None, 10.0)
+    finally:
+        h.close()

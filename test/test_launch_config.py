@@ -24,12 +24,14 @@ def _setup_dict(name: str) -> dict:
 
 
 def test_every_node_and_override_exists():
+    from mocap_nodes.nodes import child
     scripts = _setup_dict("NODE_SCRIPTS")
     args = lc.parse_launch_args({})
     overrides = lc.node_overrides(args)
     assert set(overrides) <= set(lc.NODES)
     for name, info in lc.NODES.items():
-        assert scripts[name] == f"{info.module}:main"        # executable == console script
+        assert scripts[name] == f"mocap_nodes.nodes.child:{name}"  # executable == console script
+        assert child.NODE_MODULES[name] == info.module and callable(getattr(child, name))
         if not info.available:
             continue
         mod = importlib.import_module(info.module)
@@ -354,3 +356,25 @@ def test_params_tool_errors_are_one_line(tmp_path, capsys):
         err = capsys.readouterr().err
         assert want in err and err.count("\n") == 1, (argv, err)
     assert no_markers.read_text() == "# nothing generated here\n"
+
+
+@pytest.mark.parametrize("delay_s", [0.3, 0.7])
+def test_a_node_executable_stopped_while_importing_exits_quietly(delay_s):
+    """Ctrl-C (SIGINT) while the node executable is still importing its module (numpy,
+    pinocchio, casadi: about a second) ends it with 130 and no KeyboardInterrupt traceback
+    (before 2026-12-21 the console scripts imported the module directly and printed one)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    exe = Path(sys.executable).parent / "physics_node"
+    if not exe.is_file():
+        pytest.skip("the package's console scripts are not installed in this environment")
+    proc = subprocess.Popen([str(exe)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ))
+    time.sleep(delay_s)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode in (0, 130), (proc.returncode, err[-2000:])
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]

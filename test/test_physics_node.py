@@ -299,7 +299,7 @@ def test_a_refused_camera_info_drops_the_previous_intrinsics(ros_context, scene)
         bad.k[0] = 0.0
         h.node.on_camera_info(bad)
         assert h.node.intrinsics is None and h.node.counters["bad_camera_info"] == 1
-        assert h.node.diagnostics_values()[1] == "no camera_info"
+        assert h.node.diagnostics_values()[1] == "no camera_info on /camera/camera_info"
     finally:
         h.close()
 

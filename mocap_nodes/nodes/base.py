@@ -26,7 +26,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.utilities import remove_ros_args
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, NameValidationException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
-from rclpy.qos import qos_policy_name_from_kind
+from rclpy.qos import qos_policy_name_from_kind, qos_profile_sensor_data
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -155,6 +155,7 @@ class MocapNode(Node):
         self._warn_unknown_parameters(parameters)
         self.intrinsics: Optional[CameraIntrinsics] = None
         self.camera_info_seen = False  # any camera_info received (valid or not)
+        self.camera_info_topic = "camera_info"  # resolved name (subscribe_camera_info)
         self.camera_info_error: Optional[str] = None  # why the last camera_info was refused
         self._camera_info_deadline: Optional[float] = None  # wait_first_camera_info: monotonic [s]
         self._diag_pub = None
@@ -624,6 +625,13 @@ class MocapNode(Node):
                     f"is well-formed, this is a bug (please report it):\n{traceback.format_exc()}")
             return None
 
+    def subscribe_camera_info(self, topic: str) -> None:
+        """Subscribe :meth:`on_camera_info` to ``topic`` with sensor-data QoS, whatever the
+        image QoS: best effort matches both reliable and best-effort camera_info publishers
+        (a reliable subscription misses a best-effort publisher's messages)."""
+        self.camera_info_topic = self.resolve_topic_name(topic)
+        self.create_subscription(CameraInfo, topic, self.on_camera_info, qos_profile_sensor_data)
+
     def on_camera_info(self, msg: CameraInfo) -> None:
         try:
             self.intrinsics = intrinsics_from_camera_info(msg)
@@ -643,7 +651,7 @@ class MocapNode(Node):
         last camera_info was refused (and why)."""
         if self.camera_info_error is not None:
             return f"the last camera_info was refused ({self.camera_info_error})"
-        return "no camera_info received yet"
+        return f"no camera_info received yet on {self.camera_info_topic}"
 
     def wait_first_camera_info(self, received_monotonic_s: float) -> None:
         """In a worker (holding ``self._cv``), for a frame that arrived at

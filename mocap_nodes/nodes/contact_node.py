@@ -34,7 +34,7 @@ from typing import Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from mocap_nodes.core.contacts import (CONTACT_LANDMARKS, ContactRule, GeometricContactEstimator,
@@ -157,8 +157,7 @@ class ContactNode(MocapNode):
         in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, in_qos)
-        self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
-                                 qos_profile_sensor_data)
+        self.subscribe_camera_info(str(self.p("camera_info_topic")))
         self.start_diagnostics(float(self.p("diagnostics_period")))
         self.active = True
 
@@ -231,7 +230,7 @@ class ContactNode(MocapNode):
     def diagnostics_values(self):
         level, message = DiagnosticStatus.OK, f"ok ({self.mode})"
         if self.intrinsics is None:
-            level, message = DiagnosticStatus.WARN, "no camera_info: contacts not estimated"
+            level, message = DiagnosticStatus.WARN, f"no camera_info on {self.camera_info_topic}: contacts not estimated"
         problems = self.recent_problems()
         if problems:
             level, message = DiagnosticStatus.WARN, problems

@@ -27,7 +27,7 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 from std_msgs.msg import String
 
 from mocap_nodes.core.distortion import distort_pixels
@@ -165,7 +165,7 @@ class KeypointNode(MocapNode):
             self.create_lossy_subscription(Image, "image", self._on_image, img_qos, "image")
             self._image_topic = self.resolve_topic_name("image")
         self._t_activated = time.monotonic()
-        self.create_subscription(CameraInfo, "camera_info", self.on_camera_info, img_qos)
+        self.subscribe_camera_info("camera_info")
         self.pub_kp = self.create_publisher(PointCloud2, str(self.p("keypoints_topic")), out_qos)
         self.pub_ids = self.create_publisher(String, str(self.p("tracked_topic")), out_qos)
         self.pub_dbg = self.create_publisher(Image, "debug_image", qos_profile_sensor_data) \
@@ -288,7 +288,7 @@ class KeypointNode(MocapNode):
                 values[k] = str(stats[k])
         level, message = DiagnosticStatus.OK, "ok"
         if self.intrinsics is None:
-            level, message = DiagnosticStatus.WARN, "no camera_info: absolute 3D unavailable"
+            level, message = DiagnosticStatus.WARN, f"no camera_info on {self.camera_info_topic}: absolute 3D unavailable"
         since = time.monotonic() - (self._rx_times[-1] if self._rx_times else self._t_activated)
         if since >= NO_IMAGES_WARN_S:
             # a wrong topic (or remapping), a stopped camera: say which topic is silent

@@ -98,7 +98,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import InertiaStamped, PointStamped, PolygonStamped, PoseStamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 
 from mocap_nodes.core.errors import MocapError, ParameterError
@@ -333,8 +333,7 @@ class MassCueNode(MocapNode):
         else:
             self.create_lossy_subscription(Image, str(self.p("image_topic")), self._on_image,
                                            qos_profile_sensor_data, "image")
-            self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
-                                     qos_profile_sensor_data)
+            self.subscribe_camera_info(str(self.p("camera_info_topic")))
         t_inertia, t_est = mass_topics(str(self.p("output_prefix")), str(self.p("object_name")))
         self.pub_inertia = self.create_publisher(InertiaStamped, t_inertia, out_qos)
         self.pub_estimate = self.create_publisher(PointCloud2, t_est, out_qos)

@@ -85,8 +85,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PolygonStamped, PoseStamped, TwistStamped, WrenchStamped
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
@@ -382,9 +382,7 @@ class PhysicsNode(MocapNode):
 
     def activate(self) -> None:
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, _RESULTS)
-        # sensor-data QoS (best effort) matches both reliable and best-effort camera_info publishers
-        self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
-                                 qos_profile_sensor_data)
+        self.subscribe_camera_info(str(self.p("camera_info_topic")))
         self._held: dict = {}   # topic -> (arrival monotonic s, latest estimate: ros_io.mass.estimate_from_msg)
         for topic in [str(t) for t in self.p("held_object_topics") if str(t)]:
             self.create_subscription(PointCloud2, topic, lambda m, t=topic: self._on_held_object(t, m), _RESULTS)
@@ -734,7 +732,7 @@ class PhysicsNode(MocapNode):
         v["processing_ms_p50"] = f"{np.median(self._proc_ms):.2f}" if self._proc_ms else "n/a"
         v["tracked_persons"] = " ".join(sorted(self._io))
         if self.intrinsics is None:
-            return DiagnosticStatus.WARN, "no camera_info", v
+            return DiagnosticStatus.WARN, f"no camera_info on {self.camera_info_topic}", v
         problems = self.recent_problems()
         if problems:
             return DiagnosticStatus.WARN, problems, v

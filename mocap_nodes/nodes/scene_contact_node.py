@@ -66,8 +66,8 @@ from typing import Optional
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.body_model import BodyParams, build_body
@@ -246,9 +246,7 @@ class SceneContactNode(MocapNode):
 
     def activate(self) -> None:
         self.create_subscription(PointCloud2, str(self.p("keypoints_topic")), self._on_keypoints, _RESULTS)
-        # sensor-data QoS (best effort) matches both reliable and best-effort camera_info publishers
-        self.create_subscription(CameraInfo, str(self.p("camera_info_topic")), self.on_camera_info,
-                                 qos_profile_sensor_data)
+        self.subscribe_camera_info(str(self.p("camera_info_topic")))
         if str(self.p("scene_cloud_topic")):
             self._tf_buffer = self._make_tf_buffer()
             self._subscribe_cloud(str(self.p("scene_cloud_topic")), str(self.p("scene_cloud_qos")))
@@ -467,7 +465,7 @@ class SceneContactNode(MocapNode):
                 v[f"{pid}_contact_regions"] = " ".join(k for k, b in p.last.contacts.region_contact.items() if b)
         v["processing_ms_p50"] = f"{float(np.median(self._proc_ms)):.2f}" if self._proc_ms else "nan"
         if self.intrinsics is None:
-            return DiagnosticStatus.WARN, "no camera_info", v
+            return DiagnosticStatus.WARN, f"no camera_info on {self.camera_info_topic}", v
         problems = self.recent_problems()
         if problems:
             return DiagnosticStatus.WARN, problems, v
