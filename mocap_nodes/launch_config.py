@@ -102,7 +102,8 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
                         "xy-plane is the floor, e.g. odom with ground_mode:=tf); empty = the configs' mocap_world"),
 }
 
-#: physics_node ``ground_mode`` values the launch argument accepts
+#: physics_node ``ground_mode`` values (the node's parameter and the launch argument): the
+#: pipeline's (core.pipeline.GROUND_MODES) and tf, the camera pose per frame from TF
 GROUND_MODES = ("height_pitch", "transform", "auto", "tf")
 
 

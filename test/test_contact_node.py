@@ -145,6 +145,26 @@ def test_node_learned_stamps_window_and_gap_reset(ros_context, tmp_path):
         h.close()
 
 
+def test_node_warns_a_body_jump_as_such(ros_context, tmp_path):
+    """Another person under the id (the body 250 px to the side at an even stamp): the
+    window restarts and the warning names the jump (window_jumps), not the stamps (before
+    2026-12-21 it blamed a stamp out of order or a gap)."""
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), estimator="learned")
+    try:
+        h.camera_info()
+        rng = np.random.default_rng(2)
+        for k in range(8):
+            p = _person(rng, k)
+            if k == 7:
+                p.uv_px = p.uv_px + [250.0, 0.0]
+            h.send(T0 + k * DT, [p])
+            assert h.spin_until(lambda: len(h.out) == k + 1), f"no contact cloud for frame {k}"
+        assert h.node.estimator.jumps == 1 and h.node.estimator.resets == 1
+        assert "body jumped" in h.node.last_error and "window_jumps" in h.node.last_error
+    finally:
+        h.close()
+
+
 @pytest.mark.parametrize("resample", [True, False])
 def test_node_at_60fps_window_covers_the_trained_time(ros_context, tmp_path, resample):
     """A 60 fps camera: the resampled window (default) needs 200 ms of frames (13) before its

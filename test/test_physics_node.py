@@ -186,6 +186,8 @@ def test_bad_parameters_are_clear_errors(ros_context, scene):
                    {"max_persons": 65}, {"forget_after_s": 0.0}):
         with pytest.raises(ParameterError):
             Harness(ros_context, cam, **params)
+    with pytest.raises(ParameterError, match="'tf'"):  # the message lists every accepted value
+        Harness(ros_context, cam, ground_mode="heightpitch")
 
 
 def test_a_set_T_world_cam_is_used_with_the_default_ground_mode(ros_context, scene):

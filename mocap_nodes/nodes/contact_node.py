@@ -187,7 +187,7 @@ class ContactNode(MocapNode):
         t0 = time.perf_counter()
         self.roster.begin_frame()
         persons = self.admit_valid_persons(self.roster, frame.persons, self._drop)
-        resets = getattr(self.estimator, "resets", 0)
+        resets, jumps = getattr(self.estimator, "resets", 0), getattr(self.estimator, "jumps", 0)
         if self.mode == "learned":
             estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
         else:
@@ -199,9 +199,13 @@ class ContactNode(MocapNode):
                 except MocapError as exc:
                     self.count("unplaceable")
                     self.warn(f"person {p.person_id}: cannot place the keypoints in 3D ({exc})")
-        if getattr(self.estimator, "resets", 0) > resets:
-            self.warn(f"keypoint stamp {frame.stamp_ns} not after the previous one or a gap > max_gap_s: a person's "
-                      "contact window restarts (window_resets)")
+        new_jumps = getattr(self.estimator, "jumps", 0) - jumps
+        if new_jumps > 0:
+            self.warn(f"a person's body jumped in the image at stamp {frame.stamp_ns} (another person under its id, "
+                      "e.g. a tracker's id swap): its contact window restarts (window_jumps)", key="window_jumps")
+        if getattr(self.estimator, "resets", 0) - resets > new_jumps:
+            self.warn(f"keypoint stamp {frame.stamp_ns} not after the person's previous one or a gap > max_gap_s: a "
+                      "person's contact window restarts (window_resets)", key="window_resets")
         self._lat_ms.append((time.perf_counter() - t0) * 1e3 / max(1, len(persons)))
         by_id = {p.person_id: p for p in persons}
         for est in estimates:

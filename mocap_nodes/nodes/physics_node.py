@@ -95,6 +95,7 @@ from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
 from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
+from mocap_nodes.launch_config import GROUND_MODES as NODE_GROUND_MODES  # the pipeline's and tf
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
 from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
@@ -346,6 +347,8 @@ class PhysicsNode(MocapNode):
         self.positive("diagnostics_period", "log_throttle_sec", "queue_size", "tf_timeout_s")
         self._tf_buffer = None
         ground_mode = str(self.p("ground_mode"))
+        if ground_mode not in NODE_GROUND_MODES:
+            raise ParameterError(f"parameter ground_mode: expected one of {NODE_GROUND_MODES}, got {ground_mode!r}")
         if T_world_cam is not None and ground_mode == "height_pitch":
             # the other nodes take a set T_world_cam over height / pitch (one shared /** section):
             # so does this one, else its world would not be theirs
