@@ -237,7 +237,7 @@ class Bringup:
             else:
                 for spec in self.specs:
                     self.add(make_node(spec, self.context), spec.name)
-        except Exception:
+        except BaseException:  # a Ctrl-C during start-up too: the processes begun are stopped, waited for
             self.stop()
             raise
         return self

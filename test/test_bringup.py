@@ -567,3 +567,79 @@ def test_bringup_cli_replay_in_processes_reports_the_node_counters(short_bag, ca
         line = next(ln for ln in cap.out.splitlines() if f"{node} counters (last /diagnostics)" in ln)
         assert "received 45" in line and "processed 45" in line, line
     assert "processed" not in cap.err, cap.err   # no lost-frame warning
+
+
+def test_lost_frames_of_a_live_camera_are_not_blamed_on_a_replay(capsys):
+    """Without a bag the advice is for a live camera (fewer nodes or --processes), not to
+    replay slower or to set replay:=true (queues of seconds on a camera)."""
+    from mocap_nodes.bringup import TopicStats
+    from mocap_nodes.tools.bringup import warn_lost_frames
+    stats = {"/mocap/keypoints": TopicStats("/mocap/keypoints", "x", 442)}
+    warn_lost_frames(stats, None, {"keypoint_node": {"received": 831, "dropped": 389},
+                                   "physics_node": {"processed": 305, "dropped": 137}},
+                     complete=False, replaying=False)
+    err = capsys.readouterr().err
+    assert "keypoint_node dropped 389 of 831" in err and "physics_node processed 305 of 442" in err, err
+    assert "replay" not in err and "nodes:=keypoint_node,contact_node,physics_node" in err, err
+
+
+def test_bag_inputs_switch_to_a_bags_compressed_images_and_warn_a_bag_without_inputs():
+    """mocap-video2bag --compressed writes <image>/compressed: the keypoint node is switched to
+    compressed:=true unless the arguments set it; a bag without any of the graph's inputs is
+    warned (nothing would be processed)."""
+    from mocap_nodes.launch_config import LaunchArgs
+    from mocap_nodes.tools.bringup import bag_inputs
+    nodes = ["keypoint_node", "contact_node", "physics_node"]
+    comp = {"/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+            "/camera/camera_info": "sensor_msgs/msg/CameraInfo"}
+    la, notes = bag_inputs(LaunchArgs(), nodes, comp, {}, set())
+    assert la.compressed and len(notes) == 1 and "compressed:=true" in notes[0]
+    la, notes = bag_inputs(LaunchArgs(), nodes, comp, {}, {"compressed"})      # said explicitly: kept
+    assert not la.compressed and "none of the graph's inputs" in notes[-1]
+    raw = {"/cam/raw": "sensor_msgs/msg/Image"}
+    la, notes = bag_inputs(LaunchArgs(), nodes, raw, {"/cam/raw": "/camera/image_raw"}, set())  # remapped
+    assert not la.compressed and notes == []
+    la, notes = bag_inputs(LaunchArgs(compressed=True), nodes, {"/camera/image_raw": "sensor_msgs/msg/Image"},
+                           {}, set())
+    assert not la.compressed and "compressed:=false" in notes[0]
+    keypoints = {"/mocap/keypoints": "sensor_msgs/msg/PointCloud2"}           # a keypoint bag (the demo's)
+    assert bag_inputs(LaunchArgs(), nodes, keypoints, {}, set()) == (LaunchArgs(), [])
+    _, notes = bag_inputs(LaunchArgs(), ["keypoint_node"], keypoints, {}, set())
+    assert "none of the graph's inputs (/camera/image_raw)" in notes[0]
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_bringup_cli_stopped_during_a_replay_says_so_and_exits_with_the_signal(short_bag, sig, code):
+    """Ctrl-C or SIGTERM (timeout, docker stop) in the middle of a replay: the graph stops
+    cleanly, the summary says interrupted (no lost-frame warnings) and the exit code is 130 /
+    143 (before 2026-12-21: 0 with lost-frame warnings, or killed by SIGTERM without any)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    bag, _ = short_bag
+    env = dict(os.environ)
+    proc = subprocess.Popen([sys.executable, "-m", "mocap_nodes.tools.bringup", "nodes:=contact_node,physics_node",
+                             "--bag", str(bag), "--rate", "0.2"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 60
+    line = ""
+    while "nodes" not in line and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+    time.sleep(4.0)  # started, replaying (45 frames at 0.2x: ~7 s)
+    proc.send_signal(getattr(signal, sig))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, (proc.returncode, err[-2000:])
+    assert "interrupted" in err and "frames were lost" not in err and "Traceback" not in err, err[-2000:]
+    assert "topics seen" in out
+
+
+def test_bringup_cli_a_replay_that_nothing_processed_is_an_error(short_bag, capsys):
+    """A bag whose topics are none of the graph's inputs (here its keypoints remapped away):
+    warned before the replay, and exit 1 after it (before 2026-12-21: silence and exit 0)."""
+    from mocap_nodes.tools.bringup import main
+    bag, _ = short_bag
+    assert main(["nodes:=contact_node", "--bag", str(bag), "--rate", "0", "--remap", "/mocap/keypoints:=/elsewhere"]) == 1
+    err = capsys.readouterr().err
+    assert "none of the graph's inputs (/mocap/keypoints)" in err and "no node processed anything" in err, err

@@ -580,3 +580,28 @@ def test_warnings_are_throttled_per_kind(ros_context):
         assert n.last_error == "from one line"
     finally:
         n.destroy_node()
+
+
+def test_a_second_node_of_the_same_name_is_warned(ros_context, tmp_path):
+    """Another node named contact_node on the graph (a second node set on this
+    ROS_DOMAIN_ID): warned once, counted, the status WARN while it lasts."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    h = Harness(ros_context, model_path=str(_model(tmp_path)), estimator="learned")
+    try:
+        assert h.node.check_duplicate_name() == 0
+        other = rclpy.create_node(h.node.get_name(), context=ros_context)
+        try:
+            assert h.spin_until(lambda: h.node.check_duplicate_name() == 1, 10.0)
+            h.node.check_duplicate_name()
+            assert h.node.counters["duplicate_node_name"] == 1     # once while it lasts
+            h.node.publish_diagnostics()
+            st = h.node.diagnostics_status()
+            assert st.level == DiagnosticStatus.WARN and "other node(s) named contact_node" in st.message
+        finally:
+            other.destroy_node()
+        assert h.spin_until(lambda: h.node.check_duplicate_name() == 0, 10.0)
+        h.node.publish_diagnostics()
+        assert "other node(s) named" not in h.node.diagnostics_status().message
+    finally:
+        h.close()

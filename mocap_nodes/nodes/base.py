@@ -148,6 +148,7 @@ class MocapNode(Node):
         self.last_problem = ""  # the warning of the last bad input / internal error
         self._traced: set = set()  # error kinds whose traceback was logged (_first_traceback)
         self.counters.setdefault("bad_camera_info", 0)
+        self.counters.setdefault("duplicate_node_name", 0)  # check_duplicate_name
         self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
         self._warned: dict = {}  # warn(): kind -> (monotonic time of its last log line, held back since)
@@ -156,6 +157,8 @@ class MocapNode(Node):
         self.intrinsics: Optional[CameraIntrinsics] = None
         self.camera_info_seen = False  # any camera_info received (valid or not)
         self.camera_info_topic = "camera_info"  # resolved name (subscribe_camera_info)
+        self._duplicates = 0  # other nodes with this node's name on the graph (check_duplicate_name)
+        self._duplicate_warned = False
         self.camera_info_error: Optional[str] = None  # why the last camera_info was refused
         self._camera_info_deadline: Optional[float] = None  # wait_first_camera_info: monotonic [s]
         self._diag_pub = None
@@ -776,6 +779,12 @@ class MocapNode(Node):
                     level, message = DiagnosticStatus.WARN, behind
                 elif level == DiagnosticStatus.WARN:
                     message = f"{message}; {behind}"
+        if self._duplicates:
+            dup = f"{self._duplicates} other node(s) named {self.get_name()} on this ROS_DOMAIN_ID"
+            if level == DiagnosticStatus.OK:
+                level, message = DiagnosticStatus.WARN, dup
+            elif level == DiagnosticStatus.WARN:
+                message = f"{message}; {dup}"
         if self.last_error:
             values = {**values, "last_warning": self.last_error}
         with self._counter_lock:
@@ -783,7 +792,27 @@ class MocapNode(Node):
         return DiagnosticStatus(level=level, name=self.get_name(), message=message, hardware_id="mocap_nodes",
                                 values=[KeyValue(key=k, value=v) for k, v in sorted(values.items())])
 
+    def check_duplicate_name(self) -> int:
+        """How many other nodes on the graph have this node's name and namespace (a second
+        node set on the same ROS_DOMAIN_ID: each takes the other's inputs, one person becomes
+        two, every output gets two publishers); warned once while it lasts, counted in
+        ``duplicate_node_name`` (the times it began), the status WARN meanwhile."""
+        me = (self.get_name(), self.get_namespace())
+        try:
+            others = sum(1 for nn in self.get_node_names_and_namespaces() if tuple(nn) == me) - 1
+        except Exception:  # noqa: BLE001 - a graph query during shutdown
+            return 0
+        if others > 0 and not self._duplicate_warned:
+            self.count("duplicate_node_name")
+            fq = me[1].rstrip("/") + "/" + me[0]
+            self.get_logger().warning(f"another node named {fq} is on this ROS 2 graph (a second mocap node set on "
+                                      "the same ROS_DOMAIN_ID?): both take each other's inputs and publish the "
+                                      "same outputs; give each set its own ROS_DOMAIN_ID or namespace")
+        self._duplicate_warned = others > 0
+        return max(others, 0)
+
     def publish_diagnostics(self) -> None:
+        self._duplicates = self.check_duplicate_name()
         if self._diag_pub is not None:
             self._diag_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()),
                                                    status=[self.diagnostics_status()]))

@@ -115,7 +115,7 @@ FRAME_NODES = ("contact_node", "physics_node", "scene_contact_node")
 
 
 def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict | None = None,
-                     complete: bool = True) -> None:
+                     complete: bool = True, replaying: bool = True) -> None:
     """Warn when the keypoint node dropped more than 5 % of the images it received, when a
     node of :data:`FRAME_NODES` handled fewer frames than the keypoint frames seen (any, when
     ``complete``: the replay ran to its end and the outputs stopped; else fewer than 95 %: a
@@ -126,20 +126,25 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
     (the nodes' own in one process, else their last /diagnostics); the ``processed`` count
     of the nodes in :data:`FRAME_NODES` decides; without the physics node's, each person's
     joint_states seen, less the first ones a monitor misses while it discovers the person's
-    new topics (``DISCOVERY_LAG_FRAMES``)."""
+    new topics (``DISCOVERY_LAG_FRAMES``). ``replaying``: a bag was replayed (the advice is to
+    replay slower), else a live camera (fewer nodes, or one process each)."""
     counters = counters or {}
+    source, slower = (("the replay", "replay slower") if replaying else
+                      ("the camera", "for a live camera run the real-time set nodes:=keypoint_node,contact_node,"
+                                     "physics_node, or --processes"))
     kpn = counters.get("keypoint_node", {})
     received, dropped = kpn.get("received", 0), kpn.get("dropped", 0)
     if received and dropped > 0.05 * received:
-        print(f"warning: keypoint_node dropped {dropped} of {received} images (it was busy when they came: the "
-              "machine could not keep up with the replay, or queue_size was 1 without replay:=true); replay "
-              "slower", file=sys.stderr)
+        why_kp = ("the machine could not keep up with the replay, or queue_size was 1 without replay:=true"
+                  if replaying else "the machine could not keep up with the camera")
+        print(f"warning: keypoint_node dropped {dropped} of {received} images (it was busy when they came: "
+              f"{why_kp}); {slower}", file=sys.stderr)
     kp = stats.get("/mocap/keypoints")
     frames = max(kp.count if kp is not None else 0, (published or {}).get("/mocap/keypoints", 0))
     if not frames:
         return
-    why = ("frames were lost (the graph could not keep up with the replay, e.g. --rate above 1, or it started "
-           "late); replay slower")
+    why = (f"frames were lost (the graph could not keep up with {source}"
+           f"{', e.g. --rate above 1, or it started late' if replaying else ''}); {slower}")
     for name in FRAME_NODES:
         c = counters.get(name, {})
         processed = c.get("processed")
@@ -150,7 +155,7 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
             dropped = c.get("dropped", 0)
             cause = (f"{no_info} skipped without camera_info (check the camera_info topic and remapping)"
                      if no_info >= 0.5 * (frames - processed) else
-                     f"{dropped} dropped from its queue (it fell behind the replay); replay slower" if dropped
+                     f"{dropped} dropped from its queue (it fell behind {source}); {slower}" if dropped
                      else why)
             print(f"warning: {name} processed {processed} of {frames} keypoint frames: {cause}", file=sys.stderr)
     phys = counters.get("physics_node", {})
@@ -158,7 +163,9 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
     if "scene_contact_node" in counters and stale and used < 0.5 * phys.get("processed", frames):
         print(f"note: physics_node used the scene-contact feedback on {used} of {phys.get('processed', frames)} "
               f"frames ({stale} scene messages stale, older than its scene_max_age_s: scene_contact_node ran "
-              "behind the replay); replay slower (e.g. --rate 0.3) for the feedback", file=sys.stderr)
+              f"behind {source}); "
+              f"{'replay slower (e.g. --rate 0.3)' if replaying else 'run it with --processes'} for the feedback",
+              file=sys.stderr)
     if "processed" in phys:
         return
     for topic, st in sorted(stats.items()):
@@ -168,12 +175,54 @@ def warn_lost_frames(stats: dict, published: dict | None = None, counters: dict 
                   f"frame, {why}", file=sys.stderr)
 
 
+def bag_inputs(largs, node_names, bag_types: dict, remaps: dict, explicit: set):
+    """(launch args, notes) for replaying a bag with ``bag_types`` ({topic: msgtype}, its
+    topics renamed by ``remaps``) onto the nodes ``node_names``: a bag with compressed images
+    on ``<image>/compressed`` and no raw ones on ``image`` switches the keypoint node to
+    ``compressed:=true`` unless ``compressed`` is among the ``explicit`` arguments (what
+    ``mocap-video2bag --compressed`` writes); a note says so, and another when the bag holds
+    none of the graph's inputs (nothing would be processed)."""
+    import dataclasses
+    from ..ros_io.keypoints import DEFAULT_TOPIC
+    types = {remaps.get(t, t): m for t, m in bag_types.items()}
+    raw, comp = largs.image, f"{largs.image}/compressed"
+    has_raw = types.get(raw) == "sensor_msgs/msg/Image"
+    has_comp = types.get(comp) == "sensor_msgs/msg/CompressedImage"
+    notes = []
+    if "keypoint_node" in node_names and "compressed" not in explicit and has_comp != largs.compressed \
+            and has_raw != has_comp:
+        largs = dataclasses.replace(largs, compressed=has_comp)
+        notes.append(f"the bag has {'compressed' if has_comp else 'raw'} images on {comp if has_comp else raw} "
+                     f"and none on {raw if has_comp else comp}: compressed:={'true' if has_comp else 'false'}")
+    images = "keypoint_node" in node_names and (has_comp if largs.compressed else has_raw)
+    keypoints = bool(set(node_names) - {"keypoint_node"}) and types.get(DEFAULT_TOPIC) == "sensor_msgs/msg/PointCloud2"
+    if not (images or keypoints):
+        wanted = ([comp if largs.compressed else raw] if "keypoint_node" in node_names else []) + (
+            [DEFAULT_TOPIC] if set(node_names) - {"keypoint_node"} else [])
+        notes.append(f"warning: the bag holds none of the graph's inputs ({', '.join(wanted)}): nothing will be "
+                     "processed (image:=..., --remap /from:=/to)")
+    return largs, notes
+
+
+def _on_sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    """SIGTERM (timeout, docker stop, systemd) stops like Ctrl-C: a clean shutdown."""
+    global _stop_signal
+    _stop_signal = signum
+    raise KeyboardInterrupt
+
+
+_stop_signal = 0  # the signal that stopped the run (0: none or Ctrl-C)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return _main(argv)
+        rc = _main(argv)
     except KeyboardInterrupt:  # Ctrl-C while the graph was starting (or stopping): no traceback
         print("mocap-bringup: interrupted", file=sys.stderr)
-        return 130
+        rc = 130
+    return 128 + _stop_signal if rc == 130 and _stop_signal else rc
 
 
 def _launch_arguments_epilog() -> str:
@@ -231,7 +280,12 @@ def _main(argv: list[str] | None = None) -> int:
             if a.delay is not None and not (math.isfinite(a.delay) and 0.0 <= a.delay <= MAX_START_DELAY_S):
                 raise ParameterError(f"--delay: expected 0..{MAX_START_DELAY_S:g} s, got {a.delay:g}")
             from ..bag.io import BagReader
-            BagReader(a.bag).topic_types()
+            explicit = {item.partition(":=")[0] for item in a.args}
+            largs, notes = bag_inputs(largs, [s.name for s in specs], BagReader(a.bag).topic_types(), remaps,
+                                      explicit)
+            for note in notes:
+                print(f"mocap-bringup: {note}", file=sys.stderr)
+            specs = node_specs(largs)
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
         return 2
@@ -266,6 +320,7 @@ def _main(argv: list[str] | None = None) -> int:
                 player.start()
             died: dict = {}
             drained = False  # the bag played to its end and the outputs stopped
+            interrupted = False
             try:
                 while True:
                     time.sleep(0.2)
@@ -287,7 +342,9 @@ def _main(argv: list[str] | None = None) -> int:
                     if a.duration > 0 and time.monotonic() - t0 > a.duration:
                         break
             except KeyboardInterrupt:
-                pass
+                interrupted = True
+                print("mocap-bringup: interrupted: stopping the graph; the figures below are up to here",
+                      file=sys.stderr, flush=True)
             if player is not None:
                 player.stop()
                 player.join(5.0)
@@ -302,8 +359,9 @@ def _main(argv: list[str] | None = None) -> int:
             print_rates(stats)
             counters = diag.latest() if diag is not None else {  # in this process: the nodes' own
                 name: dict(getattr(node, "counters", {})) for name, node in graph.nodes.items()}
-            warn_lost_frames(stats, player.stats.published if player is not None else None, counters,
-                             complete=drained)
+            if not interrupted:
+                warn_lost_frames(stats, player.stats.published if player is not None else None, counters,
+                                 complete=drained, replaying=player is not None)
             print_counters(counters, " (last /diagnostics)" if diag is not None else "")
     except MocapError as exc:  # BagError too
         print(f"mocap-bringup: error: {exc}", file=sys.stderr)
@@ -313,8 +371,14 @@ def _main(argv: list[str] | None = None) -> int:
         what = str(exc) if isinstance(exc, MocapError) else f"{type(exc).__name__}: {exc}"
         print(f"mocap-bringup: error: replaying {a.bag} failed: {what}", file=sys.stderr)
         return 2 if isinstance(exc, MocapError) else 1
+    if interrupted:
+        return 130
     if player is not None and not sum(player.stats.published.values()):
         print(f"mocap-bringup: error: nothing was published from {a.bag}", file=sys.stderr)  # as mocap-play
+        return 1
+    if player is not None and counters and not any(c.get("processed", 0) for c in counters.values()):
+        print(f"mocap-bringup: error: no node processed anything of {a.bag} (its topics against the graph's "
+              "inputs: see the warning above, or the nodes' counters)", file=sys.stderr)
         return 1
     return 1 if died else (3 if damaged else 0)
 
