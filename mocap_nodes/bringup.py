@@ -109,7 +109,10 @@ def node_parameters(spec: NodeSpec) -> dict:
         values = {k: v for k, v in values.items() if k in declared or k == "use_sim_time" or k not in wildcard}
     unknown = sorted(set(values) - set(declared) - {"use_sim_time"}) if declared else []
     if unknown:
-        raise ParameterError(f"node {spec.name}: unknown parameters {unknown}")
+        import difflib
+        hints = [f"{n} (did you mean {' or '.join(close)}?)" if (close := difflib.get_close_matches(
+            n, sorted(declared), n=2)) else n for n in unknown]
+        raise ParameterError(f"node {spec.name}: unknown parameters: {', '.join(hints)}")
     if declared:
         check_parameter_types(spec.name, values, declared, sources)
     return values

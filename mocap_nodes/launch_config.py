@@ -400,7 +400,8 @@ def _same_value(a, b) -> bool:
 def config_warnings(args: LaunchArgs) -> list[str]:
     """What the user's ``config:=`` YAML would silently not do: sections for no node of this
     package (a typo such as ``phyiscs_node``), names in the ``/**`` section that no node
-    declares (``camera_heigth_m``), a section without ``ros__parameters``, and
+    declares (``camera_heigth_m``), a section without ``ros__parameters`` or with keys beside
+    it, and
     parameters that a launch argument sets anyway to another value (launch arguments win:
     use the argument)."""
     if not args.config:
@@ -428,6 +429,10 @@ def config_warnings(args: LaunchArgs) -> list[str]:
         if not isinstance(params, dict):
             out.append(f"config {args.config}: section {key!r} has no ros__parameters mapping; it is not used")
             continue
+        beside = sorted(str(k) for k in sec if k != "ros__parameters")
+        if beside:
+            out.append(f"config {args.config}: {key}: {', '.join(beside)} beside ros__parameters "
+                       "(not inside it) is not used")
         if key == "/**":
             out += _unknown_wildcard_names(args.config, params)
         for node in ([name] if key != "/**" else list(NODES)):

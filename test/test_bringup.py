@@ -45,6 +45,11 @@ def test_bad_specs(ros_context, tmp_path):
     spec.parameters["no_such_parameter"] = 1
     with pytest.raises(ParameterError, match="unknown parameters"):
         make_node(spec, ros_context)
+    del spec.parameters["no_such_parameter"]
+    spec.parameters["contact_treshold"] = 0.5  # a typo: the closest names are offered
+    with pytest.raises(ParameterError, match="did you mean contact_threshold"):
+        make_node(spec, ros_context)
+    del spec.parameters["contact_treshold"]
     # wildcard sections may hold other nodes' parameters: not an error, not passed on
     wild = tmp_path / "wild.yaml"
     wild.write_text("/**:\n  ros__parameters:\n    subject_height_m: 1.8\n    max_gap_s: 0.4\n")

@@ -300,6 +300,11 @@ def test_config_file_problems_are_warned(tmp_path):
     assert "'contact_node' has no ros__parameters" in warnings[1]
     assert "physics_node.subject_height_m is set by the launch argument height_m" in warnings[2]
     assert lc.config_warnings(lc.parse_launch_args({})) == []
+    # a key beside ros__parameters (indented one level too little) is named
+    cfg.write_text("contact_node:\n  ros__parameters:\n    min_confidence: 0.4\n  contact_threshold: 0.6\n")
+    warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
+    assert warnings == [f"config {cfg}: contact_node: contact_threshold beside ros__parameters (not inside it) "
+                        "is not used"], warnings
     # use_sim_time in the file: the launch argument (default false) sets it on every node
     cfg.write_text("/**:\n  ros__parameters:\n    use_sim_time: true\n")
     warnings = lc.config_warnings(lc.parse_launch_args({"config": str(cfg)}))
