@@ -613,11 +613,14 @@ def test_bag_inputs_switch_to_a_bags_compressed_images_and_warn_a_bag_without_in
     assert "none of the graph's inputs (/camera/image_raw)" in notes[0]
 
 
-@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
-def test_bringup_cli_stopped_during_a_replay_says_so_and_exits_with_the_signal(short_bag, sig, code):
+@pytest.mark.parametrize("sig, code, twice", [("SIGINT", 130, False), ("SIGTERM", 143, False),
+                                             ("SIGTERM", 143, True)])
+def test_bringup_cli_stopped_during_a_replay_says_so_and_exits_with_the_signal(short_bag, sig, code, twice):
     """Ctrl-C or SIGTERM (timeout, docker stop) in the middle of a replay: the graph stops
     cleanly, the summary says interrupted (no lost-frame warnings) and the exit code is 130 /
-    143 (before 2026-12-21: 0 with lost-frame warnings, or killed by SIGTERM without any)."""
+    143 (before 2026-12-21: 0 with lost-frame warnings, or killed by SIGTERM without any); a
+    second signal during the shutdown (node processes) is ignored (it aborted the clean-up:
+    exit 134)."""
     import os
     import signal
     import subprocess
@@ -626,14 +629,17 @@ def test_bringup_cli_stopped_during_a_replay_says_so_and_exits_with_the_signal(s
     bag, _ = short_bag
     env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-m", "mocap_nodes.tools.bringup", "nodes:=contact_node,physics_node",
-                             "--bag", str(bag), "--rate", "0.2"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                             "--bag", str(bag), "--rate", "0.2"] + (["--processes"] if twice else []),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 60
     line = ""
     while "nodes" not in line and time.monotonic() < deadline:
         line = proc.stdout.readline()
-    time.sleep(4.0)  # started, replaying (45 frames at 0.2x: ~7 s)
+    time.sleep(8.0 if twice else 4.0)  # started, replaying (45 frames at 0.2x: ~7 s)
     proc.send_signal(getattr(signal, sig))
+    if twice:
+        time.sleep(0.3)
+        proc.send_signal(getattr(signal, sig))
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == code, (proc.returncode, err[-2000:])
     assert "interrupted" in err and "frames were lost" not in err and "Traceback" not in err, err[-2000:]
@@ -648,3 +654,12 @@ def test_bringup_cli_a_replay_that_nothing_processed_is_an_error(short_bag, caps
     assert main(["nodes:=contact_node", "--bag", str(bag), "--rate", "0", "--remap", "/mocap/keypoints:=/elsewhere"]) == 1
     err = capsys.readouterr().err
     assert "none of the graph's inputs (/mocap/keypoints)" in err and "no node processed anything" in err, err
+
+
+def test_bringup_cli_a_mass_node_replay_is_no_error(short_bag, capsys):
+    """The mass node counts its frames as keypoint_frames (no processed counter): a replay it
+    took is no "nothing processed" error."""
+    from mocap_nodes.tools.bringup import main
+    bag, _ = short_bag
+    assert main(["nodes:=mass_cue_node", "--bag", str(bag), "--rate", "0"]) == 0
+    assert "no node processed anything" not in capsys.readouterr().err

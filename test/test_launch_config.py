@@ -363,8 +363,8 @@ def test_params_tool_errors_are_one_line(tmp_path, capsys):
     assert no_markers.read_text() == "# nothing generated here\n"
 
 
-@pytest.mark.parametrize("delay_s", [0.3, 0.7])
-def test_a_node_executable_stopped_while_importing_exits_quietly(delay_s):
+@pytest.mark.parametrize("delay_s, codes", [(0.3, (130,)), (0.7, (0, 130))])
+def test_a_node_executable_stopped_while_importing_exits_quietly(delay_s, codes):
     """Ctrl-C (SIGINT) while the node executable is still importing its module (numpy,
     pinocchio, casadi: about a second) ends it with 130 and no KeyboardInterrupt traceback
     (before 2026-12-21 the console scripts imported the module directly and printed one)."""
@@ -381,5 +381,6 @@ def test_a_node_executable_stopped_while_importing_exits_quietly(delay_s):
     time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode in (0, 130), (proc.returncode, err[-2000:])
+    # at 0.3 s it is importing (130); at 0.7 s it may be up already (its own clean Ctrl-C: 0)
+    assert proc.returncode in codes, (proc.returncode, err[-2000:])
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]

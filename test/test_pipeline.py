@@ -127,6 +127,52 @@ def test_a_frame_stamped_far_ahead_leaves_the_person_state_alone(data):
     assert pipe.persons[PID].fitter.calibration == ref.persons[PID].fitter.calibration
 
 
+def test_an_occluded_person_returns_with_one_restart_and_a_sparse_stream_is_no_jump(data):
+    """A person missing from frames that go on (occluded for 1 s: empty frames) comes back
+    with one restart of its own pipeline (the stream did not jump: no frame apart); frames
+    1 s apart (a sparse stream) all go to the person's pipeline."""
+    import dataclasses
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:8]:
+        pipe.process(fr, cam.intrinsics)
+    last = frames[7].stamp_ns
+    for k in range(1, 31):  # 1 s of frames without the person
+        pipe.process(KeypointFrame(last + k * 33_333_333, frames[0].frame_id, []), cam.intrinsics)
+    back = [dataclasses.replace(fr, stamp_ns=fr.stamp_ns + 31 * 33_333_333) for fr in frames[8:11]]
+    outs = [pipe.process(fr, cam.intrinsics).persons for fr in back]
+    assert all(len(o) == 1 for o in outs) and pipe.counters["stamp_ahead"] == 0
+    assert pipe.persons[PID].physics.counters["reinit_time_jump"] == 1
+    assert outs[0][0].physics.fallback is not None and outs[1][0].physics.fallback is None
+    sparse = _pipe(cam, contact_warmup_s=0.0)
+    for k, fr in enumerate(frames[:6]):
+        out = sparse.process(dataclasses.replace(fr, stamp_ns=frames[0].stamp_ns + k * 10**9), cam.intrinsics)
+        assert len(out.persons) == 1
+    assert sparse.counters["stamp_ahead"] == 0 and sparse.persons[PID].physics.counters["reinit_time_jump"] == 5
+
+
+def test_a_frame_stamped_far_ahead_does_not_stop_the_floor_estimate(data):
+    """ground_mode auto: a frame an hour ahead is processed apart and neither feeds the floor
+    estimator nor moves its update clock (before, updates waited for the stream to reach
+    that stamp); a bag loop back in time makes an update due at once."""
+    _, _, cam, frames = data
+    pipe = MocapPipeline(PipelineConfig(ground_mode="auto", auto_update_period_s=0.2))
+    for fr in frames[:9]:
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
+    before = pipe._last_ground_update_ns
+    n_points = pipe.ground_estimator.n_points
+    glitch = _glitched(frames[9], 3600.0)
+    pipe.process(glitch, cam.intrinsics, _contacts_for(glitch, valid=True))
+    assert pipe._last_ground_update_ns == before and pipe.ground_estimator.n_points == n_points
+    pipe.process(frames[10], cam.intrinsics, _contacts_for(frames[10], valid=True))
+    assert pipe.ground_estimator.n_points > n_points > 0
+    for fr in frames[11:20]:
+        pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
+    assert pipe._last_ground_update_ns > before            # updates go on at the frames' stamps
+    pipe._maybe_update_ground(frames[0].stamp_ns)          # back in time: due at once
+    assert pipe._last_ground_update_ns == frames[0].stamp_ns
+
+
 def test_a_time_jump_restarts_the_person_at_the_second_frame(data):
     """Frames stamped far ahead that go on from each other (a real time jump: a paused
     camera): the first is processed on its own, the second restarts the person's own fit and
@@ -659,6 +705,17 @@ def test_message_encoder_builds_the_wanted_topics_only(data):
             assert msg == full[s], s
     with_markers = enc.messages(st, "mocap_world", markers=True, wanted=set())
     assert [s for s, _ in with_markers] == [MARKERS_TOPIC]
+    # the contacts cloud at the body-fixed sole points (the mass node's foot reference); the
+    # foot wrenches at the forces' application points, whose centre of pressure is cop's
+    from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
+    cloud = pointcloud2_to_array(full["contacts"])
+    sole = pipe.persons[PID].fitter.contact_points_world(st.physics.q)
+    np.testing.assert_allclose(np.stack([cloud["x"], cloud["y"], cloud["z"]], 1), sole, atol=1e-5)
+    w = enc.wrenches.compute(st.physics.q, st.physics.contact_force_world_N, st.physics.contact_point_world_m)
+    for side, name in enumerate(("left_foot_wrench", "right_foot_wrench")):
+        m = full[name].wrench
+        np.testing.assert_allclose([m.force.x, m.force.y, m.force.z, m.torque.x, m.torque.y, m.torque.z], w[side],
+                                   atol=1e-9)
 
 
 def test_a_moving_camera_with_its_pose_per_frame_keeps_the_world_pose():
@@ -821,27 +878,34 @@ def test_stamp_gate_rules():
     assert not g.holds_back(10 * S + S // 30) and not g.after_last(10 * S + S // 30)
 
 
-def test_stamp_gate_holds_a_frame_stamped_far_ahead_once():
-    """StampGate(hold_ahead=True) (the scene node): a frame more than max_gap_s after the last
-    is held back (held_ahead); back on the timeline goes on; a frame after the held one and
-    within max_gap_s of it confirms a time jump (not held back: the caller sees the gap)."""
-    from mocap_nodes.core.types import StampGate
+def test_frame_jump_gate_rules():
+    """core.types.FrameJumpGate: in a dense stream a frame more than max_gap_s after the
+    previous one is a jump ahead (once); back on the timeline goes on; one after the far
+    frame confirms a time jump; a sparse stream (frames 1 s apart) has no jumps; a bag loop
+    (back in time) is none either."""
+    from mocap_nodes.core.types import FrameJumpGate
     S, F = 1_000_000_000, 33_333_333
-    g = StampGate(0.5, hold_ahead=True)
-    for t in (10 * S, 10 * S + F):
-        assert not g.holds_back(t) and not g.held_ahead
-        g.accept(t)
-    assert g.holds_back(3610 * S) and g.held_ahead           # an hour ahead: held back
-    assert not g.holds_back(10 * S + 2 * F)                  # back on the timeline: goes on
-    g.accept(10 * S + 2 * F)
-    assert g.holds_back(20 * S) and g.held_ahead             # 10 s ahead ...
-    assert not g.holds_back(20 * S + F) and g.after_last(20 * S + F)  # ... confirmed: a time jump
-    g.accept(20 * S + F)
-    assert g.holds_back(40 * S) and g.held_ahead
-    assert g.holds_back(80 * S) and g.held_ahead             # farther again: not a confirmation
-    assert g.holds_back(20 * S) and not g.held_ahead         # a repeat of the last: out of order
-    assert not g.holds_back(20 * S + 2 * F)
-    assert not StampGate(0.5).holds_back(10 * S)              # default: no hold ahead
-    g = StampGate(0.5)
-    g.accept(10 * S)
-    assert not g.holds_back(3610 * S)
+
+    def run(g, stamps):
+        out = []
+        for t in stamps:
+            j = g.jumped_ahead(t)
+            out.append(j)
+            if not j:
+                g.accept(t)
+        return out
+
+    t0 = 10 * S
+    assert run(FrameJumpGate(0.5), [t0, t0 + F, t0 + 3600 * S, t0 + 2 * F, t0 + 3 * F]) == [False, False, True,
+                                                                                       False, False]
+    # a time jump: the far frame, then one after it (processed after the gap), then on
+    assert run(FrameJumpGate(0.5), [t0, t0 + F, t0 + 10 * S, t0 + 10 * S + F, t0 + 10 * S + 2 * F]) == [
+        False, False, True, False, False]
+    # a sparse stream (1 fps camera, or a node processing every 30th frame): never a jump
+    assert run(FrameJumpGate(0.5), [t0 + k * S for k in range(6)]) == [False] * 6
+    # a bag loop back in time, then on: none; a dense stream again after it can jump
+    g = FrameJumpGate(0.5)
+    assert run(g, [t0, t0 + F, t0 + 2 * F, t0 - 5 * S, t0 - 5 * S + F, t0 - 5 * S + 2 * F]) == [False] * 6
+    assert run(g, [t0 + 100 * S]) == [True]
+    # the first frames decide nothing (no spacing known yet)
+    assert run(FrameJumpGate(0.5), [t0, t0 + 3600 * S]) == [False, False]

@@ -303,7 +303,8 @@ def test_node_stamp_order_a_single_reordered_frame_is_skipped_a_loop_restarts(ro
 
 def test_node_a_frame_stamped_far_ahead_is_skipped_and_the_localisation_goes_on(ros_context, sequence):
     """A single frame stamped an hour ahead (a clock glitch) is skipped (stamp_ahead); the
-    next frames, back on the timeline, go on without a restart or a gap."""
+    next frames, back on the timeline, go on without a restart or a gap; after a pause, frames
+    1 s apart (a sparse stream) are processed from the second on."""
     _, cam, frames, stamps = sequence
     h = Harness(ros_context, cam)
     try:
@@ -318,6 +319,16 @@ def test_node_a_frame_stamped_far_ahead_is_skipped_and_the_localisation_goes_on(
         assert c["stamp_ahead"] == 1 and c["stamp_backwards"] == c["stamp_out_of_order"] == 0
         assert [stamp_to_ns(m.header.stamp) for m in h.got["js"]] == [int(stamps[i]) for i in (0, 1, 2, 3, 5, 6, 7)]
         assert h.node._persons[PID].tracker.gaps == 0
+        # then the camera pauses and goes on at 1 frame/s: the first frame after the pause is a
+        # jump of a dense stream (skipped), the next confirms it, and the sparse frames after
+        # it are all processed
+        for k, fr in enumerate(frames[8:12]):
+            late = copy.deepcopy(fr)
+            late.stamp_ns = int(stamps[7]) + (k + 1) * 10**9
+            h.kp_pub.publish(keypoint_frame_to_msg(late))
+            assert h.spin_until(lambda: h.node.counters["processed"] == 9 + k, 10)
+        assert h.spin_until(lambda: len(h.got["js"]) == 10, 10)
+        assert h.node.counters["stamp_ahead"] == 2 and h.node._persons[PID].tracker.gaps == 3
     finally:
         h.close()
 

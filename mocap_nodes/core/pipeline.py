@@ -38,7 +38,7 @@ from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
 from .scene import ExtraContact
-from .types import CameraIntrinsics, KeypointFrame, PersonKeypoints, StampGate
+from .types import CameraIntrinsics, FrameJumpGate, KeypointFrame, PersonKeypoints, StampGate
 
 GROUND_MODES = ("transform", "height_pitch", "auto")
 
@@ -360,16 +360,10 @@ class PersonPipeline:
             return max(cfg.contact_hold_s, cfg.contact_hold_stationary_s)
         return cfg.contact_hold_s
 
-    def far_ahead(self, stamp_ns: int) -> bool:
-        """Whether ``stamp_ns`` [ns] lies more than ``physics.max_gap_s`` after this person's
-        last processed frame (a time jump, or a single frame's glitched stamp)."""
-        last = self.stamps.last_ns
-        return last is not None and (int(stamp_ns) - last) * 1e-9 > self.config.physics.max_gap_s
-
     def detached(self) -> "PersonPipeline":
         """A fresh pipeline of this person's body that starts with this one's input scale
         (fixed), for one frame processed on its own (:meth:`MocapPipeline.process`: a frame
-        stamped far ahead); this pipeline's state is left as it is."""
+        stamped far ahead of the frame stream); this pipeline's state is left as it is."""
         other = PersonPipeline(self.person_id, self.body, self.config)
         cal = self.fitter.calibration
         if cal.done or cal.frames_used > 0:
@@ -524,9 +518,8 @@ class MocapPipeline:
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
                          "contacts_held": 0, "fit_jumps": 0, "stamp_ahead": 0}
-        #: person -> stamp [ns] of the frame stamped far ahead that was processed on its own
-        #: (:meth:`process`); the person's next frame goes to its own pipeline either way
-        self._ahead: dict[str, int] = {}
+        #: the frame stream's rule for a stamp far ahead (:meth:`process`)
+        self._stream = FrameJumpGate(self.config.physics.max_gap_s)
 
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP
@@ -584,15 +577,54 @@ class MocapPipeline:
             ground = GroundPlane.from_transform(T)  # may refuse it: then nothing changes
             self.T_world_cam, self.ground = T, ground
         self.counters["frames"] += 1
-        self.roster.begin_frame()
         out = PipelineFrame(frame.stamp_ns, frame.frame_id)
         if intrinsics is None:
             self.counters["no_intrinsics"] += 1
             return out
+        # a frame stamped far ahead of the stream (a clock glitch or a time jump): its persons
+        # on fresh pipelines, no person's state, roster place or floor estimate touched; the
+        # next frame decides (back on the timeline: the persons go on; after it: they restart
+        # there, as after any gap)
+        apart = self._stream.jumped_ahead(frame.stamp_ns)
+        if apart:
+            self.counters["stamp_ahead"] += 1
+        else:
+            self._stream.accept(frame.stamp_ns)
+            self.roster.begin_frame()
         contacts = contacts or {}
-        scene = scene or {}
-        seen: set = set()
         in_frame = {kp.person_id for kp in frame.persons}  # none of them makes room for a new one
+        for kp in self._checked_persons(frame, out):
+            pp = self._apart_pipeline(kp.person_id, out) if apart else self._person_pipeline(kp, in_frame, out)
+            if pp is None:
+                continue
+            if not apart and pp.holds_back(frame.stamp_ns):
+                self.counters["stamp_out_of_order"] += 1  # one frame older than the last: skipped
+                self.roster.seen(kp.person_id, frame.stamp_ns)
+                out.skipped[kp.person_id] = ("stamp_out_of_order", "a frame out of order (held back)")
+                continue
+            state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
+                            self._checked_contacts(contacts.get(kp.person_id)), self.counters,
+                            self._checked_scene((scene or {}).get(kp.person_id)),
+                            (hand_loads or {}).get(kp.person_id), camera_moves=T_world_cam is not None)
+            out.persons.append(state)
+            if apart:
+                continue
+            self.roster.seen(kp.person_id, frame.stamp_ns)
+            if self.ground_estimator is not None and state.fit.valid:
+                self._feed_ground(pp, state)
+        if not apart:
+            self._maybe_update_ground(frame.stamp_ns)
+            for pid in self.roster.forget(frame.stamp_ns):
+                self._drop(pid)
+                self.counters["forgotten"] += 1
+        for st in out.persons:  # an id twice, one copy bad: the good copy was processed
+            out.skipped.pop(st.person_id, None)
+        return out
+
+    def _checked_persons(self, frame: KeypointFrame, out: PipelineFrame):
+        """The frame's persons with valid keypoints, each id once (the first); the others
+        counted (``bad_person``, ``duplicate_person``) and noted in ``out.skipped``."""
+        seen: set = set()
         for kp in frame.persons:
             try:
                 kp.validate()
@@ -605,59 +637,58 @@ class MocapPipeline:
                 self.counters["duplicate_person"] += 1  # one id twice in a frame: the first counts
                 continue
             seen.add(kp.person_id)
-            pp = self.persons.get(kp.person_id)
-            if pp is None:
-                admitted, evicted = self.roster.admit(kp.person_id, in_frame)
-                if evicted is not None:
-                    self._drop(evicted)
-                    self.counters["evicted"] += 1
-                if not admitted:
-                    self.counters["too_many_persons"] += 1
-                    out.skipped[kp.person_id] = ("too_many_persons", "no place among max_persons")
-                    continue
-                try:
-                    pp = PersonPipeline(kp.person_id, self.body_for(kp.person_id), self.config)
-                except ParameterError as exc:
-                    self.roster.remove(kp.person_id)
-                    self.counters["bad_person"] += 1  # an id the body model refuses (e.g. "p-1")
-                    out.skipped[kp.person_id] = ("bad_person", f"id refused ({exc})")
-                    continue
-                self.persons[kp.person_id] = pp
-                self.counters["persons"] += 1
-            if pp.holds_back(frame.stamp_ns):
-                self.counters["stamp_out_of_order"] += 1  # one frame older than the last: skipped
-                self.roster.seen(kp.person_id, frame.stamp_ns)
-                out.skipped[kp.person_id] = ("stamp_out_of_order", "a frame out of order (held back)")
-                continue
-            run = pp
-            if self._ahead.pop(kp.person_id, None) is None and pp.far_ahead(frame.stamp_ns):
-                # a glitched stamp or a time jump: this frame alone goes to a fresh pipeline,
-                # the person's own state waits for the next frame, which tells: back on the
-                # timeline it goes on; after this one (a time jump) it restarts there
-                run = pp.detached()
-                self._ahead[kp.person_id] = frame.stamp_ns
-                self.counters["stamp_ahead"] += 1
-            sc = scene.get(kp.person_id)
-            if sc is not None:
-                try:
-                    sc.check()
-                except InputValueError:
-                    self.counters["bad_scene_input"] += 1  # malformed scene input: run without it
-                    sc = None
-            state = run.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
-                            self._checked_contacts(contacts.get(kp.person_id)), self.counters, sc, (hand_loads or {}).get(kp.person_id),
-                            camera_moves=T_world_cam is not None)
-            self.roster.seen(kp.person_id, frame.stamp_ns)
-            out.persons.append(state)
-            if self.ground_estimator is not None and state.fit.valid:
-                self._feed_ground(run, state)
-        self._maybe_update_ground(frame.stamp_ns)
-        for pid in self.roster.forget(frame.stamp_ns):
-            self._drop(pid)
-            self.counters["forgotten"] += 1
-        for st in out.persons:  # an id twice, one copy bad: the good copy was processed
-            out.skipped.pop(st.person_id, None)
-        return out
+            yield kp
+
+    def _person_pipeline(self, kp: PersonKeypoints, in_frame: set, out: PipelineFrame) -> Optional[PersonPipeline]:
+        """The person's pipeline; a new person is admitted to the roster (evicting the one
+        seen longest ago when full), or skipped (None, noted in ``out.skipped``)."""
+        pp = self.persons.get(kp.person_id)
+        if pp is not None:
+            return pp
+        admitted, evicted = self.roster.admit(kp.person_id, in_frame)
+        if evicted is not None:
+            self._drop(evicted)
+            self.counters["evicted"] += 1
+        if not admitted:
+            self.counters["too_many_persons"] += 1
+            out.skipped[kp.person_id] = ("too_many_persons", "no place among max_persons")
+            return None
+        pp = self._new_pipeline(kp.person_id, out)
+        if pp is None:
+            self.roster.remove(kp.person_id)
+            return None
+        self.persons[kp.person_id] = pp
+        self.counters["persons"] += 1
+        return pp
+
+    def _apart_pipeline(self, pid: str, out: PipelineFrame) -> Optional[PersonPipeline]:
+        """A throwaway pipeline for a frame stamped far ahead: the person's own one
+        :meth:`PersonPipeline.detached`, or a new one for a person not tracked (not admitted)."""
+        pp = self.persons.get(pid)
+        return pp.detached() if pp is not None else self._new_pipeline(pid, out, keep_body=False)
+
+    def _new_pipeline(self, pid: str, out: PipelineFrame, keep_body: bool = True) -> Optional[PersonPipeline]:
+        """A new pipeline of the person's body (kept for the person with ``keep_body``), or
+        None (noted) for an id the body model refuses."""
+        try:
+            body = self.body_for(pid) if keep_body else self._bodies.get(pid) or build_body(
+                self.config.height_m, self.config.mass_kg, pid)
+            return PersonPipeline(pid, body, self.config)
+        except ParameterError as exc:
+            self.counters["bad_person"] += 1  # an id the body model refuses (e.g. "p-1")
+            out.skipped[pid] = ("bad_person", f"id refused ({exc})")
+            return None
+
+    def _checked_scene(self, sc: Optional[SceneInput]) -> Optional[SceneInput]:
+        """``sc``, or None (counted ``bad_scene_input``: run without it) for a malformed one."""
+        if sc is None:
+            return None
+        try:
+            sc.check()
+        except InputValueError:
+            self.counters["bad_scene_input"] += 1
+            return None
+        return sc
 
     def _checked_contacts(self, ce: Optional[ContactEstimate]) -> Optional[ContactEstimate]:
         """``ce`` with ``prob`` (4,) float in [0, 1] and ``contact`` (4,) bool arrays, or None (the
@@ -687,7 +718,8 @@ class MocapPipeline:
         if self.ground_estimator is None:
             return
         period_ns = int(self.config.auto_update_period_s * 1e9)
-        if self._last_ground_update_ns is not None and stamp_ns - self._last_ground_update_ns < period_ns:
+        last = self._last_ground_update_ns
+        if last is not None and 0 <= stamp_ns - last < period_ns:  # (stamps back, a bag loop: due now)
             return
         self._last_ground_update_ns = stamp_ns
         est = self.ground_estimator.estimate(up_hint_cam=self.ground.normal_cam)
@@ -724,7 +756,6 @@ class MocapPipeline:
         self.roster.remove(pid)
         self.persons.pop(pid, None)
         self._bodies.pop(pid, None)
-        self._ahead.pop(pid, None)
 
 
 class FootWrenches:

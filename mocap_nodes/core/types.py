@@ -45,21 +45,13 @@ class StampGate:
     restart the stream's state); the next frame decides. A second such frame in a row (a
     bag loop, a clock reset) and a frame back on the timeline that a frame stamped more than
     ``max_gap_s`` [s] ahead left are not held back: the caller sees them as not
-    :meth:`after_last` and restarts. With ``hold_ahead``, a frame stamped more than
-    ``max_gap_s`` after the last accepted one is held back once as well (:attr:`held_ahead`
-    says so): the next frame decides; one back on the timeline goes on, one after the held
-    frame (within ``max_gap_s`` of it: a time jump) is not held back, so the caller sees the
-    gap. :meth:`accept` records a processed frame's stamp."""
+    :meth:`after_last` and restarts. :meth:`accept` records a processed frame's stamp."""
 
-    def __init__(self, max_gap_s: float, hold_ahead: bool = False) -> None:
+    def __init__(self, max_gap_s: float) -> None:
         self.max_gap_s = float(max_gap_s)
-        self.hold_ahead = bool(hold_ahead)
         self.last_ns: Optional[int] = None
         self.prev_ns: Optional[int] = None  # the accepted stamp before last_ns
         self._held_back = False  # the previous frame was held back
-        self._ahead_ns: Optional[int] = None  # stamp of the frame held back as far ahead
-        #: the last :meth:`holds_back` that said True did so for a frame stamped far ahead
-        self.held_ahead = False
 
     def after_last(self, stamp_ns: int) -> bool:
         """True for the first frame and for a stamp after the last accepted one."""
@@ -68,15 +60,8 @@ class StampGate:
     def holds_back(self, stamp_ns: int) -> bool:
         """Whether the frame at ``stamp_ns`` [ns] is skipped (see the class)."""
         last, prev = self.last_ns, self.prev_ns
-        held_ahead, self._ahead_ns, self.held_ahead = self._ahead_ns, None, False
         if self.after_last(stamp_ns):
             self._held_back = False
-            if self.hold_ahead and last is not None and (stamp_ns - last) * 1e-9 > self.max_gap_s:
-                confirmed = (held_ahead is not None and stamp_after(stamp_ns, held_ahead)
-                             and (stamp_ns - held_ahead) * 1e-9 <= self.max_gap_s)
-                if not confirmed:
-                    self._ahead_ns, self.held_ahead = int(stamp_ns), True
-                    return True
             return False
         # back on the timeline a frame stamped far ahead left: after the stamp before it and
         # close to it (a duplicate of the far frame itself is no return)
@@ -91,6 +76,44 @@ class StampGate:
     def accept(self, stamp_ns: int) -> None:
         """Record the stamp [ns] of a frame that was processed."""
         self.prev_ns, self.last_ns = self.last_ns, int(stamp_ns)
+
+
+class FrameJumpGate:
+    """The rule of a frame stream (all persons of a camera) for a stamp far ahead: a clock
+    glitch of one frame, or a real time jump (a paused camera, a gap in a bag).
+
+    :meth:`jumped_ahead` says whether a frame is the first one more than ``max_gap_s`` [s]
+    after the stream's previous frame while the stream was dense (its two previous frames
+    at most ``max_gap_s`` apart; a sparse stream, e.g. 1 fps, has no such frames). The
+    caller handles that frame apart without touching its per-person state; the next frame
+    decides: back on the old timeline (after the previous frame, within ``max_gap_s``) it
+    goes on as if the far frame had been lost; after the far frame (a time jump) it is
+    processed after a gap. A person missing from frames that go on (an occlusion) is no
+    jump of the stream. :meth:`accept` records every other frame the caller processed."""
+
+    def __init__(self, max_gap_s: float) -> None:
+        self.max_gap_s = float(max_gap_s)
+        self.last_ns: Optional[int] = None
+        self.prev_ns: Optional[int] = None
+        self._pending_ns: Optional[int] = None  # the frame found ahead, until the next one
+
+    def jumped_ahead(self, stamp_ns: int) -> bool:
+        """Whether the frame at ``stamp_ns`` [ns] is the first of a jump ahead (see the class)."""
+        pending, self._pending_ns = self._pending_ns, None
+        last, prev, gap = self.last_ns, self.prev_ns, self.max_gap_s
+        if last is None or prev is None or not stamp_after(stamp_ns, last):
+            return False
+        dense = 0 < last - prev and (last - prev) * 1e-9 <= gap
+        confirms = pending is not None and stamp_after(stamp_ns, pending)
+        if dense and (stamp_ns - last) * 1e-9 > gap and not confirms:
+            self._pending_ns = int(stamp_ns)
+            return True
+        return False
+
+    def accept(self, stamp_ns: int) -> None:
+        """Record the stamp [ns] of a processed frame (not one :meth:`jumped_ahead` found)."""
+        if self.last_ns is None or int(stamp_ns) != self.last_ns:
+            self.prev_ns, self.last_ns = self.last_ns, int(stamp_ns)
 
 
 #: Keypoint coordinates beyond these magnitudes are no reading (pixels; metres).

@@ -230,9 +230,9 @@ _RESULTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _WARNED_PIPELINE_COUNTERS = {
     "stamp_backwards": "stamp not after the person's previous one again (a bag loop, a clock reset): fit "
                        "restarted",
-    "stamp_ahead": "a frame stamped more than physics.max_gap_s after the person's previous one was fitted on "
-                   "its own (a clock glitch or a time jump): the next frame back on the timeline goes on, one "
-                   "after it restarts the person there",
+    "stamp_ahead": "a keypoint frame stamped more than physics.max_gap_s after the stream's previous one (a clock "
+                   "glitch or a paused camera) was fitted apart: the next frame back on the timeline goes on, one "
+                   "after it restarts the persons there",
     "stamp_out_of_order": "a frame not after the person's previous one (reordered or repeated) was skipped; "
                           "a second one in a row restarts the fit",
     "bad_person": "a person with malformed keypoints (or collapsed to a point) or an invalid id was skipped",

@@ -53,8 +53,10 @@ persons of the frame are processed; so is a person whose fit or localisation rai
 (:class:`~mocap_nodes.core.types.StampGate`): a single frame not after the last one
 (reordered or repeated) is skipped (``stamp_out_of_order``); a second in a row (a bag loop,
 a clock reset) restarts the fit and the localisation (``stamp_backwards``). A frame stamped
-more than ``max_gap_s`` after the person's last one is skipped too (``stamp_ahead``): the
-next frame back on the timeline goes on, one after it (a time jump) restarts the frame state.
+more than the fit's ``max_gap_s`` after the stream's previous frame (every person's; the
+stream dense before it: :class:`~mocap_nodes.core.types.FrameJumpGate`) is skipped
+(``stamp_ahead``): the next frame back on the timeline goes on, one after it (a time jump)
+is processed after a gap. A person absent for a while (frames go on) is no jump.
 """
 from __future__ import annotations
 
@@ -72,10 +74,10 @@ from visualization_msgs.msg import MarkerArray
 
 from mocap_nodes.core.body_model import BodyParams, build_body
 from mocap_nodes.core.errors import MocapError, ParameterError
-from mocap_nodes.core.kinematic_fit import KinematicFitter
+from mocap_nodes.core.kinematic_fit import FitParams, KinematicFitter
 from mocap_nodes.core.scene import BodySurface, SceneGeometry, parse_scene
 from mocap_nodes.core.scene_fit import SceneContactTracker, TrackerParams
-from mocap_nodes.core.types import StampGate
+from mocap_nodes.core.types import FrameJumpGate, StampGate
 from mocap_nodes.ros_io.joint_state import JointStateCodec
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.stamps import ns_to_stamp
@@ -166,7 +168,7 @@ class _Person:
         self.pub_js = node.create_publisher(JointState, person_topic(pre, pid, "joint_states_scene"), _RESULTS)
         self.pub_root = node.create_publisher(PoseStamped, person_topic(pre, pid, "scene_root_pose"), _RESULTS)
         self.pub_corr = node.create_publisher(JointState, person_topic(pre, pid, "scene_correction"), _RESULTS)
-        self.stamps = StampGate(self.fitter.params.max_gap_s, hold_ahead=True)  # the frame-order rule
+        self.stamps = StampGate(self.fitter.params.max_gap_s)  # the frame-order rule
         self.last = None  # last SceneFrameResult
         self.window_camera: Optional[np.ndarray] = None  # camera pose at the current window's first frame
 
@@ -214,6 +216,7 @@ class SceneContactNode(MocapNode):
         self.T_world_cam = self.camera_pose_parameters()
         self.positive("camera_still_tolerance_m")
         self.roster = self.make_roster()
+        self._stream = FrameJumpGate(FitParams().max_gap_s)  # frames stamped far ahead of the stream
         self._camera_tf = self.camera_tf_buffer()
         if self._camera_tf is None:
             self.warn_assumed_camera_pose()
@@ -367,6 +370,14 @@ class SceneContactNode(MocapNode):
         T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, ns_to_stamp(frame.stamp_ns))
         if T_wc is None:
             return  # counted camera_tf_unavailable
+        if self._stream.jumped_ahead(frame.stamp_ns):
+            self.count("stamp_ahead")
+            self.warn(f"keypoint frame stamped {frame.stamp_ns} far after the stream's previous one (a clock "
+                      "glitch or a time jump): this frame skipped, the next decides (back on the timeline: the "
+                      "localisation goes on; after this one: it goes on after a gap)", key="stamp_ahead")
+            self.count("processed")  # handled by the rule (no frame lost to a queue)
+            return
+        self._stream.accept(frame.stamp_ns)
         maps = []
         world = str(self.p("world_frame"))
         self.roster.begin_frame()
@@ -390,12 +401,6 @@ class SceneContactNode(MocapNode):
         if p is None:
             p = self._persons[kp.person_id] = _Person(self, kp.person_id)
         if p.stamps.holds_back(frame.stamp_ns):
-            if p.stamps.held_ahead:
-                self.count("stamp_ahead")
-                self.warn(f"{kp.person_id}: keypoint stamp far after the previous one (a clock glitch or a "
-                          "time jump): this frame skipped, the next decides (back on the timeline: the "
-                          "localisation goes on; after this one: its frame state restarts)", key="stamp_ahead")
-                return
             self.count("stamp_out_of_order")
             self.warn(f"{kp.person_id}: keypoint stamp not after the previous one: this frame skipped (a second "
                       "in a row restarts the fit)", key="stamp_out_of_order")

@@ -351,9 +351,9 @@ class PersonMessageEncoder:
                 w = self.wrenches.compute(ph.q, ph.contact_force_world_N, pos)
                 out += [(name, wrench_msg(stamp, self.wrenches.foot_frames[side], w[side]))
                         for side, name in enumerate(wrenches) if want(name)]
-            if want("contacts"):
-                out.append(("contacts", contact_cloud_msg(stamp, world_frame, pos, ph.contact_force_world_N,
-                                                          ph.contact_active)))
+            if want("contacts"):  # at the sole points (body-fixed: a foot reference for the mass node)
+                out.append(("contacts", contact_cloud_msg(stamp, world_frame, self.fitter.contact_points_world(ph.q),
+                                                          ph.contact_force_world_N, ph.contact_active)))
             if want("root_residual"):
                 out.append(("root_residual", wrench_msg(stamp, self.body.name("body"), ph.root_residual_wrench)))
             if want("scene_contact_forces"):

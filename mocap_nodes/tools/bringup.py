@@ -204,24 +204,35 @@ def bag_inputs(largs, node_names, bag_types: dict, remaps: dict, explicit: set):
     return largs, notes
 
 
-def _on_sigterm(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
-    """SIGTERM (timeout, docker stop, systemd) stops like Ctrl-C: a clean shutdown."""
+_stop_signal = 0  # the signal that stopped the run (0: none yet)
+
+
+def _on_stop_signal(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    """SIGINT (Ctrl-C) and SIGTERM (timeout, docker stop, systemd): the first one stops the
+    run like Ctrl-C (a KeyboardInterrupt: the graph's clean shutdown); later ones, while it
+    shuts down, are noted and ignored (one arriving inside that shutdown left the processes
+    and the rclpy context half-stopped: an abort at exit, code 134)."""
     global _stop_signal
+    if _stop_signal:
+        print("mocap-bringup: stopping the graph, please wait", file=sys.stderr, flush=True)
+        return
     _stop_signal = signum
     raise KeyboardInterrupt
 
 
-_stop_signal = 0  # the signal that stopped the run (0: none or Ctrl-C)
-
-
 def main(argv: list[str] | None = None) -> int:
     import signal
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    global _stop_signal
+    _stop_signal = 0
+    previous = {sig: signal.signal(sig, _on_stop_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         rc = _main(argv)
     except KeyboardInterrupt:  # Ctrl-C while the graph was starting (or stopping): no traceback
         print("mocap-bringup: interrupted", file=sys.stderr)
         rc = 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 128 + _stop_signal if rc == 130 and _stop_signal else rc
 
 
@@ -376,7 +387,9 @@ def _main(argv: list[str] | None = None) -> int:
     if player is not None and not sum(player.stats.published.values()):
         print(f"mocap-bringup: error: nothing was published from {a.bag}", file=sys.stderr)  # as mocap-play
         return 1
-    if player is not None and counters and not any(c.get("processed", 0) for c in counters.values()):
+    work = [c.get("processed", c.get("keypoint_frames")) for c in counters.values()]  # the mass node's count
+    work = [w for w in work if w is not None]
+    if player is not None and work and not any(work):
         print(f"mocap-bringup: error: no node processed anything of {a.bag} (its topics against the graph's "
               "inputs: see the warning above, or the nodes' counters)", file=sys.stderr)
         return 1
