@@ -113,9 +113,17 @@ def test_a_frame_stamped_far_ahead_leaves_the_person_state_alone(data):
     for fr in frames[:9]:
         pipe.process(fr, cam.intrinsics)
         ref.process(fr, cam.intrinsics)
-    glitch = pipe.process(_glitched(frames[9], 3600.0), cam.intrinsics).persons
+    import copy
+    far = _glitched(frames[9], 3600.0)
+    newcomer = copy.deepcopy(far.persons[0])
+    newcomer.person_id = "zzzzz"
+    far.persons.append(newcomer)  # first seen in the far frame: waits for the next one
+    out = pipe.process(far, cam.intrinsics)
+    glitch = out.persons
     assert len(glitch) == 1 and glitch[0].fit.valid and glitch[0].fit.reinitialised
-    assert pipe.counters["stamp_ahead"] == 1
+    assert pipe.counters["stamp_ahead"] == 1 and pipe.counters["stamp_ahead_new_person"] == 1
+    assert out.skipped["zzzzz"][0] == "stamp_ahead" and "zzzzz" not in pipe.persons
+    assert "zzzzz" not in pipe._bodies and "zzzzz" not in pipe.roster
     for fr in frames[10:14]:
         a, b = pipe.process(fr, cam.intrinsics).persons[0], ref.process(fr, cam.intrinsics).persons[0]
         np.testing.assert_array_equal(a.fit.q, b.fit.q)

@@ -517,7 +517,8 @@ class MocapPipeline:
                          "bad_scene_input": 0, "evicted": 0, "too_many_persons": 0,
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
-                         "contacts_held": 0, "fit_jumps": 0, "stamp_ahead": 0}
+                         "contacts_held": 0, "fit_jumps": 0, "stamp_ahead": 0,
+                         "stamp_ahead_new_person": 0}
         #: the frame stream's rule for a stamp far ahead (:meth:`process`)
         self._stream = FrameJumpGate(self.config.physics.max_gap_s)
 
@@ -663,17 +664,19 @@ class MocapPipeline:
 
     def _apart_pipeline(self, pid: str, out: PipelineFrame) -> Optional[PersonPipeline]:
         """A throwaway pipeline for a frame stamped far ahead: the person's own one
-        :meth:`PersonPipeline.detached`, or a new one for a person not tracked (not admitted)."""
+        :meth:`PersonPipeline.detached`; a person not tracked yet waits for the next frame
+        (None, counted ``stamp_ahead_new_person``, noted in ``out.skipped``)."""
         pp = self.persons.get(pid)
-        return pp.detached() if pp is not None else self._new_pipeline(pid, out, keep_body=False)
+        if pp is None:
+            self.counters["stamp_ahead_new_person"] += 1
+            out.skipped[pid] = ("stamp_ahead", "first seen in a frame stamped far ahead: waits for the next frame")
+            return None
+        return pp.detached()
 
-    def _new_pipeline(self, pid: str, out: PipelineFrame, keep_body: bool = True) -> Optional[PersonPipeline]:
-        """A new pipeline of the person's body (kept for the person with ``keep_body``), or
-        None (noted) for an id the body model refuses."""
+    def _new_pipeline(self, pid: str, out: PipelineFrame) -> Optional[PersonPipeline]:
+        """A new pipeline of the person's body, or None (noted) for an id the body model refuses."""
         try:
-            body = self.body_for(pid) if keep_body else self._bodies.get(pid) or build_body(
-                self.config.height_m, self.config.mass_kg, pid)
-            return PersonPipeline(pid, body, self.config)
+            return PersonPipeline(pid, self.body_for(pid), self.config)
         except ParameterError as exc:
             self.counters["bad_person"] += 1  # an id the body model refuses (e.g. "p-1")
             out.skipped[pid] = ("bad_person", f"id refused ({exc})")

@@ -233,6 +233,8 @@ _WARNED_PIPELINE_COUNTERS = {
     "stamp_ahead": "a keypoint frame stamped more than physics.max_gap_s after the stream's previous one (a clock "
                    "glitch or a paused camera) was fitted apart: the next frame back on the timeline goes on, one "
                    "after it restarts the persons there",
+    "stamp_ahead_new_person": "a person first seen in a keypoint frame stamped far ahead was skipped there; the "
+                              "next frame admits it",
     "stamp_out_of_order": "a frame not after the person's previous one (reordered or repeated) was skipped; "
                           "a second one in a row restarts the fit",
     "bad_person": "a person with malformed keypoints (or collapsed to a point) or an invalid id was skipped",
