@@ -25,7 +25,7 @@ TOOL_SCRIPTS = {
     "mocap-demo": "mocap_nodes.tools.demo:main",
     "mocap-fetch-models": "mocap_nodes.tools.fetch_models:main",
     "mocap-play": "mocap_nodes.tools.play:main",
-    "mocap-bringup": "mocap_nodes.tools.bringup:main",
+    "mocap-bringup": "mocap_nodes.tools.bringup:cli_main",
     "mocap-process": "mocap_nodes.tools.process:main",
     "mocap-video2bag": "mocap_nodes.tools.video2bag:main",
 }

@@ -384,3 +384,30 @@ def test_a_node_executable_stopped_while_importing_exits_quietly(delay_s, codes)
     # at 0.3 s it is importing (130); at 0.7 s it may be up already (its own clean Ctrl-C: 0)
     assert proc.returncode in codes, (proc.returncode, err[-2000:])
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]
+
+
+def test_a_running_node_stopped_by_quick_sigints_exits_quietly():
+    """SIGINTs in quick succession (a terminal's Ctrl-C reaching the launcher's process
+    group, then the launcher's own stop signal) stop a running node once and quietly: exit
+    0 or 130, no traceback (a second one landing in the clean-up printed one in about 1 of 7
+    group Ctrl-Cs before 2026-12-21; this burst does not hit that window reliably, it guards
+    the handler that closes it: a first version of it let rclpy's shutdown hand SIGINT back
+    to the default action, and the burst then killed the node, -2)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    exe = Path(sys.executable).parent / "contact_node"
+    if not exe.is_file():
+        pytest.skip("the package's console scripts are not installed in this environment")
+    for _ in range(3):
+        proc = subprocess.Popen([str(exe)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=dict(os.environ))
+        time.sleep(5.0)  # imported, configured, spinning
+        for _ in range(40):  # a burst over ~20 ms: some land in the stop's clean-up
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.0005)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode in (0, 130), (proc.returncode, err[-2000:])
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]

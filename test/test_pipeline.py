@@ -177,7 +177,10 @@ def test_a_frame_stamped_far_ahead_does_not_stop_the_floor_estimate(data):
     for fr in frames[11:20]:
         pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True))
     assert pipe._last_ground_update_ns > before            # updates go on at the frames' stamps
-    pipe._maybe_update_ground(frames[0].stamp_ns)          # back in time: due at once
+    updates, clock = pipe.counters["ground_updates"], pipe._last_ground_update_ns
+    pipe._maybe_update_ground(clock - 33_333_333)          # one late frame: nothing (no physics restart)
+    assert pipe._last_ground_update_ns == clock and pipe.counters["ground_updates"] == updates
+    pipe._maybe_update_ground(frames[0].stamp_ns)          # more than a period back (a bag loop): due
     assert pipe._last_ground_update_ns == frames[0].stamp_ns
 
 
@@ -715,13 +718,21 @@ def test_message_encoder_builds_the_wanted_topics_only(data):
     assert [s for s, _ in with_markers] == [MARKERS_TOPIC]
     # the contacts cloud at the body-fixed sole points (the mass node's foot reference); the
     # foot wrenches at the forces' application points, whose centre of pressure is cop's
+    # (application points moved 2 cm sideways, as unequal edge loads put them: standing
+    # symmetric here, they would coincide with the sole points and test nothing)
+    import dataclasses
     from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
-    cloud = pointcloud2_to_array(full["contacts"])
     sole = pipe.persons[PID].fitter.contact_points_world(st.physics.q)
+    app = sole + [0.0, 0.02, 0.0]
+    moved = dataclasses.replace(st, physics=dataclasses.replace(st.physics, contact_point_world_m=app))
+    msgs = dict(enc.messages(moved, "mocap_world", markers=False))
+    cloud = pointcloud2_to_array(msgs["contacts"])
     np.testing.assert_allclose(np.stack([cloud["x"], cloud["y"], cloud["z"]], 1), sole, atol=1e-5)
-    w = enc.wrenches.compute(st.physics.q, st.physics.contact_force_world_N, st.physics.contact_point_world_m)
+    w = enc.wrenches.compute(st.physics.q, st.physics.contact_force_world_N, app)
+    w_sole = enc.wrenches.compute(st.physics.q, st.physics.contact_force_world_N)
+    assert np.abs(w - w_sole).max() > 1.0  # the points matter for the moment
     for side, name in enumerate(("left_foot_wrench", "right_foot_wrench")):
-        m = full[name].wrench
+        m = msgs[name].wrench
         np.testing.assert_allclose([m.force.x, m.force.y, m.force.z, m.torque.x, m.torque.y, m.torque.z], w[side],
                                    atol=1e-9)
 
@@ -917,3 +928,10 @@ def test_frame_jump_gate_rules():
     assert run(g, [t0 + 100 * S]) == [True]
     # the first frames decide nothing (no spacing known yet)
     assert run(FrameJumpGate(0.5), [t0, t0 + 3600 * S]) == [False, False]
+    # a ~2 Hz stream whose intervals jitter around max_gap_s (a slow node): no jumps
+    rng = np.random.default_rng(4)
+    jitter = t0 + np.cumsum(rng.uniform(0.4, 0.6, 40) * S).astype(np.int64)
+    assert not any(run(FrameJumpGate(0.5), [int(t) for t in jitter]))
+    # a glitch right after one reordered frame is still one
+    assert run(FrameJumpGate(0.5), [t0, t0 + F, t0 + 2 * F, t0 + F // 2, t0 + 3600 * S, t0 + 3 * F]) == [
+        False, False, False, False, True, False]

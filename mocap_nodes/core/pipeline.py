@@ -722,7 +722,7 @@ class MocapPipeline:
             return
         period_ns = int(self.config.auto_update_period_s * 1e9)
         last = self._last_ground_update_ns
-        if last is not None and 0 <= stamp_ns - last < period_ns:  # (stamps back, a bag loop: due now)
+        if last is not None and abs(stamp_ns - last) < period_ns:  # more than a period back (a bag loop): due
             return
         self._last_ground_update_ns = stamp_ns
         est = self.ground_estimator.estimate(up_hint_cam=self.ground.normal_cam)

@@ -78,42 +78,57 @@ class StampGate:
         self.prev_ns, self.last_ns = self.last_ns, int(stamp_ns)
 
 
+#: a frame is a jump ahead of the stream only if its gap is also this many times the
+#: stream's previous frame interval (a 2 Hz stream whose intervals jitter around max_gap_s,
+#: or a sparse 1 fps one, has none)
+JUMP_INTERVAL_FACTOR = 4.0
+
+
 class FrameJumpGate:
     """The rule of a frame stream (all persons of a camera) for a stamp far ahead: a clock
     glitch of one frame, or a real time jump (a paused camera, a gap in a bag).
 
     :meth:`jumped_ahead` says whether a frame is the first one more than ``max_gap_s`` [s]
-    after the stream's previous frame while the stream was dense (its two previous frames
-    at most ``max_gap_s`` apart; a sparse stream, e.g. 1 fps, has no such frames). The
-    caller handles that frame apart without touching its per-person state; the next frame
-    decides: back on the old timeline (after the previous frame, within ``max_gap_s``) it
-    goes on as if the far frame had been lost; after the far frame (a time jump) it is
-    processed after a gap. A person missing from frames that go on (an occlusion) is no
-    jump of the stream. :meth:`accept` records every other frame the caller processed."""
+    and more than :data:`JUMP_INTERVAL_FACTOR` previous intervals after the stream's
+    previous frame. The caller handles that frame apart without touching its per-person
+    state; the next frame decides: back on the old timeline it goes on as if the far frame
+    had been lost; after the far frame (a time jump) it is processed after a gap. A person
+    missing from frames that go on (an occlusion) is no jump of the stream; frames the
+    caller dropped before the gate (a busy node) look like one if they span more than
+    ``max_gap_s``: the persons then restart one frame later than without the gate.
+    :meth:`accept` records every other frame the caller processed: a single one not after
+    the last (reordered) is left out, a second in a row (a bag loop) restarts the record."""
 
     def __init__(self, max_gap_s: float) -> None:
         self.max_gap_s = float(max_gap_s)
         self.last_ns: Optional[int] = None
         self.prev_ns: Optional[int] = None
         self._pending_ns: Optional[int] = None  # the frame found ahead, until the next one
+        self._back = False  # the last accept() was of a stamp not after the last one
 
     def jumped_ahead(self, stamp_ns: int) -> bool:
         """Whether the frame at ``stamp_ns`` [ns] is the first of a jump ahead (see the class)."""
         pending, self._pending_ns = self._pending_ns, None
-        last, prev, gap = self.last_ns, self.prev_ns, self.max_gap_s
-        if last is None or prev is None or not stamp_after(stamp_ns, last):
+        last, prev = self.last_ns, self.prev_ns
+        if last is None or prev is None or not stamp_after(stamp_ns, last) or not last > prev:
             return False
-        dense = 0 < last - prev and (last - prev) * 1e-9 <= gap
+        gap_s = (stamp_ns - last) * 1e-9
         confirms = pending is not None and stamp_after(stamp_ns, pending)
-        if dense and (stamp_ns - last) * 1e-9 > gap and not confirms:
+        if gap_s > max(self.max_gap_s, JUMP_INTERVAL_FACTOR * (last - prev) * 1e-9) and not confirms:
             self._pending_ns = int(stamp_ns)
             return True
         return False
 
     def accept(self, stamp_ns: int) -> None:
         """Record the stamp [ns] of a processed frame (not one :meth:`jumped_ahead` found)."""
-        if self.last_ns is None or int(stamp_ns) != self.last_ns:
-            self.prev_ns, self.last_ns = self.last_ns, int(stamp_ns)
+        stamp_ns = int(stamp_ns)
+        if self.last_ns is None or stamp_after(stamp_ns, self.last_ns):
+            self.prev_ns, self.last_ns, self._back = self.last_ns, stamp_ns, False
+        elif stamp_ns != self.last_ns:
+            if self._back:  # a second one back in a row: the stream restarted there
+                self.prev_ns, self.last_ns, self._back = None, stamp_ns, False
+            else:
+                self._back = True
 
 
 #: Keypoint coordinates beyond these magnitudes are no reading (pixels; metres).

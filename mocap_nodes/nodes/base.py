@@ -853,6 +853,17 @@ def run_node(node_cls, args=None) -> int:
     then the launcher's own stop signal, is ignored rather than a traceback)."""
     end_with_parent()
     label = getattr(node_cls, "__name__", "node")
+    # Ctrl-C stops the node once; a second SIGINT (a terminal's Ctrl-C reaching a launcher's
+    # whole process group, then the launcher's own stop signal) is ignored wherever it lands
+    # (installed before rclpy.init, whose handler chains to it)
+    interrupted = []
+
+    def _sigint_once(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+        if not interrupted:
+            interrupted.append(signum)
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, _sigint_once)
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 - rclpy's RCLError: unparsable --ros-args (-p x:=, a missing params file)
@@ -897,7 +908,8 @@ def run_node(node_cls, args=None) -> int:
         # SIGTERM shut the context down while a callback published or the executor waited
         # ("publisher's context is invalid"): the end of the run, not an error
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        interrupted.append(0)  # a Ctrl-C during the clean-up is ignored too (this handler no longer raises),
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # and after it (rclpy's shutdown hands SIGINT back)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -205,15 +205,17 @@ def bag_inputs(largs, node_names, bag_types: dict, remaps: dict, explicit: set):
 
 
 _stop_signal = 0  # the signal that stopped the run (0: none yet)
+_shutting_down = False  # the run is over (stopped, --duration, the bag played): the graph stops
 
 
 def _on_stop_signal(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
     """SIGINT (Ctrl-C) and SIGTERM (timeout, docker stop, systemd): the first one stops the
-    run like Ctrl-C (a KeyboardInterrupt: the graph's clean shutdown); later ones, while it
-    shuts down, are noted and ignored (one arriving inside that shutdown left the processes
-    and the rclpy context half-stopped: an abort at exit, code 134)."""
+    run like Ctrl-C (a KeyboardInterrupt: the graph's clean shutdown); one that arrives while
+    the graph shuts down (after a signal, or after the run ended by itself) is noted and
+    ignored (one raised inside that shutdown left the processes and the rclpy context
+    half-stopped: an abort at exit, code 134)."""
     global _stop_signal
-    if _stop_signal:
+    if _stop_signal or _shutting_down:
         print("mocap-bringup: stopping the graph, please wait", file=sys.stderr, flush=True)
         return
     _stop_signal = signum
@@ -222,8 +224,8 @@ def _on_stop_signal(signum, frame) -> None:  # noqa: ARG001 - signal handler sig
 
 def main(argv: list[str] | None = None) -> int:
     import signal
-    global _stop_signal
-    _stop_signal = 0
+    global _stop_signal, _shutting_down
+    _stop_signal, _shutting_down = 0, False
     previous = {sig: signal.signal(sig, _on_stop_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         rc = _main(argv)
@@ -248,6 +250,7 @@ def _launch_arguments_epilog() -> str:
 
 
 def _main(argv: list[str] | None = None) -> int:
+    global _shutting_down
     import argparse
     ap = ToolParser(prog="mocap-bringup", description=__doc__.splitlines()[0], epilog=_launch_arguments_epilog(),
                     formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -356,6 +359,7 @@ def _main(argv: list[str] | None = None) -> int:
                 interrupted = True
                 print("mocap-bringup: interrupted: stopping the graph; the figures below are up to here",
                       file=sys.stderr, flush=True)
+            _shutting_down = True  # from here on a stop signal is noted, not raised (the clean-up runs)
             if player is not None:
                 player.stop()
                 player.join(5.0)
@@ -396,5 +400,16 @@ def _main(argv: list[str] | None = None) -> int:
     return 1 if died else (3 if damaged else 0)
 
 
+def cli_main() -> int:
+    """The ``mocap-bringup`` executable: :func:`main`, then stop signals ignored while the
+    process exits (one arriving between the graph's stop and the exit was a traceback, or
+    the process killed by it)."""
+    import signal
+    rc = main()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli_main())
