@@ -774,17 +774,11 @@ class MocapNode(Node):
                       "queue_wait_ms_p50": f"{np.median(waits):.1f}" if waits.size else "n/a",
                       "queue_wait_ms_max": f"{waits.max():.1f}" if waits.size else "n/a"}
             if time.monotonic() - self._last_drop <= self.TRANSPORT_LOSS_RECENT_S:
-                behind = f"falling behind: {self.counters.get('dropped', 0)} frames dropped (queue full)"
-                if level == DiagnosticStatus.OK:
-                    level, message = DiagnosticStatus.WARN, behind
-                elif level == DiagnosticStatus.WARN:
-                    message = f"{message}; {behind}"
+                level, message = _with_warning(level, message, f"falling behind: {self.counters.get('dropped', 0)} "
+                                                               "frames dropped (queue full)")
         if self._duplicates:
-            dup = f"{self._duplicates} other node(s) named {self.get_name()} on this ROS_DOMAIN_ID"
-            if level == DiagnosticStatus.OK:
-                level, message = DiagnosticStatus.WARN, dup
-            elif level == DiagnosticStatus.WARN:
-                message = f"{message}; {dup}"
+            level, message = _with_warning(level, message, f"{self._duplicates} other node(s) named "
+                                                           f"{self.get_name()} on this ROS_DOMAIN_ID")
         if self.last_error:
             values = {**values, "last_warning": self.last_error}
         with self._counter_lock:
@@ -816,6 +810,16 @@ class MocapNode(Node):
         if self._diag_pub is not None:
             self._diag_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()),
                                                    status=[self.diagnostics_status()]))
+
+
+def _with_warning(level: int, message: str, warning: str) -> tuple[int, str]:
+    """(level, message) of a status with ``warning`` added: an OK status turns WARN with it
+    as its message, a WARN one has it appended, an ERROR one stays as it is."""
+    if level == DiagnosticStatus.OK:
+        return DiagnosticStatus.WARN, warning
+    if level == DiagnosticStatus.WARN:
+        return level, f"{message}; {warning}"
+    return level, message
 
 
 #: environment variable: the pid of the launcher whose death must end this node process
