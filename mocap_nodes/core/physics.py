@@ -1539,10 +1539,11 @@ class PhysicsStage:
         """(edge-point forces (8, 3) [N], tau (nv,)) after the causal output low-pass
         (PhysicsParams.output_force_cutoff_hz; two cascaded first-order stages, restarted with
         the physics state). A link that carried no force in this frame publishes none (no
-        filter tail on a lifted foot; the filter state runs on), and tau takes the tail's
-        -J^T share (``J_edge_pl``, ``R_pl`` as in :meth:`_output_horizontal_total`), so that
-        forces and torques stay the same filtered equation of motion: the force the filtered
-        motion still needs goes to the root residual and the joints."""
+        filter tail on a lifted foot; the filter state runs on), and tau gains that tail's
+        J^T (tau = M qdd + h - J^T lambda; ``J_edge_pl``, ``R_pl`` as in
+        :meth:`_output_horizontal_total`), so that forces and torques stay one filtered
+        equation of motion: the force the filtered motion still needs goes to the root
+        residual and the joints."""
         fc = self.params.output_force_cutoff_hz
         if fc <= 0.0:
             return lam_pts_w, tau

@@ -382,7 +382,7 @@ class PersonPipeline:
         (:class:`~mocap_nodes.core.types.StampGate`, with :attr:`PhysicsParams.max_gap_s`):
         a single reordered or repeated frame is held back; a second one in a row goes to
         :meth:`step`, which restarts the fit (``stamp_backwards``). A frame stamped far ahead
-        never reaches this pipeline's state (:meth:`far_ahead`, :meth:`MocapPipeline.process`),
+        of the frame stream never reaches this pipeline's state (:meth:`MocapPipeline.process`),
         so the frame after it, back on the timeline, simply goes on."""
         return self.stamps.holds_back(stamp_ns)
 
@@ -578,6 +578,7 @@ class MocapPipeline:
             ground = GroundPlane.from_transform(T)  # may refuse it: then nothing changes
             self.T_world_cam, self.ground = T, ground
         self.counters["frames"] += 1
+        self.roster.begin_frame()
         out = PipelineFrame(frame.stamp_ns, frame.frame_id)
         if intrinsics is None:
             self.counters["no_intrinsics"] += 1
@@ -591,7 +592,6 @@ class MocapPipeline:
             self.counters["stamp_ahead"] += 1
         else:
             self._stream.accept(frame.stamp_ns)
-            self.roster.begin_frame()
         contacts = contacts or {}
         in_frame = {kp.person_id for kp in frame.persons}  # none of them makes room for a new one
         for kp in self._checked_persons(frame, out):
