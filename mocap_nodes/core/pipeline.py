@@ -592,7 +592,7 @@ class MocapPipeline:
             self.counters["stamp_ahead"] += 1
         else:
             self._stream.accept(frame.stamp_ns)
-        contacts = contacts or {}
+        contacts, scene, hand_loads = contacts or {}, scene or {}, hand_loads or {}
         in_frame = {kp.person_id for kp in frame.persons}  # none of them makes room for a new one
         for kp in self._checked_persons(frame, out):
             pp = self._apart_pipeline(kp.person_id, out) if apart else self._person_pipeline(kp, in_frame, out)
@@ -605,8 +605,8 @@ class MocapPipeline:
                 continue
             state = pp.step(frame.stamp_ns, kp, intrinsics, self.T_world_cam,
                             self._checked_contacts(contacts.get(kp.person_id)), self.counters,
-                            self._checked_scene((scene or {}).get(kp.person_id)),
-                            (hand_loads or {}).get(kp.person_id), camera_moves=T_world_cam is not None)
+                            self._checked_scene(scene.get(kp.person_id)), hand_loads.get(kp.person_id),
+                            camera_moves=T_world_cam is not None)
             out.persons.append(state)
             if apart:
                 continue
