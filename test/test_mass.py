@@ -519,6 +519,18 @@ def test_bad_inputs():
         palm_points(np.zeros((32, 3)), np.ones(33))
     with pytest.raises(InputShapeError):
         HandObjectTracker().update(0.0, np.zeros((3, 3)), None)
+    with pytest.raises(InputShapeError):
+        HandObjectTracker().nearest_palm_m(np.zeros((2, 3)), np.zeros(2))
+
+
+def test_nearest_palm_distance_to_the_object_surface():
+    tr = HandObjectTracker(object_half_extents_m=[0.05, 0.1, 0.05])   # radius 0.1 m
+    palms = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    assert tr.nearest_palm_m(palms, [0.5, 0.3, 1.0]) == pytest.approx(0.2)
+    palms[1] = np.nan                                                 # a hand not seen
+    assert tr.nearest_palm_m(palms, [0.5, 0.3, 1.0]) == pytest.approx(np.hypot(0.5, 0.3) - 0.1)
+    assert tr.nearest_palm_m(np.full((2, 3), np.nan), [0.0, 0.0, 0.0]) == np.inf
+    assert tr.nearest_palm_m(palms, [np.nan, 0.0, 0.0]) == np.inf
 
 
 def test_palms_from_the_physics_joint_state():

@@ -118,6 +118,7 @@ class Harness(NodeHarness):
         super().__init__(ctx, MassCueNode, "mass_test_peer", base, spin_period=0.01, default_timeout=10.0)
         self.inertia: list[InertiaStamped] = []
         self.estimates: list[PointCloud2] = []
+        self.extra_bodies: dict = {}
         t_i, t_e = mass_topics("/mocap/mass", "object")
         self.peer.create_subscription(InertiaStamped, t_i, self.inertia.append, RELIABLE)
         self.peer.create_subscription(PointCloud2, t_e, self.estimates.append, RELIABLE)
@@ -137,9 +138,25 @@ class Harness(NodeHarness):
         assert self.spin_until(lambda: self.matched(*[v for k, v in self.pubs.items()
                                                       if params.get("grf_topic", "x") or k not in ("grf", "cop")]))
 
-    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde"):
+    def body_person(self, pid):
+        """Publish the body inputs (com, base_of_support, contacts) also as person ``pid``'s."""
+        self.extra_bodies[pid] = {key: self.peer.create_publisher(t, f"/humans/bodies/{pid}/{name}", RELIABLE)
+                                  for key, (t, name) in {"com": (PointStamped, "com"),
+                                                         "bos": (PolygonStamped, "base_of_support"),
+                                                         "feet": (PointCloud2, "contacts")}.items()}
+
+    def _publish_body(self, key, msg):
+        self.pubs[key].publish(msg)
+        followed = self.node._followed
+        for pid, pubs in self.extra_bodies.items():
+            if pid == followed:  # the node subscribes them once it follows pid
+                assert self.spin_until(lambda: self.matched(pubs[key]))
+            pubs[key].publish(msg)
+
+    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde", others=()):
         """One frame ``k``; ``bad_object`` (x, y, z, stamp offset [ns]) replaces the object pose;
-        ``pid``: the id of the person in the keypoint frame (the body inputs stay abcde's)."""
+        ``pid``: the id of the person in the keypoint frame (the body inputs stay those of
+        :meth:`body_person`, abcde's by default); ``others``: more (right palm, id) persons."""
         stamp = T0 + k * DT
         hdr = Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world")
         x_obj = np.array([0.45, -0.1, obj_z])
@@ -152,13 +169,13 @@ class Harness(NodeHarness):
             pose.header = Header(stamp=ns_to_stamp(stamp + bad_object[3]), frame_id="mocap_world")
         n_obj = self.node.counters["object_poses"]
         self.pubs["obj"].publish(pose)
-        self.pubs["com"].publish(PointStamped(header=hdr, point=_pt(c[0], c[1], 1.0)))
+        self._publish_body("com", PointStamped(header=hdr, point=_pt(c[0], c[1], 1.0)))
         poly = PolygonStamped(header=hdr)
         poly.polygon.points = [Point32(x=float(a), y=float(b), z=0.0)
                                for a, b in [(-0.05, -0.15), (0.2, -0.15), (0.2, 0.15), (-0.05, 0.15)]]
-        self.pubs["bos"].publish(poly)
+        self._publish_body("bos", poly)
         soles = np.array([[-0.05, -0.1, 0.0], [0.2, -0.1, 0.0], [-0.05, 0.1, 0.0], [0.2, 0.1, 0.0]])
-        self.pubs["feet"].publish(contact_cloud_msg(stamp, "mocap_world", soles, np.zeros((4, 3)), np.ones(4, bool)))
+        self._publish_body("feet", contact_cloud_msg(stamp, "mocap_world", soles, np.zeros((4, 3)), np.ones(4, bool)))
         w = WrenchStamped(header=hdr)
         w.wrench.force.z = (MB + (MO if carried else 0.0)) * G
         self.pubs["grf"].publish(w)
@@ -168,7 +185,8 @@ class Harness(NodeHarness):
         assert self.spin_until(lambda: all(self.node._latest.get(k, (0,))[0] == stamp for k in keys)
                                and self.node.counters["object_poses"] == n_obj + 1)
         n = self.node.counters["keypoint_frames"]
-        self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(stamp, "cam", [_person(palm, pid)])))
+        self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(
+            stamp, "cam", [_person(palm, pid)] + [_person(q, other) for q, other in others])))
         assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == n + 1)
         return stamp
 
@@ -373,6 +391,40 @@ def test_a_one_frame_id_flicker_does_not_end_the_estimate(ros_context):
         assert h.node.counters["errors"] == 0
     finally:
         h.close()
+
+
+def test_the_person_taking_the_object_is_followed(ros_context):
+    """person_id empty, two persons: the first one seen (abcde) stands away from the object;
+    once fghij's palm has been nearer the object by holder_margin_m for holder_switch_after_s,
+    fghij is followed (its body inputs, person_switches) and its hold is estimated; abcde's
+    palm coming nearer while fghij holds the object does not take it back. With
+    follow_holder false the node stays with abcde and publishes nothing."""
+    far_a, far_b, near = [0.0, -0.4, 0.8], [0.9, -0.6, 0.8], [0.45, -0.18, 1.0]
+    for follow in (True, False):
+        h = Harness(ros_context, follow_holder=follow, grf_topic="", cop_topic="", use_kinematic=False)
+        try:
+            for k in range(20):      # both away from the object: the first one seen is followed
+                h.frame(k, 1.0, far_a, others=[(far_b, "fghij")])
+            assert h.node._followed == "abcde" and h.node.counters["person_switches"] == 0
+            for k in range(20, 30):  # fghij comes within 0.15 m, nearer by 0.3 m: not yet 0.5 s
+                h.frame(k, 1.0, far_a, others=[([0.45, -0.3, 1.0], "fghij")])
+            assert h.node._followed == "abcde"
+            h.body_person("fghij")
+            for k in range(30, 110):  # at the object (grasp), lifted from k 55
+                h.frame(k, 1.0 if k < 55 else 1.1, far_a if k < 80 else near,
+                        others=[(near if k < 55 else [0.45, -0.18, 1.1], "fghij")])
+            if not follow:
+                assert h.node._followed == "abcde" and h.node.counters["estimates"] == 0 and h.estimates == []
+                continue
+            assert h.node._followed == "fghij" and h.node.counters["person_switches"] == 1
+            assert h.node._body_topic_names["com"] == "/humans/bodies/fghij/com"
+            assert "nearer the object" in h.node.last_error
+            assert h.spin_until(lambda: len(h.estimates) == h.node.counters["estimates"] >= 30)
+            last = estimate_from_msg(h.estimates[-1])
+            assert last["person"] == "fghij" and last["hands"] == (False, True)
+            assert h.node.counters["grasps"] == 1 and h.node.estimator.episodes == 1
+        finally:
+            h.close()
 
 
 def test_marker_parameters_without_object_source_aruco_are_warned(ros_context, capfd):

@@ -155,6 +155,18 @@ class HandObjectTracker:
         self._carried = False
         self._unseen_s = 0.0               # how long the object has been unseen [s]
 
+    def nearest_palm_m(self, palm_world_m: np.ndarray, object_pos_world_m: np.ndarray) -> float:
+        """Distance [m] of the nearer palm (2, 3) [m, world] to the object's surface (centre
+        distance minus the largest half extent, as the grasp test measures it); inf when no
+        palm or the object position is not finite; other shapes raise InputShapeError."""
+        P, x = np.asarray(palm_world_m, float), np.asarray(object_pos_world_m, float)
+        if P.shape != (2, 3) or x.shape != (3,):
+            raise InputShapeError(f"palm_world_m, object_pos_world_m: expected shapes (2, 3), (3,); got {P.shape}, "
+                                  f"{x.shape}")
+        d = np.linalg.norm(P - x, axis=1) - self.radius_m
+        d = d[np.isfinite(d)]
+        return float(d.min()) if d.size else math.inf
+
     def update(self, stamp_s: float, palm_world_m: np.ndarray, object_pos_world_m: Optional[np.ndarray]) -> HandState:
         """Advance to ``stamp_s`` [s] with palm points (2, 3) [m] and the object position (3,)
         [m] (None / NaN when the object is not tracked this frame: the holding and carried state

@@ -4,7 +4,8 @@ Inputs (all topics are parameters):
 
 * ``keypoints_topic`` (sensor_msgs/PointCloud2, :mod:`mocap_nodes.ros_io.keypoints`): the
   frames of person ``person_id`` (empty = the first person seen, followed while it is in
-  the frames). Each keypoint frame drives one estimator step.
+  the frames, or the one taking the object: ``follow_holder``, below). Each keypoint frame
+  drives one estimator step.
 * the hands (palm point = mean of the wrist, index, pinky and thumb landmarks):
   ``hand_source`` = ``physics`` (default): from the physics node's ``joint_states``,
   ``root_pose`` and ``urdf`` of the person (relative names under ``<bodies_prefix>/<id>/``
@@ -37,7 +38,10 @@ Inputs (all topics are parameters):
   subscriptions move with it and a change of person resets the estimator; another person is
   followed only once the followed one has been missing from the keypoint frames for
   ``follow_switch_after_s``, frames without it meanwhile are skipped, ``followed_absent``,
-  and a switch is counted ``person_switches`` and warned); an absolute
+  or, with ``follow_holder``, while the followed one holds nothing, once a palm of another
+  has been nearer the object by ``holder_margin_m`` for ``holder_switch_after_s``: several
+  people, one of them taking the object; a switch is counted ``person_switches`` and
+  warned); an absolute
   name (leading ``/``) is used as is. Likewise ``feet_topic`` (default ``contacts``, the
   physics node's sole point cloud: x, y, z of every sole point, in contact or not; empty =
   off): their mean is the foot reference of the CoP calibration (steadier than the BoS
@@ -112,7 +116,7 @@ from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import MAX_MASS_KG, estimate_to_msgs, mass_topics
 from mocap_nodes.ros_io.pointcloud import pointcloud2_to_array
 
-from .base import CAMERA_POSE_PARAMETERS, MocapNode, run_node
+from .base import CAMERA_POSE_PARAMETERS, MocapNode, TransformUnavailable, run_node
 
 #: An object pose farther than this from the world origin [m] is no reading.
 MAX_OBJECT_RANGE_M = 1000.0
@@ -122,10 +126,16 @@ NODE_NAME = "mass_cue_node"
 # name -> (default, description). Must equal config/mass_cue.yaml (a test checks).
 PARAMETERS: dict[str, tuple[object, str]] = {
     "keypoints_topic": (DEFAULT_TOPIC, "input keypoint PointCloud2 topic (needs absolute x, y, z)"),
-    "person_id": ("", "person to follow (5-letter id); empty = the first person seen, kept while it is in the frames"),
+    "person_id": ("", "person to follow (5-letter id); empty = the first person seen, kept while it is in the frames "
+                      "(or until another takes the object: follow_holder)"),
     "follow_switch_after_s": (1.0, "person_id empty: the followed person must be missing from the keypoint frames "
                                    "this long [s] before another one is followed (a switch resets the estimate; "
                                    "frames without it meanwhile are skipped, counted followed_absent)"),
+    "follow_holder": (True, "person_id empty: while the followed person holds nothing, follow instead a person whose "
+                            "palm has been nearer the object by holder_margin_m for holder_switch_after_s (the one "
+                            "about to take it; keypoint hands, needs their x, y, z); false = only follow_switch_after_s"),
+    "holder_margin_m": (0.1, "follow_holder: how much nearer the object the other person's palm must be [m]"),
+    "holder_switch_after_s": (0.5, "follow_holder: how long it must have been nearer [s] (a switch resets the estimate)"),
     "object_source": ("pose", "pose (PoseStamped topic) | aruco (marker on the object, from the image)"),
     "hand_source": ("physics", "palm points from: physics (joint_states + root_pose + urdf of the physics node; the "
                                "keypoints until the person's first joint state, then frames without a fresh one are "
@@ -230,6 +240,7 @@ class MassCueNode(MocapNode):
         self.last_hands = np.zeros(2, bool)
         self._followed = ""                      # person whose hands / body the estimator follows
         self._followed_seen_ns: Optional[int] = None  # stamp of the last frame with that person
+        self._holder_candidate: Optional[tuple[str, int]] = None  # (id, since stamp_ns): nearer the object
         self._last_stamp_ns: Optional[int] = None  # of the last processed keypoint frame
         self._stamp_candidate: Optional[int] = None  # a skipped frame's stamp off the timeline
         self._implausible_seen = 0               # estimator.implausible_inputs already counted
@@ -262,7 +273,7 @@ class MassCueNode(MocapNode):
         self.check_topic_prefix("output_prefix", mass_topics(str(self.p("output_prefix")), "object")[0])
         self.check_topic_prefix("object_name", mass_topics(str(self.p("output_prefix")), str(self.p("object_name")))[0])
         self.positive("diagnostics_period", "log_throttle_sec", "max_input_age_s", "body_mass_kg", "max_pending_frames",
-                      "max_stamp_gap_s", "follow_switch_after_s")
+                      "max_stamp_gap_s", "follow_switch_after_s", "holder_margin_m", "holder_switch_after_s")
         if not float(self.p("body_wait_s")) >= 0.0:
             raise ParameterError(f"parameter body_wait_s: expected >= 0, got {self.p('body_wait_s')}")
         if not 0.0 < float(self.p("max_mass_kg")) <= MAX_MASS_KG:
@@ -619,39 +630,14 @@ class MassCueNode(MocapNode):
                 self.estimator.reset()
                 self.tracker.reset()
                 self._followed_seen_ns = None
+                self._holder_candidate = None
                 self.get_logger().info("keypoint stamps went back (a bag loop?): hand state and estimate restart")
         self._stamp_candidate = None
         self._last_stamp_ns = stamp
-        pid = str(self.p("person_id"))
-        valid = self.valid_persons(frame.persons)  # malformed persons: counted bad_person, skipped
-        persons = [p for p in valid if p.person_id == (pid or self._followed)]
-        if not persons and not pid and valid:
-            # the followed person is not in this frame: another one is followed only once it has
-            # been missing for follow_switch_after_s (a one-frame id flicker of the tracker must
-            # not end the estimate)
-            gone_s = (math.inf if self._followed_seen_ns is None or not self._followed
-                      else (stamp - self._followed_seen_ns) * 1e-9)
-            if gone_s < float(self.p("follow_switch_after_s")):
-                self.count("followed_absent")
-                self.warn(f"followed person {self._followed} not in this frame (others: "
-                          f"{' '.join(p.person_id for p in valid)}); frame skipped", key="followed_absent")
-                self.estimator.update(None)
-                return
-            persons = valid
-        if not persons:
-            self.count("no_person")
+        kp = self._select_person(frame, msg.header.stamp)
+        if kp is None:
             self.estimator.update(None)
             return
-        kp = persons[0]
-        if kp.person_id != self._followed:  # another person: its own body inputs, a new estimate
-            if self._followed:
-                self.count("person_switches")
-                self.warn(f"following person {kp.person_id} instead of {self._followed}: estimate restarted",
-                          key="person_switches")
-            self._followed = kp.person_id
-            self.estimator.reset()
-            self.tracker.reset()
-            self._follow_body(pid or kp.person_id)
         self._followed_seen_ns = stamp
         physics_hands = str(self.p("hand_source")) == "physics"
         palms = self._physics_palms(stamp) if physics_hands else None
@@ -715,6 +701,81 @@ class MassCueNode(MocapNode):
         self.last_estimate = est
         self.count("estimates")
         self._lat_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _select_person(self, frame, ros_stamp):
+        """The person of keypoint frame ``frame`` whose hands and body the estimator follows:
+        ``person_id``, else the followed one (:meth:`_holder_switch`, the absence rule of
+        ``follow_switch_after_s``); a change of person resets the estimate and moves the body
+        subscriptions. None: the frame is skipped (counted ``no_person`` / ``followed_absent``)."""
+        pid = str(self.p("person_id"))
+        stamp = frame.stamp_ns
+        valid = self.valid_persons(frame.persons)  # malformed persons: counted bad_person, skipped
+        persons = [p for p in valid if p.person_id == (pid or self._followed)]
+        holder = None if pid else self._holder_switch(valid, frame.frame_id, ros_stamp, stamp)
+        if holder is not None:
+            persons = [holder]
+        elif not persons and not pid and valid:
+            # the followed person is not in this frame: another one is followed only once it has
+            # been missing for follow_switch_after_s (a one-frame id flicker of the tracker must
+            # not end the estimate)
+            gone_s = (math.inf if self._followed_seen_ns is None or not self._followed
+                      else (stamp - self._followed_seen_ns) * 1e-9)
+            if gone_s < float(self.p("follow_switch_after_s")):
+                self.count("followed_absent")
+                self.warn(f"followed person {self._followed} not in this frame (others: "
+                          f"{' '.join(p.person_id for p in valid)}); frame skipped", key="followed_absent")
+                return None
+            persons = valid
+        if not persons:
+            self.count("no_person")
+            return None
+        kp = persons[0]
+        if kp.person_id != self._followed:  # another person: its own body inputs, a new estimate
+            if self._followed:
+                self.count("person_switches")
+                why = "nearer the object" if holder is not None else "not in the frames"
+                self.warn(f"following person {kp.person_id} instead of {self._followed} ({why}): estimate "
+                          "restarted", key="person_switches")
+            self._followed = kp.person_id
+            self._holder_candidate = None
+            self.estimator.reset()
+            self.tracker.reset()
+            self._follow_body(pid or kp.person_id)
+        self._followed_seen_ns = stamp
+        return kp
+
+    def _holder_switch(self, valid, frame_id: str, ros_stamp, stamp_ns: int):
+        """``follow_holder``: the person to follow instead of the followed one, which holds
+        nothing and is in this frame, because a palm of that person has been nearer the object
+        than the followed person's palms by ``holder_margin_m`` for ``holder_switch_after_s``
+        (keypoint palms of both, in the world frame); None = no switch (also without the object
+        pose, the keypoints' x, y, z or the camera pose)."""
+        if not bool(self.p("follow_holder")) or self.tracker.holding.any() or len(valid) < 2:
+            self._holder_candidate = None
+            return None
+        obj = self._fresh("object", stamp_ns)
+        T_wc = None
+        if obj is not None and any(p.person_id == self._followed for p in valid) and all(
+                p.xyz_cam_m is not None for p in valid):
+            try:  # no transform: no switch this frame (not counted: the frame itself goes on)
+                T_wc = self.T_world_cam if self._tf_buffer is None else self.lookup_pose(
+                    self._tf_buffer, str(self.p("world_frame")), frame_id, ros_stamp, float(self.p("tf_timeout_s")))
+            except TransformUnavailable:
+                T_wc = None
+        if T_wc is None:
+            self._holder_candidate = None
+            return None
+        dist = {p.person_id: self.tracker.nearest_palm_m(
+            palm_points(p.xyz_cam_m @ T_wc[:3, :3].T + T_wc[:3, 3], p.confidence), obj) for p in valid}
+        best = min(valid, key=lambda p: dist[p.person_id])
+        if not dist[best.person_id] < dist[self._followed] - float(self.p("holder_margin_m")):
+            self._holder_candidate = None
+            return None
+        if self._holder_candidate is None or self._holder_candidate[0] != best.person_id:
+            self._holder_candidate = (best.person_id, stamp_ns)
+        if (stamp_ns - self._holder_candidate[1]) * 1e-9 < float(self.p("holder_switch_after_s")) - 1e-9:
+            return None
+        return best
 
     @staticmethod
     def _mass_frame(stamp_ns: int, com: PointStamped, obj, bos: PolygonStamped, holding, cop=None, grf=None,
