@@ -633,9 +633,10 @@ def test_bringup_cli_stopped_during_a_replay_says_so_and_exits_with_the_signal(s
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 60
     line = ""
-    while "nodes" not in line and time.monotonic() < deadline:
-        line = proc.stdout.readline()
-    time.sleep(8.0 if twice else 4.0)  # started, replaying (45 frames at 0.2x: ~7 s)
+    while "replaying" not in line and time.monotonic() < deadline:   # the nodes are up (however loaded
+        line = proc.stdout.readline()                                 # the machine), the replay begins
+    assert "replaying" in line
+    time.sleep(5.0 if twice else 3.0)  # in the replay (its start delay 3 / 1 s, 45 frames at 0.2x: ~7 s)
     proc.send_signal(getattr(signal, sig))
     if twice:
         time.sleep(0.3)

@@ -332,6 +332,7 @@ def _main(argv: list[str] | None = None) -> int:
                 delay = a.delay if a.delay is not None else (3.0 if a.processes else 1.0)  # DDS discovery
                 player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps, start_delay_s=delay)
                 player.start()
+                print(f"mocap-bringup: replaying {a.bag} at {a.rate:g}x (in {delay:g} s)", flush=True)
             died: dict = {}
             drained = False  # the bag played to its end and the outputs stopped
             interrupted = False
