@@ -60,6 +60,21 @@ def test_object_offset_and_id_filter():
     assert ArucoPoseEstimator(LENGTH).object_pose(np.full((480, 640), 200, np.uint8), K) is None
 
 
+def test_two_marker_ids_without_a_marker_id_are_ambiguous():
+    """Any id accepted (marker_id None / -1) and markers 3 and 7 in one image: which is the
+    object's is unknown (an error, not the better-fitting one); with the id set, that one."""
+    from mocap_nodes.core.aruco import AmbiguousMarkers
+    a, b = render(pose(np.pi, 0.0, 0.0, [-0.15, 0.0, 0.8]), 7), render(pose(np.pi, 0.0, 0.0, [0.15, 0.0, 0.8]), 3)
+    img = np.where(np.abs(a.astype(int) - 128) > np.abs(b.astype(int) - 128), a, b).astype(np.uint8)
+    assert sorted(p.marker_id for p in ArucoPoseEstimator(LENGTH).detect(img, K)) == [3, 7]
+    with pytest.raises(AmbiguousMarkers, match="ids 3, 7"):
+        ArucoPoseEstimator(LENGTH, marker_id=-1).object_pose(img, K)
+    for mid, x in ((7, -0.15), (3, 0.15)):
+        T = ArucoPoseEstimator(LENGTH, marker_id=mid).object_pose(img, K)
+        assert abs(T[0, 3] - x) < 0.01
+    assert ArucoPoseEstimator(LENGTH).object_pose(a, K) is not None      # one id: no ambiguity
+
+
 def test_bad_inputs():
     with pytest.raises(ParameterError):
         ArucoPoseEstimator(LENGTH, "NOT_A_DICT")

@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import InertiaStamped, Point32, PointStamped, PolygonStamped, PoseStamped, WrenchStamped
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -347,6 +348,8 @@ def test_inputs_in_another_frame_are_skipped_not_taken_as_world_or_camera(ros_co
         pose.pose.position.z = 1.0
         h.pubs["obj"].publish(pose)
         assert h.spin_until(lambda: h.node.counters["wrong_frame"] == 3)
+        status = h.node.diagnostics_status()   # skipped input is a WARN, not just a counter
+        assert status.level == DiagnosticStatus.WARN and "3 inputs in another frame skipped" in status.message
         assert h.node._latest["com"][0] == T0 and h.node._latest["grf"][0] == T0
         assert h.node._latest["object"][0] == T0
         pose.header.frame_id = "cam"  # the camera's frame: transformed (identity here)
@@ -469,7 +472,10 @@ def test_node_bad_input_and_configuration_errors(ros_context):
                                ("bodies_prefix", "bad prefix!", "bodies_prefix"),
                                ("support_polygon_topic", "", "support_polygon_topic"), ("com_topic", "", "com_topic"),
                                ("object_name", "a+b", "object_name"), ("output_prefix", "/a//b", "output_prefix"),
-                               ("urdf_topic", "~/x", "urdf_topic")):
+                               ("urdf_topic", "~/x", "urdf_topic"),
+                               # the core's fields named as the node's parameters
+                               ("grasp_onset_s", 0.0, "^parameter grasp_onset_s: expected a number > 0"),
+                               ("static_speed_mps", -1.0, "^parameter static_speed_mps: expected a number > 0")):
         with pytest.raises(ParameterError, match=match):
             MassCueNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
     h = Harness(ros_context, person_id="abcde")   # subscribed to the person's topics from the start
@@ -494,11 +500,11 @@ class ArucoHarness(NodeHarness):
     """mass_cue_node with object_source aruco (marker 7 of test_aruco's renders) and the peer's
     image / camera_info publishers."""
 
-    def __init__(self, ctx):
+    def __init__(self, ctx, marker_id=7):
         from sensor_msgs.msg import CameraInfo, Image
         from test_aruco import LENGTH
         super().__init__(ctx, MassCueNode, "mass_aruco_peer", {
-            "object_source": "aruco", "aruco_marker_id": 7, "aruco_marker_length_m": LENGTH,
+            "object_source": "aruco", "aruco_marker_id": marker_id, "aruco_marker_length_m": LENGTH,
             "marker_to_object_m": [0.0, 0.0, -0.05],  # a level camera 1.3 m up at x = 1 m, looking along +x
             "T_world_cam": [0.0, 0.0, 1.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.3, 0.0, 0.0, 0.0, 1.0]},
             spin_period=0.01)
@@ -516,11 +522,13 @@ class ArucoHarness(NodeHarness):
         return msg
 
     @staticmethod
-    def image(T, width=640, height=480):
-        """mono8 image (stamp T0) of the marker at ``T``; another size: an empty one of that size."""
+    def image(T, width=640, height=480, pixels=None):
+        """mono8 image (stamp T0) of the marker at ``T`` (or of ``pixels``); another size: an
+        empty one of that size."""
         from sensor_msgs.msg import Image
         from test_aruco import render
-        data = render(T).tobytes() if (width, height) == (640, 480) else bytes(width * height)
+        data = (render(T) if pixels is None else pixels).tobytes() if (width, height) == (640, 480) \
+            else bytes(width * height)
         return Image(header=Header(stamp=ns_to_stamp(T0), frame_id="cam"), height=height, width=width,
                      encoding="mono8", step=width, data=data)
 
@@ -593,6 +601,24 @@ def test_node_aruco_bad_camera_info_and_images(ros_context):
         assert np.linalg.norm(node._latest["object"][1] - p_world) < 0.01
         vals = {kv.key: kv.value for kv in node.diagnostics_status().values}
         assert vals["bad_camera_info"] == str(c["bad_camera_info"]) and vals["no_camera_info"] != "0"
+    finally:
+        h.close()
+
+
+def test_node_aruco_two_marker_ids_without_a_marker_id_are_skipped(ros_context):
+    """aruco_marker_id -1 (any) and markers 3 and 7 in the image: skipped, counted
+    aruco_ambiguous, warned, /diagnostics WARN; one marker: its pose."""
+    from test_aruco import pose, render
+    a, b = render(pose(np.pi, 0.0, 0.0, [-0.15, 0.0, 0.8]), 7), render(pose(np.pi, 0.0, 0.0, [0.15, 0.0, 0.8]), 3)
+    both = np.where(np.abs(a.astype(int) - 128) > np.abs(b.astype(int) - 128), a, b).astype(np.uint8)
+    h = ArucoHarness(ros_context, marker_id=-1)
+    node, c = h.node, h.node.counters
+    try:
+        assert h.send_until(lambda: c["aruco_ambiguous"] >= 1, h.info(), image=h.image(None, pixels=both))
+        assert "object" not in node._latest and "ids 3, 7" in node.last_error and c["errors"] == 0
+        status = node.diagnostics_status()
+        assert status.level == DiagnosticStatus.WARN and "several marker ids" in status.message
+        assert h.send_until(lambda: "object" in node._latest, image=h.image(None, pixels=a))
     finally:
         h.close()
 
@@ -793,3 +819,37 @@ def test_a_republished_urdf_replaces_the_hand_kinematics(ros_context):
                                                                         [0.0, 0.0, 0.0, 1.0])[0, 2] == p_new[0, 2]
     finally:
         node.destroy_node()
+
+
+def test_the_first_hold_and_urdf_import_nothing_new(tmp_path):
+    """In its own process (ros2 launch, mocap-bringup --processes) the node imports at
+    start-up what its callbacks need: the first carried frame imported scipy.signal (5 s on a
+    cold start, which stalled the node and lost most of the hold), the first URDF pinocchio."""
+    import subprocess
+    import sys
+    from mocap_nodes.core.body_model import build_body
+    (tmp_path / "body.urdf").write_text(build_body(1.7, MB, "abcde").urdf())
+    script = f"""
+import sys
+import numpy as np
+import rclpy
+rclpy.init()
+from mocap_nodes.nodes.mass_cue_node import MassCueNode
+from mocap_nodes.core.mass import MassFrame
+node = MassCueNode()
+before = {{m.split(".")[0] for m in sys.modules}}
+node._on_urdf(type("Msg", (), {{"data": open({str(tmp_path / "body.urdf")!r}).read()}})())
+assert node._hand_kin is not None
+foot = np.array([[-0.05, -0.15], [0.2, -0.15], [0.2, 0.15], [-0.05, 0.15]])
+for k in range(60):
+    frame = MassFrame(k / 30.0, [0.07, 0.0, 1.0], [0.45, -0.1, 1.1], foot, np.array([False, True]))
+    est = node.estimator.update(frame, carried=True)
+assert est is not None and np.isfinite(est.mass_kg)
+new = sorted({{m.split(".")[0] for m in sys.modules}} - before)
+print("NEW", new)
+node.destroy_node()
+rclpy.shutdown()
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "NEW []" in out.stdout, out.stdout

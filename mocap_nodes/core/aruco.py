@@ -119,9 +119,19 @@ class ArucoPoseEstimator:
     def object_pose(self, image: np.ndarray, K: np.ndarray, dist_coeffs: Optional[np.ndarray] = None
                     ) -> Optional[np.ndarray]:
         """``T_cam_object`` (4, 4) from the best (lowest reprojection error) accepted marker,
-        or None when none is seen."""
+        or None when none is seen. Without a ``marker_id`` (any id), markers of several ids in
+        one image raise :class:`AmbiguousMarkers`: which one is on the object is unknown, and
+        taking the best one let the object jump between them from frame to frame."""
         poses = self.detect(image, K, dist_coeffs)
         if not poses:
             return None
+        ids = sorted({p.marker_id for p in poses})
+        if self.marker_id is None and len(ids) > 1:
+            raise AmbiguousMarkers(f"markers of ids {', '.join(map(str, ids))} in one image and no marker id set: "
+                                   "which one is the object's is ambiguous")
         best = min(poses, key=lambda p: p.reprojection_error_px)
         return best.T_cam_marker @ self.T_marker_object
+
+
+class AmbiguousMarkers(InputValueError):
+    """Several marker ids in one image for an :class:`ArucoPoseEstimator` that accepts any id."""

@@ -87,8 +87,10 @@ is skipped, counted ``camera_tf_unavailable``.
 Outputs while the object is carried (nothing otherwise), stamped with the keypoint stamp,
 frame ``world_frame``: ``<output_prefix>/<object_name>/inertia`` (InertiaStamped) and
 ``.../estimate`` (PointCloud2 with interval and class; :mod:`mocap_nodes.ros_io.mass`), and
-``/diagnostics`` (counters, hand state, last estimate). The per-frame work is a few ms, so it
-runs in the callbacks. Lifecycle-style: parameters in ``__init__``, core objects in
+``/diagnostics`` (counters, hand state, last estimate; WARN while input was lost or unusable
+in the last seconds: :attr:`MassCueNode.PROBLEM_COUNTERS`). The per-frame work is a few ms
+(tens on a loaded machine), so it runs in the callbacks; what they import is imported at
+start-up (a module imported by the first hold stalled the callbacks for seconds). Lifecycle-style: parameters in ``__init__``, core objects in
 :meth:`configure`, interfaces in :meth:`activate`; ``main()`` does both.
 """
 from __future__ import annotations
@@ -105,6 +107,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 
+from mocap_nodes.core.aruco import AmbiguousMarkers, ArucoPoseEstimator
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.ids import is_valid_id
 from mocap_nodes.core.keypoints.image import SUPPORTED_ENCODINGS, decode_raw
@@ -218,6 +221,19 @@ PARAMETERS: dict[str, tuple[object, str]] = {
 class MassCueNode(MocapNode):
     """See the module docstring."""
 
+    #: skips that turn /diagnostics WARN for PROBLEM_RECENT_S (beside the base's bad input):
+    #: input lost or unusable, not the ordinary absence of an object or a person
+    PROBLEM_COUNTERS = {**MocapNode.PROBLEM_COUNTERS,
+                        "no_hands": "frames skipped without a fresh physics joint state",
+                        "dropped_wait": "frames dropped waiting for the physics outputs",
+                        "wrong_frame": "inputs in another frame skipped",
+                        "bad_object_pose": "object poses skipped (not finite / out of range)",
+                        "stamp_jumps": "keypoint frames off the timeline skipped",
+                        "implausible_inputs": "implausible inputs left out",
+                        "bad_feet": "sole point clouds skipped",
+                        "camera_tf_unavailable": "inputs without a camera transform skipped",
+                        "aruco_ambiguous": "images with several marker ids skipped (aruco_marker_id -1)"}
+
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("keypoint_frames", "estimates", "no_person", "no_xyz", "no_object",
                                                  "no_body", "bad_input", "errors", "object_poses", "aruco_misses",
@@ -226,12 +242,13 @@ class MassCueNode(MocapNode):
                                                  "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
                                                  "stamp_jumps", "duplicate_frames", "implausible_inputs",
                                                  "bad_object_pose", "followed_absent", "person_switches", "wrong_frame",
-                                                 "bad_feet"),
+                                                 "bad_feet", "aruco_ambiguous"),
                          **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
         self._latest: dict[str, tuple[int, object]] = {}
         self._camera_frames: set = set()  # frame_ids of the keypoint frames seen (the camera's)
+        self._assumed_camera_frames: set = set()  # object pose frames taken as the camera's before that
         self._history: dict[str, OrderedDict] = {}       # body key -> {stamp_ns: value}, the last ones
         self._pending: deque = deque()                   # (arrival monotonic s, stamp_ns, keypoint msg)
         self._last_body_arrival = -math.inf              # monotonic s of the last physics output
@@ -298,17 +315,28 @@ class MassCueNode(MocapNode):
                             kin_unimanual_median_kg=float(self.p("kin_unimanual_median_kg")),
                             kin_bimanual_median_kg=float(self.p("kin_bimanual_median_kg")),
                             kin_log_sigma=float(self.p("kin_log_sigma")), max_mass_kg=float(self.p("max_mass_kg")))
-        self.estimator = MassEstimator(float(self.p("body_mass_kg")), params)
-        self.tracker = HandObjectTracker(HandParams(float(self.p("grasp_distance_m")), float(self.p("grasp_onset_s")),
-                                                    float(self.p("grasp_release_s")),
-                                                    float(self.p("lift_threshold_m"))), half)
+        try:
+            self.estimator = MassEstimator(float(self.p("body_mass_kg")), params)
+            self.tracker = HandObjectTracker(HandParams(float(self.p("grasp_distance_m")),
+                                                        float(self.p("grasp_onset_s")),
+                                                        float(self.p("grasp_release_s")),
+                                                        float(self.p("lift_threshold_m"))), half)
+        except ParameterError as exc:  # the core names its field: say which node parameter it was
+            msg = str(exc)
+            for field, name in (("HandParams.onset_s", "grasp_onset_s"), ("HandParams.release_s", "grasp_release_s"),
+                                ("HandParams.", ""), ("MassParams.", "")):
+                if msg.startswith(field):
+                    msg = f"parameter {name}{msg[len(field):]}"
+                    break
+            raise ParameterError(msg) from None
+        if str(self.p("hand_source")) == "physics":
+            import pinocchio  # noqa: F401 - now, not when the first URDF arrives (~1-3 s, in a callback)
         self.T_world_cam = self.camera_pose_parameters()
         self._tf_buffer = self.camera_tf_buffer()
         if self._tf_buffer is None and (src == "aruco" or str(self.p("hand_source")) == "keypoints"):
             self.warn_assumed_camera_pose()  # the camera pose places the marker / the keypoint hands
         self.aruco = None
         if src == "aruco":
-            from mocap_nodes.core.aruco import ArucoPoseEstimator
             T_mo = np.eye(4)
             off = np.asarray(self.p("marker_to_object_m"), float)
             if off.shape != (3,) or not np.all(np.isfinite(off)):
@@ -553,6 +581,12 @@ class MassCueNode(MocapNode):
                           f"nor the camera's ({' '.join(sorted(self._camera_frames))}); without TF "
                           "(camera_pose_source tf) it cannot be transformed: skipped", key=("wrong_frame", "object"))
                 return None
+            if self._tf_buffer is None and frame_id and not self._camera_frames \
+                    and frame_id not in self._assumed_camera_frames:
+                self._assumed_camera_frames.add(frame_id)
+                self.get_logger().info(f"object pose in frame {frame_id!r} before any keypoint frame named the "
+                                       "camera's frame: taken as the camera's (a pose in another frame is skipped "
+                                       "once the keypoints name it)")
             T = self.camera_pose(self._tf_buffer, self.T_world_cam, frame_id, stamp)
             if T is None:
                 return None
@@ -596,7 +630,12 @@ class MassCueNode(MocapNode):
             self.warn(f"aruco: camera_info size {intr.width}x{intr.height} differs from the image "
                       f"{msg.width}x{msg.height}: image skipped")
             return
-        T = self.aruco.object_pose(rgb[..., ::-1], intr.K, D)
+        try:
+            T = self.aruco.object_pose(rgb[..., ::-1], intr.K, D)
+        except AmbiguousMarkers as exc:
+            self.count("aruco_ambiguous")
+            self.warn(f"aruco: {exc}: image skipped (set aruco_marker_id to the object's marker)")
+            return
         if T is None:
             self.count("aruco_misses")
             return
@@ -623,7 +662,7 @@ class MassCueNode(MocapNode):
             cand, self._stamp_candidate = self._stamp_candidate, stamp
             if cand is None or not 0 < stamp - cand <= gap:
                 self.count("stamp_jumps")
-                self.warn(f"keypoint stamp {'went back' if stamp < last else 'jumped'} by {(stamp - last) * 1e-9:.3f} s: "
+                self.warn(f"keypoint stamp {'went back' if stamp < last else 'jumped'} by {abs(stamp - last) * 1e-9:.3f} s: "
                           "frame skipped until the next one confirms the new timeline")
                 return
             if stamp < last:
