@@ -95,6 +95,7 @@ start-up (a module imported by the first hold stalled the callbacks for seconds)
 """
 from __future__ import annotations
 
+import importlib
 import math
 import time
 from collections import OrderedDict, deque
@@ -330,7 +331,7 @@ class MassCueNode(MocapNode):
                     break
             raise ParameterError(msg) from None
         if str(self.p("hand_source")) == "physics":
-            import pinocchio  # noqa: F401 - now, not when the first URDF arrives (~1-3 s, in a callback)
+            importlib.import_module("pinocchio")  # now, not when the first URDF arrives (~1-3 s, in a callback)
         self.T_world_cam = self.camera_pose_parameters()
         self._tf_buffer = self.camera_tf_buffer()
         if self._tf_buffer is None and (src == "aruco" or str(self.p("hand_source")) == "keypoints"):
