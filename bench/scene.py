@@ -205,8 +205,7 @@ def _run_record(name: str, record: dict, timing: dict) -> dict:
     Q, valid = _fit(record, obs, cam, body)
     prims = parse_scene(record["scene"])
     target = np.nanmean(np.asarray(record["q"])[:, :3], axis=0)
-    scene = SceneGeometry.from_primitives(prims, sample_spacing_m=0.03, plane_half_extent_m=2.0,
-                                          plane_center_world=target)
+    scene = SceneGeometry.from_primitives(prims, sample_spacing_m=0.03)
     surf = BodySurface(body)
     att = _Attached(surf)
     gt_links = _gt_links(record, scene)
@@ -360,7 +359,7 @@ def _sitting_residual(record: dict) -> dict:
     seat = [p for p in prims if p.type == "box"]
     if not seat:
         return {}
-    scene = SceneGeometry.from_primitives(prims, plane_half_extent_m=2.0, plane_center_world=record["q"][0, :3])
+    scene = SceneGeometry.from_primitives(prims)
     q, v = np.asarray(record["q"]), np.asarray(record["v"])
     a = np.gradient(v, 1.0 / float(record["fps"]), axis=0)
     est = DenseContactEstimator(surf)
@@ -409,7 +408,7 @@ def _resolve_speed(record: dict) -> dict:
     from mocap_nodes.core.scene_fit import CollisionResolver, ResolveParams
     prims = parse_scene(record["scene"])
     target = np.asarray(record["q"])[0, :3]
-    scene = SceneGeometry.from_primitives(prims, plane_half_extent_m=2.0, plane_center_world=target)
+    scene = SceneGeometry.from_primitives(prims)
     body = build_body(float(record["height_m"]), float(record["mass_kg"]), "speed")
     surf = BodySurface(body)
     rig = CameraRig.for_record(record)

@@ -55,7 +55,7 @@ def sitting_residual(record: dict) -> dict:
         return {}
     weight = body.total_mass * G
     surf = BodySurface(body)
-    scene = SceneGeometry.from_primitives(prims, plane_half_extent_m=2.0, plane_center_world=record["q"][0, :3])
+    scene = SceneGeometry.from_primitives(prims)
     fitter = KinematicFitter(body)
     model, _ = body.pinocchio
     data = model.createData()

@@ -19,8 +19,7 @@ scene_contact_node:
     cloud_viewpoint: [0.0, 0.0, 0.0]  # sensor origin in the cloud frame (orients the normals) [m]
     scene_primitives_json: "[{\"name\": \"floor\", \"type\": \"plane\", \"pos\": [0.0, 0.0, 0.0]}]"  # static primitives: JSON list of {name, type: plane|box|mesh, pos, quat_wxyz, size (box half extents [m]), file (mesh: OBJ/STL/PLY/DAE/... path), scale (mesh: 3 numbers or one, file units -> m)}
     voxel_size_m: 0.02  # voxel size of the scene cloud down-sampling [m]
-    primitive_spacing_m: 0.03  # sample spacing of the primitives' contact-map points [m]
-    plane_half_extent_m: 3.0  # half size of the sampled patch of planes (contact map only) [m]
+    primitive_spacing_m: 0.03  # sample spacing of the primitives' contact-map points [m] (boxes, meshes; planes: their infinite lattice, near the body)
     scene_update_period_s: 1.0  # minimum interval between scene rebuilds from the cloud topic [s]
     window: 5  # frames per contact-guided localisation solve (HULC T = 5)
     resolve_collisions: true  # run the sampling-based collision resolution on every frame

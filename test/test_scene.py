@@ -33,7 +33,7 @@ def surface(body):
 
 @pytest.fixture(scope="module")
 def floor_scene():
-    return SceneGeometry.from_primitives([FLOOR], plane_half_extent_m=1.5)
+    return SceneGeometry.from_primitives([FLOOR])
 
 
 def _random_q(model, rng, spread=1.0):
@@ -113,8 +113,8 @@ def test_parse_scene_json_and_bad_inputs():
     for bad in ({"pos": "abc"}, {"pos": 5}, {"pos": [0, 0, 0], "size": None}, {"pos": [0, 0, "x"]}):
         with pytest.raises(ParameterError, match="expected 3 finite numbers"):
             parse_scene([{"name": "b", "type": "box", "size": [0.1, 0.1, 0.1], **bad}])
-    with pytest.raises(ParameterError, match="plane_half_extent_m"):
-        SceneGeometry.from_primitives(prims, plane_half_extent_m=-1.0)
+    with pytest.raises(ParameterError, match="sample_spacing_m"):
+        SceneGeometry.from_primitives(prims, sample_spacing_m=-1.0)
     # a huge box is sampled more coarsely (bounded memory and time), not refused
     big = SceneGeometry.from_primitives([ScenePrimitive("hall", "box", (0, 0, 0), (50.0, 50.0, 50.0))])
     assert len(big.points_world_m) <= 6 * 500_000
@@ -210,7 +210,7 @@ def test_mesh_scene_contacts_and_resolution_equal_box(tmp_path, body, surface):
     q, seat = _sitting(body, surface)
     path = write_mesh(tmp_path / "seat.obj", CUBE_V * np.asarray(seat.size), CUBE_F)
     mesh = ScenePrimitive("seat", "mesh", seat.pos_world_m, file=path)
-    scenes = [SceneGeometry.from_primitives([FLOOR, p], plane_half_extent_m=1.5) for p in (seat, mesh)]
+    scenes = [SceneGeometry.from_primitives([FLOOR, p]) for p in (seat, mesh)]
     q_low = q.copy()
     q_low[2] -= 0.03   # 3 cm into the seat and the floor
     out = []
@@ -326,9 +326,9 @@ def test_dense_contacts_standing_feet_only(body, surface, floor_scene):
     c = est.update(surface.pose(q), floor_scene, 0.0)
     assert c.region_contact["feet"] and not c.region_contact["hands"] and not c.region_contact["pelvis"]
     assert c.link_contact["l_foot"] and c.link_contact["r_foot"]
-    assert c.scene_index.size > 0 and np.all(c.scene_probability > 0)
-    near = floor_scene.points_world_m[c.scene_index]
-    assert np.all(near[:, 2] == 0.0)
+    assert c.scene_probability.size > 0 and np.all(c.scene_probability > 0)
+    near = c.scene_points_world_m
+    assert near.shape == (c.scene_probability.size, 3) and np.all(np.abs(near[:, 2]) < 1e-12)
     assert c.penetration_ratio == 0.0
     # lowered 3 cm: the feet penetrate
     q2 = q.copy()
@@ -358,7 +358,7 @@ def test_dense_contacts_sliding_and_hysteresis(body, surface, floor_scene):
 
 def test_extra_contact_points_on_seat(body, surface):
     q, box = _sitting(body, surface)
-    scene = SceneGeometry.from_primitives([FLOOR, box], plane_half_extent_m=1.5)
+    scene = SceneGeometry.from_primitives([FLOOR, box])
     c = DenseContactEstimator(surface).update(surface.pose(q), scene, 0.0)
     assert c.link_contact["l_thigh"] and c.link_contact["r_thigh"] and c.region_contact["feet"]
     extra = extra_contact_points(surface, c, q)
@@ -591,3 +591,70 @@ def test_tracker_recovers_after_a_malformed_frame_that_fills_the_window(surface,
         tr.step(q_est, uv, conf, np.full((3, 3), np.nan), T_wc, (640, 480), 2 / 30.0)
     out = [tr.step(q_est, uv, conf, K, T_wc, (640, 480), k / 30.0) for k in range(3, 12)]
     assert any(r.localized for r in out) and out[-1].scale * 1.70 == pytest.approx(1.60, abs=0.02)
+
+
+def test_planes_are_infinite_in_the_contact_map(body, surface, floor_scene):
+    """A person 12 m from the floor's origin gets floor map points under the feet (a patch
+    sampled around the origin had left the map empty beyond its 3 m half size); the plane's
+    lattice near query points lies on the plane, within the radius, spaced sample_spacing_m."""
+    q = body.neutral_q()
+    q[:2] = [12.0, -7.5]
+    c = DenseContactEstimator(surface).update(surface.pose(q), floor_scene, 0.0)
+    assert c.region_contact["feet"] and c.scene_probability.size > 0
+    P = c.scene_points_world_m
+    assert np.all(np.abs(P[:, 2]) < 1e-12) and np.all(np.abs(P[:, :2] - [12.0, -7.5]).max(axis=1) < 0.5)
+    assert len(np.unique(np.round(P / 1e-4), axis=0)) == len(P)            # each point once
+    tilted = ScenePrimitive("ramp", "plane", (1.0, 2.0, 0.3), quat_wxyz=(0.96, 0.2, -0.1, 0.0))
+    scene = SceneGeometry.from_primitives([tilted], sample_spacing_m=0.02)
+    n = tilted.R_world_local[:, 2]
+    X = np.array([[30.0, -20.0, 0.0], [1.0, 2.0, 0.3]])
+    X = X - ((X - tilted.pos_world_m) @ n)[:, None] * n + 0.03 * n        # 3 cm above the plane
+    pts, owner = scene.surface_points_near(X, 0.05)
+    assert set(owner.tolist()) == {0, 1}
+    assert np.all(np.abs((pts - tilted.pos_world_m) @ n) < 1e-9)           # on the plane
+    assert np.all(np.linalg.norm(pts - X[owner], axis=1) <= 0.05 + 1e-12)
+    for k in (0, 1):  # the disc of radius 4 cm around the foot of the point, cells of 2 cm: ~12.6
+        assert 8 <= np.count_nonzero(owner == k) <= 20
+    far = X + 0.2 * n                                                      # 20 cm above: nothing
+    assert scene.surface_points_near(far, 0.05)[1].size == 0
+
+
+def _cube():
+    """Unit cube centred at the origin, 12 faces wound counter-clockwise seen from outside."""
+    V = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return V, F
+
+
+def test_mesh_winding_inward_is_turned_outward_and_mixed_is_refused():
+    V, F = _cube()
+    X = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.8]])
+    good = TriangleMesh(V, F)
+    assert good.closed and not good.flipped
+    np.testing.assert_allclose(good.signed_distance(X)[0], [-0.5, 0.3], atol=1e-9)
+    inward = TriangleMesh(V, F[:, [0, 2, 1]])           # an exporter's flipped normals
+    assert inward.flipped
+    np.testing.assert_allclose(inward.signed_distance(X)[0], [-0.5, 0.3], atol=1e-9)
+    mixed = F.copy()
+    mixed[:4] = mixed[:4, [0, 2, 1]]                     # 4 of 12 faces reversed
+    with pytest.raises(ParameterError, match="not consistently wound"):
+        TriangleMesh(V, mixed)
+    opened = TriangleMesh(V, F[:-1])                     # one face missing: open, taken as it is
+    assert not opened.closed and not opened.flipped
+
+
+@pytest.mark.parametrize("extra, match", [
+    ({"quat_xyzw": [0, 0, 0, 1]}, "unknown key 'quat_xyzw' \\(did you mean 'quat_wxyz'\\?\\)"),
+    ({"half_extents": [0.2, 0.2, 0.2]}, "unknown key 'half_extents'"),
+    ({"position": [1, 0, 0]}, "unknown key 'position'"),
+    ({"scale": 0.01}, "unknown key 'scale'; a box takes"),          # a mesh's key on a box
+    ({"size": ["0.2", 0.2, 0.2]}, "size expected 3 finite numbers"),
+    ({"pos": [0, 0, True]}, "pos expected 3 finite numbers"),
+])
+def test_misspelt_or_foreign_primitive_keys_are_refused(extra, match):
+    box = {"name": "seat", "type": "box", "pos": [0.5, 0.0, 0.2], "size": [0.2, 0.2, 0.2]}
+    with pytest.raises(ParameterError, match=match):
+        parse_scene([{**box, **extra}])
+    plane = {"name": "floor", "type": "plane", "pos": [0, 0, 0], "size": [0, 0, 0.05]}   # as the records write it
+    assert parse_scene([plane, box])[1].size == (0.2, 0.2, 0.2)

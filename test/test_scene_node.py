@@ -49,7 +49,7 @@ def test_yaml_equals_declared_parameters():
 def standing():
     body = build_body(1.70, 70.0, PID)
     surf = BodySurface(body)
-    scene = SceneGeometry.from_primitives([ScenePrimitive("floor", "plane", (0.0, 0.0, 0.0))], plane_half_extent_m=1.0)
+    scene = SceneGeometry.from_primitives([ScenePrimitive("floor", "plane", (0.0, 0.0, 0.0))])
     c = DenseContactEstimator(surf).update(surf.pose(body.neutral_q()), scene, 0.0)
     return body, surf, scene, c
 
@@ -57,9 +57,9 @@ def standing():
 def test_wire_formats_round_trip(standing):
     body, surf, scene, c = standing
     assert tuple(surf.link_names) == LINK_NAMES
-    m = msg_to_scene_map(scene_map_msg(T0, "w", [(PID, c.scene_index, c.scene_probability)], scene, 0.05))
+    m = msg_to_scene_map(scene_map_msg(T0, "w", [(PID, c.scene_points_world_m, c.scene_probability)], 0.05))
     pts, prob = m[PID]
-    assert len(prob) == int(np.sum(c.scene_probability > 0.05)) and np.all(pts[:, 2] == 0.0)
+    assert len(prob) == int(np.sum(c.scene_probability > 0.05)) and np.all(np.abs(pts[:, 2]) < 1e-6)
     b = msg_to_body_contacts(body_contacts_msg(T0, "w", surf, c))
     assert b.shape == (surf.num_points,) and np.array_equal(b["contact"].astype(bool), c.contact)
     np.testing.assert_allclose(b["z"], c.points.points_world_m[:, 2], atol=1e-6)

@@ -153,7 +153,9 @@ class TriangleMesh:
     A query takes the triangles of the ``candidates`` nearest samples and the exact
     point-triangle distance to them: exact whenever the nearest triangle is among them
     (always for points near the surface, up to ties), else within the sample spacing.
-    ``closed``: every edge has exactly two triangles.
+    ``closed``: every edge has exactly two triangles; a closed mesh must be consistently
+    wound (else ParameterError: its inside is undefined), and one wound inward throughout
+    (negative signed volume) is turned outward (``flipped`` True).
     """
 
     def __init__(self, vertices, triangles, name: str = "mesh", index_spacing_m: float = 0.02,
@@ -170,9 +172,31 @@ class TriangleMesh:
         keep = area2 > 1e-12 * max(1.0, float(np.ptp(V, axis=0).max()) ** 2) if F.size else np.zeros(0, bool)
         if not np.any(keep):
             raise ParameterError(f"mesh {name!r}: no triangles of non-zero area (empty mesh)")
-        self.name, self.vertices, self.triangles = name, V, F[keep]
-        self.face_normals = cr[keep] / area2[keep, None]
-        F = self.triangles
+        F = F[keep]
+        # edges: each undirected edge of a closed mesh has exactly two faces; consistently wound,
+        # they run along it in opposite directions
+        D = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+        _, eid, count = np.unique(np.sort(D, axis=1), axis=0, return_inverse=True, return_counts=True)
+        self.closed = bool(np.all(count == 2))
+        self.flipped = False
+        if self.closed:
+            forward = np.bincount(eid.ravel(), weights=(D[:, 0] < D[:, 1]).astype(float), minlength=count.size)
+            bad = int(np.count_nonzero(forward != 1))
+            if bad:
+                raise ParameterError(f"mesh {name!r}: closed, but its faces are not consistently wound ({bad} of "
+                                     f"{count.size} edges have both faces running the same way): inside and outside "
+                                     "cannot be told apart; recompute the normals in the modelling tool (e.g. "
+                                     "Blender: Mesh > Normals > Recalculate Outside)")
+            # signed volume (divergence theorem) < 0: every face wound inward (an exporter's
+            # flipped normals); turned outward, else the whole inside would read as outside
+            vol = float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum()) / 6.0
+            if vol < 0.0:
+                F = F[:, [0, 2, 1]]
+                self.flipped = True
+        cr = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        area2 = np.linalg.norm(cr, axis=1)
+        self.name, self.vertices, self.triangles = name, V, F
+        self.face_normals = cr / area2[:, None]
         # vertex pseudo-normals: incident face normals weighted by the face's angle there
         vn = np.zeros_like(V)
         for k in range(3):
@@ -188,7 +212,6 @@ class TriangleMesh:
         en = np.zeros((count.size, 3))
         np.add.at(en, self._edge_id.ravel(), np.repeat(self.face_normals, 3, axis=0))
         self.edge_normals = en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), _EPS)
-        self.closed = bool(np.all(count == 2))
         if not isinstance(candidates, (int, np.integer)) or candidates < 1:
             raise ParameterError(f"mesh {name!r}: candidates expected an integer >= 1, got {candidates!r}")
         self.candidates = int(candidates)
@@ -355,6 +378,35 @@ class ScenePrimitive:
         return out
 
 
+#: the keys of a scene primitive in JSON, per type (anything else is a mistake: refused);
+#: ``size`` is used by boxes only (planes and meshes accept it, as :meth:`ScenePrimitive.as_dict`
+#: and the benchmark's records write it)
+PRIMITIVE_KEYS = {"plane": ("name", "type", "pos", "quat_wxyz", "size"),
+                  "box": ("name", "type", "pos", "quat_wxyz", "size"),
+                  "mesh": ("name", "type", "pos", "quat_wxyz", "size", "file", "scale")}
+
+
+def _check_primitive_keys(i: int, p: dict) -> None:
+    """ParameterError for a key ``p`` (primitive ``i``) does not use (a misspelt
+    ``quat_xyzw`` or ``half_extents`` was silently ignored: a wrongly turned or sized seat),
+    and for numbers given as strings or booleans."""
+    import difflib
+    allowed = PRIMITIVE_KEYS.get(str(p.get("type")))
+    if allowed is None:
+        return  # the type itself is refused by ScenePrimitive, with the list of types
+    what = f"scene[{i}] ({p.get('type')} {p.get('name', f'prim{i}')!r})"
+    for key in p:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), [k for keys in PRIMITIVE_KEYS.values() for k in keys], 1, 0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close and close[0] in allowed else ""
+            raise ParameterError(f"{what}: unknown key {key!r}{hint}; a {p['type']} takes {', '.join(allowed)}")
+    for key, n in (("pos", "3"), ("quat_wxyz", "4"), ("size", "3"), ("scale", "one or 3")):
+        v = p.get(key)
+        vals = v if isinstance(v, (list, tuple)) else [v]
+        if key in p and any(isinstance(x, (str, bool)) for x in vals):
+            raise ParameterError(f"{what}: {key} expected {n} finite numbers, got {v!r}")
+
+
 def parse_scene(scene) -> list[ScenePrimitive]:
     """Primitives from a JSON string or a list of dicts ``{name, type, pos, quat_wxyz, size}``
     (meshes: ``{name, type: mesh, file, pos, quat_wxyz, scale}``; the benchmark record's
@@ -370,6 +422,7 @@ def parse_scene(scene) -> list[ScenePrimitive]:
     for i, p in enumerate(scene):
         if not isinstance(p, dict) or "type" not in p or "pos" not in p:
             raise ParameterError(f"scene[{i}]: expected a dict with 'type' and 'pos', got {p!r}")
+        _check_primitive_keys(i, p)
         if p["type"] == "mesh" and not isinstance(p.get("file"), str):
             raise ParameterError(f"scene[{i}]: a mesh needs 'file' (a path string), got {p.get('file')!r}")
         def seq(key, default):  # a list of numbers stays one; anything else is refused below
@@ -466,18 +519,22 @@ def estimate_normals(points: np.ndarray, tree: cKDTree, k: int = 12,
 class SceneGeometry:
     """The static scene of one update (world frame): primitives and/or a cloud.
 
-    ``points_world_m`` / ``normals_world`` (M, 3): the scene points the contact map is defined
-    on (the down-sampled cloud, or regular samples of the primitives, meshes included, every
-    ``sample_spacing_m``), indexed by ``tree``.
+    ``points_world_m`` / ``normals_world`` (M, 3): the scene points of the contact map that are
+    stored (the down-sampled cloud, regular samples of boxes and meshes every
+    ``sample_spacing_m``), indexed by ``tree``. Planes are infinite: their map points are the
+    plane's own lattice (cell centres every ``sample_spacing_m`` from its ``pos``) near the
+    query points, made on demand (:meth:`surface_points_near`); a patch sampled around the
+    plane origin had left the map empty for a person more than its half size away.
     Build with :meth:`from_primitives` or :meth:`from_cloud`; both do all per-scene work
     (down-sampling, normals, index) once.
     """
 
     def __init__(self, primitives: Sequence[ScenePrimitive] = (), cloud_world: Optional[np.ndarray] = None,
                  cloud_normals_world: Optional[np.ndarray] = None, sample_spacing_m: float = 0.03,
-                 plane_half_extent_m: float = 3.0, plane_center_world=None, frame_id: str = "world") -> None:
+                 frame_id: str = "world") -> None:
         self.primitives = list(primitives)
         self.frame_id = frame_id
+        self.sample_spacing_m = check_finite_positive("sample_spacing_m", sample_spacing_m)
         pts, nrm = [], []
         self.cloud_world = None
         self.cloud_normals_world = None
@@ -491,20 +548,61 @@ class SceneGeometry:
             self.cloud_tree = cKDTree(C) if C.shape[0] else None
             pts.append(C)
             nrm.append(self.cloud_normals_world)
+        self.planes = [p for p in self.primitives if p.type == "plane"]
         for p in self.primitives:
-            P, N = sample_primitive_surface(p, sample_spacing_m, plane_half_extent_m, plane_center_world)
-            pts.append(P)
-            nrm.append(N)
+            if p.type != "plane":
+                P, N = sample_primitive_surface(p, self.sample_spacing_m)
+                pts.append(P)
+                nrm.append(N)
         self.points_world_m = np.concatenate(pts) if pts else np.zeros((0, 3))
         self.normals_world = np.concatenate(nrm) if nrm else np.zeros((0, 3))
         self.tree = cKDTree(self.points_world_m) if self.points_world_m.shape[0] else None
 
+    @property
+    def empty(self) -> bool:
+        """No primitive and no cloud point: every signed distance is +inf, no contact."""
+        return not self.primitives and self.cloud_tree is None
+
     @classmethod
-    def from_primitives(cls, primitives, sample_spacing_m: float = 0.03, plane_half_extent_m: float = 3.0,
-                        plane_center_world=None) -> "SceneGeometry":
+    def from_primitives(cls, primitives, sample_spacing_m: float = 0.03) -> "SceneGeometry":
         prims = parse_scene(primitives) if not all(isinstance(p, ScenePrimitive) for p in primitives) else primitives
-        return cls(prims, sample_spacing_m=sample_spacing_m, plane_half_extent_m=plane_half_extent_m,
-                   plane_center_world=plane_center_world)
+        return cls(prims, sample_spacing_m=sample_spacing_m)
+
+    def surface_points_near(self, X_world, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Scene surface points within ``radius_m`` [m] of each query point (K, 3) [m]:
+        (points (M, 3) [m, world], owner (M,) the index of the query point). Stored samples
+        (cloud, boxes, meshes) and the planes' lattice points; a point near several query
+        points appears once per query point."""
+        X = _points("X_world", X_world)
+        r = check_finite_positive("radius_m", radius_m)
+        out_p, out_o = [np.zeros((0, 3))], [np.zeros(0, int)]
+        if self.tree is not None and X.shape[0]:
+            lists = self.tree.query_ball_point(X, r)
+            lens = np.fromiter((len(x) for x in lists), int, len(lists))
+            if lens.sum():
+                out_p.append(self.points_world_m[np.concatenate([np.asarray(x, int) for x in lists])])
+                out_o.append(np.repeat(np.arange(len(lists)), lens))
+        s = self.sample_spacing_m
+        k = int(math.ceil(r / s)) + 1
+        off = np.arange(-k, k + 1, dtype=float)
+        di, dj = [a.ravel() for a in np.meshgrid(off, off, indexing="ij")]
+        for p in self.planes:
+            R, c = p.R_world_local, np.asarray(p.pos_world_m, float)
+            L = (X - c) @ R                                  # plane coordinates (a, b, height)
+            near = np.flatnonzero(np.abs(L[:, 2]) <= r)
+            if near.size == 0:
+                continue
+            # the nearest lattice cell centre (i + 0.5) s of each query point, and its neighbours
+            i0, j0 = np.floor(L[near, 0] / s), np.floor(L[near, 1] / s)
+            a = (i0[:, None] + di[None, :] + 0.5) * s
+            b = (j0[:, None] + dj[None, :] + 0.5) * s
+            d2 = (a - L[near, 0:1]) ** 2 + (b - L[near, 1:2]) ** 2 + L[near, 2:3] ** 2
+            keep = d2 <= r * r
+            rows = np.nonzero(keep)[0]
+            P = c + a[keep][:, None] * R[:, 0] + b[keep][:, None] * R[:, 1]
+            out_p.append(P)
+            out_o.append(near[rows])
+        return np.concatenate(out_p), np.concatenate(out_o)
 
     @classmethod
     def from_cloud(cls, points_frame, T_world_frame=None, voxel_m: float = 0.02, normal_neighbours: int = 12,
@@ -855,8 +953,9 @@ class DenseContacts:
     hysteresis), ``signed_distance_m`` (N,) [m] (inside < 0), ``scene_normal_world`` (N, 3),
     ``tangential_speed_mps`` (N,) (NaN on the first frame), ``points`` (:class:`BodyPoints`).
     Links: ``link_contact`` {link base name: bool}; ``region_contact`` {region: bool}.
-    Scene map: ``scene_index`` (K,) indices into ``scene.points_world_m`` with
-    ``scene_probability`` (K,) > 0 (all other scene points 0).
+    Scene map: ``scene_points_world_m`` (K, 3) [m] scene surface points near the body
+    contacts (:meth:`SceneGeometry.surface_points_near`) with ``scene_probability`` (K,) > 0
+    (all other scene points 0).
     Penetration: ``penetration_ratio`` = fraction of body points with d < -tol,
     ``max_penetration_m`` [m] (>= 0). ``static`` (N,) bool: contact points whose tangential
     speed is below ``ContactParams.static_speed_mps`` (not sliding; False on the first frame).
@@ -870,15 +969,15 @@ class DenseContacts:
     tangential_speed_mps: np.ndarray
     link_contact: dict
     region_contact: dict
-    scene_index: np.ndarray
+    scene_points_world_m: np.ndarray
     scene_probability: np.ndarray
     penetration_ratio: float
     max_penetration_m: float
     static: Optional[np.ndarray] = None
 
-    def scene_contact_points(self, scene: SceneGeometry, threshold: float = 0.5) -> np.ndarray:
+    def scene_contact_points(self, threshold: float = 0.5) -> np.ndarray:
         """World scene points (K', 3) with map probability > ``threshold`` (HULC's C_en)."""
-        return scene.points_world_m[self.scene_index[self.scene_probability > threshold]]
+        return self.scene_points_world_m[self.scene_probability > threshold]
 
 
 class DenseContactEstimator:
@@ -940,31 +1039,33 @@ class DenseContactEstimator:
         for i, name in enumerate(self.surface.link_names):
             links[name] = bool(np.count_nonzero(self._state & (self.surface.point_link == i)) >= P.link_min_points)
         regions = {r: any(links.get(k, False) for k in ls) for r, ls in REGIONS.items()}
-        s_idx, s_p = self.scene_map(bp.points_world_m[self._state], prob[self._state], scene)
+        s_pts, s_p = self.scene_map(bp.points_world_m[self._state], prob[self._state], scene)
         pen = d < -self.penetration_tol_m
         static = self._state & (np.nan_to_num(vt, nan=np.inf) < P.static_speed_mps)
         return DenseContacts(float(stamp_s), bp, prob, self._state.copy(), d, n_s, vt, links, regions,
-                             s_idx, s_p, float(np.mean(pen)) if d.size else 0.0,
+                             s_pts, s_p, float(np.mean(pen)) if d.size else 0.0,
                              float(max(0.0, -np.min(d))) if d.size else 0.0, static)
 
     def scene_map(self, contact_points_world: np.ndarray, contact_prob: np.ndarray,
                   scene: SceneGeometry) -> tuple[np.ndarray, np.ndarray]:
-        """Scene points near body contact points: (indices (K,), probabilities (K,))."""
+        """Scene points near body contact points: (points (K, 3) [m, world], probabilities
+        (K,)): each scene point within ``map_radius_m`` of a contact point, with the best
+        contact probability x exp(-0.5 (r / map_sigma_m)^2) over those."""
         P = self.params
-        if scene.tree is None or contact_points_world.shape[0] == 0:
-            return np.zeros(0, int), np.zeros(0)
-        lists = scene.tree.query_ball_point(contact_points_world, P.map_radius_m)
-        lens = np.fromiter((len(x) for x in lists), int, len(lists))
-        if lens.sum() == 0:
-            return np.zeros(0, int), np.zeros(0)
-        idx = np.concatenate([np.asarray(x, int) for x in lists])
-        owner = np.repeat(np.arange(len(lists)), lens)
-        r = np.linalg.norm(scene.points_world_m[idx] - contact_points_world[owner], axis=1)
+        if contact_points_world.shape[0] == 0:
+            return np.zeros((0, 3)), np.zeros(0)
+        pts, owner = scene.surface_points_near(contact_points_world, P.map_radius_m)
+        if owner.size == 0:
+            return np.zeros((0, 3)), np.zeros(0)
+        r = np.linalg.norm(pts - contact_points_world[owner], axis=1)
         val = contact_prob[owner] * np.exp(-0.5 * (r / P.map_sigma_m) ** 2)
-        uniq, inv = np.unique(idx, return_inverse=True)
-        best = np.zeros(uniq.size)
+        # a point near several contact points: once, with its best value (lattice points and
+        # stored samples are exact copies, so rounding to 0.1 mm only merges true duplicates)
+        uniq, first, inv = np.unique(np.round(pts / 1e-4).astype(np.int64), axis=0, return_index=True,
+                                     return_inverse=True)
+        best = np.zeros(uniq.shape[0])
         np.maximum.at(best, inv.ravel(), val)
-        return uniq, best
+        return pts[first], best
 
 
 # ----------------------------------------------------------------------------- physics hook

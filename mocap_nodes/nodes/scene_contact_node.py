@@ -120,8 +120,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                           "quat_wxyz, size (box half extents [m]), file (mesh: OBJ/STL/PLY/DAE/... "
                                           "path), scale (mesh: 3 numbers or one, file units -> m)}"),
     "voxel_size_m": (0.02, "voxel size of the scene cloud down-sampling [m]"),
-    "primitive_spacing_m": (0.03, "sample spacing of the primitives' contact-map points [m]"),
-    "plane_half_extent_m": (3.0, "half size of the sampled patch of planes (contact map only) [m]"),
+    "primitive_spacing_m": (0.03, "sample spacing of the primitives' contact-map points [m] (boxes, meshes; planes: their infinite lattice, near the body)"),
     "scene_update_period_s": (1.0, "minimum interval between scene rebuilds from the cloud topic [s]"),
     "window": (5, "frames per contact-guided localisation solve (HULC T = 5)"),
     "resolve_collisions": (True, "run the sampling-based collision resolution on every frame"),
@@ -209,7 +208,7 @@ class SceneContactNode(MocapNode):
     def configure(self) -> None:
         """Validate the parameters, build the static scene; raises ParameterError."""
         self.positive("subject_height_m", "subject_mass_kg", "voxel_size_m", "primitive_spacing_m",
-                      "plane_half_extent_m", "scene_update_period_s", "tf_timeout_s", "window", "forget_after_s",
+                      "scene_update_period_s", "tf_timeout_s", "window", "forget_after_s",
                       "queue_size", "diagnostics_period", "log_throttle_sec")
         # the body model's accepted subject (else every person would fail, frame after frame)
         BodyParams(float(self.p("subject_height_m")), float(self.p("subject_mass_kg")), "subject").validated()
@@ -239,8 +238,7 @@ class SceneContactNode(MocapNode):
                                + (f", scene cloud from {cloud}" if cloud else ", no scene cloud topic"))
 
     def _build_scene(self, cloud: Optional[np.ndarray], T_world_cloud: Optional[np.ndarray] = None) -> SceneGeometry:
-        kw = dict(sample_spacing_m=float(self.p("primitive_spacing_m")),
-                  plane_half_extent_m=float(self.p("plane_half_extent_m")))
+        kw = dict(sample_spacing_m=float(self.p("primitive_spacing_m")))
         if cloud is None:
             return SceneGeometry(self.primitives, **kw)
         return SceneGeometry.from_cloud(cloud, T_world_cloud, voxel_m=float(self.p("voxel_size_m")),
@@ -386,8 +384,7 @@ class SceneContactNode(MocapNode):
             self.guarded(f"person {kp.person_id} of a keypoint frame", self._process_person, kp, frame, intr,
                          T_wc, world, maps)
         if self.pub_map.get_subscription_count() > 0:
-            self.pub_map.publish(scene_map_msg(frame.stamp_ns, world, maps, self.scene,
-                                               float(self.p("map_min_probability"))))
+            self.pub_map.publish(scene_map_msg(frame.stamp_ns, world, maps, float(self.p("map_min_probability"))))
         self.forget_persons(self.roster, frame.stamp_ns, self._drop)
         self.count("processed")
         self._proc_ms.append((time.perf_counter() - t0) * 1e3)
@@ -445,11 +442,11 @@ class SceneContactNode(MocapNode):
         p.pub_js.publish(p.codec.to_msg(frame.stamp_ns, r.q))
         p.pub_root.publish(root_pose_msg(frame.stamp_ns, world, r.q))
         p.pub_corr.publish(correction_msg(frame.stamp_ns, world, r.root_correction_world_m, r.scale))
-        maps.append((kp.person_id, c.scene_index, c.scene_probability))
+        maps.append((kp.person_id, c.scene_points_world_m, c.scene_probability))
         if (self.p("publish_markers") and self.pub_markers.get_subscription_count() > 0):
             keep = c.scene_probability > float(self.p("map_min_probability"))
             self.pub_markers.publish(scene_markers_msg(frame.stamp_ns, world, kp.person_id, c,
-                                                       self.scene.points_world_m[c.scene_index[keep]]))
+                                                       c.scene_points_world_m[keep]))
 
     def _drop(self, pid: str) -> None:
         """Free a person's state and topics (the roster has let it go)."""

@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from ..core.errors import InputShapeError, InputValueError
 from ..core.ids import decode_id, encode_id
-from ..core.scene import REGIONS, BodySurface, DenseContacts, SceneGeometry
+from ..core.scene import REGIONS, BodySurface, DenseContacts
 from .stamps import stamped_header
 from .physics import root_pose_msg, with_lifetime  # noqa: F401 - root_pose_msg re-exported: the scene node publishes it too
 from .pointcloud import array_to_pointcloud2, pointcloud2_to_array
@@ -52,14 +52,14 @@ CORRECTION_NAMES = ("root_correction_x", "root_correction_y", "root_correction_z
 
 
 def scene_map_msg(stamp_ns: int, frame_id: str, maps: list[tuple[str, np.ndarray, np.ndarray]],
-                  scene: SceneGeometry, min_probability: float = 0.05) -> PointCloud2:
-    """``maps`` = [(person_id, scene_index (K,), probability (K,))] -> one cloud of all persons'
-    contact-map points with probability > ``min_probability``."""
+                  min_probability: float = 0.05) -> PointCloud2:
+    """``maps`` = [(person_id, scene points (K, 3) [m], probability (K,))] -> one cloud of all
+    persons' contact-map points with probability > ``min_probability``."""
     rows = []
-    for pid, idx, prob in maps:
+    for pid, pts, prob in maps:
         keep = np.asarray(prob) > min_probability
         a = np.zeros(int(keep.sum()), SCENE_MAP_DTYPE)
-        P = scene.points_world_m[np.asarray(idx)[keep]]
+        P = np.asarray(pts, float).reshape(-1, 3)[keep]
         a["x"], a["y"], a["z"] = P[:, 0], P[:, 1], P[:, 2]
         a["probability"] = np.asarray(prob)[keep]
         a["person"] = encode_id(pid)
