@@ -935,3 +935,37 @@ def test_frame_jump_gate_rules():
     # a glitch right after one reordered frame is still one
     assert run(FrameJumpGate(0.5), [t0, t0 + F, t0 + 2 * F, t0 + F // 2, t0 + 3600 * S, t0 + 3 * F]) == [
         False, False, False, False, True, False]
+
+
+def test_frame_jump_gate_judges_against_the_frame_that_arrived_before():
+    """FrameJumpGate.received (what the nodes record as frames arrive): frames a busy node
+    dropped from its queue are no jump (judged against the last processed frame, a 0.8 s
+    worker stall made the next frame a "clock glitch"); the rules are the same when every
+    frame is processed."""
+    from mocap_nodes.core.types import FrameJumpGate
+    S, F = 1_000_000_000, 33_333_333
+    t0 = 10 * S
+
+    def run(g, arrived, processed):
+        out = []
+        for t in arrived:
+            g.received(t)
+            if t in processed:
+                j = g.jumped_ahead(t)
+                out.append(j)
+                if not j:
+                    g.accept(t)
+        return out
+
+    stream = [t0 + k * F for k in range(60)]                      # 2 s at 30 fps
+    busy = stream[:5] + stream[-3:]                               # the worker stalled ~1.8 s
+    assert run(FrameJumpGate(0.5), stream, busy) == [False] * 8
+    g = FrameJumpGate(0.5)                                        # without received(): a jump
+    assert [g.jumped_ahead(t) or g.accept(t) for t in busy][5] is True
+    for seq, want in (([t0, t0 + F, t0 + 3600 * S, t0 + 2 * F, t0 + 3 * F], [False, False, True, False, False]),
+                      ([t0, t0 + F, t0 + 10 * S, t0 + 10 * S + F, t0 + 10 * S + 2 * F],
+                       [False, False, True, False, False])):
+        assert run(FrameJumpGate(0.5), seq, seq) == want
+    # a far frame that arrived after frames the worker dropped is still one
+    seq = [t0 + k * F for k in range(10)] + [t0 + 3600 * S, t0 + 10 * F]
+    assert run(FrameJumpGate(0.5), seq, seq[:3] + seq[-2:]) == [False, False, False, True, False]

@@ -522,6 +522,13 @@ class MocapPipeline:
         #: the frame stream's rule for a stamp far ahead (:meth:`process`)
         self._stream = FrameJumpGate(self.config.physics.max_gap_s)
 
+    def frame_received(self, stamp_ns: int) -> None:
+        """Record a frame's stamp [ns] as it arrives, before a queue may drop it (thread-safe):
+        a frame is then judged far ahead against the frame that arrived before it, not the
+        last one processed (:class:`~mocap_nodes.core.types.FrameJumpGate`). Callers that
+        process every frame need not call it."""
+        self._stream.received(stamp_ns)
+
     def warm_up(self) -> None:
         """Build the per-person stages once for a throwaway body, so that the imports, the QP
         solver plug-in and the model caches load at start-up and not on the first frame of

@@ -6,6 +6,8 @@ Stamps are integer nanoseconds (the input image stamp, copied to every output).
 """
 from __future__ import annotations
 
+import threading
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -93,11 +95,16 @@ class FrameJumpGate:
     previous frame. The caller handles that frame apart without touching its per-person
     state; the next frame decides: back on the old timeline it goes on as if the far frame
     had been lost; after the far frame (a time jump) it is processed after a gap. A person
-    missing from frames that go on (an occlusion) is no jump of the stream; frames the
-    caller dropped before the gate (a busy node) look like one if they span more than
-    ``max_gap_s``: the persons then restart one frame later than without the gate.
-    :meth:`accept` records every other frame the caller processed: a single one not after
-    the last (reordered) is left out, a second in a row (a bag loop) restarts the record."""
+    missing from frames that go on (an occlusion) is no jump of the stream. A caller that
+    drops frames before the gate (a busy node's queue) records every arriving frame with
+    :meth:`received`: a frame is then judged against the one that arrived just before it,
+    so dropped frames are no jump (judged against the last processed frame, a worker's
+    stall of 0.8 s had made its next frame a "clock glitch"). :meth:`accept` records every
+    other frame the caller processed: a single one not after the last (reordered) is left
+    out, a second in a row (a bag loop) restarts the record. :meth:`received` may be called
+    from another thread than the other methods."""
+
+    RECEIVED_HISTORY = 1024  #: arrival stamps kept (more than any node's frame queue)
 
     def __init__(self, max_gap_s: float) -> None:
         self.max_gap_s = float(max_gap_s)
@@ -105,11 +112,32 @@ class FrameJumpGate:
         self.prev_ns: Optional[int] = None
         self._pending_ns: Optional[int] = None  # the frame found ahead, until the next one
         self._back = False  # the last accept() was of a stamp not after the last one
+        self._received: deque = deque(maxlen=self.RECEIVED_HISTORY)  # arrival order (received())
+        self._lock = threading.Lock()
+
+    def received(self, stamp_ns: int) -> None:
+        """Record the stamp [ns] of a frame as it arrives, before any queue may drop it."""
+        with self._lock:
+            self._received.append(int(stamp_ns))
+
+    def _arrived_before(self, stamp_ns: int) -> Optional[tuple]:
+        """(stamp of the frame that arrived just before ``stamp_ns``, the one before that or
+        None), from :meth:`received`; None when ``stamp_ns`` was not recorded."""
+        with self._lock:
+            rec = list(self._received)
+        for i in range(len(rec) - 1, 0, -1):
+            if rec[i] == stamp_ns:
+                return rec[i - 1], (rec[i - 2] if i >= 2 else None)
+        return None
 
     def jumped_ahead(self, stamp_ns: int) -> bool:
         """Whether the frame at ``stamp_ns`` [ns] is the first of a jump ahead (see the class)."""
         pending, self._pending_ns = self._pending_ns, None
         last, prev = self.last_ns, self.prev_ns
+        arrived = self._arrived_before(int(stamp_ns))
+        if arrived is not None:
+            last, prev = arrived
+            pending = None  # the arrival order decides: the frame after a far one arrived after it
         if last is None or prev is None or not stamp_after(stamp_ns, last) or not last > prev:
             return False
         gap_s = (stamp_ns - last) * 1e-9

@@ -415,6 +415,7 @@ class PhysicsNode(MocapNode):
         frame = self.decode(self.decode_keypoints, msg, "keypoint message")
         if frame is None:
             return
+        self.pipeline.frame_received(frame.stamp_ns)  # frames the queue drops are no stream jump
         self.enqueue_frame(self._queue, frame)
 
     def _on_contacts(self, pid: str, msg: PointCloud2) -> None:

@@ -54,7 +54,8 @@ persons of the frame are processed; so is a person whose fit or localisation rai
 (reordered or repeated) is skipped (``stamp_out_of_order``); a second in a row (a bag loop,
 a clock reset) restarts the fit and the localisation (``stamp_backwards``). A frame stamped
 more than the fit's ``max_gap_s`` after the stream's previous frame (every person's; the
-stream dense before it: :class:`~mocap_nodes.core.types.FrameJumpGate`) is skipped
+stream dense before it: :class:`~mocap_nodes.core.types.FrameJumpGate`, judged against
+the frame that arrived before it, so frames the queue dropped are no jump) is skipped
 (``stamp_ahead``): the next frame back on the timeline goes on, one after it (a time jump)
 is processed after a gap. A person absent for a while (frames go on) is no jump.
 """
@@ -303,6 +304,7 @@ class SceneContactNode(MocapNode):
         frame = self.decode(self.decode_keypoints, msg, "keypoint message")
         if frame is None:
             return
+        self._stream.received(frame.stamp_ns)  # frames the queue drops are no stream jump
         self.enqueue_frame(self._frames, frame)
 
     def _on_cloud(self, msg: PointCloud2) -> None:
