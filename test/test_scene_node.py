@@ -11,6 +11,7 @@ import warnings
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 import rclpy
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -557,5 +558,56 @@ def test_node_camera_pose_from_tf_restarts_the_windows_when_the_camera_moves(ros
         # the person stays where it stands in the world while the camera moved 9.6 cm
         assert np.linalg.norm(p.last.q[:2] - rec["q"][-1, :2]) < 0.03
         assert h.node.counters["errors"] == 0
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("scene, said, status", [
+    ("[]", "the scene is empty", "the scene is empty"),
+    # half extents in cm: the person is deep inside the box on every frame
+    (json.dumps([{"name": "seat", "type": "box", "pos": [0.5, 0.0, 0.2], "size": [16.0, 23.0, 21.0]}]),
+     "metres expected", "of the body inside the scene"),
+    # the floor given 1000 m away (a position in mm): the body is far from every surface
+    (json.dumps([{"name": "floor", "type": "plane", "pos": [0.0, 0.0, -1000.0]}]),
+     "metres expected", "from every scene surface"),
+])
+def test_node_warns_a_scene_that_is_most_likely_wrong(ros_context, sequence, capfd, scene, said, status):
+    """An empty scene, one in cm or mm: warned at start-up and /diagnostics WARN once frames
+    show it (the contacts were silently empty, or everywhere, at level OK)."""
+    rec, cam, frames, stamps = sequence
+    h = Harness(ros_context, cam, scene_cloud_topic="", scene_primitives_json=scene, queue_size=64)
+    try:
+        assert said in capfd.readouterr().err
+        h.camera_ready(cam, stamps[0], timeout=5)
+        for fr in frames[:4]:
+            h.node._on_keypoints(keypoint_frame_to_msg(fr))
+        assert h.spin_until(lambda: h.node.counters["processed"] >= 3, 30)
+        st = h.node.diagnostics_status()
+        assert st.level == DiagnosticStatus.WARN and status in st.message, st.message
+    finally:
+        h.close()
+    h = Harness(ros_context, cam, scene_cloud_topic="", scene_primitives_json=FLOOR_JSON)   # the right one
+    try:
+        err = capfd.readouterr().err
+        assert "metres expected" not in err and "scene is empty" not in err and "no plane" not in err
+    finally:
+        h.close()
+
+
+def test_a_camera_info_change_mid_stream_is_counted_and_warned(ros_context, sequence, capfd):
+    """(base.MocapNode, every node) another focal length / size mid-stream is used from then
+    on, and said: it moved the published root by 75 cm at level OK without a word."""
+    from dataclasses import replace
+    _, cam, _, _ = sequence
+    h = Harness(ros_context, cam, scene_cloud_topic="", scene_primitives_json=FLOOR_JSON)
+    try:
+        info = camera_info_from_intrinsics(cam.intrinsics, T0, "camera_optical")
+        h.node.on_camera_info(info)
+        h.node.on_camera_info(info)                                       # the same again: nothing
+        assert h.node.counters["camera_info_changes"] == 0
+        zoomed = replace(cam.intrinsics, fx=2 * cam.intrinsics.fx, fy=2 * cam.intrinsics.fy)
+        h.node.on_camera_info(camera_info_from_intrinsics(zoomed, T0, "camera_optical"))
+        assert h.node.counters["camera_info_changes"] == 1 and h.node.intrinsics.fx == zoomed.fx
+        assert "camera_info changed" in capfd.readouterr().err
     finally:
         h.close()

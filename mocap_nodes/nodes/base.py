@@ -110,6 +110,18 @@ def _share_dir() -> Optional[str]:
         return None
 
 
+def _intrinsics_changed(a: CameraIntrinsics, b: CameraIntrinsics) -> bool:
+    """Whether two camera_info readings differ beyond float noise (K, size, distortion)."""
+    ka, kb = (a.fx, a.fy, a.cx, a.cy), (b.fx, b.fy, b.cx, b.cy)
+    return ((a.width, a.height) != (b.width, b.height) or not np.allclose(ka, kb, rtol=1e-6, atol=1e-6)
+            or len(a.dist_coeffs) != len(b.dist_coeffs)
+            or not np.allclose(a.dist_coeffs, b.dist_coeffs, rtol=1e-6, atol=1e-9))
+
+
+def _intrinsics_text(k: CameraIntrinsics) -> str:
+    return f"{k.width}x{k.height}, fx {k.fx:.6g} fy {k.fy:.6g} cx {k.cx:.6g} cy {k.cy:.6g}, D {list(k.dist_coeffs)}"
+
+
 class MocapNode(Node):
     """Base node: declares ``parameters`` with descriptors, read-only (set them at start-up);
     ``counters`` (thread-safe :meth:`count`); :meth:`warn` (throttled by the
@@ -148,6 +160,7 @@ class MocapNode(Node):
         self.last_problem = ""  # the warning of the last bad input / internal error
         self._traced: set = set()  # error kinds whose traceback was logged (_first_traceback)
         self.counters.setdefault("bad_camera_info", 0)
+        self.counters.setdefault("camera_info_changes", 0)  # on_camera_info
         self.counters.setdefault("duplicate_node_name", 0)  # check_duplicate_name
         self._last_transport_loss = float("-inf")  # time.monotonic() of the last one
         self.last_error = ""
@@ -637,8 +650,14 @@ class MocapNode(Node):
 
     def on_camera_info(self, msg: CameraInfo) -> None:
         try:
-            self.intrinsics = intrinsics_from_camera_info(msg)
+            new = intrinsics_from_camera_info(msg)
+            old, self.intrinsics = self.intrinsics, new
             self.camera_info_error = None
+            if old is not None and _intrinsics_changed(old, new):
+                # another camera, resolution or zoom mid-stream: used from now on, said once
+                self.count("camera_info_changes")
+                self.warn(f"camera_info changed ({_intrinsics_text(old)} -> {_intrinsics_text(new)}): the new "
+                          "intrinsics apply from the next frame", key="camera_info_changes")
         except MocapError as exc:
             # not the previous one either: it may belong to another camera / resolution
             self.intrinsics = None

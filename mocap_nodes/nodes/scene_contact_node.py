@@ -32,7 +32,8 @@ first frame, the window restarts (counted ``camera_moved``; the person's scale, 
 correction and contact anchors are world-frame and kept), so new localisations need the
 camera still for ``window`` frames; the kinematic fits keep their world state across moves.
 
-Publishes (stamp = the image stamp, frame = ``world_frame``; formats in
+Publishes (stamp = the image stamp, frame = ``world_frame``, the joint states none, as
+JointState has none; formats in
 :mod:`mocap_nodes.ros_io.scene`): ``/mocap/scene_contacts`` (scene contact map, all persons;
 only while subscribed), per person ``<bodies_prefix>/<id>/``: ``scene_body_contacts``
 (body points, only while subscribed), ``scene_contact_summary`` (per region),
@@ -40,7 +41,11 @@ only while subscribed), per person ``<bodies_prefix>/<id>/``: ``scene_body_conta
 (PoseStamped of the corrected root), ``scene_correction`` (root translation correction [m]
 and body scale, the documented feedback for the physics stage), ``/mocap/scene_markers``
 (MarkerArray, only while subscribed), ``/diagnostics`` (penetration ratio / depth, scale,
-counters, timings).
+counters, timings; WARN for an empty scene and for a scene a person shows to be wrong: most
+of the body inside it, or all of it more than 2 m from it). ``/mocap/scene_contacts`` of a
+frame lists the persons processed in that frame; one skipped (``bad_person``,
+``fit_invalid``) is absent from it, which does not mean "no contact": its per-person topics
+have no message of that stamp.
 
 Worker thread with a frame queue of ``queue_size`` frames (default 1: only the newest frame, a
 live camera's latency stays bounded; older frames are dropped and counted ``dropped``;
@@ -181,6 +186,41 @@ def _camera_motion(T_a: np.ndarray, T_b: np.ndarray) -> float:
     return max(float(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3])), angle)
 
 
+#: a scene primitive larger than this [m] (box half extent, mesh extent) or farther from the
+#: world origin is warned at start-up: most likely in cm or mm
+SCENE_SIZE_WARN_M = 20.0
+SCENE_RANGE_WARN_M = 100.0
+#: runtime plausibility of the scene against a person (/diagnostics WARN): more than this
+#: fraction of the body inside the scene, or the whole body farther than this from it [m]
+BODY_INSIDE_WARN_RATIO = 0.5
+BODY_FAR_WARN_M = 2.0
+
+
+def scene_config_notes(primitives, cloud_topic: bool) -> list[str]:
+    """Start-up warnings about a scene that is most likely wrong (empty, no floor, sizes or
+    positions of a scene in cm / mm): the node runs, but its contacts would be silently empty
+    or everywhere."""
+    notes = []
+    if not primitives and not cloud_topic:
+        notes.append("the scene is empty (scene_primitives_json '[]', no scene_cloud_topic): no contact will ever be "
+                     "found; give at least the floor plane")
+    elif primitives and not any(p.type == "plane" for p in primitives) and not cloud_topic:
+        notes.append("the scene has no plane: the floor is not in it (listing a table replaces the default floor: "
+                     "add {\"name\": \"floor\", \"type\": \"plane\", \"pos\": [0, 0, 0]})")
+    for p in primitives:
+        if p.type == "box":
+            size = float(np.max(p.size))
+        elif p.type == "mesh":
+            size = float(np.max(np.ptp(p.mesh.vertices, axis=0))) / 2.0
+        else:
+            size = 0.0
+        far = float(np.linalg.norm(p.pos_world_m))
+        if size > SCENE_SIZE_WARN_M or far > SCENE_RANGE_WARN_M:
+            notes.append(f"scene primitive {p.name!r}: half size {size:.3g} m, {far:.3g} m from the world origin: "
+                         "metres expected (a size in cm or mm? a mesh: its scale)")
+    return notes
+
+
 class SceneContactNode(MocapNode):
     """See the module docstring."""
 
@@ -191,7 +231,7 @@ class SceneContactNode(MocapNode):
                                                  "scene_bad", "scene_points_implausible", "scene_tf_unavailable",
                                                  "localized_windows",
                                                  "bad_person", "camera_tf_unavailable", "camera_moved",
-                                                 "evicted", "too_many_persons", "forgotten"), **kwargs)
+                                                 "evicted", "too_many_persons", "forgotten", "fit_jumps"), **kwargs)
         self.scene: Optional[SceneGeometry] = None
         self._camera_tf = None  # camera_pose_source tf: the tf2 buffer of the camera pose
         self._persons: dict[str, _Person] = {}
@@ -237,6 +277,15 @@ class SceneContactNode(MocapNode):
         cloud = str(self.p("scene_cloud_topic"))
         self.get_logger().info(f"configured: {len(self.primitives)} scene primitives"
                                + (f", scene cloud from {cloud}" if cloud else ", no scene cloud topic"))
+        for note in scene_config_notes(self.primitives, bool(cloud)):
+            self.get_logger().warning(note)
+        for prim in self.primitives:
+            if prim.type == "mesh":
+                m = prim.mesh
+                self.get_logger().info(
+                    f"mesh {prim.name!r}: {len(m.triangles)} triangles, "
+                    + ("closed (inside < 0)" + (", its faces were wound inward: turned outward" if m.flipped else "")
+                       if m.closed else "open (not watertight): behind its surface counts as inside, like a plane"))
 
     def _build_scene(self, cloud: Optional[np.ndarray], T_world_cloud: Optional[np.ndarray] = None) -> SceneGeometry:
         kw = dict(sample_spacing_m=float(self.p("primitive_spacing_m")))
@@ -469,11 +518,34 @@ class SceneContactNode(MocapNode):
                 v[f"{pid}_contact_regions"] = " ".join(k for k, b in p.last.contacts.region_contact.items() if b)
         v["processing_ms_p50"] = f"{float(np.median(self._proc_ms)):.2f}" if self._proc_ms else "nan"
         if self.intrinsics is None:
-            return DiagnosticStatus.WARN, f"no camera_info on {self.camera_info_topic}", v
+            why = "no valid camera_info" if self.camera_info_seen else "no camera_info"
+            return DiagnosticStatus.WARN, f"{why} on {self.camera_info_topic}", v
         problems = self.recent_problems()
         if problems:
             return DiagnosticStatus.WARN, problems, v
+        if self.scene is not None and self.scene.empty:
+            return DiagnosticStatus.WARN, "the scene is empty: no contact can be found", v
+        odd = self._implausible_scene()
+        if odd:
+            self.warn(odd, key="implausible_scene")
+            return DiagnosticStatus.WARN, odd, v
         return DiagnosticStatus.OK, "ok", v
+
+    def _implausible_scene(self) -> str:
+        """A person's last frame that says the scene is wrong (units, pose): most of the body
+        inside it, or the whole body far from it; '' when none."""
+        for pid, p in list(self._persons.items()):
+            c = None if p.last is None else p.last.contacts
+            if c is None:
+                continue
+            d = c.signed_distance_m[np.isfinite(c.signed_distance_m)]
+            if c.penetration_ratio > BODY_INSIDE_WARN_RATIO:
+                return (f"{pid}: {100 * c.penetration_ratio:.0f} % of the body inside the scene (its units or pose "
+                        "wrong? sizes in metres, the camera pose right?)")
+            if d.size and float(d.min()) > BODY_FAR_WARN_M:
+                return (f"{pid}: the whole body {float(d.min()):.3g} m or more from every scene surface (the scene's "
+                        "units or pose wrong? a person stands on something)")
+        return ""
 
 
 def main(args=None) -> int:
