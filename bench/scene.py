@@ -204,7 +204,6 @@ def _run_record(name: str, record: dict, timing: dict) -> dict:
     body = build_body(MODEL_HEIGHT_M, 70.0, str(record.get("person_id", "human")))
     Q, valid = _fit(record, obs, cam, body)
     prims = parse_scene(record["scene"])
-    target = np.nanmean(np.asarray(record["q"])[:, :3], axis=0)
     scene = SceneGeometry.from_primitives(prims, sample_spacing_m=0.03)
     surf = BodySurface(body)
     att = _Attached(surf)
@@ -407,7 +406,6 @@ def _resolve_speed(record: dict) -> dict:
     call runs the sampling (the worst case)."""
     from mocap_nodes.core.scene_fit import CollisionResolver, ResolveParams
     prims = parse_scene(record["scene"])
-    target = np.asarray(record["q"])[0, :3]
     scene = SceneGeometry.from_primitives(prims)
     body = build_body(float(record["height_m"]), float(record["mass_kg"]), "speed")
     surf = BodySurface(body)
