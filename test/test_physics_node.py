@@ -605,11 +605,14 @@ def test_forgotten_persons_release_their_topics(ros_context, scene):
         import time
         from mocap_nodes.nodes.physics_node import RELEASE_DELAY_S
         assert len(list(h.node.publishers)) > n_pubs
-        # ... but their inputs stop at once (a returning person must not share its messages)
-        assert len(list(h.node.subscriptions)) == n_subs
+        # ... but their inputs stop at once (a returning person must not share its messages);
+        # the subscriptions themselves go on the executor thread (destroy_soon, rclpy's race)
+        assert all(io.contact_sub is None for _, io in h.node._closing)
+        assert h.spin_until(lambda: len(list(h.node.subscriptions)) == n_subs, 2.0)
         time.sleep(RELEASE_DELAY_S)
         h.node._release_forgotten(f.stamp_ns)
-        assert len(list(h.node.publishers)) == n_pubs and len(list(h.node.subscriptions)) == n_subs
+        assert h.spin_until(lambda: len(list(h.node.publishers)) == n_pubs, 2.0)
+        assert len(list(h.node.subscriptions)) == n_subs
         assert h.node.diagnostics_values()[2]["tracked_persons"] == decode_id(1011)
         assert h.node.counters["errors"] == 0
         # the first person's last physics_status said its topics end (level STALE)
@@ -990,3 +993,44 @@ def test_physics_status_is_warn_while_the_contact_stream_is_interrupted(scene):
     ok, warn = DiagnosticStatus.OK, DiagnosticStatus.WARN
     assert levels[2:12] == [ok] * 10 and levels[12:18] == [warn] * 6 and levels[18:] == [ok] * 2
     assert "contact stream interrupted (contacts held)" in messages[12]
+
+
+def test_forgotten_persons_are_destroyed_on_the_executor_thread(ros_context, scene):
+    """The worker forgets persons; their subscriptions, publishers and client are destroyed on
+    the thread that spins the node (destroy_soon): destroyed from the worker while rclpy
+    built its wait set, a subscription's event handler raised InvalidHandle in the spin and
+    the node died after ~20 released persons under load (ros2/rclpy#1284)."""
+    import copy
+    import threading
+    import time
+    from mocap_nodes.core.ids import decode_id
+    from mocap_nodes.nodes.physics_node import RELEASE_DELAY_S
+    _, cam, frames, stamps = scene
+    h = Harness(ros_context, cam)
+    threads = []
+    for name in ("destroy_subscription", "destroy_publisher", "destroy_client"):
+        orig = getattr(h.node, name)
+        setattr(h.node, name, lambda e, orig=orig: (threads.append(threading.get_ident()), orig(e))[1])
+    try:
+        h.node.intrinsics = cam.intrinsics
+
+        def worker():
+            for i in range(8):
+                f = copy.deepcopy(frames[0])
+                f.persons[0].person_id = decode_id(2000 + min(i, 5))
+                f.stamp_ns = int(stamps[0]) + (i + 1) * 10_000_000_000
+                h.node._process(f, {})
+                if i == 6:
+                    time.sleep(RELEASE_DELAY_S)   # the next frame's release step: the publishers too
+        t = threading.Thread(target=worker)
+        t.start()
+        while t.is_alive():
+            h.spin_until(lambda: False, 0.05)
+        released = h.node.counters["persons_released"]
+        assert released == 5 and h.node.counters["errors"] == 0
+        # each released person's subscription(s), and the 16 publishers of those released more
+        # than RELEASE_DELAY_S before the last frame: on the spinning thread only
+        assert h.spin_until(lambda: len(threads) >= released + 3 * 16, 3.0), len(threads)
+        assert set(threads) == {threading.get_ident()}
+    finally:
+        h.close()

@@ -28,7 +28,10 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.qos import qos_policy_name_from_kind, qos_profile_sensor_data
 from rclpy.validate_full_topic_name import validate_full_topic_name
+from rclpy.client import Client
 from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
@@ -176,6 +179,8 @@ class MocapNode(Node):
         self._camera_info_deadline: Optional[float] = None  # wait_first_camera_info: monotonic [s]
         self._diag_pub = None
         self._frame_queue: Optional[deque] = None  # the worker's frame queue (enqueue_frame)
+        self._to_destroy: list = []  # entities destroy_soon() hands to the executor thread
+        self._destroy_timer = None   # created with the first of them
         self._queue_wait_s: deque = deque(maxlen=200)  # [s] recent frames' wait in it (take_frame)
         self._last_drop = float("-inf")  # time.monotonic() of the last frame dropped from it
         # worker thread (nodes that process off the callbacks): guarded by _cv, ends on _stop
@@ -766,6 +771,36 @@ class MocapNode(Node):
         /diagnostics publisher as "ready" (:class:`mocap_nodes.bringup.Bringup`)."""
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_steady_timer(float(period_s), self.publish_diagnostics)
+
+    def destroy_soon(self, *entities) -> None:
+        """Destroy subscriptions, publishers and clients (None skipped) on the node's executor
+        thread, within :data:`DESTROY_PERIOD_S`: a worker thread's ``destroy_subscription``
+        while the executor built its wait set made the subscription's QoS event handler raise
+        ``InvalidHandle`` inside ``rclpy.spin``, and the node died (ros2/rclpy#1284; a
+        physics node releasing persons, after ~20 of them under load). Any thread."""
+        with self._counter_lock:
+            self._to_destroy.extend(e for e in entities if e is not None)
+            start = self._destroy_timer is None
+            if start:
+                self._destroy_timer = True  # claimed: the timer is created once, below
+        if start:
+            self._destroy_timer = self.create_steady_timer(self.DESTROY_PERIOD_S, self._destroy_pending)
+
+    DESTROY_PERIOD_S = 0.1  #: how soon :meth:`destroy_soon` destroys [s]
+
+    def _destroy_pending(self) -> None:
+        """(Executor thread, timer) destroy what :meth:`destroy_soon` queued."""
+        with self._counter_lock:
+            todo, self._to_destroy = self._to_destroy, []
+        for e in todo:
+            if isinstance(e, Subscription):
+                self.destroy_subscription(e)
+            elif isinstance(e, Publisher):
+                self.destroy_publisher(e)
+            elif isinstance(e, Client):
+                self.destroy_client(e)
+            else:
+                raise MocapError(f"destroy_soon: cannot destroy a {type(e).__name__}")
 
     def create_steady_timer(self, period_s: float, callback):
         """A timer on the steady (wall) clock, also with ``use_sim_time``: diagnostics and

@@ -225,9 +225,7 @@ class ContactNode(MocapNode):
 
     def _drop(self, pid: str) -> None:
         """Free a person's publisher and contact window (the roster has let it go)."""
-        pub = self._pubs.pop(pid, None)
-        if pub is not None:
-            self.destroy_publisher(pub)
+        self.destroy_soon(self._pubs.pop(pid, None))
         self.estimator.reset(pid)
 
     # -- diagnostics ---------------------------------------------------------------------------

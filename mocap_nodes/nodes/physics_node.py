@@ -272,8 +272,11 @@ class _PersonIO:
         self.pubs = {sfx: node.create_publisher(typ, topic(sfx), _RESULTS) for sfx, typ in self.SUFFIX_TYPES.items()}
         self.urdf = node.create_publisher(String, topic("urdf"), _LATCHED)
         self.urdf.publish(String(data=body.urdf()))
+        # the callbacks stop at destroy_subscriptions (the subscriptions themselves go a moment
+        # later, on the executor thread: a returning person must not share these messages)
         self.contact_sub = node.create_subscription(
-            PointCloud2, topic("foot_contacts"), lambda m, pid=pid: node._on_contacts(pid, m), _RESULTS)
+            PointCloud2, topic("foot_contacts"),
+            lambda m, pid=pid: self.contact_sub is not None and node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
         self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
         self.balanced: Optional[bool] = None  # its CoM over the base of support (PhysicsResult.balanced)
@@ -289,27 +292,25 @@ class _PersonIO:
         if bool(node.p("scene_input")):
             self.scene_subs = (
                 node.create_subscription(PointCloud2, topic("scene_body_contacts"),
-                                         lambda m, pid=pid: node._on_scene_contacts(pid, m), _RESULTS),
+                                         lambda m, pid=pid: bool(self.scene_subs) and node._on_scene_contacts(pid, m),
+                                         _RESULTS),
                 node.create_subscription(JointState, topic("scene_correction"),
-                                         lambda m, pid=pid: node._on_scene_correction(pid, m), _RESULTS))
+                                         lambda m, pid=pid: bool(self.scene_subs)
+                                         and node._on_scene_correction(pid, m), _RESULTS))
         else:
             self.scene_subs = ()
 
     def destroy_subscriptions(self, node: "PhysicsNode") -> None:
         """Stop the person's inputs (at once when it is forgotten: a returning person's new
         subscriptions must not share its messages with these)."""
-        for sub in (self.contact_sub, *self.scene_subs):
-            node.destroy_subscription(sub)
+        node.destroy_soon(self.contact_sub, *self.scene_subs)  # on the executor thread (rclpy race)
         self.contact_sub, self.scene_subs = None, ()
 
     def destroy(self, node: "PhysicsNode") -> None:
         """Release the person's publishers and subscriptions (the pipeline forgot the person)."""
-        for pub in (*self.pubs.values(), self.urdf):
-            node.destroy_publisher(pub)
+        node.destroy_soon(*self.pubs.values(), self.urdf, self.rsp_client)
         if self.contact_sub is not None:
             self.destroy_subscriptions(node)
-        if self.rsp_client is not None:
-            node.destroy_client(self.rsp_client)
 
 
 class PhysicsNode(MocapNode):

@@ -504,8 +504,7 @@ class SceneContactNode(MocapNode):
         p = self._persons.pop(pid, None)
         if p is None:
             return
-        for pub in (p.pub_body, p.pub_summary, p.pub_js, p.pub_root, p.pub_corr):
-            self.destroy_publisher(pub)
+        self.destroy_soon(p.pub_body, p.pub_summary, p.pub_js, p.pub_root, p.pub_corr)  # worker thread
 
     def diagnostics_values(self):
         v = {"scene_points": self.scene.num_points if self.scene is not None else 0,
