@@ -359,13 +359,20 @@ class TopicMonitor(Node):
     ``latency``: keep (arrival wall time - header stamp) per message [ms];
     ``max_latency_samples`` bounds the memory per topic (a ring buffer);
     ``on_message(topic, msg, arrival_wall_s)``: an optional callback (any thread).
+    A subscription whose topic has had no publisher for ``release_after_s`` is destroyed (its
+    statistics stay; it is subscribed again if a publisher comes back): the per-person topics
+    of every person ever seen had piled up, ~700 after a 20-min live run, and the monitor's
+    executor then took 60 % of a core and lost messages.
     """
+
+    RELEASE_CHECK_PERIOD_S = 2.0  #: how often subscribed topics are checked for publishers [s]
 
     def __init__(self, name: str = "mocap_topic_monitor", *, context=None,
                  prefixes: Iterable[str] = (), topics: Iterable[str] = (),
                  suffixes: Iterable[str] = (), writer: Optional[BagWriter] = None, latency: bool = False,
                  max_latency_samples: int = 100_000, discover_period_s: float = 0.25,
-                 on_message: Optional[Callable] = None, use_sim_time: bool = False) -> None:
+                 on_message: Optional[Callable] = None, use_sim_time: bool = False,
+                 release_after_s: float = 10.0) -> None:
         super().__init__(name, context=context,
                          parameter_overrides=[Parameter("use_sim_time", value=bool(use_sim_time))])
         self.prefixes = tuple(prefixes)
@@ -378,6 +385,10 @@ class TopicMonitor(Node):
         self._lock = threading.Lock()
         self._stats: dict[str, TopicStats] = {}
         self._subs: dict = {}
+        self.release_after_s = float(release_after_s)
+        self._no_publisher_since: dict[str, float] = {}  # topic -> monotonic s it was first seen without
+        self._last_release_check = -math.inf
+        self.released = 0  # subscriptions destroyed for want of a publisher
         self.write_errors = 0
         self._discover()
         self.create_timer(float(discover_period_s), self._discover)
@@ -388,7 +399,25 @@ class TopicMonitor(Node):
         return any(topic.startswith(p) for p in self.prefixes) and (
             not self.suffixes or any(topic.endswith(x) for x in self.suffixes))
 
+    def _release_orphans(self) -> None:
+        """Destroy the subscriptions whose topic has had no publisher for ``release_after_s``
+        (a timer callback: the executor's own thread)."""
+        now = time.monotonic()
+        if now - self._last_release_check < self.RELEASE_CHECK_PERIOD_S:
+            return
+        self._last_release_check = now
+        for topic in list(self._subs):
+            if self.count_publishers(topic) > 0:
+                self._no_publisher_since.pop(topic, None)
+                continue
+            since = self._no_publisher_since.setdefault(topic, now)
+            if now - since >= self.release_after_s:
+                self.destroy_subscription(self._subs.pop(topic))
+                self._no_publisher_since.pop(topic, None)
+                self.released += 1
+
     def _discover(self) -> None:
+        self._release_orphans()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._subs or not self._wanted(topic) or not types:
                 continue
@@ -398,9 +427,12 @@ class TopicMonitor(Node):
             qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if _latched(topic)
                              else DurabilityPolicy.VOLATILE)
+            if not self.count_publishers(topic):
+                continue  # only our own (released) subscription keeps it listed
             with self._lock:
-                self._stats[topic] = TopicStats(
-                    topic, types[0], latencies_ms=deque(maxlen=self.max_latency_samples))
+                if topic not in self._stats:  # a topic subscribed again keeps its figures
+                    self._stats[topic] = TopicStats(
+                        topic, types[0], latencies_ms=deque(maxlen=self.max_latency_samples))
             self._subs[topic] = self.create_subscription(
                 cls, topic, lambda raw, t=topic, c=cls: self._on_raw(t, c, raw), qos, raw=True)
 

@@ -173,3 +173,28 @@ def test_play_cli_stops_on_sigterm(bag, tmp_path):
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 143, (proc.returncode, err)
     assert "Traceback" not in err and "stopped by SIGTERM" in err, err
+
+
+def test_replay_waits_for_discovered_subscribers_and_warns_about_none(ros_context, bag, capfd):
+    """No start delay: a subscriber the graph knows of but that has not matched yet is waited
+    for (every message arrives); a topic nobody subscribes to is warned as the replay begins
+    (its messages are lost until one appears) and listed in stats.unsubscribed."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    sub = rclpy.create_node("player_wait_sub", context=ros_context)
+    pub_node = rclpy.create_node("player_wait_pub", context=ros_context)
+    got = []
+    sub.create_subscription(JointState, "/js", got.append, 100)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sub)
+    player = BagPlayer(pub_node, bag, rate=4.0, start_delay_s=0.0)
+    player.start()
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and (len(got) < N or not player.join(0)):
+        ex.spin_once(timeout_sec=0.02)
+    assert len(got) == N
+    assert player.stats.unsubscribed == ["/note"]
+    assert "no subscriber on /note as the replay begins" in capfd.readouterr().err
+    ex.shutdown()
+    sub.destroy_node()
+    pub_node.destroy_node()

@@ -664,3 +664,57 @@ def test_bringup_cli_a_mass_node_replay_is_no_error(short_bag, capsys):
     bag, _ = short_bag
     assert main(["nodes:=mass_cue_node", "--bag", str(bag), "--rate", "0"]) == 0
     assert "no node processed anything" not in capsys.readouterr().err
+
+
+def test_topic_monitor_releases_topics_without_publishers(ros_context):
+    """TopicMonitor (mocap-bringup's summary): a topic whose publisher has gone for
+    release_after_s loses its subscription (figures kept) and is subscribed again when a
+    publisher returns: a live run kept one per topic of every person ever seen (~700 after
+    20 min, 60 % of a core in its executor, messages lost)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+    from mocap_nodes.bringup import TopicMonitor
+    mon = TopicMonitor(context=ros_context, prefixes=("/mocap/test_release/",), discover_period_s=0.05,
+                       release_after_s=0.3)
+    mon.RELEASE_CHECK_PERIOD_S = 0.05
+    peer = rclpy.create_node("release_peer", context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(mon)
+    ex.add_node(peer)
+
+    def spin_until(cond, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not cond():
+            ex.spin_once(timeout_sec=0.02)
+        return cond()
+    try:
+        topic = "/mocap/test_release/a"
+        for round_ in (1, 2):
+            pub = peer.create_publisher(String, topic, 10)
+            assert spin_until(lambda: topic in mon._subs and pub.get_subscription_count() > 0)
+            for _ in range(3):
+                pub.publish(String(data="x"))
+            assert spin_until(lambda: mon.count(topic) == 3 * round_)
+            peer.destroy_publisher(pub)
+            assert spin_until(lambda: topic not in mon._subs)
+            assert mon.released == round_ and mon.count(topic) == 3 * round_   # the figures stay
+    finally:
+        ex.shutdown()
+        mon.destroy_node()
+        peer.destroy_node()
+
+
+def test_a_node_whose_launcher_is_gone_says_why_it_exits():
+    """base.end_with_parent: the launcher's pid in the environment is not the parent (gone,
+    or the variable inherited by a node started by hand): exit 0 with one line, not silently."""
+    import os
+    import subprocess
+    import sys
+    from mocap_nodes.nodes.base import PARENT_PID_ENV
+    env = dict(os.environ, **{PARENT_PID_ENV: "1"})
+    out = subprocess.run([sys.executable, "-c", "from mocap_nodes.nodes.base import end_with_parent; "
+                          "end_with_parent(); print('still here')"], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0 and "still here" not in out.stdout
+    assert "the launcher that started this node is gone" in out.stderr

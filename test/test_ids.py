@@ -44,6 +44,21 @@ def test_generator_seeded_unique_and_avoids_taken():
     assert IdGenerator(seed=5).new(taken=[first]) != first
 
 
+def test_generator_remembers_a_bounded_history_at_constant_cost():
+    """IdGenerator(remember=N): no repeat within the last N ids, memory bounded by N (a
+    node on a busy site issues ids for weeks), and the cost of an id independent of the
+    history (it copied the whole set per id: 17 ms at 100k ids, 0.5 s at 1M; not timed here)."""
+    gen = IdGenerator(seed=2, remember=50)
+    ids = [gen.new() for _ in range(400)]
+    for k in range(len(ids) - 50):
+        assert ids[k] not in ids[k + 1:k + 51]            # none among the next 50
+    assert len(gen._issued) == 50 == len(gen._order)
+    same = IdGenerator(seed=2, remember=10 ** 6)           # the history does not change the draws
+    assert [same.new() for _ in range(400)] == ids
+    with pytest.raises(InputValueError):
+        IdGenerator(remember=0)
+
+
 def test_person_roster_admits_evicts_and_forgets_by_frames_and_stamps():
     from mocap_nodes.core.ids import FORGET_MIN_FRAMES, PersonRoster
     S = 1_000_000_000

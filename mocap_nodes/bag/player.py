@@ -28,6 +28,8 @@ from .io import BagReader, BagSummary, resolve_msg_class
 #: slowest replay factor (a bag second in 100 s): below it a replay never ends in practice
 MIN_RATE = 0.01
 #: longest wait [s] before the first message
+#: how long a replay waits after its start delay for subscribers being discovered [s]
+MATCH_WAIT_S = 5.0
 MAX_START_DELAY_S = 3600.0
 
 
@@ -72,6 +74,8 @@ class PlayStats:
     wall_s: float = 0.0
     bag_span_s: float = 0.0
     summary: Optional[BagSummary] = None
+    #: output topics that had no subscriber when the replay began (warned)
+    unsubscribed: list = field(default_factory=list)
 
 
 class BagPlayer:
@@ -148,12 +152,32 @@ class BagPlayer:
             if cls is not None:
                 self._publisher(topic, cls)
 
+    def _wait_for_matches(self) -> None:
+        """After the start delay: wait (at most :data:`MATCH_WAIT_S`) for publishers whose
+        topic has a subscriber on the graph that has not matched yet (discovery still going
+        on: on a loaded machine the first 1.5 s of images were lost without a word), then
+        warn about topics without any subscriber (their messages are published anyway and
+        lost until one appears, as with ``ros2 bag play``)."""
+        end = time.monotonic() + MATCH_WAIT_S
+        while not self._stop.is_set():
+            pending = [t for t, p in self._pubs.items()
+                       if p.get_subscription_count() < self.node.count_subscribers(t)]
+            if not pending or time.monotonic() >= end:
+                break
+            self._stop.wait(0.05)
+        none = sorted(t for t, p in self._pubs.items() if p.get_subscription_count() == 0)
+        self.stats.unsubscribed = none
+        if none:
+            self.node.get_logger().warning(f"no subscriber on {', '.join(none)} as the replay begins: their messages "
+                                           "are lost until one appears (start the nodes first, or a longer delay)")
+
     def play(self) -> PlayStats:
         """Publish the whole bag (or until stop()); returns the statistics."""
         t_wall0 = time.perf_counter()
         self._create_publishers()
         if self.start_delay_s > 0:
             self._stop.wait(self.start_delay_s)
+        self._wait_for_matches()
         t_bag0 = None
         t_start = time.perf_counter()
         for topic, stamp_ns, msg in self.reader:

@@ -7,6 +7,7 @@ of the string (``'a'`` = 0 ... ``'z'`` = 25, most significant letter first), so
 from __future__ import annotations
 
 import random
+from collections import deque
 from typing import Iterable, Mapping, Optional
 
 from .errors import InputValueError
@@ -46,22 +47,33 @@ def decode_id(code: int) -> str:
 
 
 class IdGenerator:
-    """Random short ids from a seeded :class:`random.Random`; never repeats an id it issued
-    (until the 26**5 space is exhausted) and avoids any ids passed as ``taken``."""
+    """Random short ids from a seeded :class:`random.Random`; never repeats one of its last
+    ``remember`` ids (default 1 000 000, ~90 MB at most; every downstream stage forgets a
+    person seconds after it is gone) and avoids any ids passed as ``taken``. Each new id
+    costs O(1) whatever the history (it copied the whole history per id before: 0.5 s per
+    new person after a million)."""
 
-    def __init__(self, seed: Optional[int] = None) -> None:
+    def __init__(self, seed: Optional[int] = None, remember: int = 1_000_000) -> None:
+        if not isinstance(remember, int) or not 1 <= remember <= MAX_CODE // 2:
+            raise InputValueError(f"remember: expected an integer in 1..{MAX_CODE // 2}, got {remember!r}")
         self._rng = random.Random(seed)
         self._issued: set[str] = set()
+        self._order: deque = deque()  # the remembered ids, oldest first
+        self.remember = remember
 
     def new(self, taken: Iterable[str] = ()) -> str:
-        avoid = self._issued | set(taken)
-        if len(avoid) > MAX_CODE:
+        taken = taken if isinstance(taken, (set, frozenset, dict)) else set(taken)
+        if len(taken) > MAX_CODE // 2:
             raise InputValueError("person id space exhausted")
-        while True:
+        while True:  # at most half the space is excluded: ~2 draws on average
             s = "".join(self._rng.choice(ID_ALPHABET) for _ in range(ID_LENGTH))
-            if s not in avoid:
-                self._issued.add(s)
-                return s
+            if s not in self._issued and s not in taken:
+                break
+        self._issued.add(s)
+        self._order.append(s)
+        if len(self._order) > self.remember:
+            self._issued.discard(self._order.popleft())
+        return s
 
 
 #: Upper bound of the nodes' and the pipeline's ``max_persons`` (persons tracked at once).

@@ -895,7 +895,9 @@ def end_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return
-    if str(os.getppid()) != want:  # died before the request
+    if str(os.getppid()) != want:  # died before the request (or the variable was inherited)
+        print(f"{PARENT_PID_ENV}={want} but the parent is {os.getppid()}: the launcher that started this node is "
+              f"gone, exiting (a node started by hand must not inherit {PARENT_PID_ENV})", file=sys.stderr)
         sys.exit(0)
 
 

@@ -427,8 +427,9 @@ class PhysicsNode(MocapNode):
         with self._cv:
             self.count("contacts_received")
             self._contacts[(pid, int(est.stamp_ns))] = est
-            if len(self._contacts) > 256:  # stale entries of frames already processed
-                for k in sorted(self._contacts, key=lambda k: k[1])[:128]:
+            if len(self._contacts) > 256:  # stale entries of frames already processed: the
+                # first to arrive (by stamp, a bag loop's fresh ones would go: they are smaller)
+                for k in list(self._contacts)[:128]:
                     self._contacts.pop(k, None)
             io = self._io.get(pid)
             if io is not None:
