@@ -4,7 +4,7 @@ mass_cue_node:
     keypoints_topic: "/mocap/keypoints"  # input keypoint PointCloud2 topic (needs absolute x, y, z)
     person_id: ""  # person to follow (5-letter id); empty = the first person seen, kept while it is in the frames (or until another takes the object: follow_holder)
     follow_switch_after_s: 1.0  # person_id empty: the followed person must be missing from the keypoint frames this long [s] before another one is followed (a switch resets the estimate; frames without it meanwhile are skipped, counted followed_absent)
-    follow_holder: true  # person_id empty: while the followed person holds nothing, follow instead a person whose palm has been nearer the object by holder_margin_m for holder_switch_after_s (the one about to take it; keypoint hands, needs their x, y, z); false = only follow_switch_after_s
+    follow_holder: true  # person_id empty: while the followed person holds nothing, follow instead a person whose palm has been within grasp_distance_m + holder_margin_m of the object and nearer than the followed person's palms by holder_margin_m for holder_switch_after_s (the one about to take it; keypoint hands, needs their x, y, z; not within follow_switch_after_s of the last switch); false = only follow_switch_after_s
     holder_margin_m: 0.1  # follow_holder: how much nearer the object the other person's palm must be [m]
     holder_switch_after_s: 0.5  # follow_holder: how long it must have been nearer [s] (a switch resets the estimate)
     object_source: "pose"  # pose (PoseStamped topic) | aruco (marker on the object, from the image)

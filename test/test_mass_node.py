@@ -100,14 +100,18 @@ def test_estimate_decoder_accepts_the_limits():
     assert len(d["cues"]) == 4 and d["person"] == ""
 
 
-def _person(right_palm_world, pid="abcde"):
-    """Keypoints in the camera frame = world (identity camera pose in the test)."""
+def _person(right_palm_world, pid="abcde", hands_seen=True):
+    """Keypoints in the camera frame = world (identity camera pose in the test);
+    ``hands_seen`` False: the hand landmarks' confidence 0.1 (out of view)."""
     rng = np.random.default_rng(0)
     xyz = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.05, (33, 3))
     xyz[list(HAND_LANDMARKS["l"])] = [0.0, 0.3, 0.8]
     xyz[list(HAND_LANDMARKS["r"])] = right_palm_world
     uv = 100.0 + 500.0 * xyz[:, :2] / xyz[:, 2:3]   # the pixels of those points (a body spans pixels)
-    return PersonKeypoints(pid, uv, np.full(33, 0.9), xyz - xyz[23:25].mean(0), xyz)
+    conf = np.full(33, 0.9)
+    if not hands_seen:
+        conf[list(HAND_LANDMARKS["l"]) + list(HAND_LANDMARKS["r"])] = 0.1
+    return PersonKeypoints(pid, uv, conf, xyz - xyz[23:25].mean(0), xyz)
 
 
 class Harness(NodeHarness):
@@ -154,10 +158,11 @@ class Harness(NodeHarness):
                 assert self.spin_until(lambda: self.matched(pubs[key]))
             pubs[key].publish(msg)
 
-    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde", others=()):
+    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde", others=(), hands_seen=True):
         """One frame ``k``; ``bad_object`` (x, y, z, stamp offset [ns]) replaces the object pose;
         ``pid``: the id of the person in the keypoint frame (the body inputs stay those of
-        :meth:`body_person`, abcde's by default); ``others``: more (right palm, id) persons."""
+        :meth:`body_person`, abcde's by default; ``hands_seen``: its hands in view); ``others``:
+        more (right palm, id) persons."""
         stamp = T0 + k * DT
         hdr = Header(stamp=ns_to_stamp(stamp), frame_id="mocap_world")
         x_obj = np.array([0.45, -0.1, obj_z])
@@ -187,7 +192,7 @@ class Harness(NodeHarness):
                                and self.node.counters["object_poses"] == n_obj + 1)
         n = self.node.counters["keypoint_frames"]
         self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(
-            stamp, "cam", [_person(palm, pid)] + [_person(q, other) for q, other in others])))
+            stamp, "cam", [_person(palm, pid, hands_seen)] + [_person(q, other) for q, other in others])))
         assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == n + 1)
         return stamp
 
@@ -406,8 +411,9 @@ def test_the_person_taking_the_object_is_followed(ros_context):
     for follow in (True, False):
         h = Harness(ros_context, follow_holder=follow, grf_topic="", cop_topic="", use_kinematic=False)
         try:
-            for k in range(20):      # both away from the object: the first one seen is followed
-                h.frame(k, 1.0, far_a, others=[(far_b, "fghij")])
+            for k in range(20):      # both away from the object: the first one seen is followed;
+                # abcde's hands out of view for 0.5 s: fghij, 0.58 m from the object, is no holder
+                h.frame(k, 1.0, far_a, others=[(far_b, "fghij")], hands_seen=not 3 <= k < 18)
             assert h.node._followed == "abcde" and h.node.counters["person_switches"] == 0
             for k in range(20, 30):  # fghij comes within 0.15 m, nearer by 0.3 m: not yet 0.5 s
                 h.frame(k, 1.0, far_a, others=[([0.45, -0.3, 1.0], "fghij")])
@@ -428,6 +434,18 @@ def test_the_person_taking_the_object_is_followed(ros_context):
             assert h.node.counters["grasps"] == 1 and h.node.estimator.episodes == 1
         finally:
             h.close()
+    # two people both near the object, neither taking it, the nearer one alternating every
+    # 0.6 s: after a switch no other for follow_switch_after_s (it flip-flopped 6 times in 4 s)
+    h = Harness(ros_context, grf_topic="", cop_topic="", use_kinematic=False)
+    try:
+        h.body_person("fghij")
+        a, b = [0.45, -0.28, 1.0], [0.45, -0.42, 1.0]    # 0.13 / 0.27 m from the object's surface
+        for k in range(120):
+            first = (k // 18) % 2 == 0
+            h.frame(k, 1.0, a if first else b, others=[(b if first else a, "fghij")])
+        assert 1 <= h.node.counters["person_switches"] <= 3
+    finally:
+        h.close()
 
 
 def test_marker_parameters_without_object_source_aruco_are_warned(ros_context, capfd):

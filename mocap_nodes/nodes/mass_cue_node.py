@@ -136,8 +136,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                    "this long [s] before another one is followed (a switch resets the estimate; "
                                    "frames without it meanwhile are skipped, counted followed_absent)"),
     "follow_holder": (True, "person_id empty: while the followed person holds nothing, follow instead a person whose "
-                            "palm has been nearer the object by holder_margin_m for holder_switch_after_s (the one "
-                            "about to take it; keypoint hands, needs their x, y, z); false = only follow_switch_after_s"),
+                            "palm has been within grasp_distance_m + holder_margin_m of the object and nearer than "
+                            "the followed person's palms by holder_margin_m for holder_switch_after_s (the one about "
+                            "to take it; keypoint hands, needs their x, y, z; not within follow_switch_after_s of the "
+                            "last switch); false = only follow_switch_after_s"),
     "holder_margin_m": (0.1, "follow_holder: how much nearer the object the other person's palm must be [m]"),
     "holder_switch_after_s": (0.5, "follow_holder: how long it must have been nearer [s] (a switch resets the estimate)"),
     "object_source": ("pose", "pose (PoseStamped topic) | aruco (marker on the object, from the image)"),
@@ -259,6 +261,7 @@ class MassCueNode(MocapNode):
         self._followed = ""                      # person whose hands / body the estimator follows
         self._followed_seen_ns: Optional[int] = None  # stamp of the last frame with that person
         self._holder_candidate: Optional[tuple[str, int]] = None  # (id, since stamp_ns): nearer the object
+        self._last_switch_ns: Optional[int] = None  # stamp of the last change of followed person
         self._last_stamp_ns: Optional[int] = None  # of the last processed keypoint frame
         self._stamp_candidate: Optional[int] = None  # a skipped frame's stamp off the timeline
         self._implausible_seen = 0               # estimator.implausible_inputs already counted
@@ -670,7 +673,7 @@ class MassCueNode(MocapNode):
                 self.estimator.reset()
                 self.tracker.reset()
                 self._followed_seen_ns = None
-                self._holder_candidate = None
+                self._holder_candidate = self._last_switch_ns = None
                 self.get_logger().info("keypoint stamps went back (a bag loop?): hand state and estimate restart")
         self._stamp_candidate = None
         self._last_stamp_ns = stamp
@@ -778,6 +781,7 @@ class MassCueNode(MocapNode):
                           "restarted", key="person_switches")
             self._followed = kp.person_id
             self._holder_candidate = None
+            self._last_switch_ns = stamp
             self.estimator.reset()
             self.tracker.reset()
             self._follow_body(pid or kp.person_id)
@@ -786,20 +790,25 @@ class MassCueNode(MocapNode):
 
     def _holder_switch(self, valid, frame_id: str, ros_stamp, stamp_ns: int):
         """``follow_holder``: the person to follow instead of the followed one, which holds
-        nothing and is in this frame, because a palm of that person has been nearer the object
-        than the followed person's palms by ``holder_margin_m`` for ``holder_switch_after_s``
-        (keypoint palms of both, in the world frame); None = no switch (also without the object
-        pose, the keypoints' x, y, z or the camera pose)."""
-        if not bool(self.p("follow_holder")) or self.tracker.holding.any() or len(valid) < 2:
+        nothing and is in this frame, because a palm of that person has been within
+        ``grasp_distance_m`` + ``holder_margin_m`` of the object and nearer than the followed
+        person's palms by ``holder_margin_m`` for ``holder_switch_after_s`` (keypoint palms of
+        both, in the world frame), and the last switch is ``follow_switch_after_s`` ago; None
+        = no switch (also without the object pose, the keypoints' x, y, z or the camera pose;
+        the followed person's palms out of view count as far: the other must still be at the
+        object)."""
+        if (not bool(self.p("follow_holder")) or self.tracker.holding.any() or len(valid) < 2
+                or (self._last_switch_ns is not None
+                    and (stamp_ns - self._last_switch_ns) * 1e-9 < float(self.p("follow_switch_after_s")))):
             self._holder_candidate = None
             return None
         obj = self._fresh("object", stamp_ns)
         T_wc = None
         if obj is not None and any(p.person_id == self._followed for p in valid) and all(
                 p.xyz_cam_m is not None for p in valid):
-            try:  # no transform: no switch this frame (not counted: the frame itself goes on)
+            try:  # the latest transform, no wait (no transform: no switch, the frame goes on)
                 T_wc = self.T_world_cam if self._tf_buffer is None else self.lookup_pose(
-                    self._tf_buffer, str(self.p("world_frame")), frame_id, ros_stamp, float(self.p("tf_timeout_s")))
+                    self._tf_buffer, str(self.p("world_frame")), frame_id, ros_stamp, 0.0)
             except TransformUnavailable:
                 T_wc = None
         if T_wc is None:
@@ -808,7 +817,9 @@ class MassCueNode(MocapNode):
         dist = {p.person_id: self.tracker.nearest_palm_m(
             palm_points(p.xyz_cam_m @ T_wc[:3, :3].T + T_wc[:3, 3], p.confidence), obj) for p in valid}
         best = min(valid, key=lambda p: dist[p.person_id])
-        if not dist[best.person_id] < dist[self._followed] - float(self.p("holder_margin_m")):
+        margin = float(self.p("holder_margin_m"))
+        if not (dist[best.person_id] <= float(self.p("grasp_distance_m")) + margin
+                and dist[best.person_id] < dist[self._followed] - margin):
             self._holder_candidate = None
             return None
         if self._holder_candidate is None or self._holder_candidate[0] != best.person_id:
