@@ -52,6 +52,7 @@ from .core.types import stamp_to_ns
 from .launch_config import NodeSpec, load_node_parameters
 from .nodes.base import PARENT_PID_ENV
 from .nodes.params import coerce_value, has_type, type_name
+from .ros_io.topics import is_latched_topic
 
 __all__ = ["Bringup", "NodeProcess", "TopicMonitor", "TopicStats", "make_node", "node_parameters",
            "remap_arguments", "coerce_parameters", "check_parameter_types"]
@@ -347,10 +348,6 @@ class TopicStats:
         return (self.count - 1) / span if self.count >= 2 and span > 0 else float("nan")
 
 
-def _latched(topic: str) -> bool:
-    return topic.endswith("/urdf")
-
-
 class TopicMonitor(Node):
     """Subscribes to every topic whose name starts with one of ``prefixes`` (and, if given,
     ends with one of ``suffixes``) or is in ``topics``, discovered every ``discover_period_s``; counts, times and optionally
@@ -425,7 +422,7 @@ class TopicMonitor(Node):
             if cls is None:
                 continue
             qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if _latched(topic)
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if is_latched_topic(topic)
                              else DurabilityPolicy.VOLATILE)
             if not self.count_publishers(topic):
                 continue  # only our own (released) subscription keeps it listed

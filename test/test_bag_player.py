@@ -183,8 +183,12 @@ def test_replay_waits_for_discovered_subscribers_and_warns_about_none(ros_contex
     from rclpy.executors import SingleThreadedExecutor
     sub = rclpy.create_node("player_wait_sub", context=ros_context)
     pub_node = rclpy.create_node("player_wait_pub", context=ros_context)
-    got = []
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    got, notes = [], []
     sub.create_subscription(JointState, "/js", got.append, 100)
+    # a transient-local subscription never matches the player's volatile /note: not waited for
+    sub.create_subscription(String, "/note", notes.append, QoSProfile(
+        depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(sub)
     player = BagPlayer(pub_node, bag, rate=4.0, start_delay_s=0.0)
@@ -192,9 +196,36 @@ def test_replay_waits_for_discovered_subscribers_and_warns_about_none(ros_contex
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and (len(got) < N or not player.join(0)):
         ex.spin_once(timeout_sec=0.02)
-    assert len(got) == N
-    assert player.stats.unsubscribed == ["/note"]
+    assert len(got) == N and notes == []
+    assert player.stats.unsubscribed == ["/note"] and player.stats.wall_s < 3.0   # no 5-s wait for it
     assert "no subscriber on /note as the replay begins" in capfd.readouterr().err
+    ex.shutdown()
+    sub.destroy_node()
+    pub_node.destroy_node()
+
+
+def test_a_latched_topic_is_replayed_transient_local(ros_context, tmp_path):
+    """A recorded <id>/urdf goes out transient-local, as the physics node offers it: a
+    subscriber that joins after the replay still gets it (and one is not waited for in vain)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    path = tmp_path / "u"
+    with BagWriter(path) as w:
+        w.write("/humans/bodies/abcde/urdf", String(data="<robot/>"), stamp_ns=T0)
+    pub_node = rclpy.create_node("player_latch_pub", context=ros_context)
+    player = BagPlayer(pub_node, path, rate=0.0)
+    player.play()
+    sub = rclpy.create_node("player_latch_sub", context=ros_context)
+    got = []
+    sub.create_subscription(String, "/humans/bodies/abcde/urdf", got.append, QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sub)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not got:
+        ex.spin_once(timeout_sec=0.05)
+    assert [m.data for m in got] == ["<robot/>"]
     ex.shutdown()
     sub.destroy_node()
     pub_node.destroy_node()

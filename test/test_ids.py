@@ -55,8 +55,9 @@ def test_generator_remembers_a_bounded_history_at_constant_cost():
     assert len(gen._issued) == 50 == len(gen._order)
     same = IdGenerator(seed=2, remember=10 ** 6)           # the history does not change the draws
     assert [same.new() for _ in range(400)] == ids
-    with pytest.raises(InputValueError):
-        IdGenerator(remember=0)
+    for bad in (0, True, 2.0):
+        with pytest.raises(InputValueError):
+            IdGenerator(remember=bad)
 
 
 def test_person_roster_admits_evicts_and_forgets_by_frames_and_stamps():

@@ -1032,5 +1032,8 @@ def test_forgotten_persons_are_destroyed_on_the_executor_thread(ros_context, sce
         # than RELEASE_DELAY_S before the last frame: on the spinning thread only
         assert h.spin_until(lambda: len(threads) >= released + 3 * 16, 3.0), len(threads)
         assert set(threads) == {threading.get_ident()}
+        from mocap_nodes.core.errors import MocapError
+        with pytest.raises(MocapError, match="cannot destroy a object"):   # at the call, not in the timer
+            h.node.destroy_soon(object())
     finally:
         h.close()

@@ -642,6 +642,12 @@ def test_mesh_winding_inward_is_turned_outward_and_mixed_is_refused():
         TriangleMesh(V, mixed)
     opened = TriangleMesh(V, F[:-1])                     # one face missing: open, taken as it is
     assert not opened.closed and not opened.flipped
+    # two shells: a 2 m cube outward around a 0.5 m one wound inward (a hollow object's inner
+    # wall, or one flipped part): left as it is, counted
+    two = TriangleMesh(np.r_[2 * V, 0.5 * V], np.r_[F, len(V) + F[:, [0, 2, 1]]])
+    assert two.closed and not two.flipped and two.inward_shells == 1
+    both_in = TriangleMesh(np.r_[2 * V, 0.5 * V + 3.0], np.r_[F, len(V) + F][:, [0, 2, 1]])
+    assert both_in.flipped and both_in.inward_shells == 0
 
 
 @pytest.mark.parametrize("extra, match", [

@@ -18,19 +18,20 @@ from dataclasses import dataclass, field
 from typing import Iterable, Optional
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy, qos_check_compatible
 from rosgraph_msgs.msg import Clock
 
 from ..core.errors import ParameterError
 from ..ros_io.stamps import ns_to_stamp
+from ..ros_io.topics import is_latched_topic
 from .io import BagReader, BagSummary, resolve_msg_class
 
 #: slowest replay factor (a bag second in 100 s): below it a replay never ends in practice
 MIN_RATE = 0.01
 #: longest wait [s] before the first message
+MAX_START_DELAY_S = 3600.0
 #: how long a replay waits after its start delay for subscribers being discovered [s]
 MATCH_WAIT_S = 5.0
-MAX_START_DELAY_S = 3600.0
 
 
 def check_remaps(remaps: dict) -> dict:
@@ -124,6 +125,8 @@ class BagPlayer:
         self.publish_clock = publish_clock
         self.start_delay_s = float(start_delay_s)
         self._qos = QoSProfile(depth=int(qos_depth), reliability=ReliabilityPolicy.RELIABLE)
+        self._latched_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._pubs = {}
         self._clock_pub = node.create_publisher(Clock, "/clock", 10) if publish_clock else None
         self._stop = threading.Event()
@@ -136,8 +139,9 @@ class BagPlayer:
         """(publisher, output topic) of bag ``topic`` (remapped), created on first use."""
         out_topic = self.remap.get(topic, topic)
         pub = self._pubs.get(out_topic)
-        if pub is None:
-            pub = self.node.create_publisher(msg_class, out_topic, self._qos)
+        if pub is None:  # a latched topic (urdf) as its publisher offered it: late subscribers get it
+            qos = self._latched_qos if is_latched_topic(out_topic) else self._qos
+            pub = self.node.create_publisher(msg_class, out_topic, qos)
             self._pubs[out_topic] = pub
         return pub, out_topic
 
@@ -161,15 +165,25 @@ class BagPlayer:
         end = time.monotonic() + MATCH_WAIT_S
         while not self._stop.is_set():
             pending = [t for t, p in self._pubs.items()
-                       if p.get_subscription_count() < self.node.count_subscribers(t)]
+                       if p.get_subscription_count() < self._compatible_subscribers(t, p)]
             if not pending or time.monotonic() >= end:
                 break
             self._stop.wait(0.05)
         none = sorted(t for t, p in self._pubs.items() if p.get_subscription_count() == 0)
         self.stats.unsubscribed = none
-        if none:
-            self.node.get_logger().warning(f"no subscriber on {', '.join(none)} as the replay begins: their messages "
-                                           "are lost until one appears (start the nodes first, or a longer delay)")
+        if none:  # INFO: a bag often holds topics no node of the graph reads
+            self.node.get_logger().info(f"no subscriber on {', '.join(none)} as the replay begins: their messages "
+                                        "go to no one until one appears")
+
+    def _compatible_subscribers(self, topic: str, pub) -> int:
+        """Subscriptions to ``topic`` on the graph whose QoS can match ``pub``'s (another
+        durability or reliability never matches: not waited for)."""
+        try:
+            infos = self.node.get_subscriptions_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - the graph changed during the query
+            return 0
+        offered = pub.qos_profile
+        return sum(qos_check_compatible(offered, i.qos_profile)[0] != QoSCompatibility.ERROR for i in infos)
 
     def play(self) -> PlayStats:
         """Publish the whole bag (or until stop()); returns the statistics."""

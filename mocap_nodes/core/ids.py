@@ -54,7 +54,7 @@ class IdGenerator:
     new person after a million)."""
 
     def __init__(self, seed: Optional[int] = None, remember: int = 1_000_000) -> None:
-        if not isinstance(remember, int) or not 1 <= remember <= MAX_CODE // 2:
+        if isinstance(remember, bool) or not isinstance(remember, int) or not 1 <= remember <= MAX_CODE // 2:
             raise InputValueError(f"remember: expected an integer in 1..{MAX_CODE // 2}, got {remember!r}")
         self._rng = random.Random(seed)
         self._issued: set[str] = set()

@@ -179,6 +179,7 @@ class TriangleMesh:
         _, eid, count = np.unique(np.sort(D, axis=1), axis=0, return_inverse=True, return_counts=True)
         self.closed = bool(np.all(count == 2))
         self.flipped = False
+        self.inward_shells = 0  # closed shells wound inward beside outward ones (left as they are)
         if self.closed:
             forward = np.bincount(eid.ravel(), weights=(D[:, 0] < D[:, 1]).astype(float), minlength=count.size)
             bad = int(np.count_nonzero(forward != 1))
@@ -187,12 +188,24 @@ class TriangleMesh:
                                      f"{count.size} edges have both faces running the same way): inside and outside "
                                      "cannot be told apart; recompute the normals in the modelling tool (e.g. "
                                      "Blender: Mesh > Normals > Recalculate Outside)")
-            # signed volume (divergence theorem) < 0: every face wound inward (an exporter's
-            # flipped normals); turned outward, else the whole inside would read as outside
-            vol = float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum()) / 6.0
-            if vol < 0.0:
+            # signed volume (divergence theorem) per shell (connected faces) < 0: wound inward
+            # (an exporter's flipped normals); every shell inward: turned outward, else the
+            # whole inside would read as outside; some inward, others not (a hollow object's
+            # inner wall, or one flipped part): left, counted in ``inward_shells``
+            from scipy.sparse import coo_matrix
+            from scipy.sparse.csgraph import connected_components
+            a, b = F.ravel(), np.roll(F, -1, axis=1).ravel()
+            _, comp = connected_components(coo_matrix((np.ones(a.size), (a, b)), shape=(len(V), len(V))),
+                                           directed=False)
+            vol = np.bincount(comp[F[:, 0]], weights=np.einsum("ij,ij->i", V[F[:, 0]],
+                                                               np.cross(V[F[:, 1]], V[F[:, 2]])) / 6.0)
+            shells = np.unique(comp[F[:, 0]])
+            inward = int(np.count_nonzero(vol[shells] < 0.0))
+            if inward == len(shells):
                 F = F[:, [0, 2, 1]]
                 self.flipped = True
+            else:
+                self.inward_shells = inward
         cr = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         area2 = np.linalg.norm(cr, axis=1)
         self.name, self.vertices, self.triangles = name, V, F

@@ -778,8 +778,12 @@ class MocapNode(Node):
         while the executor built its wait set made the subscription's QoS event handler raise
         ``InvalidHandle`` inside ``rclpy.spin``, and the node died (ros2/rclpy#1284; a
         physics node releasing persons, after ~20 of them under load). Any thread."""
+        entities = [e for e in entities if e is not None]
+        for e in entities:  # here, not in the timer (an exception there would end the spin)
+            if not isinstance(e, (Subscription, Publisher, Client)):
+                raise MocapError(f"destroy_soon: cannot destroy a {type(e).__name__}")
         with self._counter_lock:
-            self._to_destroy.extend(e for e in entities if e is not None)
+            self._to_destroy.extend(entities)
             start = self._destroy_timer is None
             if start:
                 self._destroy_timer = True  # claimed: the timer is created once, below
@@ -797,10 +801,8 @@ class MocapNode(Node):
                 self.destroy_subscription(e)
             elif isinstance(e, Publisher):
                 self.destroy_publisher(e)
-            elif isinstance(e, Client):
-                self.destroy_client(e)
             else:
-                raise MocapError(f"destroy_soon: cannot destroy a {type(e).__name__}")
+                self.destroy_client(e)
 
     def create_steady_timer(self, period_s: float, callback):
         """A timer on the steady (wall) clock, also with ``use_sim_time``: diagnostics and

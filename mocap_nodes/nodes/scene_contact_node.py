@@ -286,6 +286,10 @@ class SceneContactNode(MocapNode):
                     f"mesh {prim.name!r}: {len(m.triangles)} triangles, "
                     + ("closed (inside < 0)" + (", its faces were wound inward: turned outward" if m.flipped else "")
                        if m.closed else "open (not watertight): behind its surface counts as inside, like a plane"))
+                if m.inward_shells:
+                    self.get_logger().warning(
+                        f"mesh {prim.name!r}: {m.inward_shells} of its closed shells are wound inward while the others "
+                        "are not (a hollow object's inner wall, or flipped normals): inside them reads as outside")
 
     def _build_scene(self, cloud: Optional[np.ndarray], T_world_cloud: Optional[np.ndarray] = None) -> SceneGeometry:
         kw = dict(sample_spacing_m=float(self.p("primitive_spacing_m")))
@@ -507,7 +511,8 @@ class SceneContactNode(MocapNode):
         self.destroy_soon(p.pub_body, p.pub_summary, p.pub_js, p.pub_root, p.pub_corr)  # worker thread
 
     def diagnostics_values(self):
-        v = {"scene_points": self.scene.num_points if self.scene is not None else 0,
+        v = {"scene_points": self.scene.num_points if self.scene is not None else 0,  # stored: not the planes
+             "scene_planes": len(self.scene.planes) if self.scene is not None else 0,
              "tracked_persons": " ".join(sorted(self._persons))}
         for pid, p in list(self._persons.items()):
             if p.last is not None:

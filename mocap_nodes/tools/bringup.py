@@ -309,7 +309,7 @@ def _main(argv: list[str] | None = None) -> int:
 
     import rclpy
 
-    from ..bag.player import BagPlayer
+    from ..bag.player import MATCH_WAIT_S, BagPlayer
     from ..bringup import Bringup, TopicMonitor
     mode = "one process each" if a.processes else "in this process"
     print(f"mocap-bringup: nodes {', '.join(s.name for s in specs)} ({mode})", flush=True)
@@ -332,7 +332,8 @@ def _main(argv: list[str] | None = None) -> int:
                 delay = a.delay if a.delay is not None else (3.0 if a.processes else 1.0)  # DDS discovery
                 player = BagPlayer(pnode, a.bag, rate=a.rate, remap=remaps, start_delay_s=delay)
                 player.start()
-                print(f"mocap-bringup: replaying {a.bag} at {a.rate:g}x (in {delay:g} s)", flush=True)
+                print(f"mocap-bringup: replaying {a.bag} at {a.rate:g}x (after {delay:g} s, and up to "
+                      f"{MATCH_WAIT_S:g} s more while its subscribers are discovered)", flush=True)
             died: dict = {}
             drained = False  # the bag played to its end and the outputs stopped
             interrupted = False
