@@ -897,6 +897,22 @@ def test_stamp_gate_rules():
     assert not g.holds_back(10 * S + S // 30) and not g.after_last(10 * S + S // 30)
 
 
+def _run_gate(g, arrived, processed=None, record_arrivals=False):
+    """FrameJumpGate ``g`` over the frames ``arrived`` (stamps, in order), of which the
+    caller processes ``processed`` (default all); ``record_arrivals``: every arrival goes to
+    ``received()`` first (the nodes). Returns jumped_ahead of each processed frame."""
+    out = []
+    for t in arrived:
+        if record_arrivals:
+            g.received(t)
+        if processed is None or t in processed:
+            j = g.jumped_ahead(t)
+            out.append(j)
+            if not j:
+                g.accept(t)
+    return out
+
+
 def test_frame_jump_gate_rules():
     """core.types.FrameJumpGate: in a dense stream a frame more than max_gap_s after the
     previous one is a jump ahead (once); back on the timeline goes on; one after the far
@@ -904,15 +920,7 @@ def test_frame_jump_gate_rules():
     (back in time) is none either."""
     from mocap_nodes.core.types import FrameJumpGate
     S, F = 1_000_000_000, 33_333_333
-
-    def run(g, stamps):
-        out = []
-        for t in stamps:
-            j = g.jumped_ahead(t)
-            out.append(j)
-            if not j:
-                g.accept(t)
-        return out
+    run = _run_gate
 
     t0 = 10 * S
     assert run(FrameJumpGate(0.5), [t0, t0 + F, t0 + 3600 * S, t0 + 2 * F, t0 + 3 * F]) == [False, False, True,
@@ -947,15 +955,7 @@ def test_frame_jump_gate_judges_against_the_frame_that_arrived_before():
     t0 = 10 * S
 
     def run(g, arrived, processed):
-        out = []
-        for t in arrived:
-            g.received(t)
-            if t in processed:
-                j = g.jumped_ahead(t)
-                out.append(j)
-                if not j:
-                    g.accept(t)
-        return out
+        return _run_gate(g, arrived, processed, record_arrivals=True)
 
     stream = [t0 + k * F for k in range(60)]                      # 2 s at 30 fps
     busy = stream[:5] + stream[-3:]                               # the worker stalled ~1.8 s

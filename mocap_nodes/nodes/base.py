@@ -779,6 +779,8 @@ class MocapNode(Node):
         ``InvalidHandle`` inside ``rclpy.spin``, and the node died (ros2/rclpy#1284; a
         physics node releasing persons, after ~20 of them under load). Any thread."""
         entities = [e for e in entities if e is not None]
+        if not entities:
+            return
         for e in entities:  # here, not in the timer (an exception there would end the spin)
             if not isinstance(e, (Subscription, Publisher, Client)):
                 raise MocapError(f"destroy_soon: cannot destroy a {type(e).__name__}")

@@ -39,7 +39,9 @@ Inputs (all topics are parameters):
   followed only once the followed one has been missing from the keypoint frames for
   ``follow_switch_after_s``, frames without it meanwhile are skipped, ``followed_absent``,
   or, with ``follow_holder``, while the followed one holds nothing, once a palm of another
-  has been nearer the object by ``holder_margin_m`` for ``holder_switch_after_s``: several
+  has been at the object (within ``grasp_distance_m`` + ``holder_margin_m``) and nearer
+  than the followed one's by ``holder_margin_m`` for ``holder_switch_after_s``, not within
+  ``follow_switch_after_s`` of the last switch (:meth:`MassCueNode._holder_switch`): several
   people, one of them taking the object; a switch is counted ``person_switches`` and
   warned); an absolute
   name (leading ``/``) is used as is. Likewise ``feet_topic`` (default ``contacts``, the
@@ -221,6 +223,16 @@ PARAMETERS: dict[str, tuple[object, str]] = {
 }
 
 
+def _as_parameter(exc: ParameterError, names: dict) -> ParameterError:
+    """The core's ParameterError named as the node's parameter: ``names`` maps the start of
+    the core's message (its field or argument) to the parameter's name."""
+    msg = str(exc)
+    for field, name in names.items():
+        if msg.startswith(field):
+            return ParameterError(f"parameter {name}{msg[len(field):]}")
+    return ParameterError(msg)
+
+
 class MassCueNode(MocapNode):
     """See the module docstring."""
 
@@ -325,14 +337,9 @@ class MassCueNode(MocapNode):
                                                         float(self.p("grasp_onset_s")),
                                                         float(self.p("grasp_release_s")),
                                                         float(self.p("lift_threshold_m"))), half)
-        except ParameterError as exc:  # the core names its field: say which node parameter it was
-            msg = str(exc)
-            for field, name in (("HandParams.onset_s", "grasp_onset_s"), ("HandParams.release_s", "grasp_release_s"),
-                                ("HandParams.", ""), ("MassParams.", "")):
-                if msg.startswith(field):
-                    msg = f"parameter {name}{msg[len(field):]}"
-                    break
-            raise ParameterError(msg) from None
+        except ParameterError as exc:
+            raise _as_parameter(exc, {"HandParams.onset_s": "grasp_onset_s", "HandParams.release_s": "grasp_release_s",
+                                      "HandParams.": "", "MassParams.": ""}) from None
         if str(self.p("hand_source")) == "physics":
             importlib.import_module("pinocchio")  # now, not when the first URDF arrives (~1-3 s, in a callback)
         self.T_world_cam = self.camera_pose_parameters()
@@ -349,12 +356,9 @@ class MassCueNode(MocapNode):
             try:
                 self.aruco = ArucoPoseEstimator(float(self.p("aruco_marker_length_m")),
                                                 str(self.p("aruco_dictionary")), int(self.p("aruco_marker_id")), T_mo)
-            except ParameterError as exc:  # the core names its arguments; say which parameter it was
-                msg = str(exc)
-                for arg in ("dictionary", "marker_length_m"):
-                    if msg.startswith(arg + ":"):
-                        msg = f"parameter aruco_{msg}"
-                raise ParameterError(msg) from None
+            except ParameterError as exc:
+                raise _as_parameter(exc, {"dictionary:": "aruco_dictionary:",
+                                          "marker_length_m:": "aruco_marker_length_m:"}) from None
         self.get_logger().info(f"configured: object from {src}, body mass {self.estimator.body_mass_kg} kg")
 
     def activate(self) -> None:
