@@ -71,9 +71,6 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Optional, Sequence
 
 import numpy as np
-# at import, not in the first carried frame: scipy.signal pulls in most of scipy (5 s on a
-# cold start here), which stalled a mass node running in its own process for that long
-from scipy.signal import savgol_filter
 
 from .body_model import G
 from .errors import InputShapeError, InputValueError, ParameterError, StampError, check_finite_positive, check_int
@@ -687,6 +684,9 @@ def _savgol_derivative(y: np.ndarray, t: np.ndarray, window_s: float, order: int
 
 
 def _savgol_stretch(y, t, window_s, order, deriv, min_window, mode):
+    # imported here: importing core.mass (the physics node does, for the wire format) need not
+    # load most of scipy; the mass node imports it at configure (the first hold stalled 5 s)
+    from scipy.signal import savgol_filter
     d = np.diff(t)
     dt = float(np.median(d))
     win = max(min_window, int(round(window_s / max(dt, 1e-6))) | 1)

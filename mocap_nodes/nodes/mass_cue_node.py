@@ -340,8 +340,11 @@ class MassCueNode(MocapNode):
         except ParameterError as exc:
             raise _as_parameter(exc, {"HandParams.onset_s": "grasp_onset_s", "HandParams.release_s": "grasp_release_s",
                                       "HandParams.": "", "MassParams.": ""}) from None
+        # now, not in a callback: scipy.signal in the first carried frame (5 s on a cold start:
+        # most of a hold lost), pinocchio when the first URDF arrives (~1-3 s)
+        importlib.import_module("scipy.signal")
         if str(self.p("hand_source")) == "physics":
-            importlib.import_module("pinocchio")  # now, not when the first URDF arrives (~1-3 s, in a callback)
+            importlib.import_module("pinocchio")
         self.T_world_cam = self.camera_pose_parameters()
         self._tf_buffer = self.camera_tf_buffer()
         if self._tf_buffer is None and (src == "aruco" or str(self.p("hand_source")) == "keypoints"):
