@@ -636,6 +636,20 @@ def test_mesh_winding_inward_is_turned_outward_and_mixed_is_refused():
     inward = TriangleMesh(V, F[:, [0, 2, 1]])           # an exporter's flipped normals
     assert inward.flipped
     np.testing.assert_allclose(inward.signed_distance(X)[0], [-0.5, 0.3], atol=1e-9)
+    # nearest an edge or a vertex (their pseudo-normals): the same as the mesh wound outward
+    Y = np.array([[0.7, 0.7, 0.0], [0.45, 0.45, 0.1], [0.8, 0.8, 0.8], [0.45, 0.45, 0.45]])
+    for a, b in zip(inward.signed_distance(Y), good.signed_distance(Y)):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    np.testing.assert_allclose(good.signed_distance(Y)[0][[0, 2]], [np.hypot(0.2, 0.2), np.sqrt(3 * 0.09)],
+                               atol=1e-9)
+    assert np.all(good.signed_distance(Y)[0][[1, 3]] < 0)
+    for m in (good, inward):   # each face's edge k = (v_k, v_k+1) has its own two faces' normal
+        for f, tri in enumerate(m.triangles):
+            for k in range(3):
+                e = {tri[k], tri[(k + 1) % 3]}
+                adj = [g for g, t in enumerate(m.triangles) if e <= set(t)]
+                want = m.face_normals[adj].sum(axis=0)
+                np.testing.assert_allclose(m.edge_normals[m._edge_id[f, k]], want / np.linalg.norm(want), atol=1e-12)
     mixed = F.copy()
     mixed[:4] = mixed[:4, [0, 2, 1]]                     # 4 of 12 faces reversed
     with pytest.raises(ParameterError, match="not consistently wound"):

@@ -194,8 +194,7 @@ class TriangleMesh:
             # inner wall, or one flipped part): left, counted in ``inward_shells``
             from scipy.sparse import coo_matrix
             from scipy.sparse.csgraph import connected_components
-            a, b = F.ravel(), np.roll(F, -1, axis=1).ravel()
-            _, comp = connected_components(coo_matrix((np.ones(a.size), (a, b)), shape=(len(V), len(V))),
+            _, comp = connected_components(coo_matrix((np.ones(len(D)), (D[:, 0], D[:, 1])), shape=(len(V), len(V))),
                                            directed=False)
             vol = np.bincount(comp[F[:, 0]], weights=np.einsum("ij,ij->i", V[F[:, 0]],
                                                                np.cross(V[F[:, 1]], V[F[:, 2]])) / 6.0)
@@ -203,6 +202,8 @@ class TriangleMesh:
             inward = int(np.count_nonzero(vol[shells] < 0.0))
             if inward == len(shells):
                 F = F[:, [0, 2, 1]]
+                # the flipped face's edges k = 0, 1, 2 are its old edges 2, 1, 0 (same ids)
+                eid = eid.reshape(-1, 3)[:, [2, 1, 0]]
                 self.flipped = True
             else:
                 self.inward_shells = inward
@@ -219,9 +220,7 @@ class TriangleMesh:
             np.add.at(vn, F[:, k], np.arccos(np.clip(cosang, -1.0, 1.0))[:, None] * self.face_normals)
         self.vertex_normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), _EPS)
         # edge pseudo-normals: sum of the adjacent face normals; edge k of a face = (v_k, v_k+1)
-        E = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
-        _, self._edge_id, count = np.unique(E, axis=0, return_inverse=True, return_counts=True)
-        self._edge_id = self._edge_id.reshape(-1, 3)
+        self._edge_id = eid.reshape(-1, 3)
         en = np.zeros((count.size, 3))
         np.add.at(en, self._edge_id.ravel(), np.repeat(self.face_normals, 3, axis=0))
         self.edge_normals = en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), _EPS)
