@@ -17,7 +17,7 @@ import time
 
 BENCHMARKS = ("scenarios", "keypoints", "fit_speed", "physics", "contacts", "e2e", "scene", "mass")
 #: longer studies behind a benchmark's figures: by name only, not in "all"
-STUDIES = ("physics_draws", "bones", "grf_exact", "physics_speed", "camera_rates")
+STUDIES = ("physics_draws", "bones", "grf_exact", "physics_speed", "camera_rates", "feet_out_of_view")
 RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 

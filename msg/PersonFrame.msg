@@ -24,6 +24,8 @@ float64[16] t_world_cam                # camera pose used, row-major 4x4 [m]
 string contact_source                  # "node" (contact estimator) or "geometric" (fallback rule)
 float64[4] contact_probability         # per contact point, 0..1
 bool[4] contact_flag                   # per contact point decision
+bool[4] sole_observed                  # per contact point: its landmark confident and inside the image
+                                       # (all false: no foot observed, the legs are the model's guess)
 bool stationary                        # motion state: root (nearly) still
 
 # Stage III: physics

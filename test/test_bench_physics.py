@@ -125,3 +125,24 @@ def test_run_pipeline_reports_the_body_each_frame_was_fitted_with_and_bone_error
     # the core tests and the study measure that)
     assert math.isfinite(e_cal["bone_err_pct"]) and cal["bodies"][1][1].params.proportions
     assert bone_errors(truth, truth)["bone_err_pct"] == 0.0
+
+
+def test_feet_out_of_view_study_camera_sees_the_upper_body_only():
+    """bench.feet_out_of_view's close camera: no sole landmark, every face and shoulder
+    landmark in the image; the pipeline then marks every frame "no foot observed"."""
+    from bench.feet_out_of_view import evaluate_view, upper_body_rig
+    from bench.monocular import CameraRig, kinematic_record
+    from mocap_nodes.core.body_model import build_body
+    body = build_body(1.70, 70.0, "zxcvb")
+    rec = kinematic_record(np.tile(body.neutral_q(), (30, 1)), 30.0, body, person_id="zxcvb")
+    rec["foot_force_world"] = _record(30)[1]  # the forces only feed the figures, not the checks
+    rig = upper_body_rig(rec)
+    cam, X = rig["frontal"], np.asarray(rec["landmarks_world"])
+    inside = cam.in_image(cam.project(X))
+    assert not inside[:, 27:33].any() and inside[:, 0:13].all()
+    np.testing.assert_allclose(rig.side.T_cam_world, CameraRig.for_record(rec).side.T_cam_world)
+    close = evaluate_view(rec, rig, 0)
+    assert close["soles_in_image_pct"] == 0.0 and close["no_foot_observed_pct"] == 100.0
+    assert close["lean_prior_updates"] == 0 and close["foot_unobserved"] > 0
+    full = evaluate_view(rec, CameraRig.for_record(rec), 0)
+    assert full["soles_in_image_pct"] == 100.0 and full["no_foot_observed_pct"] == 0.0

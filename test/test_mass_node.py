@@ -15,6 +15,7 @@ from std_msgs.msg import Header
 from mocap_nodes.core.body_model import G
 from mocap_nodes.core.errors import InputShapeError, InputValueError, ParameterError
 from mocap_nodes.core.mass import CueEstimate, MassEstimate
+from mocap_nodes.core.landmarks import SOLE_LANDMARKS
 from mocap_nodes.core.mass_hands import HAND_LANDMARKS
 from mocap_nodes.core.types import KeypointFrame, PersonKeypoints
 from mocap_nodes.nodes.mass_cue_node import PARAMETERS, MassCueNode
@@ -100,9 +101,9 @@ def test_estimate_decoder_accepts_the_limits():
     assert len(d["cues"]) == 4 and d["person"] == ""
 
 
-def _person(right_palm_world, pid="abcde", hands_seen=True):
+def _person(right_palm_world, pid="abcde", hands_seen=True, feet_seen=True):
     """Keypoints in the camera frame = world (identity camera pose in the test);
-    ``hands_seen`` False: the hand landmarks' confidence 0.1 (out of view)."""
+    ``hands_seen`` / ``feet_seen`` False: the hand / sole landmarks' confidence 0.1 (out of view)."""
     rng = np.random.default_rng(0)
     xyz = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.05, (33, 3))
     xyz[list(HAND_LANDMARKS["l"])] = [0.0, 0.3, 0.8]
@@ -111,6 +112,8 @@ def _person(right_palm_world, pid="abcde", hands_seen=True):
     conf = np.full(33, 0.9)
     if not hands_seen:
         conf[list(HAND_LANDMARKS["l"]) + list(HAND_LANDMARKS["r"])] = 0.1
+    if not feet_seen:
+        conf[list(SOLE_LANDMARKS)] = 0.1
     return PersonKeypoints(pid, uv, conf, xyz - xyz[23:25].mean(0), xyz)
 
 
@@ -158,7 +161,7 @@ class Harness(NodeHarness):
                 assert self.spin_until(lambda: self.matched(pubs[key]))
             pubs[key].publish(msg)
 
-    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde", others=(), hands_seen=True):
+    def frame(self, k, obj_z, palm, bad_object=None, pid="abcde", others=(), hands_seen=True, feet_seen=True):
         """One frame ``k``; ``bad_object`` (x, y, z, stamp offset [ns]) replaces the object pose;
         ``pid``: the id of the person in the keypoint frame (the body inputs stay those of
         :meth:`body_person`, abcde's by default; ``hands_seen``: its hands in view); ``others``:
@@ -192,7 +195,7 @@ class Harness(NodeHarness):
                                and self.node.counters["object_poses"] == n_obj + 1)
         n = self.node.counters["keypoint_frames"]
         self.pubs["kp"].publish(keypoint_frame_to_msg(KeypointFrame(
-            stamp, "cam", [_person(palm, pid, hands_seen)] + [_person(q, other) for q, other in others])))
+            stamp, "cam", [_person(palm, pid, hands_seen, feet_seen)] + [_person(q, other) for q, other in others])))
         assert self.spin_until(lambda: self.node.counters["keypoint_frames"] == n + 1)
         return stamp
 
@@ -263,12 +266,31 @@ def test_node_grasp_lift_hold_release(ros_context, forces):
         h.close()
 
 
-def _stand_lift_hold(h, ks):
+def _stand_lift_hold(h, ks, **kw):
     """Frames ``ks`` of a 45-frame stand, a 10-frame grasp and a hold (lifted from the 56th)."""
     for i, k in enumerate(ks):
         z, palm = ((1.0, [0.0, -0.4, 0.8]) if i < 45 else (1.0, [0.45, -0.18, 1.0]) if i < 55
                    else (1.1, [0.45, -0.18, 1.1]))
-        h.frame(k, z, palm)
+        h.frame(k, z, palm, **kw)
+
+
+def test_frames_without_an_observed_foot_give_no_balance_cue(ros_context):
+    """The person's feet out of view (sole landmarks at confidence 0.1): the physics base of
+    support and sole points rest on guessed legs, so those frames neither calibrate the CoP
+    reference nor give the balance cue (counted no_foot_observed, /diagnostics WARN); the
+    estimate comes from the kinematic cue alone. With the feet in view the same frames give
+    the balance cue (test_node_grasp_lift_hold_release)."""
+    h = Harness(ros_context, grf_topic="", cop_topic="")
+    try:
+        _stand_lift_hold(h, range(80), feet_seen=False)
+        assert h.spin_until(lambda: h.node.counters["estimates"] > 0 and len(h.estimates) == h.node.counters["estimates"])
+        assert h.node.counters["no_foot_observed"] >= 75 and h.node.counters["errors"] == 0
+        cues = estimate_from_msg(h.estimates[-1])["cues"]
+        assert "static_balance" not in cues and "kinematic" in cues, cues
+        level, message, _ = h.node.diagnostics_values()
+        assert level == DiagnosticStatus.WARN and "frames without an observed foot" in message
+    finally:
+        h.close()
 
 
 def test_a_bag_loop_restarts_the_estimate_and_an_absurd_grf_is_left_out(ros_context):

@@ -1278,3 +1278,32 @@ def test_force_model_reproduces_mujoco_walking_forces_from_the_exact_motion():
     err_stage = metrics.grf_rmse(raw, gt, rec["mass_kg"]).total_pct_bw
     assert err_id < 6.0, err_id
     assert err_stage > err_id + 5.0, (err_stage, err_id)
+
+
+def test_unobserved_feet_pause_the_lean_prior_and_the_pose_correction(body):
+    """feet_observed: while a foot is not observed (an upper-body view) the two balance rules
+    that read the target's feet as an observation pause; the frame is simulated as usual."""
+    q0 = body.neutral_q()
+    cam = np.array([3.5, 0.0, 1.4])
+    toes = _contact_points(body, q0)[[1, 3]].mean(axis=0)
+    leaning = _leaned(q0, [0.0, 1.0, 0.0], toes, math.radians(20.0))  # CoM far past the toes
+    flags = ContactState.all_contacts()
+    for seen, learns in (([False, False], False), ([True, False], False), ([True, True], True), (None, True)):
+        stage = PhysicsStage(body, PhysicsParams())
+        stage.reset(q0)
+        r = stage.step(q0, None, flags, 1 / 30, stationary=True, camera_position_world_m=cam, feet_observed=seen)
+        assert r.solver_status == "ok" and r.fallback is None
+        assert (r.counters["lean_prior_updates"] == 1) == learns
+        assert r.counters["foot_unobserved"] == (0 if learns else 1)
+        r = stage.step(leaning, None, flags, 1 / 30, stationary=True, feet_observed=seen)
+        assert r.pose_corrected == learns
+        if not learns:
+            np.testing.assert_allclose(r.q_target, leaning, atol=1e-12)
+
+
+@pytest.mark.parametrize("seen", [[True], np.ones((2, 2), bool), [True, True, True, True]])
+def test_feet_observed_of_a_wrong_shape_is_refused(body, seen):
+    stage = PhysicsStage(body, PhysicsParams())
+    stage.reset(body.neutral_q())
+    with pytest.raises(InputShapeError, match="feet_observed"):
+        stage.step(body.neutral_q(), None, ContactState.all_contacts(), DT, stationary=True, feet_observed=seen)

@@ -3,6 +3,7 @@ CoM out with the input stamps; YAML == declared parameters; bad input counted, n
 from __future__ import annotations
 
 import contextlib
+import copy
 
 import numpy as np
 import rclpy
@@ -157,7 +158,7 @@ def test_bad_input_is_counted_not_fatal(ros_context, scene):
         # NaN keypoints, then good frames with a stamp going backwards: no exception escapes
         h.ci_pub.publish(camera_info_from_intrinsics(cam.intrinsics, int(stamps[0]), "camera_optical"))
         h.spin_until(lambda: h.node.intrinsics is not None, 5.0)
-        nan_frame = frames[1]
+        nan_frame = copy.deepcopy(frames[1])  # the module's frames stay as they are for the other tests
         nan_frame.persons[0].uv_px[:] = np.nan
         for fr in (nan_frame, frames[5], frames[6], frames[2], frames[7]):
             h.kp_pub.publish(keypoint_frame_to_msg(fr))
@@ -572,6 +573,45 @@ def test_a_tracked_person_with_unusable_keypoints_gets_a_skipped_status(ros_cont
         assert values[f"{PID}_last_frame"].startswith("skipped: bad keypoints")
         h.node._counted_at["bad_person"] -= h.node.PROBLEM_RECENT_S + 1.0  # as if long ago
         assert h.node.diagnostics_values()[0] == DiagnosticStatus.OK and h.node.counters["bad_person"] == 1
+    finally:
+        h.close()
+
+
+def test_frames_without_an_observed_foot_are_flagged(ros_context, scene):
+    """A person whose feet are out of view (guessed at low confidence): the frame's
+    physics_status is WARN, "no foot observed", value feet_observed none, and /diagnostics is
+    WARN while such frames are recent; frames with the feet in view are OK, feet_observed
+    both. The outputs are published all the same."""
+    from mocap_nodes.core.landmarks import SOLE_LANDMARKS
+    _, cam, frames, _ = scene
+    h = Harness(ros_context, cam, contact_warmup_s=0.0)
+    try:
+        h.node.intrinsics = cam.intrinsics
+        h.node._process(frames[0], {})  # creates the person's publishers: wait until they match
+        pubs = h.node._io[PID].pubs
+        assert h.spin_until(lambda: all(pubs[k].get_subscription_count() > 0
+                                        for k in ("physics_status", "left_foot_wrench")), 5.0)
+        for k in range(1, 3):
+            h.node._process(frames[k], {})
+        for k in range(3, 6):
+            f = copy.deepcopy(frames[k])
+            f.persons[0].confidence[list(SOLE_LANDMARKS)] = 0.2
+            h.node._process(f, {})
+        want = {fr.stamp_ns for fr in frames[1:6]}
+        got = lambda key: {stamp_to_ns(m.header.stamp) for m in h.got[key]}  # noqa: E731
+        assert h.spin_until(lambda: want <= got("lw") and want <= got("status"), 5.0)
+        by_stamp = {stamp_to_ns(m.header.stamp): m.status[0] for m in h.got["status"]}
+        for k in range(1, 6):
+            st = by_stamp[frames[k].stamp_ns]
+            feet = {kv.key: kv.value for kv in st.values}["feet_observed"]
+            if k < 3:
+                assert feet == "both" and st.level == DiagnosticStatus.OK, (k, st.message)
+            else:
+                assert feet == "none" and st.level == DiagnosticStatus.WARN and "no foot observed" in st.message
+        assert h.node.counters["no_foot_observed"] == 3
+        level, message, values = h.node.diagnostics_values()
+        assert level == DiagnosticStatus.WARN and "3 person frames without an observed foot" in message
+        assert int(values["pipeline_no_foot_observed"]) == 3
     finally:
         h.close()
 

@@ -969,3 +969,64 @@ def test_frame_jump_gate_judges_against_the_frame_that_arrived_before():
     # a far frame that arrived after frames the worker dropped is still one
     seq = [t0 + k * F for k in range(10)] + [t0 + 3600 * S, t0 + 10 * F]
     assert run(FrameJumpGate(0.5), seq, seq[:3] + seq[-2:]) == [False, False, False, True, False]
+
+
+def _feet_hidden(frame, intrinsics, how: str):
+    """(frame, intrinsics) with the sole landmarks (heels, foot indices) out of view: the
+    image cropped above them (``how`` = "outside": its height ends at the highest sole pixel;
+    the landmarks stay confident) or the frame's copy with them at the confidence BlazePose
+    gives guessed feet ("unsure")."""
+    import copy
+    import dataclasses
+    from mocap_nodes.core.landmarks import SOLE_LANDMARKS
+    idx = list(SOLE_LANDMARKS)
+    if how == "outside":
+        top = min(float(p.uv_px[idx, 1].min()) for p in frame.persons)
+        return frame, dataclasses.replace(intrinsics, height=int(top))
+    fr = copy.deepcopy(frame)
+    for p in fr.persons:
+        p.confidence[idx] = 0.3
+    return fr, intrinsics
+
+
+def test_sole_points_observed_by_confidence_and_image_bounds():
+    from mocap_nodes.core.landmarks import SOLE_LANDMARKS, feet_observed, feet_observed_label, sole_points_observed
+    conf = np.full(33, 0.9)
+    uv = np.full((33, 2), 100.0)
+    np.testing.assert_array_equal(sole_points_observed(conf, uv, (640, 480)), [True] * 4)
+    conf[SOLE_LANDMARKS[0]], conf[SOLE_LANDMARKS[3]] = 0.49, np.nan
+    uv[SOLE_LANDMARKS[2]] = [100.0, 480.0]                      # on the border: outside (v < height)
+    np.testing.assert_array_equal(sole_points_observed(conf, uv, (640, 480)), [False, True, False, False])
+    np.testing.assert_array_equal(sole_points_observed(conf), [False, True, True, False])  # no image bounds
+    np.testing.assert_array_equal(sole_points_observed(conf, uv, (0, 0)), [False, True, True, False])
+    uv[SOLE_LANDMARKS[1]] = np.nan
+    np.testing.assert_array_equal(sole_points_observed(conf, uv, (640, 480)), [False] * 4)
+    assert feet_observed_label(feet_observed([False, True, False, False])) == "left"
+    assert feet_observed_label(feet_observed([False, False, True, False])) == "right"
+    assert feet_observed_label(feet_observed([True, False, False, True])) == "both"
+    assert feet_observed_label(feet_observed([False] * 4)) == "none" and feet_observed_label(None) == "unknown"
+
+
+@pytest.mark.parametrize("how", ["outside", "unsure"])
+def test_feet_out_of_view_are_reported_and_do_not_feed_the_floor(data, how):
+    """An upper-body view (feet outside the image, or guessed at low confidence): each frame
+    says so (``PersonState.feet_observed``, counted ``no_foot_observed``), Stage III pauses its
+    balance rules that read the feet, and the automatic floor estimate takes no foot points
+    from them while it takes them from the same frames with the feet in view."""
+    _, _, cam, frames = data
+    for hidden in (False, True):
+        pipe = MocapPipeline(PipelineConfig(ground_mode="auto", auto_update_period_s=0.2))
+        for fr in frames[:12]:
+            fr, intr = _feet_hidden(fr, cam.intrinsics, how) if hidden else (fr, cam.intrinsics)
+            st = pipe.process(fr, intr, _contacts_for(fr, valid=True)).persons[0]
+        assert st.fit.valid
+        if hidden:
+            np.testing.assert_array_equal(st.feet_observed, [False, False])
+            assert pipe.counters["no_foot_observed"] == 12
+            assert pipe.persons[PID].physics.counters["foot_unobserved"] >= 1
+            assert pipe.ground_estimator.n_points == 0
+        else:
+            np.testing.assert_array_equal(st.feet_observed, [True, True])
+            assert pipe.counters["no_foot_observed"] == 0
+            assert pipe.persons[PID].physics.counters["foot_unobserved"] == 0
+            assert pipe.ground_estimator.n_points > 0

@@ -100,15 +100,14 @@ from .camera import check_K, check_transform, skew, solve_root_translation
 from .errors import (InputShapeError, InputValueError, MocapError, ParameterError,
                      StampError, check_bool, check_int, check_number)
 from .filters import OneEuroFilter, root_jumped
-from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS
+from .landmarks import BLAZEPOSE_NAMES, NUM_LANDMARKS, SOLE_LANDMARKS, SOLE_MIN_CONFIDENCE, sole_points_observed
 from .types import CameraIntrinsics, PersonKeypoints
 
 __all__ = ["FitParams", "FitResult", "Calibration", "KinematicFitter", "CALIBRATION_BONES", "PROPORTION_BONES"]
 
 _L_HIP = BLAZEPOSE_NAMES.index("left_hip")
 # landmark that shows each sole contact point (l_heel, l_forefoot, r_heel, r_forefoot)
-_CONTACT_LANDMARKS = np.array([BLAZEPOSE_NAMES.index(n) for n in
-                               ("left_heel", "left_foot_index", "right_heel", "right_foot_index")])
+_CONTACT_LANDMARKS = np.array(SOLE_LANDMARKS)
 _R_HIP = BLAZEPOSE_NAMES.index("right_hip")
 _L_SH = BLAZEPOSE_NAMES.index("left_shoulder")
 _R_SH = BLAZEPOSE_NAMES.index("right_shoulder")
@@ -165,7 +164,9 @@ class FitParams:
         (heel / foot index) has at least this confidence and lies inside the image (with
         CameraIntrinsics): feet BlazePose guesses outside an upper-body view (confidence
         0.1-0.4) are not pulled to the floor (on the e2e graph that cost 5-20 % dropped
-        physics frames); the benchmark's visible feet are >= 0.5 on 91 % of frames.
+        physics frames); the benchmark's visible feet are >= 0.5 on 91 % of frames. The
+        pipeline uses the same test for whether a foot is observed at all
+        (:func:`mocap_nodes.core.landmarks.sole_points_observed`; PersonState.feet_observed).
     Robustness:
       huber_ik_m [m], huber_proj_px [px]: Huber thresholds of the per-landmark residual norms.
       confidence_threshold: landmarks with confidence below it are ignored (weights = c above).
@@ -221,7 +222,7 @@ class FitParams:
     w_joint_prev: float = 1e-4
     w_joint_rest: float = 1e-5
     w_floor: float = 10.0
-    floor_min_confidence: float = 0.5
+    floor_min_confidence: float = SOLE_MIN_CONFIDENCE
     huber_ik_m: float = 0.15
     huber_proj_px: float = 25.0
     confidence_threshold: float = 0.3
@@ -550,11 +551,8 @@ class KinematicFitter:
             if flags.shape != (len(self._contact_fids),):
                 raise InputShapeError(f"contact_flags: expected shape ({len(self._contact_fids)},), got {flags.shape}")
             # only feet the camera sees: landmark confident and inside the image
-            seen = mask[_CONTACT_LANDMARKS] & (conf[_CONTACT_LANDMARKS] >= p.floor_min_confidence)
-            size = (getattr(K_in, "width", 0), getattr(K_in, "height", 0))
-            if size[0] > 0 and size[1] > 0:
-                u = uv[_CONTACT_LANDMARKS]
-                seen &= (u[:, 0] >= 0) & (u[:, 0] < size[0]) & (u[:, 1] >= 0) & (u[:, 1] < size[1])
+            seen = mask[_CONTACT_LANDMARKS] & sole_points_observed(
+                conf, uv, (getattr(K_in, "width", 0), getattr(K_in, "height", 0)), p.floor_min_confidence)
             flags = flags & seen
             fr.floor_mask = flags if flags.any() else None
 

@@ -5,6 +5,10 @@ Index order is the one the BlazePose landmark model outputs (first 33 of its 39 
 """
 from __future__ import annotations
 
+from typing import Optional
+
+import numpy as np
+
 BLAZEPOSE_NAMES: tuple[str, ...] = (
     "nose",
     "left_eye_inner", "left_eye", "left_eye_outer",
@@ -44,3 +48,42 @@ BLAZEPOSE_EDGES: tuple[tuple[int, int], ...] = (
 MIRROR: tuple[int, ...] = tuple(
     LANDMARK_INDEX[n.replace("left", "@").replace("right", "left").replace("@", "right")]
     for n in BLAZEPOSE_NAMES)
+
+SOLE_LANDMARKS: tuple[int, ...] = tuple(
+    LANDMARK_INDEX[n] for n in ("left_heel", "left_foot_index", "right_heel", "right_foot_index"))
+"""BlazePose landmarks that show the body model's four sole contact points, in the contact
+links' order (left heel, left forefoot, right heel, right forefoot)."""
+
+#: a sole landmark below this confidence is not observed (BlazePose guesses feet outside an
+#: upper-body view, or behind a table, with visibility 0.1-0.4)
+SOLE_MIN_CONFIDENCE = 0.5
+
+
+def sole_points_observed(confidence, uv_px=None, image_size: Optional[tuple] = None,
+                         min_confidence: float = SOLE_MIN_CONFIDENCE) -> np.ndarray:
+    """(4,) bool per sole contact point (:data:`SOLE_LANDMARKS` order): whether the camera
+    saw it, i.e. its landmark's confidence (33,) is at least ``min_confidence`` and, given
+    ``uv_px`` (33, 2) [px] and ``image_size`` (width, height) [px] (both > 0), it lies inside
+    the image. NaN confidences or pixels count as not observed."""
+    conf = np.asarray(confidence, float).reshape(-1)[list(SOLE_LANDMARKS)]
+    with np.errstate(invalid="ignore"):
+        seen = np.isfinite(conf) & (conf >= float(min_confidence))
+        if uv_px is not None and image_size is not None and image_size[0] > 0 and image_size[1] > 0:
+            u = np.asarray(uv_px, float).reshape(-1, 2)[list(SOLE_LANDMARKS)]
+            seen &= (u[:, 0] >= 0) & (u[:, 0] < image_size[0]) & (u[:, 1] >= 0) & (u[:, 1] < image_size[1])
+    return seen
+
+
+def feet_observed(sole_observed) -> np.ndarray:
+    """(2,) bool [left, right] from :func:`sole_points_observed`'s (4,): a foot is observed
+    when its heel or forefoot point is."""
+    s = np.asarray(sole_observed, bool).reshape(4)
+    return np.array([s[0] or s[1], s[2] or s[3]])
+
+
+def feet_observed_label(feet) -> str:
+    """"both", "left", "right" or "none" for :func:`feet_observed`'s (2,); "unknown" for None."""
+    if feet is None:
+        return "unknown"
+    left, right = (bool(x) for x in np.asarray(feet, bool).reshape(2))
+    return "both" if left and right else "left" if left else "right" if right else "none"

@@ -681,7 +681,7 @@ COUNTER_KEYS = ("frames", "init", "hold_no_fit", "reinit_stamp_backwards", "rein
                 "reinit_after_hold", "hold_nonfinite_input", "hold_low_confidence",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
-                "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates",
+                "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates", "foot_unobserved",
                 "bad_camera_position", "bad_hand_load", "hand_load_frames", "target_velocity_reset",
                 "reinit_target_jump")
 
@@ -917,7 +917,7 @@ class PhysicsStage:
 
     def step(self, q_kin: np.ndarray, qd_kin: Optional[np.ndarray], contacts, dt_s: float,
              stationary: bool, confidence: float = 1.0, extra_contacts=None,
-             camera_position_world_m=None, hand_load_world_N=None) -> PhysicsResult:
+             camera_position_world_m=None, hand_load_world_N=None, feet_observed=None) -> PhysicsResult:
         """Advance one frame towards the kinematic estimate.
 
         ``q_kin`` (42,) kinematic configuration; ``qd_kin`` (41,) its velocity (body frame
@@ -943,6 +943,11 @@ class PhysicsStage:
         of motion of eqs. 3.6 / 3.9 (so the soles carry the object too and the joint torques
         hold it), and the lean prior does not learn while a load is applied. None = none; a
         non-finite or malformed one is counted in ``bad_hand_load`` and ignored.
+        ``feet_observed`` (2,) bool [left, right]: whether the camera saw each foot
+        (:func:`mocap_nodes.core.landmarks.feet_observed`); None = both. The two balance rules
+        that read the target's feet as an observation, the lean prior's learning and the pose
+        correction, pause while a foot is not observed (counted ``foot_unobserved``): outside
+        an upper-body view, or behind a table, the feet are the landmark model's guess.
         Raises only :class:`InputShapeError` (wrong shapes); bad data -> fallbacks.
         """
         q_kin, qd_kin = self._checked_kinematics(q_kin, qd_kin)
@@ -1028,12 +1033,20 @@ class PhysicsStage:
         self._hand_load = self._checked_hand_load(hand_load_world_N)
         if self._hand_load is not None:
             c["hand_load_frames"] += 1
+        feet_seen = True
+        if feet_observed is not None:
+            seen = np.asarray(feet_observed)
+            if seen.shape != (2,):
+                raise InputShapeError(f"feet_observed: expected shape (2,), got {seen.shape}")
+            feet_seen = bool(np.all(seen.astype(bool)))
+        if not feet_seen:
+            c["foot_unobserved"] += 1
         q_tgt, corrected = q_kin, False
         if self._lean is not None and camera_position_world_m is not None:
-            q_tgt = self._lean_corrected(q_kin, flags, bool(stationary) and extra is None and self._hand_load is None,
-                                         dt, camera_position_world_m)
+            q_tgt = self._lean_corrected(q_kin, flags, bool(stationary) and extra is None and self._hand_load is None
+                                         and feet_seen, dt, camera_position_world_m)
         self._balance_eval = None
-        if self.params.pose_correction and extra is None:
+        if self.params.pose_correction and extra is None and feet_seen:
             self._flags_for_balance = flags
             q_tgt, corrected = self._corrector.correct(q_tgt, bool(stationary))
             if corrected:

@@ -36,6 +36,7 @@ from .errors import InputShapeError, InputValueError, ParameterError, check_int,
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
+from .landmarks import feet_observed, sole_points_observed
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
 from .scene import ExtraContact
 from .types import CameraIntrinsics, FrameJumpGate, KeypointFrame, PersonKeypoints, StampGate
@@ -158,7 +159,11 @@ class PersonState:
     ``PipelineConfig.contact_hold_s``) or "geometric"; ``contacts_interrupted``: the person
     has had Stage II estimates and this frame has none (the stream is interrupted: the
     outputs are degraded); ``physics``: Stage III result (q_phys, tau, GRF, CoM, CoP,
-    balance, solver status, fallback); ``T_world_cam``: the camera pose used.
+    balance, solver status, fallback); ``T_world_cam``: the camera pose used;
+    ``sole_observed`` (4,) bool: whether the camera saw each sole contact point's landmark
+    (l_heel, l_forefoot, r_heel, r_forefoot; confident and inside the image,
+    :func:`~mocap_nodes.core.landmarks.sole_points_observed` with
+    ``FitParams.floor_min_confidence``); None = not known.
     """
     stamp_ns: int
     person_id: str
@@ -168,6 +173,15 @@ class PersonState:
     physics: PhysicsResult
     T_world_cam: np.ndarray
     contacts_interrupted: bool = False
+    sole_observed: Optional[np.ndarray] = None
+
+    @property
+    def feet_observed(self) -> Optional[np.ndarray]:
+        """(2,) bool [left, right]: a foot is observed when its heel or forefoot point is
+        (:func:`~mocap_nodes.core.landmarks.feet_observed`); None = not known. With no foot
+        observed (an upper-body view, feet behind a table) the per-foot forces, the leg
+        torques and the base of support are the landmark model's guess of the legs."""
+        return None if self.sole_observed is None else feet_observed(self.sole_observed)
 
     @property
     def valid(self) -> bool:
@@ -452,6 +466,11 @@ class PersonPipeline:
                 contacts = ContactEstimate(stamp_ns, self.person_id, np.zeros(4), np.zeros(4, bool),
                                            0.0, False, False, np.full((4, 3), np.nan))
         conf = float(np.mean(kp.confidence)) if fit.valid else 0.0
+        sole_seen = sole_points_observed(kp.confidence, kp.uv_px, (intrinsics.width, intrinsics.height),
+                                         self.fitter.params.floor_min_confidence)
+        feet_seen = feet_observed(sole_seen)
+        if not feet_seen.any():
+            counters["no_foot_observed"] += 1
         q_kin = fit.q if np.all(np.isfinite(fit.q)) else np.full(self.body.nq, np.nan)
         qd_kin = fit.qd if fit.valid and np.all(np.isfinite(fit.qd)) else None
         extra = None
@@ -482,7 +501,7 @@ class PersonPipeline:
             phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
                                      bool(contacts.stationary), confidence=conf, extra_contacts=extra,
                                      camera_position_world_m=T_world_cam[:3, 3],
-                                     hand_load_world_N=hand_load_world_N)
+                                     hand_load_world_N=hand_load_world_N, feet_observed=feet_seen)
             stepped = True
         t3 = time.perf_counter()
         tm = self.timing
@@ -495,7 +514,8 @@ class PersonPipeline:
             if self._physics_steps > STAGE3_WARMUP_STEPS:
                 tm["physics_steady_s"] += t3 - t2
                 tm["physics_steady_frames"] += 1
-        return PersonState(stamp_ns, self.person_id, fit, contacts, source, phys, T_world_cam.copy(), interrupted)
+        return PersonState(stamp_ns, self.person_id, fit, contacts, source, phys, T_world_cam.copy(), interrupted,
+                           sole_seen)
 
 
 class MocapPipeline:
@@ -518,7 +538,7 @@ class MocapPipeline:
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
                          "contacts_held": 0, "fit_jumps": 0, "stamp_ahead": 0,
-                         "stamp_ahead_new_person": 0}
+                         "stamp_ahead_new_person": 0, "no_foot_observed": 0}
         #: the frame stream's rule for a stamp far ahead (:meth:`process`)
         self._stream = FrameJumpGate(self.config.physics.max_gap_s)
 
@@ -721,7 +741,10 @@ class MocapPipeline:
         feet_w = pp.fitter.contact_points_world(state.fit.q)
         T_cw = np.linalg.inv(self.T_world_cam)
         feet_c = feet_w @ T_cw[:3, :3].T + T_cw[:3, 3]
-        feet_c[~np.asarray(state.contacts.contact, bool)] = np.nan
+        used = np.asarray(state.contacts.contact, bool)
+        if state.sole_observed is not None:  # not the landmark model's guess of a foot out of view
+            used = used & state.sole_observed
+        feet_c[~used] = np.nan
         self.ground_estimator.add_foot_points(feet_c)
 
     def _maybe_update_ground(self, stamp_ns: int) -> None:

@@ -75,7 +75,11 @@ reset), the hand state and the estimate restart; forward (a pause), they go on. 
 (no person, no body input, the object missed) keep the hold for up to ``episode_gap_s``.
 A vertical GRF outside the plausible range, or a CoP, base of support, sole point or object
 too far from the body CoM, is left out of its frame (``implausible_inputs``, warned; core
-``MassEstimator._plausible``); an object pose that is not finite or farther than
+``MassEstimator._plausible``); a frame in which neither foot of the person is observed (no
+heel or foot index landmark with confidence >= 0.5, or inside the image where CameraInfo is
+known: an upper-body view, feet behind a table) gives no balance cue and no CoP calibration,
+only its kinematic cues (``no_foot_observed``, warned: the physics base of support and CoM
+then rest on guessed legs); an object pose that is not finite or farther than
 ``MAX_OBJECT_RANGE_M`` from the world origin is skipped (``bad_object_pose``, warned).
 
 The camera pose in the world (object poses in a camera frame, keypoint hands):
@@ -113,6 +117,7 @@ from std_msgs.msg import String
 from mocap_nodes.core.aruco import AmbiguousMarkers, ArucoPoseEstimator
 from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.ids import is_valid_id
+from mocap_nodes.core.landmarks import feet_observed, sole_points_observed
 from mocap_nodes.core.keypoints.image import SUPPORTED_ENCODINGS, decode_raw
 from mocap_nodes.core.mass import MassEstimate, MassEstimator, MassFrame, MassParams
 from mocap_nodes.core.mass_hands import HandObjectTracker, HandParams, UrdfHandKinematics, palm_points
@@ -247,7 +252,8 @@ class MassCueNode(MocapNode):
                         "implausible_inputs": "implausible inputs left out",
                         "bad_feet": "sole point clouds skipped",
                         "camera_tf_unavailable": "inputs without a camera transform skipped",
-                        "aruco_ambiguous": "images with several marker ids skipped (aruco_marker_id -1)"}
+                        "aruco_ambiguous": "images with several marker ids skipped (aruco_marker_id -1)",
+                        "no_foot_observed": "frames without an observed foot (no balance cue from them)"}
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("keypoint_frames", "estimates", "no_person", "no_xyz", "no_object",
@@ -257,7 +263,7 @@ class MassCueNode(MocapNode):
                                                  "dropped_wait", "no_camera_info", "bad_person", "camera_tf_unavailable",
                                                  "stamp_jumps", "duplicate_frames", "implausible_inputs",
                                                  "bad_object_pose", "followed_absent", "person_switches", "wrong_frame",
-                                                 "bad_feet", "aruco_ambiguous"),
+                                                 "bad_feet", "aruco_ambiguous", "no_foot_observed"),
                          **kwargs)
         self.estimator: Optional[MassEstimator] = None
         self.active = False
@@ -734,9 +740,16 @@ class MassCueNode(MocapNode):
         if hs.carried and obj is None:
             self.estimator.update(None)  # the object missed this frame: a gap in the hold (episode_gap_s)
             return
+        feet = self._fresh("feet", stamp)
+        if not self._feet_in_view(kp):
+            # the feet are the landmark model's guess (an upper-body view, behind a table): no
+            # balance cue and no CoP calibration from them this frame (empty BoS, no sole points)
+            bos, feet = None, None
+            self.count("no_foot_observed")
+            self.warn("no foot observed (out of the image or not confident): no balance cue from this frame")
         # every frame with body data: not carried ones calibrate the CoP reference
         est = self.estimator.update(self._mass_frame(stamp, com, obj, bos, hs.holding, self._fresh("cop", stamp),
-                                                     self._fresh("grf", stamp), self._fresh("feet", stamp)),
+                                                     self._fresh("grf", stamp), feet),
                                     hs.carried)
         if self.estimator.implausible_inputs > self._implausible_seen:
             self.count("implausible_inputs", self.estimator.implausible_inputs - self._implausible_seen)
@@ -835,11 +848,21 @@ class MassCueNode(MocapNode):
             return None
         return best
 
+    def _feet_in_view(self, kp) -> bool:
+        """Whether either foot of the person's keypoints ``kp`` is observed: a heel or foot
+        index landmark with confidence >= SOLE_MIN_CONFIDENCE (and inside the image when
+        CameraInfo is known, object_source aruco), :func:`mocap_nodes.core.landmarks.feet_observed`."""
+        intr = self.intrinsics
+        size = None if intr is None else (intr.width, intr.height)
+        return bool(feet_observed(sole_points_observed(kp.confidence, kp.uv_px, size)).any())
+
     @staticmethod
-    def _mass_frame(stamp_ns: int, com: PointStamped, obj, bos: PolygonStamped, holding, cop=None, grf=None,
-                    feet=None) -> MassFrame:
+    def _mass_frame(stamp_ns: int, com: PointStamped, obj, bos: Optional[PolygonStamped], holding, cop=None,
+                    grf=None, feet=None) -> MassFrame:
+        """``bos`` None = no base of support (no balance cue this frame)."""
+        pts = [] if bos is None else [[p.x, p.y] for p in bos.polygon.points]
         return MassFrame(stamp_ns * 1e-9, [com.point.x, com.point.y, com.point.z], obj,
-                         np.array([[p.x, p.y] for p in bos.polygon.points], float).reshape(-1, 2), holding,
+                         np.array(pts, float).reshape(-1, 2), holding,
                          None if cop is None else [cop.point.x, cop.point.y, cop.point.z],
                          None if grf is None else float(grf.wrench.force.z), feet)
 

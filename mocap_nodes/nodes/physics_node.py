@@ -101,8 +101,9 @@ from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
-from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg, physics_forgotten_msg,
-                                        physics_skipped_msg, root_transform_msg, scene_contacts_from_cloud)
+from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, NO_FOOT_OBSERVED, PersonMessageEncoder, camera_transform_msg,
+                                        physics_forgotten_msg, physics_skipped_msg, root_transform_msg,
+                                        scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
 from .base import MocapNode, run_node
@@ -316,6 +317,10 @@ class _PersonIO:
 class PhysicsNode(MocapNode):
     """See the module docstring."""
 
+    PROBLEM_COUNTERS = {**MocapNode.PROBLEM_COUNTERS,
+                        "no_foot_observed": "person frames without an observed foot (per-foot forces, leg torques "
+                                            "and base of support guessed)"}
+
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
                                                  "no_camera_info", "contacts_received", "contacts_paired",
@@ -325,7 +330,7 @@ class PhysicsNode(MocapNode):
                                                  "persons_released", "bad_person",
                                                  "camera_tf_unavailable",
                                                  "scene_scale_rejected", "robot_description_updates",
-                                                 "robot_description_update_failed"), **kwargs)
+                                                 "robot_description_update_failed", "no_foot_observed"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._tf_buffer = None  # ground_mode tf: the camera pose per frame from TF
         self._queue: deque = deque()
@@ -658,6 +663,11 @@ class PhysicsNode(MocapNode):
         self._sync_robot_state_publisher(io)
         if st.physics.fallback is not None:
             self.count("fallback_frames")
+        feet = st.feet_observed
+        if feet is not None and not feet.any():
+            self.count("no_foot_observed")
+            self.warn(f"{st.person_id}: {NO_FOOT_OBSERVED} (feet out of the image or not confident; "
+                      "physics_status WARN)", key="no_foot_observed")
         io.last_frame = f"{st.physics.fallback or 'physics'}: {st.physics.solver_status}"
         io.balanced = bool(st.physics.balanced)
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0

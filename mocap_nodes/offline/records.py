@@ -64,6 +64,8 @@ def person_frame(ts, state, joint_names: list, total_mass_kg: float, world_frame
         fit_input_scale=float(fit.input_scale), t_world_cam=_f64(state.T_world_cam, 16),
         contact_source=state.contacts_source, contact_probability=_f64(c.prob, 4),
         contact_flag=np.asarray(c.contact, dtype=np.bool_).reshape(4), stationary=bool(c.stationary),
+        sole_observed=(np.ones(4, np.bool_) if state.sole_observed is None
+                       else np.asarray(state.sole_observed, dtype=np.bool_).reshape(4)),
         q_phys=_f64(ph.q), qd_phys=_f64(ph.v), tau_joint=_f64(ph.tau_joint_Nm),
         root_residual_wrench=_f64(ph.root_residual_wrench, 6), root_residual_force_world=_f64(res_w, 3),
         root_residual_bw_pct=res_pct, contact_force_world=_f64(ph.contact_force_world_N, 12),

@@ -26,11 +26,16 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   the full qd);
 * ``physics_status``: diagnostic_msgs/DiagnosticArray, one status per frame (stamped like the
   other outputs; what ``/diagnostics`` reports once a second for the last frame): level OK,
-  WARN (a fallback: ``passthrough`` / ``reinit``, a failed solve, or the contact stream
-  interrupted: the person had foot contacts from the contact node and this frame has none)
-  or ERROR (``hold``); message = the solver status (and the interruption); values
-  ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``, ``contacts_source``
-  (node / held / geometric), ``contacts_interrupted``, ``substeps``. A tracked person whose
+  WARN (a fallback: ``passthrough`` / ``reinit``, a failed solve, the contact stream
+  interrupted: the person had foot contacts from the contact node and this frame has none,
+  or no foot observed: both feet out of the image or below the landmark confidence, so the
+  per-foot forces, leg torques and base of support are the landmark model's guess of the
+  legs; the body's total force and the upper body still follow the images)
+  or ERROR (``hold``); message = the solver status (and the interruption, the unobserved
+  feet); values ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``,
+  ``contacts_source`` (node / held / geometric), ``contacts_interrupted``, ``substeps``,
+  ``feet_observed`` (both / left / right / none / unknown,
+  :func:`mocap_nodes.core.landmarks.feet_observed_label`). A tracked person whose
   keypoints in a frame cannot be used (bad keypoints, a refused id) gets
   only this status, level ERROR, "skipped: <why>", value ``fallback`` skipped
   (:func:`physics_skipped_msg`); a forgotten one a last STALE status;
@@ -56,7 +61,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from typing import Collection, Optional
 
 from ..core.errors import InputShapeError, InputValueError
-from ..core.landmarks import BLAZEPOSE_EDGES
+from ..core.landmarks import BLAZEPOSE_EDGES, feet_observed_label
 from ..core.pipeline import FootWrenches, PersonState
 from .joint_state import JointStateCodec
 from .stamps import stamped_header
@@ -146,6 +151,10 @@ def root_twist_msg(stamp_ns: int, frame_id: str, v: np.ndarray) -> TwistStamped:
     return msg
 
 
+#: the physics status' words for a frame without an observed foot
+NO_FOOT_OBSERVED = "no foot observed: per-foot forces, leg torques and base of support are guessed"
+
+
 def physics_status_name(person_id: str) -> str:
     """The ``name`` of a person's per-frame physics status."""
     return f"physics/{person_id}"
@@ -177,20 +186,23 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     module docstring for levels and values)."""
     ph = st.physics
     interrupted = bool(getattr(st, "contacts_interrupted", False))
+    feet = feet_observed_label(getattr(st, "feet_observed", None))
     if ph.fallback == "hold":
         level = DiagnosticStatus.ERROR
-    elif ph.fallback is not None or ph.solver_status != "ok" or interrupted:
+    elif ph.fallback is not None or ph.solver_status != "ok" or interrupted or feet == "none":
         level = DiagnosticStatus.WARN
     else:
         level = DiagnosticStatus.OK
     message = str(ph.solver_status)
     if interrupted:
         message += f"; contact stream interrupted (contacts {st.contacts_source})"
+    if feet == "none":
+        message += "; " + NO_FOOT_OBSERVED
     values = {"balanced": str(bool(ph.balanced)).lower(), "solver_status": str(ph.solver_status),
               "fallback": "none" if ph.fallback is None else str(ph.fallback),
               "pose_corrected": str(bool(ph.pose_corrected)).lower(),
               "contacts_source": str(st.contacts_source), "contacts_interrupted": str(interrupted).lower(),
-              "substeps": str(int(ph.substeps))}
+              "substeps": str(int(ph.substeps)), "feet_observed": feet}
     status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=st.person_id,
                               values=[KeyValue(key=k, value=v) for k, v in values.items()])
     return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
