@@ -381,8 +381,9 @@ def test_node_processes_end_with_a_killed_bringup(tmp_path):
               "g = Bringup(node_specs(parse_launch_args({'nodes': 'contact_node'})), processes=True).start()\n"
               "print(g.processes['contact_node'].popen.pid, flush=True)\n"
               "time.sleep(120)\n")
+    # TMPDIR: the killed bring-up cannot remove its parameter files' temporary directory
     parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
-                              cwd=str(REPO), env=dict(os.environ, PYTHONPATH=str(REPO)))
+                              cwd=str(REPO), env=dict(os.environ, PYTHONPATH=str(REPO), TMPDIR=str(tmp_path)))
     try:
         child = int(parent.stdout.readline())
         assert os.path.exists(f"/proc/{child}")
