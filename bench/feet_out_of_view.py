@@ -12,7 +12,11 @@ error seed per record, learned contacts, :func:`bench.physics.run_pipeline`. Two
   distance from the middle of its landmarks' bounding box, along its facing direction) at
   :data:`UPPER_HEIGHT_M`, looking at :data:`UPPER_TARGET_HEIGHT_M` (same 640 x 480, 60 deg
   intrinsics): feet and knees leave the image; the error model drops landmarks outside the
-  image (confidence below 0.05), as BlazePose reports them with a low visibility.
+  image (confidence below 0.05), as BlazePose reports them with a low visibility. With the
+  default ``PipelineConfig.unobserved_feet_passthrough_s`` Stage III then passes the fit
+  through (no forces);
+* ``upper_body_simulated``: the same view with ``unobserved_feet_passthrough_s`` None:
+  Stage III simulates on the guessed legs (the comparison behind that default).
 
 Keys per ``scenarios.<record>.<view>`` and their means in ``mean.<view>``:
 ``soles_in_image_pct`` (share of the four sole landmarks' true projections inside the image),
@@ -20,8 +24,11 @@ Keys per ``scenarios.<record>.<view>`` and their means in ``mean.<view>``:
 physics node marks WARN), ``grf_rmse_bw_pct``, ``grf_vertical_rmse_bw_pct`` (per foot, the
 published forces), ``grf_body_vertical_rmse_bw_pct`` (both feet summed),
 ``upper_body_mpjpe_mm`` (landmarks 0-24, nose to hips, relative to the hip midpoint, of the
-physics configuration against the record's), ``lean_prior_updates``, ``pose_corrections`` and
-``foot_unobserved`` (Stage III counters: frames its balance rules paused).
+physics configuration against the record's), ``upper_body_mpjpe_fit_mm`` (the same of the
+Stage I fit), ``passthrough_pct`` (frames Stage III passed through for want of an observed
+foot), ``lean_prior_updates``, ``pose_corrections`` and ``foot_unobserved`` (Stage III
+counters: frames its balance rules paused). A force figure without frames with forces is
+null.
 """
 from __future__ import annotations
 
@@ -36,6 +43,16 @@ UPPER_HEIGHT_M = 1.3
 UPPER_TARGET_HEIGHT_M = 1.25
 UPPER_LANDMARKS = slice(0, 25)  # nose .. hips
 HIPS = (23, 24)
+
+
+VIEWS = ("full", "upper_body", "upper_body_simulated")
+
+
+def _mean(values) -> float:
+    """Mean of the finite values; NaN (JSON null) if there is none."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else math.nan
 
 
 def upper_body_rig(record):
@@ -62,20 +79,22 @@ def _upper_mpjpe_mm(fitter, Q, record) -> float:
     return mpjpe(rel(L[ok]), rel(G[ok]))
 
 
-def evaluate_view(record, rig, seed: int) -> dict:
-    """The figures of one record seen by ``rig``'s frontal camera (module docstring)."""
+def evaluate_view(record, rig, seed: int, config=None) -> dict:
+    """The figures of one record seen by ``rig``'s frontal camera (module docstring);
+    ``config``: PipelineConfig fields."""
     from bench.physics import force_metrics, run_pipeline
     from mocap_nodes.core.landmarks import SOLE_LANDMARKS
     cam = rig["frontal"]
     uv = cam.project(np.asarray(record["landmarks_world"], float)[:, list(SOLE_LANDMARKS)])
-    unobserved = []
+    unobserved, passed = [], []
 
     def on_frame(_i, st):
         if st is not None and st.feet_observed is not None:
             unobserved.append(not bool(np.any(st.feet_observed)))
+            passed.append(st.physics.solver_status == "no foot observed")
         return None
 
-    run = run_pipeline(record, rig, seed, True, on_frame=on_frame)
+    run = run_pipeline(record, rig, seed, True, on_frame=on_frame, config=config)
     fm = force_metrics(run, record)
     c = run["physics_counters"]
     return {"soles_in_image_pct": 100.0 * float(np.mean(cam.in_image(uv))),
@@ -83,6 +102,8 @@ def evaluate_view(record, rig, seed: int) -> dict:
             "grf_rmse_bw_pct": fm["grf_rmse_bw_pct"], "grf_vertical_rmse_bw_pct": fm["grf_vertical_rmse_bw_pct"],
             "grf_body_vertical_rmse_bw_pct": fm["grf_body_vertical_rmse_bw_pct"],
             "upper_body_mpjpe_mm": _upper_mpjpe_mm(run["fitter"], run["q_phys"], record),
+            "upper_body_mpjpe_fit_mm": _upper_mpjpe_mm(run["fitter"], run["q_fit"], record),
+            "passthrough_pct": 100.0 * float(np.mean(passed)) if passed else math.nan,
             "lean_prior_updates": int(c["lean_prior_updates"]), "pose_corrections": int(c["pose_corrections"]),
             "foot_unobserved": int(c["foot_unobserved"])}
 
@@ -97,12 +118,15 @@ def run() -> dict:
             name = f"{scen}__{subject}"
             rec = sim.load(sim.generate_to_file(scen, subject, 0, out_dir=str(SIM_CACHE_DIR)))
             seed = error_seed_for(name)
+            close = upper_body_rig(rec)
             scenarios[name] = {"full": evaluate_view(rec, CameraRig.for_record(rec), seed),
-                               "upper_body": evaluate_view(rec, upper_body_rig(rec), seed)}
+                               "upper_body": evaluate_view(rec, close, seed),
+                               "upper_body_simulated": evaluate_view(rec, close, seed,
+                                                                     {"unobserved_feet_passthrough_s": None})}
     mean = {}
-    for view in ("full", "upper_body"):
+    for view in VIEWS:
         keys = scenarios[next(iter(scenarios))][view]
-        mean[view] = {k: float(np.nanmean([r[view][k] for r in scenarios.values()])) for k in keys}
+        mean[view] = {k: _mean([r[view][k] for r in scenarios.values()]) for k in keys}
     return {"scenarios": scenarios, "mean": mean, "upper_distance_m": UPPER_DISTANCE_M,
             "upper_height_m": UPPER_HEIGHT_M, "upper_target_height_m": UPPER_TARGET_HEIGHT_M}
 

@@ -77,12 +77,13 @@ LEG_JOINT_KEYS = ("hip", "knee", "ankle")
 
 
 def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view: str = "frontal",
-                 hand_loads: Optional[np.ndarray] = None, on_frame=None, fit: Optional[FitParams] = None) -> dict:
+                 hand_loads: Optional[np.ndarray] = None, on_frame=None, fit: Optional[FitParams] = None,
+                 config: Optional[Mapping] = None) -> dict:
     """Run the pipeline over one record seen by camera ``view`` of ``rig`` (``hand_loads``
     (T, 2, 3) [N, world]: forces on the person's palms per frame, Stage III's
     ``hand_load_world_N``; None = none; ``on_frame(i, PersonState or None)`` after each frame
     may return the next frame's hand load instead, (2, 3) or None; ``fit``: Stage I's parameters,
-    default ``FitParams()``); returns ``physics_counters``
+    default ``FitParams()``; ``config``: further :class:`PipelineConfig` fields); returns ``physics_counters``
     (the person's Stage III counters at the end) and
     per-frame arrays (configurations, forces, the physics CoM ``com_phys`` (T, 3) and base
     of support ``support_polygon`` (T lists of (K, 2) vertices), NaN / empty where no
@@ -94,7 +95,7 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     frames = obs.keypoint_frames(stamps)
     pipe = MocapPipeline(PipelineConfig(height_m=float(record["height_m"]), mass_kg=float(record["mass_kg"]),
                                         ground_mode="transform", T_world_cam=cam.T_world_cam,
-                                        **({} if fit is None else {"fit": fit})))
+                                        **({} if fit is None else {"fit": fit}), **(config or {})))
     estimator = LearnedContactEstimator() if learned else None
     T = len(frames)
     nq = 42

@@ -17,6 +17,7 @@ physics_node:
     contact_warmup_s: 0.5  # after a person appears (or its fit restarts), until its first valid foot_contacts (the contact node fills its window), pass the kinematic fit through for at most this long instead of simulating with the geometric rule [s]; 0 = off
     contact_hold_s: 0.5  # a frame without foot_contacts after the person has had them (the stream interrupted) reuses the last ones while at most this old, then the geometric rule; either way physics_status is WARN (contacts_interrupted) [s]; 0 = off
     contact_hold_stationary_s: 5.0  # the same while the last foot_contacts said the person stands still and the fitted root stays within 5 cm of where it was then [s]
+    unobserved_feet_passthrough_s: 0.2  # once no foot of a person has been observed (heel / foot index confidence < 0.5 or outside the image: an upper-body view) for this long, pass the kinematic fit through without forces until one is (physics_status WARN either way) [s]; < 0 = always simulate on the guessed legs
     max_persons: 16  # persons tracked at once (1..64); a new one beyond takes the place of the one seen longest ago (pipeline_evicted), or is skipped when all are in its frame (pipeline_too_many_persons, warned)
     forget_after_s: 5.0  # a person unseen for this long (stamp time, either direction: a bag loop; and missing from 3 frames) is forgotten: state and topics released [s]
     scene_input: true  # use <id>/scene_body_contacts and <id>/scene_correction of the scene-contact node

@@ -129,7 +129,8 @@ def test_run_pipeline_reports_the_body_each_frame_was_fitted_with_and_bone_error
 
 def test_feet_out_of_view_study_camera_sees_the_upper_body_only():
     """bench.feet_out_of_view's close camera: no sole landmark, every face and shoulder
-    landmark in the image; the pipeline then marks every frame "no foot observed"."""
+    landmark in the image; the pipeline then marks every frame "no foot observed" and passes
+    the fit through (by default), or simulates with its balance rules paused."""
     from bench.feet_out_of_view import evaluate_view, upper_body_rig
     from bench.monocular import CameraRig, kinematic_record
     from mocap_nodes.core.body_model import build_body
@@ -143,6 +144,9 @@ def test_feet_out_of_view_study_camera_sees_the_upper_body_only():
     np.testing.assert_allclose(rig.side.T_cam_world, CameraRig.for_record(rec).side.T_cam_world)
     close = evaluate_view(rec, rig, 0)
     assert close["soles_in_image_pct"] == 0.0 and close["no_foot_observed_pct"] == 100.0
-    assert close["lean_prior_updates"] == 0 and close["foot_unobserved"] > 0
+    assert close["passthrough_pct"] > 50.0 and close["upper_body_mpjpe_mm"] == close["upper_body_mpjpe_fit_mm"]
+    simulated = evaluate_view(rec, rig, 0, {"unobserved_feet_passthrough_s": None})
+    assert simulated["passthrough_pct"] == 0.0 and simulated["foot_unobserved"] > 0
+    assert simulated["lean_prior_updates"] == 0
     full = evaluate_view(rec, CameraRig.for_record(rec), 0)
     assert full["soles_in_image_pct"] == 100.0 and full["no_foot_observed_pct"] == 0.0

@@ -989,6 +989,35 @@ def _feet_hidden(frame, intrinsics, how: str):
     return fr, intrinsics
 
 
+def test_a_foot_back_in_view_restarts_the_simulation(data):
+    """After the passthrough for want of an observed foot, the first frame with a foot in
+    view re-initialises Stage III from the fit, and it simulates from there."""
+    _, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    for fr in frames[:10]:
+        fr, intr = _feet_hidden(fr, cam.intrinsics, "unsure")
+        st = pipe.process(fr, intr, _contacts_for(fr, valid=True)).persons[0]
+    assert st.physics.fallback == "passthrough" and st.physics.solver_status == "no foot observed"
+    outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)).persons[0] for fr in frames[10:14]]
+    assert outs[0].physics.fallback == "reinit" and outs[0].physics.solver_status == "ok"
+    assert all(o.physics.fallback is None and o.physics.solver_status == "ok" for o in outs[1:])
+    np.testing.assert_array_equal(outs[-1].feet_observed, [True, True])
+
+
+def test_unobserved_feet_passthrough_none_always_simulates(data):
+    """``unobserved_feet_passthrough_s`` None: Stage III simulates on the guessed legs however
+    long no foot is observed (the frames still say so)."""
+    _, _, cam, frames = data
+    pipe = _pipe(cam, unobserved_feet_passthrough_s=None, contact_warmup_s=0.0)
+    for k, fr in enumerate(frames[:15]):
+        fr, intr = _feet_hidden(fr, cam.intrinsics, "unsure")
+        st = pipe.process(fr, intr, _contacts_for(fr, valid=True)).persons[0]
+        assert st.physics.fallback == ("reinit" if k == 0 else None), (k, st.physics.solver_status)
+    assert pipe.counters["no_foot_observed"] == 15 and pipe.counters["feet_unobserved_passthrough"] == 0
+    with pytest.raises(ParameterError, match="unobserved_feet_passthrough_s"):
+        _pipe(cam, unobserved_feet_passthrough_s=-1.0)
+
+
 def test_sole_points_observed_by_confidence_and_image_bounds():
     from mocap_nodes.core.landmarks import SOLE_LANDMARKS, feet_observed, feet_observed_label, sole_points_observed
     conf = np.full(33, 0.9)
@@ -1025,6 +1054,11 @@ def test_feet_out_of_view_are_reported_and_do_not_feed_the_floor(data, how):
             assert pipe.counters["no_foot_observed"] == 12
             assert pipe.persons[PID].physics.counters["foot_unobserved"] >= 1
             assert pipe.ground_estimator.n_points == 0
+            # after unobserved_feet_passthrough_s (0.2 s) the fit is passed through, no forces
+            assert pipe.counters["feet_unobserved_passthrough"] == 5  # frames 7..11 (>= 0.2 s after 0)
+            assert st.physics.fallback == "passthrough" and st.physics.solver_status == "no foot observed"
+            assert np.all(np.isnan(st.physics.foot_force_world_N))
+            np.testing.assert_allclose(st.physics.q, st.fit.q)
         else:
             np.testing.assert_array_equal(st.feet_observed, [True, True])
             assert pipe.counters["no_foot_observed"] == 0

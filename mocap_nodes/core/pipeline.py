@@ -102,6 +102,16 @@ class PipelineConfig:
       stands still and the fitted root has stayed within STATIONARY_HOLD_RADIUS_M (5 cm) of
       where it was then (a person standing near the robot keeps its feet where they were);
       never shorter than ``contact_hold_s``; with ``contact_hold_s`` 0 no estimate is held.
+    unobserved_feet_passthrough_s [s]: once no foot of a person has been observed
+      (:attr:`PersonState.feet_observed` none: an upper-body view, feet behind a table) for
+      this long, Stage III passes the kinematic estimate through (fallback "passthrough",
+      status "no foot observed", forces NaN, counter ``feet_unobserved_passthrough``) until a
+      foot is observed again, when it re-initialises from the fit. Simulated on guessed legs,
+      Stage III held the guessed feet on the floor and the upper body followed the images
+      worse than the fit does (bench study ``feet_out_of_view``: upper-body MPJPE 75 vs 49
+      mm), and its per-foot forces were the guess's (29 % BW). The first frames without an
+      observed foot are still simulated (a foot at the image border that flickers does not
+      restart Stage III every other frame). None = always simulate.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0
@@ -119,6 +129,7 @@ class PipelineConfig:
     contact_hold_s: float = 0.5
     contact_hold_stationary_s: float = 5.0
     max_persons: int = 16
+    unobserved_feet_passthrough_s: Optional[float] = 0.2
 
     def validated(self) -> "PipelineConfig":
         # the subject: the body model's accepted ranges (BodyParams.validated), checked here
@@ -138,6 +149,8 @@ class PipelineConfig:
         check_number("contact_warmup_s", self.contact_warmup_s, 0.0)
         check_number("contact_hold_s", self.contact_hold_s, 0.0)
         check_number("contact_hold_stationary_s", self.contact_hold_stationary_s, 0.0)
+        if self.unobserved_feet_passthrough_s is not None:
+            check_number("unobserved_feet_passthrough_s", self.unobserved_feet_passthrough_s, 0.0)
         check_number("auto_min_confidence", self.auto_min_confidence, 0.0, 1.0)
         self.fit.validated()
         self.physics.validated()
@@ -148,6 +161,11 @@ class PipelineConfig:
             return GroundPlane.from_transform(np.asarray(self.T_world_cam, float))
         return GroundPlane.from_camera_height_pitch(self.camera_height_m, self.camera_pitch_rad,
                                                     self.camera_roll_rad)
+
+
+#: Stage III's solver status on a frame passed through for want of an observed foot
+#: (``PipelineConfig.unobserved_feet_passthrough_s``)
+FEET_UNOBSERVED_STATUS = "no foot observed"
 
 
 @dataclass
@@ -331,6 +349,7 @@ class PersonPipeline:
         self._had_node_contacts = False  # any valid Stage II estimate so far (the stream exists)
         self._root_at_contacts: Optional[np.ndarray] = None  # [m, world] the fit's root at that frame
         self._last_fit_root: Optional[np.ndarray] = None     # [m, world] the last valid fit's root
+        self._feet_unseen_since_ns: Optional[int] = None  # first frame of the current run without an observed foot
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks);
         #: ``physics_steady_s`` / ``physics_steady_frames``: Stage III simulation steps after
@@ -469,8 +488,16 @@ class PersonPipeline:
         sole_seen = sole_points_observed(kp.confidence, kp.uv_px, (intrinsics.width, intrinsics.height),
                                          self.fitter.params.floor_min_confidence)
         feet_seen = feet_observed(sole_seen)
-        if not feet_seen.any():
+        feet_gone = False
+        if feet_seen.any():
+            self._feet_unseen_since_ns = None
+        else:
             counters["no_foot_observed"] += 1
+            since = self._feet_unseen_since_ns
+            if since is None or stamp_ns < since:
+                since = self._feet_unseen_since_ns = stamp_ns
+            limit = self.config.unobserved_feet_passthrough_s
+            feet_gone = limit is not None and (stamp_ns - since) * 1e-9 >= limit
         q_kin = fit.q if np.all(np.isfinite(fit.q)) else np.full(self.body.nq, np.nan)
         qd_kin = fit.qd if fit.valid and np.all(np.isfinite(fit.qd)) else None
         extra = None
@@ -496,6 +523,10 @@ class PersonPipeline:
                 and (stamp_ns - self.first_stamp_ns) * 1e-9 < self.config.contact_warmup_s):
             counters["contact_warmup_frames"] += 1
             phys = self.physics.passthrough(q_kin, qd_kin, "waiting for contacts")
+            stepped = False
+        elif feet_gone:
+            counters["feet_unobserved_passthrough"] += 1
+            phys = self.physics.passthrough(q_kin, qd_kin, FEET_UNOBSERVED_STATUS)
             stepped = False
         else:
             phys = self.physics.step(q_kin, qd_kin, ContactState(contacts.prob.astype(float)), dt_s,
@@ -538,7 +569,7 @@ class MocapPipeline:
                          "subject_changes": 0, "contact_warmup_frames": 0, "bone_calibrations": 0,
                          "bad_contact_input": 0, "duplicate_person": 0, "stamp_out_of_order": 0,
                          "contacts_held": 0, "fit_jumps": 0, "stamp_ahead": 0,
-                         "stamp_ahead_new_person": 0, "no_foot_observed": 0}
+                         "stamp_ahead_new_person": 0, "no_foot_observed": 0, "feet_unobserved_passthrough": 0}
         #: the frame stream's rule for a stamp far ahead (:meth:`process`)
         self._stream = FrameJumpGate(self.config.physics.max_gap_s)
 

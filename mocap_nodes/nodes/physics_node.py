@@ -94,14 +94,14 @@ from mocap_nodes.core.errors import MocapError, ParameterError
 from mocap_nodes.core.ground_plane import GroundPlane
 from mocap_nodes.core.kinematic_fit import FitParams
 from mocap_nodes.core.physics import PhysicsParams, held_object_load
-from mocap_nodes.core.pipeline import MocapPipeline, PersonState, PipelineConfig, SceneInput
+from mocap_nodes.core.pipeline import FEET_UNOBSERVED_STATUS, MocapPipeline, PersonState, PipelineConfig, SceneInput
 from mocap_nodes.launch_config import GROUND_MODES as NODE_GROUND_MODES  # the pipeline's and tf
 from mocap_nodes.ros_io.contacts import msg_to_contact_estimate
 from mocap_nodes.ros_io.stamps import ns_to_stamp, stamp_to_ns
 from mocap_nodes.ros_io.topics import BODIES_PREFIX, EXAMPLE_PERSON_ID, person_topic
 from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
-from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, NO_FOOT_OBSERVED, PersonMessageEncoder, camera_transform_msg,
+from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
                                         physics_forgotten_msg, physics_skipped_msg, root_transform_msg,
                                         scene_contacts_from_cloud)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
@@ -189,6 +189,11 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                             "physics_status is WARN (contacts_interrupted) [s]; 0 = off"),
     "contact_hold_stationary_s": (5.0, "the same while the last foot_contacts said the person stands still and "
                                        "the fitted root stays within 5 cm of where it was then [s]"),
+    "unobserved_feet_passthrough_s": (0.2, "once no foot of a person has been observed (heel / foot index "
+                                           "confidence < 0.5 or outside the image: an upper-body view) for this "
+                                           "long, pass the kinematic fit through without forces until one is "
+                                           "(physics_status WARN either way) [s]; < 0 = always simulate on the "
+                                           "guessed legs"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen "
                         "longest ago (pipeline_evicted), or is skipped when all are in its frame "
                         "(pipeline_too_many_persons, warned)"),
@@ -318,8 +323,8 @@ class PhysicsNode(MocapNode):
     """See the module docstring."""
 
     PROBLEM_COUNTERS = {**MocapNode.PROBLEM_COUNTERS,
-                        "no_foot_observed": "person frames without an observed foot (per-foot forces, leg torques "
-                                            "and base of support guessed)"}
+                        "no_foot_observed": "person frames without an observed foot (legs guessed: no forces, or "
+                                            "guessed ones)"}
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
@@ -387,6 +392,8 @@ class PhysicsNode(MocapNode):
                              contact_warmup_s=float(self.p("contact_warmup_s")),
                              contact_hold_s=float(self.p("contact_hold_s")),
                              contact_hold_stationary_s=float(self.p("contact_hold_stationary_s")), fit=fit, physics=phys,
+                             unobserved_feet_passthrough_s=(None if float(self.p("unobserved_feet_passthrough_s")) < 0
+                                                            else float(self.p("unobserved_feet_passthrough_s"))),
                              max_persons=int(self.p("max_persons")), forget_after_s=float(self.p("forget_after_s")))
         self.pipeline = MocapPipeline(cfg)
         self.pipeline.warm_up()
@@ -666,8 +673,11 @@ class PhysicsNode(MocapNode):
         feet = st.feet_observed
         if feet is not None and not feet.any():
             self.count("no_foot_observed")
-            self.warn(f"{st.person_id}: {NO_FOOT_OBSERVED} (feet out of the image or not confident; "
-                      "physics_status WARN)", key="no_foot_observed")
+            what = ("the kinematic fit is passed through without forces"
+                    if st.physics.solver_status == FEET_UNOBSERVED_STATUS
+                    else "per-foot forces, leg torques and base of support are guessed")
+            self.warn(f"{st.person_id}: no foot observed (feet out of the image or not confident): {what} "
+                      "(physics_status WARN)", key="no_foot_observed")
         io.last_frame = f"{st.physics.fallback or 'physics'}: {st.physics.solver_status}"
         io.balanced = bool(st.physics.balanced)
         markers = bool(self.p("publish_markers")) and self.markers_pub.get_subscription_count() > 0

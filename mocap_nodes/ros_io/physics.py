@@ -30,7 +30,8 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   interrupted: the person had foot contacts from the contact node and this frame has none,
   or no foot observed: both feet out of the image or below the landmark confidence, so the
   per-foot forces, leg torques and base of support are the landmark model's guess of the
-  legs; the body's total force and the upper body still follow the images)
+  legs, and after ``unobserved_feet_passthrough_s`` the kinematic fit is passed through
+  without forces, fallback ``passthrough``)
   or ERROR (``hold``); message = the solver status (and the interruption, the unobserved
   feet); values ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``,
   ``contacts_source`` (node / held / geometric), ``contacts_interrupted``, ``substeps``,
@@ -62,7 +63,7 @@ from typing import Collection, Optional
 
 from ..core.errors import InputShapeError, InputValueError
 from ..core.landmarks import BLAZEPOSE_EDGES, feet_observed_label
-from ..core.pipeline import FootWrenches, PersonState
+from ..core.pipeline import FEET_UNOBSERVED_STATUS, FootWrenches, PersonState
 from .joint_state import JointStateCodec
 from .stamps import stamped_header
 from .pointcloud import array_to_pointcloud2
@@ -151,8 +152,9 @@ def root_twist_msg(stamp_ns: int, frame_id: str, v: np.ndarray) -> TwistStamped:
     return msg
 
 
-#: the physics status' words for a frame without an observed foot
+#: the physics status' words for a frame without an observed foot, simulated / passed through
 NO_FOOT_OBSERVED = "no foot observed: per-foot forces, leg torques and base of support are guessed"
+NO_FOOT_PASSTHROUGH = "no foot observed: the kinematic fit is passed through, no forces"
 
 
 def physics_status_name(person_id: str) -> str:
@@ -197,7 +199,8 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     if interrupted:
         message += f"; contact stream interrupted (contacts {st.contacts_source})"
     if feet == "none":
-        message += "; " + NO_FOOT_OBSERVED
+        message = (NO_FOOT_PASSTHROUGH if ph.solver_status == FEET_UNOBSERVED_STATUS
+                   else message + "; " + NO_FOOT_OBSERVED)
     values = {"balanced": str(bool(ph.balanced)).lower(), "solver_status": str(ph.solver_status),
               "fallback": "none" if ph.fallback is None else str(ph.fallback),
               "pose_corrected": str(bool(ph.pose_corrected)).lower(),
