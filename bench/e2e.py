@@ -7,7 +7,9 @@ frames made from the real photograph ``skimage.data.astronaut()`` pasted on a gr
 moved and scaled from frame to frame (a 2 s cycle of 60 precomputed frames; scale 0.75-0.95,
 +-60 px horizontal, +-20 px vertical). The photograph shows the upper body only, so the
 lower-body landmarks are low-confidence: this measures throughput, latency and memory, not
-accuracy (see ``bench/scenarios.py`` and the demo for accuracy).
+accuracy (see ``bench/scenarios.py`` and the demo for accuracy). No foot is observed, so the
+physics node runs with ``unobserved_feet_passthrough_s`` -1: Stage III simulates every
+frame (its default would pass the fit through, which costs less than simulating).
 
 Graph (:mod:`mocap_nodes.bringup`, one executor thread per node, all in this process):
 keypoint_node (BlazePose ``full``), contact_node, physics_node, with their package configs.
@@ -149,6 +151,10 @@ def run_graph_soak(soak_s: float, warmup_s: float = 8.0, landmark_model: str = "
     for s in specs:
         if s.name == "keypoint_node":
             s.parameters.update({"landmark_model": landmark_model, "id_seed": 7})
+        elif s.name == "physics_node":
+            # the photograph shows no feet: by default the physics node would pass the fit
+            # through after 0.2 s; this benchmark times the whole path, Stage III included
+            s.parameters["unobserved_feet_passthrough_s"] = -1.0
     frames = make_frames()
     res: dict = {}
     out_stamps: set = set()  # image stamps that came out as joint_states (any person)
