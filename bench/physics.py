@@ -113,7 +113,8 @@ def run_pipeline(record: Mapping, rig: CameraRig, seed: int, learned: bool, view
     for i, fr in enumerate(frames):
         contacts = None
         if estimator is not None:
-            contacts = {c.person_id: c for c in estimator.update_frame(fr.stamp_ns, fr.persons, cam.intrinsics)}
+            contacts = {c.person_id: c for c in estimator.update_frame(fr.stamp_ns, fr.persons, cam.intrinsics,
+                                                                        cam.T_world_cam)}
         loads = None
         if hand_loads is not None and fr.persons:
             loads = {p.person_id: hand_loads[i] for p in fr.persons}

@@ -510,3 +510,39 @@ def test_packaged_model_and_metadata():
     p = est.session.run(None, {est.input_name: x.astype(np.float32)})[0]
     assert np.max(np.abs(p - m.predict(x))) < 1e-5
     assert m.num_parameters == meta["parameters"]
+
+
+@pytest.mark.parametrize("roll_deg", [90.0, 180.0, -35.0])
+def test_learned_contacts_of_a_rolled_camera_equal_the_upright_ones(roll_deg):
+    """A camera rolled about its optical axis (portrait, upside down) with its pose given:
+    the packaged CNN, trained on upright views, sees the same window as the upright camera's
+    (the keypoints are turned upright); without the pose a 180 deg roll looked like no
+    contact at all (a standing person: probabilities near 0 instead of 1)."""
+    import math
+    from bench.monocular import Camera, CameraRig, MonocularErrorModel, kinematic_record, make_intrinsics
+    from mocap_nodes.core.contacts import upright_rotation
+    body = build_body(1.70, 70.0, "rollc")
+    rec = kinematic_record(np.tile(body.neutral_q(), (12, 1)), 30.0, body, person_id="rollc")
+    up_cam = CameraRig.for_record(rec)["frontal"]
+    a = math.radians(roll_deg)
+    R_roll = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    T_roll = np.eye(4)
+    T_roll[:3, :3] = R_roll
+    portrait = abs(roll_deg) == 90.0
+    intr = make_intrinsics(480, 640, 2 * math.degrees(math.atan(240 / up_cam.intrinsics.fx))) if portrait \
+        else up_cam.intrinsics
+    rolled = Camera("rolled", intr, T_roll @ up_cam.T_cam_world)
+    assert upright_rotation(up_cam.T_world_cam) is None and upright_rotation(rolled.T_world_cam) is not None
+    stamps = 10**18 + np.arange(12) * 33_333_333
+    frames = {name: MonocularErrorModel.zero().apply(rec, cam, seed=0).keypoint_frames(stamps, person_id="rollc")
+              for name, cam in (("up", up_cam), ("rolled", rolled))}
+    est = {k: LearnedContactEstimator() for k in ("up", "rolled", "rolled_blind")}
+    for k in range(12):
+        e_up = est["up"].update_frame(int(stamps[k]), frames["up"][k].persons, up_cam.intrinsics, up_cam.T_world_cam)[0]
+        e_r = est["rolled"].update_frame(int(stamps[k]), frames["rolled"][k].persons, rolled.intrinsics,
+                                         rolled.T_world_cam)[0]
+        e_b = est["rolled_blind"].update_frame(int(stamps[k]), frames["rolled"][k].persons, rolled.intrinsics)[0]
+        np.testing.assert_allclose(e_r.prob, e_up.prob, atol=1e-4)
+    assert e_up.valid and e_up.contact.all()            # standing on both feet
+    if roll_deg == 180.0:
+        assert np.max(np.abs(e_b.prob - e_up.prob)) > 0.3  # what the pose now prevents

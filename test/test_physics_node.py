@@ -823,6 +823,9 @@ def test_paired_contacts_contact_cloud_and_markers(ros_context, scene, publish_m
             if k == 0:  # the person's foot_contacts subscription exists after its first frame
                 assert h.spin_until(lambda: contact_pub.get_subscription_count() > 0, 5.0)
             contact_pub.publish(contacts[k])
+            if k == 0:  # frames wait for their contacts once the person's contact stream exists:
+                # frame 1 must not be taken before the first contact message has arrived
+                assert h.spin_until(lambda: h.node.counters["contacts_received"] >= 1, 5.0)
             h.spin_until(lambda: h.node.counters["processed"] + h.node.counters["dropped"] > k, 3.0)
         assert h.spin_until(lambda: len(clouds) >= n - 5, 10.0)
         assert h.node.counters["contacts_paired"] >= n - 5 and h.node.counters["contacts_bad"] == 0

@@ -344,11 +344,37 @@ def _usable(uv: np.ndarray, c: np.ndarray, min_confidence: float) -> np.ndarray:
         return np.isfinite(uv).all(-1) & (c >= min_confidence)     # NaN confidence compares False
 
 
-def _window_features(uv: np.ndarray, c: np.ndarray, K: np.ndarray, min_confidence: float) -> np.ndarray:
-    """:func:`keypoint_window_features` on validated inputs (the per-frame hot path)."""
+#: camera rolls below this [rad] count as upright (no rotation of the features)
+UPRIGHT_ROLL_RAD = 1e-6
+
+
+def upright_rotation(T_world_cam) -> Optional[np.ndarray]:
+    """(2, 2) rotation of normalised image coordinates (x right, y down) that turns the
+    image of a camera rolled about its optical axis upright: world up (z) then points to -y,
+    as in the upright views the contact CNN was trained on. ``T_world_cam`` (4, 4) camera
+    optical frame -> world [m]. None for an upright camera (roll below UPRIGHT_ROLL_RAD), for
+    one looking straight up or down (roll undefined), or for ``T_world_cam`` None."""
+    if T_world_cam is None:
+        return None
+    up = check_transform("T_world_cam", T_world_cam)[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # world up, camera axes
+    if float(np.hypot(up[0], up[1])) < 1e-3:
+        return None
+    roll = float(np.arctan2(up[0], -up[1]))  # 0: up = -y (upright); pi/2: up = +x; pi: upside down
+    if abs(roll) < UPRIGHT_ROLL_RAD:
+        return None
+    c, s = np.cos(roll), np.sin(roll)
+    return np.array([[c, s], [-s, c]])
+
+
+def _window_features(uv: np.ndarray, c: np.ndarray, K: np.ndarray, min_confidence: float,
+                     R_up: Optional[np.ndarray] = None) -> np.ndarray:
+    """:func:`keypoint_window_features` on validated inputs (the per-frame hot path);
+    ``R_up``: :func:`upright_rotation` of the camera (None = upright)."""
     ok = _usable(uv, c, min_confidence)
     okf = ok.astype(float)
     xy = (uv - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]]
+    if R_up is not None:
+        xy = xy @ R_up.T
     xy[~ok] = 0.0
     hip, sho = _pair_mean(xy, okf, HIPS), _pair_mean(xy, okf, SHOULDERS)
     torso = np.sqrt(np.sum((sho - hip) ** 2, -1))
@@ -618,10 +644,15 @@ class LearnedContactEstimator:
         pad = WINDOW - len(tr.stamps)
         return (np.stack([tr.uv[0]] * pad + list(tr.uv)), np.stack([tr.conf[0]] * pad + list(tr.conf)), pad == 0)
 
-    def update_frame(self, stamp_ns: int, persons: list[PersonKeypoints], intrinsics) -> list[ContactEstimate]:
+    def update_frame(self, stamp_ns: int, persons: list[PersonKeypoints], intrinsics,
+                     T_world_cam=None) -> list[ContactEstimate]:
         """One estimate per person of a frame (same order); ``intrinsics`` K (3, 3) or
-        :class:`CameraIntrinsics`."""
+        :class:`CameraIntrinsics`; ``T_world_cam`` (4, 4): the camera pose, for a camera
+        rolled about its optical axis (portrait, upside down): its keypoints are turned
+        upright first (:func:`upright_rotation`; the CNN was trained on upright views, and a
+        180 deg roll made it see no contact at all); None = upright."""
         K = check_K(intrinsics.K if isinstance(intrinsics, CameraIntrinsics) else intrinsics)
+        R_up = upright_rotation(T_world_cam)
         if not persons:
             return []
         feats, full, finite = [], [], []
@@ -629,7 +660,7 @@ class LearnedContactEstimator:
             tr = self._push(int(stamp_ns), p)
             uv, cf, covered = self._window(tr)
             with np.errstate(over="ignore", invalid="ignore"):  # overflow: handled below
-                f = _window_features(uv, cf, K, self.min_confidence)
+                f = _window_features(uv, cf, K, self.min_confidence, R_up)
                 usable = int(np.count_nonzero(_usable(uv[-1], cf[-1], self.min_confidence)))
             finite.append(bool(np.all(np.isfinite(f))))
             feats.append(f if finite[-1] else np.zeros_like(f))
@@ -645,9 +676,9 @@ class LearnedContactEstimator:
                                 float(pr[4]), bool(pr[4] > self.stationary_threshold), ok)
                 for p, pr, ok in zip(persons, prob, full)]
 
-    def update(self, stamp_ns: int, person: PersonKeypoints, intrinsics) -> ContactEstimate:
+    def update(self, stamp_ns: int, person: PersonKeypoints, intrinsics, T_world_cam=None) -> ContactEstimate:
         """One person's estimate of one frame (:meth:`update_frame` with that person alone)."""
-        return self.update_frame(stamp_ns, [person], intrinsics)[0]
+        return self.update_frame(stamp_ns, [person], intrinsics, T_world_cam)[0]
 
 
 def load_model_metadata(model_path: Optional[str] = None) -> dict:

@@ -12,7 +12,9 @@ intrinsics). Publishes per person and keypoint frame, stamped with the keypoint 
   resets, mean latency, estimator in use.
 
 Estimators (:mod:`mocap_nodes.core.contacts`): ``learned`` (the packaged ONNX CNN, or
-``model_path``), ``geometric`` (the Sec. 3.4.2 rule with hysteresis on the keypoints' 3D placed
+``model_path``; trained on upright views: the keypoints of a camera rolled about its optical
+axis, portrait or upside down, are turned upright with the roll of the camera pose parameters
+``T_world_cam`` / ``camera_roll_rad``, whatever ``camera_pose_source``), ``geometric`` (the Sec. 3.4.2 rule with hysteresis on the keypoints' 3D placed
 in the world with the camera pose parameters, or with ``camera_pose_source`` tf the pose of the
 keypoints' frame_id in ``world_frame`` from TF at each frame's stamp (a moving camera; a frame
 without one is skipped, counted ``camera_tf_unavailable``) - crude, see the core docs), ``auto`` = learned if
@@ -189,7 +191,9 @@ class ContactNode(MocapNode):
         persons = self.admit_valid_persons(self.roster, frame.persons, self._drop)
         resets, jumps = getattr(self.estimator, "resets", 0), getattr(self.estimator, "jumps", 0)
         if self.mode == "learned":
-            estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr)
+            # the camera pose parameters for the camera's roll only (a portrait or upside-down
+            # camera: the keypoints are turned upright for the CNN)
+            estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr, self.T_world_cam)
         else:
             estimates = []
             T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, msg.header.stamp)
