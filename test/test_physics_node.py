@@ -107,7 +107,9 @@ def test_outputs_carry_input_stamps(ros_context, scene):
         first, last = h.got["status"][0].status[0], h.got["status"][-1].status[0]
         v_first, v_last = ({kv.key: kv.value for kv in st.values} for st in (first, last))
         assert first.level == DiagnosticStatus.WARN and v_first["fallback"] == "passthrough", (first.level, v_first)
-        assert last.level == DiagnosticStatus.OK and last.message == "ok" and last.hardware_id == PID
+        # no contact node at all: the geometric rule, which the status says (WARN)
+        assert last.level == DiagnosticStatus.WARN and last.hardware_id == PID
+        assert last.message == "ok; no contact estimate: geometric contact rule", last.message
         assert v_last["fallback"] == "none" and v_last["balanced"] == "true" and v_last["solver_status"] == "ok"
         assert v_last["contacts_source"] == "geometric" and int(v_last["substeps"]) >= 1
         assert v_last["contacts_interrupted"] == "false"  # no contact node at all: the rule is the source
@@ -123,6 +125,9 @@ def test_outputs_carry_input_stamps(ros_context, scene):
         assert h.node.counters["errors"] == 0
         _, _, diag = h.node.diagnostics_values()
         assert diag[f"{PID}_last_frame"] == "physics: ok"          # what the last frame was
+        assert h.node.counters["geometric_contact_frames"] > 0
+        assert 0.0 <= float(diag[f"{PID}_fit_reprojection_px"]) < 5.0  # the fit matches the (exact) image
+        assert 0.8 < float(diag[f"{PID}_fit_input_scale"]) < 1.25
         assert diag[f"{PID}_balanced"] == "True"                    # standing: CoM over the feet
         assert abs(float(diag[f"{PID}_lean_prior_deg"])) < 20.0     # the lean prior's estimate
         assert diag["pipeline_contact_warmup_frames"] >= 10         # ~0.5 s waiting (no contact node)
@@ -492,11 +497,14 @@ def test_a_refused_robot_description_update_is_counted_and_frames_go_on(ros_cont
         return SetParametersResult(successful=False, reason="read-only here")
 
     try:
+        warned = []  # every warning (other ones, e.g. the geometric contact rule's, come too)
+        node_warn = h.node.warn
+        h.node.warn = lambda text, key=None: (warned.append(text), node_warn(text, key))
         with _stand_in_rsp(h, ros_context, f"refusing_rsp_{PID}", "<robot name='x'/>", refuse) as rsp:
             assert h.wait_matched()
             h.feed(cam, frames[:25], stamps[:25])
             assert h.spin_until(lambda: h.node.counters["robot_description_update_failed"] == 1, 5.0)
-            assert "read-only here" in h.node.last_error
+            assert any("read-only here" in w for w in warned), warned
             h.spin_until(lambda: False, RSP_RETRY_S + 0.2)
             h.feed(cam, frames[25:], stamps[25:])  # more frames after the retry interval: no re-send
             assert h.spin_until(lambda: h.node.counters["processed"] >= 45 and len(h.got["js"]) >= 40, 5.0)
@@ -582,21 +590,25 @@ def test_frames_without_an_observed_foot_are_flagged(ros_context, scene):
     physics_status is WARN, "no foot observed", value feet_observed none, and /diagnostics is
     WARN while such frames are recent; frames with the feet in view are OK, feet_observed
     both. The outputs are published all the same."""
+    from mocap_nodes.core.contacts import ContactEstimate
     from mocap_nodes.core.landmarks import SOLE_LANDMARKS
     _, cam, frames, _ = scene
+
+    def planted(fr):  # the contact node's estimate: both feet planted
+        return {PID: ContactEstimate(fr.stamp_ns, PID, np.full(4, 0.95), np.ones(4, bool), 0.9, True, True)}
     h = Harness(ros_context, cam, contact_warmup_s=0.0)
     try:
         h.node.intrinsics = cam.intrinsics
-        h.node._process(frames[0], {})  # creates the person's publishers: wait until they match
+        h.node._process(frames[0], planted(frames[0]))  # creates the person's publishers: wait until they match
         pubs = h.node._io[PID].pubs
         assert h.spin_until(lambda: all(pubs[k].get_subscription_count() > 0
                                         for k in ("physics_status", "left_foot_wrench")), 5.0)
         for k in range(1, 3):
-            h.node._process(frames[k], {})
+            h.node._process(frames[k], planted(frames[k]))
         for k in range(3, 6):
             f = copy.deepcopy(frames[k])
             f.persons[0].confidence[list(SOLE_LANDMARKS)] = 0.2
-            h.node._process(f, {})
+            h.node._process(f, planted(f))
         want = {fr.stamp_ns for fr in frames[1:6]}
         got = lambda key: {stamp_to_ns(m.header.stamp) for m in h.got[key]}  # noqa: E731
         assert h.spin_until(lambda: want <= got("lw") and want <= got("status"), 5.0)

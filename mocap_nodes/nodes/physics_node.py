@@ -285,6 +285,9 @@ class _PersonIO:
             lambda m, pid=pid: self.contact_sub is not None and node._on_contacts(pid, m), _RESULTS)
         self.contacts_seen = False
         self.last_frame = ""  # what Stage III did in the person's last frame (diagnostics)
+        self.reproj_px: deque = deque(maxlen=90)  # recent valid fits' mean reprojection errors [px]
+        self.input_scale = float("nan")  # the fit's scale of the 3D input (diagnostics)
+        self.geometric = False  # the last frame was simulated with the geometric contact rule
         self.balanced: Optional[bool] = None  # its CoM over the base of support (PhysicsResult.balanced)
         self.body = body  # the body the encoder and the published URDF belong to
         # robot_state_publisher_node: the body whose URDF that node has (at start the launch
@@ -324,7 +327,9 @@ class PhysicsNode(MocapNode):
 
     PROBLEM_COUNTERS = {**MocapNode.PROBLEM_COUNTERS,
                         "no_foot_observed": "person frames without an observed foot (legs guessed: no forces, or "
-                                            "guessed ones)"}
+                                            "guessed ones)",
+                        "geometric_contact_frames": "person frames simulated without a foot_contacts estimate "
+                                                    "(the geometric rule)"}
 
     def __init__(self, node_name: str = NODE_NAME, autostart: bool = True, **kwargs) -> None:
         super().__init__(node_name, PARAMETERS, ("received", "processed", "dropped", "bad_input", "errors",
@@ -335,7 +340,8 @@ class PhysicsNode(MocapNode):
                                                  "persons_released", "bad_person",
                                                  "camera_tf_unavailable",
                                                  "scene_scale_rejected", "robot_description_updates",
-                                                 "robot_description_update_failed", "no_foot_observed"), **kwargs)
+                                                 "robot_description_update_failed", "no_foot_observed",
+                                                 "geometric_contact_frames"), **kwargs)
         self.pipeline: Optional[MocapPipeline] = None
         self._tf_buffer = None  # ground_mode tf: the camera pose per frame from TF
         self._queue: deque = deque()
@@ -670,6 +676,16 @@ class PhysicsNode(MocapNode):
         self._sync_robot_state_publisher(io)
         if st.physics.fallback is not None:
             self.count("fallback_frames")
+        if st.fit.valid and math.isfinite(st.fit.mean_reproj_px):
+            io.reproj_px.append(float(st.fit.mean_reproj_px))
+            io.input_scale = float(st.fit.input_scale)
+        geometric = st.contacts_source == "geometric" and st.physics.fallback != "passthrough"
+        if geometric:
+            self.count("geometric_contact_frames")
+            if not io.geometric:  # warned once per run of such frames
+                self.warn(f"{st.person_id}: no foot_contacts estimate (is contact_node running?): Stage III uses the "
+                          "geometric rule, poor from one camera (physics_status WARN)", key="geometric_contacts")
+        io.geometric = geometric
         feet = st.feet_observed
         if feet is not None and not feet.any():
             self.count("no_foot_observed")
@@ -757,6 +773,11 @@ class PhysicsNode(MocapNode):
             # e.g. "physics: ok", "passthrough: waiting for contacts", "hold: low confidence"
             v[f"{pid}_last_frame"] = io.last_frame
             v[f"{pid}_balanced"] = "n/a" if io.balanced is None else str(io.balanced)
+            # the fit against the image (typically 2-4 px; 8-10 px with a camera pose or a
+            # subject_height_m far off) and its scale of the metric 3D input (~1; far off:
+            # subject_height_m may be wrong)
+            v[f"{pid}_fit_reprojection_px"] = f"{np.median(io.reproj_px):.2f}" if io.reproj_px else "n/a"
+            v[f"{pid}_fit_input_scale"] = f"{io.input_scale:.3f}" if math.isfinite(io.input_scale) else "n/a"
         v["processing_ms_p50"] = f"{np.median(self._proc_ms):.2f}" if self._proc_ms else "n/a"
         v["tracked_persons"] = " ".join(sorted(self._io))
         if self.intrinsics is None:

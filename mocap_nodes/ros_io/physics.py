@@ -28,6 +28,8 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   other outputs; what ``/diagnostics`` reports once a second for the last frame): level OK,
   WARN (a fallback: ``passthrough`` / ``reinit``, a failed solve, the contact stream
   interrupted: the person had foot contacts from the contact node and this frame has none,
+  contacts from the geometric rule: no contact node estimate for the frame, e.g. no contact
+  node running (from one camera the rule is poor: body GRF errors of 90 % BW were measured),
   or no foot observed: both feet out of the image or below the landmark confidence, so the
   per-foot forces, leg torques and base of support are the landmark model's guess of the
   legs, and after ``unobserved_feet_passthrough_s`` the kinematic fit is passed through
@@ -189,15 +191,18 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     ph = st.physics
     interrupted = bool(getattr(st, "contacts_interrupted", False))
     feet = feet_observed_label(getattr(st, "feet_observed", None))
+    geometric = str(st.contacts_source) == "geometric"
     if ph.fallback == "hold":
         level = DiagnosticStatus.ERROR
-    elif ph.fallback is not None or ph.solver_status != "ok" or interrupted or feet == "none":
+    elif ph.fallback is not None or ph.solver_status != "ok" or interrupted or feet == "none" or geometric:
         level = DiagnosticStatus.WARN
     else:
         level = DiagnosticStatus.OK
     message = str(ph.solver_status)
     if interrupted:
         message += f"; contact stream interrupted (contacts {st.contacts_source})"
+    elif geometric and ph.fallback != "passthrough":
+        message += "; no contact estimate: geometric contact rule"
     if feet == "none":
         message = (NO_FOOT_PASSTHROUGH if ph.solver_status == FEET_UNOBSERVED_STATUS
                    else message + "; " + NO_FOOT_OBSERVED)
