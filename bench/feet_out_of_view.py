@@ -26,7 +26,7 @@ published forces), ``grf_body_vertical_rmse_bw_pct`` (both feet summed),
 ``upper_body_mpjpe_mm`` (landmarks 0-24, nose to hips, relative to the hip midpoint, of the
 physics configuration against the record's), ``upper_body_mpjpe_fit_mm`` (the same of the
 Stage I fit), ``passthrough_pct`` (frames Stage III passed through for want of an observed
-foot), ``lean_prior_updates``, ``pose_corrections`` and ``foot_unobserved`` (Stage III
+foot), ``lean_prior_updates``, ``pose_corrections`` and ``feet_unobserved`` (Stage III
 counters: frames its balance rules paused). A force figure without frames with forces is
 null.
 """
@@ -105,7 +105,7 @@ def evaluate_view(record, rig, seed: int, config=None) -> dict:
             "upper_body_mpjpe_fit_mm": _upper_mpjpe_mm(run["fitter"], run["q_fit"], record),
             "passthrough_pct": 100.0 * float(np.mean(passed)) if passed else math.nan,
             "lean_prior_updates": int(c["lean_prior_updates"]), "pose_corrections": int(c["pose_corrections"]),
-            "foot_unobserved": int(c["foot_unobserved"])}
+            "feet_unobserved": int(c["feet_unobserved"])}
 
 
 def run() -> dict:

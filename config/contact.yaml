@@ -21,9 +21,9 @@ contact_node:
     camera_pose_source: "parameters"  # geometric: camera pose in the world from parameters (T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
     world_frame: "mocap_world"  # geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the camera pose is looked up in
     tf_timeout_s: 0.05  # geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]
-    camera_height_m: 1.3  # geometric: camera height above the floor [m] (when T_world_cam is unset)
-    camera_pitch_rad: 0.0  # geometric: downward tilt of the optical axis [rad] (when T_world_cam is unset)
-    camera_roll_rad: 0.0  # geometric: camera roll about its optical axis [rad] (when T_world_cam is unset)
-    T_world_cam: [0.0]  # geometric: camera pose in the world, 16 numbers row-major; [0.0] = from height / pitch / roll
+    camera_height_m: 1.3  # geometric: camera height above the floor [m] (when T_world_cam is unset); learned: only the camera's roll about its optical axis (portrait / upside-down cameras)
+    camera_pitch_rad: 0.0  # geometric: downward tilt of the optical axis [rad] (when T_world_cam is unset); learned: only the camera's roll about its optical axis (portrait / upside-down cameras)
+    camera_roll_rad: 0.0  # geometric: camera roll about its optical axis [rad] (when T_world_cam is unset); learned: only the camera's roll about its optical axis (portrait / upside-down cameras)
+    T_world_cam: [0.0]  # geometric: camera pose in the world, 16 numbers row-major; [0.0] = from height / pitch / roll; learned: only the camera's roll about its optical axis (portrait / upside-down cameras)
     diagnostics_period: 1.0  # period of /diagnostics messages [s]
     log_throttle_sec: 5.0  # minimum interval between repeated warnings of one kind [s]

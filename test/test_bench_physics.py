@@ -146,7 +146,7 @@ def test_feet_out_of_view_study_camera_sees_the_upper_body_only():
     assert close["soles_in_image_pct"] == 0.0 and close["no_foot_observed_pct"] == 100.0
     assert close["passthrough_pct"] > 50.0 and close["upper_body_mpjpe_mm"] == close["upper_body_mpjpe_fit_mm"]
     simulated = evaluate_view(rec, rig, 0, {"unobserved_feet_passthrough_s": None})
-    assert simulated["passthrough_pct"] == 0.0 and simulated["foot_unobserved"] > 0
+    assert simulated["passthrough_pct"] == 0.0 and simulated["feet_unobserved"] > 0
     assert simulated["lean_prior_updates"] == 0
     full = evaluate_view(rec, CameraRig.for_record(rec), 0)
     assert full["soles_in_image_pct"] == 100.0 and full["no_foot_observed_pct"] == 0.0

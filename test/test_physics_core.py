@@ -1281,20 +1281,21 @@ def test_force_model_reproduces_mujoco_walking_forces_from_the_exact_motion():
 
 
 def test_unobserved_feet_pause_the_lean_prior_and_the_pose_correction(body):
-    """feet_observed: while a foot is not observed (an upper-body view) the two balance rules
-    that read the target's feet as an observation pause; the frame is simulated as usual."""
+    """feet_observed: while no foot is observed (an upper-body view) the two balance rules
+    that read the target's feet as an observation pause (one occluded foot does not pause
+    them); the frame is simulated as usual."""
     q0 = body.neutral_q()
     cam = np.array([3.5, 0.0, 1.4])
     toes = _contact_points(body, q0)[[1, 3]].mean(axis=0)
     leaning = _leaned(q0, [0.0, 1.0, 0.0], toes, math.radians(20.0))  # CoM far past the toes
     flags = ContactState.all_contacts()
-    for seen, learns in (([False, False], False), ([True, False], False), ([True, True], True), (None, True)):
+    for seen, learns in (([False, False], False), ([True, False], True), ([True, True], True), (None, True)):
         stage = PhysicsStage(body, PhysicsParams())
         stage.reset(q0)
         r = stage.step(q0, None, flags, 1 / 30, stationary=True, camera_position_world_m=cam, feet_observed=seen)
         assert r.solver_status == "ok" and r.fallback is None
         assert (r.counters["lean_prior_updates"] == 1) == learns
-        assert r.counters["foot_unobserved"] == (0 if learns else 1)
+        assert r.counters["feet_unobserved"] == (0 if learns else 1)
         r = stage.step(leaning, None, flags, 1 / 30, stationary=True, feet_observed=seen)
         assert r.pose_corrected == learns
         if not learns:

@@ -990,17 +990,19 @@ def _feet_hidden(frame, intrinsics, how: str):
 
 
 def test_a_foot_back_in_view_restarts_the_simulation(data):
-    """After the passthrough for want of an observed foot, the first frame with a foot in
-    view re-initialises Stage III from the fit, and it simulates from there."""
+    """After the passthrough for want of an observed foot, a foot back in view for
+    unobserved_feet_passthrough_s (0.2 s: 6 frame intervals of 33.33 ms, just short of it,
+    so the 8th frame back) re-initialises Stage III from the fit, and it simulates from there."""
     _, _, cam, frames = data
     pipe = _pipe(cam, contact_warmup_s=0.0)
     for fr in frames[:10]:
         fr, intr = _feet_hidden(fr, cam.intrinsics, "unsure")
         st = pipe.process(fr, intr, _contacts_for(fr, valid=True)).persons[0]
     assert st.physics.fallback == "passthrough" and st.physics.solver_status == "no foot observed"
-    outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)).persons[0] for fr in frames[10:14]]
-    assert outs[0].physics.fallback == "reinit" and outs[0].physics.solver_status == "ok"
-    assert all(o.physics.fallback is None and o.physics.solver_status == "ok" for o in outs[1:])
+    outs = [pipe.process(fr, cam.intrinsics, _contacts_for(fr, valid=True)).persons[0] for fr in frames[10:20]]
+    assert all(o.physics.fallback == "passthrough" for o in outs[:7])    # frames 10-16: < 0.2 s back
+    assert outs[7].physics.fallback == "reinit" and outs[7].physics.solver_status == "ok"
+    assert all(o.physics.fallback is None and o.physics.solver_status == "ok" for o in outs[8:])
     np.testing.assert_array_equal(outs[-1].feet_observed, [True, True])
 
 
@@ -1052,7 +1054,7 @@ def test_feet_out_of_view_are_reported_and_do_not_feed_the_floor(data, how):
         if hidden:
             np.testing.assert_array_equal(st.feet_observed, [False, False])
             assert pipe.counters["no_foot_observed"] == 12
-            assert pipe.persons[PID].physics.counters["foot_unobserved"] >= 1
+            assert pipe.persons[PID].physics.counters["feet_unobserved"] >= 1
             assert pipe.ground_estimator.n_points == 0
             # after unobserved_feet_passthrough_s (0.2 s) the fit is passed through, no forces
             assert pipe.counters["feet_unobserved_passthrough"] == 5  # frames 7..11 (>= 0.2 s after 0)
@@ -1062,5 +1064,38 @@ def test_feet_out_of_view_are_reported_and_do_not_feed_the_floor(data, how):
         else:
             np.testing.assert_array_equal(st.feet_observed, [True, True])
             assert pipe.counters["no_foot_observed"] == 0
-            assert pipe.persons[PID].physics.counters["foot_unobserved"] == 0
+            assert pipe.persons[PID].physics.counters["feet_unobserved"] == 0
             assert pipe.ground_estimator.n_points > 0
+
+
+def test_unobserved_feet_passthrough_has_hysteresis_and_spares_scene_supports(data):
+    """The passthrough for want of an observed foot ends only once a foot has been observed
+    for unobserved_feet_passthrough_s (a foot flickering into view for a frame does not
+    restart Stage III), and frames with scene support contacts (a seat) are simulated: the
+    seat carries the sitter whose feet are behind a table."""
+    import copy
+    from mocap_nodes.core.landmarks import SOLE_LANDMARKS
+    from mocap_nodes.core.pipeline import SceneInput
+    body, _, cam, frames = data
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    trace = []
+    for k, fr in enumerate(frames[:36]):
+        fr, intr = _feet_hidden(fr, cam.intrinsics, "unsure")
+        if k % 9 == 8:  # one heel confident in one frame of nine
+            fr.persons[0].confidence[SOLE_LANDMARKS[0]] = 0.9
+        trace.append(pipe.process(fr, intr, _contacts_for(fr, valid=True)).persons[0].physics.fallback)
+    assert trace[0] == "reinit" and all(f == "passthrough" for f in trace[7:]), trace
+    assert pipe.persons[PID].physics.counters["init"] == 1          # never restarted
+    # a seat: a pelvis point on a support surface, every frame, feet hidden throughout
+    pipe = _pipe(cam, contact_warmup_s=0.0)
+    pelvis = body.pinocchio[0].frames[2].name
+    for fr in frames[:15]:
+        fr, intr = _feet_hidden(fr, cam.intrinsics, "unsure")
+        q = pipe.persons[PID].fitter._q if PID in pipe.persons and pipe.persons[PID].fitter._q is not None \
+            else body.neutral_q()
+        seat = SceneInput(points_world_m=np.array([[q[0], q[1], q[2] - 0.1]]), body_normals_world=np.array([[0, 0, -1.0]]),
+                          signed_distance_m=np.array([0.0]), link_frames=(pelvis,), probability=np.array([1.0]))
+        st = pipe.process(fr, intr, _contacts_for(fr, valid=True), scene={PID: seat}).persons[0]
+    assert pipe.counters["scene_contact_frames"] == 15 and pipe.counters["feet_unobserved_passthrough"] == 0
+    assert st.physics.fallback is None and st.physics.solver_status == "ok"
+    np.testing.assert_array_equal(st.feet_observed, [False, False])

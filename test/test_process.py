@@ -629,3 +629,24 @@ def test_ctrl_c_is_held_back_while_a_frame_is_written():
     finally:
         signal.signal(signal.SIGINT, previous)
     assert len(done) == 2000
+
+
+def test_the_learned_contacts_get_the_camera_pose_for_its_roll(demo, tmp_path, monkeypatch):
+    """mocap-process hands the learned contact estimator the camera pose it uses, so a rolled
+    camera's keypoints are turned upright as in the contact node (core.contacts.upright_rotation)."""
+    from mocap_nodes.core import contacts as contacts_module
+    from mocap_nodes.offline.processor import OfflineProcessor
+    msgs, gt = demo
+    seen = []
+    orig = contacts_module.LearnedContactEstimator.update_frame
+
+    def update_frame(self, stamp_ns, persons, intrinsics, T_world_cam=None):
+        seen.append(None if T_world_cam is None else np.array(T_world_cam, float))
+        return orig(self, stamp_ns, persons, intrinsics, T_world_cam)
+
+    monkeypatch.setattr(contacts_module.LearnedContactEstimator, "update_frame", update_frame)
+    bag = _write(tmp_path / "in", msgs)
+    cfg = _config(gt)
+    OfflineProcessor(cfg).process(bag, tmp_path / "out", None, progress=False)
+    assert len(seen) >= N_SHORT - 1 and all(T is not None for T in seen)
+    np.testing.assert_allclose(seen[-1], np.linalg.inv(gt["camera_T_cam_world"]), atol=1e-9)

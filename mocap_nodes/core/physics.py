@@ -681,7 +681,7 @@ COUNTER_KEYS = ("frames", "init", "hold_no_fit", "reinit_stamp_backwards", "rein
                 "reinit_after_hold", "hold_nonfinite_input", "hold_low_confidence",
                 "bad_contact_input", "grf_qp_failed", "pose_qp_failed", "diverged",
                 "tracking_lost", "passthrough", "pose_corrections", "bad_extra_contact",
-                "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates", "foot_unobserved",
+                "extra_contacts_dropped", "grf_realised_failed", "lean_prior_updates", "feet_unobserved",
                 "bad_camera_position", "bad_hand_load", "hand_load_frames", "target_velocity_reset",
                 "reinit_target_jump")
 
@@ -946,8 +946,9 @@ class PhysicsStage:
         ``feet_observed`` (2,) bool [left, right]: whether the camera saw each foot
         (:func:`mocap_nodes.core.landmarks.feet_observed`); None = both. The two balance rules
         that read the target's feet as an observation, the lean prior's learning and the pose
-        correction, pause while a foot is not observed (counted ``foot_unobserved``): outside
-        an upper-body view, or behind a table, the feet are the landmark model's guess.
+        correction, pause while no foot is observed (counted ``feet_unobserved``): in an
+        upper-body view, or behind a table, the feet are the landmark model's guess (one
+        occluded foot does not pause them).
         Raises only :class:`InputShapeError` (wrong shapes); bad data -> fallbacks.
         """
         q_kin, qd_kin = self._checked_kinematics(q_kin, qd_kin)
@@ -1038,9 +1039,9 @@ class PhysicsStage:
             seen = np.asarray(feet_observed)
             if seen.shape != (2,):
                 raise InputShapeError(f"feet_observed: expected shape (2,), got {seen.shape}")
-            feet_seen = bool(np.all(seen.astype(bool)))
+            feet_seen = bool(np.any(seen.astype(bool)))
         if not feet_seen:
-            c["foot_unobserved"] += 1
+            c["feet_unobserved"] += 1
         q_tgt, corrected = q_kin, False
         if self._lean is not None and camera_position_world_m is not None:
             q_tgt = self._lean_corrected(q_kin, flags, bool(stationary) and extra is None and self._hand_load is None

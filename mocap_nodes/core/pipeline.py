@@ -110,8 +110,10 @@ class PipelineConfig:
       Stage III held the guessed feet on the floor and the upper body followed the images
       worse than the fit does (bench study ``feet_out_of_view``: upper-body MPJPE 75 vs 49
       mm), and its per-foot forces were the guess's (29 % BW). The first frames without an
-      observed foot are still simulated (a foot at the image border that flickers does not
-      restart Stage III every other frame). None = always simulate.
+      observed foot are still simulated, and the passthrough ends once a foot has been
+      observed for as long again (a foot at the image border that flickers does not restart
+      Stage III every few frames). Frames with scene support contacts (a seat: the scene
+      node) are simulated all the same. None = always simulate.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0
@@ -349,7 +351,11 @@ class PersonPipeline:
         self._had_node_contacts = False  # any valid Stage II estimate so far (the stream exists)
         self._root_at_contacts: Optional[np.ndarray] = None  # [m, world] the fit's root at that frame
         self._last_fit_root: Optional[np.ndarray] = None     # [m, world] the last valid fit's root
-        self._feet_unseen_since_ns: Optional[int] = None  # first frame of the current run without an observed foot
+        # the unobserved-feet passthrough (PipelineConfig.unobserved_feet_passthrough_s): the first
+        # stamp of the current run of frames without / with an observed foot, and whether it is on
+        self._feet_unseen_since_ns: Optional[int] = None
+        self._feet_seen_since_ns: Optional[int] = None
+        self._feet_passthrough = False
         self.proportions_adopted = False  #: the body carries the fitter's calibrated proportions
         #: cumulative wall time per stage [s] and frames (diagnostics, benchmarks);
         #: ``physics_steady_s`` / ``physics_steady_frames``: Stage III simulation steps after
@@ -393,6 +399,31 @@ class PersonPipeline:
             return max(cfg.contact_hold_s, cfg.contact_hold_stationary_s)
         return cfg.contact_hold_s
 
+    def _unobserved_feet_passthrough(self, stamp_ns: int, seen: bool) -> bool:
+        """Whether this frame is passed through for want of an observed foot: once no foot has
+        been observed for ``unobserved_feet_passthrough_s``, until one has been observed for
+        as long again (a foot at the image border that flickers in or out does not restart
+        Stage III every few frames). Stamps going back restart the timing."""
+        limit = self.config.unobserved_feet_passthrough_s
+        if limit is None:
+            self._feet_passthrough = False
+            return False
+        if seen:
+            self._feet_unseen_since_ns = None
+            since = self._feet_seen_since_ns
+            if since is None or stamp_ns < since:
+                since = self._feet_seen_since_ns = stamp_ns
+            if self._feet_passthrough and (stamp_ns - since) * 1e-9 >= limit:
+                self._feet_passthrough = False
+        else:
+            self._feet_seen_since_ns = None
+            since = self._feet_unseen_since_ns
+            if since is None or stamp_ns < since:
+                since = self._feet_unseen_since_ns = stamp_ns
+            if (stamp_ns - since) * 1e-9 >= limit:
+                self._feet_passthrough = True
+        return self._feet_passthrough
+
     def detached(self) -> "PersonPipeline":
         """A fresh pipeline of this person's body that starts with this one's input scale
         (fixed), for one frame processed on its own (:meth:`MocapPipeline.process`: a frame
@@ -403,6 +434,7 @@ class PersonPipeline:
             other.fitter.calibration = replace(cal, done=True, bone_ratio=dict(cal.bone_ratio))
         other.proportions_adopted = True  # the body is this person's; nothing to rebuild
         other._had_node_contacts = self._had_node_contacts  # a missing estimate is an interruption
+        other._feet_passthrough = self._feet_passthrough  # feet out of view: passed through there too
         return other
 
     @property
@@ -488,16 +520,9 @@ class PersonPipeline:
         sole_seen = sole_points_observed(kp.confidence, kp.uv_px, (intrinsics.width, intrinsics.height),
                                          self.fitter.params.floor_min_confidence)
         feet_seen = feet_observed(sole_seen)
-        feet_gone = False
-        if feet_seen.any():
-            self._feet_unseen_since_ns = None
-        else:
+        if not feet_seen.any():
             counters["no_foot_observed"] += 1
-            since = self._feet_unseen_since_ns
-            if since is None or stamp_ns < since:
-                since = self._feet_unseen_since_ns = stamp_ns
-            limit = self.config.unobserved_feet_passthrough_s
-            feet_gone = limit is not None and (stamp_ns - since) * 1e-9 >= limit
+        feet_gone = self._unobserved_feet_passthrough(stamp_ns, bool(feet_seen.any()))
         q_kin = fit.q if np.all(np.isfinite(fit.q)) else np.full(self.body.nq, np.nan)
         qd_kin = fit.qd if fit.valid and np.all(np.isfinite(fit.qd)) else None
         extra = None
@@ -524,7 +549,7 @@ class PersonPipeline:
             counters["contact_warmup_frames"] += 1
             phys = self.physics.passthrough(q_kin, qd_kin, "waiting for contacts")
             stepped = False
-        elif feet_gone:
+        elif feet_gone and extra is None:  # scene supports (a seat) still carry the body: simulated
             counters["feet_unobserved_passthrough"] += 1
             phys = self.physics.passthrough(q_kin, qd_kin, FEET_UNOBSERVED_STATUS)
             stepped = False

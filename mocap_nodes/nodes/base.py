@@ -486,11 +486,14 @@ class MocapNode(Node):
         the invalid ones still counting as in the frame (not evicted)."""
         return self.admit_persons(roster, self.valid_persons(persons), drop, [p.person_id for p in persons])
 
-    def count(self, name: str, n: int = 1) -> None:
+    def count(self, name: str, n: int = 1, warned: bool = True) -> None:
+        """Add ``n`` to counter ``name``; ``warned`` False: a :data:`PROBLEM_COUNTERS` count
+        whose warning is not logged now (already logged for its run of frames), so the next
+        warning is not taken for its ``last_problem``."""
         with self._counter_lock:
             self.counters[name] = self.counters.get(name, 0) + n
             self._counted_at[name] = time.monotonic()
-            if name in self.PROBLEM_COUNTERS:
+            if name in self.PROBLEM_COUNTERS and warned:
                 self._problem_pending = True
 
     def _first_traceback(self, key) -> bool:

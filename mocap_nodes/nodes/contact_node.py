@@ -80,7 +80,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "world_frame": ("mocap_world", "geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the "
                                    "camera pose is looked up in"),
     "tf_timeout_s": (0.05, "geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]"),
-    **{k: (v, f"geometric: {d}") for k, (v, d) in CAMERA_POSE_PARAMETERS.items()},
+    **{k: (v, f"geometric: {d}; learned: only the camera's roll about its optical axis (portrait / upside-down "
+                 f"cameras)") for k, (v, d) in CAMERA_POSE_PARAMETERS.items()},
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
     "log_throttle_sec": (5.0, "minimum interval between repeated warnings of one kind [s]"),
 }

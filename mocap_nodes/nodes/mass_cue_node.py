@@ -77,9 +77,10 @@ A vertical GRF outside the plausible range, or a CoP, base of support, sole poin
 too far from the body CoM, is left out of its frame (``implausible_inputs``, warned; core
 ``MassEstimator._plausible``); a frame in which neither foot of the person is observed (no
 heel or foot index landmark with confidence >= 0.5, or inside the image where CameraInfo is
-known: an upper-body view, feet behind a table) gives no balance cue and no CoP calibration,
-only its kinematic cues (``no_foot_observed``, warned: the physics base of support and CoM
-then rest on guessed legs); an object pose that is not finite or farther than
+known: an upper-body view, feet behind a table) gives no balance cue from the base of
+support and sole points and no CoP calibration (``no_foot_observed``, warned: they rest on
+guessed legs); its kinematic cues and a measured CoP (``cop_topic``) are still used. The
+threshold is the physics node's default ``fit.floor_min_confidence``; an object pose that is not finite or farther than
 ``MAX_OBJECT_RANGE_M`` from the world origin is skipped (``bad_object_pose``, warned).
 
 The camera pose in the world (object poses in a camera frame, keypoint hands):

@@ -676,15 +676,18 @@ class PhysicsNode(MocapNode):
         self._sync_robot_state_publisher(io)
         if st.physics.fallback is not None:
             self.count("fallback_frames")
+        if st.fit.reinitialised:
+            io.reproj_px.clear()  # a fresh fit (a restart, another body): its own figures
         if st.fit.valid and math.isfinite(st.fit.mean_reproj_px):
             io.reproj_px.append(float(st.fit.mean_reproj_px))
             io.input_scale = float(st.fit.input_scale)
-        geometric = st.contacts_source == "geometric" and st.physics.fallback != "passthrough"
+        geometric = st.contacts_source == "geometric" and st.physics.fallback not in ("passthrough", "hold")
         if geometric:
-            self.count("geometric_contact_frames")
+            self.count("geometric_contact_frames", warned=not io.geometric)
             if not io.geometric:  # warned once per run of such frames
                 self.warn(f"{st.person_id}: no foot_contacts estimate (is contact_node running?): Stage III uses the "
-                          "geometric rule, poor from one camera (physics_status WARN)", key="geometric_contacts")
+                          "geometric rule, poor from one camera (physics_status WARN)",
+                          key=("geometric_contacts", st.person_id))
         io.geometric = geometric
         feet = st.feet_observed
         if feet is not None and not feet.any():

@@ -483,7 +483,9 @@ class OfflineProcessor:
                             if contacts is not None and frame.persons:
                                 for p in frame.persons:
                                     p.validate()
-                                est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr)}
+                                pose = T_world_cam if T_world_cam is not None else pipe.T_world_cam  # its roll
+                                est = {e.person_id: e for e in contacts.update_frame(stamp, frame.persons, intr,
+                                                                                     pose)}
                             out = pipe.process(frame, intr, est, T_world_cam=T_world_cam)
                         except MocapError as exc:
                             summary.skip(f"rejected frame ({type(exc).__name__})", exc)

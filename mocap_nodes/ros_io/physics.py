@@ -204,8 +204,10 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     elif geometric and ph.fallback != "passthrough":
         message += "; no contact estimate: geometric contact rule"
     if feet == "none":
-        message = (NO_FOOT_PASSTHROUGH if ph.solver_status == FEET_UNOBSERVED_STATUS
-                   else message + "; " + NO_FOOT_OBSERVED)
+        if ph.solver_status == FEET_UNOBSERVED_STATUS:
+            message = message.replace(FEET_UNOBSERVED_STATUS, NO_FOOT_PASSTHROUGH, 1)
+        else:
+            message += "; " + NO_FOOT_OBSERVED
     values = {"balanced": str(bool(ph.balanced)).lower(), "solver_status": str(ph.solver_status),
               "fallback": "none" if ph.fallback is None else str(ph.fallback),
               "pose_corrected": str(bool(ph.pose_corrected)).lower(),
