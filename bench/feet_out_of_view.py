@@ -1,7 +1,7 @@
 """Study ``feet_out_of_view``: what the pipeline publishes when the camera does not see the feet.
 
 ``python -m bench.run feet_out_of_view`` writes ``bench/results/feet_out_of_view.json``. Not
-a test, not in ``all`` (about a minute).
+a test, not in ``all`` (about 30 s).
 
 Records: the ``physics`` benchmark's stand_sway / squat / walk records (:data:`SCENARIOS`,
 subjects small and large, sim seed 0), the benchmark's monocular error model with its

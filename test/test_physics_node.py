@@ -1092,3 +1092,22 @@ def test_forgotten_persons_are_destroyed_on_the_executor_thread(ros_context, sce
             h.node.destroy_soon(object())
     finally:
         h.close()
+
+
+def test_the_passthrough_for_unobserved_feet_says_so_in_the_status():
+    """physics_status of a frame passed through for want of an observed foot: WARN, "no foot
+    observed: the kinematic fit is passed through, no forces", feet_observed none; a contact
+    stream interruption in the same frame stays in the message."""
+    import types
+    from mocap_nodes.core.pipeline import FEET_UNOBSERVED_STATUS
+    from mocap_nodes.ros_io.physics import NO_FOOT_PASSTHROUGH, physics_status_msg
+    for interrupted in (False, True):
+        ph = types.SimpleNamespace(fallback="passthrough", solver_status=FEET_UNOBSERVED_STATUS, balanced=False,
+                                   pose_corrected=False, substeps=0)
+        st = types.SimpleNamespace(physics=ph, contacts_interrupted=interrupted, feet_observed=np.zeros(2, bool),
+                                   contacts_source="held" if interrupted else "node", person_id=PID)
+        status = physics_status_msg(1, f"physics/{PID}", st).status[0]
+        values = {kv.key: kv.value for kv in status.values}
+        assert status.level == DiagnosticStatus.WARN and status.message.startswith(NO_FOOT_PASSTHROUGH)
+        assert values["feet_observed"] == "none" and values["fallback"] == "passthrough"
+        assert ("contact stream interrupted" in status.message) == interrupted

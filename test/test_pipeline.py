@@ -1057,7 +1057,9 @@ def test_feet_out_of_view_are_reported_and_do_not_feed_the_floor(data, how):
             assert pipe.persons[PID].physics.counters["feet_unobserved"] >= 1
             assert pipe.ground_estimator.n_points == 0
             # after unobserved_feet_passthrough_s (0.2 s) the fit is passed through, no forces
-            assert pipe.counters["feet_unobserved_passthrough"] == 5  # frames 7..11 (>= 0.2 s after 0)
+            stamps = np.array([fr.stamp_ns for fr in frames[:12]])
+            late = int(np.sum((stamps - stamps[0]) * 1e-9 >= 0.2))  # frames 0.2 s or more after the first
+            assert pipe.counters["feet_unobserved_passthrough"] == late >= 4
             assert st.physics.fallback == "passthrough" and st.physics.solver_status == "no foot observed"
             assert np.all(np.isnan(st.physics.foot_force_world_N))
             np.testing.assert_allclose(st.physics.q, st.fit.q)
@@ -1073,7 +1075,6 @@ def test_unobserved_feet_passthrough_has_hysteresis_and_spares_scene_supports(da
     for unobserved_feet_passthrough_s (a foot flickering into view for a frame does not
     restart Stage III), and frames with scene support contacts (a seat) are simulated: the
     seat carries the sitter whose feet are behind a table."""
-    import copy
     from mocap_nodes.core.landmarks import SOLE_LANDMARKS
     from mocap_nodes.core.pipeline import SceneInput
     body, _, cam, frames = data

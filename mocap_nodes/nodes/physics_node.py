@@ -59,6 +59,16 @@ frame as ``world_frame -> <the images' frame_id>`` (the keypoints' frame); ``tf2
 not a pip wheel, so without it nothing goes to /tf (logged once; ``root_pose`` carries the
 same pose).
 
+Frames whose feet the camera does not see (no heel or foot index landmark with confidence >=
+``fit.floor_min_confidence`` inside the image: an upper-body view) are WARN in
+``physics_status`` (``feet_observed`` none, counted ``no_foot_observed``); after
+``unobserved_feet_passthrough_s`` of them the kinematic fit is passed through without forces
+(:class:`~mocap_nodes.core.pipeline.PipelineConfig`). Frames simulated with the geometric
+contact rule (no contact node estimate) are WARN too (``geometric_contact_frames``).
+``/diagnostics`` also carries per person ``<id>_fit_reprojection_px`` (median of the recent
+fits' reprojection errors) and ``<id>_fit_input_scale``, where a wrong camera pose or
+subject height shows.
+
 Heavy work is off the callbacks: keypoint frames go to a small queue (older frames beyond
 ``queue_size`` are dropped and counted), a worker thread runs the pipeline. Frames that
 come before the very first camera_info wait for it (at most 0.5 s after the first frame,
