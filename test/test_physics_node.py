@@ -1105,9 +1105,11 @@ def test_the_passthrough_for_unobserved_feet_says_so_in_the_status():
         ph = types.SimpleNamespace(fallback="passthrough", solver_status=FEET_UNOBSERVED_STATUS, balanced=False,
                                    pose_corrected=False, substeps=0)
         st = types.SimpleNamespace(physics=ph, contacts_interrupted=interrupted, feet_observed=np.zeros(2, bool),
+                                   arms_observed=np.array([True, False]),
                                    contacts_source="held" if interrupted else "node", person_id=PID)
         status = physics_status_msg(1, f"physics/{PID}", st).status[0]
         values = {kv.key: kv.value for kv in status.values}
         assert status.level == DiagnosticStatus.WARN and status.message.startswith(NO_FOOT_PASSTHROUGH)
         assert values["feet_observed"] == "none" and values["fallback"] == "passthrough"
+        assert values["arms_observed"] == "left"  # a value only: no level change
         assert ("contact stream interrupted" in status.message) == interrupted

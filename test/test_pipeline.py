@@ -1020,6 +1020,28 @@ def test_unobserved_feet_passthrough_none_always_simulates(data):
         _pipe(cam, unobserved_feet_passthrough_s=-1.0)
 
 
+def test_an_arm_outside_the_image_is_reported(data):
+    """PersonState.arms_observed: an arm whose wrist is outside the image (the image cropped
+    beside it) or not confident is not observed; the other arm is."""
+    import copy
+    import dataclasses
+    from mocap_nodes.core.landmarks import ARM_LANDMARKS, arms_observed
+    _, _, cam, frames = data
+    pipe = _pipe(cam)
+    st = pipe.process(frames[0], cam.intrinsics).persons[0]
+    np.testing.assert_array_equal(st.arms_observed, [True, True])
+    kp = frames[1].persons[0]
+    left_wrist_u = kp.uv_px[ARM_LANDMARKS[0][1], 0]
+    right_wrist_u = kp.uv_px[ARM_LANDMARKS[1][1], 0]
+    cut = dataclasses.replace(cam.intrinsics, width=int(max(left_wrist_u, right_wrist_u)) - 1)  # the image ends before one wrist
+    st = pipe.process(frames[1], cut).persons[0]
+    np.testing.assert_array_equal(st.arms_observed, [left_wrist_u < right_wrist_u, right_wrist_u < left_wrist_u])
+    unsure = copy.deepcopy(frames[2])
+    unsure.persons[0].confidence[list(ARM_LANDMARKS[1])] = 0.3
+    np.testing.assert_array_equal(pipe.process(unsure, cam.intrinsics).persons[0].arms_observed, [True, False])
+    np.testing.assert_array_equal(arms_observed(np.full(33, np.nan)), [False, False])
+
+
 def test_sole_points_observed_by_confidence_and_image_bounds():
     from mocap_nodes.core.landmarks import SOLE_LANDMARKS, feet_observed, feet_observed_label, sole_points_observed
     conf = np.full(33, 0.9)

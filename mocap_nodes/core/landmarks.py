@@ -59,19 +59,41 @@ links' order (left heel, left forefoot, right heel, right forefoot)."""
 SOLE_MIN_CONFIDENCE = 0.5
 
 
-def sole_points_observed(confidence, uv_px=None, image_size: Optional[tuple] = None,
-                         min_confidence: float = SOLE_MIN_CONFIDENCE) -> np.ndarray:
-    """(4,) bool per sole contact point (:data:`SOLE_LANDMARKS` order): whether the camera
-    saw it, i.e. its landmark's confidence (33,) is at least ``min_confidence`` and, given
-    ``uv_px`` (33, 2) [px] and ``image_size`` (width, height) [px] (both > 0), it lies inside
-    the image. NaN confidences or pixels count as not observed."""
-    conf = np.asarray(confidence, float).reshape(-1)[list(SOLE_LANDMARKS)]
+ARM_LANDMARKS: tuple[tuple[int, ...], ...] = tuple(
+    (LANDMARK_INDEX[f"{side}_elbow"], LANDMARK_INDEX[f"{side}_wrist"]) for side in ("left", "right"))
+"""BlazePose elbow and wrist landmarks of the left and the right arm."""
+
+
+def landmarks_observed(confidence, indices, uv_px=None, image_size: Optional[tuple] = None,
+                       min_confidence: float = SOLE_MIN_CONFIDENCE) -> np.ndarray:
+    """(len(indices),) bool: whether the camera saw each landmark ``indices`` of the 33, i.e.
+    its confidence (33,) is at least ``min_confidence`` and, given ``uv_px`` (33, 2) [px] and
+    ``image_size`` (width, height) [px] (both > 0), it lies inside the image. NaN confidences
+    or pixels count as not observed."""
+    idx = list(indices)
+    conf = np.asarray(confidence, float).reshape(-1)[idx]
     with np.errstate(invalid="ignore"):
         seen = np.isfinite(conf) & (conf >= float(min_confidence))
         if uv_px is not None and image_size is not None and image_size[0] > 0 and image_size[1] > 0:
-            u = np.asarray(uv_px, float).reshape(-1, 2)[list(SOLE_LANDMARKS)]
+            u = np.asarray(uv_px, float).reshape(-1, 2)[idx]
             seen &= (u[:, 0] >= 0) & (u[:, 0] < image_size[0]) & (u[:, 1] >= 0) & (u[:, 1] < image_size[1])
     return seen
+
+
+def sole_points_observed(confidence, uv_px=None, image_size: Optional[tuple] = None,
+                         min_confidence: float = SOLE_MIN_CONFIDENCE) -> np.ndarray:
+    """(4,) bool per sole contact point (:data:`SOLE_LANDMARKS` order): whether the camera
+    saw its landmark (:func:`landmarks_observed`)."""
+    return landmarks_observed(confidence, SOLE_LANDMARKS, uv_px, image_size, min_confidence)
+
+
+def arms_observed(confidence, uv_px=None, image_size: Optional[tuple] = None,
+                  min_confidence: float = SOLE_MIN_CONFIDENCE) -> np.ndarray:
+    """(2,) bool [left, right]: an arm is observed when both its elbow and its wrist are
+    (:func:`landmarks_observed`); otherwise its pose is the landmark model's guess."""
+    seen = landmarks_observed(confidence, [i for arm in ARM_LANDMARKS for i in arm], uv_px, image_size,
+                              min_confidence)
+    return np.array([bool(seen[0] and seen[1]), bool(seen[2] and seen[3])])
 
 
 def feet_observed(sole_observed) -> np.ndarray:
@@ -82,7 +104,8 @@ def feet_observed(sole_observed) -> np.ndarray:
 
 
 def feet_observed_label(feet) -> str:
-    """"both", "left", "right" or "none" for :func:`feet_observed`'s (2,); "unknown" for None."""
+    """"both", "left", "right" or "none" for a (2,) [left, right] of :func:`feet_observed` or
+    :func:`arms_observed`; "unknown" for None."""
     if feet is None:
         return "unknown"
     left, right = (bool(x) for x in np.asarray(feet, bool).reshape(2))

@@ -36,7 +36,7 @@ from .errors import InputShapeError, InputValueError, ParameterError, check_int,
 from .ground_plane import GroundPlane, GroundPlaneEstimator
 from .ids import MAX_TRACKED_PERSONS, PersonRoster
 from .kinematic_fit import FitParams, FitResult, KinematicFitter
-from .landmarks import feet_observed, sole_points_observed
+from .landmarks import arms_observed, feet_observed, sole_points_observed
 from .physics import ContactState, PhysicsParams, PhysicsResult, PhysicsStage
 from .scene import ExtraContact
 from .types import CameraIntrinsics, FrameJumpGate, KeypointFrame, PersonKeypoints, StampGate
@@ -183,7 +183,9 @@ class PersonState:
     ``sole_observed`` (4,) bool: whether the camera saw each sole contact point's landmark
     (l_heel, l_forefoot, r_heel, r_forefoot; confident and inside the image,
     :func:`~mocap_nodes.core.landmarks.sole_points_observed` with
-    ``FitParams.floor_min_confidence``); None = not known.
+    ``FitParams.floor_min_confidence``); None = not known; ``arms_observed`` (2,) bool
+    [left, right]: the elbow and wrist of each arm observed alike (an arm outside the image
+    is the landmark model's guess); None = not known.
     """
     stamp_ns: int
     person_id: str
@@ -194,6 +196,7 @@ class PersonState:
     T_world_cam: np.ndarray
     contacts_interrupted: bool = False
     sole_observed: Optional[np.ndarray] = None
+    arms_observed: Optional[np.ndarray] = None
 
     @property
     def feet_observed(self) -> Optional[np.ndarray]:
@@ -570,8 +573,10 @@ class PersonPipeline:
             if self._physics_steps > STAGE3_WARMUP_STEPS:
                 tm["physics_steady_s"] += t3 - t2
                 tm["physics_steady_frames"] += 1
+        arms = arms_observed(kp.confidence, kp.uv_px, (intrinsics.width, intrinsics.height),
+                             self.fitter.params.floor_min_confidence)
         return PersonState(stamp_ns, self.person_id, fit, contacts, source, phys, T_world_cam.copy(), interrupted,
-                           sole_seen)
+                           sole_seen, arms)
 
 
 class MocapPipeline:

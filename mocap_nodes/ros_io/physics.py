@@ -38,7 +38,9 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   feet); values ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``,
   ``contacts_source`` (node / held / geometric), ``contacts_interrupted``, ``substeps``,
   ``feet_observed`` (both / left / right / none / unknown,
-  :func:`mocap_nodes.core.landmarks.feet_observed_label`). A tracked person whose
+  :func:`mocap_nodes.core.landmarks.feet_observed_label`), ``arms_observed`` (the same of the
+  arms: elbow and wrist confident and inside the image; an arm not observed, e.g. outside the
+  image, is the landmark model's guess; no level change). A tracked person whose
   keypoints in a frame cannot be used (bad keypoints, a refused id) gets
   only this status, level ERROR, "skipped: <why>", value ``fallback`` skipped
   (:func:`physics_skipped_msg`); a forgotten one a last STALE status;
@@ -212,7 +214,8 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
               "fallback": "none" if ph.fallback is None else str(ph.fallback),
               "pose_corrected": str(bool(ph.pose_corrected)).lower(),
               "contacts_source": str(st.contacts_source), "contacts_interrupted": str(interrupted).lower(),
-              "substeps": str(int(ph.substeps)), "feet_observed": feet}
+              "substeps": str(int(ph.substeps)), "feet_observed": feet,
+              "arms_observed": feet_observed_label(getattr(st, "arms_observed", None))}
     status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=st.person_id,
                               values=[KeyValue(key=k, value=v) for k, v in values.items()])
     return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
