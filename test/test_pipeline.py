@@ -1043,7 +1043,7 @@ def test_an_arm_outside_the_image_is_reported(data):
 
 
 def test_sole_points_observed_by_confidence_and_image_bounds():
-    from mocap_nodes.core.landmarks import SOLE_LANDMARKS, feet_observed, feet_observed_label, sole_points_observed
+    from mocap_nodes.core.landmarks import SOLE_LANDMARKS, feet_observed, sides_observed_label, sole_points_observed
     conf = np.full(33, 0.9)
     uv = np.full((33, 2), 100.0)
     np.testing.assert_array_equal(sole_points_observed(conf, uv, (640, 480)), [True] * 4)
@@ -1054,10 +1054,10 @@ def test_sole_points_observed_by_confidence_and_image_bounds():
     np.testing.assert_array_equal(sole_points_observed(conf, uv, (0, 0)), [False, True, True, False])
     uv[SOLE_LANDMARKS[1]] = np.nan
     np.testing.assert_array_equal(sole_points_observed(conf, uv, (640, 480)), [False] * 4)
-    assert feet_observed_label(feet_observed([False, True, False, False])) == "left"
-    assert feet_observed_label(feet_observed([False, False, True, False])) == "right"
-    assert feet_observed_label(feet_observed([True, False, False, True])) == "both"
-    assert feet_observed_label(feet_observed([False] * 4)) == "none" and feet_observed_label(None) == "unknown"
+    assert sides_observed_label(feet_observed([False, True, False, False])) == "left"
+    assert sides_observed_label(feet_observed([False, False, True, False])) == "right"
+    assert sides_observed_label(feet_observed([True, False, False, True])) == "both"
+    assert sides_observed_label(feet_observed([False] * 4)) == "none" and sides_observed_label(None) == "unknown"
 
 
 @pytest.mark.parametrize("how", ["outside", "unsure"])

@@ -103,10 +103,10 @@ def feet_observed(sole_observed) -> np.ndarray:
     return np.array([s[0] or s[1], s[2] or s[3]])
 
 
-def feet_observed_label(feet) -> str:
+def sides_observed_label(sides) -> str:
     """"both", "left", "right" or "none" for a (2,) [left, right] of :func:`feet_observed` or
     :func:`arms_observed`; "unknown" for None."""
-    if feet is None:
+    if sides is None:
         return "unknown"
-    left, right = (bool(x) for x in np.asarray(feet, bool).reshape(2))
+    left, right = (bool(x) for x in np.asarray(sides, bool).reshape(2))
     return "both" if left and right else "left" if left else "right" if right else "none"

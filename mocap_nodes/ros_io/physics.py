@@ -38,7 +38,7 @@ Per person under ``/humans/bodies/<id>/`` (REP-155 namespace):
   feet); values ``balanced``, ``solver_status``, ``fallback``, ``pose_corrected``,
   ``contacts_source`` (node / held / geometric), ``contacts_interrupted``, ``substeps``,
   ``feet_observed`` (both / left / right / none / unknown,
-  :func:`mocap_nodes.core.landmarks.feet_observed_label`), ``arms_observed`` (the same of the
+  :func:`mocap_nodes.core.landmarks.sides_observed_label`), ``arms_observed`` (the same of the
   arms: elbow and wrist confident and inside the image; an arm not observed, e.g. outside the
   image, is the landmark model's guess; no level change). A tracked person whose
   keypoints in a frame cannot be used (bad keypoints, a refused id) gets
@@ -66,7 +66,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from typing import Collection, Optional
 
 from ..core.errors import InputShapeError, InputValueError
-from ..core.landmarks import BLAZEPOSE_EDGES, feet_observed_label
+from ..core.landmarks import BLAZEPOSE_EDGES, sides_observed_label
 from ..core.pipeline import FEET_UNOBSERVED_STATUS, FootWrenches, PersonState
 from .joint_state import JointStateCodec
 from .stamps import stamped_header
@@ -192,7 +192,7 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     module docstring for levels and values)."""
     ph = st.physics
     interrupted = bool(getattr(st, "contacts_interrupted", False))
-    feet = feet_observed_label(getattr(st, "feet_observed", None))
+    feet = sides_observed_label(getattr(st, "feet_observed", None))
     geometric = str(st.contacts_source) == "geometric"
     if ph.fallback == "hold":
         level = DiagnosticStatus.ERROR
@@ -215,7 +215,7 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
               "pose_corrected": str(bool(ph.pose_corrected)).lower(),
               "contacts_source": str(st.contacts_source), "contacts_interrupted": str(interrupted).lower(),
               "substeps": str(int(ph.substeps)), "feet_observed": feet,
-              "arms_observed": feet_observed_label(getattr(st, "arms_observed", None))}
+              "arms_observed": sides_observed_label(getattr(st, "arms_observed", None))}
     status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=st.person_id,
                               values=[KeyValue(key=k, value=v) for k, v in values.items()])
     return DiagnosticArray(header=stamped_header(stamp_ns, ""), status=[status])
