@@ -106,14 +106,14 @@ class PipelineConfig:
       (:attr:`PersonState.feet_observed` none: an upper-body view, feet behind a table) for
       this long, Stage III passes the kinematic estimate through (fallback "passthrough",
       status "no foot observed", forces NaN, counter ``feet_unobserved_passthrough``) until a
-      foot is observed again, when it re-initialises from the fit. Simulated on guessed legs,
+      foot has been observed for as long again; then it re-initialises from the fit.
+      Simulated on guessed legs,
       Stage III held the guessed feet on the floor and the upper body followed the images
       worse than the fit does (bench study ``feet_out_of_view``: upper-body MPJPE 75 vs 49
       mm), and its per-foot forces were the guess's (29 % BW). The first frames without an
-      observed foot are still simulated, and the passthrough ends once a foot has been
-      observed for as long again (a foot at the image border that flickers does not restart
-      Stage III every few frames). Frames with scene support contacts (a seat: the scene
-      node) are simulated all the same. None = always simulate.
+      observed foot are still simulated, and a foot at the image border that flickers in or
+      out does not restart Stage III every few frames. Frames with scene support contacts (a
+      seat: the scene node) are simulated all the same. None = always simulate.
     """
     height_m: float = 1.70
     mass_kg: float = 70.0

@@ -201,8 +201,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
                                        "the fitted root stays within 5 cm of where it was then [s]"),
     "unobserved_feet_passthrough_s": (0.2, "once no foot of a person has been observed (heel / foot index "
                                            "confidence < 0.5 or outside the image: an upper-body view) for this "
-                                           "long, pass the kinematic fit through without forces until one is "
-                                           "(physics_status WARN either way) [s]; < 0 = always simulate on the "
+                                           "long, pass the kinematic fit through without forces until one has "
+                                           "been for as long (physics_status WARN either way; frames with scene "
+                                           "support contacts are simulated) [s]; < 0 = always simulate on the "
                                            "guessed legs"),
     "max_persons": (16, "persons tracked at once (1..64); a new one beyond takes the place of the one seen "
                         "longest ago (pipeline_evicted), or is skipped when all are in its frame "
