@@ -18,9 +18,9 @@ contact_node:
     reference_frames: 10  # rule: frames averaged for the reference foot heights after a reset
     root_speed_threshold_mps: 0.2  # rule: stationary when the root speed is below this [m/s]
     velocity_window: 3  # geometric: frames of the causal finite difference of speeds
-    camera_pose_source: "parameters"  # geometric: camera pose in the world from parameters (T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
-    world_frame: "mocap_world"  # geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the camera pose is looked up in
-    tf_timeout_s: 0.05  # geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]
+    camera_pose_source: "parameters"  # geometric (learned: only for the camera's roll; tf needs no tf2_ros there): camera pose in the world from parameters (T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame <- the keypoints' frame_id at each frame's stamp: a moving camera; needs tf2_ros)
+    world_frame: "mocap_world"  # camera_pose_source tf: the world frame (z up, floor z = 0) the camera pose is looked up in
+    tf_timeout_s: 0.05  # camera_pose_source tf: how long a frame waits for its camera transform [s]
     camera_height_m: 1.3  # geometric: camera height above the floor [m] (when T_world_cam is unset); learned: only the camera's roll about its optical axis (portrait / upside-down cameras)
     camera_pitch_rad: 0.0  # geometric: downward tilt of the optical axis [rad] (when T_world_cam is unset); learned: only the camera's roll about its optical axis (portrait / upside-down cameras)
     camera_roll_rad: 0.0  # geometric: camera roll about its optical axis [rad] (when T_world_cam is unset); learned: only the camera's roll about its optical axis (portrait / upside-down cameras)

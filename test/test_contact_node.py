@@ -565,6 +565,58 @@ def test_node_geometric_camera_pose_from_tf(ros_context, tmp_path, monkeypatch):
         node.destroy_node()
 
 
+def test_node_learned_takes_the_camera_roll_from_tf(ros_context, tmp_path, monkeypatch):
+    """estimator learned with camera_pose_source tf: the CNN's keypoints are turned upright
+    with the camera pose from TF at each frame's stamp (a robot's camera mount); a frame
+    without a transform takes the parameters' pose (counted camera_tf_unavailable)."""
+    import sys
+    import types
+    from mocap_nodes.ros_io.physics import camera_transform_msg
+    calls = []
+
+    class TransformException(Exception):
+        pass
+
+    upside_down = np.diag([-1.0, -1.0, 1.0, 1.0]) @ np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 1.2], [0, 0, 0, 1.0]])
+
+    class Buffer:
+        def lookup_transform(self, target, source, time, timeout=None):
+            calls.append(time.nanoseconds)
+            if len(calls) == 2:
+                raise TransformException("no transform yet")
+            return camera_transform_msg(time.nanoseconds, target, source, upside_down)
+
+    monkeypatch.setitem(sys.modules, "tf2_ros", types.SimpleNamespace(
+        Buffer=Buffer, TransformListener=lambda buffer, node: None, TransformException=TransformException))
+    node = ContactNode(context=ros_context, parameter_overrides=[
+        Parameter("camera_pose_source", value="tf"), Parameter("estimator", value="learned"),
+        Parameter("model_path", value=str(_model(tmp_path)))])
+    try:
+        from mocap_nodes.core.types import CameraIntrinsics
+        node.intrinsics = CameraIntrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+        seen = []
+        real = node.estimator.update_frame
+        node.estimator.update_frame = lambda s, p, intr, T=None: (seen.append(T), real(s, p, intr, T))[1]
+        rng = np.random.default_rng(3)
+        for k in range(3):
+            node._process(keypoint_frame_to_msg(KeypointFrame(T0 + k * DT, "head_camera", [_person(rng, k)])))
+        assert len(calls) == 3 and node.counters["camera_tf_unavailable"] == 1 and len(seen) == 3
+        np.testing.assert_allclose(seen[0], upside_down, atol=1e-9)
+        np.testing.assert_allclose(seen[1], node.T_world_cam, atol=1e-12)   # no transform: the parameters'
+        np.testing.assert_allclose(seen[2], upside_down, atol=1e-9)
+    finally:
+        node.destroy_node()
+    # without tf2_ros the learned estimator still starts (the parameters' roll)
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)
+    node = ContactNode(context=ros_context, parameter_overrides=[
+        Parameter("camera_pose_source", value="tf"), Parameter("estimator", value="learned"),
+        Parameter("model_path", value=str(_model(tmp_path)))])
+    try:
+        assert node.mode == "learned" and node._camera_tf is None
+    finally:
+        node.destroy_node()
+
+
 def test_warnings_are_throttled_per_kind(ros_context):
     # one kind of warning (here: its key) does not hide another within log_throttle_sec; the
     # held-back ones are counted for the next line of their kind

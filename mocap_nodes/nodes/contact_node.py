@@ -13,8 +13,10 @@ intrinsics). Publishes per person and keypoint frame, stamped with the keypoint 
 
 Estimators (:mod:`mocap_nodes.core.contacts`): ``learned`` (the packaged ONNX CNN, or
 ``model_path``; trained on upright views: the keypoints of a camera rolled about its optical
-axis, portrait or upside down, are turned upright with the roll of the camera pose parameters
-``T_world_cam`` / ``camera_roll_rad``, whatever ``camera_pose_source``), ``geometric`` (the Sec. 3.4.2 rule with hysteresis on the keypoints' 3D placed
+axis, portrait or upside down, are turned upright with the camera pose's roll: the camera pose
+parameters ``T_world_cam`` / ``camera_roll_rad``, or with ``camera_pose_source`` tf the
+keypoints' frame in ``world_frame`` from TF where tf2_ros imports (a frame without a
+transform takes the parameters', counted ``camera_tf_unavailable``)), ``geometric`` (the Sec. 3.4.2 rule with hysteresis on the keypoints' 3D placed
 in the world with the camera pose parameters, or with ``camera_pose_source`` tf the pose of the
 keypoints' frame_id in ``world_frame`` from TF at each frame's stamp (a moving camera; a frame
 without one is skipped, counted ``camera_tf_unavailable``) - crude, see the core docs), ``auto`` = learned if
@@ -73,13 +75,14 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "reference_frames": (10, "rule: frames averaged for the reference foot heights after a reset"),
     "root_speed_threshold_mps": (0.2, "rule: stationary when the root speed is below this [m/s]"),
     "velocity_window": (3, "geometric: frames of the causal finite difference of speeds"),
-    "camera_pose_source": ("parameters", "geometric: camera pose in the world from parameters "
+    "camera_pose_source": ("parameters", "geometric (learned: only for the camera's roll; tf needs no tf2_ros "
+                                         "there): camera pose in the world from parameters "
                                          "(T_world_cam, else camera_height_m / pitch / roll) | tf (world_frame "
                                          "<- the keypoints' frame_id at each frame's stamp: a moving camera; needs "
                                          "tf2_ros)"),
-    "world_frame": ("mocap_world", "geometric, camera_pose_source tf: the world frame (z up, floor z = 0) the "
-                                   "camera pose is looked up in"),
-    "tf_timeout_s": (0.05, "geometric, camera_pose_source tf: how long a frame waits for its camera transform [s]"),
+    "world_frame": ("mocap_world", "camera_pose_source tf: the world frame (z up, floor z = 0) the camera pose is "
+                                   "looked up in"),
+    "tf_timeout_s": (0.05, "camera_pose_source tf: how long a frame waits for its camera transform [s]"),
     **{k: (v, f"geometric: {d}; learned: only the camera's roll about its optical axis (portrait / upside-down "
                  f"cameras)") for k, (v, d) in CAMERA_POSE_PARAMETERS.items()},
     "diagnostics_period": (1.0, "period of /diagnostics messages [s]"),
@@ -127,6 +130,14 @@ class ContactNode(MocapNode):
                     float(self.p("stationary_threshold")), float(self.p("max_gap_s")), int(self.p("num_threads")),
                     resample=bool(self.p("resample_to_trained_fps")))
                 self.mode = "learned"
+                if str(self.p("camera_pose_source")) == "tf":
+                    # the camera's roll from TF where tf2_ros imports (a camera mount in the
+                    # robot's TF); the learned estimator needs no more, so it starts without it
+                    self.positive("tf_timeout_s")
+                    self._camera_tf = self.make_tf_buffer()
+                    if self._camera_tf is None:
+                        self.get_logger().warning("camera_pose_source tf without tf2_ros: the learned contacts take the "
+                                                  "camera's roll from the camera pose parameters")
             except ModelNotFoundError as exc:
                 if est == "learned":
                     raise
@@ -192,9 +203,14 @@ class ContactNode(MocapNode):
         persons = self.admit_valid_persons(self.roster, frame.persons, self._drop)
         resets, jumps = getattr(self.estimator, "resets", 0), getattr(self.estimator, "jumps", 0)
         if self.mode == "learned":
-            # the camera pose parameters for the camera's roll only (a portrait or upside-down
-            # camera: the keypoints are turned upright for the CNN)
-            estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr, self.T_world_cam)
+            # the camera pose for its roll only (a portrait or upside-down camera: the keypoints
+            # are turned upright for the CNN): TF with camera_pose_source tf (without a transform
+            # the parameters', counted camera_tf_unavailable), else the parameters
+            T_wc = None
+            if self._camera_tf is not None:
+                T_wc = self.camera_pose(self._camera_tf, None, frame.frame_id, msg.header.stamp)
+            estimates = self.estimator.update_frame(frame.stamp_ns, persons, intr,
+                                                    self.T_world_cam if T_wc is None else T_wc)
         else:
             estimates = []
             T_wc = self.camera_pose(self._camera_tf, self.T_world_cam, frame.frame_id, msg.header.stamp)
