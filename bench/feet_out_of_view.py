@@ -84,6 +84,7 @@ def evaluate_view(record, rig, seed: int, config=None) -> dict:
     ``config``: PipelineConfig fields."""
     from bench.physics import force_metrics, run_pipeline
     from mocap_nodes.core.landmarks import SOLE_LANDMARKS
+    from mocap_nodes.core.pipeline import FEET_UNOBSERVED_STATUS
     cam = rig["frontal"]
     uv = cam.project(np.asarray(record["landmarks_world"], float)[:, list(SOLE_LANDMARKS)])
     unobserved, passed = [], []
@@ -91,7 +92,7 @@ def evaluate_view(record, rig, seed: int, config=None) -> dict:
     def on_frame(_i, st):
         if st is not None and st.feet_observed is not None:
             unobserved.append(not bool(np.any(st.feet_observed)))
-            passed.append(st.physics.solver_status == "no foot observed")
+            passed.append(st.physics.solver_status == FEET_UNOBSERVED_STATUS)
         return None
 
     run = run_pipeline(record, rig, seed, True, on_frame=on_frame, config=config)

@@ -325,17 +325,20 @@ class MocapNode(Node):
         except ParameterError as exc:
             raise ParameterError(f"parameters camera_height_m / camera_pitch_rad / camera_roll_rad: {exc}") from exc
 
-    def camera_tf_buffer(self, param: str = "camera_pose_source"):
+    def camera_tf_buffer(self, param: str = "camera_pose_source", required: bool = True):
         """The camera-pose source of a node whose camera pose comes from parameters or TF
         (parameter ``param`` = ``parameters`` | ``tf``, timeout ``tf_timeout_s``): None for
         parameters, a tf2 buffer (:meth:`make_tf_buffer`) for tf. ParameterError for another
-        value, a non-positive timeout, or tf without tf2_ros."""
+        value, a non-positive timeout, or tf without tf2_ros (``required`` False: None then,
+        for a node that can do without the pose)."""
         src = str(self.p(param))
         if src not in ("parameters", "tf"):
             raise ParameterError(f"parameter {param}: expected parameters | tf, got {src!r}")
         if src == "parameters":
             return None
         self.positive("tf_timeout_s")
+        if not required:
+            return self.make_tf_buffer()
         return self.require_tf_buffer(f"{param} tf", "set the camera pose by parameters instead")
 
     def require_tf_buffer(self, what: str, instead: str):

@@ -130,14 +130,12 @@ class ContactNode(MocapNode):
                     float(self.p("stationary_threshold")), float(self.p("max_gap_s")), int(self.p("num_threads")),
                     resample=bool(self.p("resample_to_trained_fps")))
                 self.mode = "learned"
-                if str(self.p("camera_pose_source")) == "tf":
-                    # the camera's roll from TF where tf2_ros imports (a camera mount in the
-                    # robot's TF); the learned estimator needs no more, so it starts without it
-                    self.positive("tf_timeout_s")
-                    self._camera_tf = self.make_tf_buffer()
-                    if self._camera_tf is None:
-                        self.get_logger().warning("camera_pose_source tf without tf2_ros: the learned contacts take the "
-                                                  "camera's roll from the camera pose parameters")
+                # the camera's roll from TF where tf2_ros imports (a camera mount in the robot's
+                # TF); the learned estimator needs no more, so it starts without it
+                self._camera_tf = self.camera_tf_buffer(required=False)
+                if self._camera_tf is None and str(self.p("camera_pose_source")) == "tf":
+                    self.get_logger().warning("camera_pose_source tf without tf2_ros: the learned contacts take the "
+                                              "camera's roll from the camera pose parameters")
             except ModelNotFoundError as exc:
                 if est == "learned":
                     raise

@@ -113,7 +113,7 @@ from mocap_nodes.ros_io.keypoints import DEFAULT_TOPIC
 from mocap_nodes.ros_io.mass import estimate_from_msg
 from mocap_nodes.ros_io.physics import (MARKERS_TOPIC, PersonMessageEncoder, camera_transform_msg,
                                         physics_forgotten_msg, physics_skipped_msg, root_transform_msg,
-                                        scene_contacts_from_cloud)
+                                        scene_contacts_from_cloud, simulated_with_geometric_rule)
 from mocap_nodes.ros_io.scene import msg_to_body_contacts, msg_to_correction
 
 from .base import MocapNode, run_node
@@ -692,7 +692,7 @@ class PhysicsNode(MocapNode):
         if st.fit.valid and math.isfinite(st.fit.mean_reproj_px):
             io.reproj_px.append(float(st.fit.mean_reproj_px))
             io.input_scale = float(st.fit.input_scale)
-        geometric = st.contacts_source == "geometric" and st.physics.fallback not in ("passthrough", "hold")
+        geometric = simulated_with_geometric_rule(st)
         if geometric:
             self.count("geometric_contact_frames", warned=not io.geometric)
             if not io.geometric:  # warned once per run of such frames

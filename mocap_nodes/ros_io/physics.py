@@ -161,6 +161,12 @@ NO_FOOT_OBSERVED = "no foot observed: per-foot forces, leg torques and base of s
 NO_FOOT_PASSTHROUGH = "no foot observed: the kinematic fit is passed through, no forces"
 
 
+def simulated_with_geometric_rule(st: PersonState) -> bool:
+    """Whether Stage III simulated the frame with the geometric contact rule (no contact
+    node estimate; not a passthrough or hold frame)."""
+    return str(st.contacts_source) == "geometric" and st.physics.fallback not in ("passthrough", "hold")
+
+
 def physics_status_name(person_id: str) -> str:
     """The ``name`` of a person's per-frame physics status."""
     return f"physics/{person_id}"
@@ -203,7 +209,7 @@ def physics_status_msg(stamp_ns: int, name: str, st: PersonState) -> DiagnosticA
     message = str(ph.solver_status)
     if interrupted:
         message += f"; contact stream interrupted (contacts {st.contacts_source})"
-    elif geometric and ph.fallback != "passthrough":
+    elif simulated_with_geometric_rule(st):
         message += "; no contact estimate: geometric contact rule"
     if feet == "none":
         if ph.solver_status == FEET_UNOBSERVED_STATUS:
